@@ -1,0 +1,29 @@
+# The two commands of the README. Each makes its own virtual environment in .venv.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+# Install and run the main job: print and plot a 20-drone formation and its recovery.
+demo: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/locus formation --drones 20 --r-min 3 --r-max 3 --fail 0 --fail 3,7 \
+	    --comm-range 3.5 --plot formation.png --force
+
+# Install with the test extras and run the whole test suite.
+test: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pytest
+
+bench: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python bench/formation_bench.py
+	$(BIN)/python bench/heir_paths.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
