@@ -13,7 +13,7 @@ import sys
 from typing import Any, TextIO
 
 from gcs.cli.common import UsageError, new_output_file
-from missions.locus import Formation, FormationError, Move, Packing
+from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
 from gcs.plots import FormationState
 
 __all__ = ["add_parser", "build_report", "parse_fail_group", "run"]
@@ -104,6 +104,20 @@ def _state_doc(f: Formation, comm_range_m: float | None) -> dict[str, Any]:
     return doc
 
 
+def _slots_doc(layout: SlotLayout, rotation_rad: float) -> list[dict[str, Any]]:
+    pos = layout.positions(rotation_rad)
+    return [
+        {
+            "slot": s,
+            "level": int(layout.level[s]),
+            "x_m": round(float(pos[s, 0]), 9) + 0.0,  # no "-0.00" from rounding noise
+            "y_m": round(float(pos[s, 1]), 9) + 0.0,
+            "parent_slot": None if layout.parent[s] < 0 else int(layout.parent[s]),
+        }
+        for s in range(layout.n_slots)
+    ]
+
+
 def _move_doc(m: Move) -> dict[str, Any]:
     return {
         "drone": m.drone,
@@ -157,6 +171,7 @@ def build_report(
         "levels": [
             {"level": k, "slots": n, "radius_m": k * r_max_m} for k, n in enumerate(layout.counts)
         ],
+        "slots": _slots_doc(layout, rotation_rad),
         **_state_doc(formation, comm_range_m),
         "failures": [],
     }
@@ -170,19 +185,6 @@ def build_report(
         report["failures"].append(
             {"failed": group, "moves": [_move_doc(m) for m in moves], **_state_doc(formation, comm_range_m)}
         )
-    # Slots are listed for the largest layout any state used (insertions never happen here,
-    # so this is the initial one), positioned with the requested rotation.
-    pos = layout.positions(rotation_rad)
-    report["slots"] = [
-        {
-            "slot": s,
-            "level": int(layout.level[s]),
-            "x_m": round(float(pos[s, 0]), 9) + 0.0,  # no "-0.00" from rounding noise
-            "y_m": round(float(pos[s, 1]), 9) + 0.0,
-            "parent_slot": None if layout.parent[s] < 0 else int(layout.parent[s]),
-        }
-        for s in range(layout.n_slots)
-    ]
     return report, states
 
 
