@@ -1,0 +1,279 @@
+"""LoCUS gradient estimation: a sliding window of readings, a plane fit and the step rule.
+
+Theory of operation
+-------------------
+At every swarm waypoint each live drone contributes one reading at its actual position
+(local metres, never degrees). :class:`ReadingWindow` keeps the last ``capacity`` of
+them; LoCUS uses ``2 * N_alive``, about this waypoint's and the previous one's, and
+:meth:`ReadingWindow.resize` follows losses.
+
+:func:`fit_plane` fits ``c = b0 + b1 * x + b2 * y`` by least squares. Positions and values
+are centred on their means first: the slope then comes from a two-column problem whose
+conditioning depends only on the spread of the positions, not on how far they lie from
+the local origin (readings around ``x = 1e5 m`` fit as well as around 0), and the
+intercept at the centroid is the mean value. The fit is *well-posed* when
+
+* there are at least 3 readings,
+* the positions are not collinear: the smaller singular value of the centred positions is
+  more than ``collinear_rtol`` (default ``1e-6``) times the larger, a tolerance relative
+  to the spread, and more than the rounding floor ``n * eps * max|xy|`` (positions a few
+  ulps off a line far from the origin still count as collinear), and
+* the gradient ``(b1, b2)`` is non-zero: the change it predicts across the spread of the
+  positions exceeds ``zero_rtol`` (default ``1e-9``) times the largest reading, so a flat
+  field fitted through rounding noise counts as zero.
+
+:func:`gradient_step` turns a well-posed fit into the next swarm waypoint: ``step_m``
+(2 m) along the unit gradient plus an offset uniform over the disc of radius ``jitter_m``
+(0.1 m; radius ``jitter_m * sqrt(U)`` for an area-uniform draw), and a formation rotation
+increment uniform in ``[0, max_rotation_rad)`` (45 deg, the paper's text; the authors'
+code used 22.5 deg and a non-negative offset in both axes). The caller adds the
+increment to the formation's rotation. Otherwise LoCUS continues its spiral.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+__all__ = ["FitIssue", "PlaneFit", "ReadingWindow", "fit_plane", "gradient_step"]
+
+
+class FitIssue(str, Enum):
+    """Why a plane fit is not well-posed."""
+
+    TOO_FEW_READINGS = "too_few_readings"
+    COLLINEAR = "collinear"
+    ZERO_GRADIENT = "zero_gradient"
+
+
+@dataclass(frozen=True, slots=True)
+class PlaneFit:
+    """A least-squares plane ``c = b0 + b1 * x + b2 * y`` through readings.
+
+    Stored about the centroid of the positions, ``c = value_at_centroid + gradient . (p -
+    centroid_m)``, which keeps evaluation accurate far from the local origin.
+
+    Attributes:
+        centroid_m: mean reading position, local metres (NaN without readings).
+        value_at_centroid: fitted value at the centroid, reading units (NaN without
+            readings).
+        gradient: ``(b1, b2)``, reading units per metre; for an ill-posed fit the
+            minimum-norm least-squares slope, for information only.
+        n_readings: number of readings fitted.
+        issue: why the fit is not well-posed, ``None`` when it is.
+    """
+
+    centroid_m: tuple[float, float]
+    value_at_centroid: float
+    gradient: tuple[float, float]
+    n_readings: int
+    issue: FitIssue | None
+
+    @property
+    def well_posed(self) -> bool:
+        """At least 3 non-collinear readings and a non-zero gradient."""
+        return self.issue is None
+
+    @property
+    def coefficients(self) -> tuple[float, float, float]:
+        """``(b0, b1, b2)`` about the local origin (``b0`` loses precision far from it)."""
+        b1, b2 = self.gradient
+        b0 = self.value_at_centroid - b1 * self.centroid_m[0] - b2 * self.centroid_m[1]
+        return (b0, b1, b2)
+
+    @property
+    def gradient_norm(self) -> float:
+        """Length of the gradient, reading units per metre."""
+        return math.hypot(*self.gradient)
+
+    @property
+    def unit_gradient(self) -> tuple[float, float] | None:
+        """The gradient's direction as a unit vector; ``None`` unless well-posed."""
+        if not self.well_posed:
+            return None
+        norm = self.gradient_norm
+        return (self.gradient[0] / norm, self.gradient[1] / norm)
+
+    def value_at(self, x_m: float, y_m: float) -> float:
+        """The fitted value at ``(x_m, y_m)``, reading units."""
+        return (
+            self.value_at_centroid
+            + self.gradient[0] * (x_m - self.centroid_m[0])
+            + self.gradient[1] * (y_m - self.centroid_m[1])
+        )
+
+
+def fit_plane(
+    xy_m: np.ndarray,
+    values: np.ndarray,
+    collinear_rtol: float = 1e-6,
+    zero_rtol: float = 1e-9,
+) -> PlaneFit:
+    """Least-squares plane through readings.
+
+    Args:
+        xy_m: reading positions, shape ``(n, 2)``, local metres.
+        values: readings, shape ``(n,)``, any unit.
+        collinear_rtol: positions count as collinear when the smaller singular value of
+            the centred positions is at most this times the larger (``0 <= rtol < 1``),
+            or at most the rounding floor ``n * eps * max|xy_m|``.
+        zero_rtol: the gradient counts as zero when the change it predicts across the
+            positions' spread is at most this times the largest ``|value|``.
+
+    Returns:
+        The fit; check :attr:`PlaneFit.well_posed` before following its gradient.
+
+    Raises:
+        ValueError: for mismatched shapes or non-finite inputs.
+    """
+    xy_m = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    values = np.asarray(values, dtype=float).reshape(-1)
+    n = len(values)
+    if len(xy_m) != n:
+        raise ValueError(f"{len(xy_m)} positions but {n} values")
+    if not (np.all(np.isfinite(xy_m)) and np.all(np.isfinite(values))):
+        raise ValueError("positions and values must be finite")
+    if n == 0:
+        return PlaneFit((math.nan, math.nan), math.nan, (0.0, 0.0), 0, FitIssue.TOO_FEW_READINGS)
+
+    centroid = xy_m.mean(axis=0)
+    mean_value = float(values.mean())
+    centred = xy_m - centroid
+    slope, _, _, singular = np.linalg.lstsq(centred, values - mean_value, rcond=None)
+    # lstsq returns fewer singular values for fewer rows than columns.
+    s_max = float(singular[0]) if len(singular) else 0.0
+    s_min = float(singular[1]) if len(singular) > 1 else 0.0
+
+    # Rounding of the coordinates themselves and of their mean leaves up to about
+    # n * eps * |xy| of spurious spread: no tolerance may fall below that floor.
+    resolution_m = n * np.finfo(float).eps * float(np.abs(xy_m).max())
+
+    if n < 3:
+        issue: FitIssue | None = FitIssue.TOO_FEW_READINGS
+    elif s_min <= max(collinear_rtol * s_max, resolution_m):
+        issue = FitIssue.COLLINEAR
+    elif math.hypot(*slope) * s_max / math.sqrt(n) <= zero_rtol * float(np.abs(values).max()):
+        # s_max / sqrt(n) is the rms spread of the positions along their main axis.
+        issue = FitIssue.ZERO_GRADIENT
+    else:
+        issue = None
+    return PlaneFit(
+        centroid_m=(float(centroid[0]), float(centroid[1])),
+        value_at_centroid=mean_value,
+        gradient=(float(slope[0]), float(slope[1])),
+        n_readings=n,
+        issue=issue,
+    )
+
+
+class ReadingWindow:
+    """The last ``capacity`` readings, oldest first.
+
+    Args:
+        capacity: readings kept (>= 1); LoCUS uses ``2 * N_alive``.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self._readings: deque[tuple[float, float, float]] = deque(maxlen=_checked(capacity))
+
+    @property
+    def capacity(self) -> int:
+        """Readings kept."""
+        return self._readings.maxlen or 0
+
+    def __len__(self) -> int:
+        return len(self._readings)
+
+    def add(self, x_m: float, y_m: float, value: float) -> None:
+        """Add one reading at ``(x_m, y_m)``, dropping the oldest when full."""
+        self._readings.append((float(x_m), float(y_m), float(value)))
+
+    def add_many(self, xy_m: np.ndarray, values: np.ndarray) -> None:
+        """Add readings in order; ``xy_m`` of shape ``(n, 2)`` metres, ``values`` ``(n,)``."""
+        xy_m = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if len(xy_m) != len(values):
+            raise ValueError(f"{len(xy_m)} positions but {len(values)} values")
+        for (x_m, y_m), value in zip(xy_m, values):
+            self.add(x_m, y_m, value)
+
+    def resize(self, capacity: int) -> None:
+        """Keep at most ``capacity`` readings from now on, dropping the oldest extra ones."""
+        self._readings = deque(self._readings, maxlen=_checked(capacity))
+
+    def clear(self) -> None:
+        """Forget every reading."""
+        self._readings.clear()
+
+    def copy(self) -> ReadingWindow:
+        """An independent copy."""
+        other = ReadingWindow(self.capacity)
+        other._readings.extend(self._readings)
+        return other
+
+    @property
+    def xy_m(self) -> np.ndarray:
+        """Positions, shape ``(n, 2)``, local metres, oldest first."""
+        return np.array([r[:2] for r in self._readings], dtype=float).reshape(-1, 2)
+
+    @property
+    def values(self) -> np.ndarray:
+        """Readings, shape ``(n,)``, oldest first."""
+        return np.array([r[2] for r in self._readings], dtype=float)
+
+    def fit(self, **tolerances: float) -> PlaneFit:
+        """:func:`fit_plane` over the window (``tolerances`` are passed on)."""
+        return fit_plane(self.xy_m, self.values, **tolerances)
+
+
+def _checked(capacity: int) -> int:
+    if capacity < 1:
+        raise ValueError(f"window capacity must be >= 1, got {capacity!r}")
+    return capacity
+
+
+def gradient_step(
+    current_m: tuple[float, float],
+    fit: PlaneFit,
+    rng: np.random.Generator,
+    step_m: float = 2.0,
+    jitter_m: float = 0.1,
+    max_rotation_rad: float = math.pi / 4,
+) -> tuple[tuple[float, float], float]:
+    """The next swarm waypoint up the fitted gradient and a formation rotation increment.
+
+    Draws, in this order, the jitter radius, the jitter angle and the rotation from
+    ``rng``, so a seed fixes the result.
+
+    Args:
+        current_m: the swarm's current waypoint, local metres.
+        fit: a well-posed plane fit.
+        rng: source of the jitter and the rotation.
+        step_m: distance along the unit gradient, metres (>= 0; default 2 m).
+        jitter_m: radius of the disc the random offset is uniform over, metres (>= 0;
+            default 0.1 m).
+        max_rotation_rad: the rotation increment is uniform in ``[0, max_rotation_rad)``,
+            radians (>= 0; default pi / 4, 45 deg).
+
+    Returns:
+        ``(next_waypoint_m, rotation_rad)``; the step's length lies within
+        ``step_m +- jitter_m``.
+
+    Raises:
+        ValueError: for a fit that is not well-posed (continue the spiral instead).
+    """
+    unit = fit.unit_gradient
+    if unit is None:
+        raise ValueError(f"no gradient to follow: the fit is not well-posed ({fit.issue})")
+    u_radius, u_angle, u_rotation = rng.random(3)
+    jitter_radius_m = jitter_m * math.sqrt(u_radius)
+    jitter_angle_rad = 2.0 * math.pi * u_angle
+    next_m = (
+        current_m[0] + step_m * unit[0] + jitter_radius_m * math.cos(jitter_angle_rad),
+        current_m[1] + step_m * unit[1] + jitter_radius_m * math.sin(jitter_angle_rad),
+    )
+    return next_m, max_rotation_rad * float(u_rotation)
