@@ -326,14 +326,7 @@ class Formation:
         Raises:
             FormationError: for an unknown or repeated id (the formation is unchanged).
         """
-        failed = list(drones)
-        seen: set[int] = set()
-        for d in failed:
-            if d not in self._drone_slot:
-                raise FormationError(f"drone {d} is not in the formation")
-            if d in seen:
-                raise FormationError(f"drone {d} is listed twice")
-            seen.add(d)
+        failed = self._checked_ids(drones)
         level = self._layout.level
         order = sorted(failed, key=lambda d: (-int(level[self._drone_slot[d]]), -self._drone_slot[d]))
         moves: list[Move] = []
@@ -345,6 +338,30 @@ class Formation:
                 continue
             moves.append(self._move(heir, slot, MoveReason.HEIR))
         return moves
+
+    def drop(self, drones: Iterable[int]) -> list[int]:
+        """Remove failed drones *without* replacement (the ``none`` healing mode).
+
+        Each failed drone's slot stays empty, and the live drones below it lose their relay:
+        they leave the formation too (their slots empty), so the remaining tree stays
+        connected to the root.
+
+        Args:
+            drones: ids of the failed drones; each must be in the formation, once.
+
+        Returns:
+            The live drones cut off with them (each failed drone's subtree in slot order).
+        """
+        failed = self._checked_ids(drones)
+        cut: list[int] = []
+        for d in failed:
+            if d not in self._drone_slot:
+                continue  # already cut off below an earlier failed drone
+            for member in self.subtree(d):
+                self._vacate(self._drone_slot.pop(member))
+                if member not in failed:
+                    cut.append(member)
+        return cut
 
     def rebalance(self) -> list[Move]:
         """Fill vacancies on shallow levels with the deepest leaves until only the deepest
@@ -403,6 +420,18 @@ class Formation:
         return Move(drone, None, slot, path, MoveReason.INSERT)
 
     # ---------------------------------------------------------------- internals
+
+    def _checked_ids(self, drones: Iterable[int]) -> list[int]:
+        """The ids as a list; each must be in the formation, once (else nothing changes)."""
+        ids = list(drones)
+        seen: set[int] = set()
+        for d in ids:
+            if d not in self._drone_slot:
+                raise FormationError(f"drone {d} is not in the formation")
+            if d in seen:
+                raise FormationError(f"drone {d} is listed twice")
+            seen.add(d)
+        return ids
 
     def _first_children(self, slot: int) -> tuple[int, int]:
         """First and second occupied child slots (``-1`` where absent)."""

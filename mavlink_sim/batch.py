@@ -1,0 +1,673 @@
+"""The batch simulator: mission strategies flown by in-process point-mass drones, fast.
+
+Theory of operation
+-------------------
+A :class:`BatchSim` holds *lanes*, one per simulated drone, in flat numpy arrays, and
+*trials*, each with its own lanes, plume and failure budgets. Strategies (LoCUS, MoBS,
+unchanged from what the live ground station flies) are attached to lanes: a LoCUS survey
+drives the lanes of one trial; a MoBS survey, whose drones never communicate, may drive the
+lanes of many trials at once, so one numpy call serves thousands of drones.
+
+Time is an integer count of ticks of 1/16 s. The simulator never steps tick by tick: it
+jumps from event to event through a priority queue, with events ordered failure, then
+success, then arrival within a tick.
+
+* **Arrivals.** Every hop is a rest-to-rest straight flight (:class:`PointMass`), so its
+  duration is closed form; the arrival tick is the first tick at or after the end of the
+  flight. A :class:`~missions.protocol.GoTo` of a whole formation is reported as one batch
+  when the last drone has arrived (the LoCUS barrier); other GoTos per tick.
+* **Success.** When a hop is scheduled, the first tick at which the drone lies within
+  ``success_radius_m`` (horizontally) of its trial's plume maximum is solved for on the
+  segment (a quadratic in the flown fraction) and queued; a new plan invalidates it.
+* **Failures.** Each lane draws a unit-exponential hazard budget ``E`` once. Its
+  cumulative hazard grows by ``-log(1 - p)`` per tick, ``p = 1 - (1 - p_f)(1 - p_p r)`` with
+  ``r`` the reading at the drone's position on that tick, and the drone fails on the tick
+  the sum passes ``E``. This is exactly the per-tick Bernoulli model (the survival
+  probability over any ticks is the product of ``1 - p``), without a draw per tick: with
+  ``p_p = 0`` the failure tick is fixed at the start; with in-plume failures the hazard is
+  summed over the ticks of each hop (vectorised) and is constant while hovering.
+  ``per_tick=True`` instead draws :meth:`FailureModel.step` every tick and checks success
+  on every tick: the slow reference the tests compare against.
+
+A trial ends when a live drone reaches the maximum (found), when all its drones are lost,
+when its strategy declares the mission done, or at ``max_ticks``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavlink_sim.dynamics import PointMass
+from mavlink_sim.experiments.trials import (
+    SimConfig,
+    TrialRecord,
+    TrialSpec,
+    plume_seed,
+    trial_seed,
+)
+from mavlink_sim.failures import TICK_S, FailureModel
+from mavlink_sim.plume import THRESHOLD, NormalisedPlume
+from missions.locus.survey import LocusConfig, LocusSurvey
+from missions.protocol import (
+    Arrivals,
+    GoTo,
+    Hold,
+    Land,
+    Losses,
+    MissionDone,
+    Readings,
+    Sample,
+    TakeOff,
+)
+
+__all__ = ["BatchSim", "run_trials"]
+
+_FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
+_NEVER = np.iinfo(np.int64).max // 4
+_EPS = 1e-9
+
+
+@dataclass(eq=False)
+class _Trial:
+    spec: TrialSpec | None
+    lanes: np.ndarray
+    plume: NormalisedPlume
+    failure_rng: np.random.Generator
+    p_f: float = 0.0
+    p_p: float = 0.0
+    strategy: Any = None
+    mission_seed: Any = None
+    contact_tick: int = -1
+    end_tick: int = -1
+    end_reason: str = ""
+    found: bool = False
+
+    @property
+    def running(self) -> bool:
+        return self.end_tick < 0
+
+
+@dataclass(eq=False)
+class _Group:
+    """A strategy and the lanes it drives; vehicle id ``v`` of the strategy is lane
+    ``lanes[v]``."""
+
+    strategy: Any
+    lanes: np.ndarray
+    trials: list[_Trial] = field(default_factory=list)
+
+
+class BatchSim:
+    """An in-process fleet of point-mass drones driving mission strategies.
+
+    Args:
+        config: physics, limits and success radius.
+        per_tick: step every tick with per-tick failure draws and success checks (the
+            reference model; slow).
+    """
+
+    def __init__(self, config: SimConfig, *, per_tick: bool = False) -> None:
+        self.config = config
+        self.per_tick = per_tick
+        self.body = PointMass(config.max_speed_m_s, config.max_accel_m_s2)
+        self._trials: list[_Trial] = []
+        self._groups: list[_Group] = []
+        self._n = 0
+        self._events: list[tuple] = []
+        self._seq = 0
+
+    # -------------------------------------------------------------- building
+
+    def add_trial(
+        self,
+        plume: NormalisedPlume,
+        n_drones: int,
+        failures: FailureModel,
+        failure_rng: np.random.Generator,
+        spec: TrialSpec | None = None,
+    ) -> _Trial:
+        """Add a trial with ``n_drones`` lanes at the take-off point; returns its handle."""
+        lanes = np.arange(self._n, self._n + n_drones)
+        self._n += n_drones
+        trial = _Trial(spec, lanes, plume, failure_rng,
+                       failures.p_generic_per_tick, failures.p_plume_per_tick)
+        self._trials.append(trial)
+        return trial
+
+    def attach(self, strategy: Any, trials: list[_Trial]) -> None:
+        """Let ``strategy`` drive the lanes of ``trials`` (vehicle ids 0, 1, ... in order)."""
+        lanes = np.concatenate([t.lanes for t in trials])
+        group = _Group(strategy, lanes, trials)
+        for t in trials:
+            t.strategy = strategy
+        self._groups.append(group)
+
+    # --------------------------------------------------------------- running
+
+    def run(self) -> list[_Trial]:
+        """Fly every trial to its end; returns the trials in the order added."""
+        self._allocate()
+        for g in self._groups:
+            self._execute(g, g.strategy.start(0.0), 0)
+        if self.per_tick:
+            self._run_per_tick()
+        else:
+            self._run_events()
+        for trial in self._trials:
+            if trial.running:
+                self._end(trial, self.config.max_ticks, "time limit")
+        return self._trials
+
+    def _allocate(self) -> None:
+        n = self._n
+        self.pos = np.zeros((n, 3))
+        self.frm = np.zeros((n, 3))
+        self.to = np.zeros((n, 3))
+        self.hop_m = np.zeros(n)
+        self.t0 = np.zeros(n, dtype=np.int64)
+        self.t1 = np.zeros(n, dtype=np.int64)
+        self.moving = np.zeros(n, dtype=bool)
+        self.alive = np.ones(n, dtype=bool)
+        self.active = np.ones(n, dtype=bool)
+        self.ver = np.zeros(n, dtype=np.int64)
+        self.distance_m = np.zeros(n)
+        self.trial_of = np.zeros(n, dtype=np.int64)
+        self.group_of = np.zeros(n, dtype=np.int64)
+        self.vehicle_of = np.zeros(n, dtype=np.int64)
+        self.src = np.zeros((n, 2))
+        self.peak = np.zeros((n, 2))
+        self.perturbed = np.zeros(n, dtype=bool)
+        self.wind = np.zeros(n)
+        self.h_g = np.zeros(n)  # generic hazard per tick, -log(1 - p_f)
+        self.p_p = np.zeros(n)
+        self.budget = np.zeros(n)  # unit-exponential hazard budget
+        # Hazard bookkeeping of the current plan: a hop from plan_tick to plan_end (equal
+        # when hovering), then a hover with h_hover per tick.
+        self.plan_tick = np.zeros(n, dtype=np.int64)
+        self.hazard_start = np.zeros(n)  # cumulative hazard at plan_tick
+        self.plan_end = np.zeros(n, dtype=np.int64)
+        self.hazard_end = np.zeros(n)  # cumulative hazard at plan_end
+        self.h_hover = np.zeros(n)
+        self.fail_ver = np.zeros(n, dtype=np.int64)
+        for k, trial in enumerate(self._trials):
+            lanes = trial.lanes
+            self.trial_of[lanes] = k
+            self.src[lanes] = trial.plume.source_xy_m
+            self.peak[lanes] = trial.plume.max_location_m
+            self.perturbed[lanes] = trial.plume.perturbed
+            self.wind[lanes] = trial.plume.wind_dir_rad
+            with np.errstate(divide="ignore"):
+                self.h_g[lanes] = -math.log1p(-trial.p_f) if trial.p_f < 1 else math.inf
+            self.p_p[lanes] = trial.p_p
+            if not self.per_tick:
+                self.budget[lanes] = trial.failure_rng.standard_exponential(len(lanes))
+        for g_index, g in enumerate(self._groups):
+            self.group_of[g.lanes] = g_index
+            self.vehicle_of[g.lanes] = np.arange(len(g.lanes))
+        if not self.per_tick:
+            self._predict_failures(np.arange(n), 0)
+
+    def _push(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
+        if tick > self.config.max_ticks:
+            return
+        self._seq += 1
+        heapq.heappush(self._events, (int(tick), kind, self._seq, lanes, versions))
+
+    def _run_events(self) -> None:
+        events = self._events
+        while events and any(t.running for t in self._trials):
+            tick, kind, _, lanes, versions = heapq.heappop(events)
+            if kind == _FAIL:
+                ok = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
+                if ok.any():
+                    self._fail(lanes[ok], tick)
+            elif kind == _SUCCESS:
+                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
+                for lane in lanes[ok]:
+                    trial = self._trials[self.trial_of[lane]]
+                    if trial.running:
+                        self._end(trial, tick, "found")
+            else:
+                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
+                if ok.any():
+                    self._arrive(lanes[ok], tick)
+
+    def _run_per_tick(self) -> None:
+        """Reference: every tick, per-tick failure draws and success checks."""
+        events = self._events
+        for tick in range(1, self.config.max_ticks + 1):
+            if not any(t.running for t in self._trials):
+                return
+            live = np.flatnonzero(self.alive & self.active)
+            xyz = self._position_at(live, tick)
+            for trial in self._trials:
+                if not trial.running:
+                    continue
+                mine = np.isin(live, trial.lanes)
+                lanes, here = live[mine], xyz[mine]
+                readings = self._reading(lanes, here[:, :2])
+                model = FailureModel(trial.p_f, trial.p_p)
+                failed = model.step(np.ones(len(lanes), bool), readings, trial.failure_rng)
+                if failed.any():
+                    self._fail(lanes[failed], tick)
+                near = np.hypot(*(here[:, :2] - self.peak[lanes]).T) <= self.config.success_radius_m
+                if trial.running and (near & self.alive[lanes]).any():
+                    self._end(trial, tick, "found")
+            while events and events[0][0] <= tick:
+                _, kind, _, lanes, versions = heapq.heappop(events)
+                if kind != _ARRIVE:
+                    continue
+                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
+                if ok.any():
+                    self._arrive(lanes[ok], tick)
+
+    # ---------------------------------------------------------------- events
+
+    def _fail(self, lanes: np.ndarray, tick: int) -> None:
+        self.pos[lanes] = self._position_at(lanes, tick)
+        self._account_partial_hops(lanes, tick)
+        self.alive[lanes] = False
+        self.moving[lanes] = False
+        for g_index in np.unique(self.group_of[lanes]):
+            g = self._groups[g_index]
+            mine = lanes[self.group_of[lanes] == g_index]
+            self._execute(g, g.strategy.handle(Losses(tick * TICK_S, self.vehicle_of[mine])), tick)
+        for t_index in np.unique(self.trial_of[lanes]):
+            trial = self._trials[t_index]
+            if trial.running and not self.alive[trial.lanes].any():
+                self._end(trial, tick, "all lost")
+
+    def _arrive(self, lanes: np.ndarray, tick: int) -> None:
+        self.pos[lanes] = self.to[lanes]
+        self.distance_m[lanes] += self.hop_m[lanes]
+        self.moving[lanes] = False
+        for g_index in np.unique(self.group_of[lanes]):
+            g = self._groups[g_index]
+            mine = lanes[self.group_of[lanes] == g_index]
+            obs = Arrivals(tick * TICK_S, self.vehicle_of[mine], self.pos[mine])
+            self._execute(g, g.strategy.handle(obs), tick)
+
+    def _end(self, trial: _Trial, tick: int, reason: str) -> None:
+        trial.end_tick = tick
+        trial.end_reason = reason
+        trial.found = reason == "found"
+        lanes = trial.lanes
+        moving = lanes[self.moving[lanes] & self.alive[lanes]]
+        if len(moving):
+            self.pos[moving] = self._position_at(moving, tick)
+            self._account_partial_hops(moving, tick)
+            self.moving[moving] = False
+        self.active[lanes] = False
+
+    # ------------------------------------------------------------- commands
+
+    def _execute(self, g: _Group, commands: list, tick: int) -> None:
+        """Carry out a strategy's commands at ``tick`` (readings are answered at once)."""
+        todo = list(commands)
+        while todo:
+            cmd = todo.pop(0)
+            if isinstance(cmd, GoTo):
+                lanes = g.lanes[cmd.drones]
+                ok = self.alive[lanes] & self.active[lanes]
+                self._fly(lanes[ok], np.asarray(cmd.xyz_m, float)[ok], tick,
+                          together=cmd.formation)
+            elif isinstance(cmd, Sample):
+                lanes = g.lanes[cmd.drones]
+                lanes = lanes[self.alive[lanes] & self.active[lanes]]
+                if len(lanes) == 0:
+                    continue
+                xy = self._position_at(lanes, tick)[:, :2]
+                values = self._reading(lanes, xy)
+                self._note_contact(lanes, values, tick)
+                obs = Readings(tick * TICK_S, self.vehicle_of[lanes], xy, values)
+                todo[:0] = g.strategy.handle(obs)
+            elif isinstance(cmd, TakeOff):
+                lanes = g.lanes[cmd.drones]
+                lanes = lanes[self.alive[lanes] & self.active[lanes]]
+                target = self.pos[lanes].copy()
+                target[:, 2] = cmd.alt_m
+                self._fly(lanes, target, tick, together=False)
+            elif isinstance(cmd, (Hold, Land)):
+                lanes = g.lanes[cmd.drones]
+                self._hold(lanes[self.alive[lanes] & self.active[lanes]], tick)
+            elif isinstance(cmd, MissionDone):
+                for trial in g.trials:
+                    if trial.running:
+                        self._end(trial, tick, cmd.reason)
+
+    def _note_contact(self, lanes: np.ndarray, values: np.ndarray, tick: int) -> None:
+        hit = lanes[values >= THRESHOLD]
+        for t_index in np.unique(self.trial_of[hit]):
+            trial = self._trials[t_index]
+            if trial.contact_tick < 0:
+                trial.contact_tick = tick
+
+    def _fly(self, lanes: np.ndarray, target: np.ndarray, tick: int, *, together: bool) -> None:
+        if len(lanes) == 0:
+            return
+        if self.moving[lanes].any():
+            busy = lanes[self.moving[lanes]]
+            self.pos[busy] = self._position_at(busy, tick)
+            self._account_partial_hops(busy, tick)
+        start_hazard = None if self.per_tick else self._hazard_at(lanes, tick)
+        frm = self.pos[lanes]
+        d = np.sqrt(((target - frm) ** 2).sum(axis=1))
+        ticks = np.ceil(self.body.duration_s(d) / TICK_S - _EPS).astype(np.int64)
+        self.frm[lanes] = frm
+        self.to[lanes] = target
+        self.hop_m[lanes] = d
+        self.t0[lanes] = tick
+        self.t1[lanes] = tick + ticks
+        self.moving[lanes] = True
+        self.ver[lanes] += 1
+        versions = self.ver[lanes]
+        if together:
+            self._push(tick + int(ticks.max()), _ARRIVE, lanes, versions)
+        else:
+            arrive = tick + ticks
+            for t_arrive in np.unique(arrive):
+                sel = arrive == t_arrive
+                self._push(int(t_arrive), _ARRIVE, lanes[sel], versions[sel])
+        if not self.per_tick:
+            self._predict_success(lanes, tick)
+            self._predict_failures(lanes, tick, start_hazard)
+
+    def _hold(self, lanes: np.ndarray, tick: int) -> None:
+        busy = lanes[self.moving[lanes]]
+        if len(busy) == 0:
+            return
+        here = self._position_at(busy, tick)
+        start_hazard = None if self.per_tick else self._hazard_at(busy, tick)
+        self._account_partial_hops(busy, tick)
+        self.pos[busy] = here
+        self.moving[busy] = False
+        self.ver[busy] += 1
+        if not self.per_tick:
+            self._predict_failures(busy, tick, start_hazard)
+
+    # --------------------------------------------------------------- physics
+
+    def _position_at(self, lanes: np.ndarray, tick) -> np.ndarray:
+        """Positions at ``tick`` (scalar or per lane), metres."""
+        out = self.pos[lanes].copy()
+        busy = self.moving[lanes]
+        if busy.any():
+            lb = lanes[busy]
+            t = np.broadcast_to(np.asarray(tick), lanes.shape)[busy]
+            elapsed = (t - self.t0[lb]) * TICK_S
+            d = self.hop_m[lb]
+            s = self.body.travelled_m(d, elapsed)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.where(d > 0, s / d, 1.0)
+            out[busy] = self.frm[lb] + frac[:, None] * (self.to[lb] - self.frm[lb])
+        return out
+
+    def _account_partial_hops(self, lanes: np.ndarray, tick: int) -> None:
+        """Add the distance flown so far on hops cut short at ``tick``."""
+        busy = lanes[self.moving[lanes]]
+        if len(busy):
+            elapsed = (tick - self.t0[busy]) * TICK_S
+            self.distance_m[busy] += self.body.travelled_m(self.hop_m[busy], elapsed)
+
+    def _reading(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Normalised plume readings of ``lanes`` at ``xy`` (each lane's own trial plume)."""
+        rel = _plume_frame(xy - self.src[lanes], self.wind[lanes])
+        out = np.empty(len(lanes))
+        pert = self.perturbed[lanes]
+        for flag in (False, True):
+            sel = pert == flag
+            if sel.any():
+                out[sel] = _PLUMES[flag].value(rel[sel, 0], rel[sel, 1])
+        return out
+
+    def _predict_success(self, lanes: np.ndarray, tick: int) -> None:
+        """Queue the first tick each new hop (or the hover after it) lies within the
+        success radius of the lane's trial maximum."""
+        r = self.config.success_radius_m
+        p0 = self.frm[lanes, :2] - self.peak[lanes]
+        u = self.to[lanes, :2] - self.frm[lanes, :2]
+        a = (u * u).sum(axis=1)
+        b = 2.0 * (u * p0).sum(axis=1)
+        c = (p0 * p0).sum(axis=1) - r * r
+        disc = b * b - 4.0 * a * c
+        inside_now = c <= 0
+        reach = inside_now | ((a > 0) & (disc >= 0))
+        if not reach.any():
+            return
+        with np.errstate(invalid="ignore", divide="ignore"):
+            root = np.sqrt(np.maximum(disc, 0.0))
+            f_in = np.where(inside_now, 0.0, (-b - root) / (2.0 * a))
+            f_out = np.where(a > 0, (-b + root) / (2.0 * a), np.inf)
+        hit = reach & (f_in <= 1.0) & (f_out >= 0.0)
+        if not hit.any():
+            return
+        lh = lanes[hit]
+        d = self.hop_m[lh]
+        t_in = self.body.time_to_travel_s(d, np.clip(f_in[hit], 0, 1) * d)
+        t_out = np.where(f_out[hit] >= 1.0, np.inf,
+                         self.body.time_to_travel_s(d, np.clip(f_out[hit], 0, 1) * d))
+        k_in = np.ceil(t_in / TICK_S - _EPS)
+        ok = k_in * TICK_S <= t_out + _EPS  # a tick falls inside the disc
+        for lane, k in zip(lh[ok], k_in[ok]):
+            self._push(tick + int(k), _SUCCESS, np.array([lane]), self.ver[[lane]])
+
+    def _hazard_at(self, lanes: np.ndarray, tick: int) -> np.ndarray:
+        """Cumulative hazard of each lane at ``tick`` under its current plan."""
+        out = self.h_g[lanes] * tick  # generic failures only: no plan needed
+        inplume = self.p_p[lanes] > 0
+        if inplume.any():
+            lp = lanes[inplume]
+            h = self.hazard_end[lp] + (tick - self.plan_end[lp]) * self.h_hover[lp]
+            mid = tick < self.plan_end[lp]
+            if mid.any():  # a hop cut short: sum its ticks up to now
+                lm = lp[mid]
+                hop, _ = self._hop_hazard(lm, self.plan_tick[lm], np.full(len(lm), tick))
+                h[mid] = self.hazard_start[lm] + hop.sum(axis=1)
+            out[inplume] = h
+        return out
+
+    def _hop_hazard(self, lanes: np.ndarray, start: np.ndarray, stop: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-tick hazard of ``lanes`` on ticks ``start + 1 .. stop`` of their current hops
+        (rows padded with 0), and the number of ticks of each row."""
+        counts = np.maximum(stop - start, 0)
+        width = int(counts.max(initial=0))
+        if width == 0:
+            return np.zeros((len(lanes), 0)), counts
+        k = start[:, None] + 1 + np.arange(width)[None, :]
+        valid = k <= stop[:, None]
+        elapsed = (k - self.t0[lanes][:, None]) * TICK_S
+        d = self.hop_m[lanes][:, None]
+        s = self.body.travelled_m(d, elapsed)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(d > 0, s / d, 1.0)
+        frm = self.frm[lanes, None, :2]
+        xy = frm + frac[..., None] * (self.to[lanes, None, :2] - frm)
+        r = self._reading_grid(lanes, xy)
+        h = self._tick_hazard(self.h_g[lanes][:, None], self.p_p[lanes][:, None], r)
+        return np.where(valid, h, 0.0), counts
+
+    @staticmethod
+    def _tick_hazard(h_g: np.ndarray, p_p: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """``-log((1 - p_f)(1 - p_p r))`` per tick (infinite for certain failure)."""
+        with np.errstate(divide="ignore"):
+            return h_g - np.log1p(-np.minimum(p_p * r, 1.0))
+
+    def _reading_grid(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Readings at ``xy`` of shape ``(lanes, ticks, 2)``."""
+        rel = _plume_frame(xy - self.src[lanes, None, :], self.wind[lanes, None])
+        out = np.empty(xy.shape[:2])
+        pert = self.perturbed[lanes]
+        for flag in (False, True):
+            sel = pert == flag
+            if sel.any():
+                out[sel] = _PLUMES[flag].value(rel[sel, :, 0], rel[sel, :, 1])
+        return out
+
+    def _predict_failures(self, lanes: np.ndarray, tick: int,
+                          start_hazard: np.ndarray | None = None) -> None:
+        """Queue the tick each lane's hazard budget runs out under its new plan (the hop
+        it starts at ``tick``, then a hover; or a hover from ``tick``).
+
+        Generic failures alone have a constant hazard, so their failure tick is fixed
+        once, at tick 0; only lanes with in-plume failures are re-planned.
+        """
+        generic = self.p_p[lanes] == 0
+        if tick == 0 and generic.any():
+            lg = lanes[generic]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k = np.ceil(self.budget[lg] / self.h_g[lg] - _EPS)
+            self._push_failures(lg, np.where(np.isfinite(k), np.maximum(k, 1), _NEVER))
+        if generic.all():
+            return
+        sub = np.flatnonzero(~generic)
+        lp = lanes[sub]
+        h0 = np.zeros(len(lp)) if start_hazard is None else start_hazard[sub]
+        hop = self.moving[lp]
+        self.plan_tick[lp] = tick
+        self.hazard_start[lp] = h0
+        self.plan_end[lp] = np.where(hop, self.t1[lp], tick)
+        self.hazard_end[lp] = h0
+        fail = np.full(len(lp), _NEVER, dtype=np.int64)
+        if hop.any():
+            lm = lp[hop]
+            h, counts = self._hop_hazard(lm, np.full(len(lm), tick), self.t1[lm])
+            if h.shape[1]:
+                cum = h0[hop][:, None] + np.cumsum(h, axis=1)
+                crossed = cum >= self.budget[lm][:, None]
+                first = np.where(crossed.any(axis=1), crossed.argmax(axis=1), -1)
+                rows = np.flatnonzero(hop)
+                fail[rows[first >= 0]] = tick + 1 + first[first >= 0]
+                last = cum[np.arange(len(lm)), np.maximum(counts - 1, 0)]
+                self.hazard_end[lm] = np.where(counts > 0, last, h0[hop])
+        # Then hover where the hop ends (or here): a constant hazard from that reading.
+        rest = np.where(hop[:, None], self.to[lp, :2], self.pos[lp, :2])
+        h_hover = self._tick_hazard(self.h_g[lp], self.p_p[lp], self._reading(lp, rest))
+        self.h_hover[lp] = h_hover
+        end = self.plan_end[lp]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            more = np.ceil((self.budget[lp] - self.hazard_end[lp]) / h_hover - _EPS)
+        more = np.where(np.isfinite(more), np.maximum(more, 1), _NEVER)
+        hover_fail = end + np.minimum(more, _NEVER - end).astype(np.int64)
+        self._push_failures(lp, np.where(fail == _NEVER, hover_fail, fail))
+
+    def _push_failures(self, lanes: np.ndarray, ticks: np.ndarray) -> None:
+        self.fail_ver[lanes] += 1
+        versions = self.fail_ver[lanes]
+        ticks = np.asarray(ticks, dtype=np.int64)
+        soon = ticks <= self.config.max_ticks
+        for lane, t, v in zip(lanes[soon], ticks[soon], versions[soon]):
+            self._push(int(t), _FAIL, np.array([lane]), np.array([v]))
+
+
+def _plume_frame(rel: np.ndarray, wind_rad: np.ndarray) -> np.ndarray:
+    """Offsets from the source turned into a frame whose +x is downwind."""
+    if not np.any(wind_rad):
+        return rel
+    c, s = np.cos(wind_rad), np.sin(wind_rad)
+    out = np.empty_like(rel)
+    out[..., 0] = c * rel[..., 0] + s * rel[..., 1]
+    out[..., 1] = -s * rel[..., 0] + c * rel[..., 1]
+    return out
+
+
+_PLUMES = {False: NormalisedPlume((0.0, 0.0), 0.0, False), True: NormalisedPlume((0.0, 0.0), 0.0, True)}
+
+
+# ------------------------------------------------------------------ trials
+
+
+def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = False
+               ) -> list[TrialRecord]:
+    """Run a chunk of trials; records in the order of ``specs``.
+
+    LoCUS trials run one simulator each; the MoBS trials of a chunk share one simulator
+    and one vectorised strategy (their drones never interact). Every trial's randomness
+    comes from its own seeds, so its record does not depend on the chunk it ran in.
+    """
+    records: list[TrialRecord | None] = [None] * len(specs)
+    mobs = [k for k, spec in enumerate(specs) if spec.algorithm == "mobs"]
+    for k, spec in enumerate(specs):
+        if spec.algorithm == "locus":
+            sim = BatchSim(config, per_tick=per_tick)
+            (trial,) = _add_trials(sim, [spec], config)
+            sim.attach(_locus_strategy(spec, config, trial), [trial])
+            sim.run()
+            records[k] = _record(sim, trial)
+        elif spec.algorithm != "mobs":
+            raise ValueError(f"unknown algorithm {spec.algorithm!r}")
+    if mobs:
+        sim = BatchSim(config, per_tick=per_tick)
+        trials = _add_trials(sim, [specs[k] for k in mobs], config)
+        sim.attach(_mobs_strategy(config, trials), trials)
+        sim.run()
+        for k, trial in zip(mobs, trials):
+            records[k] = _record(sim, trial)
+    return records  # type: ignore[return-value]
+
+
+def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> list[_Trial]:
+    trials = []
+    for spec in specs:
+        mission_seed, failure_seed = trial_seed(spec).spawn(2)
+        plume = NormalisedPlume.random(
+            np.random.default_rng(plume_seed(spec)),
+            radius_m=config.source_radius_m,
+            perturbed=spec.plume == "perturbed",
+        )
+        trial = sim.add_trial(plume, spec.n_drones, FailureModel(spec.p_f, spec.p_p),
+                              np.random.default_rng(failure_seed), spec)
+        trial.mission_seed = mission_seed
+        trials.append(trial)
+    return trials
+
+
+def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> LocusSurvey:
+    survey = LocusConfig(
+        r_min_m=config.r_min_m,
+        r_max_m=config.r_max_m,
+        altitude_m=config.altitude_m,
+        healing=spec.healing,
+    )
+    return LocusSurvey(survey, np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
+
+
+def _mobs_strategy(config: SimConfig, trials: list[_Trial]):
+    from missions.mobs import MobsConfig, MobsSurvey
+
+    streams = DroneStreams([s for t in trials for s in t.mission_seed.spawn(t.spec.n_drones)])
+    n = sum(t.spec.n_drones for t in trials)
+    return MobsSurvey(MobsConfig(altitude_m=config.altitude_m), streams, np.arange(n))
+
+
+def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
+    spec = trial.spec
+    strategy = trial.strategy
+    lanes = trial.lanes
+    return TrialRecord(
+        experiment=spec.experiment,
+        point=spec.point,
+        trial=spec.trial,
+        seed=spec.seed,
+        algorithm=spec.algorithm,
+        healing=spec.healing,
+        n_drones=spec.n_drones,
+        plume=spec.plume,
+        p_f=spec.p_f,
+        p_p=spec.p_p,
+        found=trial.found,
+        t_contact_s=trial.contact_tick * TICK_S if trial.contact_tick >= 0 else math.nan,
+        t_max_flux_s=trial.end_tick * TICK_S if trial.found else math.nan,
+        drones_lost=int((~sim.alive[lanes]).sum()),
+        heals=int(getattr(strategy, "heals", 0)),
+        healing_s=float(getattr(strategy, "healing_s", 0.0)),
+        distance_m=float(sim.distance_m[lanes].sum()),
+        end_reason=trial.end_reason,
+        source_x_m=float(trial.plume.source_xy_m[0]),
+        source_y_m=float(trial.plume.source_xy_m[1]),
+    )

@@ -1,0 +1,481 @@
+"""The LoCUS survey: spiral search, gradient following and healing, as a pure state machine.
+
+Theory of operation
+-------------------
+:class:`LocusSurvey` flies a swarm in a LoCUS :class:`~missions.locus.Formation` and speaks
+the batches of :mod:`missions.protocol`. Phases:
+
+``TAKEOFF``  every drone climbs to the survey altitude above its take-off point;
+``ASSEMBLE`` the drones fly to their slots around the start point (the first waypoint);
+``SAMPLING`` at a waypoint: one reading per drone of the tree is asked for and awaited;
+``MOVING``   the swarm flies to the next waypoint (waypoint + rotated slot offset each);
+``HEALING``  at a waypoint, after losses: heirs, rebalance and joining drones move one at
+             a time along the safe route (descend ``descent_m``, fly under the swarm,
+             climb), the rest of the swarm holding;
+``FROZEN``   healing mode ``freeze`` after the first loss: everybody holds, for good;
+``DONE``     the mission ended (:attr:`LocusSurvey.done` says why).
+
+Waypoint cycle: when every live drone of the tree has arrived, the swarm first heals any
+losses (and takes in returning drones), then samples. The readings join a window of the
+last ``2 * N_alive``; a least-squares plane is fitted in local metres. With a well-posed,
+non-zero fit and a plume contact in the window, the next waypoint is ``step_m`` (2 m) up
+the gradient plus a random offset in a 0.1 m disc, and the formation turns by a uniform
+angle in [0, 45) degrees. Otherwise the swarm takes the next point of the Archimedean
+spiral about the start point (``R_s = (2F - 1) r_max``, F the levels full at start); the
+spiral index is kept while the swarm follows the gradient.
+
+Losses (:class:`~missions.protocol.Losses`) are taken in at once but acted on when the
+swarm stands at a waypoint: it holds (no new waypoint) until every heir has arrived, so
+healing starts only at a waypoint, as in the paper. Outer-Level First order, heir
+look-up after each step and rebalance come from the formation itself. Healing modes:
+
+* ``heal``: as above;
+* ``none``: nobody replaces a lost drone; the live drones below it lose their relay and
+  drop out (they are told to hold and are no longer commanded);
+* ``freeze``: the authors' "healing disabled" runs: the swarm stops at the first loss.
+
+The strategy never reads a clock or a global random generator: time comes in with each
+observation and randomness from the generator passed at construction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from missions.gradient import ReadingWindow, gradient_step
+from missions.locus.formation import Formation, Move
+from missions.locus.slots import FormationError, Packing
+from missions.protocol import (
+    Arrivals,
+    Command,
+    GoTo,
+    Hold,
+    Land,
+    Losses,
+    MissionDone,
+    Observation,
+    Readings,
+    Returns,
+    Sample,
+    TakeOff,
+    ids,
+)
+from missions.search import ArchimedeanSpiral
+
+__all__ = ["Healing", "LocusConfig", "LocusSurvey", "Phase"]
+
+
+class Healing(str, Enum):
+    """What the swarm does about lost drones."""
+
+    HEAL = "heal"
+    NONE = "none"
+    FREEZE = "freeze"
+
+
+class Phase(str, Enum):
+    """Where a LoCUS survey is (see the module docstring)."""
+
+    TAKEOFF = "takeoff"
+    ASSEMBLE = "assemble"
+    SAMPLING = "sampling"
+    MOVING = "moving"
+    HEALING = "healing"
+    FROZEN = "frozen"
+    DONE = "done"
+
+
+@dataclass(frozen=True, slots=True)
+class LocusConfig:
+    """Parameters of a LoCUS survey (defaults: the paper's, as LOCUS_SPEC.md says).
+
+    Attributes:
+        r_min_m: safety spacing, metres.
+        r_max_m: shell spacing, metres.
+        packing: slot packing, ``"paper"`` or ``"tight"``.
+        altitude_m: survey altitude above take-off, metres.
+        healing: ``"heal"``, ``"none"`` or ``"freeze"``.
+        step_m: gradient step of the swarm waypoint, metres.
+        jitter_m: radius of the random offset added to each gradient step, metres.
+        max_rotation_deg: each gradient step turns the formation by U[0, this), degrees.
+        contact_threshold: readings at or above this are plume contact (0.005 normalised;
+            background + threshold in ppm).
+        descent_m: how far below the swarm moving drones fly, metres (default ``r_min_m``).
+        stall_waypoints: real flights, where the source is unknown: end the survey
+            ("converged") once no reading has beaten the best by more than
+            ``stall_margin`` for this many waypoints after plume contact. ``None``
+            (default, the experiments): never.
+        stall_margin: see ``stall_waypoints``, in reading units (1 ppm in flights).
+        returning: a lost drone whose link comes back ``"rejoin"``s at the first empty
+            slot or is sent ``"home"``.
+    """
+
+    r_min_m: float = 3.0
+    r_max_m: float = 3.0
+    packing: str = Packing.PAPER.value
+    altitude_m: float = 10.0
+    healing: str = Healing.HEAL.value
+    step_m: float = 2.0
+    jitter_m: float = 0.1
+    max_rotation_deg: float = 45.0
+    contact_threshold: float = 0.005
+    descent_m: float | None = None
+    stall_waypoints: int | None = None
+    stall_margin: float = 1.0
+    returning: str = "rejoin"
+
+    def __post_init__(self) -> None:
+        Healing(self.healing)
+        Packing(self.packing)
+        if self.returning not in ("rejoin", "home"):
+            raise ValueError(f"returning must be 'rejoin' or 'home', got {self.returning!r}")
+        for name in ("altitude_m", "step_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        descent = self.r_min_m if self.descent_m is None else self.descent_m
+        if not 0 <= descent < self.altitude_m:
+            raise ValueError(
+                f"descent_m ({descent:g} m) must lie in [0, altitude_m = {self.altitude_m:g} m)"
+            )
+
+
+class LocusSurvey:
+    """A LoCUS survey of one swarm.
+
+    Args:
+        config: survey parameters.
+        rng: the survey's only source of randomness (gradient jitter and rotation).
+        drones: vehicle ids in launch order; the first is the root.
+        centre_m: start point (local metres): the first waypoint and the spiral's centre.
+
+    Raises:
+        FormationError: for an impossible formation geometry.
+    """
+
+    def __init__(
+        self,
+        config: LocusConfig,
+        rng: np.random.Generator,
+        drones: ArrayLike,
+        centre_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.config = config
+        self._rng = rng
+        self._vehicle = ids(drones)
+        if len(np.unique(self._vehicle)) != len(self._vehicle) or len(self._vehicle) == 0:
+            raise FormationError("a survey needs one or more distinct drone ids")
+        n = len(self._vehicle)
+        self._index = {int(v): i for i, v in enumerate(self._vehicle)}
+        self.formation = Formation(
+            n, config.r_min_m, config.r_max_m, config.packing, descent_m=config.descent_m
+        )
+        self._descent_m = self.formation.descent_m
+        full = _full_levels(self.formation)
+        self.spiral = ArchimedeanSpiral.for_formation(centre_m, full, config.r_max_m)
+        self.spiral_index = 0
+        self.waypoint_m = np.array(centre_m, dtype=float)
+        self.rotation_rad = 0.0
+        self._max_rotation_rad = math.radians(config.max_rotation_deg)
+        self._pos = np.zeros((n, 3))
+        self._pos[:, :2] = centre_m
+        self._alive = np.ones(n, dtype=bool)
+        self._pending: set[int] = set()  # drones whose latest target is not reached yet
+        self._awaiting: set[int] = set()  # drones whose reading is not in yet
+        self._cycle_xy: list[np.ndarray] = []
+        self._cycle_values: list[np.ndarray] = []
+        self._window = ReadingWindow(2 * n)
+        self._unprocessed: list[int] = []  # lost, not yet healed around
+        self._joining: list[int] = []  # returned, waiting to be inserted
+        self._queue: deque[Move] = deque()
+        self._legs: deque[np.ndarray] = deque()
+        self._mover: int | None = None
+        self._rebalanced = True
+        self._heal_start_s = 0.0
+        self.phase = Phase.TAKEOFF
+        self.done: MissionDone | None = None
+        self.best_value = -math.inf
+        self.best_xy_m: tuple[float, float] | None = None
+        self._contact = False
+        self._stall = 0
+        # Statistics a driver may report.
+        self.heals = 0  # heir replacements flown
+        self.heal_episodes = 0
+        self.healing_s = 0.0
+        self.waypoints = 0
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def tree_drones(self) -> np.ndarray:
+        """Vehicle ids of the live drones in the formation, slot order."""
+        return self._vehicle[self._tree()]
+
+    @property
+    def alive_drones(self) -> np.ndarray:
+        """Vehicle ids of the drones not reported lost."""
+        return self._vehicle[self._alive]
+
+    # ------------------------------------------------------------------ driving
+
+    def start(self, t_s: float) -> list[Command]:
+        """Begin: every drone takes off to the survey altitude."""
+        del t_s  # the take-off needs no time of its own
+        self._pending = set(range(len(self._vehicle)))
+        return [TakeOff(self._vehicle.copy(), self.config.altitude_m)]
+
+    def handle(self, obs: Observation) -> list[Command]:
+        """Take in one observation; return the commands it leads to."""
+        if self.phase is Phase.DONE:
+            return []
+        if isinstance(obs, Arrivals):
+            return self._on_arrivals(obs)
+        if isinstance(obs, Readings):
+            return self._on_readings(obs)
+        if isinstance(obs, Losses):
+            return self._on_losses(obs)
+        if isinstance(obs, Returns):
+            return self._on_returns(obs)
+        raise TypeError(f"not an observation: {obs!r}")
+
+    # ---------------------------------------------------------- observations
+
+    def _indices(self, drones: np.ndarray) -> list[int]:
+        try:
+            return [self._index[int(d)] for d in drones]
+        except KeyError as exc:
+            raise ValueError(f"drone {exc.args[0]} is not part of this survey") from None
+
+    def _on_arrivals(self, obs: Arrivals) -> list[Command]:
+        idx = self._indices(obs.drones)
+        self._pos[idx] = obs.xyz_m
+        for i in idx:
+            self._pending.discard(i)
+        if self._mover is not None and self._mover in idx:
+            if self._legs:  # next leg of the safe route
+                self._pending.add(self._mover)
+                return [GoTo(self._vehicle[[self._mover]], self._legs.popleft()[None, :])]
+            self._mover = None  # in its new slot
+        if self._pending or self.phase is Phase.SAMPLING or self.phase is Phase.FROZEN:
+            return []
+        return self._advance(obs.t_s)
+
+    def _on_readings(self, obs: Readings) -> list[Command]:
+        if self.phase is not Phase.SAMPLING:
+            return []
+        idx = self._indices(obs.drones)
+        keep = [k for k, i in enumerate(idx) if i in self._awaiting]
+        if keep:
+            xy = np.asarray(obs.xy_m, dtype=float).reshape(-1, 2)[keep]
+            values = np.asarray(obs.values, dtype=float).reshape(-1)[keep]
+            self._cycle_xy.append(xy)
+            self._cycle_values.append(values)
+            self._awaiting.difference_update(idx[k] for k in keep)
+        if self._awaiting:
+            return []
+        return self._decide(obs.t_s)
+
+    def _on_losses(self, obs: Losses) -> list[Command]:
+        lost = [i for i in self._indices(obs.drones) if self._alive[i]]
+        if not lost:
+            return []
+        self._alive[lost] = False
+        for i in lost:
+            self._pending.discard(i)
+            self._awaiting.discard(i)
+        if not self._alive.any():
+            return self._finish("all lost")
+        mode = Healing(self.config.healing)
+        if mode is Healing.FREEZE:
+            if self.phase is Phase.FROZEN:
+                return []
+            self.phase = Phase.FROZEN
+            return [Hold(self.alive_drones)]
+        commands: list[Command] = []
+        if mode is Healing.NONE:
+            in_tree = [i for i in lost if i in self.formation]
+            cut = self.formation.drop(in_tree) if in_tree else []
+            for i in cut:
+                self._pending.discard(i)
+                self._awaiting.discard(i)
+            if cut:
+                commands.append(Hold(self._vehicle[cut]))
+            if len(self.formation) == 0:
+                return commands + self._finish("no active drones")
+        else:
+            self._unprocessed.extend(i for i in lost if i in self.formation)
+            if self._mover in lost:  # the drone in flight to its new slot is gone
+                self._mover = None
+                self._legs.clear()
+        return commands + self._resume_if_idle(obs.t_s)
+
+    def _on_returns(self, obs: Returns) -> list[Command]:
+        idx = self._indices(obs.drones)
+        rows = [k for k, i in enumerate(idx) if not self._alive[i]]
+        if not rows:
+            return []
+        back = [idx[k] for k in rows]
+        self._alive[back] = True
+        self._pos[back] = np.asarray(obs.xyz_m, dtype=float).reshape(-1, 3)[rows]
+        if self.config.returning == "home" or self.phase is Phase.FROZEN:
+            return [Land(self._vehicle[back], home=True)]
+        self._joining.extend(back)
+        return self._resume_if_idle(obs.t_s)
+
+    def _resume_if_idle(self, t_s: float) -> list[Command]:
+        """After a loss, the swarm may have nobody left to wait for."""
+        if self.phase is Phase.SAMPLING and not self._awaiting:
+            return self._decide(t_s)
+        if self.phase is Phase.HEALING and self._mover is None:
+            return self._continue_healing(t_s)
+        if self.phase in (Phase.MOVING, Phase.ASSEMBLE, Phase.TAKEOFF) and not self._pending:
+            return self._advance(t_s)
+        return []
+
+    # ------------------------------------------------------------------ phases
+
+    def _tree(self) -> list[int]:
+        return [i for i in self.formation.drones if self._alive[i]]
+
+    def _slot_targets(self, drones: list[int]) -> np.ndarray:
+        slots = [self.formation.slot_of(i) for i in drones]
+        lay = self.formation.layout
+        c, s = math.cos(self.rotation_rad), math.sin(self.rotation_rad)
+        x, y = lay.x_m[slots], lay.y_m[slots]
+        out = np.empty((len(drones), 3))
+        out[:, 0] = self.waypoint_m[0] + c * x - s * y
+        out[:, 1] = self.waypoint_m[1] + s * x + c * y
+        out[:, 2] = self.config.altitude_m
+        return out
+
+    def _fly_swarm(self, phase: Phase) -> list[Command]:
+        tree = self._tree()
+        self.phase = phase
+        self._pending = set(tree)
+        return [GoTo(self._vehicle[tree], self._slot_targets(tree), formation=True)]
+
+    def _advance(self, t_s: float) -> list[Command]:
+        """Everybody the swarm waited for has arrived."""
+        if self.phase is Phase.TAKEOFF:
+            return self._fly_swarm(Phase.ASSEMBLE)
+        if self.phase is Phase.HEALING:
+            return self._continue_healing(t_s)
+        return self._at_waypoint(t_s)
+
+    def _at_waypoint(self, t_s: float) -> list[Command]:
+        if self._unprocessed or self._joining:
+            self.phase = Phase.HEALING
+            self._heal_start_s = t_s
+            return self._continue_healing(t_s)
+        tree = self._tree()
+        if not tree:
+            return self._finish("no active drones")
+        self.phase = Phase.SAMPLING
+        self._awaiting = set(tree)
+        self._cycle_xy.clear()
+        self._cycle_values.clear()
+        return [Sample(self._vehicle[tree])]
+
+    def _continue_healing(self, t_s: float) -> list[Command]:
+        """Fly the next heir, rebalance or joining move; resume the survey when none is left."""
+        f = self.formation
+        while True:
+            if self._unprocessed:
+                group = [i for i in dict.fromkeys(self._unprocessed) if i in f]
+                self._unprocessed.clear()
+                # A lost drone's own pending move is void: the formation already counts
+                # it in its new slot, where its heir now replaces it.
+                self._queue = deque(m for m in self._queue if self._alive[m.drone])
+                moves = f.fail(group)
+                self.heals += len(moves)
+                self._queue.extend(moves)
+                self._rebalanced = False
+            if self._joining:
+                for i in self._joining:
+                    if i not in f:
+                        self._queue.append(f.insert(i))
+                self._joining.clear()
+                self._rebalanced = False
+            while self._queue:
+                move = self._queue.popleft()
+                if self._alive[move.drone]:
+                    return self._fly_move(move)
+            if not self._rebalanced:
+                self._rebalanced = True
+                self._queue.extend(f.rebalance())
+                if self._queue:
+                    continue
+            break
+        self.healing_s += t_s - self._heal_start_s
+        self.heal_episodes += 1
+        self._window.resize(max(2 * len(self._tree()), 1))
+        return self._at_waypoint(t_s)
+
+    def _fly_move(self, move: Move) -> list[Command]:
+        """Send one drone along the safe route to its new slot at the current waypoint."""
+        i = move.drone
+        target = self._slot_targets([i])[0]
+        low = self.config.altitude_m - self._descent_m
+        x, y = self._pos[i, 0], self._pos[i, 1]
+        self._legs = deque([np.array([target[0], target[1], low]), target])
+        self._mover = i
+        self._pending = {i}
+        return [GoTo(self._vehicle[[i]], np.array([[x, y, low]]))]
+
+    def _decide(self, t_s: float) -> list[Command]:
+        """All readings of this waypoint are in: choose the next waypoint and fly there."""
+        if self._unprocessed or self._joining:
+            return self._at_waypoint(t_s)  # heal first, then sample again
+        self.waypoints += 1
+        if self._cycle_values:
+            xy = np.concatenate(self._cycle_xy)
+            values = np.concatenate(self._cycle_values)
+            self._window.resize(max(2 * len(values), 1))
+            self._window.add_many(xy, values)
+            k = int(np.argmax(values))
+            improved = values[k] > self.best_value + self.config.stall_margin
+            if values[k] > self.best_value:
+                self.best_value = float(values[k])
+                self.best_xy_m = (float(xy[k, 0]), float(xy[k, 1]))
+            self._contact = self._contact or bool(values.max() >= self.config.contact_threshold)
+            if self.config.stall_waypoints is not None and self._contact:
+                self._stall = 0 if improved else self._stall + 1
+                if self._stall >= self.config.stall_waypoints:
+                    return [Land(self.alive_drones, home=True), *self._finish("converged")]
+        fit = self._window.fit()
+        in_plume = bool(self._window.values.max(initial=-math.inf) >= self.config.contact_threshold)
+        if fit.well_posed and in_plume:
+            (x, y), turn = gradient_step(
+                (float(self.waypoint_m[0]), float(self.waypoint_m[1])), fit, self._rng,
+                step_m=self.config.step_m, jitter_m=self.config.jitter_m,
+                max_rotation_rad=self._max_rotation_rad,
+            )
+            self.waypoint_m = np.array([x, y])
+            self.rotation_rad = (self.rotation_rad + turn) % (2 * math.pi)
+        else:
+            self.spiral_index += 1
+            self.waypoint_m = np.array(self.spiral.point(self.spiral_index))
+        return self._fly_swarm(Phase.MOVING)
+
+    def _finish(self, reason: str) -> list[Command]:
+        self.phase = Phase.DONE
+        self.done = MissionDone(reason, self.best_xy_m,
+                                None if self.best_xy_m is None else self.best_value)
+        return [self.done]
+
+
+def _full_levels(formation: Formation) -> int:
+    """Levels completely filled by the formation (level 0 counts), at least 1."""
+    lay = formation.layout
+    full = 0
+    for k in range(lay.n_levels):
+        if all(formation.drone_at(s) is not None for s in lay.slots_of_level(k)):
+            full += 1
+        else:
+            break
+    return max(full, 1)
