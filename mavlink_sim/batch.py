@@ -53,6 +53,8 @@ from mavlink_sim.experiments.trials import (
 from mavlink_sim.failures import TICK_S, FailureModel
 from mavlink_sim.plume import THRESHOLD, NormalisedPlume
 from missions.locus.survey import LocusConfig, LocusSurvey
+from missions.mobs import MobsConfig, MobsSurvey
+from missions.streams import DroneStreams
 from missions.protocol import (
     Arrivals,
     GoTo,
@@ -68,6 +70,7 @@ from missions.protocol import (
 __all__ = ["BatchSim", "run_trials"]
 
 _FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
+_BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
 
@@ -100,6 +103,11 @@ class _Group:
     strategy: Any
     lanes: np.ndarray
     trials: list[_Trial] = field(default_factory=list)
+
+    @property
+    def independent(self) -> bool:
+        """Its drones never interact (MoBS): their events may be batched across ticks."""
+        return bool(getattr(self.strategy, "independent_drones", False))
 
 
 class BatchSim:
@@ -153,7 +161,7 @@ class BatchSim:
         """Fly every trial to its end; returns the trials in the order added."""
         self._allocate()
         for g in self._groups:
-            self._execute(g, g.strategy.start(0.0), 0)
+            self._execute(g, g.strategy.start(0.0))
         if self.per_tick:
             self._run_per_tick()
         else:
@@ -165,6 +173,7 @@ class BatchSim:
 
     def _allocate(self) -> None:
         n = self._n
+        self._running = len(self._trials)
         self.pos = np.zeros((n, 3))
         self.frm = np.zeros((n, 3))
         self.to = np.zeros((n, 3))
@@ -175,6 +184,7 @@ class BatchSim:
         self.alive = np.ones(n, dtype=bool)
         self.active = np.ones(n, dtype=bool)
         self.ver = np.zeros(n, dtype=np.int64)
+        self.now = np.zeros(n, dtype=np.int64)  # each lane's clock, ticks
         self.distance_m = np.zeros(n)
         self.trial_of = np.zeros(n, dtype=np.int64)
         self.group_of = np.zeros(n, dtype=np.int64)
@@ -210,7 +220,7 @@ class BatchSim:
             self.group_of[g.lanes] = g_index
             self.vehicle_of[g.lanes] = np.arange(len(g.lanes))
         if not self.per_tick:
-            self._predict_failures(np.arange(n), 0)
+            self._predict_failures(np.arange(n), self.now, initial=True)
 
     def _push(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         if tick > self.config.max_ticks:
@@ -220,42 +230,66 @@ class BatchSim:
 
     def _run_events(self) -> None:
         events = self._events
-        while events and any(t.running for t in self._trials):
+        independent = np.array([g.independent for g in self._groups])
+        batch: list[tuple[np.ndarray, int]] = []
+        batch_start = 0
+
+        def joins_batch(event: tuple) -> bool:
+            tick, kind, _, lanes, _ = event
+            return (kind == _ARRIVE and independent[self.group_of[lanes[0]]]
+                    and tick < batch_start + _BATCH_TICKS)
+
+        while True:
+            if batch and not (events and joins_batch(events[0])):
+                self._arrive(np.concatenate([b[0] for b in batch]),
+                             np.concatenate([np.full(len(b[0]), b[1]) for b in batch]))
+                batch.clear()
+            if not events or self._running == 0:
+                return
             tick, kind, _, lanes, versions = heapq.heappop(events)
             if kind == _FAIL:
                 ok = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
                 if ok.any():
                     self._fail(lanes[ok], tick)
-            elif kind == _SUCCESS:
-                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
-                for lane in lanes[ok]:
-                    trial = self._trials[self.trial_of[lane]]
-                    if trial.running:
-                        self._end(trial, tick, "found")
+                continue
+            ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
+            if not ok.any():
+                continue
+            if kind == _SUCCESS:
+                trial = self._trials[self.trial_of[lanes[0]]]
+                if trial.running:
+                    self._end(trial, tick, "found")
+            elif independent[self.group_of[lanes[0]]]:
+                # Independent drones: gather the arrivals of the next few ticks and handle
+                # them in one call, each drone at its own tick. Any other event first
+                # ends the batch, so every drone still sees its own events in order.
+                if not batch:
+                    batch_start = tick
+                batch.append((lanes[ok], tick))
             else:
-                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
-                if ok.any():
-                    self._arrive(lanes[ok], tick)
+                self._arrive(lanes[ok], np.full(int(ok.sum()), tick))
 
     def _run_per_tick(self) -> None:
         """Reference: every tick, per-tick failure draws and success checks."""
         events = self._events
+        models = [FailureModel(t.p_f, t.p_p) for t in self._trials]
+        radius = self.config.success_radius_m
         for tick in range(1, self.config.max_ticks + 1):
-            if not any(t.running for t in self._trials):
+            if self._running == 0:
                 return
-            live = np.flatnonzero(self.alive & self.active)
-            xyz = self._position_at(live, tick)
-            for trial in self._trials:
-                if not trial.running:
+            running = [k for k, t in enumerate(self._trials) if t.running]
+            self.now[:] = tick
+            for k in running:
+                trial = self._trials[k]
+                lanes = trial.lanes[self.alive[trial.lanes]]
+                if len(lanes) == 0:
                     continue
-                mine = np.isin(live, trial.lanes)
-                lanes, here = live[mine], xyz[mine]
+                here = self._position_at(lanes, tick)
                 readings = self._reading(lanes, here[:, :2])
-                model = FailureModel(trial.p_f, trial.p_p)
-                failed = model.step(np.ones(len(lanes), bool), readings, trial.failure_rng)
+                failed = models[k].step(np.ones(len(lanes), bool), readings, trial.failure_rng)
                 if failed.any():
                     self._fail(lanes[failed], tick)
-                near = np.hypot(*(here[:, :2] - self.peak[lanes]).T) <= self.config.success_radius_m
+                near = np.hypot(*(here[:, :2] - self.peak[lanes]).T) <= radius
                 if trial.running and (near & self.alive[lanes]).any():
                     self._end(trial, tick, "found")
             while events and events[0][0] <= tick:
@@ -264,38 +298,54 @@ class BatchSim:
                     continue
                 ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
                 if ok.any():
-                    self._arrive(lanes[ok], tick)
+                    self._arrive(lanes[ok], np.full(int(ok.sum()), tick))
 
     # ---------------------------------------------------------------- events
+
+    def _set_clock(self, g: _Group, lanes: np.ndarray, ticks: np.ndarray) -> None:
+        """Advance the clocks of an event's lanes; a formation's drones share one clock."""
+        if g.independent:
+            self.now[lanes] = ticks
+        else:
+            self.now[g.lanes] = ticks.max()
+
+    def _by_group(self, lanes: np.ndarray):
+        groups = self.group_of[lanes]
+        for g_index in np.unique(groups):
+            sel = groups == g_index
+            yield self._groups[g_index], sel
 
     def _fail(self, lanes: np.ndarray, tick: int) -> None:
         self.pos[lanes] = self._position_at(lanes, tick)
         self._account_partial_hops(lanes, tick)
         self.alive[lanes] = False
         self.moving[lanes] = False
-        for g_index in np.unique(self.group_of[lanes]):
-            g = self._groups[g_index]
-            mine = lanes[self.group_of[lanes] == g_index]
-            self._execute(g, g.strategy.handle(Losses(tick * TICK_S, self.vehicle_of[mine])), tick)
+        for g, sel in self._by_group(lanes):
+            mine = lanes[sel]
+            self._set_clock(g, mine, np.full(len(mine), tick))
+            self._execute(g, g.strategy.handle(Losses(tick * TICK_S, self.vehicle_of[mine])))
         for t_index in np.unique(self.trial_of[lanes]):
             trial = self._trials[t_index]
             if trial.running and not self.alive[trial.lanes].any():
                 self._end(trial, tick, "all lost")
 
-    def _arrive(self, lanes: np.ndarray, tick: int) -> None:
+    def _arrive(self, lanes: np.ndarray, ticks: np.ndarray) -> None:
         self.pos[lanes] = self.to[lanes]
         self.distance_m[lanes] += self.hop_m[lanes]
         self.moving[lanes] = False
-        for g_index in np.unique(self.group_of[lanes]):
-            g = self._groups[g_index]
-            mine = lanes[self.group_of[lanes] == g_index]
-            obs = Arrivals(tick * TICK_S, self.vehicle_of[mine], self.pos[mine])
-            self._execute(g, g.strategy.handle(obs), tick)
+        for g, sel in self._by_group(lanes):
+            mine = lanes[sel]
+            self._set_clock(g, mine, ticks[sel])
+            obs = Arrivals(ticks[sel].max() * TICK_S, self.vehicle_of[mine], self.pos[mine])
+            self._execute(g, g.strategy.handle(obs))
 
     def _end(self, trial: _Trial, tick: int, reason: str) -> None:
+        self._running -= 1
         trial.end_tick = tick
         trial.end_reason = reason
         trial.found = reason == "found"
+        if trial.contact_tick > tick:  # read by a batched drone after the end
+            trial.contact_tick = -1
         lanes = trial.lanes
         moving = lanes[self.moving[lanes] & self.alive[lanes]]
         if len(moving):
@@ -306,54 +356,56 @@ class BatchSim:
 
     # ------------------------------------------------------------- commands
 
-    def _execute(self, g: _Group, commands: list, tick: int) -> None:
-        """Carry out a strategy's commands at ``tick`` (readings are answered at once)."""
+    def _execute(self, g: _Group, commands: list) -> None:
+        """Carry out a strategy's commands, each drone at its own clock (readings are
+        answered at once)."""
         todo = list(commands)
         while todo:
             cmd = todo.pop(0)
             if isinstance(cmd, GoTo):
                 lanes = g.lanes[cmd.drones]
                 ok = self.alive[lanes] & self.active[lanes]
-                self._fly(lanes[ok], np.asarray(cmd.xyz_m, float)[ok], tick,
-                          together=cmd.formation)
+                self._fly(lanes[ok], np.asarray(cmd.xyz_m, float)[ok], together=cmd.formation)
             elif isinstance(cmd, Sample):
                 lanes = g.lanes[cmd.drones]
                 lanes = lanes[self.alive[lanes] & self.active[lanes]]
                 if len(lanes) == 0:
                     continue
-                xy = self._position_at(lanes, tick)[:, :2]
+                ticks = self.now[lanes]
+                xy = self._position_at(lanes, ticks)[:, :2]
                 values = self._reading(lanes, xy)
-                self._note_contact(lanes, values, tick)
-                obs = Readings(tick * TICK_S, self.vehicle_of[lanes], xy, values)
+                self._note_contact(lanes, values, ticks)
+                obs = Readings(ticks.max() * TICK_S, self.vehicle_of[lanes], xy, values)
                 todo[:0] = g.strategy.handle(obs)
             elif isinstance(cmd, TakeOff):
                 lanes = g.lanes[cmd.drones]
                 lanes = lanes[self.alive[lanes] & self.active[lanes]]
                 target = self.pos[lanes].copy()
                 target[:, 2] = cmd.alt_m
-                self._fly(lanes, target, tick, together=False)
+                self._fly(lanes, target, together=False)
             elif isinstance(cmd, (Hold, Land)):
                 lanes = g.lanes[cmd.drones]
-                self._hold(lanes[self.alive[lanes] & self.active[lanes]], tick)
+                self._hold(lanes[self.alive[lanes] & self.active[lanes]])
             elif isinstance(cmd, MissionDone):
                 for trial in g.trials:
                     if trial.running:
-                        self._end(trial, tick, cmd.reason)
+                        self._end(trial, int(self.now[trial.lanes].max()), cmd.reason)
 
-    def _note_contact(self, lanes: np.ndarray, values: np.ndarray, tick: int) -> None:
-        hit = lanes[values >= THRESHOLD]
-        for t_index in np.unique(self.trial_of[hit]):
-            trial = self._trials[t_index]
-            if trial.contact_tick < 0:
-                trial.contact_tick = tick
+    def _note_contact(self, lanes: np.ndarray, values: np.ndarray, ticks: np.ndarray) -> None:
+        hit = values >= THRESHOLD
+        for lane, tick in zip(lanes[hit], ticks[hit]):
+            trial = self._trials[self.trial_of[lane]]
+            if trial.contact_tick < 0 or tick < trial.contact_tick:
+                trial.contact_tick = int(tick)
 
-    def _fly(self, lanes: np.ndarray, target: np.ndarray, tick: int, *, together: bool) -> None:
+    def _fly(self, lanes: np.ndarray, target: np.ndarray, *, together: bool) -> None:
         if len(lanes) == 0:
             return
-        if self.moving[lanes].any():
-            busy = lanes[self.moving[lanes]]
-            self.pos[busy] = self._position_at(busy, tick)
-            self._account_partial_hops(busy, tick)
+        tick = self.now[lanes]
+        if self.moving[lanes].any():  # retargeted in flight
+            busy = self.moving[lanes]
+            self.pos[lanes[busy]] = self._position_at(lanes[busy], tick[busy])
+            self._account_partial_hops(lanes[busy], tick[busy])
         start_hazard = None if self.per_tick else self._hazard_at(lanes, tick)
         frm = self.pos[lanes]
         d = np.sqrt(((target - frm) ** 2).sum(axis=1))
@@ -367,7 +419,7 @@ class BatchSim:
         self.ver[lanes] += 1
         versions = self.ver[lanes]
         if together:
-            self._push(tick + int(ticks.max()), _ARRIVE, lanes, versions)
+            self._push(int((tick + ticks).max()), _ARRIVE, lanes, versions)
         else:
             arrive = tick + ticks
             for t_arrive in np.unique(arrive):
@@ -377,10 +429,11 @@ class BatchSim:
             self._predict_success(lanes, tick)
             self._predict_failures(lanes, tick, start_hazard)
 
-    def _hold(self, lanes: np.ndarray, tick: int) -> None:
+    def _hold(self, lanes: np.ndarray) -> None:
         busy = lanes[self.moving[lanes]]
         if len(busy) == 0:
             return
+        tick = self.now[busy]
         here = self._position_at(busy, tick)
         start_hazard = None if self.per_tick else self._hazard_at(busy, tick)
         self._account_partial_hops(busy, tick)
@@ -407,12 +460,13 @@ class BatchSim:
             out[busy] = self.frm[lb] + frac[:, None] * (self.to[lb] - self.frm[lb])
         return out
 
-    def _account_partial_hops(self, lanes: np.ndarray, tick: int) -> None:
-        """Add the distance flown so far on hops cut short at ``tick``."""
-        busy = lanes[self.moving[lanes]]
-        if len(busy):
-            elapsed = (tick - self.t0[busy]) * TICK_S
-            self.distance_m[busy] += self.body.travelled_m(self.hop_m[busy], elapsed)
+    def _account_partial_hops(self, lanes: np.ndarray, tick) -> None:
+        """Add the distance flown so far on hops cut short at ``tick`` (scalar or per lane)."""
+        busy = self.moving[lanes]
+        if busy.any():
+            lb = lanes[busy]
+            elapsed = (np.broadcast_to(tick, lanes.shape)[busy] - self.t0[lb]) * TICK_S
+            self.distance_m[lb] += self.body.travelled_m(self.hop_m[lb], elapsed)
 
     def _reading(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Normalised plume readings of ``lanes`` at ``xy`` (each lane's own trial plume)."""
@@ -425,7 +479,7 @@ class BatchSim:
                 out[sel] = _PLUMES[flag].value(rel[sel, 0], rel[sel, 1])
         return out
 
-    def _predict_success(self, lanes: np.ndarray, tick: int) -> None:
+    def _predict_success(self, lanes: np.ndarray, tick: np.ndarray) -> None:
         """Queue the first tick each new hop (or the hover after it) lies within the
         success radius of the lane's trial maximum."""
         r = self.config.success_radius_m
@@ -447,26 +501,28 @@ class BatchSim:
         if not hit.any():
             return
         lh = lanes[hit]
+        start = tick[hit]
         d = self.hop_m[lh]
         t_in = self.body.time_to_travel_s(d, np.clip(f_in[hit], 0, 1) * d)
         t_out = np.where(f_out[hit] >= 1.0, np.inf,
                          self.body.time_to_travel_s(d, np.clip(f_out[hit], 0, 1) * d))
         k_in = np.ceil(t_in / TICK_S - _EPS)
         ok = k_in * TICK_S <= t_out + _EPS  # a tick falls inside the disc
-        for lane, k in zip(lh[ok], k_in[ok]):
-            self._push(tick + int(k), _SUCCESS, np.array([lane]), self.ver[[lane]])
+        for lane, t_hit in zip(lh[ok], start[ok] + k_in[ok].astype(np.int64)):
+            self._push(int(t_hit), _SUCCESS, np.array([lane]), self.ver[[lane]])
 
-    def _hazard_at(self, lanes: np.ndarray, tick: int) -> np.ndarray:
-        """Cumulative hazard of each lane at ``tick`` under its current plan."""
+    def _hazard_at(self, lanes: np.ndarray, tick: np.ndarray) -> np.ndarray:
+        """Cumulative hazard of each lane at its ``tick`` under its current plan."""
         out = self.h_g[lanes] * tick  # generic failures only: no plan needed
         inplume = self.p_p[lanes] > 0
         if inplume.any():
             lp = lanes[inplume]
-            h = self.hazard_end[lp] + (tick - self.plan_end[lp]) * self.h_hover[lp]
-            mid = tick < self.plan_end[lp]
+            t = tick[inplume]
+            h = self.hazard_end[lp] + (t - self.plan_end[lp]) * self.h_hover[lp]
+            mid = t < self.plan_end[lp]
             if mid.any():  # a hop cut short: sum its ticks up to now
                 lm = lp[mid]
-                hop, _ = self._hop_hazard(lm, self.plan_tick[lm], np.full(len(lm), tick))
+                hop, _ = self._hop_hazard(lm, self.plan_tick[lm], t[mid])
                 h[mid] = self.hazard_start[lm] + hop.sum(axis=1)
             out[inplume] = h
         return out
@@ -509,16 +565,17 @@ class BatchSim:
                 out[sel] = _PLUMES[flag].value(rel[sel, :, 0], rel[sel, :, 1])
         return out
 
-    def _predict_failures(self, lanes: np.ndarray, tick: int,
-                          start_hazard: np.ndarray | None = None) -> None:
+    def _predict_failures(self, lanes: np.ndarray, tick: np.ndarray,
+                          start_hazard: np.ndarray | None = None, *, initial: bool = False
+                          ) -> None:
         """Queue the tick each lane's hazard budget runs out under its new plan (the hop
         it starts at ``tick``, then a hover; or a hover from ``tick``).
 
         Generic failures alone have a constant hazard, so their failure tick is fixed
-        once, at tick 0; only lanes with in-plume failures are re-planned.
+        once, at the start (``initial``); only lanes with in-plume failures are re-planned.
         """
         generic = self.p_p[lanes] == 0
-        if tick == 0 and generic.any():
+        if initial and generic.any():
             lg = lanes[generic]
             with np.errstate(divide="ignore", invalid="ignore"):
                 k = np.ceil(self.budget[lg] / self.h_g[lg] - _EPS)
@@ -527,6 +584,7 @@ class BatchSim:
             return
         sub = np.flatnonzero(~generic)
         lp = lanes[sub]
+        tick = tick[sub]
         h0 = np.zeros(len(lp)) if start_hazard is None else start_hazard[sub]
         hop = self.moving[lp]
         self.plan_tick[lp] = tick
@@ -536,13 +594,13 @@ class BatchSim:
         fail = np.full(len(lp), _NEVER, dtype=np.int64)
         if hop.any():
             lm = lp[hop]
-            h, counts = self._hop_hazard(lm, np.full(len(lm), tick), self.t1[lm])
+            h, counts = self._hop_hazard(lm, tick[hop], self.t1[lm])
             if h.shape[1]:
                 cum = h0[hop][:, None] + np.cumsum(h, axis=1)
                 crossed = cum >= self.budget[lm][:, None]
                 first = np.where(crossed.any(axis=1), crossed.argmax(axis=1), -1)
                 rows = np.flatnonzero(hop)
-                fail[rows[first >= 0]] = tick + 1 + first[first >= 0]
+                fail[rows[first >= 0]] = tick[hop][first >= 0] + 1 + first[first >= 0]
                 last = cum[np.arange(len(lm)), np.maximum(counts - 1, 0)]
                 self.hazard_end[lm] = np.where(counts > 0, last, h0[hop])
         # Then hover where the hop ends (or here): a constant hazard from that reading.
@@ -637,9 +695,7 @@ def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> LocusS
     return LocusSurvey(survey, np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
 
 
-def _mobs_strategy(config: SimConfig, trials: list[_Trial]):
-    from missions.mobs import MobsConfig, MobsSurvey
-
+def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> MobsSurvey:
     streams = DroneStreams([s for t in trials for s in t.mission_seed.spawn(t.spec.n_drones)])
     n = sum(t.spec.n_drones for t in trials)
     return MobsSurvey(MobsConfig(altitude_m=config.altitude_m), streams, np.arange(n))

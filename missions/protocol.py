@@ -12,6 +12,11 @@ Observations and commands are *batches*: each carries arrays with one row per dr
 simulator can report twenty arrivals at the same tick in one call and a strategy can answer
 with twenty targets at once. A live ground station simply sends batches of one.
 
+A strategy whose drones never interact (MoBS) says so with a class attribute
+``independent_drones = True``: its driver may then batch observations of drones that
+arrived at different times into one call (``t_s`` is the latest of them), keeping each
+drone's own events in order. A formation strategy (LoCUS) gets every batch at one time.
+
 Frames and units: positions are local ENU metres around the survey's start point (x east,
 y north, z up, relative to the take-off altitude); time ``t_s`` is seconds since the
 mission started on the driver's clock.

@@ -22,40 +22,49 @@ exactly ``spacing_m`` long. The authors' code went ``0 .. 99`` out, ``100 .. 1``
 then the centre, and gave its first spoke ``heading + 2 * pi / phi``; with a uniformly
 random heading the spoke directions have the same distribution.
 
-:class:`SpokeCursor` walks the infinite sequence *centre, spoke 0, spoke 1, ...*; it is one
-integer of state. A drone that leaves spoke search for moth mode simply stops advancing
-it. On reverting it either resumes the interrupted spoke (keep calling
-:meth:`SpokeCursor.next_waypoint`) or, as the authors' drones did, gives the spoke up:
-:meth:`SpokeCursor.abandon_spoke` makes the next waypoint the centre, then the next spoke.
+:func:`spoke_waypoints_m` gives waypoint ``position`` of the infinite sequence *centre,
+spoke 0, spoke 1, ...* for a whole batch of drones at once (one heading and one position
+per row), so a strategy keeps one integer per drone. A drone that leaves spoke search for
+moth mode stops advancing its position; on reverting it may resume the interrupted spoke
+or, as the authors' drones did, give it up: :func:`end_of_spoke` is the position of the
+centre that ends the spoke, followed by the next spoke. :class:`GoldenSpokes` is the same
+pattern for one drone, for plotting and reasoning.
 
-**Moth chemotaxis (MoBS).** On each moth waypoint the drone reads the plume. A strict
-increase over the previous moth reading keeps the direction; an equal or lower reading
-draws a new direction, angle uniform in ``[0, 2 pi)``. The drone steps ``step_m`` (1 m).
-Readings below the contact threshold count as zero; more than ``max_zero_readings`` (4)
-*consecutive* zero readings end moth mode (a non-zero reading resets the count), and a
-later contact may start it again (the paper's text; the authors' code counted zeros
-cumulatively and allowed one switch only).
+**Moth chemotaxis (MoBS).** :func:`moth_step` moves a batch of drones ``step_m`` (1 m)
+from where they read: a strict increase over the previous moth reading keeps a drone's
+direction, an equal or lower reading draws a new one, angle uniform in ``[0, 2 pi)``. The
+first direction after a plume contact is outward from the centre
+(:func:`outward_directions`). When moth mode starts and ends (contact threshold,
+consecutive zero readings) is the strategy's business: see :mod:`missions.mobs`.
+
+All batch functions draw from the ``numpy.random.Generator`` they are given, one draw per
+row that needs one, in row order (:func:`random_directions`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from missions.streams import RandomSource
+from numpy.typing import ArrayLike
+
 __all__ = [
+    "AT_CENTRE_M",
     "GOLDEN_RATIO",
     "SPIRAL_STEP_RAD",
     "SPOKE_TURN_RAD",
     "ArchimedeanSpiral",
     "GoldenSpokes",
-    "MothState",
-    "SpokeCursor",
+    "end_of_spoke",
     "moth_step",
-    "random_direction",
+    "outward_directions",
+    "random_directions",
     "spiral_radius_for",
+    "spoke_headings_rad",
+    "spoke_waypoints_m",
 ]
 
 GOLDEN_RATIO = (1.0 + math.sqrt(5.0)) / 2.0
@@ -63,6 +72,8 @@ SPOKE_TURN_RAD = 2.0 * math.pi / GOLDEN_RATIO
 """Heading change from one MoBS spoke to the next, radians (about 222.5 deg)."""
 SPIRAL_STEP_RAD = 2.0 * math.pi / 30.0
 """Spiral angle between successive LoCUS waypoints, radians (12 deg)."""
+AT_CENTRE_M = 1e-9
+"""Positions this close to the centre have no outward direction, metres."""
 
 # Relative slack when counting waypoints to a radius, so that radii that are exact in real
 # arithmetic (waypoint 100 of R_s = 15 m lies at exactly 100 m) are not lost to rounding.
@@ -171,9 +182,77 @@ class ArchimedeanSpiral:
         return math.ceil(radius_m / per_waypoint_m * (1.0 - _COUNT_EPSILON))
 
 
+# ----------------------------------------------------------------- golden spokes
+
+
+def spoke_headings_rad(heading_rad: ArrayLike, k: ArrayLike) -> np.ndarray:
+    """Heading of spoke ``k`` for drones whose spoke 0 heads ``heading_rad``.
+
+    Args:
+        heading_rad: heading of spoke 0, radians (any value).
+        k: spoke index (``>= 0``); broadcast against ``heading_rad``.
+
+    Returns:
+        ``heading_rad + k * 2 pi / phi`` wrapped into ``[0, 2 pi)``, radians.
+    """
+    return np.mod(np.add(heading_rad, np.multiply(k, SPOKE_TURN_RAD)), 2.0 * math.pi)
+
+
+def spoke_waypoints_m(
+    centre_m: ArrayLike,
+    heading_rad: ArrayLike,
+    position: ArrayLike,
+    n_points: int = 100,
+    spacing_m: float = 1.0,
+) -> np.ndarray:
+    """Waypoint ``position`` of the spoke sequence *centre, spoke 0, spoke 1, ...*.
+
+    Position 0 is the centre; spoke ``k`` occupies positions ``1 + 2kn .. 2(k + 1)n``:
+    radii ``1 .. n`` spacings out, ``n - 1 .. 1`` back, then the centre.
+
+    Args:
+        centre_m: hub of the spokes, local metres, shape ``(2,)`` (or one per row).
+        heading_rad: heading of spoke 0 per row, radians.
+        position: sequence position per row (``>= 0``); broadcast against ``heading_rad``.
+        n_points: outward waypoints per spoke (``>= 1``).
+        spacing_m: distance between successive waypoints, metres (> 0).
+
+    Returns:
+        Waypoints, shape ``broadcast(heading_rad, position).shape + (2,)``, local metres.
+
+    Raises:
+        ValueError: for a negative position.
+    """
+    position = np.asarray(position, dtype=np.int64)
+    if np.any(position < 0):
+        raise ValueError("spoke sequence positions must be >= 0")
+    # Position 0 gives k = -1, j = 2n - 1 and so a radius of 0: the centre, no special case.
+    k, j = np.divmod(position - 1, 2 * n_points)
+    r_m = (n_points - np.abs(n_points - 1 - j)) * spacing_m
+    heading = spoke_headings_rad(heading_rad, k)
+    return np.asarray(centre_m, dtype=float) + np.stack(
+        (r_m * np.cos(heading), r_m * np.sin(heading)), axis=-1
+    )
+
+
+def end_of_spoke(position: ArrayLike, n_points: int = 100) -> np.ndarray:
+    """The sequence position of the centre that ends the spoke ``position`` lies on.
+
+    Giving a spoke up means flying there next, then on to the next spoke (what the authors'
+    drones did on leaving moth mode). Position 0 (the initial centre) and the final centre
+    of a spoke map to themselves.
+
+    Args:
+        position: sequence positions (``>= 0``).
+        n_points: outward waypoints per spoke (``>= 1``).
+    """
+    per_spoke = 2 * n_points
+    return -(-np.asarray(position, dtype=np.int64) // per_spoke) * per_spoke
+
+
 @dataclass(frozen=True, slots=True)
 class GoldenSpokes:
-    """The MoBS spoke pattern of one drone.
+    """The MoBS spoke pattern of one drone (a scalar view of :func:`spoke_waypoints_m`).
 
     Attributes:
         centre_m: hub of the spokes, local metres.
@@ -212,175 +291,90 @@ class GoldenSpokes:
 
     def spoke_heading_rad(self, k: int) -> float:
         """Heading of spoke ``k >= 0``, radians in ``[0, 2 pi)``."""
-        return (self.heading_rad + k * SPOKE_TURN_RAD) % (2.0 * math.pi)
+        return float(spoke_headings_rad(self.heading_rad, k))
 
     def spoke_waypoints(self, k: int) -> np.ndarray:
         """Waypoints of spoke ``k``, shape ``(2 * n_points, 2)``, local metres: radii
         ``1 .. n``, ``n - 1 .. 1`` spacings, then the centre."""
-        n = self.n_points
-        steps = n - np.abs(n - 1 - np.arange(2 * n))
-        heading = self.spoke_heading_rad(k)
-        r_m = steps * self.spacing_m
-        return np.column_stack(
-            (self.centre_m[0] + r_m * math.cos(heading), self.centre_m[1] + r_m * math.sin(heading))
-        )
+        first = 1 + k * self.waypoints_per_spoke
+        positions = np.arange(first, first + self.waypoints_per_spoke)
+        return self._waypoints(positions)
 
     def waypoint(self, position: int) -> tuple[float, float]:
         """Waypoint ``position`` of the sequence *centre, spoke 0, spoke 1, ...*."""
-        if position < 0:
-            raise ValueError(f"position must be >= 0, got {position}")
-        if position == 0:
-            return (float(self.centre_m[0]), float(self.centre_m[1]))
-        k, j = divmod(position - 1, self.waypoints_per_spoke)
-        steps = self.n_points - abs(self.n_points - 1 - j)
-        heading = self.spoke_heading_rad(k)
-        r_m = steps * self.spacing_m
-        return (
-            self.centre_m[0] + r_m * math.cos(heading),
-            self.centre_m[1] + r_m * math.sin(heading),
+        x_m, y_m = self._waypoints(position)
+        return (float(x_m), float(y_m))
+
+    def _waypoints(self, position: ArrayLike) -> np.ndarray:
+        return spoke_waypoints_m(
+            self.centre_m, self.heading_rad, position, self.n_points, self.spacing_m
         )
 
-    def cursor(self) -> SpokeCursor:
-        """A cursor at the start of the sequence (its first waypoint is the centre)."""
-        return SpokeCursor(self)
+
+# ------------------------------------------------------------------ moth steps
 
 
-@dataclass(slots=True)
-class SpokeCursor:
-    """Where a drone is in its spoke sequence: *centre, spoke 0, spoke 1, ...*.
+def random_directions(source: RandomSource, rows: np.ndarray) -> np.ndarray:
+    """One unit vector per row, angle uniform in ``[0, 2 pi)``, shape ``(len(rows), 2)``.
 
-    The only state is ``position``, the index of the next waypoint; copy with
-    :func:`copy.copy` or :func:`dataclasses.replace`.
-
-    Attributes:
-        spokes: the pattern walked.
-        position: index of the next waypoint in the sequence (>= 0; 0 is the initial
-            centre, spoke ``k`` occupies ``1 + k * 2n .. (k + 1) * 2n``).
+    One draw per row from ``source`` (:mod:`missions.streams`): with a per-drone source
+    each drone's directions are its own, whatever else is drawn in the same call.
     """
-
-    spokes: GoldenSpokes
-    position: int = 0
-
-    @property
-    def spoke_index(self) -> int:
-        """The spoke the next waypoint belongs to (``-1`` for the initial centre)."""
-        return -1 if self.position == 0 else (self.position - 1) // self.spokes.waypoints_per_spoke
-
-    def peek(self) -> tuple[float, float]:
-        """The next waypoint, without advancing."""
-        return self.spokes.waypoint(self.position)
-
-    def next_waypoint(self) -> tuple[float, float]:
-        """The next waypoint; advances the cursor past it."""
-        waypoint = self.peek()
-        self.position += 1
-        return waypoint
-
-    def abandon_spoke(self) -> None:
-        """Give up the current spoke: the next waypoint becomes its final centre, followed by
-        the next spoke (what the authors' drones did on leaving moth mode)."""
-        if self.position > 0:
-            self.position = (self.spoke_index + 1) * self.spokes.waypoints_per_spoke
+    angle_rad = 2.0 * math.pi * source.random(rows)
+    return np.column_stack((np.cos(angle_rad), np.sin(angle_rad)))
 
 
-def random_direction(rng: np.random.Generator) -> tuple[float, float]:
-    """A unit vector whose angle is uniform in ``[0, 2 pi)``."""
-    angle_rad = rng.uniform(0.0, 2.0 * math.pi)
-    return (math.cos(angle_rad), math.sin(angle_rad))
+def outward_directions(xy_m: ArrayLike, centre_m: ArrayLike) -> np.ndarray:
+    """Unit vectors pointing away from ``centre_m``, shape ``(n, 2)``.
+
+    Rows within :data:`AT_CENTRE_M` of the centre have no outward direction and are NaN;
+    :func:`moth_step` draws a random direction for them.
+
+    Args:
+        xy_m: positions, shape ``(n, 2)``, local metres.
+        centre_m: the centre, shape ``(2,)``, local metres.
+    """
+    offset_m = np.asarray(xy_m, dtype=float) - np.asarray(centre_m, dtype=float)
+    distance_m = np.hypot(offset_m[:, 0], offset_m[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direction = offset_m / distance_m[:, np.newaxis]
+    direction[distance_m <= AT_CENTRE_M] = np.nan
+    return direction
 
 
 def moth_step(
-    position_m: tuple[float, float],
-    previous_reading: float,
-    reading: float,
-    direction: tuple[float, float],
-    rng: np.random.Generator,
+    xy_m: ArrayLike,
+    previous_reading: ArrayLike,
+    reading: ArrayLike,
+    direction: ArrayLike,
+    source: RandomSource,
+    rows: np.ndarray,
     step_m: float = 1.0,
-) -> tuple[tuple[float, float], tuple[float, float]]:
-    """One moth-chemotaxis step.
+) -> tuple[np.ndarray, np.ndarray]:
+    """One moth-chemotaxis step for a batch of drones.
+
+    A row keeps its direction on a strict increase, ``reading > previous_reading``.
+    Otherwise (same or lower), or when its direction is NaN (none defined), it gets a new
+    direction from :func:`random_directions`: one draw per such row, in row order, and
+    none for the other rows. Pass ``previous_reading = -inf`` for the first step after a
+    plume contact, which has nothing to compare with and keeps the given direction.
 
     Args:
-        position_m: where the drone read ``reading``, local metres.
-        previous_reading: reading at the previous moth waypoint (any unit).
-        reading: reading here (same unit).
-        direction: current heading as a unit vector.
-        rng: source of the new direction, drawn only when one is needed.
+        xy_m: where each drone read ``reading``, shape ``(n, 2)``, local metres.
+        previous_reading: reading at each drone's previous moth waypoint, shape ``(n,)``.
+        reading: reading here, shape ``(n,)``, same unit.
+        direction: current headings as unit vectors, shape ``(n, 2)`` (NaN rows allowed).
+        source: source of the new directions (:mod:`missions.streams`).
+        rows: the drones' rows in ``source``, shape ``(n,)``.
         step_m: step length, metres (default 1 m).
 
     Returns:
-        ``(next_waypoint_m, direction)``: the direction is kept on a strict increase
-        (``reading > previous_reading``), otherwise drawn anew; the waypoint lies
-        ``step_m`` along it.
+        ``(next_waypoints_m, directions)``, both new arrays of shape ``(n, 2)``: each
+        waypoint lies ``step_m`` along its row's direction.
     """
-    if not reading > previous_reading:
-        direction = random_direction(rng)
-    return (position_m[0] + step_m * direction[0], position_m[1] + step_m * direction[1]), direction
-
-
-@dataclass(slots=True)
-class MothState:
-    """A MoBS drone in moth mode.
-
-    Create one on plume contact (:meth:`outward`), call :meth:`step` on arrival at every
-    moth waypoint, and go back to spoke search when it returns ``None``; a later contact
-    starts a fresh state. Copy with :func:`copy.copy`.
-
-    Attributes:
-        direction: current heading, unit vector.
-        previous_reading: reading at the previous moth waypoint (at first, the contact).
-        zero_readings: consecutive zero readings so far.
-        step_m: step length, metres (> 0; default 1 m).
-        max_zero_readings: consecutive zero readings tolerated (default 4; the next one
-            ends moth mode).
-        contact_threshold: readings below this count as zero (default 0.005, the
-            normalised field's floor, so "zero" means exactly zero there; for ppm use
-            background plus threshold).
-    """
-
-    direction: tuple[float, float]
-    previous_reading: float
-    zero_readings: int = 0
-    step_m: float = 1.0
-    max_zero_readings: int = 4
-    contact_threshold: float = 0.005
-
-    @classmethod
-    def outward(
-        cls,
-        position_m: tuple[float, float],
-        centre_m: tuple[float, float],
-        reading: float,
-        rng: np.random.Generator,
-        **params: Any,
-    ) -> MothState:
-        """Moth mode entered at ``position_m`` with the contact ``reading``, heading on away
-        from ``centre_m`` as the authors' drones did (a random heading at the centre itself).
-
-        ``params`` set the other attributes (``step_m``, ``max_zero_readings``,
-        ``contact_threshold``).
-        """
-        dx_m, dy_m = position_m[0] - centre_m[0], position_m[1] - centre_m[1]
-        distance_m = math.hypot(dx_m, dy_m)
-        if distance_m > 1e-9:
-            direction = (dx_m / distance_m, dy_m / distance_m)
-        else:
-            direction = random_direction(rng)
-        return cls(direction=direction, previous_reading=reading, **params)
-
-    def step(
-        self, position_m: tuple[float, float], reading: float, rng: np.random.Generator
-    ) -> tuple[float, float] | None:
-        """Take the reading at ``position_m`` and choose the next moth waypoint.
-
-        Returns:
-            The next waypoint, local metres; ``None`` when this reading makes more than
-            ``max_zero_readings`` consecutive zero readings (revert to spoke search).
-        """
-        self.zero_readings = self.zero_readings + 1 if reading < self.contact_threshold else 0
-        if self.zero_readings > self.max_zero_readings:
-            return None
-        waypoint_m, self.direction = moth_step(
-            position_m, self.previous_reading, reading, self.direction, rng, self.step_m
-        )
-        self.previous_reading = reading
-        return waypoint_m
+    direction = np.array(direction, dtype=float)
+    redraw = ~(np.asarray(reading) > np.asarray(previous_reading)) | np.isnan(direction[:, 0])
+    count = int(np.count_nonzero(redraw))
+    if count:
+        direction[redraw] = random_directions(source, np.asarray(rows)[redraw])
+    return np.asarray(xy_m, dtype=float) + step_m * direction, direction

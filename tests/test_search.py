@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
+from missions.streams import SharedStream
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -14,9 +14,13 @@ from scipy import stats
 from missions.search import (
     ArchimedeanSpiral,
     GoldenSpokes,
-    MothState,
+    end_of_spoke,
     moth_step,
+    outward_directions,
+    random_directions,
     spiral_radius_for,
+    spoke_headings_rad,
+    spoke_waypoints_m,
 )
 
 coordinates = st.floats(-1e4, 1e4, allow_nan=False)
@@ -185,43 +189,47 @@ def test_default_spoke_goes_out_100_m_and_back() -> None:
     np.testing.assert_allclose(waypoints[:, 1], 0.0, atol=1e-12)
 
 
-def test_cursor_walks_centre_then_spokes() -> None:
+def test_sequence_walks_centre_then_spokes() -> None:
     spokes = GoldenSpokes((3.0, 4.0), heading_rad=1.0, n_points=5)
-    cursor = spokes.cursor()
-    assert cursor.next_waypoint() == (3.0, 4.0)
-    walked = np.array([cursor.next_waypoint() for _ in range(3 * 10)])
+    assert spokes.waypoint(0) == (3.0, 4.0)
+    walked = np.array([spokes.waypoint(p) for p in range(1, 1 + 3 * 10)])
     expected = np.vstack([spokes.spoke_waypoints(k) for k in range(3)])
     np.testing.assert_allclose(walked, expected, atol=1e-12)
-    assert cursor.spoke_index == 3
+    with pytest.raises(ValueError):
+        spokes.waypoint(-1)
 
 
-def test_abandon_spoke_goes_to_centre_then_next_spoke() -> None:
-    spokes = GoldenSpokes((0.0, 0.0), heading_rad=0.5, n_points=5)
-    cursor = spokes.cursor()
-    cursor.abandon_spoke()  # still at the start: nothing to give up
-    assert cursor.position == 0
-    for _ in range(1 + 10 + 3):  # centre, spoke 0, three waypoints into spoke 1
-        cursor.next_waypoint()
-    assert cursor.spoke_index == 1
-    cursor.abandon_spoke()
-    assert cursor.next_waypoint() == pytest.approx((0.0, 0.0), abs=1e-12)
-    np.testing.assert_allclose(cursor.next_waypoint(), spokes.spoke_waypoints(2)[0], atol=1e-12)
-    # On the spoke's final centre already: abandoning changes nothing.
-    for _ in range(8):
-        cursor.next_waypoint()
-    before = cursor.position
-    cursor.abandon_spoke()
-    assert cursor.position == before
-    assert cursor.peek() == pytest.approx((0.0, 0.0), abs=1e-12)
+@given(
+    centre=centres,
+    headings_rad=st.lists(st.floats(-10.0, 10.0), min_size=1, max_size=20),
+    data=st.data(),
+)
+def test_batch_waypoints_equal_per_drone_spokes(
+    centre: tuple[float, float], headings_rad: list[float], data: st.DataObject
+) -> None:
+    positions = data.draw(
+        st.lists(st.integers(0, 5000), min_size=len(headings_rad), max_size=len(headings_rad))
+    )
+    batch = spoke_waypoints_m(centre, headings_rad, positions, n_points=7, spacing_m=1.5)
+    assert batch.shape == (len(headings_rad), 2)
+    for row, heading_rad, position in zip(batch, headings_rad, positions):
+        spokes = GoldenSpokes(centre, heading_rad, n_points=7, spacing_m=1.5)
+        assert tuple(row) == spokes.waypoint(position)
+    np.testing.assert_allclose(
+        spoke_headings_rad(headings_rad, 3),
+        [GoldenSpokes(centre, h).spoke_heading_rad(3) for h in headings_rad],
+    )
 
 
-def test_cursor_copy_is_independent() -> None:
-    cursor = GoldenSpokes((0.0, 0.0), heading_rad=0.0).cursor()
-    cursor.next_waypoint()
-    snapshot = copy.copy(cursor)
-    cursor.next_waypoint()
-    assert snapshot.position == 1
-    assert snapshot.next_waypoint() == pytest.approx((1.0, 0.0))
+def test_end_of_spoke_is_the_centre_closing_it() -> None:
+    n = 5
+    positions = np.arange(0, 3 * 2 * n + 1)
+    ends = end_of_spoke(positions, n)
+    assert ends[0] == 0  # the initial centre ends nothing
+    np.testing.assert_array_equal(ends[1 : 2 * n + 1], 2 * n)  # spoke 0, final centre included
+    np.testing.assert_array_equal(ends[2 * n + 1 : 4 * n + 1], 4 * n)
+    waypoints = spoke_waypoints_m((2.0, -1.0), 0.3, ends, n_points=n)
+    np.testing.assert_allclose(waypoints, np.broadcast_to((2.0, -1.0), waypoints.shape), atol=1e-12)
 
 
 def test_random_heading_is_seeded_and_in_range() -> None:
@@ -241,91 +249,57 @@ def test_random_heading_is_seeded_and_in_range() -> None:
 
 def test_strict_increase_keeps_direction_without_drawing() -> None:
     rng = np.random.default_rng(1)
-    direction = (0.6, 0.8)
-    waypoint, new_direction = moth_step((1.0, 2.0), 0.1, 0.2, direction, rng)
-    assert new_direction == direction
-    assert waypoint == pytest.approx((1.6, 2.8))
+    direction = np.array([[0.6, 0.8], [-1.0, 0.0]])
+    waypoints, new_direction = moth_step(
+        [[1.0, 2.0], [0.0, 0.0]], [0.1, -np.inf], [0.2, 0.0], direction, SharedStream(rng),
+        np.arange(2),
+    )
+    np.testing.assert_array_equal(new_direction, direction)
+    np.testing.assert_allclose(waypoints, [[1.6, 2.8], [-1.0, 0.0]])
     assert rng.random() == np.random.default_rng(1).random()  # nothing was drawn
 
 
 @pytest.mark.parametrize("reading", [0.3, 0.2999, 0.0])
 def test_equal_or_lower_reading_draws_a_new_direction(reading: float) -> None:
-    waypoint, direction = moth_step((1.0, 2.0), 0.3, reading, (1.0, 0.0), np.random.default_rng(5))
+    waypoints, direction = moth_step(
+        [[1.0, 2.0]], [0.3], [reading], [[1.0, 0.0]], SharedStream(np.random.default_rng(5)),
+        np.arange(1),
+    )
     angle_rad = np.random.default_rng(5).uniform(0, 2 * math.pi)
-    assert direction == pytest.approx((math.cos(angle_rad), math.sin(angle_rad)))
-    assert math.dist(waypoint, (1.0, 2.0)) == pytest.approx(1.0)
+    np.testing.assert_allclose(direction, [[math.cos(angle_rad), math.sin(angle_rad)]])
+    assert math.dist(waypoints[0], (1.0, 2.0)) == pytest.approx(1.0)
+
+
+def test_draws_are_one_per_redrawn_row_in_row_order() -> None:
+    previous = np.array([0.5, 0.1, 0.5, 0.5, 0.1])
+    reading = np.array([0.4, 0.2, 0.5, 0.6, 0.0])
+    direction = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [np.nan, np.nan], [0.0, -1.0]])
+    _, new = moth_step(np.zeros((5, 2)), previous, reading, direction,
+                       SharedStream(np.random.default_rng(9)), np.arange(5))
+    expected = random_directions(SharedStream(np.random.default_rng(9)), np.arange(4))
+    # rows 0, 2, 3 (NaN) and 4 drew, in row order
+    np.testing.assert_array_equal(new[[0, 2, 3, 4]], expected)
+    np.testing.assert_array_equal(new[1], direction[1])
+    # Drawing in two batches gives the same vectors as one batch.
+    shared = SharedStream(np.random.default_rng(9))
+    np.testing.assert_array_equal(
+        np.vstack([random_directions(shared, [0]), random_directions(shared, [1, 2, 3])]),
+        expected,
+    )
 
 
 def test_new_directions_are_uniform() -> None:
-    rng = np.random.default_rng(2024)
-    angles = []
-    for _ in range(5000):
-        _, (dx, dy) = moth_step((0.0, 0.0), 1.0, 0.5, (1.0, 0.0), rng)
-        assert math.hypot(dx, dy) == pytest.approx(1.0)
-        angles.append(math.atan2(dy, dx) % (2 * math.pi))
+    _, direction = moth_step(
+        np.zeros((5000, 2)), np.ones(5000), np.full(5000, 0.5), np.tile([1.0, 0.0], (5000, 1)),
+        SharedStream(np.random.default_rng(2024)), np.arange(5000),
+    )
+    np.testing.assert_allclose(np.hypot(direction[:, 0], direction[:, 1]), 1.0)
+    angles = np.arctan2(direction[:, 1], direction[:, 0]) % (2 * math.pi)
     assert stats.kstest(angles, stats.uniform(0, 2 * math.pi).cdf).pvalue > 1e-3
 
 
-def test_five_consecutive_zeros_revert_to_spokes() -> None:
-    rng = np.random.default_rng(3)
-    moth = MothState(direction=(1.0, 0.0), previous_reading=0.4)
-    position = (0.0, 0.0)
-    for _ in range(4):
-        position = moth.step(position, 0.0, rng)
-        assert position is not None
-    assert moth.step(position, 0.0, rng) is None
-
-
-def test_non_zero_reading_resets_the_zero_count() -> None:
-    rng = np.random.default_rng(4)
-    moth = MothState(direction=(1.0, 0.0), previous_reading=0.4)
-    position: tuple[float, float] | None = (0.0, 0.0)
-    readings = [0.0] * 4 + [0.01] + [0.0] * 4 + [0.006, 0.0, 0.0]
-    for reading in readings:
-        assert position is not None
-        position = moth.step(position, reading, rng)
-    assert position is not None
-    assert moth.zero_readings == 2
-
-
-def test_readings_below_threshold_count_as_zero() -> None:
-    rng = np.random.default_rng(5)
-    moth = MothState(direction=(1.0, 0.0), previous_reading=430.0, contact_threshold=425.0)
-    position: tuple[float, float] | None = (0.0, 0.0)
-    for reading in [421.0, 420.5, 424.9, 420.0]:  # ppm, all below background + 5 ppm
-        assert position is not None
-        position = moth.step(position, reading, rng)
-    assert position is not None
-    assert moth.step(position, 422.0, rng) is None
-
-
-def test_moth_state_follows_an_increasing_field() -> None:
-    rng = np.random.default_rng(6)
-    moth = MothState.outward((3.0, 4.0), (0.0, 0.0), reading=0.1, rng=rng)
-    assert moth.direction == pytest.approx((0.6, 0.8))
-    position = (3.0, 4.0)
-    for n in range(1, 6):  # a field increasing along the outward direction
-        position = moth.step(position, 0.1 + n * 0.01, rng)
-        assert position == pytest.approx((3.0 + 0.6 * n, 4.0 + 0.8 * n))
-
-
-def test_outward_from_the_centre_draws_a_direction() -> None:
-    moth = MothState.outward((1.0, 1.0), (1.0, 1.0), 0.5, np.random.default_rng(8), step_m=2.0)
-    assert math.hypot(*moth.direction) == pytest.approx(1.0)
-    assert moth.step_m == 2.0
-
-
-def test_moth_runs_are_reproducible_by_seed() -> None:
-    def run(seed: int) -> list[tuple[float, float] | None]:
-        rng = np.random.default_rng(seed)
-        moth = MothState(direction=(0.0, 1.0), previous_reading=0.2)
-        out: list[tuple[float, float] | None] = []
-        position: tuple[float, float] | None = (0.0, 0.0)
-        for reading in [0.1, 0.1, 0.3, 0.2, 0.0, 0.05]:
-            assert position is not None
-            position = moth.step(position, reading, rng)
-            out.append(position)
-        return out
-
-    assert run(11) == run(11)
-    assert run(11) != run(12)
+def test_outward_directions() -> None:
+    direction = outward_directions([[4.0, 6.0], [1.0, 2.0], [-2.0, 2.0]], (1.0, 2.0))
+    np.testing.assert_allclose(direction[0], (0.6, 0.8))
+    assert np.isnan(direction[1]).all()  # at the centre: none
+    np.testing.assert_allclose(direction[2], (-1.0, 0.0))

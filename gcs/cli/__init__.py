@@ -11,6 +11,7 @@ import logging
 import sys
 from typing import Sequence
 
+from gcs.cli import experiment as experiment_cmd
 from gcs.cli import formation as formation_cmd
 from gcs.cli.common import EXIT_USAGE, OneLineParser, UsageError
 
@@ -28,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     sub.required = True
     formation_cmd.add_parser(sub)
+    experiment_cmd.add_parser(sub)
     return parser
 
 

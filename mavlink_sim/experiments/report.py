@@ -1,0 +1,391 @@
+"""``report.md``: measured statistics per point and the paper's claims C1-C6 checked.
+
+Every number comes from the trial records. Time statistics (median, mean, sample standard
+deviation with n - 1, longest) use found trials only, since a trial that never found the
+maximum has no time to max flux; success counts use every trial. Absolute times depend on
+the speed model (see ``LOCUS_SPEC.md``), so the claims are checked as orderings and bands,
+never against the paper's minutes.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from mavlink_sim.experiments.grid import Experiment, label_of
+from mavlink_sim.experiments.trials import TrialRecord
+
+__all__ = [
+    "Claim",
+    "PointSummary",
+    "TimeStats",
+    "check_claims",
+    "render_report",
+    "success_onset",
+    "summarise_points",
+    "write_report",
+]
+
+SUPPORTED = "supported"
+NOT_SUPPORTED = "not supported"
+NOT_ENOUGH = "not enough data"
+SUCCESS_FRACTION = 0.9  # C5/C6: a variant "fails" at p when fewer than 90 % of trials succeed
+PAPER_MOBS_LONGEST_MIN = {5: 344, 10: 124, 20: 31}  # C3: the paper's MoBS outliers, perturbed
+HALF_DECADE = 10 ** 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class TimeStats:
+    """Statistics of one time over the found trials of a group, seconds (nan if undefined)."""
+
+    n: int
+    median_s: float
+    mean_s: float
+    sd_s: float
+    max_s: float
+
+    @classmethod
+    def of(cls, times_s: Iterable[float]) -> TimeStats:
+        values = [t for t in times_s if not math.isnan(t)]
+        if not values:
+            return cls(0, math.nan, math.nan, math.nan, math.nan)
+        sd = statistics.stdev(values) if len(values) > 1 else math.nan
+        return cls(len(values), statistics.median(values), statistics.fmean(values), sd,
+                   max(values))
+
+
+@dataclass(frozen=True, slots=True)
+class PointSummary:
+    """What a group of trials (a point, or the pooled trials of a condition) measured."""
+
+    trials: int
+    found: int
+    contact: TimeStats
+    max_flux: TimeStats
+
+    @classmethod
+    def of(cls, records: Sequence[TrialRecord]) -> PointSummary:
+        found = [r for r in records if r.found]
+        return cls(
+            trials=len(records),
+            found=len(found),
+            contact=TimeStats.of(r.t_contact_s for r in found),
+            max_flux=TimeStats.of(r.t_max_flux_s for r in found),
+        )
+
+
+def _label(record: TrialRecord) -> str:
+    return label_of(record.algorithm, record.healing)
+
+
+def summarise_points(records: Iterable[TrialRecord]) -> dict[tuple[str, int], PointSummary]:
+    """Summary of every ``(experiment, point)`` that has records."""
+    groups: dict[tuple[str, int], list[TrialRecord]] = {}
+    for r in records:
+        groups.setdefault((r.experiment, r.point), []).append(r)
+    return {key: PointSummary.of(group) for key, group in sorted(groups.items())}
+
+
+def select(records: Iterable[TrialRecord], experiments: Sequence[str], **equal: Any
+           ) -> list[TrialRecord]:
+    """Records of the given experiments whose fields equal ``equal`` (``label`` too)."""
+    return [
+        r for r in records
+        if r.experiment in experiments
+        and all((_label(r) if k == "label" else getattr(r, k)) == v for k, v in equal.items())
+    ]
+
+
+@dataclass
+class Claim:
+    """One of the paper's claims, how we check it, and what our data says."""
+
+    name: str
+    statement: str
+    definition: str
+    verdict: str = NOT_ENOUGH
+    evidence: list[str] = field(default_factory=list)
+
+
+def _min(seconds: float) -> str:
+    return "n/a" if math.isnan(seconds) else f"{seconds / 60:.2f} min"
+
+
+def _conclude(claim: Claim, outcomes: list[bool | None]) -> Claim:
+    """All checks true: supported; any false: not supported; else not enough data."""
+    if any(o is False for o in outcomes):
+        claim.verdict = NOT_SUPPORTED
+    elif outcomes and all(o is True for o in outcomes):
+        claim.verdict = SUPPORTED
+    else:
+        claim.verdict = NOT_ENOUGH
+    return claim
+
+
+def _pair(records: list[TrialRecord], plume: str, n: int) -> tuple[PointSummary, PointSummary]:
+    """LoCUS-heal and MoBS at one plume and size of the size experiments (pooled)."""
+    locus = PointSummary.of(select(records, ("exp1", "exp2"), plume=plume, n_drones=n,
+                                   label="LoCUS-heal", p_f=0.0, p_p=0.0))
+    mobs = PointSummary.of(select(records, ("exp1", "exp2"), plume=plume, n_drones=n,
+                                  label="MoBS", p_f=0.0, p_p=0.0))
+    return locus, mobs
+
+
+def _less(a: float, b: float) -> bool | None:
+    return None if math.isnan(a) or math.isnan(b) else a < b
+
+
+def _sizes(records: list[TrialRecord], plume: str) -> list[int]:
+    return sorted({r.n_drones for r in select(records, ("exp1", "exp2"), plume=plume)})
+
+
+def _check_c1(records: list[TrialRecord]) -> Claim:
+    claim = Claim(
+        "C1", "Smooth plume, N = 5: LoCUS mean and standard deviation of time to max flux are "
+        "below MoBS's.",
+        "On the smooth plume at N = 5 without failures (exp1/exp2 trials pooled), LoCUS-heal's "
+        "mean and sample standard deviation of the time to max flux are both below MoBS's "
+        "(point estimates, no significance test). Needs at least 2 found trials of each.",
+    )
+    locus, mobs = _pair(records, "smooth", 5)
+    if locus.found < 2 or mobs.found < 2:
+        claim.evidence.append(f"found trials: LoCUS {locus.found}, MoBS {mobs.found}")
+        return _conclude(claim, [None])
+    claim.evidence += [
+        f"mean: LoCUS {_min(locus.max_flux.mean_s)}, MoBS {_min(mobs.max_flux.mean_s)}",
+        f"sd: LoCUS {_min(locus.max_flux.sd_s)}, MoBS {_min(mobs.max_flux.sd_s)}",
+        f"found: LoCUS {locus.found}/{locus.trials}, MoBS {mobs.found}/{mobs.trials}",
+    ]
+    return _conclude(claim, [_less(locus.max_flux.mean_s, mobs.max_flux.mean_s),
+                             _less(locus.max_flux.sd_s, mobs.max_flux.sd_s)])
+
+
+def _check_c2(records: list[TrialRecord]) -> Claim:
+    claim = Claim(
+        "C2", "Smooth plume, N = 10 and 20: MoBS reaches first plume contact faster on average.",
+        "On the smooth plume without failures, MoBS's mean time to first contact is below "
+        "LoCUS-heal's at each of N = 10 and N = 20 that has found trials of both (at least "
+        "one of the two sizes is needed).",
+    )
+    outcomes: list[bool | None] = []
+    for n in (10, 20):
+        locus, mobs = _pair(records, "smooth", n)
+        if not (locus.found and mobs.found):
+            claim.evidence.append(f"N = {n}: no data")
+            continue
+        claim.evidence.append(f"N = {n}: mean contact MoBS {_min(mobs.contact.mean_s)}, "
+                              f"LoCUS {_min(locus.contact.mean_s)}")
+        outcomes.append(_less(mobs.contact.mean_s, locus.contact.mean_s))
+    return _conclude(claim, outcomes)
+
+
+def _check_c3(records: list[TrialRecord]) -> Claim:
+    claim = Claim(
+        "C3", "Perturbed plume: LoCUS mean time to max flux is below MoBS's for every size; "
+        "MoBS has long outliers (paper: up to 344, 124 and 31 min for N = 5, 10, 20).",
+        "On the perturbed plume without failures, LoCUS-heal's mean time to max flux is below "
+        "MoBS's at every size run. The longest found MoBS (and LoCUS) trial per size is "
+        "reported beside the paper's outliers; it is not judged, since absolute times depend "
+        "on the speed model.",
+    )
+    outcomes: list[bool | None] = []
+    for n in _sizes(records, "perturbed"):
+        locus, mobs = _pair(records, "perturbed", n)
+        paper = PAPER_MOBS_LONGEST_MIN.get(n)
+        claim.evidence.append(
+            f"N = {n}: mean LoCUS {_min(locus.max_flux.mean_s)}, MoBS "
+            f"{_min(mobs.max_flux.mean_s)}; longest LoCUS {_min(locus.max_flux.max_s)}, MoBS "
+            f"{_min(mobs.max_flux.max_s)}" + (f" (paper's MoBS: {paper} min)" if paper else "")
+            + f"; found LoCUS {locus.found}/{locus.trials}, MoBS {mobs.found}/{mobs.trials}"
+        )
+        outcomes.append(_less(locus.max_flux.mean_s, mobs.max_flux.mean_s))
+    return _conclude(claim, outcomes)
+
+
+def _check_c4(records: list[TrialRecord]) -> Claim:
+    claim = Claim(
+        "C4", "LoCUS has less variance than MoBS in time to contact and to max flux.",
+        "At each of N = 5, 10, 20 run, on each plume run without failures, LoCUS-heal's sample "
+        "standard deviation of the time to first contact and of the time to max flux are both "
+        "below MoBS's. Supported when every comparison holds.",
+    )
+    outcomes: list[bool | None] = []
+    for plume in ("smooth", "perturbed"):
+        for n in (5, 10, 20):
+            locus, mobs = _pair(records, plume, n)
+            if locus.found < 2 or mobs.found < 2:
+                continue
+            for what, a, b in (("contact", locus.contact, mobs.contact),
+                               ("max flux", locus.max_flux, mobs.max_flux)):
+                holds = _less(a.sd_s, b.sd_s)
+                outcomes.append(holds)
+                claim.evidence.append(f"{plume}, N = {n}, {what}: sd LoCUS {_min(a.sd_s)}, "
+                                      f"MoBS {_min(b.sd_s)}{'' if holds else '  (fails)'}")
+    return _conclude(claim, outcomes)
+
+
+def success_onset(records: Sequence[TrialRecord], p_of: Callable[[TrialRecord], float],
+                  fraction: float = SUCCESS_FRACTION) -> tuple[float | None, list[float]]:
+    """The smallest tested probability at which successes fall below ``fraction``.
+
+    Args:
+        records: trials of one variant at several probabilities.
+        p_of: the probability of a record (``p_f`` or ``p_p``).
+        fraction: the success fraction a point must reach to count as working.
+
+    Returns:
+        The onset (``None`` when every tested probability reaches ``fraction``) and the
+        tested probabilities, ascending.
+    """
+    by_p: dict[float, list[TrialRecord]] = {}
+    for r in records:
+        by_p.setdefault(p_of(r), []).append(r)
+    tested = sorted(by_p)
+    for p in tested:
+        group = by_p[p]
+        if sum(r.found for r in group) < fraction * len(group):
+            return p, tested
+    return None, tested
+
+
+def _band_outcome(onset: float | None, tested: list[float], band: tuple[float, float]
+                  ) -> bool | None:
+    """Whether the onset lies in ``band``; None when the tested range cannot tell."""
+    lo, hi = band
+    if not tested:
+        return None
+    if onset is None:
+        return False if tested[-1] >= hi else None  # it should have failed by hi
+    if onset == tested[0] and onset >= lo:
+        return None  # it fails at the smallest p tested: the onset may lie lower
+    return lo <= onset <= hi
+
+
+def _fmt_p(p: float | None) -> str:
+    return "never (within the tested range)" if p is None else f"{p:g}"
+
+
+def _check_onsets(name: str, statement: str, experiment: str, field_name: str,
+                  bands: dict[str, tuple[float, float]], band_text: str,
+                  records: list[TrialRecord]) -> Claim:
+    claim = Claim(
+        name, statement,
+        f"For each variant of {experiment} (N = 20), the onset is the smallest tested {field_name}"
+        f" at which fewer than {SUCCESS_FRACTION:.0%} of the trials find the maximum. "
+        f"{band_text} \"About x\" means within half a decade: x / 10^0.5 .. x * 10^0.5. "
+        "The paper's \"healing disabled\" runs stopped the swarm at the first failure, so "
+        "LoCUS-freeze is judged as LoCUS without healing; LoCUS-none (the subtree drops "
+        "out) is reported beside it, not judged. Not enough data when a variant is missing or "
+        "the tested range cannot place its onset relative to the band.",
+    )
+    outcomes: list[bool | None] = []
+    for label, band in [*bands.items(), ("LoCUS-none", bands["LoCUS-freeze"])]:
+        onset, tested = success_onset(select(records, (experiment,), label=label),
+                                      lambda r: getattr(r, field_name))
+        outcome = _band_outcome(onset, tested, band)
+        if label in bands:
+            outcomes.append(outcome)
+        if not tested:
+            claim.evidence.append(f"{label}: no data")
+            continue
+        verdict = {True: "in band", False: "outside band", None: "cannot tell"}[outcome]
+        claim.evidence.append(
+            f"{label}: onset {_fmt_p(onset)}; band {band[0]:.2g} .. {band[1]:.2g}: {verdict}"
+            + ("" if label in bands else " (not judged)")
+        )
+    return _conclude(claim, outcomes)
+
+
+def _about(x: float) -> tuple[float, float]:
+    return (x / HALF_DECADE, x * HALF_DECADE)
+
+
+def check_claims(records: Sequence[TrialRecord]) -> list[Claim]:
+    """Check the paper's claims C1-C6 against the records (see each claim's definition)."""
+    records = list(records)
+    return [
+        _check_c1(records),
+        _check_c2(records),
+        _check_c3(records),
+        _check_c4(records),
+        _check_onsets(
+            "C5", "Generic failures (N = 20): LoCUS-heal and MoBS start failing between "
+            "p_f = 1e-4 and 1e-3; LoCUS without healing from about 1e-5.", "exp3", "p_f",
+            {"LoCUS-heal": (1e-4, 1e-3), "MoBS": (1e-4, 1e-3), "LoCUS-freeze": _about(1e-5)},
+            "Bands: LoCUS-heal and MoBS 1e-4 .. 1e-3; LoCUS-freeze about 1e-5.", records),
+        _check_onsets(
+            "C6", "In-plume failures (N = 20): both start failing at about 1e-2; without "
+            "healing at about 1e-4.", "exp4", "p_p",
+            {"LoCUS-heal": _about(1e-2), "MoBS": _about(1e-2), "LoCUS-freeze": _about(1e-4)},
+            "Bands: LoCUS-heal and MoBS about 1e-2; LoCUS-freeze about 1e-4.", records),
+    ]
+
+
+def _cell_min(seconds: float) -> str:
+    return "–" if math.isnan(seconds) else f"{seconds / 60:.2f}"
+
+
+def _points_table(experiment: Experiment, summaries: dict[tuple[str, int], PointSummary]
+                  ) -> list[str]:
+    lines = [
+        "| point | variant | N | p_f | p_p | trials | found | contact median | mean | sd "
+        "| max flux median | mean | sd | longest |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for pt in experiment.points():
+        s = summaries.get((experiment.name, pt.index))
+        if s is None:
+            continue
+        c, m = s.contact, s.max_flux
+        lines.append(
+            f"| {pt.index} | {pt.label} | {pt.n_drones} | {pt.p_f:g} | {pt.p_p:g} | {s.trials} "
+            f"| {s.found} | {_cell_min(c.median_s)} | {_cell_min(c.mean_s)} | {_cell_min(c.sd_s)} "
+            f"| {_cell_min(m.median_s)} | {_cell_min(m.mean_s)} | {_cell_min(m.sd_s)} "
+            f"| {_cell_min(m.max_s)} |"
+        )
+    return lines
+
+
+def render_report(experiments: Sequence[Experiment], records: Sequence[TrialRecord], *,
+                  command: str | None = None, figures: Sequence[str] = ()) -> str:
+    """The report as Markdown text."""
+    claims = check_claims(records)
+    summaries = summarise_points(records)
+    out = ["# LoCUS experiments: measured results and the paper's claims", ""]
+    if command:
+        out += ["Made by:", "", "```sh", command, "```", ""]
+    out += [
+        f"{len(records)} trials. Times are minutes since take-off. Time statistics (median, "
+        "mean, sample standard deviation with n - 1, longest) count found trials only; "
+        "success counts (found) count every trial. Absolute times depend on our explicit "
+        "speed model, so the claims are checked as orderings and bands, not minutes.",
+        "",
+        "## The paper's claims",
+        "",
+        "| claim | verdict | the paper says |",
+        "|---|---|---|",
+        *(f"| {c.name} | {c.verdict} | {c.statement} |" for c in claims),
+        "",
+    ]
+    for c in claims:
+        out += [f"### {c.name}: {c.verdict}", "", f"Claim: {c.statement}", "",
+                f"Check: {c.definition}", "", *(f"- {e}" for e in c.evidence or ["no data"]), ""]
+    if figures:
+        out += ["## Figures", "", *(f"![{name}]({name})" for name in figures), ""]
+    out += ["## Results per point", ""]
+    for exp in experiments:
+        out += [f"### {exp.title}", "", f"{exp.trials} trials per point.", "",
+                *_points_table(exp, summaries), ""]
+    return "\n".join(out)
+
+
+def write_report(path: str | Path, experiments: Sequence[Experiment],
+                 records: Sequence[TrialRecord], *, command: str | None = None,
+                 figures: Sequence[str] = ()) -> Path:
+    """Write ``report.md`` (see :func:`render_report`); returns its path."""
+    path = Path(path)
+    path.write_text(render_report(experiments, records, command=command, figures=figures))
+    return path

@@ -1,0 +1,74 @@
+"""Random streams for strategies that draw per drone.
+
+A vectorised strategy (MoBS) draws for whichever drones need a number in a call. With one
+shared generator, a drone's numbers depend on which other drones share the strategy and in
+what order they draw: fine for a live flight, wrong for a batch simulator that packs many
+trials into one strategy yet must reproduce every trial from its own seed. Hence two
+sources with the same small interface, ``random(rows) -> one U[0, 1) per row``:
+
+* :class:`SharedStream` wraps one ``numpy.random.Generator``: draws go in row order.
+* :class:`DroneStreams` keeps an independent generator per drone (row), seeded from its
+  own :class:`numpy.random.SeedSequence`, and serves draws from a per-drone block refilled
+  as needed, so a drone's k-th number is the same whatever the batching.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+import numpy as np
+
+__all__ = ["DroneStreams", "RandomSource", "SharedStream", "as_random_source"]
+
+
+class RandomSource(Protocol):
+    def random(self, rows: np.ndarray) -> np.ndarray:
+        """One uniform number in ``[0, 1)`` for each (distinct) row, in row order."""
+        ...
+
+
+class SharedStream:
+    """All rows draw from one generator, in the order asked."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+
+    def random(self, rows: np.ndarray) -> np.ndarray:
+        return self._rng.random(len(rows))
+
+
+class DroneStreams:
+    """One independent stream per row.
+
+    Args:
+        seeds: one seed sequence per row.
+        block: numbers generated per row at a time.
+    """
+
+    def __init__(self, seeds: Sequence[np.random.SeedSequence], block: int = 32) -> None:
+        self._generators = [np.random.Generator(np.random.PCG64(s)) for s in seeds]
+        self._block = block
+        self._pool = np.empty((len(self._generators), block))
+        for row, gen in enumerate(self._generators):
+            self._pool[row] = gen.random(block)
+        self._cursor = np.zeros(len(self._generators), dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self._generators)
+
+    def random(self, rows: np.ndarray) -> np.ndarray:
+        rows = np.asarray(rows, dtype=np.int64)
+        cursor = self._cursor[rows]
+        spent = rows[cursor >= self._block]
+        for row in spent:  # rare: a block lasts `block` draws
+            self._pool[row] = self._generators[row].random(self._block)
+            self._cursor[row] = 0
+        cursor = self._cursor[rows]
+        out = self._pool[rows, cursor]
+        self._cursor[rows] = cursor + 1
+        return out
+
+
+def as_random_source(rng: np.random.Generator | RandomSource) -> RandomSource:
+    """A generator is wrapped as a :class:`SharedStream`; a source is returned as is."""
+    return SharedStream(rng) if isinstance(rng, np.random.Generator) else rng

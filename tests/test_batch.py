@@ -1,0 +1,134 @@
+"""The batch simulator: event-driven runs against the per-tick reference, reproducibility,
+and whole trials."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from mavlink_sim.batch import BatchSim, run_trials
+from mavlink_sim.experiments.trials import SimConfig, TrialSpec
+from mavlink_sim.failures import TICK_S, FailureModel
+from mavlink_sim.plume import NormalisedPlume
+from missions.locus.survey import LocusConfig, LocusSurvey
+
+NO_SUCCESS = SimConfig(success_radius_m=0.0, max_ticks=3_000)  # longer runs are censored
+
+
+def fly(source_xy, p_f, p_p, seed, *, per_tick, n=5, healing="heal"):
+    """One LoCUS swarm; returns (tick of the first loss, tick the last drone was lost)."""
+    sim = BatchSim(NO_SUCCESS, per_tick=per_tick)
+    rng = np.random.default_rng(seed)
+    trial = sim.add_trial(NormalisedPlume(source_xy), n, FailureModel(p_f, p_p), rng)
+    survey = LocusSurvey(LocusConfig(healing=healing), np.random.default_rng(seed + 1),
+                         np.arange(n))
+    sim.attach(survey, [trial])
+    first = []
+    original = sim._fail
+
+    def spy(lanes, tick):
+        first.append(tick)
+        original(lanes, tick)
+
+    sim._fail = spy
+    sim.run()
+    return (first[0] if first else math.inf), trial.end_tick, trial.end_reason
+
+
+def sample(n_trials, source_xy, p_f, p_p, *, per_tick, healing="heal"):
+    out = np.array([fly(source_xy, p_f, p_p, 1000 * k + 7, per_tick=per_tick,
+                        healing=healing)[:2] for k in range(n_trials)], dtype=float)
+    return out[:, 0], out[:, 1]
+
+
+def test_generic_failures_match_the_per_tick_reference():
+    far = (5000.0, 0.0)  # no plume anywhere near: pure generic failures
+    first_e, end_e = sample(150, far, 4e-3, 0.0, per_tick=False)
+    first_t, end_t = sample(150, far, 4e-3, 0.0, per_tick=True)
+    assert np.median(end_t) < NO_SUCCESS.max_ticks
+    assert stats.ks_2samp(first_e, first_t).pvalue > 1e-3
+    assert stats.ks_2samp(end_e, end_t).pvalue > 1e-3
+    # The same test rejects a model that fails twice as often.
+    _, end_2 = sample(150, far, 8e-3, 0.0, per_tick=False)
+    assert stats.ks_2samp(end_2, end_t).pvalue < 1e-4
+
+
+def test_in_plume_failures_match_the_per_tick_reference():
+    # The source lies 6 m upwind of the take-off point: the swarm assembles inside the
+    # plume and climbs its gradient, so readings change from tick to tick while it flies.
+    near = (-6.0, 0.0)
+    first_e, end_e = sample(120, near, 0.0, 0.03, per_tick=False)
+    first_t, end_t = sample(120, near, 0.0, 0.03, per_tick=True)
+    assert np.median(end_t) < NO_SUCCESS.max_ticks
+    assert stats.ks_2samp(first_e, first_t).pvalue > 1e-3
+    assert stats.ks_2samp(end_e, end_t).pvalue > 1e-3
+    # The authors' double draw (about twice the in-plume rate) is rejected.
+    _, end_2 = sample(120, near, 0.0, 0.06, per_tick=False)
+    assert stats.ks_2samp(end_2, end_t).pvalue < 1e-4
+
+
+def test_a_hovering_frozen_swarm_matches_the_reference():
+    near = (-6.0, 0.0)
+    _, end_e = sample(120, near, 0.0, 0.01, per_tick=False, healing="freeze")
+    _, end_t = sample(120, near, 0.0, 0.01, per_tick=True, healing="freeze")
+    assert stats.ks_2samp(end_e, end_t).pvalue > 1e-3
+
+
+def locus(trial, **kw):
+    base = dict(experiment="t", point=0, trial=trial, seed=11, algorithm="locus",
+                healing="heal", n_drones=10, plume="smooth")
+    base.update(kw)
+    return TrialSpec(**base)
+
+
+def test_trials_are_reproducible_and_independent_of_their_chunk():
+    cfg = SimConfig()
+    specs = [locus(0), locus(1, p_f=1e-4), locus(2, plume="perturbed")]
+    together = run_trials(specs, cfg)
+    alone = [run_trials([s], cfg)[0] for s in specs]
+    assert together == alone
+    assert run_trials(specs[::-1], cfg) == together[::-1]
+
+
+def test_the_same_trial_index_meets_the_same_plume_at_every_point():
+    cfg = SimConfig()
+    a = run_trials([locus(3, point=0)], cfg)[0]
+    b = run_trials([locus(3, point=7, n_drones=5)], cfg)[0]
+    c = run_trials([locus(4, point=0)], cfg)[0]
+    assert (a.source_x_m, a.source_y_m) == (b.source_x_m, b.source_y_m)
+    assert (a.source_x_m, a.source_y_m) != (c.source_x_m, c.source_y_m)
+    assert math.hypot(a.source_x_m, a.source_y_m) <= 100.0
+
+
+def test_a_locus_swarm_finds_the_maximum_of_the_smooth_plume():
+    cfg = SimConfig()
+    records = run_trials([locus(k, n_drones=20) for k in range(5)], cfg)
+    for r in records:
+        assert r.found and r.end_reason == "found"
+        assert 0 <= r.t_contact_s <= r.t_max_flux_s < 3600
+        assert r.drones_lost == 0 and r.heals == 0
+        # Every drone flew at least from the take-off point out to the plume.
+        assert r.distance_m > 20 * (math.hypot(r.source_x_m, r.source_y_m) - 30)
+        assert r.t_max_flux_s % TICK_S == 0
+
+
+def test_losses_end_a_trial_and_are_counted():
+    cfg = SimConfig(max_ticks=200_000)
+    (r,) = run_trials([locus(0, p_f=5e-2)], cfg)
+    assert not r.found and r.end_reason == "all lost" and r.drones_lost == 10
+    (r,) = run_trials([locus(0, p_f=2e-4, n_drones=20)], cfg)
+    assert r.heals >= 1 and r.healing_s > 0
+
+
+def test_time_limit():
+    cfg = SimConfig(max_ticks=160)  # 10 s: not even the assembly finishes
+    (r,) = run_trials([locus(0)], cfg)
+    assert r.end_reason == "time limit" and not r.found and math.isnan(r.t_max_flux_s)
+
+
+def test_unknown_algorithm_is_refused():
+    with pytest.raises(ValueError, match="algorithm"):
+        run_trials([locus(0, algorithm="ants")], SimConfig())

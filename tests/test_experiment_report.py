@@ -1,0 +1,207 @@
+"""Report and figures: statistics, the claims logic on hand-made records, and drawing."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mavlink_sim.experiments.figures import FIGURE_FILES, write_figures
+from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
+from mavlink_sim.experiments.report import (
+    NOT_ENOUGH,
+    NOT_SUPPORTED,
+    SUPPORTED,
+    PointSummary,
+    TimeStats,
+    check_claims,
+    render_report,
+    success_onset,
+)
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord
+from test_experiment_runner import fake_trials
+
+LABELS = {"LoCUS-heal": ("locus", "heal"), "LoCUS-none": ("locus", "none"),
+          "LoCUS-freeze": ("locus", "freeze"), "MoBS": ("mobs", "-")}
+
+
+def rec(experiment: str, label: str, n: int = 5, plume: str = "smooth", *, found: bool = True,
+        contact_s: float = 60.0, flux_s: float = 120.0, p_f: float = 0.0, p_p: float = 0.0,
+        trial: int = 0) -> TrialRecord:
+    algorithm, healing = LABELS[label]
+    return TrialRecord(
+        experiment=experiment, point=0, trial=trial, seed=0, algorithm=algorithm,
+        healing=healing, n_drones=n, plume=plume, p_f=p_f, p_p=p_p, found=found,
+        t_contact_s=contact_s, t_max_flux_s=flux_s if found else math.nan, drones_lost=0,
+        heals=0, healing_s=0.0, distance_m=0.0, end_reason="found" if found else "all lost",
+        source_x_m=0.0, source_y_m=0.0)
+
+
+def times(experiment, label, n, plume, flux_min, contact_min=None):
+    """Found trials with the given times to max flux (and contact), minutes."""
+    contact_min = contact_min or [t / 2 for t in flux_min]
+    return [rec(experiment, label, n, plume, contact_s=c * 60, flux_s=f * 60, trial=k)
+            for k, (f, c) in enumerate(zip(flux_min, contact_min))]
+
+
+def claim(records, name):
+    return {c.name: c for c in check_claims(records)}[name]
+
+
+def test_time_stats_use_found_trials_only():
+    group = [rec("exp1", "MoBS", flux_s=60.0), rec("exp1", "MoBS", flux_s=180.0),
+             rec("exp1", "MoBS", found=False)]
+    s = PointSummary.of(group)
+    assert (s.trials, s.found) == (3, 2)
+    assert s.max_flux == TimeStats(2, 120.0, 120.0, pytest.approx(84.8528, rel=1e-4), 180.0)
+    assert s.contact.n == 2  # the unfound trial's contact time does not count either
+    assert TimeStats.of([]).n == 0 and math.isnan(TimeStats.of([5.0]).sd_s)
+
+
+def test_c1_compares_mean_and_sd_at_five_drones_on_the_smooth_plume():
+    locus = times("exp1", "LoCUS-heal", 5, "smooth", [10, 11, 12])
+    mobs = times("exp1", "MoBS", 5, "smooth", [5, 20, 35])
+    assert claim(locus + mobs, "C1").verdict == SUPPORTED
+    slow_locus = times("exp1", "LoCUS-heal", 5, "smooth", [30, 31, 32])
+    c1 = claim(slow_locus + mobs, "C1")
+    assert c1.verdict == NOT_SUPPORTED  # mean above MoBS's, though sd below
+    assert any("mean: LoCUS 31.00 min, MoBS 20.00 min" in e for e in c1.evidence)
+    assert claim(locus, "C1").verdict == NOT_ENOUGH
+    perturbed = times("exp2", "LoCUS-heal", 5, "perturbed", [10, 11, 12])
+    assert claim(perturbed + mobs, "C1").verdict == NOT_ENOUGH
+
+
+def test_c2_mobs_first_contact_faster_at_ten_and_twenty():
+    records = []
+    for n in (10, 20):
+        records += times("exp1", "LoCUS-heal", n, "smooth", [20, 20], [10, 12])
+        records += times("exp1", "MoBS", n, "smooth", [20, 20], [5, 6])
+    assert claim(records, "C2").verdict == SUPPORTED
+    records += times("exp1", "MoBS", 20, "smooth", [20], [100])
+    assert claim(records, "C2").verdict == NOT_SUPPORTED
+    assert claim(records[:4], "C2").verdict == SUPPORTED  # N = 10 only: judged on it
+    assert claim([], "C2").verdict == NOT_ENOUGH
+
+
+def test_c3_every_perturbed_size_and_the_paper_outliers():
+    records = []
+    for n in (2, 5, 10, 20):
+        records += times("exp2", "LoCUS-heal", n, "perturbed", [10, 12])
+        records += times("exp2", "MoBS", n, "perturbed", [15, 60 * n])
+    c3 = claim(records, "C3")
+    assert c3.verdict == SUPPORTED
+    assert any("N = 5:" in e and "MoBS 300.00 min (paper's MoBS: 344 min)" in e
+               for e in c3.evidence)
+    records += times("exp2", "LoCUS-heal", 2, "perturbed", [10_000])
+    assert claim(records, "C3").verdict == NOT_SUPPORTED
+
+
+def test_c4_needs_lower_sd_everywhere():
+    records = []
+    for plume, exp in (("smooth", "exp1"), ("perturbed", "exp2")):
+        for n in (5, 10, 20):
+            records += times(exp, "LoCUS-heal", n, plume, [10, 11], [5, 6])
+            records += times(exp, "MoBS", n, plume, [5, 25], [1, 20])
+    assert claim(records, "C4").verdict == SUPPORTED
+    records += times("exp1", "LoCUS-heal", 10, "smooth", [100], [1])
+    c4 = claim(records, "C4")
+    assert c4.verdict == NOT_SUPPORTED
+    assert sum("(fails)" in e for e in c4.evidence) == 1
+
+
+def failure_records(experiment: str, onsets: dict[str, float], field: str = "p_f"):
+    """20 trials per point; each variant succeeds 20/20 below its onset, 10/20 from it."""
+    records = []
+    for p in parse_probabilities("1e-1..1e-6"):
+        for label, onset in onsets.items():
+            for k in range(20):
+                ok = p < onset or k % 2 == 0
+                records.append(rec(experiment, label, 20, found=ok, trial=k, **{field: p}))
+    return records
+
+
+def test_success_onset():
+    records = failure_records("exp3", {"MoBS": 3e-4})
+    onset, tested = success_onset(records, lambda r: r.p_f)
+    assert onset == 3e-4 and len(tested) == 46 and tested[0] == 1e-6
+    assert success_onset(failure_records("exp3", {"MoBS": 1.0}), lambda r: r.p_f)[0] is None
+
+
+def test_c5_onsets_in_the_paper_bands():
+    paper_like = {"LoCUS-heal": 5e-4, "MoBS": 2e-4, "LoCUS-freeze": 1e-5, "LoCUS-none": 1e-2}
+    c5 = claim(failure_records("exp3", paper_like), "C5")
+    assert c5.verdict == SUPPORTED  # LoCUS-none is reported, not judged
+    assert any(e.startswith("LoCUS-none: onset 0.01") and "not judged" in e for e in c5.evidence)
+    late_freeze = {**paper_like, "LoCUS-freeze": 1e-3}
+    assert claim(failure_records("exp3", late_freeze), "C5").verdict == NOT_SUPPORTED
+    never = {**paper_like, "MoBS": 2.0}
+    assert claim(failure_records("exp3", never), "C5").verdict == NOT_SUPPORTED
+    narrow = [r for r in failure_records("exp3", paper_like) if r.p_f >= 1e-2]
+    assert claim(narrow, "C5").verdict == NOT_ENOUGH  # fails at the smallest p tested
+    assert claim(failure_records("exp3", {"MoBS": 2e-4}), "C5").verdict == NOT_ENOUGH
+
+
+def test_c6_uses_in_plume_failures():
+    paper_like = {"LoCUS-heal": 1e-2, "MoBS": 2e-2, "LoCUS-freeze": 1e-4, "LoCUS-none": 1e-4}
+    assert claim(failure_records("exp4", paper_like, "p_p"), "C6").verdict == SUPPORTED
+    assert claim(failure_records("exp3", paper_like), "C6").verdict == NOT_ENOUGH
+    early = {**paper_like, "MoBS": 1e-4}
+    assert claim(failure_records("exp4", early, "p_p"), "C6").verdict == NOT_SUPPORTED
+
+
+def synthetic_run(names=("exp1", "exp2", "exp3", "exp4"), sizes=(2, 5, 10, 20), trials=4):
+    exps = define_experiments(list(names), trials=trials,
+                              sizes=sizes if {"exp1", "exp2"} & set(names) else None,
+                              p_values=parse_probabilities("1e-1..1e-4")
+                              if {"exp3", "exp4"} & set(names) else None)
+    return exps, fake_trials(plan_specs(exps, seed=1), SimConfig())
+
+
+def test_report_has_tables_definitions_and_verdicts():
+    exps, records = synthetic_run()
+    text = render_report(exps, records, command="locus experiment all --out x",
+                         figures=["fig5_times.png"])
+    assert "locus experiment all --out x" in text and "![fig5_times.png](fig5_times.png)" in text
+    for name in ("C1", "C2", "C3", "C4", "C5", "C6"):
+        assert f"### {name}: " in text
+    assert text.count("Check: ") == 6 and "found trials only" in text
+    for exp in exps:
+        assert f"### {exp.title}" in text
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "LoCUS-freeze" in line]
+    assert len(rows) == 2 * 28  # exp3 and exp4: 28 probabilities each
+    verdicts = {line.split(" | ")[1] for line in text.splitlines() if line.startswith("| C")}
+    assert len([line for line in text.splitlines() if line.startswith("| C")]) == 6
+    assert verdicts <= {SUPPORTED, NOT_SUPPORTED, NOT_ENOUGH}
+
+
+def test_report_of_nothing_does_not_crash():
+    text = render_report(define_experiments(["exp1"]), [])
+    assert text.count(NOT_ENOUGH) >= 6
+
+
+def is_png(path) -> bool:
+    return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_figures_of_every_experiment(tmp_path):
+    _, records = synthetic_run()
+    written = write_figures(tmp_path, records)
+    assert [p.name for p in written] == list(FIGURE_FILES)
+    assert all(is_png(p) and p.stat().st_size > 10_000 for p in written)
+
+
+@pytest.mark.parametrize("names, sizes, expected", [
+    (("exp1",), (5,), ["fig5_times.png", "sizes.png"]),
+    (("exp2",), (3, 4), ["fig5_times.png", "sizes.png"]),  # no paper size: draws what is there
+    (("exp4",), None, ["fig6_failures.png"]),
+])
+def test_figures_draw_only_what_the_data_holds(tmp_path, names, sizes, expected):
+    _, records = synthetic_run(names, sizes)
+    assert [p.name for p in write_figures(tmp_path, records)] == expected
+    assert write_figures(tmp_path, []) == []
+
+
+def test_figures_survive_points_without_found_trials(tmp_path):
+    records = [rec("exp1", "MoBS", 5, found=False), rec("exp1", "LoCUS-heal", 5),
+               rec("exp3", "MoBS", 20, found=False, p_f=0.1), rec("exp3", "MoBS", 20, p_f=0.0)]
+    assert len(write_figures(tmp_path, records)) == 3

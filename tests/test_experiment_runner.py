@@ -1,0 +1,223 @@
+"""Experiment runner: chunks, resume, worker independence, the process pool and Dask.
+
+The trial functions here are fakes (deterministic functions of the trial's seed): the
+orchestration is what is tested. They live at module level so worker processes can import
+them as ``test_experiment_runner:fake_trials``; other test modules use them too.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from mavlink_sim.experiments.grid import define_experiments, plan_specs
+from mavlink_sim.experiments.runner import (
+    ExperimentRun,
+    RunnerError,
+    load_trial_fn,
+    make_chunks,
+    run_chunk,
+    run_chunks,
+)
+from mavlink_sim.experiments.store import read_records
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord, TrialSpec, trial_seed
+
+FAKE = "test_experiment_runner:fake_trials"
+SPEC_FIELDS = [f.name for f in fields(TrialSpec)]
+
+
+def fake_record(spec: TrialSpec, config: SimConfig) -> TrialRecord:
+    """A plausible, deterministic outcome drawn from the trial's own seed."""
+    rng = np.random.default_rng(trial_seed(spec))
+    p_loss = min(1.0, 3000 * spec.p_f + 30 * spec.p_p)
+    found = bool(rng.random() >= p_loss)
+    scale_s = 300.0 if spec.algorithm == "locus" else 200.0 + 40.0 * spec.n_drones
+    t_contact_s = float(rng.exponential(scale_s))
+    t_max_flux_s = t_contact_s + float(rng.exponential(scale_s / 2)) if found else math.nan
+    return TrialRecord(
+        **{name: getattr(spec, name) for name in SPEC_FIELDS},
+        found=found,
+        t_contact_s=t_contact_s,
+        t_max_flux_s=t_max_flux_s,
+        drones_lost=int(rng.integers(0, spec.n_drones + 1)),
+        heals=int(rng.integers(0, 5)),
+        healing_s=float(rng.random() * 60),
+        distance_m=float(rng.random() * 1000 * config.r_max_m),
+        end_reason="found" if found else "all lost",
+        source_x_m=float(rng.uniform(-100, 100)),
+        source_y_m=float(rng.uniform(-100, 100)),
+    )
+
+
+def fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
+    """Trial function with the signature of ``mavlink_sim.batch.run_trials``."""
+    return [fake_record(spec, config) for spec in specs]
+
+
+def slow_fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
+    """``fake_trials`` taking 50 ms per trial, so a run can be interrupted midway."""
+    time.sleep(0.05 * len(specs))
+    return fake_trials(specs, config)
+
+
+class CountingTrials:
+    """In-process fake that remembers every trial it was asked to run."""
+
+    def __init__(self, interrupt_after_chunks: int | None = None) -> None:
+        self.keys: list[tuple[str, int, int]] = []
+        self.chunks = 0
+        self.interrupt_after_chunks = interrupt_after_chunks
+
+    def __call__(self, specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
+        if self.chunks == self.interrupt_after_chunks:
+            raise KeyboardInterrupt
+        self.chunks += 1
+        self.keys += [s.key for s in specs]
+        return fake_trials(specs, config)
+
+
+def small_experiments(trials: int = 10):
+    return define_experiments(["exp1", "exp3"], trials=trials, sizes=(2, 3),
+                              p_values=(1e-3, 1e-4))
+
+
+def sorted_rows(folder) -> list[str]:
+    return sorted(repr(r) for r in read_records(folder))  # repr: nan compares equal
+
+
+def test_chunks_group_by_point_and_split_evenly():
+    exp = define_experiments(["exp1"], trials=30, sizes=(2, 3))
+    specs = plan_specs(exp, seed=0)
+    chunks = make_chunks(specs, chunk_trials=25)
+    assert [len(c) for c in chunks] == [15, 15] * 4
+    assert all(len({(s.experiment, s.point) for s in c}) == 1 for c in chunks)
+    assert [s for c in chunks for s in c] == specs  # order kept, nothing lost
+    assert [len(c) for c in make_chunks(specs[:7], 25)] == [7]
+    assert [len(c) for c in make_chunks(specs[:26], 25)] == [13, 13]
+    assert make_chunks([], 25) == []
+    with pytest.raises(ValueError):
+        make_chunks(specs, 0)
+
+
+def test_chunks_of_a_resumed_point_hold_only_its_missing_trials():
+    specs = plan_specs(define_experiments(["exp1"], trials=100, sizes=(5,)), seed=0)
+    missing = [s for s in specs if s.point == 1 and s.trial >= 40]
+    chunks = make_chunks(missing)
+    assert [len(c) for c in chunks] == [20, 20, 20]
+    assert [c[0].trial for c in chunks] == [40, 60, 80]
+
+
+def test_resume_computes_only_the_missing_trials(tmp_path):
+    exps, config = small_experiments(), SimConfig()
+    interrupted = CountingTrials(interrupt_after_chunks=3)
+    with ExperimentRun(tmp_path, exps, config, trial_fn=interrupted) as run:
+        assert run.total == 4 * 10 + 8 * 10 and run.already_done == 0
+        with pytest.raises(KeyboardInterrupt):
+            run.run(workers=1, chunk_trials=5)
+        assert run.ran_now == 15
+    assert len(read_records(tmp_path)) == 15
+
+    again = CountingTrials()  # the same trial function, so the same configuration
+    with ExperimentRun(tmp_path, exps, config, trial_fn=again) as run:
+        assert run.already_done == 15 and len(run.missing()) == 105
+        assert run.run(workers=1) == 105
+        assert len(run.records()) == 120
+    assert set(interrupted.keys).isdisjoint(again.keys)
+    assert len(again.keys) == len(set(again.keys)) == 105
+    keys = [(r.experiment, r.point, r.trial) for r in read_records(tmp_path)]
+    assert sorted(keys) == sorted(s.key for s in plan_specs(exps, 0))
+
+    nothing = CountingTrials()
+    with ExperimentRun(tmp_path, exps, config, trial_fn=nothing) as run:
+        assert run.run(workers=1) == 0 and run.already_done == 120
+    assert nothing.chunks == 0
+
+
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
+    exps, config = small_experiments(trials=6), SimConfig()
+    for workers in (1, 2):
+        with ExperimentRun(tmp_path / f"w{workers}", exps, config, trial_fn=FAKE) as run:
+            run.run(workers=workers, chunk_trials=4)
+    one, two = sorted_rows(tmp_path / "w1"), sorted_rows(tmp_path / "w2")
+    assert len(one) == 12 * 6 and one == two
+    assert (tmp_path / "w1" / "config.json").read_text() == (
+        tmp_path / "w2" / "config.json").read_text()
+
+
+def test_pool_reports_every_chunk_once():
+    specs = plan_specs(small_experiments(trials=3), seed=4)
+    chunks = make_chunks(specs, 2)
+    seen: list[TrialRecord] = []
+    run_chunks(chunks, SimConfig(), trial_fn=fake_trials, workers=2, on_chunk=seen.extend)
+    assert sorted(repr(r) for r in seen) == sorted(repr(r) for r in fake_trials(specs, SimConfig()))
+
+
+def test_dask_local_cluster_gives_the_same_results(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    exps, config = small_experiments(trials=4), SimConfig()
+    with ExperimentRun(tmp_path / "local", exps, config, trial_fn=FAKE) as run:
+        run.run(workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        with ExperimentRun(tmp_path / "dask", exps, config, trial_fn=FAKE) as run:
+            seen = []
+            assert run.run(scheduler=cluster.scheduler_address, chunk_trials=3,
+                           on_chunk=seen.append) == 48
+            assert len(seen) == 12 * 2  # 4 trials per point in chunks of at most 3: 2 + 2
+    assert sorted_rows(tmp_path / "dask") == sorted_rows(tmp_path / "local")
+
+
+def test_unreachable_scheduler_is_one_clear_error():
+    dask = pytest.importorskip("dask")
+    chunks = make_chunks(plan_specs(small_experiments(trials=1), seed=0))
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        with pytest.raises(RunnerError, match="cannot connect to the Dask scheduler"):
+            run_chunks(chunks, SimConfig(), trial_fn=FAKE, scheduler="tcp://127.0.0.1:9",
+                       on_chunk=lambda records: None)
+
+
+def test_trial_function_by_import_path():
+    assert load_trial_fn(FAKE) is fake_trials
+    for bad, message in (("no_colon", "module:function"), ("no_such_module_xyz:f", "cannot load"),
+                         ("test_experiment_runner:missing", "cannot load"),
+                         ("test_experiment_runner:FAKE", "not callable")):
+        with pytest.raises(RunnerError, match=message):
+            load_trial_fn(bad)
+
+
+def test_records_that_do_not_match_their_chunk_are_refused():
+    specs = plan_specs(small_experiments(trials=2), seed=0)[:2]
+    assert [r.trial for r in run_chunk(FAKE, specs, SimConfig())] == [0, 1]
+    with pytest.raises(RuntimeError, match="do not match"):
+        run_chunk(lambda s, c: fake_trials(s[::-1], c), specs, SimConfig())
+    with pytest.raises(RuntimeError, match="do not match"):
+        run_chunk(lambda s, c: fake_trials(s[:1], c), specs, SimConfig())
+
+
+def test_bad_trial_function_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(RunnerError):
+        ExperimentRun(tmp_path / "out", small_experiments(), SimConfig(), trial_fn="nope:f")
+    assert not (tmp_path / "out").exists()
+
+
+def test_config_records_the_effective_configuration(tmp_path):
+    import json
+
+    config = SimConfig(r_min_m=2.0, r_max_m=4.0)
+    with ExperimentRun(tmp_path, small_experiments(), config, seed=7, trial_fn=FAKE):
+        pass
+    doc = json.loads((tmp_path / "config.json").read_text())
+    assert doc["seed"] == 7 and doc["trial_fn"] == FAKE
+    assert doc["sim"]["r_min_m"] == 2.0 and doc["sim"]["r_max_m"] == 4.0
+    assert doc["sim"]["max_ticks"] == 1_000_000
+    exp1, exp3 = doc["experiments"]
+    assert exp1 == {"name": "exp1", "failure_model": "none", "plume": "smooth",
+                    "sizes": [2, 3], "p_values": [0.0], "variants": ["LoCUS-heal", "MoBS"],
+                    "trials": 10}
+    assert exp3["p_values"] == [1e-3, 1e-4] and exp3["sizes"] == [20]
+    assert exp3["variants"] == ["LoCUS-heal", "LoCUS-none", "LoCUS-freeze", "MoBS"]
+    assert "locus_version" in doc
