@@ -51,7 +51,7 @@ from mavlink_sim.experiments.trials import (
     trial_seed,
 )
 from mavlink_sim.failures import TICK_S, FailureModel
-from mavlink_sim.plume import THRESHOLD, NormalisedPlume
+from mavlink_sim.plume import PLUME_HALF_WIDTH_M, PLUME_LENGTH_M, THRESHOLD, NormalisedPlume
 from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
 from missions.streams import DroneStreams
@@ -310,6 +310,9 @@ class BatchSim:
             self.now[g.lanes] = ticks.max()
 
     def _by_group(self, lanes: np.ndarray):
+        if len(self._groups) == 1:
+            yield self._groups[0], slice(None)
+            return
         groups = self.group_of[lanes]
         for g_index in np.unique(groups):
             sel = groups == g_index
@@ -484,6 +487,8 @@ class BatchSim:
         success radius of the lane's trial maximum."""
         r = self.config.success_radius_m
         p0 = self.frm[lanes, :2] - self.peak[lanes]
+        if ((p0 * p0).sum(axis=1) > (self.hop_m[lanes] + r) ** 2).all():
+            return  # no hop comes near its maximum (the usual case)
         u = self.to[lanes, :2] - self.frm[lanes, :2]
         a = (u * u).sum(axis=1)
         b = 2.0 * (u * p0).sum(axis=1)
@@ -537,16 +542,30 @@ class BatchSim:
             return np.zeros((len(lanes), 0)), counts
         k = start[:, None] + 1 + np.arange(width)[None, :]
         valid = k <= stop[:, None]
-        elapsed = (k - self.t0[lanes][:, None]) * TICK_S
-        d = self.hop_m[lanes][:, None]
-        s = self.body.travelled_m(d, elapsed)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            frac = np.where(d > 0, s / d, 1.0)
-        frm = self.frm[lanes, None, :2]
-        xy = frm + frac[..., None] * (self.to[lanes, None, :2] - frm)
-        r = self._reading_grid(lanes, xy)
-        h = self._tick_hazard(self.h_g[lanes][:, None], self.p_p[lanes][:, None], r)
+        h = np.broadcast_to(self.h_g[lanes][:, None], valid.shape).copy()
+        near = self._hop_near_plume(lanes)
+        if near.any():  # readings tick by tick, only for hops that can meet the plume
+            ln = lanes[near]
+            elapsed = (k[near] - self.t0[ln][:, None]) * TICK_S
+            d = self.hop_m[ln][:, None]
+            s = self.body.travelled_m(d, elapsed)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.where(d > 0, s / d, 1.0)
+            frm = self.frm[ln, None, :2]
+            xy = frm + frac[..., None] * (self.to[ln, None, :2] - frm)
+            r = self._reading_grid(ln, xy)
+            h[near] = self._tick_hazard(self.h_g[ln][:, None], self.p_p[ln][:, None], r)
         return np.where(valid, h, 0.0), counts
+
+    def _hop_near_plume(self, lanes: np.ndarray) -> np.ndarray:
+        """False where a hop lies wholly on the far side of one edge of its plume's box
+        (upwind of the source, past its length or beyond its width), so it reads zero."""
+        a = _plume_frame(self.frm[lanes, :2] - self.src[lanes], self.wind[lanes])
+        b = _plume_frame(self.to[lanes, :2] - self.src[lanes], self.wind[lanes])
+        length, half_width = PLUME_LENGTH_M, PLUME_HALF_WIDTH_M
+        return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
+                 | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
+                 | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
 
     @staticmethod
     def _tick_hazard(h_g: np.ndarray, p_p: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -41,6 +41,8 @@ from numpy.typing import ArrayLike
 from scipy.optimize import minimize_scalar
 
 __all__ = [
+    "PLUME_HALF_WIDTH_M",
+    "PLUME_LENGTH_M",
     "THRESHOLD",
     "Co2Sensor",
     "GaussianPlume",
@@ -55,8 +57,8 @@ _K = 1000.0
 _U = 50_000.0
 _H = 0.15
 _METRES_PER_SCALED_UNIT = 5.0
-_MAX_DOWNWIND_M = 200.0
-_MAX_CROSSWIND_M = 20.0
+PLUME_LENGTH_M = 200.0
+PLUME_HALF_WIDTH_M = 20.0
 _MAX_SEARCH_M = 10.0  # the maximum lies well inside; 10 m downwind the field is down to 1/3
 
 THRESHOLD = 0.005
@@ -194,12 +196,16 @@ class NormalisedPlume:
             upwind, beyond 200 m downwind, beyond 20 m crosswind and below
             :data:`THRESHOLD`.
         """
-        d, c = plume_frame(x_m, y_m, self.source_xy_m, self.wind_dir_rad)
-        inside = (d <= _MAX_DOWNWIND_M) & (np.abs(c) <= _MAX_CROSSWIND_M)
-        value = np.where(inside, _experiment_field(d, c, self.perturbed), 0.0)
-        # min: keep round-off at the peak from reading a hair above 1.
-        value = np.minimum(value / _centreline_max(self.perturbed)[1], 1.0)
-        return np.where(value >= THRESHOLD, value, 0.0)[()]
+        d, c = np.broadcast_arrays(*plume_frame(x_m, y_m, self.source_xy_m, self.wind_dir_rad))
+        inside = (d > 0) & (d <= PLUME_LENGTH_M) & (np.abs(c) <= PLUME_HALF_WIDTH_M)
+        out = np.zeros(d.shape)
+        if inside.any():  # evaluate only inside the plume's box (most points of a survey
+            d_in, c_in = d[inside], c[inside]  # lie outside it)
+            value = _experiment_field(d_in, c_in, self.perturbed)
+            # min: keep round-off at the peak from reading a hair above 1.
+            value = np.minimum(value / _centreline_max(self.perturbed)[1], 1.0)
+            out[inside] = np.where(value >= THRESHOLD, value, 0.0)
+        return out[()]
 
 
 @dataclass(frozen=True, slots=True)

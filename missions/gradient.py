@@ -33,13 +33,15 @@ increment to the formation's rotation. Otherwise LoCUS continues its spiral.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
 __all__ = ["FitIssue", "PlaneFit", "ReadingWindow", "fit_plane", "gradient_step"]
+
+# Below this ratio of singular values the normal equations lose too many digits: use lstsq.
+_CLOSED_FORM_RATIO = 1e-3
 
 
 class FitIssue(str, Enum):
@@ -143,10 +145,25 @@ def fit_plane(
     centroid = xy_m.mean(axis=0)
     mean_value = float(values.mean())
     centred = xy_m - centroid
-    slope, _, _, singular = np.linalg.lstsq(centred, values - mean_value, rcond=None)
-    # lstsq returns fewer singular values for fewer rows than columns.
-    s_max = float(singular[0]) if len(singular) else 0.0
-    s_min = float(singular[1]) if len(singular) > 1 else 0.0
+    dv = values - mean_value
+    # The 2 x 2 normal equations of the centred problem, solved in closed form when they
+    # are well conditioned (the common case, and much faster than an SVD); otherwise
+    # lstsq, which also gives the minimum-norm slope of a degenerate fit.
+    cx, cy = centred[:, 0], centred[:, 1]
+    sxx, syy, sxy = float(cx @ cx), float(cy @ cy), float(cx @ cy)
+    half_gap = math.hypot((sxx - syy) / 2.0, sxy)
+    l_max = (sxx + syy) / 2.0 + half_gap
+    det = sxx * syy - sxy * sxy
+    l_min = max(det / l_max, 0.0) if l_max > 0 else 0.0
+    s_max, s_min = math.sqrt(l_max), math.sqrt(l_min)
+    if n >= 3 and s_min > _CLOSED_FORM_RATIO * s_max:
+        sxv, syv = float(cx @ dv), float(cy @ dv)
+        slope = ((syy * sxv - sxy * syv) / det, (sxx * syv - sxy * sxv) / det)
+    else:
+        slope, _, _, singular = np.linalg.lstsq(centred, dv, rcond=None)
+        # lstsq returns fewer singular values for fewer rows than columns.
+        s_max = float(singular[0]) if len(singular) else 0.0
+        s_min = float(singular[1]) if len(singular) > 1 else 0.0
 
     # Rounding of the coordinates themselves and of their mean leaves up to about
     # n * eps * |xy| of spurious spread: no tolerance may fall below that floor.
@@ -171,26 +188,28 @@ def fit_plane(
 
 
 class ReadingWindow:
-    """The last ``capacity`` readings, oldest first.
+    """The last ``capacity`` readings, oldest first (a numpy ring buffer).
 
     Args:
         capacity: readings kept (>= 1); LoCUS uses ``2 * N_alive``.
     """
 
     def __init__(self, capacity: int) -> None:
-        self._readings: deque[tuple[float, float, float]] = deque(maxlen=_checked(capacity))
+        self._data = np.empty((_checked(capacity), 3))  # x_m, y_m, value
+        self._start = 0  # row of the oldest reading
+        self._count = 0
 
     @property
     def capacity(self) -> int:
         """Readings kept."""
-        return self._readings.maxlen or 0
+        return len(self._data)
 
     def __len__(self) -> int:
-        return len(self._readings)
+        return self._count
 
     def add(self, x_m: float, y_m: float, value: float) -> None:
         """Add one reading at ``(x_m, y_m)``, dropping the oldest when full."""
-        self._readings.append((float(x_m), float(y_m), float(value)))
+        self.add_many(np.array([[x_m, y_m]], dtype=float), np.array([value], dtype=float))
 
     def add_many(self, xy_m: np.ndarray, values: np.ndarray) -> None:
         """Add readings in order; ``xy_m`` of shape ``(n, 2)`` metres, ``values`` ``(n,)``."""
@@ -198,36 +217,58 @@ class ReadingWindow:
         values = np.asarray(values, dtype=float).reshape(-1)
         if len(xy_m) != len(values):
             raise ValueError(f"{len(xy_m)} positions but {len(values)} values")
-        for (x_m, y_m), value in zip(xy_m, values):
-            self.add(x_m, y_m, value)
+        cap = self.capacity
+        if len(values) >= cap:  # only the newest `cap` survive
+            self._data[:, :2] = xy_m[-cap:]
+            self._data[:, 2] = values[-cap:]
+            self._start, self._count = 0, cap
+            return
+        rows = (self._start + self._count + np.arange(len(values))) % cap
+        self._data[rows, :2] = xy_m
+        self._data[rows, 2] = values
+        overflow = max(self._count + len(values) - cap, 0)
+        self._start = (self._start + overflow) % cap
+        self._count = min(self._count + len(values), cap)
+
+    def _ordered(self) -> np.ndarray:
+        rows = (self._start + np.arange(self._count)) % self.capacity
+        return self._data[rows]
 
     def resize(self, capacity: int) -> None:
         """Keep at most ``capacity`` readings from now on, dropping the oldest extra ones."""
-        self._readings = deque(self._readings, maxlen=_checked(capacity))
+        capacity = _checked(capacity)
+        if capacity == self.capacity:
+            return
+        kept = self._ordered()[-capacity:]
+        self._data = np.empty((capacity, 3))
+        self._data[: len(kept)] = kept
+        self._start, self._count = 0, len(kept)
 
     def clear(self) -> None:
         """Forget every reading."""
-        self._readings.clear()
+        self._start = self._count = 0
 
     def copy(self) -> ReadingWindow:
         """An independent copy."""
         other = ReadingWindow(self.capacity)
-        other._readings.extend(self._readings)
+        other._data = self._data.copy()
+        other._start, other._count = self._start, self._count
         return other
 
     @property
     def xy_m(self) -> np.ndarray:
         """Positions, shape ``(n, 2)``, local metres, oldest first."""
-        return np.array([r[:2] for r in self._readings], dtype=float).reshape(-1, 2)
+        return self._ordered()[:, :2]
 
     @property
     def values(self) -> np.ndarray:
         """Readings, shape ``(n,)``, oldest first."""
-        return np.array([r[2] for r in self._readings], dtype=float)
+        return self._ordered()[:, 2]
 
     def fit(self, **tolerances: float) -> PlaneFit:
         """:func:`fit_plane` over the window (``tolerances`` are passed on)."""
-        return fit_plane(self.xy_m, self.values, **tolerances)
+        data = self._ordered()
+        return fit_plane(data[:, :2], data[:, 2], **tolerances)
 
 
 def _checked(capacity: int) -> int:

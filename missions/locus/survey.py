@@ -48,7 +48,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike
 
-from missions.gradient import ReadingWindow, gradient_step
+from missions.gradient import ReadingWindow, fit_plane, gradient_step
 from missions.locus.formation import Formation, Move
 from missions.locus.slots import FormationError, Packing
 from missions.protocol import (
@@ -447,8 +447,9 @@ class LocusSurvey:
                 self._stall = 0 if improved else self._stall + 1
                 if self._stall >= self.config.stall_waypoints:
                     return [Land(self.alive_drones, home=True), *self._finish("converged")]
-        fit = self._window.fit()
-        in_plume = bool(self._window.values.max(initial=-math.inf) >= self.config.contact_threshold)
+        window_xy, window_values = self._window.xy_m, self._window.values
+        fit = fit_plane(window_xy, window_values)
+        in_plume = bool(window_values.max(initial=-math.inf) >= self.config.contact_threshold)
         if fit.well_posed and in_plume:
             (x, y), turn = gradient_step(
                 (float(self.waypoint_m[0]), float(self.waypoint_m[1])), fit, self._rng,
