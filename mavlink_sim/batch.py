@@ -204,6 +204,7 @@ class BatchSim:
         self.hazard_end = np.zeros(n)  # cumulative hazard at plan_end
         self.h_hover = np.zeros(n)
         self.fail_ver = np.zeros(n, dtype=np.int64)
+        self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # under the current plan
         for k, trial in enumerate(self._trials):
             lanes = trial.lanes
             self.trial_of[lanes] = k
@@ -248,9 +249,7 @@ class BatchSim:
                 return
             tick, kind, _, lanes, versions = heapq.heappop(events)
             if kind == _FAIL:
-                ok = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
-                if ok.any():
-                    self._fail(lanes[ok], tick)
+                self._failure_event(tick, lanes, versions)
                 continue
             ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
             if not ok.any():
@@ -601,45 +600,68 @@ class BatchSim:
             self._push_failures(lg, np.where(np.isfinite(k), np.maximum(k, 1), _NEVER))
         if generic.all():
             return
-        sub = np.flatnonzero(~generic)
-        lp = lanes[sub]
-        tick = tick[sub]
-        h0 = np.zeros(len(lp)) if start_hazard is None else start_hazard[sub]
-        hop = self.moving[lp]
-        self.plan_tick[lp] = tick
-        self.hazard_start[lp] = h0
-        self.plan_end[lp] = np.where(hop, self.t1[lp], tick)
-        self.hazard_end[lp] = h0
-        fail = np.full(len(lp), _NEVER, dtype=np.int64)
+        if generic.any():
+            keep = ~generic
+            lanes, tick = lanes[keep], tick[keep]
+            start_hazard = None if start_hazard is None else start_hazard[keep]
+        h0 = np.zeros(len(lanes)) if start_hazard is None else start_hazard
+        hop = self.moving[lanes]
+        self.plan_tick[lanes] = tick
+        self.hazard_start[lanes] = h0
+        end = np.where(hop, self.t1[lanes], tick)
+        self.plan_end[lanes] = end
+        hazard_end = h0.copy()
+        h_hover = np.zeros(len(lanes))
+        fail = np.full(len(lanes), _NEVER, dtype=np.int64)
+        ended = np.zeros(len(lanes), dtype=bool)  # hover hazard known from the hop's last tick
         if hop.any():
-            lm = lp[hop]
+            lm = lanes[hop]
             h, counts = self._hop_hazard(lm, tick[hop], self.t1[lm])
             if h.shape[1]:
                 cum = h0[hop][:, None] + np.cumsum(h, axis=1)
                 crossed = cum >= self.budget[lm][:, None]
                 first = np.where(crossed.any(axis=1), crossed.argmax(axis=1), -1)
-                rows = np.flatnonzero(hop)
-                fail[rows[first >= 0]] = tick[hop][first >= 0] + 1 + first[first >= 0]
-                last = cum[np.arange(len(lm)), np.maximum(counts - 1, 0)]
-                self.hazard_end[lm] = np.where(counts > 0, last, h0[hop])
-        # Then hover where the hop ends (or here): a constant hazard from that reading.
-        rest = np.where(hop[:, None], self.to[lp, :2], self.pos[lp, :2])
-        h_hover = self._tick_hazard(self.h_g[lp], self.p_p[lp], self._reading(lp, rest))
-        self.h_hover[lp] = h_hover
-        end = self.plan_end[lp]
+                last = np.maximum(counts - 1, 0)
+                rows = np.arange(len(lm))
+                fail_hop = np.where(first >= 0, tick[hop] + 1 + first, _NEVER)
+                fail[hop] = fail_hop
+                hazard_end[hop] = np.where(counts > 0, cum[rows, last], h0[hop])
+                h_hover[hop] = h[rows, last]  # the last tick of a hop is spent at its end
+                ended[hop] = counts > 0
+        if not ended.all():  # hovering from here (or a hop of no ticks): read here
+            lr = lanes[~ended]
+            rest = np.where(hop[~ended][:, None], self.to[lr, :2], self.pos[lr, :2])
+            h_hover[~ended] = self._tick_hazard(self.h_g[lr], self.p_p[lr], self._reading(lr, rest))
+        self.hazard_end[lanes] = hazard_end
+        self.h_hover[lanes] = h_hover
         with np.errstate(divide="ignore", invalid="ignore"):
-            more = np.ceil((self.budget[lp] - self.hazard_end[lp]) / h_hover - _EPS)
+            more = np.ceil((self.budget[lanes] - hazard_end) / h_hover - _EPS)
         more = np.where(np.isfinite(more), np.maximum(more, 1), _NEVER)
         hover_fail = end + np.minimum(more, _NEVER - end).astype(np.int64)
-        self._push_failures(lp, np.where(fail == _NEVER, hover_fail, fail))
+        self._push_failures(lanes, np.where(fail == _NEVER, hover_fail, fail))
 
     def _push_failures(self, lanes: np.ndarray, ticks: np.ndarray) -> None:
+        """Record the lanes' failure ticks and queue one event, at the earliest of them,
+        for the whole batch (it queues the rest again when it fires)."""
         self.fail_ver[lanes] += 1
-        versions = self.fail_ver[lanes]
-        ticks = np.asarray(ticks, dtype=np.int64)
+        self.fail_tick[lanes] = ticks
         soon = ticks <= self.config.max_ticks
-        for lane, t, v in zip(lanes[soon], ticks[soon], versions[soon]):
-            self._push(int(t), _FAIL, np.array([lane]), np.array([v]))
+        if soon.any():
+            lanes = lanes[soon]
+            self._push(int(ticks[soon].min()), _FAIL, lanes, self.fail_ver[lanes])
+
+    def _failure_event(self, tick: int, lanes: np.ndarray, versions: np.ndarray) -> None:
+        valid = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
+        if not valid.any():
+            return
+        lanes, versions = lanes[valid], versions[valid]
+        due = self.fail_tick[lanes] == tick
+        later = ~due
+        if later.any():
+            rest = lanes[later]
+            self._push(int(self.fail_tick[rest].min()), _FAIL, rest, versions[later])
+        if due.any():
+            self._fail(lanes[due], tick)
 
 
 def _plume_frame(rel: np.ndarray, wind_rad: np.ndarray) -> np.ndarray:
