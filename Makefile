@@ -24,6 +24,7 @@ bench: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python bench/formation_bench.py
 	$(BIN)/python bench/heir_paths.py
+	$(BIN)/python bench/sim_speed.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -19,15 +19,19 @@ success, then arrival within a tick.
 * **Success.** When a hop is scheduled, the first tick at which the drone lies within
   ``success_radius_m`` (horizontally) of its trial's plume maximum is solved for on the
   segment (a quadratic in the flown fraction) and queued; a new plan invalidates it.
-* **Failures.** Each lane draws a unit-exponential hazard budget ``E`` once. Its
-  cumulative hazard grows by ``-log(1 - p)`` per tick, ``p = 1 - (1 - p_f)(1 - p_p r)`` with
-  ``r`` the reading at the drone's position on that tick, and the drone fails on the tick
-  the sum passes ``E``. This is exactly the per-tick Bernoulli model (the survival
-  probability over any ticks is the product of ``1 - p``), without a draw per tick: with
-  ``p_p = 0`` the failure tick is fixed at the start; with in-plume failures the hazard is
-  summed over the ticks of each hop (vectorised) and is constant while hovering.
-  ``per_tick=True`` instead draws :meth:`FailureModel.step` every tick and checks success
-  on every tick: the slow reference the tests compare against.
+* **Failures.** A drone fails on a tick with probability ``p = 1 - (1 - p_f)(1 - p_p r)``,
+  ``r`` the reading where it is on that tick. Rather than a draw per tick, the simulator
+  *thins* a bound ``q >= p``: candidate ticks come at rate ``q`` (geometric gaps) and a
+  candidate at tick ``k`` is a failure with probability ``p_k / q``, reading the plume only
+  there. A tick is then a failure with probability ``q * p_k / q = p_k``, independently of
+  every other tick: the per-tick model exactly, at a cost proportional to ``q``. The bound
+  is ``p_f`` while a drone's current plan (its hop, then hovering at its end) stays out of
+  the plume's box, else ``1 - (1 - p_f)(1 - p_p)``; it is chosen anew, and the pending
+  candidate redrawn from that tick on (geometric gaps forget the past), whenever a plan
+  changes. Each drone draws from its own stream, so a trial's failures do not depend on
+  the trials sharing its simulator. ``per_tick=True`` instead draws
+  :meth:`FailureModel.step` every tick and checks success on every tick: the slow
+  reference the tests compare against.
 
 A trial ends when a live drone reaches the maximum (found), when all its drones are lost,
 when its strategy declares the mission done, or at ``max_ticks``.
@@ -193,18 +197,12 @@ class BatchSim:
         self.peak = np.zeros((n, 2))
         self.perturbed = np.zeros(n, dtype=bool)
         self.wind = np.zeros(n)
-        self.h_g = np.zeros(n)  # generic hazard per tick, -log(1 - p_f)
+        self.p_f = np.zeros(n)
         self.p_p = np.zeros(n)
-        self.budget = np.zeros(n)  # unit-exponential hazard budget
-        # Hazard bookkeeping of the current plan: a hop from plan_tick to plan_end (equal
-        # when hovering), then a hover with h_hover per tick.
-        self.plan_tick = np.zeros(n, dtype=np.int64)
-        self.hazard_start = np.zeros(n)  # cumulative hazard at plan_tick
-        self.plan_end = np.zeros(n, dtype=np.int64)
-        self.hazard_end = np.zeros(n)  # cumulative hazard at plan_end
-        self.h_hover = np.zeros(n)
+        self.q = np.zeros(n)  # candidate rate bound in the plume: 1 - (1 - p_f)(1 - p_p)
+        self.bound = np.zeros(n)  # candidate rate of the current plan
         self.fail_ver = np.zeros(n, dtype=np.int64)
-        self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # under the current plan
+        self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # next failure candidate
         for k, trial in enumerate(self._trials):
             lanes = trial.lanes
             self.trial_of[lanes] = k
@@ -212,16 +210,17 @@ class BatchSim:
             self.peak[lanes] = trial.plume.max_location_m
             self.perturbed[lanes] = trial.plume.perturbed
             self.wind[lanes] = trial.plume.wind_dir_rad
-            with np.errstate(divide="ignore"):
-                self.h_g[lanes] = -math.log1p(-trial.p_f) if trial.p_f < 1 else math.inf
+            self.p_f[lanes] = trial.p_f
             self.p_p[lanes] = trial.p_p
-            if not self.per_tick:
-                self.budget[lanes] = trial.failure_rng.standard_exponential(len(lanes))
+            self.q[lanes] = 1.0 - (1.0 - trial.p_f) * (1.0 - trial.p_p)
         for g_index, g in enumerate(self._groups):
             self.group_of[g.lanes] = g_index
             self.vehicle_of[g.lanes] = np.arange(len(g.lanes))
         if not self.per_tick:
-            self._predict_failures(np.arange(n), self.now, initial=True)
+            self._fail_random = DroneStreams(
+                [s for t in self._trials
+                 for s in t.failure_rng.bit_generator.seed_seq.spawn(len(t.lanes))])
+            self._replan_failures(np.arange(n), self.now)
 
     def _push(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         if tick > self.config.max_ticks:
@@ -232,18 +231,24 @@ class BatchSim:
     def _run_events(self) -> None:
         events = self._events
         independent = np.array([g.independent for g in self._groups])
+        in_batch = np.zeros(self._n, dtype=bool)
         batch: list[tuple[np.ndarray, int]] = []
         batch_start = 0
 
-        def joins_batch(event: tuple) -> bool:
+        def passes_batch(event: tuple) -> bool:
+            """May this event be taken while independent arrivals wait in the batch?"""
             tick, kind, _, lanes, _ = event
-            return (kind == _ARRIVE and independent[self.group_of[lanes[0]]]
-                    and tick < batch_start + _BATCH_TICKS)
+            if not independent[self.group_of[lanes[0]]]:
+                return False
+            if kind == _ARRIVE:
+                return tick < batch_start + _BATCH_TICKS
+            return kind == _FAIL and not in_batch[lanes].any()
 
         while True:
-            if batch and not (events and joins_batch(events[0])):
-                self._arrive(np.concatenate([b[0] for b in batch]),
-                             np.concatenate([np.full(len(b[0]), b[1]) for b in batch]))
+            if batch and not (events and passes_batch(events[0])):
+                lanes = np.concatenate([b[0] for b in batch])
+                in_batch[lanes] = False
+                self._arrive(lanes, np.concatenate([np.full(len(b[0]), b[1]) for b in batch]))
                 batch.clear()
             if not events or self._running == 0:
                 return
@@ -260,11 +265,13 @@ class BatchSim:
                     self._end(trial, tick, "found")
             elif independent[self.group_of[lanes[0]]]:
                 # Independent drones: gather the arrivals of the next few ticks and handle
-                # them in one call, each drone at its own tick. Any other event first
-                # ends the batch, so every drone still sees its own events in order.
+                # them in one call, each drone at its own tick. A success, or a failure of
+                # a drone in the batch, ends the batch first, so every drone still sees
+                # its own events in order.
                 if not batch:
                     batch_start = tick
                 batch.append((lanes[ok], tick))
+                in_batch[lanes[ok]] = True
             else:
                 self._arrive(lanes[ok], np.full(int(ok.sum()), tick))
 
@@ -408,7 +415,6 @@ class BatchSim:
             busy = self.moving[lanes]
             self.pos[lanes[busy]] = self._position_at(lanes[busy], tick[busy])
             self._account_partial_hops(lanes[busy], tick[busy])
-        start_hazard = None if self.per_tick else self._hazard_at(lanes, tick)
         frm = self.pos[lanes]
         d = np.sqrt(((target - frm) ** 2).sum(axis=1))
         ticks = np.ceil(self.body.duration_s(d) / TICK_S - _EPS).astype(np.int64)
@@ -429,7 +435,7 @@ class BatchSim:
                 self._push(int(t_arrive), _ARRIVE, lanes[sel], versions[sel])
         if not self.per_tick:
             self._predict_success(lanes, tick)
-            self._predict_failures(lanes, tick, start_hazard)
+            self._replan_failures(lanes, tick)
 
     def _hold(self, lanes: np.ndarray) -> None:
         busy = lanes[self.moving[lanes]]
@@ -437,13 +443,12 @@ class BatchSim:
             return
         tick = self.now[busy]
         here = self._position_at(busy, tick)
-        start_hazard = None if self.per_tick else self._hazard_at(busy, tick)
         self._account_partial_hops(busy, tick)
         self.pos[busy] = here
         self.moving[busy] = False
         self.ver[busy] += 1
         if not self.per_tick:
-            self._predict_failures(busy, tick, start_hazard)
+            self._replan_failures(busy, tick)
 
     # --------------------------------------------------------------- physics
 
@@ -515,153 +520,71 @@ class BatchSim:
         for lane, t_hit in zip(lh[ok], start[ok] + k_in[ok].astype(np.int64)):
             self._push(int(t_hit), _SUCCESS, np.array([lane]), self.ver[[lane]])
 
-    def _hazard_at(self, lanes: np.ndarray, tick: np.ndarray) -> np.ndarray:
-        """Cumulative hazard of each lane at its ``tick`` under its current plan."""
-        out = self.h_g[lanes] * tick  # generic failures only: no plan needed
-        inplume = self.p_p[lanes] > 0
-        if inplume.any():
-            lp = lanes[inplume]
-            t = tick[inplume]
-            h = self.hazard_end[lp] + (t - self.plan_end[lp]) * self.h_hover[lp]
-            mid = t < self.plan_end[lp]
-            if mid.any():  # a hop cut short: sum its ticks up to now
-                lm = lp[mid]
-                hop, _ = self._hop_hazard(lm, self.plan_tick[lm], t[mid])
-                h[mid] = self.hazard_start[lm] + hop.sum(axis=1)
-            out[inplume] = h
-        return out
-
-    def _hop_hazard(self, lanes: np.ndarray, start: np.ndarray, stop: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-tick hazard of ``lanes`` on ticks ``start + 1 .. stop`` of their current hops
-        (rows padded with 0), and the number of ticks of each row."""
-        counts = np.maximum(stop - start, 0)
-        width = int(counts.max(initial=0))
-        if width == 0:
-            return np.zeros((len(lanes), 0)), counts
-        k = start[:, None] + 1 + np.arange(width)[None, :]
-        valid = k <= stop[:, None]
-        h = np.broadcast_to(self.h_g[lanes][:, None], valid.shape).copy()
-        near = self._hop_near_plume(lanes)
-        if near.any():  # readings tick by tick, only for hops that can meet the plume
-            ln = lanes[near]
-            elapsed = (k[near] - self.t0[ln][:, None]) * TICK_S
-            d = self.hop_m[ln][:, None]
-            s = self.body.travelled_m(d, elapsed)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                frac = np.where(d > 0, s / d, 1.0)
-            frm = self.frm[ln, None, :2]
-            xy = frm + frac[..., None] * (self.to[ln, None, :2] - frm)
-            r = self._reading_grid(ln, xy)
-            h[near] = self._tick_hazard(self.h_g[ln][:, None], self.p_p[ln][:, None], r)
-        return np.where(valid, h, 0.0), counts
-
-    def _hop_near_plume(self, lanes: np.ndarray) -> np.ndarray:
-        """False where a hop lies wholly on the far side of one edge of its plume's box
-        (upwind of the source, past its length or beyond its width), so it reads zero."""
-        a = _plume_frame(self.frm[lanes, :2] - self.src[lanes], self.wind[lanes])
-        b = _plume_frame(self.to[lanes, :2] - self.src[lanes], self.wind[lanes])
-        length, half_width = PLUME_LENGTH_M, PLUME_HALF_WIDTH_M
-        return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
-                 | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
-                 | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
-
-    @staticmethod
-    def _tick_hazard(h_g: np.ndarray, p_p: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """``-log((1 - p_f)(1 - p_p r))`` per tick (infinite for certain failure)."""
-        with np.errstate(divide="ignore"):
-            return h_g - np.log1p(-np.minimum(p_p * r, 1.0))
-
-    def _reading_grid(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """Readings at ``xy`` of shape ``(lanes, ticks, 2)``."""
-        rel = _plume_frame(xy - self.src[lanes, None, :], self.wind[lanes, None])
-        out = np.empty(xy.shape[:2])
-        pert = self.perturbed[lanes]
-        for flag in (False, True):
-            sel = pert == flag
-            if sel.any():
-                out[sel] = _PLUMES[flag].value(rel[sel, :, 0], rel[sel, :, 1])
-        return out
-
-    def _predict_failures(self, lanes: np.ndarray, tick: np.ndarray,
-                          start_hazard: np.ndarray | None = None, *, initial: bool = False
-                          ) -> None:
-        """Queue the tick each lane's hazard budget runs out under its new plan (the hop
-        it starts at ``tick``, then a hover; or a hover from ``tick``).
-
-        Generic failures alone have a constant hazard, so their failure tick is fixed
-        once, at the start (``initial``); only lanes with in-plume failures are re-planned.
-        """
-        generic = self.p_p[lanes] == 0
-        if initial and generic.any():
-            lg = lanes[generic]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                k = np.ceil(self.budget[lg] / self.h_g[lg] - _EPS)
-            self._push_failures(lg, np.where(np.isfinite(k), np.maximum(k, 1), _NEVER))
-        if generic.all():
+    def _replan_failures(self, lanes: np.ndarray, tick: np.ndarray) -> None:
+        """Choose the candidate rate of each lane's new plan and redraw its next candidate
+        from ``tick``. Lanes without in-plume failures draw once: their rate never changes."""
+        fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
+        if not fresh.any():
             return
-        if generic.any():
-            keep = ~generic
-            lanes, tick = lanes[keep], tick[keep]
-            start_hazard = None if start_hazard is None else start_hazard[keep]
-        h0 = np.zeros(len(lanes)) if start_hazard is None else start_hazard
-        hop = self.moving[lanes]
-        self.plan_tick[lanes] = tick
-        self.hazard_start[lanes] = h0
-        end = np.where(hop, self.t1[lanes], tick)
-        self.plan_end[lanes] = end
-        hazard_end = h0.copy()
-        h_hover = np.zeros(len(lanes))
-        fail = np.full(len(lanes), _NEVER, dtype=np.int64)
-        ended = np.zeros(len(lanes), dtype=bool)  # hover hazard known from the hop's last tick
-        if hop.any():
-            lm = lanes[hop]
-            h, counts = self._hop_hazard(lm, tick[hop], self.t1[lm])
-            if h.shape[1]:
-                cum = h0[hop][:, None] + np.cumsum(h, axis=1)
-                crossed = cum >= self.budget[lm][:, None]
-                first = np.where(crossed.any(axis=1), crossed.argmax(axis=1), -1)
-                last = np.maximum(counts - 1, 0)
-                rows = np.arange(len(lm))
-                fail_hop = np.where(first >= 0, tick[hop] + 1 + first, _NEVER)
-                fail[hop] = fail_hop
-                hazard_end[hop] = np.where(counts > 0, cum[rows, last], h0[hop])
-                h_hover[hop] = h[rows, last]  # the last tick of a hop is spent at its end
-                ended[hop] = counts > 0
-        if not ended.all():  # hovering from here (or a hop of no ticks): read here
-            lr = lanes[~ended]
-            rest = np.where(hop[~ended][:, None], self.to[lr, :2], self.pos[lr, :2])
-            h_hover[~ended] = self._tick_hazard(self.h_g[lr], self.p_p[lr], self._reading(lr, rest))
-        self.hazard_end[lanes] = hazard_end
-        self.h_hover[lanes] = h_hover
-        with np.errstate(divide="ignore", invalid="ignore"):
-            more = np.ceil((self.budget[lanes] - hazard_end) / h_hover - _EPS)
-        more = np.where(np.isfinite(more), np.maximum(more, 1), _NEVER)
-        hover_fail = end + np.minimum(more, _NEVER - end).astype(np.int64)
-        self._push_failures(lanes, np.where(fail == _NEVER, hover_fail, fail))
+        lanes, tick = lanes[fresh], tick[fresh]
+        self.bound[lanes] = np.where(self._plan_near_plume(lanes), self.q[lanes], self.p_f[lanes])
+        self._next_candidates(lanes, tick)
 
-    def _push_failures(self, lanes: np.ndarray, ticks: np.ndarray) -> None:
-        """Record the lanes' failure ticks and queue one event, at the earliest of them,
-        for the whole batch (it queues the rest again when it fires)."""
+    def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
+        """Draw each lane's next failure candidate after its ``tick`` and queue one event,
+        at the earliest, for the batch (it queues the rest again when it fires)."""
+        u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gaps = np.floor(np.log(u) / np.log1p(-self.bound[lanes])) + 1.0
+        gaps = np.where(np.isfinite(gaps) & (self.bound[lanes] > 0), gaps, _NEVER)
         self.fail_ver[lanes] += 1
-        self.fail_tick[lanes] = ticks
-        soon = ticks <= self.config.max_ticks
+        self.fail_tick[lanes] = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
+        self._queue_candidates(lanes)
+
+    def _queue_candidates(self, lanes: np.ndarray) -> None:
+        soon = self.fail_tick[lanes] <= self.config.max_ticks
         if soon.any():
             lanes = lanes[soon]
-            self._push(int(ticks[soon].min()), _FAIL, lanes, self.fail_ver[lanes])
+            self._push(int(self.fail_tick[lanes].min()), _FAIL, lanes, self.fail_ver[lanes])
 
     def _failure_event(self, tick: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         valid = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
         if not valid.any():
             return
-        lanes, versions = lanes[valid], versions[valid]
+        lanes = lanes[valid]
         due = self.fail_tick[lanes] == tick
-        later = ~due
-        if later.any():
-            rest = lanes[later]
-            self._push(int(self.fail_tick[rest].min()), _FAIL, rest, versions[later])
-        if due.any():
-            self._fail(lanes[due], tick)
+        if (~due).any():
+            self._queue_candidates(lanes[~due])
+        if not due.any():
+            return
+        cand = lanes[due]
+        # Accept with probability p / bound, p from the reading where each drone is now.
+        bound = self.bound[cand]
+        accept = np.ones(len(cand), dtype=bool)
+        thin = bound > self.p_f[cand]
+        if thin.any():
+            lt = cand[thin]
+            r = self._reading(lt, self._position_at(lt, np.full(len(lt), tick))[:, :2])
+            p = 1.0 - (1.0 - self.p_f[lt]) * (1.0 - self.p_p[lt] * r)
+            accept[thin] = self._fail_random.random(lt) * bound[thin] < p
+        if (~accept).any():
+            self._next_candidates(cand[~accept], np.full(int((~accept).sum()), tick))
+        if accept.any():
+            self._fail(cand[accept], tick)
+
+    def _plan_near_plume(self, lanes: np.ndarray) -> np.ndarray:
+        """False where a lane's plan (its hop, or its hover) lies wholly on the far side of
+        one edge of its plume's box (upwind, past its length, beyond its width): there
+        it reads zero."""
+        moving = self.moving[lanes][:, None]
+        a = np.where(moving, self.frm[lanes, :2], self.pos[lanes, :2])
+        b = np.where(moving, self.to[lanes, :2], self.pos[lanes, :2])
+        a = _plume_frame(a - self.src[lanes], self.wind[lanes])
+        b = _plume_frame(b - self.src[lanes], self.wind[lanes])
+        length, half_width = PLUME_LENGTH_M, PLUME_HALF_WIDTH_M
+        return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
+                 | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
+                 | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
 
 
 def _plume_frame(rel: np.ndarray, wind_rad: np.ndarray) -> np.ndarray:

@@ -132,3 +132,39 @@ def test_time_limit():
 def test_unknown_algorithm_is_refused():
     with pytest.raises(ValueError, match="algorithm"):
         run_trials([locus(0, algorithm="ants")], SimConfig())
+
+
+def mobs(trial, **kw):
+    return locus(trial, algorithm="mobs", healing="-", **kw)
+
+
+def test_mobs_trials_do_not_depend_on_the_trials_sharing_their_simulator():
+    cfg = SimConfig()
+    specs = [mobs(k, n_drones=5, plume="perturbed") for k in range(6)]
+    together = run_trials(specs, cfg)
+    alone = [run_trials([s], cfg)[0] for s in specs]
+    for a, b in zip(together, alone):
+        # Everything but the distance, which may count one extra hop per drone in a batch.
+        assert a.found == b.found and a.end_reason == b.end_reason
+        assert a.t_max_flux_s == b.t_max_flux_s
+        assert (a.t_contact_s == b.t_contact_s) or (math.isnan(a.t_contact_s)
+                                                     and math.isnan(b.t_contact_s))
+        assert abs(a.distance_m - b.distance_m) <= 5 * 2.0
+    assert sum(r.found for r in together) >= 4
+
+
+def fly_mobs(p_f, seed, *, per_tick, n=5):
+    sim = BatchSim(NO_SUCCESS, per_tick=per_tick)
+    trial = sim.add_trial(NormalisedPlume((5000.0, 0.0)), n, FailureModel(p_f, 0.0),
+                          np.random.default_rng(seed))
+    from missions.mobs import MobsConfig, MobsSurvey
+
+    sim.attach(MobsSurvey(MobsConfig(), np.random.default_rng(seed + 1), np.arange(n)), [trial])
+    sim.run()
+    return trial.end_tick
+
+
+def test_mobs_generic_failures_match_the_per_tick_reference():
+    events = [fly_mobs(3e-3, 100 * k + 1, per_tick=False) for k in range(150)]
+    ticks = [fly_mobs(3e-3, 100 * k + 1, per_tick=True) for k in range(150)]
+    assert stats.ks_2samp(events, ticks).pvalue > 1e-3

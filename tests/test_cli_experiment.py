@@ -207,3 +207,26 @@ def test_scheduler_option_runs_on_a_dask_cluster(tmp_path, capsys):
                  *FAKE]) == 0
     assert sorted(map(repr, read_records(tmp_path / "dask"))) == sorted(
         map(repr, read_records(tmp_path / "local")))
+
+
+def test_a_small_real_experiment_end_to_end(tmp_path):
+    """The real simulator through the installed command: every experiment, a few trials."""
+    out = tmp_path / "real"
+    done = subprocess.run(
+        [str(LOCUS), "experiment", "all", "--trials", "2", "--sizes", "5", "--p", "1e-2",
+         "--workers", "2", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stderr
+    records = read_records(out)
+    # exp1 and exp2: 2 points x 2 trials; exp3 and exp4: 4 variants x 1 p x 2 trials.
+    assert len(records) == 4 + 4 + 8 + 8
+    assert {r.algorithm for r in records} == {"locus", "mobs"}
+    assert {r.healing for r in records if r.algorithm == "locus"} == {"heal", "none", "freeze"}
+    plain = [r for r in records if r.experiment in ("exp1", "exp2")]
+    assert all(r.found and r.t_contact_s <= r.t_max_flux_s for r in plain)
+    assert all(r.end_reason in ("found", "all lost", "no active drones", "time limit")
+               for r in records)
+    report = (out / "report.md").read_text()
+    assert "### C1: " in report and "### C6: " in report
+    assert (out / "fig5_times.png").read_bytes()[:4] == b"\x89PNG"

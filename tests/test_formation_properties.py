@@ -125,7 +125,7 @@ def test_random_operation_sequences_keep_every_invariant(geometry, data):
     check_balanced(f)
     for _ in range(data.draw(st.integers(1, 12), label="steps")):
         op = data.draw(st.sampled_from(["single", "group", "heir chain", "insert", "return",
-                                        "rebalance"]), label="op")
+                                        "rebalance", "drop"]), label="op")
         before = assignment(f)
         if op in ("single", "group", "heir chain") and len(f):
             live = f.drones
@@ -163,6 +163,14 @@ def test_random_operation_sequences_keep_every_invariant(geometry, data):
             failed.discard(drone)
             assert move.to_slot == min(set(range(f.layout.n_slots)) - set(before))
             assert move.path_m >= 2 * f.descent_m
+        elif op == "drop" and len(f):
+            group = data.draw(st.lists(st.sampled_from(f.drones), min_size=1,
+                                       max_size=min(len(f), 4), unique=True))
+            below = set().union(*(f.subtree(d) for d in group)) - set(group)
+            cut = f.drop(group)
+            assert set(cut) == below  # exactly the live drones below the lost ones
+            failed |= set(group) | below
+            assert not set(f.drones) & failed
         elif op == "rebalance":
             moves = f.rebalance()
             assert apply_moves(before, [], moves) == assignment(f)

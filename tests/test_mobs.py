@@ -15,7 +15,7 @@ from scipy import stats
 from missions.mobs import MobsConfig, MobsSurvey, Mode
 from missions.protocol import Arrivals, GoTo, Losses, Readings, Returns, Sample, TakeOff
 from missions.search import SPOKE_TURN_RAD, GoldenSpokes, random_directions
-from missions.streams import DroneStreams, SharedStream
+from missions.streams import SharedStream
 
 Field = Callable[[np.ndarray], np.ndarray]
 
