@@ -200,7 +200,10 @@ class BatchSim:
         self.p_f = np.zeros(n)
         self.p_p = np.zeros(n)
         self.q = np.zeros(n)  # candidate rate bound in the plume: 1 - (1 - p_f)(1 - p_p)
-        self.bound = np.zeros(n)  # candidate rate of the current plan
+        self.bound = np.zeros(n)  # candidate rate now
+        self.bound_end = np.full(n, _NEVER, dtype=np.int64)  # tick the hop's bound ends
+        self.hover_p = np.zeros(n)  # failure probability per tick hovering after the hop
+        self.switching = np.zeros(n, dtype=bool)  # the queued tick ends the rate's span
         self.fail_ver = np.zeros(n, dtype=np.int64)
         self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # next failure candidate
         for k, trial in enumerate(self._trials):
@@ -521,24 +524,40 @@ class BatchSim:
             self._push(int(t_hit), _SUCCESS, np.array([lane]), self.ver[[lane]])
 
     def _replan_failures(self, lanes: np.ndarray, tick: np.ndarray) -> None:
-        """Choose the candidate rate of each lane's new plan and redraw its next candidate
-        from ``tick``. Lanes without in-plume failures draw once: their rate never changes."""
+        """Set the candidate rates of each lane's new plan and redraw its next candidate
+        from ``tick``. Lanes without in-plume failures draw once: their rate never changes.
+
+        A hop's rate is ``p_f`` when it stays out of the plume's box, else the bound
+        ``1 - (1 - p_f)(1 - p_p)``; from the hop's last tick on, the drone hovers where the
+        reading is constant, so its rate there is its failure probability itself.
+        """
         fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
         if not fresh.any():
             return
         lanes, tick = lanes[fresh], tick[fresh]
-        self.bound[lanes] = np.where(self._plan_near_plume(lanes), self.q[lanes], self.p_f[lanes])
+        moving = self.moving[lanes]
+        rest = np.where(moving[:, None], self.to[lanes, :2], self.pos[lanes, :2])
+        r = self._reading(lanes, rest)
+        self.hover_p[lanes] = 1.0 - (1.0 - self.p_f[lanes]) * (1.0 - self.p_p[lanes] * r)
+        hop_bound = np.where(self._plan_near_plume(lanes), self.q[lanes], self.p_f[lanes])
+        self.bound[lanes] = np.where(moving, hop_bound, self.hover_p[lanes])
+        self.bound_end[lanes] = np.where(moving, self.t1[lanes], _NEVER)
         self._next_candidates(lanes, tick)
 
     def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
-        """Draw each lane's next failure candidate after its ``tick`` and queue one event,
-        at the earliest, for the batch (it queues the rest again when it fires)."""
+        """Draw each lane's next failure candidate after its ``tick`` at its current rate
+        and queue one event, at the earliest, for the batch (it queues the rest again
+        when it fires). A candidate past the end of the rate's span becomes a switch to
+        the next rate at that end (geometric gaps forget the past)."""
         u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
+        bound = self.bound[lanes]
         with np.errstate(divide="ignore", invalid="ignore"):
-            gaps = np.floor(np.log(u) / np.log1p(-self.bound[lanes])) + 1.0
-        gaps = np.where(np.isfinite(gaps) & (self.bound[lanes] > 0), gaps, _NEVER)
+            gaps = np.floor(np.log(u) / np.log1p(-bound)) + 1.0
+        gaps = np.where(np.isfinite(gaps) & (bound > 0), gaps, _NEVER)
+        ticks = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
         self.fail_ver[lanes] += 1
-        self.fail_tick[lanes] = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
+        self.switching[lanes] = ticks > self.bound_end[lanes]
+        self.fail_tick[lanes] = np.minimum(ticks, self.bound_end[lanes])
         self._queue_candidates(lanes)
 
     def _queue_candidates(self, lanes: np.ndarray) -> None:
@@ -558,10 +577,21 @@ class BatchSim:
         if not due.any():
             return
         cand = lanes[due]
+        switch = self.switching[cand]  # the hop ended without a candidate: hover rate now
+        if switch.any():
+            ls = cand[switch]
+            self.bound[ls] = self.hover_p[ls]
+            self.bound_end[ls] = _NEVER
+            self._next_candidates(ls, np.full(len(ls), tick))
+            cand = cand[~switch]
+            if len(cand) == 0:
+                return
         # Accept with probability p / bound, p from the reading where each drone is now.
         bound = self.bound[cand]
         accept = np.ones(len(cand), dtype=bool)
-        thin = bound > self.p_f[cand]
+        # In a hop near the plume the rate is a bound: thin it. Out of the plume's box the
+        # rate is p_f, and hovering it is the failure probability itself: no thinning.
+        thin = (self.bound_end[cand] != _NEVER) & (bound > self.p_f[cand])
         if thin.any():
             lt = cand[thin]
             r = self._reading(lt, self._position_at(lt, np.full(len(lt), tick))[:, :2])
