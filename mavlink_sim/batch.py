@@ -3,7 +3,7 @@
 Theory of operation
 -------------------
 A :class:`BatchSim` holds *lanes*, one per simulated drone, in flat numpy arrays, and
-*trials*, each with its own lanes, plume and failure budgets. Strategies (LoCUS, MoBS,
+*trials*, each with its own lanes, plume and failure streams. Strategies (LoCUS, MoBS,
 unchanged from what the live ground station flies) are attached to lanes: a LoCUS survey
 drives the lanes of one trial; a MoBS survey, whose drones never communicate, may drive the
 lanes of many trials at once, so one numpy call serves thousands of drones.
@@ -24,11 +24,11 @@ success, then arrival within a tick.
   *thins* a bound ``q >= p``: candidate ticks come at rate ``q`` (geometric gaps) and a
   candidate at tick ``k`` is a failure with probability ``p_k / q``, reading the plume only
   there. A tick is then a failure with probability ``q * p_k / q = p_k``, independently of
-  every other tick: the per-tick model exactly, at a cost proportional to ``q``. The bound
-  is ``p_f`` while a drone's current plan (its hop, then hovering at its end) stays out of
-  the plume's box, else ``1 - (1 - p_f)(1 - p_p)``; it is chosen anew, and the pending
-  candidate redrawn from that tick on (geometric gaps forget the past), whenever a plan
-  changes. Each drone draws from its own stream, so a trial's failures do not depend on
+  every other tick: the per-tick model exactly, at a cost proportional to ``q``. During a
+  hop the bound is ``p_f`` when the hop stays out of the plume's box, else
+  ``1 - (1 - p_f)(1 - p_p)``; hovering, the reading is constant and the rate is ``p``
+  itself. The rate is chosen anew, and the pending candidate redrawn from that tick on
+  (geometric gaps forget the past), whenever a plan changes or a hop ends. Each drone draws from its own stream, so a trial's failures do not depend on
   the trials sharing its simulator. ``per_tick=True`` instead draws
   :meth:`FailureModel.step` every tick and checks success on every tick: the slow
   reference the tests compare against.
