@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -700,16 +700,7 @@ def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
     strategy = trial.strategy
     lanes = trial.lanes
     return TrialRecord(
-        experiment=spec.experiment,
-        point=spec.point,
-        trial=spec.trial,
-        seed=spec.seed,
-        algorithm=spec.algorithm,
-        healing=spec.healing,
-        n_drones=spec.n_drones,
-        plume=spec.plume,
-        p_f=spec.p_f,
-        p_p=spec.p_p,
+        **asdict(spec),
         found=trial.found,
         t_contact_s=trial.contact_tick * TICK_S if trial.contact_tick >= 0 else math.nan,
         t_max_flux_s=trial.end_tick * TICK_S if trial.found else math.nan,
