@@ -76,25 +76,15 @@ class TrialSpec:
         return (self.experiment, self.point, self.trial)
 
 
-@dataclass(frozen=True, slots=True)
-class TrialRecord:
-    """The outcome of one trial (one CSV row).
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrialRecord(TrialSpec):
+    """The outcome of one trial (one CSV row): its spec's fields, then what came out.
 
     Times are seconds since take-off; ``nan`` where the event never happened.
     ``end_reason`` is one of ``found``, ``all lost``, ``time limit`` (and, for LoCUS
     without healing, ``no active drones`` when the root's loss cut the tree off).
     """
 
-    experiment: str
-    point: int
-    trial: int
-    seed: int
-    algorithm: str
-    healing: str
-    n_drones: int
-    plume: str
-    p_f: float
-    p_p: float
     found: bool
     t_contact_s: float
     t_max_flux_s: float
