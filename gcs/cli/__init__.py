@@ -13,6 +13,7 @@ from typing import Sequence
 
 from gcs.cli import experiment as experiment_cmd
 from gcs.cli import formation as formation_cmd
+from gcs.cli import sim as sim_cmd
 from gcs.cli.common import EXIT_USAGE, OneLineParser, UsageError
 
 __all__ = ["main", "build_parser"]
@@ -30,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     formation_cmd.add_parser(sub)
     experiment_cmd.add_parser(sub)
+    sim_cmd.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,295 @@
+"""``locus sim``: run N emulated ArduCopters in one process, for any MAVLink GCS.
+
+Either every vehicle talks to one GCS UDP port (``--gcs udpout:127.0.0.1:14550``, as
+QGroundControl listens), or each vehicle serves TCP on ``--port-base + 10 k`` (as SITL
+instance k does on 5760 + 10 k). Faults are scheduled in simulated seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+
+from gcs.cli.common import UsageError
+from mavlink_sim import wire
+from mavlink_sim.links import parse_url
+from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
+from mavlink_sim.swarm import Fault, ScaledClock, Swarm, SwarmConfig
+from missions.geo import GlobalPoint
+
+__all__ = ["add_parser", "parse_fault", "run", "wind_towards_rad"]
+
+PLUME_CHOICES = ("smooth", "perturbed", "dragonfly", "none")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="run an emulated ArduCopter swarm that speaks MAVLink 2",
+        description=(
+            "Run N emulated ArduCopter vehicles (MAVLink 2, sysids 1..N) with a CO2 sensor "
+            "reporting NAMED_VALUE_FLOAT 'CO2' in ppm. Point QGroundControl, MAVProxy, MAVSDK "
+            "or `locus fly` at them."
+        ),
+    )
+    p.add_argument("--vehicles", type=int, default=1, metavar="N", help="number of vehicles (default 1)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="S",
+                   help="simulated seconds per wall second (default 1)")
+    p.add_argument("--home", default="35.195006,-106.596133,1528", metavar="LAT,LON,ALT",
+                   help="swarm origin: degrees and metres AMSL (default Balloon Fiesta Park)")
+    p.add_argument("--spacing", type=float, default=3.0, metavar="M",
+                   help="grid spacing of the launch points, m (default 3)")
+    p.add_argument("--first-sysid", type=int, default=1, metavar="ID", help="sysid of vehicle 0 (default 1)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--gcs", action="append", metavar="URL",
+                       help="send every vehicle to this GCS port, udpout:HOST:PORT "
+                            "(default udpout:127.0.0.1:14550; may repeat)")
+    where.add_argument("--port-base", type=int, metavar="P",
+                       help="one TCP server per vehicle on P + 10 k (SITL style, e.g. 5760)")
+    p.add_argument("--plume", choices=PLUME_CHOICES, default="smooth",
+                   help="CO2 field: the experiments' smooth or perturbed plume scaled to "
+                        "--peak-ppm, the Dragonfly virtual plume, or none (default smooth)")
+    p.add_argument("--source", default="40,30", metavar="E,N",
+                   help="plume source east,north of the origin, m (default 40,30)")
+    p.add_argument("--wind-from", type=float, default=270.0, metavar="DEG",
+                   help="direction the wind blows from, degrees clockwise from north (default 270)")
+    p.add_argument("--peak-ppm", type=float, default=200.0, metavar="PPM",
+                   help="smooth/perturbed plume: ppm above background at the maximum (default 200)")
+    p.add_argument("--background-ppm", type=float, default=420.0, metavar="PPM",
+                   help="ambient CO2 (default 420)")
+    p.add_argument("--co2-noise", type=float, default=0.0, metavar="PPM",
+                   help="sensor noise standard deviation, ppm (default 0)")
+    p.add_argument("--co2-hz", type=float, default=2.0, metavar="HZ", help="CO2 report rate (default 2)")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of noise and link faults")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="parameter for every vehicle, e.g. FS_GCS_ENABLE=1 (may repeat)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex digits, 32 bytes, or a passphrase)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--kill", action="append", default=[], metavar="SYSID@T",
+                   help="vehicle goes silent and stops at T s, as a crash")
+    p.add_argument("--cut", action="append", default=[], metavar="SYSID@T+D",
+                   help="link down from T for D s (the vehicle keeps flying)")
+    p.add_argument("--impair", action="append", default=[], metavar="SYSID[@T]:drop=P,delay=S,dup=P,reorder=P",
+                   help="impair a link from T: percentages and a delay in seconds")
+    p.add_argument("--sensor-fail", action="append", default=[], metavar="SYSID@T",
+                   help="CO2 sensor stops reporting at T")
+    p.add_argument("--drain", action="append", default=[], metavar="SYSID@T=PCT",
+                   help="battery drops to PCT percent at T")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.add_argument("--stats-json", metavar="FILE",
+                   help="write link and vehicle counters here on exit")
+    p.set_defaults(run=run)
+
+
+def wind_towards_rad(wind_from_deg: float) -> float:
+    """Meteorological wind direction (from, clockwise from north) to the plume's
+    direction of travel (towards, counter-clockwise from east)."""
+    return math.radians((90.0 - (wind_from_deg + 180.0)) % 360.0)
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    parts = text.split(",")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        raise UsageError(f"{what} {text!r}: expected {n} comma-separated numbers") from None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise UsageError(f"{what} {text!r}: expected {n} comma-separated numbers")
+    return values
+
+
+def _sysid_at(text: str, what: str) -> tuple[int, float | None, str]:
+    """'SYSID@REST' -> (sysid, None, REST); REST still to be parsed by the caller."""
+    head, sep, rest = text.partition("@")
+    try:
+        sysid = int(head)
+    except ValueError:
+        raise UsageError(f"--{what} {text!r}: expected SYSID@TIME") from None
+    return sysid, None, rest if sep else ""
+
+
+def _time(text: str, option: str, whole: str) -> float:
+    try:
+        t = float(text)
+    except ValueError:
+        raise UsageError(f"--{option} {whole!r}: {text!r} is not a time in seconds") from None
+    if not (math.isfinite(t) and t >= 0):
+        raise UsageError(f"--{option} {whole!r}: time must be >= 0")
+    return t
+
+
+def parse_fault(option: str, text: str) -> Fault:
+    """One fault option's value to a :class:`Fault` (raises UsageError)."""
+    if option == "impair":
+        head, sep, spec = text.partition(":")
+        if not sep:
+            raise UsageError(f"--impair {text!r}: expected SYSID[@T]:drop=P,delay=S,dup=P,reorder=P")
+        sid_s, _, at_s = head.partition("@")
+        try:
+            sysid = int(sid_s)
+        except ValueError:
+            raise UsageError(f"--impair {text!r}: {sid_s!r} is not a system id") from None
+        at = _time(at_s, option, text) if at_s else None
+        kw = {}
+        names = {"drop": "drop_pct", "delay": "delay_s", "dup": "duplicate_pct", "reorder": "reorder_pct"}
+        for part in spec.split(","):
+            key, eq, value = part.partition("=")
+            if not eq or key not in names:
+                raise UsageError(f"--impair {text!r}: unknown setting {part!r} (drop, delay, dup, reorder)")
+            try:
+                kw[names[key]] = float(value)
+            except ValueError:
+                raise UsageError(f"--impair {text!r}: {value!r} is not a number") from None
+        return _fault("impair", sysid, at, option, text, **kw)
+    sysid, _, rest = _sysid_at(text, option)
+    if not rest:
+        raise UsageError(f"--{option} {text!r}: expected SYSID@TIME")
+    if option == "cut":
+        t_s, plus, d_s = rest.partition("+")
+        if not plus:
+            raise UsageError(f"--cut {text!r}: expected SYSID@T+D")
+        return _fault("cut", sysid, _time(t_s, option, text), option, text,
+                      duration_s=_time(d_s, option, text))
+    if option == "drain":
+        t_s, eq, pct = rest.partition("=")
+        if not eq:
+            raise UsageError(f"--drain {text!r}: expected SYSID@T=PCT")
+        try:
+            remaining = float(pct)
+        except ValueError:
+            raise UsageError(f"--drain {text!r}: {pct!r} is not a percentage") from None
+        return _fault("battery", sysid, _time(t_s, option, text), option, text, remaining_pct=remaining)
+    kind = {"kill": "kill", "sensor-fail": "sensor"}[option]
+    return _fault(kind, sysid, _time(rest, option, text), option, text)
+
+
+def _fault(kind: str, sysid: int, at: float | None, option: str, text: str, **kw) -> Fault:
+    try:
+        return Fault(kind, sysid, at, **kw)
+    except ValueError as exc:
+        raise UsageError(f"--{option} {text!r}: {exc}") from None
+
+
+def _params(items: list[str]) -> dict[str, float]:
+    from mavlink_sim.autopilot import DEFAULT_PARAMS
+
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        if not eq:
+            raise UsageError(f"--param {item!r}: expected NAME=VALUE")
+        if name not in DEFAULT_PARAMS:
+            raise UsageError(f"--param {item!r}: unknown parameter {name}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise UsageError(f"--param {item!r}: {value!r} is not a number") from None
+        lo, hi = DEFAULT_PARAMS[name][2]
+        if not lo <= v <= hi:
+            raise UsageError(f"--param {item!r}: {name} must lie within {lo:g}..{hi:g}")
+        out[name] = v
+    return out
+
+
+def build_config(args: argparse.Namespace) -> SwarmConfig:
+    lat, lon, alt = _floats(args.home, 3, "--home")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise UsageError(f"--home {args.home!r}: latitude must be within -90..90, longitude -180..180")
+    for name in ("speedup", "spacing", "peak_ppm", "background_ppm", "co2_hz"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {value:g}")
+    if not (math.isfinite(args.co2_noise) and args.co2_noise >= 0):
+        raise UsageError(f"--co2-noise must be >= 0, got {args.co2_noise:g}")
+    if args.speedup > 1000:
+        raise UsageError(f"--speedup must be at most 1000, got {args.speedup:g}")
+    source = tuple(_floats(args.source, 2, "--source"))
+    wind = wind_towards_rad(args.wind_from)
+    if args.plume == "none":
+        sensor = None
+    elif args.plume == "dragonfly":
+        sensor = Co2Sensor(GaussianPlume(source_xy_m=source, wind_dir_rad=wind),
+                           background_ppm=args.background_ppm)
+    else:
+        sensor = Co2Sensor(
+            NormalisedPlume(source_xy_m=source, wind_dir_rad=wind, perturbed=args.plume == "perturbed"),
+            ppm_per_unit=args.peak_ppm, background_ppm=args.background_ppm,
+        )
+    params = _params(args.param)
+    params.setdefault("SIM_CO2_HZ", args.co2_hz)
+    if args.co2_noise:
+        params.setdefault("SIM_CO2_NOISE", args.co2_noise)
+    key = None
+    if args.signing_key:
+        try:
+            key = wire.load_signing_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--signing-key: {exc}") from None
+    try:
+        return SwarmConfig(
+            vehicles=args.vehicles, home=GlobalPoint(lat, lon, alt), spacing_m=args.spacing,
+            first_sysid=args.first_sysid, sensor=sensor, seed=args.seed, params=params,
+            signing_key=key,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    config = build_config(args)
+    faults = [parse_fault(opt, text)
+              for opt in ("kill", "cut", "impair", "sensor-fail", "drain")
+              for text in getattr(args, opt.replace("-", "_"))]
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be > 0, got {args.duration:g}")
+    swarm = Swarm(config, clock=ScaledClock(args.speedup))
+    try:
+        for f in faults:
+            swarm.schedule(f)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        if args.port_base is not None:
+            if not 1 <= args.port_base <= 65535 - 10 * (config.vehicles - 1):
+                raise UsageError(f"--port-base {args.port_base}: ports out of range")
+            servers = swarm.add_tcp_servers(args.port_base)
+            where = ", ".join(f"{v.sysid}: {s.name}" for v, s in zip(swarm.vehicles, servers))
+        else:
+            for url in args.gcs or ["udpout:127.0.0.1:14550"]:
+                try:
+                    kind, host, port = parse_url(url)
+                except ValueError as exc:
+                    raise UsageError(f"--gcs {exc}") from None
+                if kind not in ("udpout", "udp"):
+                    raise UsageError(f"--gcs {url!r}: only udpout:HOST:PORT is supported")
+                swarm.add_udp_gcs(host, port)
+            where = ", ".join(ep.name for ep in swarm.endpoints)
+    except OSError as exc:
+        swarm.close()
+        raise UsageError(f"cannot open sockets: {exc}") from None
+    if not args.quiet:
+        ids = [v.sysid for v in swarm.vehicles]
+        print(f"locus sim: {len(ids)} vehicle(s), sysids {ids[0]}..{ids[-1]}, speed-up {args.speedup:g}, "
+              f"plume {args.plume}; links {where}", flush=True)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        swarm.run(duration_s=args.duration, stop=stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        stats = swarm.stats()
+        swarm.close()
+    if args.stats_json:
+        with open(args.stats_json, "w") as fh:
+            json.dump(stats, fh, indent=2)
+    if not args.quiet:
+        print(f"locus sim: stopped at t = {stats['sim_time_s']:.1f} s simulated "
+              f"(slip {stats['slip_s']:.2f} s)", file=sys.stderr)
+    return 0

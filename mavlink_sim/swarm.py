@@ -1,0 +1,463 @@
+"""A swarm of emulated ArduCopters in one process, on one scaled clock.
+
+Theory of operation
+-------------------
+:class:`Swarm` owns the world (:class:`~mavlink_sim.world.SwarmWorld`), N
+:class:`~mavlink_sim.autopilot.Vehicle` state machines, their links and a fault schedule.
+Simulated time advances in fixed ticks (``tick_hz``, default 50 Hz); each tick applies
+faults that are due, moves every vehicle, runs each vehicle's procedures and streams, and
+sends what they produced. Between ticks the loop waits on its sockets; a message that
+arrives is handled at once, at the current simulated time, so acknowledgements are prompt.
+
+Time comes from a :class:`ScaledClock`: simulated seconds = wall seconds x speed-up since
+start. Every rate and timeout (heartbeats, failsafes, streams, faults) is in simulated
+seconds. When the process cannot keep up, the loop does not run an ever-growing backlog: it
+lets simulated time slip behind the requested rate and counts the slip (``stats()``), which
+is how the benchmark finds the highest usable speed-up.
+
+Without sockets, :meth:`Swarm.advance` steps the same loop in virtual time (tests, and the
+proof that the same seed, configuration and inputs give the same trajectories).
+
+Faults (kill, link cut, link impairment, CO2 sensor failure, battery drain) can be applied
+now or scheduled at a simulated time, from Python or from ``locus sim``. Calls from other
+threads are queued and applied by the loop at its next tick.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import math
+import queue
+import selectors
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mavlink_sim import wire
+from mavlink_sim.autopilot import Vehicle
+from mavlink_sim.links import LinkImpairment, TcpVehicleServer, UdpGcsEndpoint
+from mavlink_sim.plume import Co2Sensor
+from mavlink_sim.world import SwarmWorld
+from missions.geo import GlobalPoint, LocalFrame
+
+__all__ = ["Fault", "ScaledClock", "Swarm", "SwarmConfig"]
+
+log = logging.getLogger("mavlink_sim.swarm")
+
+_MAX_CATCH_UP_S = 0.25  # simulated seconds of backlog before time is allowed to slip
+
+
+class ScaledClock:
+    """Simulated seconds since start: wall time x ``speedup``.
+
+    Args:
+        speedup: simulated seconds per wall second (> 0).
+        monotonic: wall clock (injectable for tests).
+    """
+
+    def __init__(self, speedup: float = 1.0, monotonic: Callable[[], float] = time.monotonic):
+        if not speedup > 0:
+            raise ValueError(f"speed-up must be > 0, got {speedup}")
+        self.speedup = speedup
+        self._mono = monotonic
+        self._start = monotonic()
+        self.slip_s = 0.0
+
+    def now(self) -> float:
+        return (self._mono() - self._start) * self.speedup - self.slip_s
+
+    def slip(self, sim_s: float) -> None:
+        """Let simulated time fall ``sim_s`` behind the requested rate."""
+        self.slip_s += sim_s
+
+    def wall_until(self, sim_t: float) -> float:
+        """Wall seconds from now until simulated time ``sim_t``."""
+        return max(0.0, (sim_t - self.now()) / self.speedup)
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault for one vehicle, applied at simulated time ``at_s``.
+
+    Attributes:
+        kind: "kill", "cut", "impair", "sensor" or "battery".
+        sysid: the vehicle.
+        at_s: when (simulated seconds); None for now.
+        duration_s: "cut": how long the link is down.
+        drop_pct, delay_s, duplicate_pct, reorder_pct: "impair".
+        remaining_pct: "battery": charge left after the drain.
+    """
+
+    kind: str
+    sysid: int
+    at_s: float | None = None
+    duration_s: float = 0.0
+    drop_pct: float = 0.0
+    delay_s: float = 0.0
+    duplicate_pct: float = 0.0
+    reorder_pct: float = 0.0
+    remaining_pct: float = 0.0
+
+    KINDS = ("kill", "cut", "impair", "sensor", "battery")
+
+    def __post_init__(self) -> None:
+        if self.kind not in self.KINDS:
+            raise ValueError(f"unknown fault {self.kind!r}; expected one of {', '.join(self.KINDS)}")
+        for name in ("drop_pct", "duplicate_pct", "reorder_pct", "remaining_pct"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 100.0:
+                raise ValueError(f"{name} must be within 0..100, got {v}")
+        for name in ("duration_s", "delay_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        if self.at_s is not None and not (math.isfinite(self.at_s) and self.at_s >= 0):
+            raise ValueError(f"fault time must be >= 0, got {self.at_s}")
+
+
+@dataclass
+class SwarmConfig:
+    """Everything that defines an emulated swarm (and so its reproducibility).
+
+    Attributes:
+        vehicles: number of vehicles (1..254).
+        home: the swarm's origin on the ground; vehicles stand on a grid around it.
+        spacing_m: grid spacing of the launch points, metres.
+        first_sysid: system id of vehicle 0; the others follow.
+        sensor: CO2 sensor over a plume in the origin's ENU frame (None: background only).
+        seed: seeds sensor noise and link impairments.
+        tick_hz: physics ticks per simulated second.
+        gps_lock_s: simulated seconds until vehicles have a position.
+        params: parameter overrides applied to every vehicle.
+        signing_key: MAVLink 2 signing key (32 bytes) or None.
+    """
+
+    vehicles: int = 1
+    home: GlobalPoint = field(default_factory=lambda: GlobalPoint(35.195006, -106.596133, 1528.0))
+    spacing_m: float = 3.0
+    first_sysid: int = 1
+    sensor: Co2Sensor | None = None
+    seed: int = 0
+    tick_hz: float = 50.0
+    gps_lock_s: float = 2.0
+    params: dict[str, float] = field(default_factory=dict)
+    signing_key: bytes | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.vehicles:
+            raise ValueError(f"need at least one vehicle, got {self.vehicles}")
+        if not 1 <= self.first_sysid or self.first_sysid + self.vehicles - 1 > 254:
+            raise ValueError(
+                f"system ids {self.first_sysid}..{self.first_sysid + self.vehicles - 1} "
+                "must lie within 1..254"
+            )
+        if not self.spacing_m > 0:
+            raise ValueError(f"spacing must be > 0, got {self.spacing_m}")
+        if not 1 <= self.tick_hz <= 1000:
+            raise ValueError(f"tick rate must be within 1..1000 Hz, got {self.tick_hz}")
+
+    def launch_points_enu_m(self) -> np.ndarray:
+        """(n, 3) launch points: a square grid, row by row, starting at the origin."""
+        n = self.vehicles
+        cols = math.ceil(math.sqrt(n))
+        k = np.arange(n)
+        return np.column_stack(
+            [(k % cols) * self.spacing_m, (k // cols) * self.spacing_m, np.zeros(n)]
+        )
+
+
+class Swarm:
+    """N emulated vehicles, their links and faults, on one clock."""
+
+    def __init__(self, config: SwarmConfig, *, clock: ScaledClock | None = None,
+                 boot_unix_s: float | None = None):
+        self.config = config
+        self.clock = clock
+        self.dt = 1.0 / config.tick_hz
+        self.t = 0.0
+        self.ticks = 0
+        frame = LocalFrame(config.home)
+        self.world = SwarmWorld(frame, config.launch_points_enu_m(), config.sensor)
+        seeds = np.random.SeedSequence(config.seed).spawn(2 * config.vehicles)
+        boot = time.time() if boot_unix_s is None else boot_unix_s
+        self.vehicles: list[Vehicle] = []
+        self.codecs: list = []
+        self.links: list[LinkImpairment] = []
+        for k in range(config.vehicles):
+            sysid = config.first_sysid + k
+            self.vehicles.append(
+                Vehicle(sysid, k, self.world, np.random.default_rng(seeds[2 * k]),
+                        boot_unix_s=boot, gps_lock_s=config.gps_lock_s, params=config.params)
+            )
+            self.codecs.append(wire.new_codec(sysid, wire.COMPONENT_AUTOPILOT, config.signing_key))
+            self.links.append(LinkImpairment(np.random.default_rng(seeds[2 * k + 1])))
+        self.by_sysid = {v.sysid: v for v in self.vehicles}
+        self.alive = [True] * config.vehicles
+        self.endpoints: list = []
+        self._tcp: list[TcpVehicleServer] = []
+        self._faults: list = []
+        self._fault_seq = itertools.count()
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
+        self._selector: selectors.BaseSelector | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.applied_faults: list[tuple[float, Fault]] = []
+        self.errors = 0
+
+    # ------------------------------------------------------------------ links
+    def add_udp_gcs(self, host: str, port: int, *, bind: tuple[str, int] = ("0.0.0.0", 0)) -> UdpGcsEndpoint:
+        ep = UdpGcsEndpoint(host, port, self.config.signing_key, bind=bind)
+        self.endpoints.append(ep)
+        return ep
+
+    def add_tcp_servers(self, port_base: int, host: str = "127.0.0.1") -> list[TcpVehicleServer]:
+        """One TCP server per vehicle on ``port_base + 10 k`` (SITL's convention)."""
+        servers = []
+        try:
+            for k in range(self.config.vehicles):
+                servers.append(TcpVehicleServer(k, host, port_base + 10 * k, self.config.signing_key))
+        except OSError:
+            for s in servers:
+                s.close()
+            raise
+        self._tcp.extend(servers)
+        return servers
+
+    # ------------------------------------------------------------------ faults
+    def schedule(self, fault: Fault) -> None:
+        """Apply ``fault`` at its time (or at the next tick); safe from any thread."""
+        if fault.sysid not in self.by_sysid:
+            raise ValueError(f"no vehicle with system id {fault.sysid}")
+        self._requests.put(fault)
+
+    def kill(self, sysid: int, at_s: float | None = None) -> None:
+        """The vehicle goes silent and stops, as a crash."""
+        self.schedule(Fault("kill", sysid, at_s))
+
+    def cut(self, sysid: int, duration_s: float, at_s: float | None = None) -> None:
+        """Nothing in or out for ``duration_s``; the vehicle keeps flying."""
+        self.schedule(Fault("cut", sysid, at_s, duration_s=duration_s))
+
+    def impair(self, sysid: int, *, drop_pct: float = 0.0, delay_s: float = 0.0,
+               duplicate_pct: float = 0.0, reorder_pct: float = 0.0, at_s: float | None = None) -> None:
+        self.schedule(Fault("impair", sysid, at_s, drop_pct=drop_pct, delay_s=delay_s,
+                            duplicate_pct=duplicate_pct, reorder_pct=reorder_pct))
+
+    def fail_sensor(self, sysid: int, at_s: float | None = None) -> None:
+        self.schedule(Fault("sensor", sysid, at_s))
+
+    def drain_battery(self, sysid: int, remaining_pct: float, at_s: float | None = None) -> None:
+        self.schedule(Fault("battery", sysid, at_s, remaining_pct=remaining_pct))
+
+    def _take_requests(self) -> None:
+        while True:
+            try:
+                fault = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            at = self.t if fault.at_s is None else fault.at_s
+            heapq.heappush(self._faults, (at, next(self._fault_seq), fault))
+
+    def _apply_due_faults(self) -> None:
+        while self._faults and self._faults[0][0] <= self.t + 1e-9:
+            _, _, f = heapq.heappop(self._faults)
+            v = self.by_sysid[f.sysid]
+            k = v.index
+            link = self.links[k]
+            log.info("t=%.1f s: %s on vehicle %d", self.t, f.kind, f.sysid)
+            self.applied_faults.append((self.t, f))
+            if f.kind == "kill":
+                self.alive[k] = False
+                self.world.flight.stop(k)
+            elif f.kind == "cut":
+                link.cut_until_s = self.t + f.duration_s
+            elif f.kind == "impair":
+                link.drop = f.drop_pct / 100.0
+                link.delay_s = f.delay_s
+                link.duplicate = f.duplicate_pct / 100.0
+                link.reorder = f.reorder_pct / 100.0
+            elif f.kind == "sensor":
+                v.fail_co2_sensor()
+            elif f.kind == "battery":
+                v.drain_battery(f.remaining_pct)
+
+    # ------------------------------------------------------------------ the loop
+    def _tick(self) -> None:
+        self._take_requests()
+        self.t = (self.ticks + 1) * self.dt
+        self.ticks += 1
+        self._apply_due_faults()
+        self.world.step(self.dt)
+        t = self.t
+        for k, v in enumerate(self.vehicles):
+            if self.alive[k]:
+                v.tick(t)
+                if v.outbox:
+                    self._flush(k)
+            link = self.links[k]
+            if link._queue:
+                for item in link.release(t):
+                    self._deliver_or_send(k, item)
+
+    def _flush(self, k: int) -> None:
+        v = self.vehicles[k]
+        codec = self.codecs[k]
+        link = self.links[k]
+        out = v.outbox
+        v.outbox = []
+        for msg in out:
+            try:
+                frame = msg.pack(codec)
+            except Exception:  # a message we built wrongly must not stop the swarm
+                self.errors += 1
+                log.exception("vehicle %d: cannot pack %s", v.sysid, msg.get_type())
+                continue
+            for item in link.admit(self.t, ("out", frame)):
+                self._send(k, item[1])
+
+    def _send(self, k: int, frame: bytes) -> None:
+        for ep in self.endpoints:
+            ep.send(k, frame)
+        if self._tcp:
+            self._tcp[k].send(k, frame)
+
+    def _deliver_or_send(self, k: int, item) -> None:
+        direction, payload = item
+        if not self.alive[k]:
+            return
+        if direction == "out":
+            self._send(k, payload)
+        else:
+            self.vehicles[k].handle(payload, self.t)
+            if self.vehicles[k].outbox:
+                self._flush(k)
+
+    def deliver(self, k: int | None, msg) -> None:
+        """Hand an incoming message to vehicle ``k`` (None: offer it to every vehicle)."""
+        targets = range(len(self.vehicles)) if k is None else (k,)
+        target_sys = getattr(msg, "target_system", 0)
+        for j in targets:
+            if not self.alive[j]:
+                continue
+            v = self.vehicles[j]
+            if k is None and target_sys not in (0, v.sysid):
+                continue  # addressed to another vehicle on the shared port
+            for item in self.links[j].admit(self.t, ("in", msg)):
+                v.handle(item[1], self.t)
+            if v.outbox:
+                self._flush(j)
+
+    def advance(self, duration_s: float) -> None:
+        """Step simulated time by ``duration_s`` without waiting (virtual time)."""
+        end = self.t + duration_s
+        while self.t + self.dt <= end + 1e-9:
+            self._tick()
+
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
+        """Run in real (scaled) time until ``duration_s`` simulated seconds or ``stop``."""
+        if self.clock is None:
+            self.clock = ScaledClock()
+        stop = stop or self._stop
+        sel = selectors.DefaultSelector()
+        self._selector = sel
+        for ep in self.endpoints:
+            sel.register(ep.sock, selectors.EVENT_READ, ("udp", ep))
+        for srv in self._tcp:
+            sel.register(srv.listener, selectors.EVENT_READ, ("listen", srv))
+            srv.on_drop = lambda sock, sel=sel: _unregister(sel, sock)
+        clock = self.clock
+        start_t = self.t
+        try:
+            while not stop.is_set():
+                if duration_s is not None and self.t - start_t >= duration_s - 1e-9:
+                    break
+                now = clock.now() + start_t
+                behind = now - self.t
+                if behind > _MAX_CATCH_UP_S:
+                    clock.slip(behind - _MAX_CATCH_UP_S)
+                while self.t + self.dt <= clock.now() + start_t:
+                    self._tick()
+                    if duration_s is not None and self.t - start_t >= duration_s - 1e-9:
+                        break
+                timeout = clock.wall_until(self.t + self.dt - start_t)
+                for key, _ in sel.select(min(timeout, 0.05)):
+                    self._on_readable(sel, key)
+        finally:
+            for key in list(sel.get_map().values()):
+                sel.unregister(key.fileobj)
+            sel.close()
+            self._selector = None
+
+    def _on_readable(self, sel, key) -> None:
+        kind, obj = key.data
+        try:
+            if kind == "udp":
+                for k, msg in obj.receive():
+                    self.deliver(k, msg)
+            elif kind == "listen":
+                sock = obj.accept()
+                if sock is not None:
+                    sel.register(sock, selectors.EVENT_READ, ("tcp", obj))
+            elif kind == "tcp":
+                msgs, connected = obj.receive(key.fileobj.fileno())
+                for k, msg in msgs:
+                    self.deliver(k, msg)
+        except Exception:  # never let one bad input stop the swarm
+            self.errors += 1
+            log.exception("error handling input on %s", getattr(obj, "name", kind))
+
+    def start(self, duration_s: float | None = None) -> Swarm:
+        """Run the loop in a background thread (stop with :meth:`stop`)."""
+        if self._thread is not None:
+            raise RuntimeError("swarm already running")
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self.run, kwargs={"duration_s": duration_s}, name="swarm", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+            self._thread = None
+
+    def close(self) -> None:
+        self.stop()
+        for ep in self.endpoints:
+            ep.close()
+        for srv in self._tcp:
+            srv.close()
+
+    def __enter__(self) -> Swarm:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ reporting
+    def stats(self) -> dict:
+        """Counters: simulated time, slip, link and vehicle counters."""
+        links = {}
+        for ep in [*self.endpoints, *self._tcp]:
+            links[ep.name] = vars(ep.stats).copy()
+        return {
+            "sim_time_s": self.t,
+            "slip_s": self.clock.slip_s if self.clock else 0.0,
+            "errors": self.errors,
+            "links": links,
+            "vehicles": {v.sysid: dict(v.counters) for v in self.vehicles},
+        }
+
+
+def _unregister(sel: selectors.BaseSelector, sock) -> None:
+    try:
+        sel.unregister(sock)
+    except (KeyError, ValueError):
+        pass
