@@ -248,6 +248,7 @@ class Vehicle:
         self._velocity_until_s = math.inf
         self._armed_landed_since_s: float | None = None
         self._next_housekeeping_s = 0.0
+        self._last_housekeeping_s = 0.0
         self._land_xy = (0.0, 0.0)
         self._landing_descent = False
 
@@ -598,13 +599,13 @@ class Vehicle:
                 self._start_mission_item()
 
     def _mission_ack(self, partner: tuple[int, int], result: int, mtype: int) -> None:
-        self.outbox.append(M.MAVLink_mission_ack_message(partner[0], partner[1], result, mtype, 0))
+        self.outbox.append(M.MAVLink_mission_ack_message(partner[0], partner[1], result, mtype))
 
     def _on_mission_request_list(self, msg) -> None:
         mtype = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
         self.outbox.append(
             M.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), len(self._download_items(mtype)), mtype, 0
+                msg.get_srcSystem(), msg.get_srcComponent(), len(self._download_items(mtype)), mtype
             )
         )
 
@@ -1081,7 +1082,8 @@ class Vehicle:
 
     # ------------------------------------------------------------------ housekeeping
     def _housekeeping(self, now_s: float) -> None:
-        dt = _HOUSEKEEPING_S
+        dt = now_s - self._last_housekeeping_s
+        self._last_housekeeping_s = now_s
         i = self.index
         fl = self.flight
         if self.armed and not self.landed:

@@ -8,7 +8,8 @@ height above the launch ground, which is flat). Each has a control mode:
 * ``IDLE``: on the ground (or frozen); nothing moves.
 * ``POSITION``: fly to a target point. Horizontal and vertical axes are controlled apart,
   like ArduCopter's WPNAV: the commanded speed is ``min(v_max, sqrt(2 a d))`` towards the
-  target (so the vehicle brakes in time to stop on it), and the velocity moves towards the
+  target, in its discrete form for the tick (so the vehicle brakes in time to stop on it,
+  overshooting by well under a millimetre, and a hop takes the trapezoid's time), and the velocity moves towards the
   commanded one by at most ``a * dt`` per tick. ``v_max`` is the horizontal speed
   (WPNAV_SPEED) or the climb/descent rate (WPNAV_SPEED_UP / _DN).
 * ``VELOCITY``: hold a commanded velocity (GUIDED velocity targets, LAND's descent),
@@ -33,6 +34,13 @@ IDLE, POSITION, VELOCITY, FALLING = 0, 1, 2, 3
 _G = 9.80665
 _SNAP_M = 1e-3
 _SNAP_M_S = 0.05
+
+
+def _braking_speed(d: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
+    """The fastest speed from which braking at ``a``, one tick of ``dt`` at a time, stops
+    within ``d``: the discrete form of ``sqrt(2 a d)`` (which overshoots by ~a dt^2)."""
+    h = 0.5 * a * dt
+    return np.sqrt(h * h + 2.0 * a * d) - h
 
 
 class FleetFlight:
@@ -122,15 +130,12 @@ class FleetFlight:
         if pm.any():
             err = self.target[pm] - pos[pm]
             dh = np.hypot(err[:, 0], err[:, 1])
-            vh = np.minimum(
-                np.minimum(self.speed[pm], np.sqrt(2 * self.accel[pm] * dh)), dh / dt
-            )
+            vh = np.minimum(np.minimum(self.speed[pm], _braking_speed(dh, self.accel[pm], dt)), dh / dt)
             scale = np.divide(vh, dh, out=np.zeros_like(dh), where=dh > 0)
             dz = err[:, 2]
             vz_max = np.where(dz > 0, self.climb[pm], self.descent[pm])
-            vz = np.minimum(
-                np.minimum(vz_max, np.sqrt(2 * self.accel_z[pm] * np.abs(dz))), np.abs(dz) / dt
-            )
+            adz = np.abs(dz)
+            vz = np.minimum(np.minimum(vz_max, _braking_speed(adz, self.accel_z[pm], dt)), adz / dt)
             d = desired[pm]
             d[:, 0] = err[:, 0] * scale
             d[:, 1] = err[:, 1] * scale

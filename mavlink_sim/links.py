@@ -30,7 +30,14 @@ import numpy as np
 
 from mavlink_sim import wire
 
-__all__ = ["LinkImpairment", "LinkStats", "TcpVehicleServer", "UdpGcsEndpoint", "parse_url"]
+__all__ = [
+    "LinkImpairment",
+    "LinkStats",
+    "MemoryEndpoint",
+    "TcpVehicleServer",
+    "UdpGcsEndpoint",
+    "parse_url",
+]
 
 log = logging.getLogger("mavlink_sim.links")
 
@@ -282,3 +289,30 @@ class TcpVehicleServer:
         for fd in list(self.clients):
             self.drop(fd)
         self.listener.close()
+
+
+class MemoryEndpoint:
+    """An in-process endpoint for virtual-time use: keeps every frame the vehicles send.
+
+    ``frames`` holds (vehicle index, frame bytes); :meth:`messages` decodes them.
+    """
+
+    def __init__(self, key: bytes | None = None):
+        self.frames: list[tuple[int, bytes]] = []
+        self.stats = LinkStats()
+        self.name = "memory"
+        self.codec = _new_parser(key)
+
+    def send(self, vehicle_index: int, frame: bytes) -> None:
+        self.frames.append((vehicle_index, frame))
+        self.stats.frames_out += 1
+
+    def messages(self, clear: bool = True) -> list:
+        """Decode the frames sent so far (and forget them unless ``clear`` is False)."""
+        data = b"".join(f for _, f in self.frames)
+        if clear:
+            self.frames.clear()
+        return parse_frames(self.codec, data, self.stats)
+
+    def close(self) -> None:
+        pass
