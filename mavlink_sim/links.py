@@ -87,14 +87,20 @@ def _new_parser(key: bytes | None) -> wire.mavlink.MAVLink:
     return codec
 
 
+def _reset_parser(codec) -> None:
+    codec.buf = bytearray()
+    codec.buf_index = 0
+    codec.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
+    codec.have_prefix_error = False
+
+
 def parse_frames(codec, data: bytes, stats: LinkStats) -> list:
     """Decode ``data`` with ``codec``; malformed input is counted, never raised."""
     try:
         msgs = codec.parse_buffer(data) or []
     except Exception:  # pymavlink can still raise on pathological input
         stats.bad_data += 1
-        codec.buf = bytearray()
-        codec.buf_index = 0
+        _reset_parser(codec)
         return []
     good = []
     for m in msgs:
@@ -203,6 +209,9 @@ class UdpGcsEndpoint:
             except OSError:
                 break
             out.extend((None, m) for m in parse_frames(self.codec, data, self.stats))
+            if self.codec.buf_len():  # a frame never spans datagrams: drop a truncated tail
+                self.stats.bad_data += 1
+                _reset_parser(self.codec)
         return out
 
     def close(self) -> None:
