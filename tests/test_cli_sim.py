@@ -1,0 +1,93 @@
+"""``locus sim`` through the installed script: bad input, a real run with a scheduled fault."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from tests.test_emulator_links import free_tcp_base, free_udp_port
+
+LOCUS = shutil.which("locus") or str(Path(sys.executable).with_name("locus"))
+
+
+def run_locus(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([LOCUS, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--home", "100,0,0"], "latitude"),
+        (["--home", "1,2"], "--home"),
+        (["--vehicles", "0"], "at least one vehicle"),
+        (["--vehicles", "300"], "1..254"),
+        (["--speedup", "0"], "--speedup"),
+        (["--param", "NOPE=1"], "unknown parameter NOPE"),
+        (["--param", "FS_GCS_TIMEOUT=1"], "FS_GCS_TIMEOUT must lie within"),
+        (["--kill", "x@3"], "--kill"),
+        (["--kill", "1@-3"], "time must be >= 0"),
+        (["--cut", "1@5"], "SYSID@T+D"),
+        (["--impair", "1:foo=3"], "unknown setting"),
+        (["--impair", "1:drop=300"], "drop_pct must be within 0..100"),
+        (["--drain", "1@5"], "SYSID@T=PCT"),
+        (["--kill", "9@1"], "no vehicle with system id 9"),
+        (["--signing-key", "/nonexistent/key"], "--signing-key"),
+        (["--gcs", "tcp:1.2.3.4:5"], "only udpout"),
+        (["--gcs", "udpout:host:notaport"], "not a number"),
+        (["--source", "1,2,3"], "--source"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message):
+    res = run_locus("sim", *args, "--duration", "1")
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in res.stderr
+
+
+def test_busy_port_base_is_reported():
+    base = free_tcp_base(1)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", base))
+        s.listen(1)
+        res = run_locus("sim", "--port-base", str(base), "--duration", "1")
+    assert res.returncode == 2
+    assert "cannot open sockets" in res.stderr
+
+
+def test_sim_runs_flies_and_applies_a_scheduled_kill(tmp_path):
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    stats_file = tmp_path / "stats.json"
+    proc = subprocess.Popen(
+        [LOCUS, "sim", "--vehicles", "2", "--speedup", "10", "--duration", "20", "--quiet",
+         "--gcs", f"udpout:127.0.0.1:{port}", "--kill", "2@5", "--stats-json", str(stats_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    last_boot_ms = {1: 0, 2: 0}
+    try:
+        end = time.monotonic() + 30
+        while proc.poll() is None and time.monotonic() < end:
+            # heartbeats carry no time: the CO2 reports' time_boot_ms shows when each stopped
+            n = gcs.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.2)
+            if n is not None:
+                last_boot_ms[n.get_srcSystem()] = max(last_boot_ms[n.get_srcSystem()], n.time_boot_ms)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    assert proc.returncode == 0, err
+    assert last_boot_ms[1] >= 15_000
+    assert 4_000 <= last_boot_ms[2] < 5_000
+    stats = json.loads(stats_file.read_text())
+    assert stats["sim_time_s"] == pytest.approx(20.0, abs=0.05)
+    assert stats["errors"] == 0
