@@ -312,7 +312,7 @@ class Swarm:
         v.outbox = []
         for msg in out:
             try:
-                frame = msg.pack(codec)
+                frame = wire.pack(msg, codec)
             except Exception:  # a message we built wrongly must not stop the swarm
                 self.errors += 1
                 log.exception("vehicle %d: cannot pack %s", v.sysid, msg.get_type())

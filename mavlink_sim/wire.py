@@ -39,6 +39,7 @@ __all__ = [
     "load_signing_key",
     "mavlink",
     "new_codec",
+    "pack",
     "signing_timestamp",
 ]
 
@@ -132,6 +133,14 @@ def new_codec(sysid: int, component: int, key: bytes | None = None, link_id: int
         codec.signing.link_id = link_id
         codec.signing.timestamp = signing_timestamp()
     return codec
+
+
+def pack(msg: mavlink.MAVLink_message, codec: mavlink.MAVLink) -> bytes:
+    """One frame of ``msg`` from ``codec``'s system, advancing its sequence number
+    (pymavlink's ``pack`` alone leaves every frame at seq 0; its ``send`` advances it)."""
+    frame = msg.pack(codec)
+    codec.seq = (codec.seq + 1) % 256
+    return frame
 
 
 def signing_timestamp(unix_s: float | None = None) -> int:

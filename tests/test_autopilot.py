@@ -29,6 +29,8 @@ def test_heartbeat_identifies_an_arducopter_at_one_hertz():
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         assert hb.system_status == M.MAV_STATE_STANDBY
+    seqs = [m.get_seq() for _, m in g.log if m.get_srcSystem() == 1]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))  # no gaps, no repeats
 
 
 def test_streams_nothing_but_heartbeat_and_co2_until_asked():
@@ -474,3 +476,81 @@ def test_scheduled_faults_apply_at_their_simulated_time():
     assert 2.49 <= last < 3.0  # nothing from the tick of the kill on
     assert g.vehicle(1).battery_remaining == pytest.approx(0.5, abs=0.01)
     assert [f.kind for _, f in g.swarm.applied_faults] == ["battery", "kill"]
+
+
+def test_cut_link_keeps_flying_and_its_own_gcs_failsafe_reacts():
+    g = VirtualGcs(1, params={"FS_GCS_ENABLE": 1})
+    g.takeoff()
+    v = g.vehicle()
+    g.send(M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 20, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
+    g.swarm.cut(1, duration_s=12.0)
+    t0 = g.t
+    g.run(3.0)
+    assert v.position_enu_m[1] > 5  # flying on towards its target
+    assert g.received("HEARTBEAT", since=t0 + 0.05) == []
+    assert g.run_until(lambda: v.mode == Mode.RTL, 5.0)
+    assert v.last_gcs_heartbeat_s <= t0  # nothing got through the cut
+    assert 5.0 <= g.t - v.last_gcs_heartbeat_s <= 5.15  # FS_GCS_TIMEOUT after the last one
+    g.run(10.0)
+    assert g.received("HEARTBEAT", since=t0 + 12.05)  # the link is back
+    assert "GCS Failsafe Cleared" in g.statustexts()
+
+
+def test_impaired_link_delays_duplicates_and_reorders_frames():
+    g = VirtualGcs(2)
+    g.swarm.impair(1, delay_s=0.5)
+    g.request_interval(2, M.MAVLINK_MSG_ID_ATTITUDE, 20)
+    g.swarm.impair(2, duplicate_pct=50, reorder_pct=50)
+    g.run(20.0)
+    co2 = [(t, m) for t, m in g.log if m.get_type() == "NAMED_VALUE_FLOAT"]
+    late = [t - m.time_boot_ms / 1000 for t, m in co2 if m.get_srcSystem() == 1]
+    assert min(late) >= 0.5 - 1e-6 and max(late) <= 0.5 + 0.03
+    seqs = [m.get_seq() for _, m in g.log if m.get_srcSystem() == 2]
+    assert len(seqs) > len(set(seqs)) + 5  # duplicates
+    assert any(b < a for a, b in zip(seqs, seqs[1:]) if a - b < 200)  # out of order
+
+
+def test_reposition_by_command_int_and_message_interval_query():
+    g = VirtualGcs(1)
+    g.takeoff()
+    v = g.vehicle()
+    lat, lon, _ = g.swarm.world.frame.to_global(-15.0, 25.0, 0.0)
+    res = g.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        -1, 0, 0, math.nan, wire.deg_e7(float(lat)), wire.deg_e7(float(lon)), 8.0)
+    assert res == M.MAV_RESULT_ACCEPTED
+    g.run(20.0)
+    assert v.position_enu_m == pytest.approx((-15.0, 25.0, 8.0), abs=0.02)
+    g.set_mode(1, Mode.LOITER)
+    res = g.command_int(1, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        -1, 0, 0, 0, wire.deg_e7(float(lat)), wire.deg_e7(float(lon)), 8.0)
+    assert res == M.MAV_RESULT_DENIED  # not GUIDED and no change-mode flag
+    g.request_interval(1, M.MAVLINK_MSG_ID_ATTITUDE, 4)
+    assert g.command(1, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE) == M.MAV_RESULT_ACCEPTED
+    assert g.received("MESSAGE_INTERVAL")[-1].interval_us == 250_000
+    assert g.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1) == M.MAV_RESULT_ACCEPTED
+    g.command(1, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE)
+    assert g.received("MESSAGE_INTERVAL")[-1].interval_us == -1
+    assert g.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == M.MAV_RESULT_FAILED
+
+
+def test_nan_and_out_of_range_command_fields_are_denied_and_the_vehicle_keeps_flying():
+    g = VirtualGcs(1)
+    g.takeoff()
+    v = g.vehicle()
+    for cmd, params in [
+        (M.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan,)),
+        (M.MAV_CMD_DO_SET_MODE, (math.nan, 4)),
+        (M.MAV_CMD_DO_CHANGE_SPEED, (1, math.inf)),
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1e5)),
+        (M.MAV_CMD_REQUEST_MESSAGE, (math.nan,)),
+        (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, -5)),
+    ]:
+        assert g.command(1, cmd, *params) in (M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED)
+    g.send(M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, math.nan, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert g.set_mode(1, 99) == M.MAV_RESULT_FAILED
+    g.run(2.0)
+    assert v.armed and v.mode == Mode.GUIDED
+    assert v.position_enu_m == pytest.approx((0.0, 0.0, 10.0))
+    assert v.counters["refused"] >= 7

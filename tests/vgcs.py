@@ -40,7 +40,7 @@ class VirtualGcs:
 
     # -- sending
     def send(self, msg) -> None:
-        frame = msg.pack(self.codec)
+        frame = wire.pack(msg, self.codec)
         for m in self.parser.parse_buffer(frame) or []:
             if m.get_type() != "BAD_DATA":
                 self.swarm.deliver(None, m)
