@@ -1,0 +1,468 @@
+"""The fleet: every vehicle the ground station hears, its state, its link, and commands.
+
+Theory of operation
+-------------------
+Vehicles are discovered by HEARTBEAT (an autopilot, component 1). Each gets a
+:class:`VehicleState` that telemetry keeps current (mode, armed, position, home, battery,
+GPS, last CO2 reading) and a :class:`LinkMonitor`, the pure link-state machine::
+
+    CONNECTED --(no heartbeat for stale_s)--> STALE --(no heartbeat for lost_s)--> LOST
+        ^                                                                        |
+        +-------------------------- heartbeat --------------------------------+
+
+Thresholds (2.5 s and 5 s by default) are measured on the injected clock, so they are
+simulated seconds when the swarm is emulated at speed-up. A second autopilot claiming a
+system id that is already live is refused loudly: it is logged as an error, counted in
+``duplicates`` and its messages are ignored.
+
+Commands go through :meth:`Fleet.command`: send, await the matching COMMAND_ACK with a
+timeout, retry (incrementing ``confirmation``), optionally verify the effect (the mode
+really changed), and return a :class:`CommandResult`. Fleet operations return one result
+per vehicle. The 1 Hz GCS heartbeat runs in the same task group as everything else
+(:meth:`Fleet.run`), so when the ground station stops, its heartbeat stops and the
+vehicles' own failsafes react honestly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections import deque
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from gcs.clock import Clock
+from gcs.link import Link
+from mavlink_sim import wire
+from mavlink_sim.wire import CopterMode, mavlink as M
+
+__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState"]
+
+log = logging.getLogger("gcs.fleet")
+
+
+class LinkState(str, Enum):
+    CONNECTED = "CONNECTED"
+    STALE = "STALE"
+    LOST = "LOST"
+
+
+class CommandResult(str, Enum):
+    """What became of a command (MAV_RESULT values, plus the ground station's own)."""
+
+    ACCEPTED = "ACCEPTED"
+    TEMPORARILY_REJECTED = "TEMPORARILY_REJECTED"
+    DENIED = "DENIED"
+    UNSUPPORTED = "UNSUPPORTED"
+    FAILED = "FAILED"
+    IN_PROGRESS = "IN_PROGRESS"
+    CANCELLED = "CANCELLED"
+    TIMEOUT = "TIMEOUT"  # no acknowledgement after every retry
+    NOT_VERIFIED = "NOT_VERIFIED"  # acknowledged, but the effect never showed
+    NOT_CONNECTED = "NOT_CONNECTED"  # unknown or lost vehicle
+
+    @property
+    def ok(self) -> bool:
+        return self is CommandResult.ACCEPTED
+
+
+_MAV_RESULT = {
+    M.MAV_RESULT_ACCEPTED: CommandResult.ACCEPTED,
+    M.MAV_RESULT_TEMPORARILY_REJECTED: CommandResult.TEMPORARILY_REJECTED,
+    M.MAV_RESULT_DENIED: CommandResult.DENIED,
+    M.MAV_RESULT_UNSUPPORTED: CommandResult.UNSUPPORTED,
+    M.MAV_RESULT_FAILED: CommandResult.FAILED,
+    M.MAV_RESULT_IN_PROGRESS: CommandResult.IN_PROGRESS,
+    6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED (not in every pymavlink)
+    M.MAV_RESULT_COMMAND_LONG_ONLY: CommandResult.UNSUPPORTED,
+    M.MAV_RESULT_COMMAND_INT_ONLY: CommandResult.UNSUPPORTED,
+}
+
+
+class LinkMonitor:
+    """CONNECTED -> STALE -> LOST by heartbeat age (pure; time is passed in).
+
+    Args:
+        now_s: time of the first heartbeat.
+        stale_s, lost_s: thresholds (lost_s > stale_s > 0).
+    """
+
+    def __init__(self, now_s: float, stale_s: float = wire.STALE_AFTER_S, lost_s: float = wire.LOST_AFTER_S):
+        if not 0 < stale_s < lost_s:
+            raise ValueError(f"need 0 < stale ({stale_s}) < lost ({lost_s})")
+        self.stale_s = stale_s
+        self.lost_s = lost_s
+        self.last_heartbeat_s = now_s
+        self.state = LinkState.CONNECTED
+
+    def heartbeat(self, now_s: float) -> LinkState | None:
+        """A heartbeat arrived; returns the new state if it changed."""
+        self.last_heartbeat_s = now_s
+        if self.state is not LinkState.CONNECTED:
+            self.state = LinkState.CONNECTED
+            return self.state
+        return None
+
+    def update(self, now_s: float) -> LinkState | None:
+        """Re-evaluate at ``now_s``; returns the new state if it changed."""
+        age = now_s - self.last_heartbeat_s
+        new = LinkState.LOST if age >= self.lost_s else LinkState.STALE if age >= self.stale_s else (
+            LinkState.CONNECTED)
+        if new is not self.state and not (new is LinkState.CONNECTED):
+            self.state = new
+            return new
+        return None
+
+    def age_s(self, now_s: float) -> float:
+        return now_s - self.last_heartbeat_s
+
+
+@dataclass
+class VehicleState:
+    """What the ground station knows about one vehicle (SI units)."""
+
+    sysid: int
+    link: Link
+    peer: object
+    monitor: LinkMonitor
+    mode: int = -1
+    armed: bool = False
+    system_status: int = 0
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_amsl_m: float = math.nan
+    alt_rel_m: float = math.nan
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_boot_ms: int = -1
+    home: tuple[float, float, float] | None = None
+    battery_pct: float = math.nan
+    battery_v: float = math.nan
+    gps_fix: int = 0
+    satellites: int = 0
+    co2_ppm: float = math.nan
+    co2_boot_ms: int = -1
+    landed_state: int = 0
+    params: dict[str, float] = field(default_factory=dict)
+    positions: deque = field(default_factory=lambda: deque(maxlen=200))  # (boot_ms, lat, lon, rel)
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=50))
+
+    @property
+    def link_state(self) -> LinkState:
+        return self.monitor.state
+
+    @property
+    def mode_name(self) -> str:
+        return wire.ARDUCOPTER.mode_name(self.mode) if self.mode >= 0 else "-"
+
+    @property
+    def has_position(self) -> bool:
+        return math.isfinite(self.lat_deg) and self.gps_fix >= M.GPS_FIX_TYPE_3D_FIX
+
+    def position_at(self, boot_ms: int) -> tuple[float, float, float] | None:
+        """The reported position nearest in time to ``boot_ms`` (lat, lon, rel alt)."""
+        if not self.positions:
+            return None
+        best = min(self.positions, key=lambda p: abs(p[0] - boot_ms))
+        return best[1], best[2], best[3]
+
+
+# Telemetry the ground station asks every vehicle for (message id -> Hz).
+DEFAULT_STREAMS = {
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+}
+
+Listener = Callable[[VehicleState, object], None]
+
+
+class Fleet:
+    """All vehicles over all links, on one clock.
+
+    Args:
+        clock: the injected clock.
+        stale_s, lost_s: link-state thresholds (clock seconds).
+        streams: telemetry to request from each vehicle (message id -> Hz).
+    """
+
+    def __init__(self, clock: Clock, *, stale_s: float = wire.STALE_AFTER_S,
+                 lost_s: float = wire.LOST_AFTER_S, streams: dict[int, float] | None = None):
+        LinkMonitor(0.0, stale_s, lost_s)  # validate the thresholds now
+        self.clock = clock
+        self.stale_s = stale_s
+        self.lost_s = lost_s
+        self.streams = DEFAULT_STREAMS if streams is None else streams
+        self.links: list[Link] = []
+        self.vehicles: dict[int, VehicleState] = {}
+        self.duplicates = 0
+        self.on_link_state: list[Callable[[VehicleState, LinkState], None]] = []
+        self.on_discovered: list[Callable[[VehicleState], None]] = []
+        self.listeners: list[Listener] = []  # every message from a known vehicle
+        self._acks: dict[tuple[int, int], asyncio.Future] = {}
+        self._param_waiters: dict[tuple[int, str], asyncio.Future] = {}
+        self._stream_tasks: dict[int, asyncio.Task] = {}
+
+    def add_link(self, link: Link) -> None:
+        self.links.append(link)
+
+    def on_message(self, link: Link, msg) -> None:
+        """Link callback: route one message."""
+        src = msg.get_srcSystem()
+        mtype = msg.get_type()
+        v = self.vehicles.get(src)
+        peer = link.peers.get(src)
+        if mtype == "HEARTBEAT":
+            if msg.get_srcComponent() != wire.COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (
+                    msg.autopilot == M.MAV_AUTOPILOT_INVALID):
+                return
+            now = self.clock.now()
+            if v is None:
+                v = VehicleState(src, link, peer, LinkMonitor(now, self.stale_s, self.lost_s))
+                self.vehicles[src] = v
+                log.info("vehicle %d discovered on %s", src, link.url)
+                for cb in self.on_discovered:
+                    cb(v)
+                self._stream_tasks[src] = asyncio.ensure_future(self.request_streams(src))
+            elif (v.link is not link or v.peer != peer) and v.link_state is not LinkState.LOST:
+                self.duplicates += 1
+                if self.duplicates == 1 or self.duplicates % 100 == 0:
+                    log.error("duplicate system id %d on %s (already on %s): refused", src,
+                              link.url, v.link.url)
+                return
+            elif v.link is not link or v.peer != peer:
+                v.link, v.peer = link, peer  # it came back by another route
+            v.mode = msg.custom_mode
+            v.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            v.system_status = msg.system_status
+            change = v.monitor.heartbeat(now)
+            if change is not None:
+                self._state_changed(v, change)
+        elif v is None or (v.link is not link or v.peer != peer):
+            return  # not from a known vehicle (or from a refused duplicate)
+        elif mtype == "GLOBAL_POSITION_INT":
+            v.lat_deg, v.lon_deg = wire.from_deg_e7(msg.lat), wire.from_deg_e7(msg.lon)
+            v.alt_amsl_m, v.alt_rel_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
+            v.vel_ned_m_s = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+            v.position_boot_ms = msg.time_boot_ms
+            v.positions.append((msg.time_boot_ms, v.lat_deg, v.lon_deg, v.alt_rel_m))
+        elif mtype == "NAMED_VALUE_FLOAT":
+            ppm = wire.co2_ppm(msg)
+            if ppm is not None:
+                v.co2_ppm, v.co2_boot_ms = ppm, msg.time_boot_ms
+        elif mtype == "COMMAND_ACK":
+            if msg.target_system not in (0, link.codec.srcSystem):
+                return
+            fut = self._acks.get((src, msg.command))
+            if fut is not None and not fut.done() and msg.result != M.MAV_RESULT_IN_PROGRESS:
+                fut.set_result(msg.result)
+        elif mtype == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            name = name.rstrip("\x00")
+            v.params[name] = float(msg.param_value)
+            fut = self._param_waiters.get((src, name))
+            if fut is not None and not fut.done():
+                fut.set_result(float(msg.param_value))
+        elif mtype == "HOME_POSITION":
+            v.home = (wire.from_deg_e7(msg.latitude), wire.from_deg_e7(msg.longitude), msg.altitude / 1000.0)
+        elif mtype == "SYS_STATUS":
+            if msg.battery_remaining >= 0:
+                v.battery_pct = float(msg.battery_remaining)
+            v.battery_v = msg.voltage_battery / 1000.0
+        elif mtype == "BATTERY_STATUS":
+            if msg.battery_remaining >= 0:
+                v.battery_pct = float(msg.battery_remaining)
+        elif mtype == "GPS_RAW_INT":
+            v.gps_fix, v.satellites = msg.fix_type, msg.satellites_visible
+        elif mtype == "EXTENDED_SYS_STATE":
+            v.landed_state = msg.landed_state
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            v.statustexts.append((self.clock.now(), text))
+            log.info("vehicle %d: %s", src, text)
+        for cb in self.listeners:
+            cb(v, msg)
+
+    def _state_changed(self, v: VehicleState, state: LinkState) -> None:
+        log.warning("vehicle %d link %s", v.sysid, state.value) if state is not LinkState.CONNECTED else (
+            log.info("vehicle %d link CONNECTED", v.sysid))
+        for cb in self.on_link_state:
+            cb(v, state)
+
+    def check_links(self) -> None:
+        """Advance every link monitor to now (called at 10 Hz by :meth:`run`)."""
+        now = self.clock.now()
+        for v in list(self.vehicles.values()):
+            change = v.monitor.update(now)
+            if change is not None:
+                self._state_changed(v, change)
+
+    # ------------------------------------------------------------------ tasks
+    async def run(self, extra: list[Callable[[], Awaitable[None]]] | None = None) -> None:
+        """Heartbeat, link watchdog and ``extra`` tasks in one task group (until cancelled)."""
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._heartbeat_loop())
+            tg.create_task(self._watchdog_loop())
+            for make in extra or []:
+                tg.create_task(make())
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             M.MAV_STATE_ACTIVE, 3)
+            for link in self.links:
+                link.send(hb)
+            await self.clock.sleep(1.0)
+
+    async def _watchdog_loop(self) -> None:
+        while True:
+            self.check_links()
+            await self.clock.sleep(0.1)
+
+    # ------------------------------------------------------------------ commands
+    def _send(self, v: VehicleState, msg) -> None:
+        v.link.send(msg, target_system=v.sysid)
+
+    def send(self, sysid: int, msg) -> bool:
+        """Send ``msg`` to vehicle ``sysid`` (no acknowledgement); False if unknown."""
+        v = self.vehicles.get(sysid)
+        if v is None:
+            return False
+        self._send(v, msg)
+        return True
+
+    async def command(self, sysid: int, command: int, *params: float, timeout_s: float = 1.0,
+                      retries: int = 3, verify: Callable[[VehicleState], bool] | None = None,
+                      verify_timeout_s: float = 3.0, as_int: bool = False,
+                      frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) -> CommandResult:
+        """Send a command (COMMAND_LONG, or COMMAND_INT with x/y as degE7), await its ACK
+        (``timeout_s`` clock seconds per try, ``retries`` more tries), then wait until
+        ``verify`` holds. Never raises for a vehicle's answer."""
+        v = self.vehicles.get(sysid)
+        if v is None or v.link_state is LinkState.LOST:
+            return CommandResult.NOT_CONNECTED
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        key = (sysid, command)
+        loop = asyncio.get_running_loop()
+        result: int | None = None
+        for attempt in range(retries + 1):
+            fut = loop.create_future()
+            self._acks[key] = fut
+            if as_int:
+                msg = M.MAVLink_command_int_message(sysid, 1, frame, command, 0, 0, *p[:4],
+                                                    int(p[4]), int(p[5]), p[6])
+            else:
+                msg = M.MAVLink_command_long_message(sysid, 1, command, min(attempt, 255), *p)
+            self._send(v, msg)
+            try:
+                result = await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
+                break
+            except asyncio.TimeoutError:
+                continue
+            finally:
+                if self._acks.get(key) is fut:
+                    del self._acks[key]
+        if result is None:
+            return CommandResult.TIMEOUT
+        outcome = _MAV_RESULT.get(result, CommandResult.FAILED)
+        if outcome.ok and verify is not None and not await self.wait_for(lambda: verify(v), verify_timeout_s):
+            return CommandResult.NOT_VERIFIED
+        return outcome
+
+    async def wait_for(self, predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Poll ``predicate`` until true or ``timeout_s`` clock seconds pass."""
+        end = self.clock.now() + timeout_s
+        while True:
+            if predicate():
+                return True
+            if self.clock.now() >= end:
+                return False
+            await self.clock.sleep(poll_s)
+
+    async def set_mode(self, sysid: int, mode: CopterMode | int) -> CommandResult:
+        mode = int(mode)
+        return await self.command(sysid, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
+                                  verify=lambda v: v.mode == mode)
+
+    async def arm(self, sysid: int) -> CommandResult:
+        return await self.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, verify=lambda v: v.armed)
+
+    async def disarm(self, sysid: int, *, force: bool = False) -> CommandResult:
+        return await self.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                  wire.FORCE_DISARM_MAGIC if force else 0, verify=lambda v: not v.armed)
+
+    async def takeoff(self, sysid: int, alt_m: float) -> CommandResult:
+        return await self.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+
+    async def set_param(self, sysid: int, name: str, value: float, *, timeout_s: float = 1.0,
+                        retries: int = 3) -> CommandResult:
+        """PARAM_SET until the PARAM_VALUE echo shows ``value``."""
+        v = self.vehicles.get(sysid)
+        if v is None or v.link_state is LinkState.LOST:
+            return CommandResult.NOT_CONNECTED
+        loop = asyncio.get_running_loop()
+        for _ in range(retries + 1):
+            fut = loop.create_future()
+            self._param_waiters[(sysid, name)] = fut
+            self._send(v, M.MAVLink_param_set_message(sysid, 1, name.encode(), float(value),
+                                                      M.MAV_PARAM_TYPE_REAL32))
+            try:
+                echoed = await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
+            except asyncio.TimeoutError:
+                continue
+            finally:
+                self._param_waiters.pop((sysid, name), None)
+            return CommandResult.ACCEPTED if math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6) else (
+                CommandResult.DENIED)
+        return CommandResult.TIMEOUT
+
+    async def get_param(self, sysid: int, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> float | None:
+        v = self.vehicles.get(sysid)
+        if v is None:
+            return None
+        loop = asyncio.get_running_loop()
+        for _ in range(retries + 1):
+            fut = loop.create_future()
+            self._param_waiters[(sysid, name)] = fut
+            self._send(v, M.MAVLink_param_request_read_message(sysid, 1, name.encode(), -1))
+            try:
+                return await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
+            except asyncio.TimeoutError:
+                continue
+            finally:
+                self._param_waiters.pop((sysid, name), None)
+        return None
+
+    async def request_streams(self, sysid: int) -> dict[int, CommandResult]:
+        """Ask one vehicle for the telemetry the ground station needs."""
+        out = {}
+        for msg_id, hz in self.streams.items():
+            out[msg_id] = await self.command(sysid, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+        await self.command(sysid, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        return out
+
+    async def each(self, sysids, op: Callable[[int], Awaitable[CommandResult]]) -> dict[int, CommandResult]:
+        """Run ``op`` for every vehicle concurrently; one result per vehicle."""
+        sysids = list(sysids)
+        results = await asyncio.gather(*(op(s) for s in sysids))
+        return dict(zip(sysids, results))
+
+    def goto_global(self, sysid: int, lat_deg: float, lon_deg: float, alt_rel_m: float) -> bool:
+        """A GUIDED position target (SET_POSITION_TARGET_GLOBAL_INT, altitude above home)."""
+        mask = 0b110111111000  # position only
+        return self.send(sysid, M.MAVLink_set_position_target_global_int_message(
+            0, sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, wire.deg_e7(lat_deg),
+            wire.deg_e7(lon_deg), float(alt_rel_m), 0, 0, 0, 0, 0, 0, 0, 0))
+
+    def live(self) -> list[VehicleState]:
+        return [v for v in self.vehicles.values() if v.link_state is not LinkState.LOST]
+
+    async def close(self) -> None:
+        for t in self._stream_tasks.values():
+            t.cancel()
+        for link in self.links:
+            await link.close()

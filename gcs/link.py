@@ -1,0 +1,281 @@
+"""MAVLink links chosen by URL, as pymavlink and MAVProxy users type them.
+
+``udpin:HOST:PORT``  listen; many vehicles on one socket, told apart by sysid (replies go to
+                     the address each vehicle last sent from)
+``udpout:HOST:PORT`` send to a fixed address (and hear what comes back)
+``tcp:HOST:PORT``    connect to a TCP server (ArduPilot SITL: 5760 + 10 k)
+``tcpin:HOST:PORT``  accept TCP clients
+``serial:DEVICE:BAUD`` a telemetry radio or USB autopilot (pyserial, in a reader thread)
+
+A :class:`Link` is one transport plus its MAVLink 2 codec (sysid 255, component 190,
+optional signing) and the recorder: every frame in and out goes to the ``.tlog`` with the
+ground station's clock. Incoming frames that fail signing are rejected and counted
+(``stats``), so a forged heartbeat cannot keep a lost vehicle alive; they are not recorded.
+All callbacks run on the asyncio loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from gcs.clock import Clock
+from gcs.tlog import TlogWriter
+from mavlink_sim import wire
+
+__all__ = ["Link", "LinkError", "LinkStats", "parse_link_url"]
+
+log = logging.getLogger("gcs.link")
+
+KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
+
+
+class LinkError(Exception):
+    """A link URL that cannot be used (bad form, or the port/device cannot be opened)."""
+
+
+@dataclass
+class LinkStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    bad_data: int = 0
+    rejected_unsigned: int = 0
+    rejected_bad_signature: int = 0
+
+
+def parse_link_url(url: str) -> tuple[str, str, int]:
+    """``kind:HOST:PORT`` or ``serial:DEVICE:BAUD`` to (kind, host or device, port or baud).
+
+    Raises:
+        LinkError: not one of the forms above.
+    """
+    kind, sep, rest = url.partition(":")
+    if not sep or kind not in KINDS:
+        raise LinkError(f"{url!r}: expected one of {', '.join(k + ':' for k in KINDS)}")
+    where, sep, num = rest.rpartition(":")
+    if not sep:
+        raise LinkError(f"{url!r}: expected {kind}:{'DEVICE:BAUD' if kind == 'serial' else 'HOST:PORT'}")
+    try:
+        n = int(num)
+    except ValueError:
+        raise LinkError(f"{url!r}: {num!r} is not a number") from None
+    if kind == "serial":
+        if not where:
+            raise LinkError(f"{url!r}: no device")
+        if n <= 0:
+            raise LinkError(f"{url!r}: baud rate must be > 0")
+    else:
+        if not 0 < n < 65536:
+            raise LinkError(f"{url!r}: port {n} out of range")
+        where = where or ("0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
+    return kind, where, n
+
+
+MessageHandler = Callable[["Link", object], None]
+
+
+class Link:
+    """One MAVLink link of the ground station.
+
+    Args:
+        url: where (see the module docstring).
+        clock: the ground station's clock (tlog stamps).
+        on_message: called with (link, message) for every accepted incoming message.
+        tlog: recorder shared by all links, or None.
+        key: MAVLink 2 signing key, or None.
+        sysid, component: the ground station's identity (255, 190).
+    """
+
+    def __init__(self, url: str, clock: Clock, on_message: MessageHandler, *,
+                 tlog: TlogWriter | None = None, key: bytes | None = None,
+                 sysid: int = wire.GCS_SYSID, component: int = wire.GCS_COMPONENT):
+        self.url = url
+        self.kind, self.where, self.number = parse_link_url(url)
+        self.clock = clock
+        self.on_message = on_message
+        self.tlog = tlog
+        self.codec = wire.new_codec(sysid, component, key)
+        if key is not None:
+            self.codec.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+        self.stats = LinkStats()
+        self.peers: dict[int, object] = {}  # sysid -> peer (udp address or tcp writer)
+        self._udp: asyncio.DatagramTransport | None = None
+        self._udp_target: tuple[str, int] | None = None
+        self._writers: list[asyncio.StreamWriter] = []
+        self._server: asyncio.base_events.Server | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._serial = None
+        self._serial_thread: threading.Thread | None = None
+        self._closed = False
+        self._parsers: dict[object, object] = {}
+
+    # ------------------------------------------------------------------ opening
+    async def open(self) -> None:
+        """Open the transport. Raises LinkError when it cannot be opened."""
+        loop = asyncio.get_running_loop()
+        try:
+            if self.kind in ("udpin", "udpout"):
+                local = (self.where, self.number) if self.kind == "udpin" else ("0.0.0.0", 0)
+                self._udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), local_addr=local)
+                if self.kind == "udpout":
+                    self._udp_target = (self.where, self.number)
+            elif self.kind == "tcp":
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(self.where, self.number), timeout=10)
+                self._add_stream(reader, writer)
+            elif self.kind == "tcpin":
+                self._server = await asyncio.start_server(self._add_stream, self.where, self.number)
+            elif self.kind == "serial":
+                self._open_serial(loop)
+        except (OSError, asyncio.TimeoutError) as exc:
+            raise LinkError(f"{self.url}: {exc}") from None
+
+    def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers.append(writer)
+        self._tasks.append(asyncio.ensure_future(self._read_stream(reader, writer)))
+
+    async def _read_stream(self, reader, writer) -> None:
+        try:
+            while True:
+                data = await reader.read(65536)
+                if not data:
+                    break
+                self._on_bytes(data, writer)
+        except (OSError, asyncio.CancelledError):
+            pass
+        finally:
+            if writer in self._writers:
+                self._writers.remove(writer)
+            writer.close()
+
+    def _open_serial(self, loop: asyncio.AbstractEventLoop) -> None:
+        import serial  # pyserial: imported only for serial links
+
+        try:
+            self._serial = serial.Serial(self.where, self.number, timeout=0.1)
+        except (serial.SerialException, ValueError) as exc:
+            raise OSError(str(exc)) from None
+
+        def reader() -> None:
+            while not self._closed:
+                try:
+                    data = self._serial.read(4096)
+                except Exception:  # device gone: stop reading, the vehicle will go LOST
+                    log.warning("%s: serial read failed; link down", self.url)
+                    return
+                if data:
+                    loop.call_soon_threadsafe(self._on_bytes, data, "serial")
+
+        self._serial_thread = threading.Thread(target=reader, name=f"serial {self.where}", daemon=True)
+        self._serial_thread.start()
+
+    # ------------------------------------------------------------------ receiving
+    def _parser_for(self, peer) -> object:
+        # Streams (TCP, serial) keep partial frames between reads; datagrams do not.
+        if self.kind in ("udpin", "udpout"):
+            return self.codec
+        p = self._parsers.get(peer)
+        if p is None:
+            p = wire.new_codec(0, 0, self.codec.signing.secret_key)
+            if p.signing.secret_key is not None:
+                p.signing.sign_outgoing = False
+                p.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+            self._parsers[peer] = p
+        return p
+
+    def _on_bytes(self, data: bytes, peer) -> None:
+        parser = self._parser_for(peer)
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:
+            msgs = []
+            self.stats.bad_data += 1
+        if self.kind in ("udpin", "udpout") and parser.buf_len():
+            parser.buf = bytearray()  # a frame never spans datagrams
+            parser.buf_index = 0
+            parser.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
+            parser.have_prefix_error = False
+            self.stats.bad_data += 1
+        self.stats.rejected_unsigned = parser.signing.reject_count
+        self.stats.rejected_bad_signature = parser.signing.badsig_count
+        for m in msgs:
+            if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
+                self.stats.bad_data += 1
+                continue
+            self.stats.frames_in += 1
+            src = m.get_srcSystem()
+            if src != self.codec.srcSystem:
+                self.peers[src] = peer
+            if self.tlog is not None:
+                self.tlog.write(bytes(m.get_msgbuf()), self.clock.unix_s(), wall_s=time.monotonic())
+            try:
+                self.on_message(self, m)
+            except Exception:  # a handler bug must not kill the link
+                log.exception("%s: error handling %s", self.url, m.get_type())
+
+    # ------------------------------------------------------------------ sending
+    def send(self, msg, target_system: int | None = None) -> None:
+        """Pack and send ``msg``: to the peer of ``target_system``, or to every peer."""
+        if self._closed:
+            return
+        frame = wire.pack(msg, self.codec)
+        if self.tlog is not None:
+            self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
+        self.stats.frames_out += 1
+        if self.kind in ("udpin", "udpout"):
+            if self._udp is None:
+                return
+            if self._udp_target is not None:
+                self._udp.sendto(frame, self._udp_target)
+                return
+            if target_system is not None and target_system in self.peers:
+                self._udp.sendto(frame, self.peers[target_system])
+            else:
+                for addr in set(self.peers.values()):
+                    self._udp.sendto(frame, addr)
+        elif self.kind == "serial":
+            if self._serial is not None:
+                try:
+                    self._serial.write(frame)
+                except Exception:
+                    log.warning("%s: serial write failed", self.url)
+        else:
+            writers = self._writers
+            if target_system is not None and self.peers.get(target_system) in writers:
+                writers = [self.peers[target_system]]
+            for w in list(writers):
+                try:
+                    w.write(frame)
+                except (OSError, RuntimeError):
+                    pass
+
+    async def close(self) -> None:
+        self._closed = True
+        for t in self._tasks:
+            t.cancel()
+        for w in self._writers:
+            w.close()
+        if self._server is not None:
+            self._server.close()
+        if self._udp is not None:
+            self._udp.close()
+        if self._serial is not None:
+            self._serial.close()
+        if self._tasks:
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: Link):
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.link._on_bytes(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.
+        log.debug("%s: %s", self.link.url, exc)
