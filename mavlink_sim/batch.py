@@ -55,7 +55,13 @@ from mavlink_sim.experiments.trials import (
     trial_seed,
 )
 from mavlink_sim.failures import TICK_S, FailureModel
-from mavlink_sim.plume import PLUME_HALF_WIDTH_M, PLUME_LENGTH_M, THRESHOLD, NormalisedPlume
+from mavlink_sim.plume import (
+    PLUME_HALF_WIDTH_M,
+    PLUME_LENGTH_M,
+    THRESHOLD,
+    NormalisedPlume,
+    normalised_value_in_frame,
+)
 from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
 from missions.streams import DroneStreams
@@ -77,6 +83,8 @@ _FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
+_count = np.count_nonzero  # a Python int; cheaper than ndarray.any() on small arrays
+_max = np.maximum.reduce  # ndarray.max without its Python wrapper
 
 
 @dataclass(eq=False)
@@ -219,11 +227,18 @@ class BatchSim:
         for g_index, g in enumerate(self._groups):
             self.group_of[g.lanes] = g_index
             self.vehicle_of[g.lanes] = np.arange(len(g.lanes))
+        # Constant from here on: shortcuts for the common cases.
+        self._windless = not np.any(self.wind)  # no plume frame to turn
+        flags = np.unique(self.perturbed)
+        self._one_plume = bool(flags[0]) if len(flags) == 1 else None  # every lane's variant
+        self._any_p_p = bool(np.any(self.p_p > 0))  # any rate that changes with the plan
+        self._all_drawn = False  # every lane has drawn its first candidate
         if not self.per_tick:
             self._fail_random = DroneStreams(
                 [s for t in self._trials
                  for s in t.failure_rng.bit_generator.seed_seq.spawn(len(t.lanes))])
             self._replan_failures(np.arange(n), self.now)
+            self._all_drawn = True
 
     def _push(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         if tick > self.config.max_ticks:
@@ -260,7 +275,8 @@ class BatchSim:
                 self._failure_event(tick, lanes, versions)
                 continue
             ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
-            if not ok.any():
+            n_ok = _count(ok)
+            if n_ok == 0:
                 continue
             if kind == _SUCCESS:
                 trial = self._trials[self.trial_of[lanes[0]]]
@@ -276,7 +292,7 @@ class BatchSim:
                 batch.append((lanes[ok], tick))
                 in_batch[lanes[ok]] = True
             else:
-                self._arrive(lanes[ok], np.full(int(ok.sum()), tick))
+                self._arrive(lanes if n_ok == len(lanes) else lanes[ok], np.full(n_ok, tick))
 
     def _run_per_tick(self) -> None:
         """Reference: every tick, per-tick failure draws and success checks."""
@@ -316,7 +332,7 @@ class BatchSim:
         if g.independent:
             self.now[lanes] = ticks
         else:
-            self.now[g.lanes] = ticks.max()
+            self.now[g.lanes] = _max(ticks)
 
     def _by_group(self, lanes: np.ndarray):
         if len(self._groups) == 1:
@@ -348,7 +364,7 @@ class BatchSim:
         for g, sel in self._by_group(lanes):
             mine = lanes[sel]
             self._set_clock(g, mine, ticks[sel])
-            obs = Arrivals(ticks[sel].max() * TICK_S, self.vehicle_of[mine], self.pos[mine])
+            obs = Arrivals(_max(ticks[sel]) * TICK_S, self.vehicle_of[mine], self.pos[mine])
             self._execute(g, g.strategy.handle(obs))
 
     def _end(self, trial: _Trial, tick: int, reason: str) -> None:
@@ -377,17 +393,22 @@ class BatchSim:
             if isinstance(cmd, GoTo):
                 lanes = g.lanes[cmd.drones]
                 ok = self.alive[lanes] & self.active[lanes]
-                self._fly(lanes[ok], np.asarray(cmd.xyz_m, float)[ok], together=cmd.formation)
+                target = np.asarray(cmd.xyz_m, float)
+                if _count(ok) < len(lanes):
+                    lanes, target = lanes[ok], target[ok]
+                self._fly(lanes, target, together=cmd.formation)
             elif isinstance(cmd, Sample):
                 lanes = g.lanes[cmd.drones]
-                lanes = lanes[self.alive[lanes] & self.active[lanes]]
+                ok = self.alive[lanes] & self.active[lanes]
+                if _count(ok) < len(lanes):
+                    lanes = lanes[ok]
                 if len(lanes) == 0:
                     continue
                 ticks = self.now[lanes]
                 xy = self._position_at(lanes, ticks)[:, :2]
                 values = self._reading(lanes, xy)
                 self._note_contact(lanes, values, ticks)
-                obs = Readings(ticks.max() * TICK_S, self.vehicle_of[lanes], xy, values)
+                obs = Readings(_max(ticks) * TICK_S, self.vehicle_of[lanes], xy, values)
                 todo[:0] = g.strategy.handle(obs)
             elif isinstance(cmd, TakeOff):
                 lanes = g.lanes[cmd.drones]
@@ -405,6 +426,8 @@ class BatchSim:
 
     def _note_contact(self, lanes: np.ndarray, values: np.ndarray, ticks: np.ndarray) -> None:
         hit = values >= THRESHOLD
+        if not _count(hit):
+            return
         for lane, tick in zip(lanes[hit], ticks[hit]):
             trial = self._trials[self.trial_of[lane]]
             if trial.contact_tick < 0 or tick < trial.contact_tick:
@@ -414,7 +437,7 @@ class BatchSim:
         if len(lanes) == 0:
             return
         tick = self.now[lanes]
-        if self.moving[lanes].any():  # retargeted in flight
+        if _count(self.moving[lanes]):  # retargeted in flight
             busy = self.moving[lanes]
             self.pos[lanes[busy]] = self._position_at(lanes[busy], tick[busy])
             self._account_partial_hops(lanes[busy], tick[busy])
@@ -430,14 +453,14 @@ class BatchSim:
         self.ver[lanes] += 1
         versions = self.ver[lanes]
         if together:
-            self._push(int((tick + ticks).max()), _ARRIVE, lanes, versions)
+            self._push(int(_max(tick + ticks)), _ARRIVE, lanes, versions)
         else:
             arrive = tick + ticks
             for t_arrive in np.unique(arrive):
                 sel = arrive == t_arrive
                 self._push(int(t_arrive), _ARRIVE, lanes[sel], versions[sel])
         if not self.per_tick:
-            self._predict_success(lanes, tick)
+            self._predict_success(lanes, tick, frm, d)
             self._replan_failures(lanes, tick)
 
     def _hold(self, lanes: np.ndarray) -> None:
@@ -457,9 +480,9 @@ class BatchSim:
 
     def _position_at(self, lanes: np.ndarray, tick) -> np.ndarray:
         """Positions at ``tick`` (scalar or per lane), metres."""
-        out = self.pos[lanes].copy()
+        out = self.pos[lanes]  # a copy: lanes is an index array
         busy = self.moving[lanes]
-        if busy.any():
+        if _count(busy):
             lb = lanes[busy]
             t = np.broadcast_to(np.asarray(tick), lanes.shape)[busy]
             elapsed = (t - self.t0[lb]) * TICK_S
@@ -480,21 +503,28 @@ class BatchSim:
 
     def _reading(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Normalised plume readings of ``lanes`` at ``xy`` (each lane's own trial plume)."""
-        rel = _plume_frame(xy - self.src[lanes], self.wind[lanes])
+        rel = xy - self.src[lanes]
+        if not self._windless:
+            rel = _plume_frame(rel, self.wind[lanes])
+        if self._one_plume is not None:  # one plume variant: no selection
+            return normalised_value_in_frame(rel[:, 0], rel[:, 1], self._one_plume)
         out = np.empty(len(lanes))
         pert = self.perturbed[lanes]
         for flag in (False, True):
             sel = pert == flag
             if sel.any():
-                out[sel] = _PLUMES[flag].value(rel[sel, 0], rel[sel, 1])
+                out[sel] = normalised_value_in_frame(rel[sel, 0], rel[sel, 1], flag)
         return out
 
-    def _predict_success(self, lanes: np.ndarray, tick: np.ndarray) -> None:
+    def _predict_success(self, lanes: np.ndarray, tick: np.ndarray,
+                         frm: np.ndarray | None = None, hop_m: np.ndarray | None = None) -> None:
         """Queue the first tick each new hop (or the hover after it) lies within the
-        success radius of the lane's trial maximum."""
+        success radius of the lane's trial maximum (``frm`` and ``hop_m``: the lanes'
+        rows of ``self.frm`` and ``self.hop_m``, when the caller has them)."""
         r = self.config.success_radius_m
-        p0 = self.frm[lanes, :2] - self.peak[lanes]
-        if ((p0 * p0).sum(axis=1) > (self.hop_m[lanes] + r) ** 2).all():
+        p0 = (self.frm[lanes, :2] if frm is None else frm[:, :2]) - self.peak[lanes]
+        if ((p0 * p0).sum(axis=1) > ((self.hop_m[lanes] if hop_m is None else hop_m) + r) ** 2
+                ).all():
             return  # no hop comes near its maximum (the usual case)
         u = self.to[lanes, :2] - self.frm[lanes, :2]
         a = (u * u).sum(axis=1)
@@ -531,6 +561,8 @@ class BatchSim:
         ``1 - (1 - p_f)(1 - p_p)``; from the hop's last tick on, the drone hovers where the
         reading is constant, so its rate there is its failure probability itself.
         """
+        if self._all_drawn and not self._any_p_p:
+            return  # no lane is fresh (see below)
         fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
         if not fresh.any():
             return
@@ -562,23 +594,26 @@ class BatchSim:
 
     def _queue_candidates(self, lanes: np.ndarray) -> None:
         soon = self.fail_tick[lanes] <= self.config.max_ticks
-        if soon.any():
+        if _count(soon):
             lanes = lanes[soon]
             self._push(int(self.fail_tick[lanes].min()), _FAIL, lanes, self.fail_ver[lanes])
 
     def _failure_event(self, tick: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         valid = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
-        if not valid.any():
+        n_valid = _count(valid)
+        if n_valid == 0:
             return
-        lanes = lanes[valid]
+        if n_valid < len(lanes):
+            lanes = lanes[valid]
         due = self.fail_tick[lanes] == tick
-        if (~due).any():
+        n_due = _count(due)
+        if n_due < len(lanes):
             self._queue_candidates(lanes[~due])
-        if not due.any():
+        if n_due == 0:
             return
-        cand = lanes[due]
+        cand = lanes[due] if n_due < len(lanes) else lanes
         switch = self.switching[cand]  # the hop ended without a candidate: hover rate now
-        if switch.any():
+        if _count(switch):
             ls = cand[switch]
             self.bound[ls] = self.hover_p[ls]
             self.bound_end[ls] = _NEVER
@@ -592,14 +627,15 @@ class BatchSim:
         # In a hop near the plume the rate is a bound: thin it. Out of the plume's box the
         # rate is p_f, and hovering it is the failure probability itself: no thinning.
         thin = (self.bound_end[cand] != _NEVER) & (bound > self.p_f[cand])
-        if thin.any():
+        if _count(thin):
             lt = cand[thin]
             r = self._reading(lt, self._position_at(lt, np.full(len(lt), tick))[:, :2])
             p = 1.0 - (1.0 - self.p_f[lt]) * (1.0 - self.p_p[lt] * r)
             accept[thin] = self._fail_random.random(lt) * bound[thin] < p
-        if (~accept).any():
-            self._next_candidates(cand[~accept], np.full(int((~accept).sum()), tick))
-        if accept.any():
+        n_accept = _count(accept)
+        if n_accept < len(cand):
+            self._next_candidates(cand[~accept], np.full(len(cand) - n_accept, tick))
+        if n_accept:
             self._fail(cand[accept], tick)
 
     def _plan_near_plume(self, lanes: np.ndarray) -> np.ndarray:

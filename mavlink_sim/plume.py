@@ -48,6 +48,7 @@ __all__ = [
     "GaussianPlume",
     "NormalisedPlume",
     "PlumeField",
+    "normalised_value_in_frame",
     "plume_frame",
 ]
 
@@ -197,15 +198,22 @@ class NormalisedPlume:
             :data:`THRESHOLD`.
         """
         d, c = np.broadcast_arrays(*plume_frame(x_m, y_m, self.source_xy_m, self.wind_dir_rad))
-        inside = (d > 0) & (d <= PLUME_LENGTH_M) & (np.abs(c) <= PLUME_HALF_WIDTH_M)
-        out = np.zeros(d.shape)
-        if inside.any():  # evaluate only inside the plume's box (most points of a survey
-            d_in, c_in = d[inside], c[inside]  # lie outside it)
-            value = _experiment_field(d_in, c_in, self.perturbed)
-            # min: keep round-off at the peak from reading a hair above 1.
-            value = np.minimum(value / _centreline_max(self.perturbed)[1], 1.0)
-            out[inside] = np.where(value >= THRESHOLD, value, 0.0)
-        return out[()]
+        return normalised_value_in_frame(d, c, self.perturbed)[()]
+
+
+def normalised_value_in_frame(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool) -> np.ndarray:
+    """:meth:`NormalisedPlume.value` at plume-frame coordinates: ``d_m`` downwind and
+    ``c_m`` crosswind of the source, metres, float arrays of one shape. Returns a new array.
+    """
+    inside = (d_m > 0) & (d_m <= PLUME_LENGTH_M) & (np.abs(c_m) <= PLUME_HALF_WIDTH_M)
+    out = np.zeros(d_m.shape)
+    if inside.any():  # evaluate only inside the plume's box (most points of a survey
+        d_in, c_in = d_m[inside], c_m[inside]  # lie outside it)
+        value = _experiment_field(d_in, c_in, perturbed)
+        # min: keep round-off at the peak from reading a hair above 1.
+        value = np.minimum(value / _centreline_max(perturbed)[1], 1.0)
+        out[inside] = np.where(value >= THRESHOLD, value, 0.0)
+    return out
 
 
 @dataclass(frozen=True, slots=True)

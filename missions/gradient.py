@@ -42,6 +42,8 @@ __all__ = ["FitIssue", "PlaneFit", "ReadingWindow", "fit_plane", "gradient_step"
 
 # Below this ratio of singular values the normal equations lose too many digits: use lstsq.
 _CLOSED_FORM_RATIO = 1e-3
+_FLOAT_EPS = np.finfo(float).eps
+_add_reduce = np.add.reduce
 
 
 class FitIssue(str, Enum):
@@ -137,13 +139,20 @@ def fit_plane(
     n = len(values)
     if len(xy_m) != n:
         raise ValueError(f"{len(xy_m)} positions but {n} values")
-    if not (np.all(np.isfinite(xy_m)) and np.all(np.isfinite(values))):
-        raise ValueError("positions and values must be finite")
     if n == 0:
         return PlaneFit((math.nan, math.nan), math.nan, (0.0, 0.0), 0, FitIssue.TOO_FEW_READINGS)
 
-    centroid = xy_m.mean(axis=0)
-    mean_value = float(values.mean())
+    # The sums behind the means (the reductions ``mean`` itself does, divided by n below);
+    # a non-finite input makes a sum non-finite, so finite sums need no element check.
+    sums = _add_reduce(xy_m, axis=0)
+    sum_value = float(_add_reduce(values))
+    if not (math.isfinite(sum_value) and math.isfinite(float(sums[0]))
+            and math.isfinite(float(sums[1]))):
+        if not (np.all(np.isfinite(xy_m)) and np.all(np.isfinite(values))):
+            raise ValueError("positions and values must be finite")
+
+    centroid = sums / n
+    mean_value = sum_value / n
     centred = xy_m - centroid
     dv = values - mean_value
     # The 2 x 2 normal equations of the centred problem, solved in closed form when they
@@ -167,7 +176,7 @@ def fit_plane(
 
     # Rounding of the coordinates themselves and of their mean leaves up to about
     # n * eps * |xy| of spurious spread: no tolerance may fall below that floor.
-    resolution_m = n * np.finfo(float).eps * float(np.abs(xy_m).max())
+    resolution_m = n * _FLOAT_EPS * float(np.abs(xy_m).max())
 
     if n < 3:
         issue: FitIssue | None = FitIssue.TOO_FEW_READINGS
@@ -223,16 +232,28 @@ class ReadingWindow:
             self._data[:, 2] = values[-cap:]
             self._start, self._count = 0, cap
             return
-        rows = (self._start + self._count + np.arange(len(values))) % cap
-        self._data[rows, :2] = xy_m
-        self._data[rows, 2] = values
+        # The rows after the newest reading, wrapping round: one or two slices.
+        m = len(values)
+        first = (self._start + self._count) % cap
+        head = min(m, cap - first)
+        data = self._data
+        data[first:first + head, :2] = xy_m[:head]
+        data[first:first + head, 2] = values[:head]
+        if head < m:
+            data[: m - head, :2] = xy_m[head:]
+            data[: m - head, 2] = values[head:]
         overflow = max(self._count + len(values) - cap, 0)
         self._start = (self._start + overflow) % cap
         self._count = min(self._count + len(values), cap)
 
     def _ordered(self) -> np.ndarray:
-        rows = (self._start + np.arange(self._count)) % self.capacity
-        return self._data[rows]
+        """A fresh C-ordered copy of the readings, oldest first."""
+        start, data = self._start, self._data
+        end = start + self._count
+        cap = len(data)
+        if end <= cap:
+            return data[start:end].copy()
+        return np.concatenate((data[start:], data[: end - cap]))
 
     def resize(self, capacity: int) -> None:
         """Keep at most ``capacity`` readings from now on, dropping the oldest extra ones."""

@@ -59,11 +59,12 @@ class DroneStreams:
     def random(self, rows: np.ndarray) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
         cursor = self._cursor[rows]
-        spent = rows[cursor >= self._block]
-        for row in spent:  # rare: a block lasts `block` draws
-            self._pool[row] = self._generators[row].random(self._block)
-            self._cursor[row] = 0
-        cursor = self._cursor[rows]
+        spent = cursor >= self._block
+        if np.count_nonzero(spent):  # rare: a block lasts `block` draws
+            for row in rows[spent]:
+                self._pool[row] = self._generators[row].random(self._block)
+                self._cursor[row] = 0
+            cursor = self._cursor[rows]
         out = self._pool[rows, cursor]
         self._cursor[rows] = cursor + 1
         return out

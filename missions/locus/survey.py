@@ -172,6 +172,8 @@ class LocusSurvey:
             raise FormationError("a survey needs one or more distinct drone ids")
         n = len(self._vehicle)
         self._index = {int(v): i for i, v in enumerate(self._vehicle)}
+        # Vehicle ids 0 .. n-1 in order (the batch simulator's): id i is index i.
+        self._identity = bool(np.array_equal(self._vehicle, np.arange(n)))
         self.formation = Formation(
             n, config.r_min_m, config.r_max_m, config.packing, descent_m=config.descent_m
         )
@@ -185,6 +187,11 @@ class LocusSurvey:
         self._pos = np.zeros((n, 3))
         self._pos[:, :2] = centre_m
         self._alive = np.ones(n, dtype=bool)
+        # The live tree (slot order), its vehicle ids and slot offsets, kept between
+        # waypoints; _tree_changed() drops them whenever the formation or _alive changes.
+        self._tree_cache: list[int] | None = None
+        self._tree_vehicle: np.ndarray | None = None
+        self._tree_xy: tuple[np.ndarray, np.ndarray] | None = None
         self._pending: set[int] = set()  # drones whose latest target is not reached yet
         self._awaiting: set[int] = set()  # drones whose reading is not in yet
         self._cycle_xy: list[np.ndarray] = []
@@ -246,6 +253,11 @@ class LocusSurvey:
     # ---------------------------------------------------------- observations
 
     def _indices(self, drones: np.ndarray) -> list[int]:
+        if (self._identity and isinstance(drones, np.ndarray) and drones.ndim == 1
+                and drones.dtype == np.int64):
+            idx = drones.tolist()
+            if not idx or (min(idx) >= 0 and max(idx) < len(self._vehicle)):
+                return idx
         try:
             return [self._index[int(d)] for d in drones]
         except KeyError as exc:
@@ -254,8 +266,7 @@ class LocusSurvey:
     def _on_arrivals(self, obs: Arrivals) -> list[Command]:
         idx = self._indices(obs.drones)
         self._pos[idx] = obs.xyz_m
-        for i in idx:
-            self._pending.discard(i)
+        self._pending.difference_update(idx)
         if self._mover is not None and self._mover in idx:
             if self._legs:  # next leg of the safe route
                 self._pending.add(self._mover)
@@ -269,13 +280,18 @@ class LocusSurvey:
         if self.phase is not Phase.SAMPLING:
             return []
         idx = self._indices(obs.drones)
-        keep = [k for k, i in enumerate(idx) if i in self._awaiting]
+        awaiting = self._awaiting
+        keep = [k for k, i in enumerate(idx) if i in awaiting]
         if keep:
-            xy = np.asarray(obs.xy_m, dtype=float).reshape(-1, 2)[keep]
-            values = np.asarray(obs.values, dtype=float).reshape(-1)[keep]
+            xy = np.asarray(obs.xy_m, dtype=float).reshape(-1, 2)
+            values = np.asarray(obs.values, dtype=float).reshape(-1)
+            if len(keep) == len(xy) == len(values):  # all of them: plain copies
+                xy, values = xy.copy(), values.copy()
+            else:
+                xy, values = xy[keep], values[keep]
             self._cycle_xy.append(xy)
             self._cycle_values.append(values)
-            self._awaiting.difference_update(idx[k] for k in keep)
+            awaiting.difference_update(idx if len(keep) == len(idx) else [idx[k] for k in keep])
         if self._awaiting:
             return []
         return self._decide(obs.t_s)
@@ -285,6 +301,7 @@ class LocusSurvey:
         if not lost:
             return []
         self._alive[lost] = False
+        self._tree_changed()
         for i in lost:
             self._pending.discard(i)
             self._awaiting.discard(i)
@@ -300,6 +317,7 @@ class LocusSurvey:
         if mode is Healing.NONE:
             in_tree = [i for i in lost if i in self.formation]
             cut = self.formation.drop(in_tree) if in_tree else []
+            self._tree_changed()
             for i in cut:
                 self._pending.discard(i)
                 self._awaiting.discard(i)
@@ -321,6 +339,7 @@ class LocusSurvey:
             return []
         back = [idx[k] for k in rows]
         self._alive[back] = True
+        self._tree_changed()
         self._pos[back] = np.asarray(obs.xyz_m, dtype=float).reshape(-1, 3)[rows]
         if self.config.returning == "home" or self.phase is Phase.FROZEN:
             return [Land(self._vehicle[back], home=True)]
@@ -339,14 +358,34 @@ class LocusSurvey:
 
     # ------------------------------------------------------------------ phases
 
+    def _tree_changed(self) -> None:
+        """Forget the cached tree: the formation or the live set changed."""
+        self._tree_cache = self._tree_vehicle = self._tree_xy = None
+
     def _tree(self) -> list[int]:
-        return [i for i in self.formation.drones if self._alive[i]]
+        """The live drones of the formation, slot order (cached; do not modify)."""
+        tree = self._tree_cache
+        if tree is None:
+            alive = self._alive
+            tree = self._tree_cache = [i for i in self.formation.drones if alive[i]]
+        return tree
+
+    def _tree_vehicles(self) -> np.ndarray:
+        """Vehicle ids of :meth:`_tree`, a fresh array."""
+        if self._tree_vehicle is None:
+            self._tree_vehicle = self._vehicle[self._tree()]
+        return self._tree_vehicle.copy()
 
     def _slot_targets(self, drones: list[int]) -> np.ndarray:
-        slots = [self.formation.slot_of(i) for i in drones]
-        lay = self.formation.layout
+        if drones is self._tree_cache and self._tree_xy is not None:
+            x, y = self._tree_xy
+        else:
+            slots = [self.formation.slot_of(i) for i in drones]
+            lay = self.formation.layout
+            x, y = lay.x_m[slots], lay.y_m[slots]
+            if drones is self._tree_cache:
+                self._tree_xy = (x, y)
         c, s = math.cos(self.rotation_rad), math.sin(self.rotation_rad)
-        x, y = lay.x_m[slots], lay.y_m[slots]
         out = np.empty((len(drones), 3))
         out[:, 0] = self.waypoint_m[0] + c * x - s * y
         out[:, 1] = self.waypoint_m[1] + s * x + c * y
@@ -357,7 +396,7 @@ class LocusSurvey:
         tree = self._tree()
         self.phase = phase
         self._pending = set(tree)
-        return [GoTo(self._vehicle[tree], self._slot_targets(tree), formation=True)]
+        return [GoTo(self._tree_vehicles(), self._slot_targets(tree), formation=True)]
 
     def _advance(self, t_s: float) -> list[Command]:
         """Everybody the swarm waited for has arrived."""
@@ -379,7 +418,7 @@ class LocusSurvey:
         self._awaiting = set(tree)
         self._cycle_xy.clear()
         self._cycle_values.clear()
-        return [Sample(self._vehicle[tree])]
+        return [Sample(self._tree_vehicles())]
 
     def _continue_healing(self, t_s: float) -> list[Command]:
         """Fly the next heir, rebalance or joining move; resume the survey when none is left."""
@@ -392,6 +431,7 @@ class LocusSurvey:
                 # it in its new slot, where its heir now replaces it.
                 self._queue = deque(m for m in self._queue if self._alive[m.drone])
                 moves = f.fail(group)
+                self._tree_changed()
                 self.heals += len(moves)
                 self._queue.extend(moves)
                 self._rebalanced = False
@@ -399,6 +439,7 @@ class LocusSurvey:
                 for i in self._joining:
                     if i not in f:
                         self._queue.append(f.insert(i))
+                        self._tree_changed()
                 self._joining.clear()
                 self._rebalanced = False
             while self._queue:
@@ -408,6 +449,7 @@ class LocusSurvey:
             if not self._rebalanced:
                 self._rebalanced = True
                 self._queue.extend(f.rebalance())
+                self._tree_changed()
                 if self._queue:
                     continue
             break
@@ -433,8 +475,11 @@ class LocusSurvey:
             return self._at_waypoint(t_s)  # heal first, then sample again
         self.waypoints += 1
         if self._cycle_values:
-            xy = np.concatenate(self._cycle_xy)
-            values = np.concatenate(self._cycle_values)
+            if len(self._cycle_values) == 1:  # one batch of readings (the simulator's)
+                xy, values = self._cycle_xy[0], self._cycle_values[0]
+            else:
+                xy = np.concatenate(self._cycle_xy)
+                values = np.concatenate(self._cycle_values)
             self._window.resize(max(2 * len(values), 1))
             self._window.add_many(xy, values)
             k = int(np.argmax(values))
@@ -447,10 +492,16 @@ class LocusSurvey:
                 self._stall = 0 if improved else self._stall + 1
                 if self._stall >= self.config.stall_waypoints:
                     return [Land(self.alive_drones, home=True), *self._finish("converged")]
-        window_xy, window_values = self._window.xy_m, self._window.values
-        fit = fit_plane(window_xy, window_values)
-        in_plume = bool(window_values.max(initial=-math.inf) >= self.config.contact_threshold)
-        if fit.well_posed and in_plume:
+        window = self._window._ordered()
+        window_xy, window_values = window[:, :2], window[:, 2]
+        if len(window) < 3 and np.isfinite(window).all():
+            well_posed = False  # too few readings: what fit_plane would say
+        else:
+            fit = fit_plane(window_xy, window_values)
+            well_posed = fit.well_posed
+        in_plume = bool(np.maximum.reduce(window_values, initial=-math.inf)
+                        >= self.config.contact_threshold)
+        if well_posed and in_plume:
             (x, y), turn = gradient_step(
                 (float(self.waypoint_m[0]), float(self.waypoint_m[1])), fit, self._rng,
                 step_m=self.config.step_m, jitter_m=self.config.jitter_m,
