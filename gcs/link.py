@@ -226,6 +226,12 @@ class Link:
         frame = wire.pack(msg, self.codec)
         if self.tlog is not None:
             self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
+        self.send_raw(frame, target_system)
+
+    def send_raw(self, frame: bytes, target_system: int | None = None) -> None:
+        """Send an already packed frame as it is (forwarding); not recorded."""
+        if self._closed:
+            return
         self.stats.frames_out += 1
         if self.kind in ("udpin", "udpout"):
             if self._udp is None:

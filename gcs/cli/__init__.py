@@ -12,6 +12,7 @@ import sys
 from typing import Sequence
 
 from gcs.cli import experiment as experiment_cmd
+from gcs.cli import fly as fly_cmd
 from gcs.cli import formation as formation_cmd
 from gcs.cli import sim as sim_cmd
 from gcs.cli.common import EXIT_USAGE, OneLineParser, UsageError
@@ -32,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     formation_cmd.add_parser(sub)
     experiment_cmd.add_parser(sub)
     sim_cmd.add_parser(sub)
+    fly_cmd.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,214 @@
+"""``locus fly``: fly a LoCUS (or MoBS) survey over MAVLink and heal it when drones are lost.
+
+``--sim N`` starts the built-in emulator (N ArduCopters, real loopback UDP) and flies the
+whole survey against it, with scheduled losses; ``--connect URL`` flies real vehicles or an
+emulator / SITL started separately. Outputs go to a new run folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from gcs.cli.common import UsageError
+
+__all__ = ["add_parser", "run"]
+
+EXIT_FLIGHT = 1
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly a LoCUS survey over MAVLink (emulated with --sim, or real with --connect)",
+        description=(
+            "Fly a CO2 plume survey: pre-flight checks, take-off, Archimedean spiral search, "
+            "gradient following to the maximum, heir recovery when a vehicle's heartbeat is "
+            "lost, and home. Writes flight.tlog, co2.csv, co2.geojson, summary.json and map.png "
+            "into the run folder."
+        ),
+    )
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", type=int, metavar="N", help="start N emulated vehicles and fly them")
+    where.add_argument("--connect", action="append", metavar="URL",
+                       help="vehicle link: udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial:DEV:BAUD "
+                            "(may repeat: one per vehicle, or one shared radio)")
+    p.add_argument("--config", metavar="FILE", help="mission.toml (see docs/examples/mission.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one configuration key, e.g. survey.healing=none (may repeat)")
+    p.add_argument("--algorithm", choices=("locus", "mobs"), help="survey strategy (default locus)")
+    p.add_argument("--healing", choices=("heal", "none", "freeze"), help="LoCUS healing mode")
+    p.add_argument("--end", choices=("home", "land"), help="after the survey: RTL (default) or land")
+    p.add_argument("--out", metavar="DIR", help="run folder, new or empty (default runs/<timestamp>)")
+    p.add_argument("--quiet", action="store_true", help="no live table; only the summary")
+    p.add_argument("--log-style", choices=("table", "plain", "json"),
+                   help="live table (default on a terminal), plain event lines, or JSON lines")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file")
+    p.add_argument("--forward", action="append", metavar="URL",
+                   help="also send all vehicle traffic here, e.g. udpout:127.0.0.1:14550 for QGroundControl")
+    p.add_argument("--print-config", action="store_true", help="print the default mission.toml and exit")
+    sim = p.add_argument_group("emulated flights (--sim)")
+    sim.add_argument("--speedup", type=float, default=10.0, metavar="S",
+                     help="simulated seconds per wall second (default 10)")
+    sim.add_argument("--fail", action="append", default=[], metavar="SYSID[,SYSID]@T",
+                     help="vehicles crash (go silent) at T simulated seconds (may repeat)")
+    sim.add_argument("--cut", action="append", default=[], metavar="SYSID@T+D",
+                     help="a vehicle's link is down from T for D seconds")
+    sim.add_argument("--loss", type=float, default=0.0, metavar="PCT",
+                     help="random frame loss on every link, percent (default 0)")
+    sim.add_argument("--seed", type=int, default=0, metavar="K", help="emulator and mission seed")
+    sim.add_argument("--source", default="40,30", metavar="E,N",
+                     help="plume source east,north of vehicle 1's home, m (default 40,30)")
+    sim.add_argument("--wind-from", type=float, default=270.0, metavar="DEG",
+                     help="wind direction, degrees from north it blows from (default 270)")
+    sim.add_argument("--plume", choices=("smooth", "perturbed"), default="smooth", help="plume field")
+    p.set_defaults(run=run)
+
+
+def _faults(args) -> list[str]:
+    out: list[str] = []
+    for text in args.fail:
+        head, sep, t = text.partition("@")
+        if not sep or not head:
+            raise UsageError(f"--fail {text!r}: expected SYSID[,SYSID]@T")
+        for sid in head.split(","):
+            if not sid.strip().isdigit():
+                raise UsageError(f"--fail {text!r}: {sid!r} is not a system id")
+            try:
+                if not float(t) >= 0:
+                    raise ValueError
+            except ValueError:
+                raise UsageError(f"--fail {text!r}: {t!r} is not a time >= 0") from None
+            out += ["--kill", f"{int(sid)}@{t}"]
+    for text in args.cut:
+        from gcs.cli.sim import parse_fault
+
+        f = parse_fault("cut", text)
+        if f.sysid > args.sim:
+            raise UsageError(f"--cut {text!r}: no vehicle {f.sysid} (there are {args.sim})")
+        out += ["--cut", text]
+    for i in range(0, len(out), 2):
+        sid = int(out[i + 1].split("@")[0])
+        if not 1 <= sid <= args.sim:
+            raise UsageError(f"--fail: no vehicle {sid} (there are {args.sim})")
+    return out
+
+
+def _overrides(args) -> dict[str, object]:
+    over: dict[str, object] = {}
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        if not eq or "." not in key:
+            raise UsageError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            over[key] = json.loads(value)
+        except json.JSONDecodeError:
+            over[key] = value
+    if args.algorithm:
+        over["mission.algorithm"] = args.algorithm
+    if args.healing:
+        over["survey.healing"] = args.healing
+    if args.end:
+        over["mission.end"] = args.end
+    if args.sim is not None:
+        over.setdefault("mission.seed", args.seed)
+    return over
+
+
+def _out_dir(path: str | None) -> Path:
+    if path is None:
+        base = Path("runs")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = base / stamp
+        k = 1
+        while out.exists():
+            k += 1
+            out = base / f"{stamp}-{k}"
+        out.mkdir(parents=True)
+        return out
+    out = Path(path)
+    if out.exists():
+        if not out.is_dir():
+            raise UsageError(f"--out {path}: exists and is not a folder")
+        if any(out.iterdir()):
+            raise UsageError(f"--out {path}: folder is not empty (a run folder is never overwritten)")
+    else:
+        if not out.parent.exists():
+            raise UsageError(f"--out {path}: folder {out.parent} does not exist")
+        out.mkdir()
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs.config import ConfigError, default_toml, load_config
+    from gcs.display import Display
+    from gcs.outputs import summary_text
+    from gcs.session import FlightError, SimSetup, run_flight
+
+    if args.print_config:
+        sys.stdout.write(default_toml())
+        return 0
+    try:
+        cfg = load_config(args.config, _overrides(args))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    sim = None
+    if args.sim is not None:
+        if not 1 <= args.sim <= 254:
+            raise UsageError(f"--sim {args.sim}: between 1 and 254 vehicles")
+        if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
+            raise UsageError(f"--speedup must be within (0, 100], got {args.speedup:g}")
+        if not 0 <= args.loss < 100:
+            raise UsageError(f"--loss must be within 0..100, got {args.loss:g}")
+        try:
+            e, n = (float(x) for x in args.source.split(","))
+        except ValueError:
+            raise UsageError(f"--source {args.source!r}: expected E,N in metres") from None
+        sim = SimSetup(vehicles=args.sim, speedup=args.speedup, seed=args.seed, faults=_faults(args),
+                       source_m=(e, n), wind_from_deg=args.wind_from, plume=args.plume,
+                       loss_pct=args.loss, background_ppm=cfg.survey.background_ppm)
+    elif args.fail or args.cut or args.loss:
+        raise UsageError("--fail, --cut and --loss schedule faults in the emulator: use them with --sim")
+    out = _out_dir(args.out)
+    style = "quiet" if args.quiet else args.log_style or ("table" if sys.stdout.isatty() else "plain")
+    display = Display(style)
+    holder: dict = {}
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        presses = {"n": 0}
+
+        def on_sigint() -> None:
+            presses["n"] += 1
+            runner = holder.get("runner")
+            if presses["n"] == 1 and runner is not None:
+                print("locus fly: aborting: every vehicle returns home (Ctrl-C again to leave now)",
+                      file=sys.stderr)
+                runner.abort("aborted by operator")
+            else:
+                raise KeyboardInterrupt
+
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+        loop.add_signal_handler(signal.SIGTERM, on_sigint)
+        return await run_flight(cfg, out_dir=out, connect=args.connect, sim=sim, display=display,
+                                signing_key_file=args.signing_key, forward=args.forward,
+                                on_runner=lambda r: holder.__setitem__("runner", r))
+
+    try:
+        record = asyncio.run(main())
+    except FlightError as exc:
+        print(f"locus fly: {exc}", file=sys.stderr)
+        return EXIT_FLIGHT
+    text = summary_text(record)
+    if style == "json":
+        print(json.dumps({"event": "summary", "run_folder": str(out), "text": text}))
+    else:
+        print(text)
+        print(f"run folder: {out}")
+    return 0

@@ -1,0 +1,108 @@
+"""What the operator sees while flying: a live table (rich), or JSON lines for scripts.
+
+The table has one row per vehicle (sysid, slot, level, parent, heir, mode, armed, battery,
+link age, last CO2) under a line with the mission phase, waypoint count, best reading so
+far, losses and heals. Events (contact, losses, heals, the end) scroll above it. With
+``--log-style json`` every event is one JSON object per line on stdout instead, and
+``--quiet`` shows nothing but the final summary.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from typing import TextIO
+
+__all__ = ["Display"]
+
+
+class Display:
+    """Live view of a flight.
+
+    Args:
+        style: "table" (rich live table), "plain" (event lines), "json" (JSON lines) or
+            "quiet".
+        stream: where to write (default stdout).
+    """
+
+    def __init__(self, style: str = "table", stream: TextIO | None = None):
+        if style not in ("table", "plain", "json", "quiet"):
+            raise ValueError(f"unknown display style {style!r}")
+        self.style = style
+        self.stream = stream or sys.stdout
+        self._live = None
+        self._console = None
+        self._source = None
+        self._last_refresh = 0.0
+
+    def start(self, source) -> None:
+        """Begin showing ``source`` (the session: fleet, runner, strategy)."""
+        self._source = source
+        if self.style == "table":
+            from rich.console import Console
+            from rich.live import Live
+
+            self._console = Console(file=self.stream)
+            self._live = Live(self._table(), console=self._console, refresh_per_second=2,
+                              transient=False)
+            self._live.start()
+
+    def event(self, t_s: float, text: str, **fields) -> None:
+        if self.style == "json":
+            doc = {"t_s": round(t_s, 3), "event": text, **fields}
+            self.stream.write(json.dumps(doc, default=str) + "\n")
+            self.stream.flush()
+        elif self.style == "table" and self._console is not None:
+            self._console.print(f"[dim]{t_s:8.1f} s[/dim]  {text}")
+        elif self.style == "plain":
+            self.stream.write(f"{t_s:8.1f} s  {text}\n")
+            self.stream.flush()
+
+    def refresh(self) -> None:
+        if self._live is not None and time.monotonic() - self._last_refresh > 0.4:
+            self._last_refresh = time.monotonic()
+            self._live.update(self._table())
+
+    def stop(self) -> None:
+        if self._live is not None:
+            self._live.update(self._table())
+            self._live.stop()
+            self._live = None
+
+    def _table(self):
+        from rich.table import Table
+
+        src = self._source
+        table = Table(expand=False, title=self._headline())
+        for col in ("sysid", "slot", "level", "parent", "heir", "mode", "armed", "batt %",
+                    "link", "age s", "CO2 ppm"):
+            table.add_column(col, justify="right" if col not in ("mode", "link") else "left")
+        if src is None:
+            return table
+        rows = src.vehicle_rows()
+        for r in rows:
+            table.add_row(*[_cell(r.get(k)) for k in ("sysid", "slot", "level", "parent", "heir", "mode",
+                                                      "armed", "battery", "link", "age", "co2")])
+        return table
+
+    def _headline(self) -> str:
+        src = self._source
+        if src is None:
+            return "LoCUS"
+        h = src.headline()
+        best = h.get("best_ppm")
+        best_s = f"{best:.1f} ppm" if best is not None and math.isfinite(best) else "-"
+        return (f"t {h.get('t_s', 0):.0f} s  phase {h.get('phase', '-')}  waypoints {h.get('waypoints', 0)}  "
+                f"best {best_s}  losses {h.get('losses', 0)}  heals {h.get('heals', 0)}")
+
+
+def _cell(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return "-" if not math.isfinite(value) else f"{value:.1f}"
+    return str(value)

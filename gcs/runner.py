@@ -1,0 +1,497 @@
+"""The mission runner: flies an unchanged ``missions/`` strategy over a MAVLink fleet.
+
+Theory of operation
+-------------------
+The runner is the live driver of a mission strategy (LoCUS or MoBS). It turns telemetry
+into the strategy's observations and its commands into MAVLink, on the fleet's clock:
+
+* ``TakeOff``: GUIDED, arm, NAV_TAKEOFF for each drone (concurrently); a drone that
+  cannot take off is reported lost.
+* ``GoTo``: local ENU targets become ``SET_POSITION_TARGET_GLOBAL_INT`` (pymap3d,
+  altitude above each vehicle's home), re-sent every ``retarget_s`` until the drone
+  arrives, so a lost packet never strands it. A drone has *arrived* when its reported
+  position is within ``acceptance_m`` of the target; a formation move is reported as one
+  :class:`~missions.protocol.Arrivals` batch when its last live member arrives.
+* ``Sample``: the next ``NAMED_VALUE_FLOAT "CO2"`` reported after the request, paired with
+  the position at the nearest ``time_boot_ms``. A drone whose reading does not come within
+  ``sample_timeout_s`` is taken out of the survey (reported lost, sent home).
+* ``Hold``: target = where it is. ``Land``: RTL (staggered RTL_ALT set in pre-flight) or
+  LAND in place. ``MissionDone``: the estimate is recorded and the swarm brought down.
+* Link state LOST becomes :class:`~missions.protocol.Losses` (every vehicle that went LOST
+  in the same watchdog pass in one batch, so LoCUS applies Outer-Level First); a LOST
+  vehicle whose heartbeat returns while flying is put back in GUIDED and reported in
+  :class:`~missions.protocol.Returns`.
+
+The strategy itself never sees MAVLink, the clock or the sockets, so the same strategy
+object also runs in the batch simulator and in replay.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
+from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint
+from mavlink_sim.wire import CopterMode, mavlink as M
+from missions.geo import LocalFrame
+from missions.protocol import (
+    Arrivals,
+    GoTo,
+    Hold,
+    Land,
+    Losses,
+    MissionDone,
+    Readings,
+    Returns,
+    Sample,
+    TakeOff,
+    ids,
+)
+
+__all__ = ["MissionRunner", "RunnerSettings", "preflight"]
+
+log = logging.getLogger("gcs.runner")
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """How the runner flies (clock seconds and metres)."""
+
+    acceptance_m: float = 0.3
+    sample_timeout_s: float = 5.0
+    retarget_s: float = 1.0
+    end: str = "home"  # "home": RTL with staggered altitudes; "land": land in place
+    max_duration_s: float = 3000.0
+    land_timeout_s: float = 300.0
+    contact_ppm: float = 421.0  # readings at or above this are plume contact
+    poll_s: float = 0.05
+    track_every_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class PreflightSettings:
+    min_battery_pct: float = 60.0
+    fs_gcs_enable: int = 1
+    fs_gcs_timeout_s: float = 5.0
+    fence_enable: bool = True
+    fence_radius_m: float = 300.0
+    fence_alt_max_m: float = 100.0
+    rtl_alt_base_m: float = 15.0
+    rtl_alt_step_m: float = 2.0
+
+
+async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings) -> dict[int, dict[str, str]]:
+    """Check (and set) each vehicle before take-off; one report per vehicle.
+
+    Each report maps a check to ``"ok"`` or the reason it failed: link, position, battery,
+    gcs_failsafe (FS_GCS_ENABLE / FS_GCS_TIMEOUT set), fence (FENCE_*), rtl_alt (RTL_ALT
+    staggered: vehicle k of ``sysids`` gets base + k * step).
+    """
+
+    async def one(k: int, sysid: int) -> dict[str, str]:
+        v = fleet.vehicles.get(sysid)
+        report: dict[str, str] = {}
+        if v is None or v.link_state is not LinkState.CONNECTED:
+            return {"link": "not connected"}
+        report["link"] = "ok"
+        report["position"] = "ok" if v.has_position and v.home is not None else (
+            f"no position (GPS fix {v.gps_fix})" if not v.has_position else "no home position")
+        report["battery"] = "ok" if v.battery_pct >= settings.min_battery_pct else (
+            f"{v.battery_pct:.0f} % < {settings.min_battery_pct:.0f} %")
+
+        async def params(pairs) -> str:
+            for name, value in pairs:
+                res = await fleet.set_param(sysid, name, value)
+                if res is not CommandResult.ACCEPTED:
+                    return f"{name} not set ({res.value})"
+            return "ok"
+
+        report["gcs_failsafe"] = await params([("FS_GCS_ENABLE", settings.fs_gcs_enable),
+                                               ("FS_GCS_TIMEOUT", settings.fs_gcs_timeout_s)])
+        fence = [("FENCE_ENABLE", 1 if settings.fence_enable else 0)]
+        if settings.fence_enable:
+            fence += [("FENCE_RADIUS", settings.fence_radius_m), ("FENCE_ALT_MAX", settings.fence_alt_max_m)]
+        report["fence"] = await params(fence)
+        rtl_cm = round((settings.rtl_alt_base_m + k * settings.rtl_alt_step_m) * 100)
+        report["rtl_alt"] = await params([("RTL_ALT", rtl_cm)])
+        return report
+
+    results = await asyncio.gather(*(one(k, s) for k, s in enumerate(sysids)))
+    return dict(zip(sysids, results))
+
+
+class MissionRunner:
+    """Drive ``strategy`` with ``fleet``'s vehicles ``sysids`` (the strategy's drone ids).
+
+    Args:
+        fleet: the connected fleet.
+        strategy: a mission strategy (``start(t)``, ``handle(obs)``) over these drone ids.
+        sysids: the vehicles flown, in the strategy's order.
+        frame: local frame of the survey (origin = start point).
+        settings: how to fly.
+        record: filled in as the flight goes.
+        on_event: called with one-line event descriptions (for the display or a log).
+    """
+
+    def __init__(self, fleet: Fleet, strategy, sysids: list[int], frame: LocalFrame,
+                 settings: RunnerSettings, record: FlightRecord,
+                 on_event: Callable[[str], None] | None = None):
+        self.fleet = fleet
+        self.clock = fleet.clock
+        self.strategy = strategy
+        self.sysids = list(sysids)
+        self.frame = frame
+        self.settings = settings
+        self.record = record
+        self.on_event = on_event or (lambda text: None)
+        self.t0 = 0.0
+        self.targets: dict[int, np.ndarray] = {}  # sysid -> local target (x, y, z)
+        self._sent_at: dict[int, float] = {}
+        self._formation_groups: list[set[int]] = []
+        self._arrived: set[int] = set()
+        self._awaiting_sample: dict[int, tuple[int, float]] = {}  # sysid -> (boot ms after, t)
+        self._lost: set[int] = set()
+        self._sent_home: set[int] = set()
+        self._new_losses: list[int] = []
+        self._new_returns: list[int] = []
+        self._done: MissionDone | None = None
+        self._aborted: str | None = None
+        self._paused = False
+        self._tasks: set[asyncio.Task] = set()
+        self._last_track = -math.inf
+        self._waypoint = 0
+        self._heal: HealEpisode | None = None
+        fleet.on_link_state.append(self._on_link_state)
+
+    # ------------------------------------------------------------------ time
+    def t(self) -> float:
+        return self.clock.now() - self.t0
+
+    # ------------------------------------------------------------------ link events
+    def _on_link_state(self, v: VehicleState, state: LinkState) -> None:
+        if v.sysid not in self.sysids:
+            return
+        if state is LinkState.LOST and v.sysid not in self._lost:
+            self._lost.add(v.sysid)
+            self._new_losses.append(v.sysid)
+        elif state is LinkState.CONNECTED and v.sysid in self._lost and v.sysid not in self._sent_home:
+            self._new_returns.append(v.sysid)
+
+    # ------------------------------------------------------------------ control
+    def pause(self) -> None:
+        """Hold every vehicle where it is; no new observations reach the strategy."""
+        if not self._paused:
+            self._paused = True
+            for s in self._live():
+                self._hold(s)
+            self.on_event("paused: all holding")
+
+    def resume(self) -> None:
+        if self._paused:
+            self._paused = False
+            for s, target in self.targets.items():
+                self._send_target(s, target)
+            self.on_event("resumed")
+
+    def abort(self, reason: str = "aborted") -> None:
+        """End the survey now: every live vehicle returns home."""
+        self._aborted = reason
+
+    async def kill(self) -> dict[int, CommandResult]:
+        """Disarm every vehicle at once (they fall): the operator's last resort."""
+        self._aborted = "killed"
+        return await self.fleet.each(self.sysids, lambda s: self.fleet.disarm(s, force=True))
+
+    # ------------------------------------------------------------------ flying
+    async def fly(self) -> FlightRecord:
+        """Fly the survey to its end and bring the swarm down; returns the record."""
+        rec = self.record
+        rec.sysids = list(self.sysids)
+        rec.started_unix_s = self.clock.unix_s()
+        self.t0 = self.clock.now()
+        self._execute(self.strategy.start(0.0))
+        s = self.settings
+        while self._done is None and self._aborted is None:
+            await self.clock.sleep(s.poll_s)
+            if self.t() > s.max_duration_s:
+                self._aborted = "time limit"
+                break
+            self._track()
+            if self._paused:
+                continue
+            self._step()
+            if all(x in self._lost for x in self.sysids) and self._done is None:
+                self._aborted = "all lost"
+        rec.end_reason = self._done.reason if self._done is not None else self._aborted
+        self.on_event(f"survey ended: {rec.end_reason}")
+        self._finish_estimate()
+        await self._bring_down(home=(self.settings.end == "home") or self._aborted is not None)
+        rec.duration_s = self.t()
+        for t in list(self._tasks):
+            t.cancel()
+        return rec
+
+    def _step(self) -> None:
+        t = self.t()
+        if self._new_losses:
+            lost, self._new_losses = self._new_losses, []
+            for sid in lost:
+                self.targets.pop(sid, None)
+                self._awaiting_sample.pop(sid, None)
+                self.record.losses.append((t, sid))
+            self.on_event(f"LOST {', '.join(map(str, lost))}: healing")
+            self._observe(Losses(t, ids(lost)))
+        if self._new_returns:
+            back, self._new_returns = self._new_returns, []
+            for sid in back:
+                self._spawn(self._take_back(sid))
+        # arrivals
+        arrived_now = []
+        for sid, target in list(self.targets.items()):
+            if sid in self._arrived or sid in self._lost:
+                continue
+            xyz = self.position(sid)
+            if xyz is not None and np.linalg.norm(xyz - target) <= self.settings.acceptance_m:
+                self._arrived.add(sid)
+                arrived_now.append(sid)
+            elif t - self._sent_at.get(sid, -math.inf) >= self.settings.retarget_s:
+                self._send_target(sid, target)
+        ready: list[int] = [s for s in arrived_now if not any(s in g for g in self._formation_groups)]
+        for group in list(self._formation_groups):
+            live = {s for s in group if s not in self._lost}
+            if live <= self._arrived:
+                self._formation_groups.remove(group)
+                ready.extend(sorted(live))
+        if ready:
+            for sid in ready:
+                self.targets.pop(sid, None)
+                self._arrived.discard(sid)
+            xyz = np.array([self.position(s) for s in ready])
+            self._observe(Arrivals(t, ids(ready), xyz))
+        # samples
+        if self._awaiting_sample:
+            got, timed_out = [], []
+            for sid, (after_ms, t_req) in list(self._awaiting_sample.items()):
+                v = self.fleet.vehicles.get(sid)
+                if v is not None and v.co2_boot_ms > after_ms and math.isfinite(v.co2_ppm):
+                    got.append(sid)
+                elif t - t_req > self.settings.sample_timeout_s:
+                    timed_out.append(sid)
+            if got:
+                self._readings(got, t)
+            for sid in timed_out:
+                del self._awaiting_sample[sid]
+                self.on_event(f"vehicle {sid}: no CO2 reading in {self.settings.sample_timeout_s:g} s; "
+                              "sent home")
+                self._send_home(sid)
+                self._lost.add(sid)
+                self.record.losses.append((t, sid))
+                self._observe(Losses(t, ids([sid])))
+
+    def _readings(self, sysids: list[int], t: float) -> None:
+        xy, values = [], []
+        for sid in sysids:
+            v = self.fleet.vehicles[sid]
+            self._awaiting_sample.pop(sid, None)
+            at = v.position_at(v.co2_boot_ms)
+            if at is None:
+                lat, lon, rel = v.lat_deg, v.lon_deg, v.alt_rel_m
+            else:
+                lat, lon, rel = at
+            x, y, _ = self.frame.to_local(lat, lon, self.frame.origin.alt_amsl_m)
+            xy.append((float(x), float(y)))
+            values.append(v.co2_ppm)
+            self.record.samples.append(Co2Sample(t, sid, lat, lon, rel, float(x), float(y), v.co2_ppm,
+                                                 v.co2_boot_ms, self._waypoint))
+            if self.record.first_contact_s is None and v.co2_ppm >= self.settings.contact_ppm:
+                self.record.first_contact_s = t
+                self.on_event(f"plume contact: {v.co2_ppm:.1f} ppm at vehicle {sid}")
+        self._observe(Readings(t, ids(sysids), np.array(xy), np.array(values)))
+
+    def _observe(self, obs) -> None:
+        before = getattr(self.strategy, "phase", None)
+        commands = self.strategy.handle(obs)
+        after = getattr(self.strategy, "phase", None)
+        self._phase_change(before, after)
+        self._execute(commands)
+
+    def _phase_change(self, before, after) -> None:
+        if before == after:
+            return
+        name = getattr(after, "value", str(after))
+        if name == "healing" and self._heal is None:
+            self._heal = HealEpisode(self.t(), lost=tuple(s for _, s in self.record.losses))
+            self.record.heals.append(self._heal)
+        elif self._heal is not None and name != "healing":
+            self._heal.end_s = self.t()
+            self.on_event(f"healed in {self._heal.duration_s:.1f} s")
+            self._heal = None
+
+    def _execute(self, commands) -> None:
+        for cmd in commands:
+            if isinstance(cmd, TakeOff):
+                for sid in cmd.drones.tolist():
+                    self._spawn(self._take_off(int(sid), cmd.alt_m))
+            elif isinstance(cmd, GoTo):
+                group = set()
+                for sid, xyz in zip(cmd.drones.tolist(), np.asarray(cmd.xyz_m, dtype=float)):
+                    sid = int(sid)
+                    if sid in self._lost:
+                        continue
+                    self.targets[sid] = xyz.copy()
+                    self._arrived.discard(sid)
+                    self._send_target(sid, xyz)
+                    group.add(sid)
+                if cmd.formation and group:
+                    self._formation_groups = [g - group for g in self._formation_groups]
+                    self._formation_groups = [g for g in self._formation_groups if g]
+                    self._formation_groups.append(group)
+            elif isinstance(cmd, Sample):
+                self._waypoint += 1
+                self._snapshot(cmd.drones.tolist())
+                for sid in cmd.drones.tolist():
+                    sid = int(sid)
+                    v = self.fleet.vehicles.get(sid)
+                    if v is None or sid in self._lost:
+                        continue
+                    self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), self.t())
+            elif isinstance(cmd, Hold):
+                for sid in cmd.drones.tolist():
+                    self.targets.pop(int(sid), None)
+                    self._hold(int(sid))
+            elif isinstance(cmd, Land):
+                for sid in cmd.drones.tolist():
+                    self.targets.pop(int(sid), None)
+                    if cmd.home:
+                        self._send_home(int(sid))
+                    else:
+                        self._spawn(self.fleet.set_mode(int(sid), CopterMode.LAND))
+            elif isinstance(cmd, MissionDone):
+                self._done = cmd
+
+    def _snapshot(self, drones: list[int]) -> None:
+        xy = []
+        for sid in drones:
+            p = self.position(int(sid))
+            xy.append((float(p[0]), float(p[1])) if p is not None else (math.nan, math.nan))
+        phase = getattr(getattr(self.strategy, "phase", None), "value", "")
+        self.record.snapshots.append(FormationSnapshot(self.t(), self._waypoint, phase,
+                                                       tuple(int(s) for s in drones), tuple(xy)))
+
+    # ------------------------------------------------------------------ vehicle actions
+    def _spawn(self, coro) -> None:
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def position(self, sysid: int) -> np.ndarray | None:
+        """Vehicle ``sysid``'s local ENU position (z above its home), or None."""
+        v = self.fleet.vehicles.get(sysid)
+        if v is None or not math.isfinite(v.lat_deg):
+            return None
+        x, y, _ = self.frame.to_local(v.lat_deg, v.lon_deg, self.frame.origin.alt_amsl_m)
+        return np.array([float(x), float(y), v.alt_rel_m])
+
+    def _send_target(self, sysid: int, xyz: np.ndarray) -> None:
+        lat, lon, _ = self.frame.to_global(float(xyz[0]), float(xyz[1]), 0.0)
+        self.fleet.goto_global(sysid, float(lat), float(lon), float(xyz[2]))
+        self._sent_at[sysid] = self.t()
+
+    def _hold(self, sysid: int) -> None:
+        p = self.position(sysid)
+        if p is not None:
+            self._send_target(sysid, p)
+
+    def _send_home(self, sysid: int) -> None:
+        self._sent_home.add(sysid)
+        self._spawn(self.fleet.set_mode(sysid, CopterMode.RTL))
+
+    async def _take_off(self, sysid: int, alt_m: float) -> None:
+        f = self.fleet
+        for step in (lambda: f.set_mode(sysid, CopterMode.GUIDED), lambda: f.arm(sysid),
+                     lambda: f.takeoff(sysid, alt_m)):
+            res = await step()
+            if not res.ok:
+                self.on_event(f"vehicle {sysid}: take-off failed ({res.value}); out of the survey")
+                if sysid not in self._lost:
+                    self._lost.add(sysid)
+                    self._new_losses.append(sysid)
+                return
+        p = self.position(sysid)
+        x, y = (float(p[0]), float(p[1])) if p is not None else (0.0, 0.0)
+        target = np.array([x, y, alt_m])
+        self.targets[sysid] = target
+        self._arrived.discard(sysid)
+        self._sent_at[sysid] = self.t()  # NAV_TAKEOFF is the target: do not re-send as guided
+        self._sent_at[sysid] += self.settings.retarget_s * 10
+
+    async def _take_back(self, sysid: int) -> None:
+        v = self.fleet.vehicles.get(sysid)
+        if v is None or not v.armed or v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+            self.on_event(f"vehicle {sysid} is back but not flying; left out")
+            return
+        res = await self.fleet.set_mode(sysid, CopterMode.GUIDED)
+        if not res.ok:
+            self.on_event(f"vehicle {sysid} is back but refused GUIDED ({res.value}); left out")
+            return
+        self._hold(sysid)
+        p = self.position(sysid)
+        if p is None or sysid not in self._lost:
+            return
+        self._lost.discard(sysid)
+        t = self.t()
+        self.record.returns.append((t, sysid))
+        self.on_event(f"vehicle {sysid} is back: rejoining")
+        self._observe(Returns(t, ids([sysid]), p[None, :]))
+
+    def _track(self) -> None:
+        t = self.t()
+        if t - self._last_track < self.settings.track_every_s:
+            return
+        self._last_track = t
+        for sid in self.sysids:
+            if sid in self._lost:
+                continue
+            p = self.position(sid)
+            if p is not None:
+                self.record.tracks.append(TrackPoint(t, sid, float(p[0]), float(p[1]), float(p[2])))
+
+    def _live(self) -> list[int]:
+        return [s for s in self.sysids if s not in self._lost]
+
+    def _finish_estimate(self) -> None:
+        rec = self.record
+        if not rec.samples:
+            return
+        best = max(rec.samples, key=lambda s: s.co2_ppm)
+        done = self._done
+        if done is not None and done.best_xy_m is not None:
+            x, y = done.best_xy_m
+            ppm = float(done.best_value)
+        else:
+            x, y, ppm = best.x_m, best.y_m, best.co2_ppm
+        lat, lon, _ = self.frame.to_global(x, y, 0.0)
+        rec.estimate = {"x_m": float(x), "y_m": float(y), "lat_deg": float(lat), "lon_deg": float(lon),
+                        "co2_ppm": ppm, "t_s": best.t_s, "sysid": best.sysid}
+
+    async def _bring_down(self, *, home: bool) -> None:
+        live = [s for s in self._live() if s not in self._sent_home]
+        if home:
+            results = await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.RTL))
+        else:
+            results = await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.LAND))
+        for sid, res in results.items():
+            if not res.ok:
+                self.on_event(f"vehicle {sid}: {'RTL' if home else 'LAND'} {res.value}")
+        flying = [s for s in self.sysids if s not in self._lost or s in self._sent_home]
+        self.on_event("bringing the swarm " + ("home" if home else "down"))
+        await self.fleet.wait_for(
+            lambda: all(not self.fleet.vehicles[s].armed for s in flying if s in self.fleet.vehicles
+                        and self.fleet.vehicles[s].link_state is not LinkState.LOST),
+            self.settings.land_timeout_s, poll_s=0.5)

@@ -1,0 +1,353 @@
+"""One survey flight, end to end: links, fleet, pre-flight, the mission, outputs.
+
+:func:`run_flight` is what ``locus fly`` does, as a coroutine the tests drive too. With a
+:class:`SimSetup` it first starts the built-in emulator as a separate process (``locus
+sim``: its own interpreter, so neither side's load stalls the other's heartbeats) that
+sends to a fresh loopback UDP port the ground station listens on; without one it connects
+to the URLs given. Everything runs in one asyncio task group (the fleet's), so the GCS
+heartbeat stops when the ground station stops.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gcs.clock import ScaledClock
+from gcs.display import Display
+from gcs.fleet import Fleet, LinkState
+from gcs.link import Link, LinkError
+from gcs.record import FlightRecord
+from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight
+from gcs.tlog import TlogWriter
+from mavlink_sim import wire
+from missions.geo import GlobalPoint, LocalFrame
+
+__all__ = ["FlightError", "SimSetup", "run_flight"]
+
+log = logging.getLogger("gcs.session")
+
+TLOG_NAME = "flight.tlog"
+
+
+class FlightError(Exception):
+    """The flight could not start or went wrong in a way the operator must see (one line)."""
+
+
+@dataclass
+class SimSetup:
+    """The built-in emulator for ``locus fly --sim``.
+
+    Attributes:
+        vehicles: how many.
+        speedup: simulated seconds per wall second (the ground station runs on the same
+            scale).
+        seed: emulator seed (sensor noise, link impairments).
+        faults: ``locus sim`` fault options, e.g. ``["--kill", "3@120"]``.
+        source_m: plume source east, north of the home, metres.
+        wind_from_deg: meteorological wind direction.
+        peak_ppm, background_ppm: the plume's scale.
+        plume: "smooth" or "perturbed".
+        home: the swarm's origin.
+        loss_pct: random frame loss on every vehicle's link (both ways).
+        params: ``NAME=VALUE`` parameters for every vehicle.
+    """
+
+    vehicles: int = 10
+    speedup: float = 10.0
+    seed: int = 0
+    faults: list[str] = field(default_factory=list)
+    source_m: tuple[float, float] = (40.0, 30.0)
+    wind_from_deg: float = 270.0
+    peak_ppm: float = 200.0
+    background_ppm: float = 420.0
+    plume: str = "smooth"
+    home: tuple[float, float, float] = (35.195006, -106.596133, 1528.0)
+    loss_pct: float = 0.0
+    params: list[str] = field(default_factory=list)
+
+    def true_max_xy_m(self) -> tuple[float, float]:
+        from gcs.cli.sim import wind_towards_rad
+        from mavlink_sim.plume import NormalisedPlume
+
+        plume = NormalisedPlume(source_xy_m=self.source_m, wind_dir_rad=wind_towards_rad(self.wind_from_deg),
+                                perturbed=self.plume == "perturbed")
+        return plume.max_location_m
+
+    def command(self, port: int, signing_key: str | None, duration_s: float) -> list[str]:
+        lat, lon, alt = self.home
+        cmd = [sys.executable, "-m", "gcs.cli", "sim", "--vehicles", str(self.vehicles),
+               "--speedup", repr(self.speedup), "--gcs", f"udpout:127.0.0.1:{port}", "--seed", str(self.seed),
+               "--source", f"{self.source_m[0]!r},{self.source_m[1]!r}", "--wind-from", repr(self.wind_from_deg),
+               "--peak-ppm", repr(self.peak_ppm), "--background-ppm", repr(self.background_ppm),
+               "--plume", self.plume, "--home", f"{lat!r},{lon!r},{alt!r}", "--quiet",
+               "--duration", repr(duration_s)]
+        if self.loss_pct:
+            for k in range(self.vehicles):
+                cmd += ["--impair", f"{k + 1}:drop={self.loss_pct!r}"]
+        for p in self.params:
+            cmd += ["--param", p]
+        if signing_key:
+            cmd += ["--signing-key", signing_key]
+        return cmd + list(self.faults)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _View:
+    """What the display shows, read from the live session."""
+
+    def __init__(self, fleet: Fleet, sysids: list[int], strategy, runner: MissionRunner):
+        self.fleet, self.sysids, self.strategy, self.runner = fleet, sysids, strategy, runner
+
+    def headline(self) -> dict:
+        s = self.strategy
+        return {
+            "t_s": self.runner.t(),
+            "phase": getattr(getattr(s, "phase", None), "value", "-"),
+            "waypoints": getattr(s, "waypoints", 0),
+            "best_ppm": getattr(s, "best_value", None),
+            "losses": len(self.runner.record.losses),
+            "heals": getattr(s, "heals", 0),
+        }
+
+    def vehicle_rows(self) -> list[dict]:
+        now = self.fleet.clock.now()
+        s = self.strategy
+        f = getattr(s, "formation", None)
+        index = {int(v): i for i, v in enumerate(getattr(s, "_vehicle", []))}
+        vehicle_of = {i: v for v, i in index.items()}
+        rows = []
+        for sid in self.sysids:
+            v = self.fleet.vehicles.get(sid)
+            row: dict = {"sysid": sid}
+            i = index.get(sid)
+            if f is not None and i is not None and i in f:
+                row["slot"] = f.slot_of(i)
+                row["level"] = f.level_of(i)
+                p, h = f.parent(i), f.heir(i)
+                row["parent"] = vehicle_of.get(p) if p is not None else None
+                row["heir"] = vehicle_of.get(h) if h is not None else None
+            if v is not None:
+                row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
+                           link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm)
+            rows.append(row)
+        return rows
+
+
+async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, sim: SimSetup | None = None,
+                     display: Display | None = None, signing_key_file: str | None = None,
+                     forward: list[str] | None = None, algorithm: str | None = None,
+                     on_runner=None) -> FlightRecord:
+    """Fly one survey; returns its record (outputs already written to ``out_dir``).
+
+    Args:
+        cfg: the flight's configuration (:class:`gcs.config.FlyConfig`).
+        out_dir: the run folder (exists, empty).
+        connect: link URLs to real vehicles or a separately started emulator.
+        sim: start the built-in emulator instead.
+        display: the operator's view.
+        on_runner: test hook, called with the runner once it exists (for fault timing).
+
+    Raises:
+        FlightError: nothing to fly (no vehicle, all failed pre-flight, links that
+            cannot be opened).
+    """
+    from gcs.outputs import write_run_folder
+
+    display = display or Display("quiet")
+    m, sv, ln, pf = cfg.mission, cfg.survey, cfg.links, cfg.preflight
+    key_file = signing_key_file or ln.signing_key_file
+    key = None
+    if key_file:
+        try:
+            key = wire.load_signing_key(key_file)
+        except (OSError, ValueError) as exc:
+            raise FlightError(f"signing key: {exc}") from None
+    speedup = sim.speedup if sim is not None else 1.0
+    clock = ScaledClock(speedup)
+    fleet = Fleet(clock, stale_s=ln.stale_s, lost_s=ln.lost_s)
+    tlog = TlogWriter(out_dir / TLOG_NAME)
+    emulator: subprocess.Popen | None = None
+    urls = list(connect or [])
+    if sim is not None:
+        port = free_udp_port()
+        urls = [f"udpin:127.0.0.1:{port}"]
+    t_start = clock.now()
+
+    def event(text: str, **fields) -> None:
+        display.event(clock.now() - t_start, text, **fields)
+        log.info(text)
+
+    links: list[Link] = []
+    forwards: list[Link] = []
+    try:
+        for url in urls:
+            link = Link(url, clock, fleet.on_message, tlog=tlog, key=key)
+            await link.open()
+            fleet.add_link(link)
+            links.append(link)
+        for url in forward or list(ln.forward or []):
+            fwd = Link(url, clock, lambda _l, msg: _relay_back(links, msg), tlog=None)
+            await fwd.open()
+            forwards.append(fwd)
+        if forwards:
+            fleet.listeners.append(lambda v, msg: [f.send_raw(bytes(msg.get_msgbuf())) for f in forwards])
+        if sim is not None:
+            duration = m.max_duration_s + 600.0
+            emulator = subprocess.Popen(sim.command(port, key_file, duration), stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                        start_new_session=True)
+            event(f"emulator started: {sim.vehicles} vehicles at speed-up {sim.speedup:g}")
+    except LinkError as exc:
+        tlog.close()
+        raise FlightError(str(exc)) from None
+
+    record: FlightRecord | None = None
+    failure: BaseException | None = None
+
+    async def mission() -> None:
+        nonlocal record, failure
+        try:
+            record = await _fly(cfg, fleet, clock, sim, display, event, algorithm, on_runner)
+        except Exception as exc:  # re-raised below, outside the task group
+            failure = exc
+        raise _Stop()
+
+    try:
+        try:
+            await fleet.run(extra=[mission])
+        except* _Stop:
+            pass
+    finally:
+        display.stop()
+        await fleet.close()
+        for f in forwards:
+            await f.close()
+        tlog.close()
+        if emulator is not None:
+            emulator.send_signal(signal.SIGTERM)
+            try:
+                emulator.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                emulator.kill()
+            err = emulator.stderr.read() if emulator.stderr else ""
+            if emulator.returncode not in (0, -signal.SIGTERM) and err:
+                log.warning("emulator: %s", err.strip().splitlines()[-1])
+    if failure is not None:
+        raise failure
+    assert record is not None
+    record.extra.setdefault("links", {l.url: vars(l.stats).copy() for l in links})
+    record.extra["tlog"] = TLOG_NAME
+    write_run_folder(record, out_dir)
+    return record
+
+
+class _Stop(Exception):
+    """Ends the fleet's task group once the mission is over."""
+
+
+def _relay_back(links: list[Link], msg) -> None:
+    """A message from a forwarded GCS (e.g. QGroundControl) goes to the vehicles as is."""
+    for link in links:
+        link.send_raw(bytes(msg.get_msgbuf()), getattr(msg, "target_system", None))
+
+
+async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, display: Display, event, algorithm, on_runner):
+    m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
+    expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
+
+    def ready() -> bool:
+        vs = [v for v in fleet.vehicles.values() if not m.vehicles or v.sysid in m.vehicles]
+        if expect and len(vs) < expect:
+            return False
+        return bool(vs) and all(v.has_position and v.home is not None and math.isfinite(v.battery_pct)
+                                for v in vs)
+
+    event("waiting for vehicles")
+    ok = await fleet.wait_for(ready, m.discover_timeout_s * (1 if sim is None else 1), poll_s=0.1)
+    sysids = sorted(s for s in fleet.vehicles if not m.vehicles or s in m.vehicles)
+    if not sysids:
+        raise FlightError(f"no vehicle heard within {m.discover_timeout_s:g} s")
+    if not ok:
+        event(f"only {len(sysids)} vehicle(s) ready of {expect}; flying those with a position")
+        sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]
+    pre = PreflightSettings(
+        min_battery_pct=pf.min_battery_pct, fs_gcs_enable=pf.fs_gcs_enable, fs_gcs_timeout_s=pf.fs_gcs_timeout_s,
+        fence_enable=pf.fence_enable, fence_radius_m=pf.fence_radius_m, fence_alt_max_m=pf.fence_alt_max_m,
+        rtl_alt_base_m=pf.rtl_alt_base_m, rtl_alt_step_m=pf.rtl_alt_step_m)
+    report = await preflight(fleet, sysids, pre)
+    passed = [s for s in sysids if all(v == "ok" for v in report[s].values())]
+    for s in sysids:
+        bad = {k: v for k, v in report[s].items() if v != "ok"}
+        event(f"pre-flight vehicle {s}: " + ("ok" if not bad else "; ".join(f"{k}: {v}" for k, v in bad.items())))
+    if not passed:
+        raise FlightError("no vehicle passed the pre-flight checks")
+    origin = tuple(m.origin) if m.origin else fleet.vehicles[passed[0]].home
+    frame = LocalFrame(GlobalPoint(*origin))
+    record = FlightRecord(origin=tuple(float(x) for x in origin), preflight=report)
+    record.algorithm = algorithm or m.algorithm
+    if sim is not None:
+        sx, sy = sim.true_max_xy_m()
+        hx, hy, _ = frame.to_local(*fleet.vehicles[passed[0]].home)  # emulator origin = vehicle 1's home
+        record.true_max_xy_m = (float(sx + hx), float(sy + hy)) if not m.origin else _sim_truth(sim, frame)
+    rng = np.random.default_rng(m.seed)
+    strategy = _strategy(cfg, record.algorithm, rng, passed)
+    settings = RunnerSettings(acceptance_m=sv.acceptance_m, sample_timeout_s=sv.sample_timeout_s,
+                              end=m.end, max_duration_s=m.max_duration_s,
+                              contact_ppm=sv.background_ppm + sv.contact_ppm)
+    runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event)
+    record.extra["config"] = cfg.to_dict()
+    if on_runner is not None:
+        on_runner(runner)
+    display.start(_View(fleet, passed, strategy, runner))
+    refresher = asyncio.ensure_future(_refresh(display))
+    try:
+        await runner.fly()
+    finally:
+        refresher.cancel()
+    record.extra["heals_done"] = int(getattr(strategy, "heals", 0))
+    record.extra["waypoints"] = int(getattr(strategy, "waypoints", 0))
+    return record
+
+
+def _sim_truth(sim: SimSetup, frame: LocalFrame) -> tuple[float, float]:
+    sx, sy = sim.true_max_xy_m()
+    emu = LocalFrame(GlobalPoint(*sim.home))
+    lat, lon, alt = emu.to_global(sx, sy, 0.0)
+    x, y, _ = frame.to_local(lat, lon, alt)
+    return float(x), float(y)
+
+
+async def _refresh(display: Display) -> None:
+    while True:
+        display.refresh()
+        await asyncio.sleep(0.5)
+
+
+def _strategy(cfg, algorithm: str, rng: np.random.Generator, sysids: list[int]):
+    if algorithm == "mobs":
+        from missions.mobs import MobsConfig, MobsSurvey
+
+        sv = cfg.survey
+        mobs_cfg = MobsConfig(altitude_m=sv.altitude_m, contact_threshold=sv.background_ppm + sv.contact_ppm) \
+            if "altitude_m" in MobsConfig.__dataclass_fields__ else MobsConfig()
+        return MobsSurvey(mobs_cfg, rng, sysids)
+    from missions.locus.survey import LocusSurvey
+
+    return LocusSurvey(cfg.locus_config(), rng, sysids)
