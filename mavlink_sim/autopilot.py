@@ -65,6 +65,9 @@ DEFAULT_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "WPNAV_RADIUS": (200.0, M.MAV_PARAM_TYPE_REAL32, (5.0, 1000.0)),
     "LAND_SPEED": (50, M.MAV_PARAM_TYPE_INT16, (30, 200)),
     "DISARM_DELAY": (10, M.MAV_PARAM_TYPE_INT8, (0, 127)),
+    # 1 = all checks, ArduCopter's default; GCSs read it (MAVProxy warns "Arming checks
+    # disabled" when it is missing). The emulator always runs its pre-arm checks.
+    "ARMING_CHECK": (1, M.MAV_PARAM_TYPE_INT32, (0, 2**20 - 1)),
     "FENCE_ENABLE": (0, M.MAV_PARAM_TYPE_INT8, (0, 1)),
     "FENCE_TYPE": (3, M.MAV_PARAM_TYPE_INT8, (0, 15)),
     "FENCE_ACTION": (1, M.MAV_PARAM_TYPE_INT8, (0, 7)),
@@ -101,6 +104,7 @@ _STREAM_GROUPS: dict[int, tuple[int, ...]] = {
         M.MAVLINK_MSG_ID_SYSTEM_TIME,
         M.MAVLINK_MSG_ID_BATTERY_STATUS,
         M.MAVLINK_MSG_ID_HOME_POSITION,
+        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
     ),
 }
 
@@ -146,6 +150,11 @@ _MISSION_FRAMES = {
     M.MAV_FRAME_MISSION,
 }
 _ABSOLUTE_FRAMES = {M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT}
+_DOWNLOAD_FRAMES = {
+    M.MAV_FRAME_GLOBAL_INT: M.MAV_FRAME_GLOBAL,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
 
 
 @dataclass(slots=True)
@@ -615,7 +624,7 @@ class Vehicle:
         if mtype == M.MAV_MISSION_TYPE_RALLY:
             return self.rally_items
         lat, lon, alt = self.world.homes_geo[self.index]
-        home = MissionItem(0, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_NAV_WAYPOINT, x=wire.deg_e7(lat),
+        home = MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, x=wire.deg_e7(lat),
                            y=wire.deg_e7(lon), z=float(alt))
         return [home, *self.mission]
 
@@ -634,14 +643,17 @@ class Vehicle:
             return
         it = items[msg.seq]
         current = int(it.seq == self.mission_current)
+        # ArduPilot stores a location's altitude frame, not the MAVLink frame it came in, and
+        # sends it back as MAV_FRAME_GLOBAL / _RELATIVE_ALT / _TERRAIN_ALT even in MISSION_ITEM_INT
+        frame = _DOWNLOAD_FRAMES.get(it.frame, it.frame)
         if as_int:
             out = M.MAVLink_mission_item_int_message(
-                partner[0], partner[1], it.seq, it.frame, it.command, current, it.autocontinue,
+                partner[0], partner[1], it.seq, frame, it.command, current, it.autocontinue,
                 it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype,
             )
         else:
             out = M.MAVLink_mission_item_message(
-                partner[0], partner[1], it.seq, it.frame, it.command, current, it.autocontinue,
+                partner[0], partner[1], it.seq, frame, it.command, current, it.autocontinue,
                 it.param1, it.param2, it.param3, it.param4, it.x * 1e-7, it.y * 1e-7, it.z, mtype,
             )
         self.outbox.append(out)
@@ -711,7 +723,18 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED if self.set_mode(int(p[1])) else M.MAV_RESULT_FAILED
 
     def _cmd_mission_start(self, p, frame, msg) -> int:
-        return M.MAV_RESULT_ACCEPTED if self.set_mode(CopterMode.AUTO) else M.MAV_RESULT_FAILED
+        already_auto = self.mode == CopterMode.AUTO
+        if not self.set_mode(CopterMode.AUTO):
+            return M.MAV_RESULT_FAILED
+        running = self.proc == "auto" and self._mission_wait_until_s != math.inf
+        if already_auto and self.armed and self.mission and not running:
+            # ArduCopter: MISSION_START in AUTO starts the mission unless it is running
+            # (start_or_resume(); a completed mission starts again from its first item)
+            if self._mission_wait_until_s == math.inf or not 1 <= self.mission_current <= len(self.mission):
+                self.mission_current = 1
+            self.proc = "auto"
+            self._start_mission_item()
+        return M.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mission_current(self, p, frame, msg) -> int:
         if not math.isfinite(p[0]):
@@ -773,7 +796,9 @@ class Vehicle:
         if msg_id not in self._GENERATORS:
             return M.MAV_RESULT_FAILED
         s = self.streams.get(msg_id)
-        interval_us = int(s.interval_s * 1e6) if s is not None and s.interval_s > 0 else -1
+        # ArduPilot keeps whole milliseconds and reports interval_ms * 1000 (so a 5 Hz stream
+        # reads back as 200000 us, not a float-truncated 199999)
+        interval_us = round(s.interval_s * 1e3) * 1000 if s is not None and s.interval_s > 0 else -1
         self.outbox.append(M.MAVLink_message_interval_message(msg_id, interval_us))
         return M.MAV_RESULT_ACCEPTED
 
@@ -809,6 +834,11 @@ class Vehicle:
             return False
         if self.crashed:
             return False
+        if mode == self.mode:
+            # Copter::set_mode() returns at once for the current mode: a GCS that repeats
+            # its mode command (MAVProxy's `repeat`, QGC's retries) must not restart the
+            # take-off, the RTL or the guided target in progress.
+            return True
         if self.armed and not self.gps_ok and mode in self.profile.modes_needing_position:
             return False
         if mode == CopterMode.AUTO and self.armed:
@@ -1196,16 +1226,22 @@ class Vehicle:
         # (so the swarm shares one geodetic conversion), the first report promptly
         first = math.ceil(now_s / interval_s - 1e-9) * interval_s
         self.streams[msg_id] = _Stream(interval_s, first)
+        self._streams_due_s = min(self._streams_due_s, first)
 
     def _set_co2_stream(self, now_s: float) -> None:
         hz = self.params["SIM_CO2_HZ"]
         self._set_stream(-1, 1.0 / hz if hz > 0 else 0.0, now_s)
+
+    _streams_due_s = -math.inf  # no stream is due before this (instances set their own)
 
     def _emit_streams(self, now_s: float) -> None:
         if self._pending_after_ack:
             self.outbox.extend(self._pending_after_ack)
             self._pending_after_ack.clear()
         eps = 1e-9
+        if now_s + eps < self._streams_due_s:
+            return  # most ticks: nothing due (streams run at a few Hz, ticks at 50)
+        due = math.inf
         for msg_id, s in self.streams.items():
             if now_s + eps >= s.next_s:
                 s.next_s += s.interval_s
@@ -1216,6 +1252,9 @@ class Vehicle:
                 out = self._GENERATORS[msg_id](self) if msg_id >= 0 else self._msg_co2()
                 if out is not None:
                     self.outbox.append(out)
+            if s.next_s < due:
+                due = s.next_s
+        self._streams_due_s = due
 
     # -- message builders
     def _base_mode(self) -> int:
@@ -1311,8 +1350,20 @@ class Vehicle:
         if self.battery_fs:
             health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
         enabled = _SENSORS if self.armed else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        present = _SENSORS
+        # the geofence bits as AC_Fence::sys_status_*(): present when a fence type is
+        # configured (circle, altitude), enabled when FENCE_ENABLE and not report-only, and
+        # healthy unless breached (a GCS such as MAVProxy reads a clear bit as "fence breach")
+        if int(self.params["FENCE_TYPE"]) & 0b1011:
+            present |= M.MAV_SYS_STATUS_GEOFENCE
+            if self.params["FENCE_ENABLE"] and self.params["FENCE_ACTION"]:
+                enabled |= M.MAV_SYS_STATUS_GEOFENCE
+            if not self.fence_breached:
+                health |= M.MAV_SYS_STATUS_GEOFENCE
+        else:
+            health |= M.MAV_SYS_STATUS_GEOFENCE
         return M.MAVLink_sys_status_message(
-            _SENSORS, enabled, health, 200, int(self.battery_voltage_v * 1000),
+            present, enabled, health, 200, int(self.battery_voltage_v * 1000),
             int(self.battery_current_a * 100), int(round(self.battery_remaining * 100)),
             0, 0, 0, 0, 0, 0,
         )
@@ -1356,16 +1407,36 @@ class Vehicle:
         return M.MAVLink_system_time_message(int((self.boot_unix_s + self.now_s) * 1e6), self.time_boot_ms)
 
     def _msg_mission_current(self):
-        total = len(self.mission) + (1 if self.profile.mission_item0_is_home else 0)
+        # As ArduPilot's send_mission_current(): total excludes home (so seq == total on the
+        # last item), a completed mission stays COMPLETE after AUTO is left (ModeAuto::exit
+        # only stops a running mission), and mission_mode is 1 while the mode flies the mission.
+        total = len(self.mission)
         if not self.mission:
             state = M.MISSION_STATE_NO_MISSION
-        elif self.mode == CopterMode.AUTO and self._mission_wait_until_s == math.inf:
+        elif self._mission_wait_until_s == math.inf:
             state = M.MISSION_STATE_COMPLETE
         elif self.mode == CopterMode.AUTO and self.proc == "auto":
             state = M.MISSION_STATE_ACTIVE
         else:
             state = M.MISSION_STATE_NOT_STARTED
-        return M.MAVLink_mission_current_message(self.mission_current, total, state, 0)
+        mission_mode = 1 if self.mode == CopterMode.AUTO else 0
+        return M.MAVLink_mission_current_message(self.mission_current, total, state, mission_mode)
+
+    def _msg_ekf_status_report(self):
+        # ArduCopter's EKF3 flags as a GCS sees them: without GPS, attitude, velocities and
+        # vertical position in constant-position mode (0x00A7); with GPS, every estimate good
+        # including the predicted horizontal positions (0x033F). MAVSDK asks for this
+        # message when a client calls Telemetry.set_rate_health() on an ArduPilot vehicle.
+        if self.gps_ok:
+            flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT
+                     | M.EKF_POS_HORIZ_REL | M.EKF_POS_HORIZ_ABS | M.EKF_POS_VERT_ABS
+                     | M.EKF_PRED_POS_HORIZ_REL | M.EKF_PRED_POS_HORIZ_ABS)
+            var = 0.02
+        else:
+            flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT
+                     | M.EKF_POS_VERT_ABS | M.EKF_CONST_POS_MODE)
+            var = 0.3
+        return M.MAVLink_ekf_status_report_message(flags, var, var, var, 0.02, 0.0, 0.0)
 
     def _msg_autopilot_version(self):
         return M.MAVLink_autopilot_version_message(
@@ -1387,6 +1458,7 @@ class Vehicle:
         M.MAVLINK_MSG_ID_SYSTEM_TIME: _msg_system_time,
         M.MAVLINK_MSG_ID_MISSION_CURRENT: _msg_mission_current,
         M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _msg_autopilot_version,
+        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _msg_ekf_status_report,
     }
 
     _COMMANDS = {

@@ -43,6 +43,12 @@ def _braking_speed(d: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
     return np.sqrt(h * h + 2.0 * a * d) - h
 
 
+def _rows(mask: np.ndarray) -> np.ndarray | slice:
+    """``mask`` as an index: a plain slice when it selects every row, so indexing gives
+    views, not copies (the usual case, every vehicle flying; same values either way)."""
+    return slice(None) if mask.all() else mask
+
+
 class FleetFlight:
     """Positions, velocities and targets of N point-mass vehicles.
 
@@ -125,22 +131,24 @@ class FleetFlight:
             return
         pos, vel = self.pos, self.vel
         desired = np.zeros((self.n, 3))
+        mv = _rows(moving)
 
         pm = mode == POSITION
         if pm.any():
-            err = self.target[pm] - pos[pm]
+            rows = _rows(pm)
+            err = self.target[rows] - pos[rows]
             dh = np.hypot(err[:, 0], err[:, 1])
-            vh = np.minimum(np.minimum(self.speed[pm], _braking_speed(dh, self.accel[pm], dt)), dh / dt)
+            vh = np.minimum(np.minimum(self.speed[rows], _braking_speed(dh, self.accel[rows], dt)), dh / dt)
             scale = np.divide(vh, dh, out=np.zeros_like(dh), where=dh > 0)
             dz = err[:, 2]
-            vz_max = np.where(dz > 0, self.climb[pm], self.descent[pm])
+            vz_max = np.where(dz > 0, self.climb[rows], self.descent[rows])
             adz = np.abs(dz)
-            vz = np.minimum(np.minimum(vz_max, _braking_speed(adz, self.accel_z[pm], dt)), adz / dt)
-            d = desired[pm]
+            vz = np.minimum(np.minimum(vz_max, _braking_speed(adz, self.accel_z[rows], dt)), adz / dt)
+            d = desired[rows]
             d[:, 0] = err[:, 0] * scale
             d[:, 1] = err[:, 1] * scale
             d[:, 2] = np.sign(dz) * vz
-            desired[pm] = d
+            desired[rows] = d
         vm = mode == VELOCITY
         if vm.any():
             tv = self.target_vel[vm].copy()
@@ -153,20 +161,21 @@ class FleetFlight:
 
         controlled = pm | vm
         if controlled.any():
-            dv = desired[controlled] - vel[controlled]
+            rows = _rows(controlled)
+            dv = desired[rows] - vel[rows]
             dvh = np.hypot(dv[:, 0], dv[:, 1])
-            max_h = self.accel[controlled] * dt
+            max_h = self.accel[rows] * dt
             k = np.minimum(1.0, np.divide(max_h, dvh, out=np.ones_like(dvh), where=dvh > 0))
             dv[:, 0] *= k
             dv[:, 1] *= k
-            max_z = self.accel_z[controlled] * dt
-            dv[:, 2] = np.clip(dv[:, 2], -max_z, max_z)
-            vel[controlled] += dv
+            max_z = self.accel_z[rows] * dt
+            dv[:, 2] = np.minimum(np.maximum(dv[:, 2], -max_z), max_z)  # np.clip, minus its overhead
+            vel[rows] += dv
         fm = mode == FALLING
         if fm.any():
             vel[fm, 2] -= _G * dt
             vel[fm, :2] *= 0.98
-        pos[moving] += vel[moving] * dt
+        pos[mv] += vel[mv] * dt
 
         if pm.any():  # snap onto reached targets so "arrived" is exact
             idx = np.flatnonzero(pm)

@@ -231,9 +231,14 @@ class Swarm:
     # ------------------------------------------------------------------ faults
     def schedule(self, fault: Fault) -> None:
         """Apply ``fault`` at its time (or at the next tick); safe from any thread."""
-        if fault.sysid not in self.by_sysid:
-            raise ValueError(f"no vehicle with system id {fault.sysid}")
-        self._requests.put(fault)
+        self.schedule_many([fault])
+
+    def schedule_many(self, faults: list[Fault]) -> None:
+        """Schedule several faults at once: those without a time apply on the same tick."""
+        for fault in faults:
+            if fault.sysid not in self.by_sysid:
+                raise ValueError(f"no vehicle with system id {fault.sysid}")
+        self._requests.put(list(faults))
 
     def kill(self, sysid: int, at_s: float | None = None) -> None:
         """The vehicle goes silent and stops, as a crash."""
@@ -257,11 +262,12 @@ class Swarm:
     def _take_requests(self) -> None:
         while True:
             try:
-                fault = self._requests.get_nowait()
+                batch = self._requests.get_nowait()
             except queue.Empty:
                 return
-            at = self.t if fault.at_s is None else fault.at_s
-            heapq.heappush(self._faults, (at, next(self._fault_seq), fault))
+            for fault in batch:
+                at = self.t if fault.at_s is None else fault.at_s
+                heapq.heappush(self._faults, (at, next(self._fault_seq), fault))
 
     def _apply_due_faults(self) -> None:
         while self._faults and self._faults[0][0] <= self.t + 1e-9:
@@ -380,7 +386,10 @@ class Swarm:
                 behind = now - self.t
                 if behind > _MAX_CATCH_UP_S:
                     clock.slip(behind - _MAX_CATCH_UP_S)
-                while self.t + self.dt <= clock.now() + start_t:
+                    now = self.t + _MAX_CATCH_UP_S
+                # only the ticks due now, not those falling due meanwhile: a loop that cannot
+                # keep up must come back here to slip, serve its sockets and see ``stop``
+                while self.t + self.dt <= now:
                     self._tick()
                     if duration_s is not None and self.t - start_t >= duration_s - 1e-9:
                         break

@@ -82,8 +82,9 @@ class ArduCopterProfile:
         modes_needing_position: modes that refuse to engage without a position estimate.
         modes_allowing_arming: modes ArduCopter arms in from a GCS command.
         mission_item0_is_home: ArduPilot stores home as mission item 0; the first
-            waypoint a user plans is seq 1. MAVSDK knows this and inserts a home item when
-            it uploads to an ArduPilot autopilot.
+            waypoint a user plans is seq 1. QGroundControl and Mission Planner send a home
+            item first; MAVSDK's Mission plugin does not (its first item is taken as home),
+            so with ArduPilot MAVSDK users upload via MissionRaw with home at seq 0.
         flight_sw_version: reported in AUTOPILOT_VERSION (4.5.7 official).
     """
 

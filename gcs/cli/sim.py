@@ -80,6 +80,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="CO2 sensor stops reporting at T")
     p.add_argument("--drain", action="append", default=[], metavar="SYSID@T=PCT",
                    help="battery drops to PCT percent at T")
+    p.add_argument("--faults-from-stdin", action="store_true",
+                   help="read faults to apply now from standard input, one per line: "
+                        "'kill 3', 'kill 5,6' (same tick), 'cut 2 30', 'sensor-fail 4', "
+                        "'drain 1 15', 'impair 2 drop=10,delay=0.1'")
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--stats-json", metavar="FILE",
                    help="write link and vehicle counters here on exit")
@@ -196,6 +200,46 @@ def _params(items: list[str]) -> dict[str, float]:
     return out
 
 
+def parse_fault_line(line: str) -> list[Fault]:
+    """One line of ``--faults-from-stdin`` to the faults it applies now (UsageError if bad)."""
+    words = line.split()
+    if not words:
+        return []
+    verb, rest = words[0], words[1:]
+
+    def sysids(text: str) -> list[int]:
+        try:
+            return [int(x) for x in text.split(",")]
+        except ValueError:
+            raise UsageError(f"{line.strip()!r}: {text!r} is not a list of system ids") from None
+
+    try:
+        if verb == "kill" and len(rest) == 1:
+            return [Fault("kill", s) for s in sysids(rest[0])]
+        if verb == "sensor-fail" and len(rest) == 1:
+            return [Fault("sensor", s) for s in sysids(rest[0])]
+        if verb == "cut" and len(rest) == 2:
+            return [Fault("cut", s, duration_s=float(rest[1])) for s in sysids(rest[0])]
+        if verb == "drain" and len(rest) == 2:
+            return [Fault("battery", s, remaining_pct=float(rest[1])) for s in sysids(rest[0])]
+        if verb == "impair" and len(rest) == 2:
+            return [parse_fault("impair", f"{s}:{rest[1]}") for s in sysids(rest[0])]
+    except ValueError as exc:
+        raise UsageError(f"{line.strip()!r}: {exc}") from None
+    raise UsageError(f"{line.strip()!r}: expected kill IDS | cut IDS SECONDS | sensor-fail IDS | "
+                     "drain IDS PCT | impair IDS SETTINGS")
+
+
+def _read_fault_lines(swarm: Swarm, stream, stop: threading.Event) -> None:
+    for line in stream:
+        if stop.is_set():
+            return
+        try:
+            swarm.schedule_many(parse_fault_line(line))
+        except (UsageError, ValueError) as exc:
+            print(f"locus sim: {exc}", file=sys.stderr, flush=True)
+
+
 def build_config(args: argparse.Namespace) -> SwarmConfig:
     lat, lon, alt = _floats(args.home, 3, "--home")
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
@@ -278,6 +322,9 @@ def run(args: argparse.Namespace) -> int:
               f"plume {args.plume}; links {where}", flush=True)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if args.faults_from_stdin:
+        threading.Thread(target=_read_fault_lines, args=(swarm, sys.stdin, stop), daemon=True,
+                         name="fault lines").start()
     try:
         swarm.run(duration_s=args.duration, stop=stop)
     except KeyboardInterrupt:
