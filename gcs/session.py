@@ -33,12 +33,15 @@ from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflig
 from gcs.tlog import TlogWriter
 from mavlink_sim import wire
 from missions.geo import GlobalPoint, LocalFrame
+from missions.locus.survey import LocusSurvey
+from missions.mobs import MobsConfig, MobsSurvey
 
 __all__ = ["FlightError", "SimSetup", "run_flight"]
 
 log = logging.getLogger("gcs.session")
 
 TLOG_NAME = "flight.tlog"
+EMULATOR_LOG = "emulator.log"
 
 
 class FlightError(Exception):
@@ -153,7 +156,7 @@ class _View:
 async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, sim: SimSetup | None = None,
                      display: Display | None = None, signing_key_file: str | None = None,
                      forward: list[str] | None = None, algorithm: str | None = None,
-                     on_runner=None) -> FlightRecord:
+                     on_runner=None, speedup: float | None = None) -> FlightRecord:
     """Fly one survey; returns its record (outputs already written to ``out_dir``).
 
     Args:
@@ -161,14 +164,17 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         out_dir: the run folder (exists, empty).
         connect: link URLs to real vehicles or a separately started emulator.
         sim: start the built-in emulator instead.
+        speedup: with ``connect``: the speed-up of a separately started emulator (the
+            ground station's clock runs at the same scale); 1 for real vehicles.
         display: the operator's view.
-        on_runner: test hook, called with the runner once it exists (for fault timing).
+        on_runner: hook called with (runner, emulator control or None) once the mission
+            starts (tests time their faults with it).
 
     Raises:
         FlightError: nothing to fly (no vehicle, all failed pre-flight, links that
             cannot be opened).
     """
-    from gcs.outputs import write_run_folder
+    from gcs.outputs import write_run_folder  # matplotlib: imported only to draw, after the flight
 
     display = display or Display("quiet")
     m, sv, ln, pf = cfg.mission, cfg.survey, cfg.links, cfg.preflight
@@ -179,7 +185,10 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             key = wire.load_signing_key(key_file)
         except (OSError, ValueError) as exc:
             raise FlightError(f"signing key: {exc}") from None
-    speedup = sim.speedup if sim is not None else 1.0
+    # Anything slow to compute or import happens here, before the links open: a stall of
+    # the event loop at speed-up 10 would look like lost heartbeats.
+    truth = sim.true_max_xy_m() if sim is not None else None
+    speedup = sim.speedup if sim is not None else (speedup or 1.0)
     clock = ScaledClock(speedup)
     fleet = Fleet(clock, stale_s=ln.stale_s, lost_s=ln.lost_s)
     tlog = TlogWriter(out_dir / TLOG_NAME)
@@ -196,6 +205,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
 
     links: list[Link] = []
     forwards: list[Link] = []
+    control: EmulatorControl | None = None
+    emulator_log = None
     try:
         for url in urls:
             link = Link(url, clock, fleet.on_message, tlog=tlog, key=key)
@@ -210,9 +221,11 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             fleet.listeners.append(lambda v, msg: [f.send_raw(bytes(msg.get_msgbuf())) for f in forwards])
         if sim is not None:
             duration = m.max_duration_s + 600.0
-            emulator = subprocess.Popen(sim.command(port, key_file, duration), stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                        start_new_session=True)
+            cmd = sim.command(port, key_file, duration) + ["--faults-from-stdin"]
+            emulator_log = open(out_dir / EMULATOR_LOG, "x")  # noqa: SIM115 - closed below
+            emulator = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=emulator_log,
+                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            control = EmulatorControl(emulator)
             event(f"emulator started: {sim.vehicles} vehicles at speed-up {sim.speedup:g}")
     except LinkError as exc:
         tlog.close()
@@ -224,7 +237,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     async def mission() -> None:
         nonlocal record, failure
         try:
-            record = await _fly(cfg, fleet, clock, sim, display, event, algorithm, on_runner)
+            hook = (lambda runner: on_runner(runner, control)) if on_runner is not None else None
+            record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook)
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -246,9 +260,10 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
                 emulator.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 emulator.kill()
-            err = emulator.stderr.read() if emulator.stderr else ""
-            if emulator.returncode not in (0, -signal.SIGTERM) and err:
-                log.warning("emulator: %s", err.strip().splitlines()[-1])
+            emulator_log.close()
+            if emulator.returncode not in (0, -signal.SIGTERM):
+                log.warning("emulator exited with status %s; see %s", emulator.returncode,
+                            out_dir / EMULATOR_LOG)
     if failure is not None:
         raise failure
     assert record is not None
@@ -256,6 +271,19 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     record.extra["tlog"] = TLOG_NAME
     write_run_folder(record, out_dir)
     return record
+
+
+class EmulatorControl:
+    """Faults for the running emulator, applied now: ``send("kill 3")``, ``send("kill 5,6")``
+    (same tick), ``send("cut 2 30")`` (see ``locus sim --faults-from-stdin``)."""
+
+    def __init__(self, process: subprocess.Popen):
+        self._process = process
+
+    def send(self, line: str) -> None:
+        if self._process.stdin is not None and self._process.poll() is None:
+            self._process.stdin.write(line.strip() + "\n")
+            self._process.stdin.flush()
 
 
 class _Stop(Exception):
@@ -268,7 +296,8 @@ def _relay_back(links: list[Link], msg) -> None:
         link.send_raw(bytes(msg.get_msgbuf()), getattr(msg, "target_system", None))
 
 
-async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, display: Display, event, algorithm, on_runner):
+async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: Display, event, algorithm,
+               on_runner):
     m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
@@ -303,9 +332,7 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, display: Display,
     record = FlightRecord(origin=tuple(float(x) for x in origin), preflight=report)
     record.algorithm = algorithm or m.algorithm
     if sim is not None:
-        sx, sy = sim.true_max_xy_m()
-        hx, hy, _ = frame.to_local(*fleet.vehicles[passed[0]].home)  # emulator origin = vehicle 1's home
-        record.true_max_xy_m = (float(sx + hx), float(sy + hy)) if not m.origin else _sim_truth(sim, frame)
+        record.true_max_xy_m = _sim_truth(sim, truth, frame)
     rng = np.random.default_rng(m.seed)
     strategy = _strategy(cfg, record.algorithm, rng, passed)
     settings = RunnerSettings(acceptance_m=sv.acceptance_m, sample_timeout_s=sv.sample_timeout_s,
@@ -321,13 +348,15 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, display: Display,
         await runner.fly()
     finally:
         refresher.cancel()
+    record.extra["tree_at_end"] = sorted(int(x) for x in getattr(strategy, "tree_drones", []))
     record.extra["heals_done"] = int(getattr(strategy, "heals", 0))
     record.extra["waypoints"] = int(getattr(strategy, "waypoints", 0))
     return record
 
 
-def _sim_truth(sim: SimSetup, frame: LocalFrame) -> tuple[float, float]:
-    sx, sy = sim.true_max_xy_m()
+def _sim_truth(sim: SimSetup, truth: tuple[float, float], frame: LocalFrame) -> tuple[float, float]:
+    """The plume maximum (emulator frame: around ``sim.home``) in the survey's frame."""
+    sx, sy = truth
     emu = LocalFrame(GlobalPoint(*sim.home))
     lat, lon, alt = emu.to_global(sx, sy, 0.0)
     x, y, _ = frame.to_local(lat, lon, alt)
@@ -342,12 +371,8 @@ async def _refresh(display: Display) -> None:
 
 def _strategy(cfg, algorithm: str, rng: np.random.Generator, sysids: list[int]):
     if algorithm == "mobs":
-        from missions.mobs import MobsConfig, MobsSurvey
-
         sv = cfg.survey
         mobs_cfg = MobsConfig(altitude_m=sv.altitude_m, contact_threshold=sv.background_ppm + sv.contact_ppm) \
             if "altitude_m" in MobsConfig.__dataclass_fields__ else MobsConfig()
         return MobsSurvey(mobs_cfg, rng, sysids)
-    from missions.locus.survey import LocusSurvey
-
     return LocusSurvey(cfg.locus_config(), rng, sysids)

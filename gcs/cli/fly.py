@@ -54,8 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="also send all vehicle traffic here, e.g. udpout:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--print-config", action="store_true", help="print the default mission.toml and exit")
     sim = p.add_argument_group("emulated flights (--sim)")
-    sim.add_argument("--speedup", type=float, default=10.0, metavar="S",
-                     help="simulated seconds per wall second (default 10)")
+    sim.add_argument("--speedup", type=float, default=None, metavar="S",
+                     help="simulated seconds per wall second (default 10); with --connect, the "
+                          "speed-up of an emulator started separately (default 1: real time)")
     sim.add_argument("--fail", action="append", default=[], metavar="SYSID[,SYSID]@T",
                      help="vehicles crash (go silent) at T simulated seconds (may repeat)")
     sim.add_argument("--cut", action="append", default=[], metavar="SYSID@T+D",
@@ -159,6 +160,10 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     sim = None
+    if args.speedup is None:
+        args.speedup = 10.0 if args.sim is not None else 1.0
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
+        raise UsageError(f"--speedup must be within (0, 100], got {args.speedup:g}")
     if args.sim is not None:
         if not 1 <= args.sim <= 254:
             raise UsageError(f"--sim {args.sim}: between 1 and 254 vehicles")
@@ -198,7 +203,8 @@ def run(args: argparse.Namespace) -> int:
         loop.add_signal_handler(signal.SIGTERM, on_sigint)
         return await run_flight(cfg, out_dir=out, connect=args.connect, sim=sim, display=display,
                                 signing_key_file=args.signing_key, forward=args.forward,
-                                on_runner=lambda r: holder.__setitem__("runner", r))
+                                on_runner=lambda r, _control: holder.__setitem__("runner", r),
+                                speedup=args.speedup if args.connect else None)
 
     try:
         record = asyncio.run(main())
