@@ -9,11 +9,10 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# Install and run the main job: print and plot a 20-drone formation and its recovery.
+# Install and run the main job: a complete emulated 10-drone survey (summary + runs/<time>/).
 demo: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
-	$(BIN)/locus formation --drones 20 --r-min 3 --r-max 3 --fail 0 --fail 3,7 \
-	    --comm-range 3.5 --plot formation.png --force
+	$(BIN)/locus fly --sim 10 --speedup 10 --log-style plain
 
 # Install with the test extras and run the whole test suite.
 test: $(BIN)/python

@@ -34,7 +34,7 @@ from gcs.tlog import TlogWriter
 from mavlink_sim import wire
 from missions.geo import GlobalPoint, LocalFrame
 from missions.locus.survey import LocusSurvey
-from missions.mobs import MobsConfig, MobsSurvey
+from missions.mobs import MobsSurvey
 
 __all__ = ["FlightError", "SimSetup", "run_flight"]
 
@@ -371,8 +371,5 @@ async def _refresh(display: Display) -> None:
 
 def _strategy(cfg, algorithm: str, rng: np.random.Generator, sysids: list[int]):
     if algorithm == "mobs":
-        sv = cfg.survey
-        mobs_cfg = MobsConfig(altitude_m=sv.altitude_m, contact_threshold=sv.background_ppm + sv.contact_ppm) \
-            if "altitude_m" in MobsConfig.__dataclass_fields__ else MobsConfig()
-        return MobsSurvey(mobs_cfg, rng, sysids)
+        return MobsSurvey(cfg.mobs_config(), rng, sysids)
     return LocusSurvey(cfg.locus_config(), rng, sysids)

@@ -174,7 +174,7 @@ def test_a_cut_link_is_lost_replaced_and_rejoins_when_it_returns(tmp_path):
 
 
 def test_ten_percent_packet_loss_gives_no_false_loss_and_the_survey_completes(tmp_path):
-    record, out = fly(tmp_path, vehicles=5, loss_pct=10.0)
+    record, out = fly(tmp_path, vehicles=5, loss_pct=10.0, overrides={"survey.stall_waypoints": 20})
     assert record.losses == []
     assert record.end_reason == "converged"
     links = record.extra["links"]

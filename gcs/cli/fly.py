@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "into the run folder."
         ),
     )
-    where = p.add_mutually_exclusive_group(required=True)
+    where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", type=int, metavar="N", help="start N emulated vehicles and fly them")
     where.add_argument("--connect", action="append", metavar="URL",
                        help="vehicle link: udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial:DEV:BAUD "
@@ -155,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         sys.stdout.write(default_toml())
         return 0
+    if args.sim is None and not args.connect:
+        raise UsageError("one of --sim N or --connect URL is required")
     try:
         cfg = load_config(args.config, _overrides(args))
     except ConfigError as exc:
