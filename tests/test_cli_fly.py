@@ -106,3 +106,45 @@ def test_ctrl_c_aborts_and_brings_everyone_home(tmp_path):
     assert "aborting" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["end_reason"] == "aborted by operator"
+
+
+def test_operator_commands_pause_resume_and_abort_from_standard_input(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([LOCUS, "fly", "--sim", "3", "--speedup", "10", "--log-style", "plain",
+                             "--out", str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    seen = []
+    try:
+        end = time.monotonic() + 90
+        for line in proc.stdout:
+            seen.append(line)
+            if "pre-flight vehicle 3" in line:
+                time.sleep(2.0)
+                proc.stdin.write("pause\n")
+                proc.stdin.flush()
+            elif "paused: all holding" in line:
+                proc.stdin.write("resume\n")
+                proc.stdin.flush()
+            elif "resumed" in line:
+                proc.stdin.write("abort\n")
+                proc.stdin.flush()
+            if "survey ended" in line or time.monotonic() > end:
+                break
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = "".join(seen)
+    assert "paused: all holding" in text and "resumed" in text
+    assert proc.returncode == 0, stderr
+    assert json.loads((out / "summary.json").read_text())["end_reason"] == "aborted by operator"
+
+
+def test_mobs_baseline_can_be_flown_live(tmp_path):
+    out = tmp_path / "run"
+    res = run_locus("fly", "--sim", "3", "--speedup", "20", "--algorithm", "mobs", "--quiet",
+                    "--out", str(out), "--set", "mission.max_duration_s=60", timeout=120)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algorithm"] == "mobs"
+    assert summary["samples_count"] > 10

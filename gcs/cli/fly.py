@@ -11,7 +11,9 @@ import argparse
 import asyncio
 import json
 import math
+import os
 import signal
+import stat
 import sys
 import time
 from pathlib import Path
@@ -146,6 +148,53 @@ def _out_dir(path: str | None) -> Path:
     return out
 
 
+def _stdin_is_interactive() -> bool:
+    """Operator commands come from a terminal or a pipe (not /dev/null or a file)."""
+    try:
+        mode = os.fstat(sys.stdin.fileno()).st_mode
+    except (OSError, ValueError):
+        return False
+    return sys.stdin.isatty() or stat.S_ISFIFO(mode)
+
+
+class OperatorControls:
+    """Lines typed while flying: ``pause``, ``resume``, ``abort`` (all RTL) and ``kill``
+    (disarm every vehicle at once; asks to type ``kill`` again to confirm)."""
+
+    def __init__(self, holder: dict, display):
+        self.holder = holder
+        self.display = display
+        self.armed_kill = False
+
+    def on_input(self) -> None:
+        line = sys.stdin.readline()
+        if not line:  # end of input: stop listening
+            asyncio.get_running_loop().remove_reader(sys.stdin.fileno())
+            return
+        word = line.strip().lower()
+        runner = self.holder.get("runner")
+        if runner is None or not word:
+            return
+        if word == "pause":
+            runner.pause()
+        elif word == "resume":
+            runner.resume()
+        elif word == "abort":
+            print("locus fly: aborting: every vehicle returns home", file=sys.stderr)
+            runner.abort("aborted by operator")
+        elif word == "kill" and not self.armed_kill:
+            self.armed_kill = True
+            print("locus fly: KILL disarms every vehicle in the air (they fall). Type kill again "
+                  "to confirm, anything else to cancel.", file=sys.stderr, flush=True)
+            return
+        elif word == "kill":
+            print("locus fly: killing: disarming every vehicle", file=sys.stderr)
+            asyncio.ensure_future(runner.kill())
+        else:
+            print(f"locus fly: unknown command {word!r} (pause, resume, abort, kill)", file=sys.stderr)
+        self.armed_kill = False
+
+
 def run(args: argparse.Namespace) -> int:
     from gcs.config import ConfigError, default_toml, load_config
     from gcs.display import Display
@@ -203,6 +252,9 @@ def run(args: argparse.Namespace) -> int:
 
         loop.add_signal_handler(signal.SIGINT, on_sigint)
         loop.add_signal_handler(signal.SIGTERM, on_sigint)
+        if _stdin_is_interactive():
+            controls = OperatorControls(holder, display)
+            loop.add_reader(sys.stdin.fileno(), controls.on_input)
         return await run_flight(cfg, out_dir=out, connect=args.connect, sim=sim, display=display,
                                 signing_key_file=args.signing_key, forward=args.forward,
                                 on_runner=lambda r, _control: holder.__setitem__("runner", r),
