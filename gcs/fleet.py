@@ -216,6 +216,10 @@ class Fleet:
         mtype = msg.get_type()
         v = self.vehicles.get(src)
         peer = link.peers.get(src)
+        if v is not None and v.link is link and v.peer != peer and v.link_state is not LinkState.LOST:
+            # The link has just re-pointed this sysid at whoever sent this (a duplicate, or a
+            # live vehicle's new address): keep sending to the vehicle we know until it is LOST.
+            link.peers[src] = v.peer
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() != wire.COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (
                     msg.autopilot == M.MAV_AUTOPILOT_INVALID):
@@ -255,9 +259,10 @@ class Fleet:
             if ppm is not None:
                 v.co2_ppm, v.co2_boot_ms = ppm, msg.time_boot_ms
         elif mtype == "COMMAND_ACK":
-            if msg.target_system not in (0, link.codec.srcSystem):
-                return
-            fut = self._acks.get((src, msg.command))
+            # An ACK for another GCS (one we forward to) settles nothing here, but the
+            # listeners still get it: a forwarded GCS must hear its answers.
+            mine = msg.target_system in (0, link.codec.srcSystem)
+            fut = self._acks.get((src, msg.command)) if mine else None
             if fut is not None and not fut.done() and msg.result != M.MAV_RESULT_IN_PROGRESS:
                 fut.set_result(msg.result)
         elif mtype == "PARAM_VALUE":
@@ -396,7 +401,15 @@ class Fleet:
                                   wire.FORCE_DISARM_MAGIC if force else 0, verify=lambda v: not v.armed)
 
     async def takeoff(self, sysid: int, alt_m: float) -> CommandResult:
-        return await self.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        """NAV_TAKEOFF. A retry after a lost ACK finds the vehicle already climbing and is
+        refused (FAILED, as ArduCopter does); the climb itself then counts as accepted."""
+        res = await self.command(sysid, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        v = self.vehicles.get(sysid)
+        if res in (CommandResult.FAILED, CommandResult.TIMEOUT) and v is not None:
+            climbing = (M.MAV_LANDED_STATE_TAKEOFF, M.MAV_LANDED_STATE_IN_AIR)
+            if await self.wait_for(lambda: v.landed_state in climbing or v.alt_rel_m > 0.3, 3.0):
+                return CommandResult.ACCEPTED
+        return res
 
     async def set_param(self, sysid: int, name: str, value: float, *, timeout_s: float = 1.0,
                         retries: int = 3) -> CommandResult:

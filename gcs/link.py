@@ -166,10 +166,14 @@ class Link:
                 try:
                     data = self._serial.read(4096)
                 except Exception:  # device gone: stop reading, the vehicle will go LOST
-                    log.warning("%s: serial read failed; link down", self.url)
+                    if not self._closed:  # (not when close() pulled the port away)
+                        log.warning("%s: serial read failed; link down", self.url)
                     return
-                if data:
-                    loop.call_soon_threadsafe(self._on_bytes, data, "serial")
+                if data and not self._closed:
+                    try:
+                        loop.call_soon_threadsafe(self._on_bytes, data, "serial")
+                    except RuntimeError:  # the loop is gone
+                        return
 
         self._serial_thread = threading.Thread(target=reader, name=f"serial {self.where}", daemon=True)
         self._serial_thread.start()
@@ -190,6 +194,8 @@ class Link:
 
     def _on_bytes(self, data: bytes, peer) -> None:
         parser = self._parser_for(peer)
+        # Each stream has its own parser: add what this read rejected (not its running total).
+        unsigned0, badsig0 = parser.signing.reject_count, parser.signing.badsig_count
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:
@@ -201,16 +207,20 @@ class Link:
             parser.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
             parser.have_prefix_error = False
             self.stats.bad_data += 1
-        self.stats.rejected_unsigned = parser.signing.reject_count
-        self.stats.rejected_bad_signature = parser.signing.badsig_count
+        rejected = parser.signing.reject_count - unsigned0
+        self.stats.rejected_unsigned += rejected
+        self.stats.rejected_bad_signature += parser.signing.badsig_count - badsig0
         for m in msgs:
             if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
-                self.stats.bad_data += 1
+                if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
+                    rejected -= 1
+                else:
+                    self.stats.bad_data += 1
                 continue
             self.stats.frames_in += 1
-            src = m.get_srcSystem()
-            if src != self.codec.srcSystem:
-                self.peers[src] = peer
+            # Every sender is a peer, even one with our own sysid: a GCS we forward to over
+            # udpin (QGroundControl is 255 too) is only reachable at the address it sent from.
+            self.peers[m.get_srcSystem()] = peer
             if self.tlog is not None:
                 self.tlog.write(bytes(m.get_msgbuf()), self.clock.unix_s(), wall_s=time.monotonic())
             try:
@@ -223,15 +233,15 @@ class Link:
         """Pack and send ``msg``: to the peer of ``target_system``, or to every peer."""
         if self._closed:
             return
-        frame = wire.pack(msg, self.codec)
-        if self.tlog is not None:
-            self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
-        self.send_raw(frame, target_system)
+        self.send_raw(wire.pack(msg, self.codec), target_system)
 
     def send_raw(self, frame: bytes, target_system: int | None = None) -> None:
-        """Send an already packed frame as it is (forwarding); not recorded."""
+        """Send an already packed frame as it is (forwarding); recorded like any frame out, so
+        the tlog also holds what a forwarded GCS told the vehicles."""
         if self._closed:
             return
+        if self.tlog is not None:
+            self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
         self.stats.frames_out += 1
         if self.kind in ("udpin", "udpout"):
             if self._udp is None:
@@ -271,6 +281,9 @@ class Link:
         if self._udp is not None:
             self._udp.close()
         if self._serial is not None:
+            if self._serial_thread is not None:  # let the reader stop before the port goes
+                self._serial.cancel_read()
+                await asyncio.to_thread(self._serial_thread.join, 1.0)
             self._serial.close()
         if self._tasks:
             await asyncio.gather(*self._tasks, return_exceptions=True)

@@ -7,6 +7,7 @@ are injected into the emulator at chosen moments of the mission through its faul
 from __future__ import annotations
 
 import asyncio
+import io
 import math
 import os
 import signal
@@ -21,6 +22,7 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.config import load_config
+from gcs.display import Display
 from gcs.session import SimSetup, run_flight
 from mavlink_sim import wire
 from missions.locus.survey import Phase
@@ -41,7 +43,10 @@ def fly(tmp_path: Path, scenario=None, *, vehicles: int = 10, overrides=None, **
         if scenario is not None:
             tasks.append(asyncio.ensure_future(scenario(runner, control)))
 
-    record = asyncio.run(run_flight(cfg, out_dir=out, sim=sim, on_runner=on_runner))
+    log = io.StringIO()
+    record = asyncio.run(run_flight(cfg, out_dir=out, sim=sim, on_runner=on_runner,
+                                    display=Display("plain", stream=log)))
+    record.extra["events"] = log.getvalue()  # shown by failing assertions
     for t in tasks:
         if t.done() and not t.cancelled() and t.exception() is not None:
             raise t.exception()
@@ -175,7 +180,7 @@ def test_a_cut_link_is_lost_replaced_and_rejoins_when_it_returns(tmp_path):
 
 def test_ten_percent_packet_loss_gives_no_false_loss_and_the_survey_completes(tmp_path):
     record, out = fly(tmp_path, vehicles=5, loss_pct=10.0, overrides={"survey.stall_waypoints": 20})
-    assert record.losses == []
+    assert record.losses == [], record.extra["events"]
     assert record.end_reason == "converged"
     links = record.extra["links"]
     assert sum(v["frames_in"] for v in links.values()) > 1000
