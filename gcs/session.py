@@ -243,9 +243,14 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             failure = exc
         raise _Stop()
 
+    async def flush_tlog() -> None:  # at least once a wall second, even on a silent link
+        while True:
+            await asyncio.sleep(1.0)
+            tlog.flush(time.monotonic())
+
     try:
         try:
-            await fleet.run(extra=[mission])
+            await fleet.run(extra=[mission, flush_tlog])
         except* _Stop:
             pass
     finally:
