@@ -49,7 +49,8 @@ __all__ = ["Fault", "ScaledClock", "Swarm", "SwarmConfig"]
 
 log = logging.getLogger("mavlink_sim.swarm")
 
-_MAX_CATCH_UP_S = 0.25  # simulated seconds of backlog before time is allowed to slip
+_MAX_CATCH_UP_S = 0.25  # simulated seconds of backlog before time is allowed to slip...
+_MAX_CATCH_UP_WALL_S = 0.05  # ...or this much wall time, whichever is longer (at speed-up)
 
 
 class ScaledClock:
@@ -378,15 +379,17 @@ class Swarm:
             srv.on_drop = lambda sock, sel=sel: _unregister(sel, sock)
         clock = self.clock
         start_t = self.t
+        # a burst (every 4 Hz stream of every vehicle on one tick) must not count as lag
+        backlog = max(_MAX_CATCH_UP_S, _MAX_CATCH_UP_WALL_S * clock.speedup)
         try:
             while not stop.is_set():
                 if duration_s is not None and self.t - start_t >= duration_s - 1e-9:
                     break
                 now = clock.now() + start_t
                 behind = now - self.t
-                if behind > _MAX_CATCH_UP_S:
-                    clock.slip(behind - _MAX_CATCH_UP_S)
-                    now = self.t + _MAX_CATCH_UP_S
+                if behind > backlog:
+                    clock.slip(behind - backlog)
+                    now = self.t + backlog
                 # only the ticks due now, not those falling due meanwhile: a loop that cannot
                 # keep up must come back here to slip, serve its sockets and see ``stop``
                 while self.t + self.dt <= now:
