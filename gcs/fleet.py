@@ -326,7 +326,19 @@ class Fleet:
     async def _watchdog_loop(self) -> None:
         while True:
             self.check_links()
-            await self.clock.sleep(0.1)
+            # wake at the next threshold crossing (a loss is seen within a millisecond of
+            # its deadline), and at least every 0.1 s
+            await self.clock.sleep(min(0.1, self._next_deadline_s() - self.clock.now() + 0.001))
+
+    def _next_deadline_s(self) -> float:
+        nxt = float("inf")
+        for v in self.vehicles.values():
+            m = v.monitor
+            if m.state is LinkState.CONNECTED:
+                nxt = min(nxt, m.last_heartbeat_s + m.stale_s)
+            elif m.state is LinkState.STALE:
+                nxt = min(nxt, m.last_heartbeat_s + m.lost_s)
+        return nxt
 
     # ------------------------------------------------------------------ commands
     def _send(self, v: VehicleState, msg) -> None:

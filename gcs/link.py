@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +33,7 @@ __all__ = ["Link", "LinkError", "LinkStats", "parse_link_url"]
 log = logging.getLogger("gcs.link")
 
 KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
+UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max
 
 
 class LinkError(Exception):
@@ -120,8 +122,16 @@ class Link:
         try:
             if self.kind in ("udpin", "udpout"):
                 local = (self.where, self.number) if self.kind == "udpin" else ("0.0.0.0", 0)
-                self._udp, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProtocol(self), local_addr=local)
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                # A whole swarm's streams can arrive in one burst (hundreds of datagrams);
+                # the default buffer (~200 KB) drops its tail whenever the loop is busy.
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+                try:
+                    sock.bind(local)
+                except OSError:
+                    sock.close()
+                    raise
+                self._udp, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), sock=sock)
                 if self.kind == "udpout":
                     self._udp_target = (self.where, self.number)
             elif self.kind == "tcp":

@@ -167,6 +167,7 @@ class MissionRunner:
         self._last_track = -math.inf
         self._waypoint = 0
         self._heal: HealEpisode | None = None
+        self._wake = asyncio.Event()  # set by link changes: act on a loss at once
         fleet.on_link_state.append(self._on_link_state)
 
     # ------------------------------------------------------------------ time
@@ -180,8 +181,10 @@ class MissionRunner:
         if state is LinkState.LOST and v.sysid not in self._lost:
             self._lost.add(v.sysid)
             self._new_losses.append(v.sysid)
+            self._wake.set()
         elif state is LinkState.CONNECTED and v.sysid in self._lost and v.sysid not in self._sent_home:
             self._new_returns.append(v.sysid)
+            self._wake.set()
 
     # ------------------------------------------------------------------ control
     def pause(self) -> None:
@@ -218,7 +221,11 @@ class MissionRunner:
         self._execute(self.strategy.start(0.0))
         s = self.settings
         while self._done is None and self._aborted is None:
-            await self.clock.sleep(s.poll_s)
+            try:
+                await asyncio.wait_for(self._wake.wait(), s.poll_s / self.clock.speedup)
+            except asyncio.TimeoutError:
+                pass
+            self._wake.clear()
             if self.t() > s.max_duration_s:
                 self._aborted = "time limit"
                 break
@@ -253,6 +260,7 @@ class MissionRunner:
                 self._spawn(self._take_back(sid))
         # arrivals
         arrived_now = []
+        resend: list[tuple[int, np.ndarray]] = []
         for sid, target in list(self.targets.items()):
             if sid in self._arrived or sid in self._lost:
                 continue
@@ -261,7 +269,8 @@ class MissionRunner:
                 self._arrived.add(sid)
                 arrived_now.append(sid)
             elif t - self._sent_at.get(sid, -math.inf) >= self.settings.retarget_s:
-                self._send_target(sid, target)
+                resend.append((sid, target))
+        self._send_targets(resend)
         ready: list[int] = [s for s in arrived_now if not any(s in g for g in self._formation_groups)]
         for group in list(self._formation_groups):
             live = {s for s in group if s not in self._lost}
@@ -335,23 +344,11 @@ class MissionRunner:
 
     def _execute(self, commands) -> None:
         for cmd in commands:
-            if isinstance(cmd, TakeOff):
+            if isinstance(cmd, GoTo):
+                self._go_to(cmd)
+            elif isinstance(cmd, TakeOff):
                 for sid in cmd.drones.tolist():
                     self._spawn(self._take_off(int(sid), cmd.alt_m))
-            elif isinstance(cmd, GoTo):
-                group = set()
-                for sid, xyz in zip(cmd.drones.tolist(), np.asarray(cmd.xyz_m, dtype=float)):
-                    sid = int(sid)
-                    if sid in self._lost:
-                        continue
-                    self.targets[sid] = xyz.copy()
-                    self._arrived.discard(sid)
-                    self._send_target(sid, xyz)
-                    group.add(sid)
-                if cmd.formation and group:
-                    self._formation_groups = [g - group for g in self._formation_groups]
-                    self._formation_groups = [g for g in self._formation_groups if g]
-                    self._formation_groups.append(group)
             elif isinstance(cmd, Sample):
                 self._waypoint += 1
                 self._snapshot(cmd.drones.tolist())
@@ -374,6 +371,23 @@ class MissionRunner:
                         self._spawn(self.fleet.set_mode(int(sid), CopterMode.LAND))
             elif isinstance(cmd, MissionDone):
                 self._done = cmd
+
+    def _go_to(self, cmd: GoTo) -> None:
+        group = set()
+        sends = []
+        for sid, xyz in zip(cmd.drones.tolist(), np.asarray(cmd.xyz_m, dtype=float)):
+            sid = int(sid)
+            if sid in self._lost:
+                continue
+            self.targets[sid] = xyz.copy()
+            self._arrived.discard(sid)
+            sends.append((sid, xyz))
+            group.add(sid)
+        self._send_targets(sends)
+        if cmd.formation and group:
+            self._formation_groups = [g - group for g in self._formation_groups]
+            self._formation_groups = [g for g in self._formation_groups if g]
+            self._formation_groups.append(group)
 
     def _snapshot(self, drones: list[int]) -> None:
         xy = []
@@ -399,9 +413,20 @@ class MissionRunner:
         return np.array([float(x), float(y), v.alt_rel_m])
 
     def _send_target(self, sysid: int, xyz: np.ndarray) -> None:
-        lat, lon, _ = self.frame.to_global(float(xyz[0]), float(xyz[1]), 0.0)
-        self.fleet.goto_global(sysid, float(lat), float(lon), float(xyz[2]))
-        self._sent_at[sysid] = self.t()
+        self._send_targets([(sysid, xyz)])
+
+    def _send_targets(self, sends: list[tuple[int, np.ndarray]]) -> None:
+        """Guided targets for several vehicles, converted to global in one pymap3d call
+        (a call costs ~0.1 ms whatever its size)."""
+        if not sends:
+            return
+        xyz = np.array([x for _, x in sends], dtype=float).reshape(-1, 3)
+        lat, lon, _ = self.frame.to_global(xyz[:, 0], xyz[:, 1], np.zeros(len(xyz)))
+        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
+        t = self.t()
+        for k, (sysid, _) in enumerate(sends):
+            self.fleet.goto_global(sysid, float(lat[k]), float(lon[k]), float(xyz[k, 2]))
+            self._sent_at[sysid] = t
 
     def _hold(self, sysid: int) -> None:
         p = self.position(sysid)
