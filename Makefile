@@ -12,7 +12,7 @@ $(BIN)/python:
 # Install and run the main job: a complete emulated 10-drone survey (summary + runs/<time>/).
 demo: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
-	$(BIN)/locus fly --sim 10 --speedup 10 --log-style plain
+	$(BIN)/locus fly --sim 10 --speedup 10 --fail 3@150 --fail 2,5@350 --log-style plain
 
 # Install with the test extras and run the whole test suite.
 test: $(BIN)/python

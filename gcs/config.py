@@ -334,7 +334,7 @@ class SurveySection(_Section):
     descent_m: float | None = _key(None, _optional(_number(ge=0)),
                                    "How far below the swarm moving drones fly, metres "
                                    "(< altitude_m); default: r_min_m.", example=3.0)
-    stall_waypoints: int = _key(100, _integer(ge=0),
+    stall_waypoints: int = _key(150, _integer(ge=0),
                                 "End the survey (converged) when no reading has beaten the "
                                 "best by stall_margin_ppm for this many waypoints after "
                                 "plume contact; 0 = never.")

@@ -180,6 +180,10 @@ DEFAULT_STREAMS = {
 
 Listener = Callable[[VehicleState, object], None]
 
+LOSS_GROUP_S = 0.02
+"""Vehicles whose heartbeats stopped within this many clock seconds are declared LOST in
+the same watchdog pass (one loss group)."""
+
 
 class Fleet:
     """All vehicles over all links, on one clock.
@@ -188,12 +192,15 @@ class Fleet:
         clock: the injected clock.
         stale_s, lost_s: link-state thresholds (clock seconds).
         streams: telemetry to request from each vehicle (message id -> Hz).
+        passive: only listen (log replay): never send anything, not even stream requests.
     """
 
     def __init__(self, clock: Clock, *, stale_s: float = wire.STALE_AFTER_S,
-                 lost_s: float = wire.LOST_AFTER_S, streams: dict[int, float] | None = None):
+                 lost_s: float = wire.LOST_AFTER_S, streams: dict[int, float] | None = None,
+                 passive: bool = False):
         LinkMonitor(0.0, stale_s, lost_s)  # validate the thresholds now
         self.clock = clock
+        self.passive = passive
         self.stale_s = stale_s
         self.lost_s = lost_s
         self.streams = DEFAULT_STREAMS if streams is None else streams
@@ -231,7 +238,8 @@ class Fleet:
                 log.info("vehicle %d discovered on %s", src, link.url)
                 for cb in self.on_discovered:
                     cb(v)
-                self._stream_tasks[src] = asyncio.ensure_future(self.request_streams(src))
+                if not self.passive:
+                    self._stream_tasks[src] = asyncio.ensure_future(self.request_streams(src))
             elif (v.link is not link or v.peer != peer) and v.link_state is not LinkState.LOST:
                 self.duplicates += 1
                 if self.duplicates == 1 or self.duplicates % 100 == 0:
@@ -326,9 +334,10 @@ class Fleet:
     async def _watchdog_loop(self) -> None:
         while True:
             self.check_links()
-            # wake at the next threshold crossing (a loss is seen within a millisecond of
-            # its deadline), and at least every 0.1 s
-            await self.clock.sleep(min(0.1, self._next_deadline_s() - self.clock.now() + 0.001))
+            # wake just after the next threshold crossing, and at least every 0.1 s; the
+            # margin lets vehicles that fell silent together (their last heartbeats a few ms
+            # apart) turn LOST in one pass, so they are one loss group (Outer-Level First)
+            await self.clock.sleep(min(0.1, self._next_deadline_s() - self.clock.now() + LOSS_GROUP_S))
 
     def _next_deadline_s(self) -> float:
         nxt = float("inf")
@@ -342,6 +351,8 @@ class Fleet:
 
     # ------------------------------------------------------------------ commands
     def _send(self, v: VehicleState, msg) -> None:
+        if self.passive:
+            return
         v.link.send(msg, target_system=v.sysid)
 
     def send(self, sysid: int, msg) -> bool:

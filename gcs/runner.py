@@ -252,7 +252,7 @@ class MissionRunner:
                 self.targets.pop(sid, None)
                 self._awaiting_sample.pop(sid, None)
                 self.record.losses.append((t, sid))
-            self.on_event(f"LOST {', '.join(map(str, lost))}: healing")
+            self.on_event(f"lost: {', '.join(map(str, lost))}")
             self._observe(Losses(t, ids(lost)))
         if self._new_returns:
             back, self._new_returns = self._new_returns, []
@@ -335,8 +335,10 @@ class MissionRunner:
             return
         name = getattr(after, "value", str(after))
         if name == "healing" and self._heal is None:
-            self._heal = HealEpisode(self.t(), lost=tuple(s for _, s in self.record.losses))
+            last_end = max((h.end_s or 0.0 for h in self.record.heals), default=-math.inf)
+            self._heal = HealEpisode(self.t(), lost=tuple(s for t, s in self.record.losses if t >= last_end))
             self.record.heals.append(self._heal)
+            self.on_event("healing: the swarm holds while heirs fly to the failed slots")
         elif self._heal is not None and name != "healing":
             self._heal.end_s = self.t()
             self.on_event(f"healed in {self._heal.duration_s:.1f} s")

@@ -197,11 +197,13 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     if sim is not None:
         port = free_udp_port()
         urls = [f"udpin:127.0.0.1:{port}"]
-    t_start = clock.now()
+    t_start = [clock.now()]  # event times: from the session start, then from the mission's
 
     def event(text: str, **fields) -> None:
-        display.event(clock.now() - t_start, text, **fields)
+        display.event(clock.now() - t_start[0], text, **fields)
         log.info(text)
+
+    fleet.on_link_state.append(lambda v, state: event(f"vehicle {v.sysid} link {state.value}"))
 
     links: list[Link] = []
     forwards: list[Link] = []
@@ -238,7 +240,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         nonlocal record, failure
         try:
             hook = (lambda runner: on_runner(runner, control)) if on_runner is not None else None
-            record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook)
+            record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
+                                lambda: t_start.__setitem__(0, clock.now()))
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -302,7 +305,7 @@ def _relay_back(links: list[Link], msg) -> None:
 
 
 async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: Display, event, algorithm,
-               on_runner):
+               on_runner, on_mission_start=lambda: None):
     m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
@@ -349,6 +352,7 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
         on_runner(runner)
     display.start(_View(fleet, passed, strategy, runner))
     refresher = asyncio.ensure_future(_refresh(display))
+    on_mission_start()  # event times from here on match the summary's
     try:
         await runner.fly()
     finally:

@@ -42,7 +42,7 @@ def test_defaults():
     assert (m.origin, m.end, m.max_duration_s, m.seed) == (None, "home", 3000, 0)
     assert (s.r_min_m, s.r_max_m, s.packing, s.altitude_m, s.healing) == (3, 3, "paper", 10, "heal")
     assert (s.step_m, s.jitter_m, s.max_rotation_deg, s.descent_m) == (2, 0.1, 45, None)
-    assert (s.stall_waypoints, s.stall_margin_ppm, s.returning) == (100, 1.0, "rejoin")
+    assert (s.stall_waypoints, s.stall_margin_ppm, s.returning) == (150, 1.0, "rejoin")
     assert (s.background_ppm, s.contact_ppm, s.acceptance_m, s.sample_timeout_s) == (420, 1, 0.3, 5)
     assert (li.stale_s, li.lost_s) == (STALE_AFTER_S, LOST_AFTER_S) == (2.5, 5.0)
     assert (li.command_timeout_s, li.command_retries, li.signing_key_file, li.forward) == (
@@ -348,7 +348,7 @@ def test_locus_config_values():
     assert FlyConfig().locus_config() == LocusConfig(
         r_min_m=3.0, r_max_m=3.0, packing="paper", altitude_m=10.0, healing="heal",
         step_m=2.0, jitter_m=0.1, max_rotation_deg=45.0, contact_threshold=421.0,
-        descent_m=None, stall_waypoints=100, stall_margin=1.0, returning="rejoin")
+        descent_m=None, stall_waypoints=150, stall_margin=1.0, returning="rejoin")
     cfg = load_config(None, {
         "survey.r_min_m": 2, "survey.r_max_m": 4, "survey.packing": "tight",
         "survey.altitude_m": 12, "survey.healing": "freeze", "survey.step_m": 1.5,

@@ -14,6 +14,8 @@ from typing import Sequence
 from gcs.cli import experiment as experiment_cmd
 from gcs.cli import fly as fly_cmd
 from gcs.cli import formation as formation_cmd
+from gcs.cli import replay as replay_cmd
+from gcs.cli import plan as plan_cmd
 from gcs.cli import sim as sim_cmd
 from gcs.cli.common import EXIT_USAGE, OneLineParser, UsageError
 
@@ -31,9 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     sub.required = True
     formation_cmd.add_parser(sub)
+    plan_cmd.add_parser(sub)
     experiment_cmd.add_parser(sub)
     sim_cmd.add_parser(sub)
     fly_cmd.add_parser(sub)
+    replay_cmd.add_parser(sub)
     return parser
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import math
 import os
 import signal
@@ -231,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
                        loss_pct=args.loss, background_ppm=cfg.survey.background_ppm)
     elif args.fail or args.cut or args.loss:
         raise UsageError("--fail, --cut and --loss schedule faults in the emulator: use them with --sim")
+    if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
+        logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
     out = _out_dir(args.out)
     style = "quiet" if args.quiet else args.log_style or ("table" if sys.stdout.isatty() else "plain")
     display = Display(style)

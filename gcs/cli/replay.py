@@ -1,0 +1,178 @@
+"""``locus replay``: replay and analyse a telemetry log (ours, MAVProxy's, QGroundControl's...).
+
+The log is streamed through the same fleet code the live ground station runs (see
+:mod:`gcs.replay`); the summary goes to stdout (``--json``: one JSON document), the files
+to ``--out DIR``. ``--play URL`` re-sends the frames at the recorded pace instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+from gcs.cli.common import UsageError
+
+__all__ = ["add_parser", "run"]
+
+EXIT_UNREADABLE = 1
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="replay and analyse a telemetry log (.tlog), or re-send it to a ground station",
+        description=(
+            "Stream a .tlog (MAVLink 1 and 2) through the ground station's fleet code and "
+            "reconstruct the vehicles, tracks, modes, link gaps, CO2 samples, commands, losses "
+            "and heir moves; fit a Gaussian plume to the samples. Damaged logs are replayed as "
+            "far as they are readable (a warning says what was skipped)."
+        ),
+    )
+    p.add_argument("tlog", metavar="FLIGHT.tlog", help="the telemetry log")
+    p.add_argument("--from", dest="from_s", type=float, default=0.0, metavar="T",
+                   help="start at T seconds from the log's start (default 0)")
+    p.add_argument("--to", dest="to_s", type=float, default=None, metavar="T",
+                   help="stop at T seconds from the log's start (default: the end)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
+    p.add_argument("--out", metavar="DIR", help="write the outputs into DIR (new or empty)")
+    p.add_argument("--play", metavar="URL", help="re-send the frames instead, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="with --play: X times the recorded pace (default 1)")
+    p.add_argument("--formation-at", metavar="T[,T...]",
+                   help="draw the formation on the map at these times (default: losses and heals)")
+    p.add_argument("--no-fit", action="store_true", help="skip the plume fit")
+    p.add_argument("--bootstrap", type=int, default=50, metavar="N",
+                   help="bootstrap resamples for the fit's uncertainty (default 50)")
+    p.add_argument("--full-decode", action="store_true",
+                   help="read with pymavlink's own reader, decoding every message (slower; a check)")
+    p.set_defaults(run=run)
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    if out.exists():
+        if not out.is_dir():
+            raise UsageError(f"--out {path}: exists and is not a folder")
+        if any(out.iterdir()):
+            raise UsageError(f"--out {path}: folder is not empty (nothing is overwritten)")
+    elif not out.parent.is_dir():
+        raise UsageError(f"--out {path}: folder {out.parent} does not exist")
+    return out
+
+
+def _times(text: str | None) -> list[float] | None:
+    if not text:
+        return None
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--formation-at {text!r}: expected seconds, comma-separated") from None
+
+
+def _check(args) -> Path:
+    path = Path(args.tlog)
+    if not path.is_file():
+        raise UsageError(f"{args.tlog}: no such file")
+    for name, v in (("--from", args.from_s), ("--to", args.to_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise UsageError(f"{name} must be a time >= 0 s, got {v:g}")
+    if args.to_s is not None and args.to_s <= args.from_s:
+        raise UsageError(f"--to ({args.to_s:g}) must be after --from ({args.from_s:g})")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise UsageError(f"--speed must be > 0, got {args.speed:g}")
+    if args.bootstrap < 0:
+        raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    return path
+
+
+def _play(args, path: Path) -> int:
+    from gcs.link import LinkError, parse_link_url
+    from gcs.replay import ScanStats, play
+
+    try:
+        kind, host, port = parse_link_url(args.play)
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
+    if kind != "udpout":
+        raise UsageError(f"--play {args.play}: only udpout:HOST:PORT is supported")
+    stats = ScanStats()
+    try:
+        sent = play(path, host, port, speed=args.speed, from_s=args.from_s, to_s=args.to_s, stats=stats)
+    except OSError as exc:
+        print(f"locus replay: {exc}", file=sys.stderr)
+        return EXIT_UNREADABLE
+    if stats.frames == 0:
+        print(f"locus replay: {path}: no MAVLink frame could be read", file=sys.stderr)
+        return EXIT_UNREADABLE
+    warning = stats.warning()
+    if warning:
+        print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
+    print(f"sent {sent} frames to {host}:{port} at {args.speed:g}x")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    path = _check(args)
+    if args.play:
+        return _play(args, path)
+    formation_at = _times(args.formation_at)
+    out = _out_dir(args.out) if args.out else None
+    if logging.getLogger().level >= logging.WARNING:  # link changes are the replay's output
+        logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
+
+    from gcs.plumefit import fit_plume
+    from gcs.replay import heir_moves, replay_file
+    from gcs.replay_outputs import (
+        build_summary,
+        choose_origin,
+        local_tables,
+        read_run_truth,
+        summary_text,
+        write_replay_folder,
+    )
+    from missions.geo import GlobalPoint, LocalFrame
+
+    try:
+        rec, stats = replay_file(path, from_s=args.from_s, to_s=args.to_s, full_decode=args.full_decode)
+    except OSError as exc:
+        print(f"locus replay: {path}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_UNREADABLE
+    if stats.frames == 0:
+        print(f"locus replay: {path}: no MAVLink frame could be read", file=sys.stderr)
+        return EXIT_UNREADABLE
+    truth = read_run_truth(path)
+    origin = choose_origin(rec, truth)
+    frame = None
+    if origin is not None:
+        try:
+            frame = LocalFrame(GlobalPoint(*origin))
+        except ValueError:
+            frame = None
+    samples, tracks = local_tables(rec, frame)
+    fit = None
+    if not args.no_fit and frame is not None:
+        fit = fit_plume([r[5] for r in samples], [r[6] for r in samples], [r[7] for r in samples],
+                        bootstrap=args.bootstrap)
+    moves, heals = heir_moves(rec) if rec.targets else ([], [])
+    summary = build_summary(rec, stats, path=path, frame=frame, samples=samples, moves=moves,
+                            heals=heals, fit=fit, truth=truth)
+    warning = stats.warning()
+    if warning:
+        print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
+    if out is not None:
+        out.mkdir(exist_ok=True)
+        try:
+            write_replay_folder(out, summary, samples, tracks, fit, formation_at)
+        except FileExistsError as exc:
+            raise UsageError(str(exc)) from None
+    if args.json:
+        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+    else:
+        print(summary_text(summary))
+        if out is not None:
+            print(f"outputs: {out}")
+    return 0

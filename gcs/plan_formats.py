@@ -1,0 +1,662 @@
+"""File formats of ``locus plan``: QGC WPL 110, QGroundControl ``.plan``, fleet manifest,
+GeoJSON and KML out; WPL 110 and ``.plan`` in (fences and fixed waypoints).
+
+Writers turn a :class:`~gcs.plan.Plan` into text or JSON-able documents; readers turn text
+into items and fence zones, raising :class:`PlanFileError` with one line that names the
+file and the line (WPL) or the JSON path (``.plan``) at fault. No file is opened here: the
+command line reads and writes (:mod:`gcs.cli.plan`).
+
+Conventions followed (ArduPilot, QGroundControl):
+
+* WPL 110: a ``QGC WPL 110`` line, then one tab-separated line per item: ``seq current
+  frame command p1 p2 p3 p4 lat lon alt autocontinue``. Item 0 is home (frame 0, absolute
+  altitude AMSL), as ArduPilot stores it and Mission Planner / MAVProxy write it; then
+  NAV_TAKEOFF, DO_CHANGE_SPEED, one NAV_WAYPOINT per waypoint (frame 3, altitude above
+  home, ``p1`` the hold time: the CO2 sample), NAV_RETURN_TO_LAUNCH.
+* ``.plan``: ``fileType "Plan"``, mission version 2 with ``firmwareType`` 3 (ArduPilot),
+  ``vehicleType`` 2 (quadrotor), ``plannedHomePosition`` and ``SimpleItem`` items *without*
+  home (QGroundControl and MAVSDK's ``MissionRaw`` import insert it as item 0 for
+  ArduPilot); ``geoFence`` version 2 (circles and polygons, ``[lat, lon]``),
+  ``rallyPoints`` version 2.
+* GeoJSON (RFC 7946): ``[lon, lat, alt]`` positions, altitude metres AMSL, polygon rings
+  closed and counter-clockwise. KML 2.2: ``lon,lat,alt`` with ``altitudeMode absolute``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcs.plan import FenceZone, Plan, VehiclePlan, circle_vertices_deg
+
+__all__ = [
+    "MANIFEST_SCHEMA_VERSION",
+    "PlanFileError",
+    "WplItem",
+    "geojson_doc",
+    "kml_text",
+    "manifest_doc",
+    "mission_items",
+    "parse_fence",
+    "parse_qgc_plan",
+    "parse_waypoints",
+    "parse_wpl",
+    "qgc_plan_doc",
+    "vehicle_file_stem",
+    "wpl_text",
+]
+
+MANIFEST_SCHEMA_VERSION = 1
+GROUND_STATION = "LoCUS ground station"
+
+# MAVLink numbers used here (common.xml), spelled out to keep this module free of pymavlink
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_NAV_FENCE_RETURN_POINT = 5000
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
+MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION = 5003
+MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION = 5004
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_TYPE_QUADROTOR = 2
+_GLOBAL_FRAMES = {MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_INT,
+                  MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 10, 11}  # 10, 11: terrain frames
+
+
+class PlanFileError(ValueError):
+    """A malformed plan, waypoint or fence file; one line naming the file and where."""
+
+
+@dataclass(frozen=True, slots=True)
+class WplItem:
+    """One mission item as WPL 110 and ``.plan`` store it: ``params[4:7]`` are latitude,
+    longitude (degrees) and altitude (metres, in ``frame``)."""
+
+    seq: int
+    frame: int
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    current: int = 0
+    autocontinue: int = 1
+
+
+def vehicle_file_stem(v: VehiclePlan) -> str:
+    """``vehicle_01``: the base name of a vehicle's files (by system id)."""
+    return f"vehicle_{v.sysid:02d}"
+
+
+# ------------------------------------------------------------------------ writers
+
+
+def mission_items(plan: Plan, v: VehiclePlan) -> list[WplItem]:
+    """The vehicle's mission, home first (ArduPilot's item 0)."""
+    req = plan.request
+    home = req.home
+    alt = req.altitude_m
+    items = [
+        WplItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT,
+                (0, 0, 0, 0, home.lat_deg, home.lon_deg, home.alt_amsl_m), current=1),
+        WplItem(1, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_TAKEOFF,
+                (0, 0, 0, 0, home.lat_deg, home.lon_deg, alt)),
+        WplItem(2, MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED,
+                (1, req.speed_m_s, -1, 0, 0, 0, 0)),
+    ]
+    for k, (lat, lon) in enumerate(zip(v.lat_deg.tolist(), v.lon_deg.tolist())):
+        hold = req.sample_s if k >= plan.n_fixed else 0.0
+        items.append(WplItem(len(items), MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_WAYPOINT,
+                             (hold, 0, 0, 0, lat, lon, alt)))
+    items.append(WplItem(len(items), MAV_FRAME_MISSION, MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                         (0, 0, 0, 0, 0, 0, 0)))
+    return items
+
+
+def _num(x: float) -> str:
+    return f"{x:.8f}"
+
+
+def wpl_text(items: list[WplItem]) -> str:
+    """QGC WPL 110 text of ``items`` (home first)."""
+    lines = ["QGC WPL 110"]
+    for it in items:
+        p = it.params
+        lines.append("\t".join([str(it.seq), str(it.current), str(it.frame), str(it.command),
+                                *(_num(x) for x in p[:4]), _num(p[4]), _num(p[5]),
+                                f"{p[6]:.6f}", str(it.autocontinue)]))
+    return "\n".join(lines) + "\n"
+
+
+def _fence_doc(plan: Plan) -> dict[str, Any]:
+    fence, home = plan.request.fence, plan.request.home
+    circles = []
+    polygons = []
+    if fence.radius_m is not None:
+        circles.append({"circle": {"center": [home.lat_deg, home.lon_deg],
+                                   "radius": fence.radius_m},
+                        "inclusion": True, "version": 1})
+    for z in fence.zones:
+        if z.kind == "circle":
+            circles.append({"circle": {"center": list(z.vertices_deg[0]), "radius": z.radius_m},
+                            "inclusion": z.inclusion, "version": 1})
+        else:
+            polygons.append({"inclusion": z.inclusion,
+                             "polygon": [list(p) for p in z.vertices_deg], "version": 1})
+    return {"circles": circles, "polygons": polygons, "version": 2}
+
+
+def qgc_plan_doc(plan: Plan, v: VehiclePlan) -> dict[str, Any]:
+    """The vehicle's QGroundControl ``.plan`` document (home as ``plannedHomePosition``)."""
+    req = plan.request
+    items = []
+    for jump_id, it in enumerate(mission_items(plan, v)[1:], start=1):
+        doc: dict[str, Any] = {
+            "autoContinue": bool(it.autocontinue),
+            "command": it.command,
+            "doJumpId": jump_id,
+            "frame": it.frame,
+            "params": [float(x) for x in it.params],
+            "type": "SimpleItem",
+        }
+        if it.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT:
+            doc.update({"AMSLAltAboveTerrain": None, "Altitude": it.params[6], "AltitudeMode": 1})
+        items.append(doc)
+    return {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": GROUND_STATION,
+        "mission": {
+            "version": 2,
+            "firmwareType": MAV_AUTOPILOT_ARDUPILOTMEGA,
+            "vehicleType": MAV_TYPE_QUADROTOR,
+            "globalPlanAltitudeMode": 1,
+            "cruiseSpeed": req.speed_m_s,
+            "hoverSpeed": req.speed_m_s,
+            "plannedHomePosition": [req.home.lat_deg, req.home.lon_deg, req.home.alt_amsl_m],
+            "items": items,
+        },
+        "geoFence": _fence_doc(plan),
+        "rallyPoints": {"points": [], "version": 2},
+    }
+
+
+def _r(x: float, nd: int = 3) -> float:
+    return round(float(x), nd) + 0.0
+
+
+def manifest_doc(plan: Plan, files: dict[int, dict[str, str]] | None = None) -> dict[str, Any]:
+    """The fleet manifest: parameters, formation, spiral, time budget, per-vehicle
+    parameters and files, warnings. ``files`` maps sysid to ``{"waypoints": name, ...}``.
+
+    Autopilot parameters are in ArduPilot's own units (``RTL_ALT`` and ``WPNAV_SPEED`` in
+    centimetres and cm/s, ``FENCE_RADIUS`` and ``FENCE_ALT_MAX`` in metres).
+    """
+    req, f = plan.request, plan.formation
+    fence = req.fence
+    sid = {v.drone: v.sysid for v in plan.vehicles}
+    lay = f.layout
+    longest = f.longest_link()
+    worst = plan.worst
+    vehicles = []
+    for v in plan.vehicles:
+        params: dict[str, float] = {
+            "SYSID_THISMAV": v.sysid,
+            "RTL_ALT": round(v.rtl_alt_m * 100),
+            "WPNAV_SPEED": round(req.speed_m_s * 100),
+            "FENCE_ENABLE": int(fence.enabled),
+        }
+        if fence.enabled:
+            params["FENCE_TYPE"] = fence.fence_type
+        if fence.radius_m is not None:
+            params["FENCE_RADIUS"] = fence.radius_m
+        if fence.alt_max_m is not None:
+            params["FENCE_ALT_MAX"] = fence.alt_max_m
+        vehicles.append({
+            "sysid": v.sysid,
+            "drone": v.drone,
+            "slot": v.slot,
+            "level": v.level,
+            "parent_sysid": None if v.parent is None else sid[v.parent],
+            "children_sysids": [sid[c] for c in v.children],
+            "heir_sysid": None if v.heir is None else sid[v.heir],
+            "offset_m": [_r(v.offset_m[0], 6), _r(v.offset_m[1], 6)],
+            "rtl_alt_m": v.rtl_alt_m,
+            "waypoints": len(v.xy_m),
+            "first_waypoint_deg": [float(v.lat_deg[0]), float(v.lon_deg[0])],
+            "flight": {**{f"{k}_s": _r(t, 1) for k, t in v.times_s.items()},
+                       "total_s": _r(v.flight_s, 1),
+                       "margin_s": _r(req.battery_s - v.flight_s, 1)},
+            "params": params,
+            "files": (files or {}).get(v.sysid, {}),
+        })
+    return {
+        "schema_version": MANIFEST_SCHEMA_VERSION,
+        "kind": "locus-fleet-manifest",
+        "generator": GROUND_STATION,
+        "home": {"lat_deg": req.home.lat_deg, "lon_deg": req.home.lon_deg,
+                 "alt_amsl_m": req.home.alt_amsl_m},
+        "parameters": {
+            "drones": req.drones,
+            "r_min_m": req.r_min_m,
+            "r_max_m": req.r_max_m,
+            "packing": req.packing,
+            "altitude_m": req.altitude_m,
+            "search_radius_m": req.search_radius_m,
+            "speed_m_s": req.speed_m_s,
+            "battery_s": req.battery_s,
+            "sample_s": req.sample_s,
+            "reserve_fraction": req.reserve_fraction,
+            "radio_range_m": req.radio_range_m,
+            "fixed_waypoints": len(req.fixed_waypoints_deg),
+        },
+        "formation": {
+            "levels": [{"level": k, "slots": n, "radius_m": k * req.r_max_m}
+                       for k, n in enumerate(lay.counts)],
+            "height": f.height(),
+            "full_levels": plan.full_levels,
+            "longest_link": None if longest is None else {
+                "parent_sysid": sid[longest.parent], "child_sysid": sid[longest.child],
+                "length_m": _r(longest.length_m, 6)},
+            "slots": [{"slot": s, "level": int(lay.level[s]), "x_m": _r(lay.x_m[s], 6),
+                       "y_m": _r(lay.y_m[s], 6),
+                       "parent_slot": None if lay.parent[s] < 0 else int(lay.parent[s]),
+                       "sysid": None if f.drone_at(s) is None else sid[f.drone_at(s)]}
+                      for s in range(lay.level_start[f.height() + 1])],
+        },
+        "spiral": {
+            "r_s_m": plan.spiral.r_s_m,
+            "b_m_per_rad": plan.spiral.b_m_per_rad,
+            "step_deg": math.degrees(plan.spiral.step_rad),
+            "arm_spacing_m": plan.spiral.arm_spacing_m,
+            "waypoints": plan.spiral_waypoints,
+            "centre_deg": [float(x) for x in plan.frame.to_global(
+                *plan.centre_xy_m[plan.n_fixed], 0.0)[:2]],
+        },
+        "coverage": {k: _r(x, 1) for k, x in plan.coverage.items()},
+        "fence": {
+            "enabled": fence.enabled,
+            "radius_m": fence.radius_m,
+            "alt_max_m": fence.alt_max_m,
+            "zones": [{"kind": z.kind, "inclusion": z.inclusion,
+                       "vertices_deg": [list(p) for p in z.vertices_deg],
+                       "radius_m": z.radius_m} for z in fence.zones],
+        },
+        "flight": {
+            "battery_s": req.battery_s,
+            "worst_sysid": worst.sysid,
+            "worst_total_s": _r(worst.flight_s, 1),
+            "margin_s": _r(req.battery_s - worst.flight_s, 1),
+            "fits_battery": worst.flight_s <= req.battery_s,
+            "battery_radius_m": None if plan.battery_radius_m is None
+            else _r(plan.battery_radius_m, 1),
+        },
+        "vehicles": vehicles,
+        "warnings": [{"kind": w.kind, "message": w.message} for w in plan.warnings],
+    }
+
+
+def _fence_rings(plan: Plan) -> list[tuple[str, bool, list[tuple[float, float]]]]:
+    """Every fence zone as a ring of ``(lat, lon)`` (circles as 72-gons): name, inclusion."""
+    fence, home = plan.request.fence, plan.request.home
+    rings = []
+    if fence.radius_m is not None:
+        rings.append((f"fence circle {fence.radius_m:g} m", True,
+                      circle_vertices_deg(plan.frame, (home.lat_deg, home.lon_deg),
+                                          fence.radius_m)))
+    for n, z in enumerate(fence.zones, start=1):
+        ring = (circle_vertices_deg(plan.frame, z.vertices_deg[0], z.radius_m)
+                if z.kind == "circle" else list(z.vertices_deg))
+        rings.append((f"fence zone {n} ({'inclusion' if z.inclusion else 'exclusion'} {z.kind})",
+                      z.inclusion, ring))
+    return rings
+
+
+def _ccw(ring: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The ring counter-clockwise in (lon, lat), as RFC 7946 asks of exterior rings."""
+    lon = np.array([p[1] for p in ring])
+    lat = np.array([p[0] for p in ring])
+    area2 = float(np.sum(lon * np.roll(lat, -1) - np.roll(lon, -1) * lat))
+    return ring if area2 > 0 else ring[::-1]
+
+
+def _vehicle_track(plan: Plan, v: VehiclePlan) -> list[tuple[float, float, float]]:
+    """Home, the waypoints and home again as (lon, lat, alt AMSL)."""
+    home = plan.request.home
+    alt = home.alt_amsl_m + plan.request.altitude_m
+    pts = [(home.lon_deg, home.lat_deg, home.alt_amsl_m)]
+    pts += [(lon, lat, alt) for lat, lon in zip(v.lat_deg.tolist(), v.lon_deg.tolist())]
+    pts.append((home.lon_deg, home.lat_deg, home.alt_amsl_m))
+    return pts
+
+
+def _centre_route(plan: Plan) -> list[tuple[float, float, float]]:
+    alt = plan.request.home.alt_amsl_m + plan.request.altitude_m
+    lat, lon, _ = plan.frame.to_global(plan.centre_xy_m[:, 0], plan.centre_xy_m[:, 1], 0.0)
+    return [(lo, la, alt) for la, lo in zip(np.atleast_1d(lat).tolist(),
+                                            np.atleast_1d(lon).tolist())]
+
+
+def geojson_doc(plan: Plan) -> dict[str, Any]:
+    """The plan as an RFC 7946 FeatureCollection: home, the swarm centre's route, every
+    vehicle's track and waypoints, the fence zones."""
+    home = plan.request.home
+    features: list[dict[str, Any]] = [{
+        "type": "Feature",
+        "geometry": {"type": "Point", "coordinates": [home.lon_deg, home.lat_deg, home.alt_amsl_m]},
+        "properties": {"name": "home", "role": "home"},
+    }, {
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": [list(p) for p in _centre_route(plan)]},
+        "properties": {"name": "swarm centre", "role": "centre", "waypoints": len(plan.centre_xy_m)},
+    }]
+    for v in plan.vehicles:
+        track = _vehicle_track(plan, v)
+        props = {"sysid": v.sysid, "slot": v.slot, "level": v.level,
+                 "rtl_alt_m": v.rtl_alt_m, "flight_s": round(v.flight_s, 1)}
+        features.append({"type": "Feature",
+                         "geometry": {"type": "LineString", "coordinates": [list(p) for p in track]},
+                         "properties": {"name": f"vehicle {v.sysid} track", "role": "track", **props}})
+        features.append({"type": "Feature",
+                         "geometry": {"type": "MultiPoint",
+                                      "coordinates": [list(p) for p in track[1:-1]]},
+                         "properties": {"name": f"vehicle {v.sysid} waypoints", "role": "waypoints",
+                                        **props}})
+    for name, inclusion, ring in _fence_rings(plan):
+        ring = _ccw(ring)
+        coords = [[lon, lat] for lat, lon in ring] + [[ring[0][1], ring[0][0]]]
+        features.append({"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [coords]},
+                         "properties": {"name": name, "role": "fence", "inclusion": inclusion}})
+    return {"type": "FeatureCollection", "features": features}
+
+
+_KML_NS = "http://www.opengis.net/kml/2.2"
+
+
+def kml_text(plan: Plan) -> str:
+    """The plan as KML 2.2 (home, centre route, vehicle tracks, fence), UTF-8 text."""
+    ET.register_namespace("", _KML_NS)
+
+    def sub(parent: ET.Element, tag: str, text: str | None = None, **attrib: str) -> ET.Element:
+        el = ET.SubElement(parent, f"{{{_KML_NS}}}{tag}", attrib)
+        if text is not None:
+            el.text = text
+        return el
+
+    def coords(points) -> str:
+        return " ".join(",".join(f"{c:.8f}" if i < 2 else f"{c:.2f}" for i, c in enumerate(p))
+                        for p in points)
+
+    root = ET.Element(f"{{{_KML_NS}}}kml")
+    doc = sub(root, "Document")
+    sub(doc, "name", f"LoCUS plan: {plan.request.drones} vehicles")
+    for style, colour in (("track", "ff0000ff"), ("centre", "ff00ffff"), ("fence", "ff00aa00")):
+        st = sub(doc, "Style", id=style)
+        ls = sub(st, "LineStyle")
+        sub(ls, "color", colour)
+        sub(ls, "width", "2")
+        ps = sub(st, "PolyStyle")
+        sub(ps, "fill", "0")
+    home = plan.request.home
+    pm = sub(doc, "Placemark")
+    sub(pm, "name", "home")
+    pt = sub(pm, "Point")
+    sub(pt, "altitudeMode", "absolute")
+    sub(pt, "coordinates", coords([(home.lon_deg, home.lat_deg, home.alt_amsl_m)]))
+
+    def line(name: str, style: str, points) -> None:
+        pm = sub(doc, "Placemark")
+        sub(pm, "name", name)
+        sub(pm, "styleUrl", f"#{style}")
+        ls = sub(pm, "LineString")
+        sub(ls, "altitudeMode", "absolute")
+        sub(ls, "coordinates", coords(points))
+
+    line("swarm centre", "centre", _centre_route(plan))
+    for v in plan.vehicles:
+        line(f"vehicle {v.sysid}", "track", _vehicle_track(plan, v))
+    for name, _inclusion, ring in _fence_rings(plan):
+        pm = sub(doc, "Placemark")
+        sub(pm, "name", name)
+        sub(pm, "styleUrl", "#fence")
+        poly = sub(pm, "Polygon")
+        sub(poly, "altitudeMode", "clampToGround")
+        lr = sub(sub(poly, "outerBoundaryIs"), "LinearRing")
+        ring = _ccw(ring)
+        sub(lr, "coordinates", coords([(lon, lat) for lat, lon in ring + ring[:1]]))
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+# ------------------------------------------------------------------------ readers
+
+
+def _finite(x: float) -> bool:
+    return math.isfinite(x)
+
+
+def parse_wpl(text: str, name: str) -> list[WplItem]:
+    """Items of a QGC WPL 110 file (``#`` comment lines and blank lines skipped).
+
+    Raises:
+        PlanFileError: ``name: line N: ...`` for a bad header, field count or number.
+    """
+    lines = text.splitlines()
+    if not lines or lines[0].strip() != "QGC WPL 110":
+        first = lines[0].strip()[:40] if lines else ""
+        raise PlanFileError(f"{name}: line 1: expected the header 'QGC WPL 110', got {first!r}")
+    items = []
+    for no, raw in enumerate(lines[1:], start=2):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split("\t") if "\t" in line else line.split()
+        fields = [f.strip() for f in fields]
+        if len(fields) != 12:
+            raise PlanFileError(f"{name}: line {no}: expected 12 tab-separated fields "
+                                f"(seq current frame command p1..p4 lat lon alt autocontinue), "
+                                f"got {len(fields)}")
+        try:
+            seq, current, frame, command = (int(f) for f in fields[:4])
+            autocontinue = int(fields[11])
+        except ValueError:
+            raise PlanFileError(f"{name}: line {no}: seq, current, frame, command and "
+                                "autocontinue must be whole numbers") from None
+        try:
+            params = tuple(float(f) for f in fields[4:11])
+        except ValueError:
+            raise PlanFileError(f"{name}: line {no}: p1..p4, lat, lon and alt must be numbers") from None
+        if seq != len(items):
+            raise PlanFileError(f"{name}: line {no}: item number {seq}, expected {len(items)}")
+        items.append(WplItem(seq, frame, command, params, current, autocontinue))  # type: ignore[arg-type]
+    if not items:
+        raise PlanFileError(f"{name}: no mission items after the header")
+    return items
+
+
+def _at(name: str, path: str, what: str) -> PlanFileError:
+    return PlanFileError(f"{name}: {path}: {what}")
+
+
+def _load_json(text: str, name: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PlanFileError(f"{name}: line {exc.lineno}, column {exc.colno}: not JSON: "
+                            f"{exc.msg}") from None
+    if not isinstance(doc, dict):
+        raise _at(name, "$", "expected a JSON object")
+    if doc.get("fileType") != "Plan":
+        raise _at(name, "$.fileType", f'expected "Plan", got {json.dumps(doc.get("fileType"))}')
+    return doc
+
+
+def _number(value: Any, name: str, path: str) -> float:
+    if value is None:
+        return math.nan  # QGroundControl writes NaN parameters as null
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _at(name, path, f"expected a number, got {json.dumps(value)}")
+    return float(value)
+
+
+def _latlon(value: Any, name: str, path: str) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) < 2:
+        raise _at(name, path, f"expected [lat, lon], got {json.dumps(value)}")
+    lat, lon = _number(value[0], name, f"{path}[0]"), _number(value[1], name, f"{path}[1]")
+    if not (-90 <= lat <= 90):
+        raise _at(name, f"{path}[0]", f"latitude {lat:g} is not in [-90, 90]")
+    if not (-180 <= lon <= 180):
+        raise _at(name, f"{path}[1]", f"longitude {lon:g} is not in [-180, 180]")
+    return lat, lon
+
+
+def parse_qgc_plan(text: str, name: str) -> tuple[list[WplItem], list[FenceZone]]:
+    """The mission items (``SimpleItem``s, home not included) and fence zones of a
+    QGroundControl ``.plan`` document.
+
+    Raises:
+        PlanFileError: ``name: $.mission.items[3].params: ...`` naming the JSON path.
+    """
+    doc = _load_json(text, name)
+    items: list[WplItem] = []
+    mission = doc.get("mission", {})
+    if not isinstance(mission, dict):
+        raise _at(name, "$.mission", "expected an object")
+    raw_items = mission.get("items", [])
+    if not isinstance(raw_items, list):
+        raise _at(name, "$.mission.items", "expected a list")
+    for k, it in enumerate(raw_items):
+        path = f"$.mission.items[{k}]"
+        if not isinstance(it, dict):
+            raise _at(name, path, "expected an object")
+        if it.get("type") != "SimpleItem":
+            raise _at(name, f"{path}.type", f"only SimpleItem is supported, got "
+                      f"{json.dumps(it.get('type'))} (flatten complex items in QGroundControl)")
+        for key in ("command", "frame"):
+            v = it.get(key)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise _at(name, f"{path}.{key}", f"expected a whole number, got {json.dumps(v)}")
+        params = it.get("params")
+        if not isinstance(params, list) or len(params) != 7:
+            raise _at(name, f"{path}.params", f"expected a list of 7 numbers, got {json.dumps(params)}")
+        values = tuple(_number(p, name, f"{path}.params[{i}]") for i, p in enumerate(params))
+        ac = it.get("autoContinue", True)
+        if not isinstance(ac, bool):
+            raise _at(name, f"{path}.autoContinue", f"expected true or false, got {json.dumps(ac)}")
+        items.append(WplItem(k + 1, it["frame"], it["command"], values, 0, int(ac)))  # type: ignore[arg-type]
+    zones: list[FenceZone] = []
+    fence = doc.get("geoFence", {})
+    if not isinstance(fence, dict):
+        raise _at(name, "$.geoFence", "expected an object")
+    for k, c in enumerate(fence.get("circles", []) or []):
+        path = f"$.geoFence.circles[{k}]"
+        circle = c.get("circle") if isinstance(c, dict) else None
+        if not isinstance(circle, dict):
+            raise _at(name, f"{path}.circle", "expected an object with center and radius")
+        centre = _latlon(circle.get("center"), name, f"{path}.circle.center")
+        radius = _number(circle.get("radius"), name, f"{path}.circle.radius")
+        if not (_finite(radius) and radius > 0):
+            raise _at(name, f"{path}.circle.radius", f"expected a radius > 0, got {radius:g}")
+        zones.append(FenceZone("circle", bool(c.get("inclusion", True)), (centre,), radius))
+    for k, p in enumerate(fence.get("polygons", []) or []):
+        path = f"$.geoFence.polygons[{k}]"
+        verts = p.get("polygon") if isinstance(p, dict) else None
+        if not isinstance(verts, list) or len(verts) < 3:
+            raise _at(name, f"{path}.polygon", "expected a list of at least 3 [lat, lon] vertices")
+        vertices = tuple(_latlon(v, name, f"{path}.polygon[{i}]") for i, v in enumerate(verts))
+        zones.append(FenceZone("polygon", bool(p.get("inclusion", True)), vertices))
+    return items, zones
+
+
+def _wpl_fence_zones(items: list[WplItem], name: str) -> list[FenceZone]:
+    zones: list[FenceZone] = []
+    k = 0
+    while k < len(items):
+        it = items[k]
+        if it.command in (MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+            if not it.params[0] > 0:
+                raise PlanFileError(f"{name}: item {it.seq}: fence circle radius (p1) must be > 0")
+            zones.append(FenceZone("circle", it.command == MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                                   ((it.params[4], it.params[5]),), it.params[0]))
+            k += 1
+        elif it.command in (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+            n = int(it.params[0])
+            group = items[k:k + n]
+            if n < 3 or len(group) < n or any(g.command != it.command for g in group):
+                raise PlanFileError(f"{name}: item {it.seq}: a fence polygon of {n} vertices "
+                                    "needs that many consecutive vertex items (at least 3)")
+            zones.append(FenceZone("polygon", it.command == MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                                   tuple((g.params[4], g.params[5]) for g in group)))
+            k += n
+        else:
+            k += 1
+    return zones
+
+
+def _is_plan(text: str) -> bool:
+    return text.lstrip().startswith("{")
+
+
+def parse_fence(text: str, name: str) -> list[FenceZone]:
+    """Fence zones of a ``.plan`` (``geoFence``) or WPL 110 file (fence items 5001-5004,
+    as MAVProxy's ``fence save`` writes them).
+
+    Raises:
+        PlanFileError: malformed, or no fence zone in it.
+    """
+    try:
+        if _is_plan(text):
+            zones = parse_qgc_plan(text, name)[1]
+        else:
+            zones = _wpl_fence_zones(parse_wpl(text, name), name)
+    except PlanFileError:
+        raise
+    except ValueError as exc:  # a FenceZone's own checks
+        raise PlanFileError(f"{name}: {exc}") from None
+    if not zones:
+        raise PlanFileError(f"{name}: no fence zone in it (a .plan needs geoFence circles or "
+                            "polygons, a waypoint file fence items 5001-5004)")
+    return zones
+
+
+def parse_waypoints(text: str, name: str) -> list[tuple[float, float]]:
+    """The NAV_WAYPOINT positions ``(lat, lon)`` of a ``.plan`` or WPL 110 file, in order
+    (a WPL file's item 0 is home, as ArduPilot has it, and is skipped).
+
+    Raises:
+        PlanFileError: malformed, a waypoint with no position, or no waypoint in it.
+    """
+    if _is_plan(text):
+        items = parse_qgc_plan(text, name)[0]
+        where = "$.mission.items[{}]"
+        offset = 1
+    else:
+        items = parse_wpl(text, name)[1:]
+        where = "item {}"
+        offset = 0
+    out = []
+    for it in items:
+        if it.command != MAV_CMD_NAV_WAYPOINT:
+            continue
+        label = where.format(it.seq - offset)
+        if it.frame not in _GLOBAL_FRAMES:
+            raise PlanFileError(f"{name}: {label}: waypoint frame {it.frame} is not a global frame")
+        lat, lon = it.params[4], it.params[5]
+        if not (_finite(lat) and _finite(lon)) or (lat == 0 and lon == 0):
+            raise PlanFileError(f"{name}: {label}: waypoint has no position")
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise PlanFileError(f"{name}: {label}: {lat:g}, {lon:g} is not a latitude, longitude")
+        out.append((lat, lon))
+    if not out:
+        raise PlanFileError(f"{name}: no NAV_WAYPOINT items in it")
+    return out
