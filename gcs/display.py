@@ -25,13 +25,15 @@ class Display:
         style: "table" (rich live table), "plain" (event lines), "json" (JSON lines) or
             "quiet".
         stream: where to write (default stdout).
+        width: table width in characters (default: the terminal's).
     """
 
-    def __init__(self, style: str = "table", stream: TextIO | None = None):
+    def __init__(self, style: str = "table", stream: TextIO | None = None, *, width: int | None = None):
         if style not in ("table", "plain", "json", "quiet"):
             raise ValueError(f"unknown display style {style!r}")
         self.style = style
         self.stream = stream or sys.stdout
+        self.width = width
         self._live = None
         self._console = None
         self._source = None
@@ -44,7 +46,7 @@ class Display:
             from rich.console import Console
             from rich.live import Live
 
-            self._console = Console(file=self.stream)
+            self._console = Console(file=self.stream, width=self.width)
             self._live = Live(self._table(), console=self._console, refresh_per_second=2,
                               transient=False)
             self._live.start()
@@ -78,7 +80,8 @@ class Display:
         table = Table(expand=False, title=self._headline())
         for col in ("sysid", "slot", "level", "parent", "heir", "mode", "armed", "batt %",
                     "link", "age s", "CO2 ppm"):
-            table.add_column(col, justify="right" if col not in ("mode", "link") else "left")
+            table.add_column(col, justify="right" if col not in ("mode", "link") else "left",
+                             no_wrap=True)
         if src is None:
             return table
         rows = src.vehicle_rows()
