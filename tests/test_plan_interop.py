@@ -1,0 +1,128 @@
+"""Plans written by `locus plan`, uploaded by third-party clients to the emulator.
+
+* MAVProxy, headless (as in test_interop_mavproxy.py), loads a WPL 110 file with
+  ``wp load`` (pymavlink's mavwp underneath) and uploads it over TCP: the emulator then
+  holds every item after home (ArduPilot stores home as item 0).
+* MAVSDK's ``MissionRaw.import_qgroundcontrol_mission`` reads a ``.plan`` (it inserts home
+  from ``plannedHomePosition`` as item 0 for an ArduPilot vehicle); uploading the mission
+  and the geofence gives the emulator the plan's items and fence.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, wait_for
+
+from gcs.cli.plan import write_outputs
+from gcs.plan import Fence, PlanRequest, build_plan
+from gcs.plan_formats import mission_items
+from mavlink_sim.wire import mavlink as M
+from missions.geo import GlobalPoint
+
+
+def _plan(tmp_path: Path, home: GlobalPoint):
+    plan = build_plan(PlanRequest(home=home, drones=4, r_min_m=3.0, r_max_m=5.0, altitude_m=20.0,
+                                  search_radius_m=30.0, rtl_alt_base_m=25.0,
+                                  fence=Fence(200.0, 80.0)))
+    write_outputs(plan, tmp_path / "plan")
+    return plan, tmp_path / "plan"
+
+
+def _mavproxy() -> str:
+    from test_interop_mavproxy import _mavproxy as find
+
+    return find()
+
+
+def test_mavproxy_loads_and_uploads_a_waypoint_file(tmp_path):
+    base = free_tcp_port_base(vehicles=1)
+    out_txt = tmp_path / "mavproxy.out"
+    with running_swarm(vehicles=1, tcp_port_base=base, speedup=5.0) as swarm:
+        v = swarm.vehicles[0]
+        plan, d = _plan(tmp_path, swarm.config.home)
+        items = mission_items(plan, plan.vehicles[2])
+        path = d / "vehicle_03.waypoints"
+        env = {k: val for k, val in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+        env.update(MAVLINK20="1", PYTHONUNBUFFERED="1")
+        # --cmd runs before the first heartbeat names the target: repeat until it lands
+        script = f"set param_ftp false; repeat add 3 wp load {path}"
+        with open(out_txt, "w") as out:
+            proc = subprocess.Popen(
+                [_mavproxy(), f"--master=tcp:127.0.0.1:{base}", f"--state-basedir={tmp_path}",
+                 "--non-interactive", "--cmd", script],
+                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path,
+                env=env, start_new_session=True,
+            )
+        try:
+            def uploaded() -> bool:
+                if proc.poll() is not None:
+                    raise AssertionError(f"MAVProxy exited early:\n{out_txt.read_text()}")
+                return len(v.mission) == len(items) - 1 and "Sent all" in out_txt.read_text()
+
+            wait_for(uploaded, 40, "MAVProxy to upload the plan's waypoint file")
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        text = out_txt.read_text()
+        assert f"Loaded {len(items)} waypoints from {path}" in text
+        assert "Unable to load" not in text
+        assert [it.seq for it in v.mission] == list(range(1, len(items)))
+        assert [it.command for it in v.mission] == [it.command for it in items[1:]]
+        wps = [it for it in v.mission if it.command == M.MAV_CMD_NAV_WAYPOINT]
+        want = [it for it in items[1:] if it.command == M.MAV_CMD_NAV_WAYPOINT]
+        assert len(wps) == len(want) == len(plan.vehicles[2].xy_m)
+        for got, w in zip(wps, want):  # MISSION_ITEM carries float32 degrees: ~1e-7 deg
+            assert abs(got.x - w.params[4] * 1e7) <= 3 and abs(got.y - w.params[5] * 1e7) <= 3
+            assert got.z == w.params[6] and got.param1 == w.params[0]
+
+
+def test_mavsdk_imports_a_plan_file_and_uploads_mission_and_fence():
+    pytest.importorskip("mavsdk")
+    import tempfile
+
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
+
+    port = free_udp_port()
+    with tempfile.TemporaryDirectory() as tmp, running_swarm(udp_gcs_port=port, speedup=10.0) as swarm:
+        v = swarm.vehicles[0]
+        plan, d = _plan(Path(tmp), swarm.config.home)
+        items = mission_items(plan, plan.vehicles[1])
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            assert m.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
+            system = m.first_autopilot(10.0)
+            assert system is not None and system.autopilot_type().name == "ARDUPILOT"
+            raw = MissionRaw(system)
+            data = raw.import_qgroundcontrol_mission(str(d / "vehicle_02.plan"))
+            # home (plannedHomePosition) first, as MAVSDK does for ArduPilot, then our items
+            assert len(data.mission_items) == len(items)
+            home = data.mission_items[0]
+            assert (home.seq, home.command) == (0, M.MAV_CMD_NAV_WAYPOINT)
+            assert home.x == round(swarm.config.home.lat_deg * 1e7)
+            raw.upload_mission(data.mission_items)
+            assert [it.command for it in v.mission] == [it.command for it in items[1:]]
+            wps = [it for it in v.mission if it.command == M.MAV_CMD_NAV_WAYPOINT]
+            want = [it for it in items[1:] if it.command == M.MAV_CMD_NAV_WAYPOINT]
+            assert len(wps) == len(plan.vehicles[1].xy_m)
+            assert [(it.x, it.y, it.z, it.param1) for it in wps] == [
+                (round(w.params[4] * 1e7), round(w.params[5] * 1e7), w.params[6], w.params[0])
+                for w in want]
+            assert len(data.geofence_items) == 1
+            assert data.geofence_items[0].command == M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+            raw.upload_geofence(data.geofence_items)
+            wait_for(lambda: len(v.fence_items) == 1, 5, "the fence on the vehicle")
+            assert v.fence_items[0].param1 == pytest.approx(200.0)
+        finally:
+            m.destroy()
