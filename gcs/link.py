@@ -27,54 +27,31 @@ from dataclasses import dataclass
 from gcs.clock import Clock
 from gcs.tlog import TlogWriter
 from mavlink_sim import wire
+from mavlink_sim.links import LinkStats
 
 __all__ = ["Link", "LinkError", "LinkStats", "parse_link_url"]
 
 log = logging.getLogger("gcs.link")
 
-KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
+KINDS = wire.LINK_KINDS
 UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max
 
 
-class LinkError(Exception):
+class LinkError(ValueError):
     """A link URL that cannot be used (bad form, or the port/device cannot be opened)."""
 
 
-@dataclass
-class LinkStats:
-    frames_in: int = 0
-    frames_out: int = 0
-    bad_data: int = 0
-    rejected_unsigned: int = 0
-    rejected_bad_signature: int = 0
-
-
 def parse_link_url(url: str) -> tuple[str, str, int]:
-    """``kind:HOST:PORT`` or ``serial:DEVICE:BAUD`` to (kind, host or device, port or baud).
+    """``kind:HOST:PORT`` or ``serial:DEVICE:BAUD`` to (kind, host or device, port or baud)
+    (:func:`mavlink_sim.wire.parse_link_url`).
 
     Raises:
-        LinkError: not one of the forms above.
+        LinkError: not one of those forms.
     """
-    kind, sep, rest = url.partition(":")
-    if not sep or kind not in KINDS:
-        raise LinkError(f"{url!r}: expected one of {', '.join(k + ':' for k in KINDS)}")
-    where, sep, num = rest.rpartition(":")
-    if not sep:
-        raise LinkError(f"{url!r}: expected {kind}:{'DEVICE:BAUD' if kind == 'serial' else 'HOST:PORT'}")
     try:
-        n = int(num)
-    except ValueError:
-        raise LinkError(f"{url!r}: {num!r} is not a number") from None
-    if kind == "serial":
-        if not where:
-            raise LinkError(f"{url!r}: no device")
-        if n <= 0:
-            raise LinkError(f"{url!r}: baud rate must be > 0")
-    else:
-        if not 0 < n < 65536:
-            raise LinkError(f"{url!r}: port {n} out of range")
-        where = where or ("0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
-    return kind, where, n
+        return wire.parse_link_url(url)
+    except ValueError as exc:
+        raise LinkError(str(exc)) from None
 
 
 MessageHandler = Callable[["Link", object], None]

@@ -36,7 +36,6 @@ __all__ = [
     "MemoryEndpoint",
     "TcpVehicleServer",
     "UdpGcsEndpoint",
-    "parse_url",
 ]
 
 log = logging.getLogger("mavlink_sim.links")
@@ -58,25 +57,6 @@ class LinkStats:
     def add_codec(self, codec) -> None:
         self.rejected_unsigned = codec.signing.reject_count
         self.rejected_bad_signature = codec.signing.badsig_count
-
-
-def parse_url(url: str) -> tuple[str, str, int]:
-    """``udpout:HOST:PORT`` (or ``udp:``/``udpin:``, ``tcp:``) to (kind, host, port).
-
-    Raises:
-        ValueError: not a URL of that form.
-    """
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpout", "udp", "udpin", "tcp", "tcpin"):
-        raise ValueError(f"{url!r}: expected udpout:HOST:PORT")
-    kind, host, port_s = parts
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"{url!r}: port {port_s!r} is not a number") from None
-    if not 0 < port < 65536:
-        raise ValueError(f"{url!r}: port {port} out of range")
-    return kind, host or "127.0.0.1", port
 
 
 def _new_parser(key: bytes | None) -> wire.mavlink.MAVLink:

@@ -39,6 +39,7 @@ __all__ = [
     "load_signing_key",
     "mavlink",
     "new_codec",
+    "parse_link_url",
     "pack",
     "signing_timestamp",
 ]
@@ -188,6 +189,39 @@ def co2_ppm(msg: mavlink.MAVLink_message) -> float | None:
         return None
     value = float(msg.value)
     return value if math.isfinite(value) else None
+
+
+LINK_KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
+
+
+def parse_link_url(url: str) -> tuple[str, str, int]:
+    """A pymavlink-style link URL, ``kind:HOST:PORT`` or ``serial:DEVICE:BAUD``, to (kind,
+    host or device, port or baud); the host defaults to 0.0.0.0 for listening kinds and
+    127.0.0.1 otherwise.
+
+    Raises:
+        ValueError: not one of those forms (the message is one line).
+    """
+    kind, sep, rest = url.partition(":")
+    if not sep or kind not in LINK_KINDS:
+        raise ValueError(f"{url!r}: expected one of {', '.join(k + ':' for k in LINK_KINDS)}")
+    where, sep, num = rest.rpartition(":")
+    if not sep:
+        raise ValueError(f"{url!r}: expected {kind}:{'DEVICE:BAUD' if kind == 'serial' else 'HOST:PORT'}")
+    try:
+        n = int(num)
+    except ValueError:
+        raise ValueError(f"{url!r}: {num!r} is not a number") from None
+    if kind == "serial":
+        if not where:
+            raise ValueError(f"{url!r}: no device")
+        if n <= 0:
+            raise ValueError(f"{url!r}: baud rate must be > 0")
+    else:
+        if not 0 < n < 65536:
+            raise ValueError(f"{url!r}: port {n} out of range")
+        where = where or ("0.0.0.0" if kind in ("udpin", "tcpin") else "127.0.0.1")
+    return kind, where, n
 
 
 def deg_e7(deg: float) -> int:

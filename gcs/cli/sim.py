@@ -16,7 +16,6 @@ import threading
 
 from gcs.cli.common import UsageError
 from mavlink_sim import wire
-from mavlink_sim.links import parse_url
 from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
 from mavlink_sim.swarm import Fault, ScaledClock, Swarm, SwarmConfig
 from missions.geo import GlobalPoint
@@ -306,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             for url in args.gcs or ["udpout:127.0.0.1:14550"]:
                 try:
-                    kind, host, port = parse_url(url)
+                    kind, host, port = wire.parse_link_url(url)
                 except ValueError as exc:
                     raise UsageError(f"--gcs {exc}") from None
                 if kind not in ("udpout", "udp"):
