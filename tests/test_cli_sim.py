@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.test_emulator_links import free_tcp_base, free_udp_port
+from tests.interop_helpers import free_tcp_port_base as free_tcp_base
+from tests.interop_helpers import free_udp_port
 
 LOCUS = shutil.which("locus") or str(Path(sys.executable).with_name("locus"))
 

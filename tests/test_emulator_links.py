@@ -14,36 +14,11 @@ from pymavlink import mavutil
 from mavlink_sim import wire
 from mavlink_sim.links import LinkStats, parse_frames
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
+from tests.interop_helpers import free_tcp_port_base as free_tcp_base
+from tests.interop_helpers import free_udp_port
 from tests.vgcs import VirtualGcs
 
 M = wire.mavlink
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_tcp_base(vehicles: int) -> int:
-    """A port base P with P, P + 10, ... free for TCP."""
-    for _ in range(50):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + 10 * vehicles >= 65535:
-            continue
-        ok = True
-        for k in range(vehicles):
-            with socket.socket() as s:
-                try:
-                    s.bind(("127.0.0.1", base + 10 * k))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free port range")
 
 
 def wait_for(conn, mtype: str, *, sysid: int | None = None, timeout: float = 10.0, cond=None):

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 
 from gcs.config import load_config
@@ -220,7 +219,7 @@ def test_unsigned_frames_are_rejected_and_a_forged_heartbeat_cannot_keep_a_lost_
 
 
 def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tlog_replays(tmp_path):
-    from tests.test_emulator_links import free_udp_port
+    from tests.interop_helpers import free_udp_port
 
     gcs_port, watch_port = free_udp_port(), free_udp_port()
     watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)
@@ -246,7 +245,6 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
             raise AssertionError(f"the swarm never flew: {state}")
         time.sleep(1.0)  # a little flight
         os.kill(fly_proc.pid, signal.SIGKILL)
-        killed_at = time.time()
         fly_proc.wait(timeout=10)
         modes: dict[int, set[int]] = {s: set() for s in state}
         disarmed: set[int] = set()

@@ -1,0 +1,382 @@
+"""``locus replay`` on logs written by our ground station, by MAVProxy and by others.
+
+Two short flights of the emulator are recorded once per module: one flown by our ground
+station (``locus fly --sim``, with a loss that needs a heir), one by MAVProxy (its own tlog).
+The replay's vehicles, durations and sample counts are checked against an independent count
+made here with pymavlink's own tlog reader; the fast path against a full pymavlink decode;
+damaged copies, ``--play`` and the JSON summary's schema too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from interop_helpers import free_tcp_port_base, running_swarm, wait_for
+from pymavlink import mavutil
+
+from gcs.cli import main
+from gcs.replay import NEEDED_TYPES, ScanStats, fast_messages, full_messages, replay_file, scan_tlog
+from mavlink_sim.wire import CopterMode
+
+M = mavutil.mavlink
+ROOT = Path(__file__).resolve().parents[1]
+THIRD_PARTY = ROOT.parent / "shared" / "data" / "tlogs"
+LOCUS = [sys.executable, "-m", "gcs.cli"]
+
+
+# --------------------------------------------------------------------------- recordings
+
+
+@pytest.fixture(scope="module")
+def own_flight(tmp_path_factory) -> Path:
+    """A 3-vehicle survey flown by our ground station; vehicle 1 (the root) fails."""
+    out = tmp_path_factory.mktemp("own") / "run"
+    subprocess.run(LOCUS + ["fly", "--sim", "3", "--speedup", "20", "--quiet", "--out", str(out),
+                            "--fail", "1@40", "--set", "mission.max_duration_s=80"],
+                   check=True, cwd=ROOT, capture_output=True, timeout=120)
+    return out / "flight.tlog"
+
+
+@pytest.fixture(scope="module")
+def mavproxy_flight(tmp_path_factory) -> Path:
+    """MAVProxy, headless, arms an emulated copter, switches to GUIDED and takes off."""
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    if not exe.exists():
+        found = shutil.which("mavproxy.py")
+        if found is None:
+            pytest.skip("MAVProxy is not installed")
+        exe = Path(found)
+    tmp = tmp_path_factory.mktemp("mavproxy")
+    tlog = tmp / "mavproxy.tlog"
+    base = free_tcp_port_base(vehicles=1)
+    script = "; ".join(["set param_ftp false", "long SET_MESSAGE_INTERVAL 33 250000",
+                        "arm throttle", "repeat add 1 mode GUIDED", "repeat add 1 takeoff 15"])
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MAVLINK20"] = "1"
+    with running_swarm(vehicles=1, tcp_port_base=base, speedup=5.0) as swarm:
+        v = swarm.vehicles[0]
+        wait_for(lambda: v.gps_ok, 10, "GPS lock")
+        with open(tmp / "mavproxy.out", "w") as out:
+            proc = subprocess.Popen(
+                [str(exe), f"--master=tcp:127.0.0.1:{base}", f"--logfile={tlog}",
+                 f"--state-basedir={tmp}", "--non-interactive", "--cmd", script],
+                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=tmp, env=env,
+                start_new_session=True)
+        try:
+            wait_for(lambda: v.mode == CopterMode.GUIDED and v.position_enu_m[2] > 5, 40,
+                     "MAVProxy to take off")
+            time.sleep(1.0)
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return tlog
+
+
+def _third_party() -> list[Path]:
+    return sorted(THIRD_PARTY.glob("*.tlog")) if THIRD_PARTY.is_dir() else []
+
+
+# --------------------------------------------------------------------------- independent count
+
+
+def independent_count(path: Path) -> dict[int, dict]:
+    """Per vehicle, with pymavlink alone: first autopilot HEARTBEAT, last frame, CO2 readings."""
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    t0 = None
+    out: dict[int, dict] = {}
+    while (m := log.recv_msg()) is not None:
+        if m.get_type() == "BAD_DATA":
+            continue
+        t0 = m._timestamp if t0 is None else t0
+        t = m._timestamp - t0
+        src = m.get_srcSystem()
+        if (src not in out and m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+                and m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID):
+            out[src] = {"first": t, "last": t, "co2": 0, "type": m.type}
+            continue
+        if src in out:
+            out[src]["last"] = t
+            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "CO2":
+                out[src]["co2"] += 1
+    log.close()
+    return out
+
+
+def _check_against_pymavlink(path: Path) -> dict:
+    rec, stats = replay_file(path)
+    want = independent_count(path)
+    assert stats.frames > 0 and not stats.damaged
+    assert sorted(rec.vehicles) == sorted(want)
+    for sysid, w in want.items():
+        v = rec.vehicles[sysid]
+        assert v.mav_type == w["type"]
+        assert v.first_s == pytest.approx(w["first"], abs=1e-6)
+        assert v.duration_s == pytest.approx(w["last"] - w["first"], abs=1e-6)
+        assert len(v.samples) == w["co2"]
+    return want
+
+
+def test_own_flight_matches_pymavlink_count_and_finds_the_heir(own_flight):
+    want = _check_against_pymavlink(own_flight)
+    assert sorted(want) == [1, 2, 3]
+    assert all(w["co2"] > 50 for w in want.values())
+    rec, _ = replay_file(own_flight)
+    assert [s for _, s in rec.losses] == [1]
+    assert rec.vehicles[1].gaps[-1]["state"] == "LOST"
+    assert rec.gcs_sysids == {255}
+    names = {c[4] for c in rec.commands}
+    assert {"MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_NAV_TAKEOFF", "MAV_CMD_DO_SET_MODE"} <= names
+    assert rec.targets
+    from gcs.replay import heir_moves
+
+    moves, heals = heir_moves(rec)
+    assert moves and moves[0]["loss"]["sysid"] == 1
+    m = moves[0]
+    assert m["descend_s"] < m["transit_s"] < m["climb_s"] <= m["arrived_s"]
+    assert m["low_alt_m"] < m["alt_m"]
+    assert heals[0]["recovery_s"] is not None and 0 < heals[0]["recovery_s"] < 60
+
+
+def test_mavproxy_log_matches_pymavlink_count(mavproxy_flight):
+    want = _check_against_pymavlink(mavproxy_flight)
+    assert list(want) == [1]
+    rec, _ = replay_file(mavproxy_flight)
+    v = rec.vehicles[1]
+    assert [m for _, m in v.modes][-1] == "GUIDED"
+    assert v.arming[-1][1] is True
+    assert max(p[4] for p in v.track) > 5
+    assert "MAV_CMD_NAV_TAKEOFF" in {c[4] for c in rec.commands}
+
+
+@pytest.mark.parametrize("path", _third_party(), ids=lambda p: p.name)
+def test_third_party_logs_match_pymavlink_count(path):
+    _check_against_pymavlink(path)
+
+
+# --------------------------------------------------------------------------- fast == full
+
+
+def _same_messages(path: Path) -> int:
+    fast = list(fast_messages(path))
+    full = [(t, m) for t, m in full_messages(path) if m.get_type() in NEEDED_TYPES]
+    assert len(fast) == len(full)
+    for (ta, a), (tb, b) in zip(fast, full, strict=True):
+        assert ta == tb
+        assert a.get_type() == b.get_type()
+        assert repr(a.to_dict()) == repr(b.to_dict())  # (NaN fields compare by repr)
+        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (
+            b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    return len(fast)
+
+
+def _same_reconstruction(path: Path) -> None:
+    a, _ = replay_file(path)
+    b, _ = replay_file(path, full_decode=True)
+    assert a.frames == b.frames
+    for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns", "gcs_sysids", "end_s"):
+        assert getattr(a, attr) == getattr(b, attr), attr
+
+
+def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
+    for path in [own_flight, mavproxy_flight, *_third_party()]:
+        assert _same_messages(path) > 0
+        _same_reconstruction(path)
+
+
+# --------------------------------------------------------------------------- damage
+
+
+def _replay_cli(path: Path, capsys, *extra) -> tuple[int, dict | None, str]:
+    code = main(["replay", str(path), "--json", "--no-fit", *extra])
+    out, err = capsys.readouterr()
+    return code, (json.loads(out) if out.strip() else None), err
+
+
+def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
+    data = own_flight.read_bytes()
+    clean = ScanStats()
+    frames = list(scan_tlog(own_flight, clean))
+    n = clean.frames
+    # truncated in the middle of a frame
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(data[: sum(len(f) + 8 for _, _, f in frames[: n // 2]) + 13])
+    code, s, err = _replay_cli(cut, capsys)
+    assert code == 0 and "warning" in err and s["damage"]["truncated_tail_bytes"] > 0
+    assert 0 < s["frames"] < n
+    # bit flips in three frames' payloads
+    flipped = bytearray(data)
+    offsets = []
+    pos = 0
+    for k, (_, _, frame) in enumerate(frames):
+        pos = data.index(frame, pos)
+        if k in (100, n // 2, n - 50):
+            flipped[pos + 12] ^= 0x10
+            offsets.append(pos - 8)
+        pos += len(frame)
+    bf = tmp_path / "flips.tlog"
+    bf.write_bytes(bytes(flipped))
+    code, s, err = _replay_cli(bf, capsys)
+    assert code == 0 and "bad CRC" in err
+    assert s["damage"]["bad_crc_frames"] == 3 and s["frames"] == n - 3
+    assert [d["offset"] for d in s["damage"]["damage"]] == offsets
+    # garbage between records, and a cut frame followed by a good one
+    g = tmp_path / "garbage.tlog"
+    junk = os.urandom(777).replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
+    g.write_bytes(data[:5000] + junk + data[5000:9000] + data[9000:9030] + data[9030:])
+    code, s, err = _replay_cli(g, capsys)
+    assert code == 0 and s["damage"]["skipped_bytes"] >= 777
+    assert s["frames"] >= n - 3
+    assert s["vehicles"] and len(s["vehicles"]) == 3
+    # random garbage with magic bytes everywhere
+    rnd = tmp_path / "rnd.tlog"
+    rnd.write_bytes(data[:20000] + bytes([0xFD, 0xFE] * 500) + os.urandom(3000) + data[20000:])
+    code, s, err = _replay_cli(rnd, capsys)
+    assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] >= n - 2
+
+
+def test_unreadable_and_missing_files(tmp_path, capsys):
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    assert main(["replay", str(empty)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no MAVLink frame" in err
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(os.urandom(5000))
+    assert main(["replay", str(junk)]) == 1
+    assert main(["replay", str(tmp_path / "nope.tlog")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["replay", str(empty), "--from", "5", "--to", "2"]) == 2
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def test_json_summary_schema_and_files(own_flight, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["replay", str(own_flight), "--json", "--out", str(out), "--bootstrap", "10"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for key in ("file", "duration_s", "frames", "vehicles", "losses", "heals", "heir_moves",
+                "samples_count", "max_co2", "commands", "damage", "source_estimate", "truth"):
+        assert key in s
+    assert isinstance(s["duration_s"], float) and s["duration_s"] > 0
+    for v in s["vehicles"]:
+        for key, kind in (("sysid", int), ("duration_s", float), ("distance_m", float), ("samples", int),
+                          ("link_gaps", list), ("losses", list), ("modes", list)):
+            assert isinstance(v[key], kind), key
+        assert set(v["max_co2"]) >= {"ppm", "lat_deg", "lon_deg", "x_m", "y_m", "t_s"}
+    assert s["samples_count"] == sum(v["samples"] for v in s["vehicles"])
+    est = s["source_estimate"]
+    if s["max_co2"]["ppm"] > 425:  # the short flight may not reach the plume
+        assert est is not None and set(est["std"]) >= {"max_x_m", "max_y_m", "wind_deg"}
+        assert s["truth"]["fit_max_to_true_m"] is not None
+    assert s["truth"]["true_max_xy_m"]
+    names = {p.name for p in out.iterdir()}
+    assert names == {"summary.json", "samples.csv", "tracks.csv", "replay.geojson", "replay.kml",
+                     "map.png", "timeseries.png"}
+    gj = json.loads((out / "replay.geojson").read_text())
+    assert gj["type"] == "FeatureCollection"
+    pt = next(f for f in gj["features"] if f["properties"]["kind"] == "sample" and f["geometry"])
+    lon, lat = pt["geometry"]["coordinates"][:2]
+    assert -107 < lon < -106 and 35 < lat < 36  # [lon, lat], RFC 7946 order
+    assert sum(f["properties"]["kind"] == "track" for f in gj["features"]) == 3
+    root = ET.parse(out / "replay.kml").getroot()
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    assert len(root.findall(".//k:LineString", ns)) == 3
+    rows = (out / "samples.csv").read_text().splitlines()
+    assert len(rows) == s["samples_count"] + 1
+    assert (out / "map.png").read_bytes()[:4] == b"\x89PNG"
+    # never overwrite
+    assert main(["replay", str(own_flight), "--out", str(out), "--no-fit"]) == 2
+    assert "not empty" in capsys.readouterr().err
+
+
+def test_window(own_flight, capsys):
+    code, s, _ = _replay_cli(own_flight, capsys, "--from", "20", "--to", "30")
+    assert code == 0
+    assert s["duration_s"] == pytest.approx(10, abs=0.5)
+    assert all(20 - 1e-6 <= v["first_s"] and v["last_s"] <= 30 + 1e-6 for v in s["vehicles"])
+
+
+# --------------------------------------------------------------------------- play
+
+
+def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.5)
+    port = sock.getsockname()[1]
+    got: list[bytes] = []
+    stop = threading.Event()
+
+    def listen():
+        while not stop.is_set():
+            try:
+                got.append(sock.recv(1000))
+            except TimeoutError:
+                continue
+
+    th = threading.Thread(target=listen, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    code = main(["replay", str(own_flight), "--play", f"udpout:127.0.0.1:{port}", "--speed", "10",
+                 "--from", "10", "--to", "30"])
+    wall = time.monotonic() - t0
+    time.sleep(0.3)
+    stop.set()
+    th.join()
+    sock.close()
+    assert code == 0
+    first = None
+    want = []
+    for stamp, _, frame in scan_tlog(own_flight):
+        first = stamp if first is None else first
+        if 10 <= (stamp - first) * 1e-6 <= 30:
+            want.append(frame)
+    assert got == want  # every frame, in order
+    assert 1.5 < wall < 4.0  # 20 s of log at 10x
+    # a pymavlink listener understands them
+    codec = M.MAVLink(None)
+    msgs = [codec.parse_char(f) for f in got[:200]]
+    assert any(m is not None and m.get_type() == "HEARTBEAT" for m in msgs)
+
+
+# --------------------------------------------------------------------------- plume fit
+
+
+def test_plume_fit_recovers_the_emulator_plume():
+    import numpy as np
+
+    from gcs.plumefit import fit_plume
+    from mavlink_sim.plume import NormalisedPlume
+
+    plume = NormalisedPlume(source_xy_m=(40.0, 30.0), wind_dir_rad=0.3)
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-20, 120, 1500), 40 + rng.normal(0, 4, 500)])
+    y = np.concatenate([rng.uniform(-20, 80, 1500), 30 + rng.normal(0, 4, 500)])
+    ppm = 420 + 200 * plume.value(x, y) + rng.normal(0, 0.5, len(x))
+    fit = fit_plume(x, y, ppm, bootstrap=10)
+    mx, my = plume.max_location_m
+    assert np.hypot(fit["max_xy_m"][0] - mx, fit["max_xy_m"][1] - my) < 1.0
+    assert abs(((fit["wind_towards_deg"] - np.degrees(0.3)) + 180) % 360 - 180) < 5
+    assert abs(fit["background_ppm"] - 420) < 1
+    assert fit["std"]["max_x_m"] < 2 and len(fit["bootstrap_max_xy_m"]) == 10
+    assert fit_plume(x[:10], y[:10], ppm[:10]) is None
+    assert fit_plume(x, y, np.full(len(x), 420.0)) is None
