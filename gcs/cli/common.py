@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import NoReturn
 
-__all__ = ["EXIT_USAGE", "OneLineParser", "UsageError", "new_output_file"]
+__all__ = ["EXIT_USAGE", "OneLineParser", "UsageError", "new_output_dir", "new_output_file"]
 
 EXIT_USAGE = 2
 
@@ -34,4 +34,19 @@ def new_output_file(path: str, *, force: bool, suffixes: tuple[str, ...]) -> Pat
         raise UsageError(f"{path} is a folder")
     if out.exists() and not force:
         raise UsageError(f"{path} exists; pass --force to overwrite it")
+    return out
+
+
+def new_output_dir(path: str, *, option: str = "--out") -> Path:
+    """Check that ``path`` may receive a command's files: a new folder whose parent exists,
+    or an existing empty one (nothing in a folder the user filled is ever overwritten).
+    The folder is not created here."""
+    out = Path(path)
+    if out.exists():
+        if not out.is_dir():
+            raise UsageError(f"{option} {path}: exists and is not a folder")
+        if any(out.iterdir()):
+            raise UsageError(f"{option} {path}: folder is not empty (nothing in it is overwritten)")
+    elif not out.parent.is_dir():
+        raise UsageError(f"{option} {path}: folder {out.parent} does not exist")
     return out

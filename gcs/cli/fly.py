@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, new_output_dir
 
 __all__ = ["add_parser", "run"]
 
@@ -136,16 +136,8 @@ def _out_dir(path: str | None) -> Path:
             out = base / f"{stamp}-{k}"
         out.mkdir(parents=True)
         return out
-    out = Path(path)
-    if out.exists():
-        if not out.is_dir():
-            raise UsageError(f"--out {path}: exists and is not a folder")
-        if any(out.iterdir()):
-            raise UsageError(f"--out {path}: folder is not empty (a run folder is never overwritten)")
-    else:
-        if not out.parent.exists():
-            raise UsageError(f"--out {path}: folder {out.parent} does not exist")
-        out.mkdir()
+    out = new_output_dir(path)
+    out.mkdir(exist_ok=True)
     return out
 
 

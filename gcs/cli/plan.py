@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, new_output_dir
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
@@ -132,19 +132,6 @@ def _read(path: str, flag: str) -> tuple[str, str]:
         raise UsageError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise UsageError(f"{flag} {path}: cannot read: {exc.strerror or exc}") from None
-
-
-def _out_dir(path: str) -> Path:
-    """``path`` as a new or empty folder (made if new); never a folder with files in it."""
-    out = Path(path)
-    if out.exists():
-        if not out.is_dir():
-            raise UsageError(f"--out {path}: exists and is not a folder")
-        if any(out.iterdir()):
-            raise UsageError(f"--out {path}: folder is not empty (plan files are never overwritten)")
-    elif not out.parent.is_dir():
-        raise UsageError(f"--out {path}: folder {out.parent} does not exist")
-    return out
 
 
 def build_request(args: argparse.Namespace) -> PlanRequest:
@@ -316,7 +303,7 @@ def print_summary(plan: Plan, manifest: dict[str, Any], out_dir: Path, out: Text
 
 
 def run(args: argparse.Namespace) -> int:
-    out_dir = _out_dir(args.out)
+    out_dir = new_output_dir(args.out)
     request = build_request(args)
     try:
         plan = build_plan(request)

@@ -14,7 +14,7 @@ import math
 import sys
 from pathlib import Path
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, new_output_dir
 
 __all__ = ["add_parser", "run"]
 
@@ -50,18 +50,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--full-decode", action="store_true",
                    help="read with pymavlink's own reader, decoding every message (slower; a check)")
     p.set_defaults(run=run)
-
-
-def _out_dir(path: str) -> Path:
-    out = Path(path)
-    if out.exists():
-        if not out.is_dir():
-            raise UsageError(f"--out {path}: exists and is not a folder")
-        if any(out.iterdir()):
-            raise UsageError(f"--out {path}: folder is not empty (nothing is overwritten)")
-    elif not out.parent.is_dir():
-        raise UsageError(f"--out {path}: folder {out.parent} does not exist")
-    return out
 
 
 def _times(text: str | None) -> list[float] | None:
@@ -120,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     if args.play:
         return _play(args, path)
     formation_at = _times(args.formation_at)
-    out = _out_dir(args.out) if args.out else None
+    out = new_output_dir(args.out) if args.out else None
     if logging.getLogger().level >= logging.WARNING:  # link changes are the replay's output
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
 
