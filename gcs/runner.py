@@ -168,6 +168,8 @@ class MissionRunner:
         self._waypoint = 0
         self._heal: HealEpisode | None = None
         self._wake = asyncio.Event()  # set by link changes: act on a loss at once
+        self._guided_seen: set[int] = set()  # flying in GUIDED under our control
+        self._commanding: dict[int, int] = {}  # mode changes we have under way, per vehicle
         fleet.on_link_state.append(self._on_link_state)
 
     # ------------------------------------------------------------------ time
@@ -246,6 +248,7 @@ class MissionRunner:
 
     def _step(self) -> None:
         t = self.t()
+        self._check_modes(t)
         if self._new_losses:
             lost, self._new_losses = self._new_losses, []
             for sid in lost:
@@ -300,6 +303,29 @@ class MissionRunner:
                               "sent home")
                 self._send_home(sid)
                 self._lost.add(sid)
+                self.record.losses.append((t, sid))
+                self._observe(Losses(t, ids([sid])))
+
+    def _check_modes(self, t: float) -> None:
+        """A vehicle that leaves GUIDED on its own (its failsafe, a pilot's switch) or
+        disarms is out of the survey: reported lost and left alone, never fought over."""
+        for sid in self.sysids:
+            if sid in self._lost:
+                continue
+            v = self.fleet.vehicles.get(sid)
+            if v is None or v.link_state is not LinkState.CONNECTED:
+                continue
+            if v.mode == CopterMode.GUIDED and v.armed:
+                self._guided_seen.add(sid)
+                continue
+            if sid in self._guided_seen and not self._commanding.get(sid):
+                why = "disarmed" if not v.armed else f"switched to {v.mode_name}"
+                self.on_event(f"vehicle {sid} {why} on its own: out of the survey")
+                self._guided_seen.discard(sid)
+                self._lost.add(sid)
+                self._sent_home.add(sid)
+                self.targets.pop(sid, None)
+                self._awaiting_sample.pop(sid, None)
                 self.record.losses.append((t, sid))
                 self._observe(Losses(t, ids([sid])))
 
@@ -370,7 +396,7 @@ class MissionRunner:
                     if cmd.home:
                         self._send_home(int(sid))
                     else:
-                        self._spawn(self.fleet.set_mode(int(sid), CopterMode.LAND))
+                        self._spawn(self._set_mode(int(sid), CopterMode.LAND))
             elif isinstance(cmd, MissionDone):
                 self._done = cmd
 
@@ -437,11 +463,20 @@ class MissionRunner:
 
     def _send_home(self, sysid: int) -> None:
         self._sent_home.add(sysid)
-        self._spawn(self.fleet.set_mode(sysid, CopterMode.RTL))
+        self._spawn(self._set_mode(sysid, CopterMode.RTL))
+
+    async def _set_mode(self, sysid: int, mode: CopterMode) -> CommandResult:
+        """A mode change of ours (not to be mistaken for the vehicle leaving on its own)."""
+        self._guided_seen.discard(sysid)
+        self._commanding[sysid] = self._commanding.get(sysid, 0) + 1
+        try:
+            return await self.fleet.set_mode(sysid, mode)
+        finally:
+            self._commanding[sysid] -= 1
 
     async def _take_off(self, sysid: int, alt_m: float) -> None:
         f = self.fleet
-        for step in (lambda: f.set_mode(sysid, CopterMode.GUIDED), lambda: f.arm(sysid),
+        for step in (lambda: self._set_mode(sysid, CopterMode.GUIDED), lambda: f.arm(sysid),
                      lambda: f.takeoff(sysid, alt_m)):
             res = await step()
             if not res.ok:
@@ -463,7 +498,7 @@ class MissionRunner:
         if v is None or not v.armed or v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
             self.on_event(f"vehicle {sysid} is back but not flying; left out")
             return
-        res = await self.fleet.set_mode(sysid, CopterMode.GUIDED)
+        res = await self._set_mode(sysid, CopterMode.GUIDED)
         if not res.ok:
             self.on_event(f"vehicle {sysid} is back but refused GUIDED ({res.value}); left out")
             return
@@ -508,6 +543,7 @@ class MissionRunner:
                         "co2_ppm": ppm, "t_s": best.t_s, "sysid": best.sysid}
 
     async def _bring_down(self, *, home: bool) -> None:
+        self._guided_seen.clear()  # from here on modes change by our own hand
         live = [s for s in self._live() if s not in self._sent_home]
         if home:
             results = await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.RTL))

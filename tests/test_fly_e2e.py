@@ -178,7 +178,10 @@ def test_a_cut_link_is_lost_replaced_and_rejoins_when_it_returns(tmp_path):
 
 
 def test_ten_percent_packet_loss_gives_no_false_loss_and_the_survey_completes(tmp_path):
-    record, out = fly(tmp_path, vehicles=5, loss_pct=10.0, overrides={"survey.stall_waypoints": 20})
+    # A lossy radio wants a longer FS_GCS_TIMEOUT: with 5 s, four lost GCS heartbeats in a
+    # row (10^-4 each time) start an RTL; the runner then takes the vehicle out (tested below).
+    record, out = fly(tmp_path, vehicles=5, loss_pct=10.0,
+                      overrides={"survey.stall_waypoints": 20, "preflight.fs_gcs_timeout_s": 10.0})
     assert record.losses == [], record.extra["events"]
     assert record.end_reason == "converged"
     links = record.extra["links"]
@@ -276,3 +279,26 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
     assert count > 100
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_LONG"} <= types
     assert last > 0
+
+
+def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goes_on(tmp_path):
+    seen = {}
+
+    async def scenario(runner, control):
+        s = runner.strategy
+        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING)
+        victim = runner.sysids[1]
+        seen["victim"] = victim
+        # its battery drops below the low threshold: its own failsafe starts an RTL
+        control.send(f"drain {victim} 5")
+        await until(runner, lambda: victim in [sid for _, sid in runner.record.losses], 60)
+        t0 = runner.t()
+        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING and runner.t() > t0 + 5)
+        seen["tree"] = sorted(int(x) for x in s.tree_drones)
+        runner.abort("test done")
+
+    record, out = fly(tmp_path, scenario, vehicles=5)
+    victim = seen["victim"]
+    assert [sid for _, sid in record.losses] == [victim]
+    assert victim not in seen["tree"] and len(seen["tree"]) == 4
+    assert f"vehicle {victim} switched to RTL on its own: out of the survey" in record.extra["events"]
