@@ -16,9 +16,7 @@ from gcs.clock import ScaledClock
 from gcs.fleet import Fleet
 from gcs.link import Link
 from mavlink_sim import wire
-from mavlink_sim.swarm import ScaledClock as SimClock
-from mavlink_sim.swarm import Swarm, SwarmConfig
-from tests.interop_helpers import free_tcp_port_base, free_udp_port
+from tests.interop_helpers import free_tcp_port_base, free_udp_port, running_swarm
 
 M = wire.mavlink
 
@@ -43,20 +41,11 @@ async def until(predicate: Callable[[], object], timeout_s: float, what: str, po
         await asyncio.sleep(poll_s)
 
 
-@contextlib.contextmanager
 def emulator(vehicles: int = 1, *, speedup: float = 10.0, udp_port: int | None = None,
              tcp_base: int | None = None, **config):
     """The built-in emulator running in its thread for the duration."""
-    swarm = Swarm(SwarmConfig(vehicles=vehicles, **config), clock=SimClock(speedup))
-    try:
-        if udp_port is not None:
-            swarm.add_udp_gcs("127.0.0.1", udp_port)
-        if tcp_base is not None:
-            swarm.add_tcp_servers(tcp_base)
-        swarm.start()
-        yield swarm
-    finally:
-        swarm.close()
+    return running_swarm(vehicles=vehicles, speedup=speedup, udp_gcs_port=udp_port,
+                         tcp_port_base=tcp_base, **config)
 
 
 @contextlib.asynccontextmanager

@@ -52,14 +52,11 @@ def running_swarm(
     speedup: float = 5.0,
     udp_gcs_port: int | None = None,
     tcp_port_base: int | None = None,
-    params: dict[str, float] | None = None,
-    gps_lock_s: float = 2.0,
+    **config,
 ) -> Iterator[Swarm]:
-    """A swarm running in a background thread on a :class:`ScaledClock` for the duration."""
-    swarm = Swarm(
-        SwarmConfig(vehicles=vehicles, params=dict(params or {}), gps_lock_s=gps_lock_s),
-        clock=ScaledClock(speedup),
-    )
+    """A swarm running in a background thread on a :class:`ScaledClock` for the duration
+    (``config``: any further :class:`SwarmConfig` field, e.g. ``params`` or ``gps_lock_s``)."""
+    swarm = Swarm(SwarmConfig(vehicles=vehicles, **config), clock=ScaledClock(speedup))
     try:
         if udp_gcs_port is not None:
             swarm.add_udp_gcs("127.0.0.1", udp_gcs_port)
