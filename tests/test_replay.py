@@ -21,6 +21,7 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -239,7 +240,8 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     assert [d["offset"] for d in s["damage"]["damage"]] == offsets
     # garbage between records, and a cut frame followed by a good one
     g = tmp_path / "garbage.tlog"
-    junk = os.urandom(777).replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
+    rng = np.random.default_rng(20261213)  # seeded: the damage is the same every run
+    junk = rng.bytes(777).replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
     g.write_bytes(data[:5000] + junk + data[5000:9000] + data[9000:9030] + data[9030:])
     code, s, err = _replay_cli(g, capsys)
     assert code == 0 and s["damage"]["skipped_bytes"] >= 777
@@ -247,7 +249,7 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     assert s["vehicles"] and len(s["vehicles"]) == 3
     # random garbage with magic bytes everywhere
     rnd = tmp_path / "rnd.tlog"
-    rnd.write_bytes(data[:20000] + bytes([0xFD, 0xFE] * 500) + os.urandom(3000) + data[20000:])
+    rnd.write_bytes(data[:20000] + bytes([0xFD, 0xFE] * 500) + rng.bytes(3000) + data[20000:])
     code, s, err = _replay_cli(rnd, capsys)
     assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] >= n - 2
 
@@ -259,7 +261,7 @@ def test_unreadable_and_missing_files(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no MAVLink frame" in err
     junk = tmp_path / "junk.tlog"
-    junk.write_bytes(os.urandom(5000))
+    junk.write_bytes(np.random.default_rng(5).bytes(5000))  # seeded: same every run
     assert main(["replay", str(junk)]) == 1
     assert main(["replay", str(tmp_path / "nope.tlog")]) == 2
     assert "no such file" in capsys.readouterr().err
