@@ -22,7 +22,6 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from gcs.clock import Clock
 from gcs.tlog import TlogWriter

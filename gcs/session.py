@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import os
 import signal
 import socket
 import subprocess
@@ -26,7 +25,7 @@ import numpy as np
 
 from gcs.clock import ScaledClock
 from gcs.display import Display
-from gcs.fleet import Fleet, LinkState
+from gcs.fleet import Fleet
 from gcs.link import Link, LinkError
 from gcs.record import FlightRecord
 from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight
@@ -177,7 +176,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     from gcs.outputs import write_run_folder  # matplotlib: imported only to draw, after the flight
 
     display = display or Display("quiet")
-    m, sv, ln, pf = cfg.mission, cfg.survey, cfg.links, cfg.preflight
+    m, ln = cfg.mission, cfg.links
     key_file = signing_key_file or ln.signing_key_file
     key = None
     if key_file:
