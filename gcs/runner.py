@@ -136,12 +136,13 @@ class MissionRunner:
         frame: local frame of the survey (origin = start point).
         settings: how to fly.
         record: filled in as the flight goes.
-        on_event: called with one-line event descriptions (for the display or a log).
+        on_event: called with one-line event descriptions (for the display or a log), and
+            for the timeline's events a ``kind`` keyword (takeoff, heir, rebalance, reinsert).
     """
 
     def __init__(self, fleet: Fleet, strategy, sysids: list[int], frame: LocalFrame,
                  settings: RunnerSettings, record: FlightRecord,
-                 on_event: Callable[[str], None] | None = None):
+                 on_event: Callable[..., None] | None = None):
         self.fleet = fleet
         self.clock = fleet.clock
         self.strategy = strategy
@@ -149,7 +150,7 @@ class MissionRunner:
         self.frame = frame
         self.settings = settings
         self.record = record
-        self.on_event = on_event or (lambda text: None)
+        self.on_event = on_event or (lambda text, **fields: None)
         self.t0 = 0.0
         self.targets: dict[int, np.ndarray] = {}  # sysid -> local target (x, y, z)
         self._sent_at: dict[int, float] = {}
@@ -170,7 +171,17 @@ class MissionRunner:
         self._wake = asyncio.Event()  # set by link changes: act on a loss at once
         self._guided_seen: set[int] = set()  # flying in GUIDED under our control
         self._commanding: dict[int, int] = {}  # mode changes we have under way, per vehicle
+        self._last_move = None
         fleet.on_link_state.append(self._on_link_state)
+
+    @property
+    def lost(self) -> frozenset[int]:
+        """Vehicles out of the survey (lost link, failed take-off, left GUIDED...)."""
+        return frozenset(self._lost)
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
 
     # ------------------------------------------------------------------ time
     def t(self) -> float:
@@ -207,6 +218,15 @@ class MissionRunner:
     def abort(self, reason: str = "aborted") -> None:
         """End the survey now: every live vehicle returns home."""
         self._aborted = reason
+
+    async def return_home(self, reason: str = "aborted") -> dict[int, CommandResult]:
+        """End the survey now and send every live vehicle home (RTL); one result per vehicle."""
+        self._aborted = reason
+        self._wake.set()
+        live = [s for s in self._live() if s not in self._sent_home]
+        self._guided_seen.difference_update(live)
+        self._sent_home.update(live)
+        return await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.RTL))
 
     async def kill(self) -> dict[int, CommandResult]:
         """Disarm every vehicle at once (they fall): the operator's last resort."""
@@ -354,7 +374,25 @@ class MissionRunner:
         commands = self.strategy.handle(obs)
         after = getattr(self.strategy, "phase", None)
         self._phase_change(before, after)
+        self._move_event()
         self._execute(commands)
+
+    def _move_event(self) -> None:
+        """A LoCUS slot change has started: heir dispatched, rebalance or re-insertion."""
+        move = getattr(self.strategy, "last_move", None)
+        if move is None or move is self._last_move:
+            return
+        self._last_move = move
+        sid = int(self.strategy.vehicle_ids[move.drone])
+        reason = getattr(move.reason, "value", str(move.reason))
+        if reason == "heir":
+            self.on_event(f"heir {sid} dispatched to slot {move.to_slot}", kind="heir", sysids=[sid])
+        elif reason == "rebalance":
+            self.on_event(f"rebalance: vehicle {sid} to slot {move.to_slot}", kind="rebalance",
+                          sysids=[sid])
+        else:
+            self.on_event(f"re-insertion: vehicle {sid} joins slot {move.to_slot}", kind="reinsert",
+                          sysids=[sid])
 
     def _phase_change(self, before, after) -> None:
         if before == after:
@@ -375,6 +413,8 @@ class MissionRunner:
             if isinstance(cmd, GoTo):
                 self._go_to(cmd)
             elif isinstance(cmd, TakeOff):
+                self.on_event(f"take-off: {len(cmd.drones)} vehicle(s) to {cmd.alt_m:g} m", kind="takeoff",
+                              sysids=[int(s) for s in cmd.drones.tolist()])
                 for sid in cmd.drones.tolist():
                     self._spawn(self._take_off(int(sid), cmd.alt_m))
             elif isinstance(cmd, Sample):

@@ -79,13 +79,28 @@ class SimSetup:
     loss_pct: float = 0.0
     params: list[str] = field(default_factory=list)
 
-    def true_max_xy_m(self) -> tuple[float, float]:
+    def _plume(self):
         from gcs.cli.sim import wind_towards_rad
         from mavlink_sim.plume import NormalisedPlume
 
-        plume = NormalisedPlume(source_xy_m=self.source_m, wind_dir_rad=wind_towards_rad(self.wind_from_deg),
-                                perturbed=self.plume == "perturbed")
-        return plume.max_location_m
+        return NormalisedPlume(source_xy_m=self.source_m, wind_dir_rad=wind_towards_rad(self.wind_from_deg),
+                               perturbed=self.plume == "perturbed")
+
+    def true_max_xy_m(self) -> tuple[float, float]:
+        return self._plume().max_location_m
+
+    def plume_outline_m(self, level: float = 0.1, extent_m: float = 400.0, cells: int = 240) -> list[list]:
+        """Outlines of the plume where it is ``level`` of its peak (emulator frame, metres)."""
+        import contourpy
+
+        plume = self._plume()
+        cx, cy = plume.max_location_m
+        x = np.linspace(cx - extent_m, cx + extent_m, cells)
+        y = np.linspace(cy - extent_m, cy + extent_m, cells)
+        xx, yy = np.meshgrid(x, y)
+        field = np.asarray(plume.value(xx, yy), dtype=float)
+        lines = contourpy.contour_generator(xx, yy, field / np.nanmax(field)).lines(level)
+        return [np.round(line, 1).tolist() for line in lines if len(line) > 2]
 
     def command(self, port: int, signing_key: str | None, duration_s: float) -> list[str]:
         lat, lon, alt = self.home
@@ -155,7 +170,8 @@ class _View:
 async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, sim: SimSetup | None = None,
                      display: Display | None = None, signing_key_file: str | None = None,
                      forward: list[str] | None = None, algorithm: str | None = None,
-                     on_runner=None, speedup: float | None = None) -> FlightRecord:
+                     on_runner=None, speedup: float | None = None, dashboard: str | None = None,
+                     on_dashboard=None) -> FlightRecord:
     """Fly one survey; returns its record (outputs already written to ``out_dir``).
 
     Args:
@@ -168,6 +184,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         display: the operator's view.
         on_runner: hook called with (runner, emulator control or None) once the mission
             starts (tests time their faults with it).
+        dashboard: serve the web dashboard on this ``HOST:PORT`` (see :mod:`gcs.dashboard`).
+        on_dashboard: called with the dashboard server once it listens (to print its URL).
 
     Raises:
         FlightError: nothing to fly (no vehicle, all failed pre-flight, links that
@@ -187,6 +205,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     # Anything slow to compute or import happens here, before the links open: a stall of
     # the event loop at speed-up 10 would look like lost heartbeats.
     truth = sim.true_max_xy_m() if sim is not None else None
+    outline = sim.plume_outline_m() if sim is not None and dashboard is not None else None
     speedup = sim.speedup if sim is not None else (speedup or 1.0)
     clock = ScaledClock(speedup)
     fleet = Fleet(clock, stale_s=ln.stale_s, lost_s=ln.lost_s)
@@ -198,8 +217,26 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         urls = [f"udpin:127.0.0.1:{port}"]
     t_start = [clock.now()]  # event times: from the session start, then from the mission's
 
+    live = None
+    server = None
+    if dashboard is not None:
+        from gcs.dashboard.live import LiveSource
+        from gcs.dashboard.server import DashboardError, DashboardServer, parse_bind
+
+        live = LiveSource()
+        try:
+            server = DashboardServer(live, *parse_bind(dashboard))
+            await server.start()
+        except DashboardError as exc:
+            raise FlightError(str(exc)) from None
+        if on_dashboard is not None:
+            on_dashboard(server)
+
     def event(text: str, **fields) -> None:
-        display.event(clock.now() - t_start[0], text, **fields)
+        t = clock.now() - t_start[0]
+        display.event(t, text, **fields)
+        if live is not None:
+            live.add_event(t, text, **fields)
         log.info(text)
 
     fleet.on_link_state.append(lambda v, state: event(f"vehicle {v.sysid} link {state.value}"))
@@ -230,6 +267,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             event(f"emulator started: {sim.vehicles} vehicles at speed-up {sim.speedup:g}")
     except LinkError as exc:
         tlog.close()
+        if server is not None:
+            await server.close()
         raise FlightError(str(exc)) from None
 
     record: FlightRecord | None = None
@@ -240,7 +279,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         try:
             hook = (lambda runner: on_runner(runner, control)) if on_runner is not None else None
             record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
-                                lambda: t_start.__setitem__(0, clock.now()))
+                                lambda: t_start.__setitem__(0, clock.now()), live, outline)
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -257,6 +296,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             pass
     finally:
         display.stop()
+        if server is not None:
+            await server.close()
         await fleet.close()
         for f in forwards:
             await f.close()
@@ -304,7 +345,7 @@ def _relay_back(links: list[Link], msg) -> None:
 
 
 async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: Display, event, algorithm,
-               on_runner, on_mission_start=lambda: None):
+               on_runner, on_mission_start=lambda: None, live=None, outline=None):
     m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
@@ -316,7 +357,7 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
                                 for v in vs)
 
     event("waiting for vehicles")
-    ok = await fleet.wait_for(ready, m.discover_timeout_s * (1 if sim is None else 1), poll_s=0.1)
+    ok = await fleet.wait_for(ready, m.discover_timeout_s, poll_s=0.1)
     sysids = sorted(s for s in fleet.vehicles if not m.vehicles or s in m.vehicles)
     if not sysids:
         raise FlightError(f"no vehicle heard within {m.discover_timeout_s:g} s")
@@ -349,7 +390,12 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
     record.extra["config"] = cfg.to_dict()
     if on_runner is not None:
         on_runner(runner)
-    display.start(_View(fleet, passed, strategy, runner))
+    view = _View(fleet, passed, strategy, runner)
+    display.start(view)
+    if live is not None:
+        live.attach(view, frame, algorithm=record.algorithm, fence=(
+            {"radius_m": pf.fence_radius_m, "alt_max_m": pf.fence_alt_max_m} if pf.fence_enable else None),
+            truth=_dashboard_truth(sim, record, outline))
     refresher = asyncio.ensure_future(_refresh(display))
     on_mission_start()  # event times from here on match the summary's
     try:
@@ -360,6 +406,16 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
     record.extra["heals_done"] = int(getattr(strategy, "heals", 0))
     record.extra["waypoints"] = int(getattr(strategy, "waypoints", 0))
     return record
+
+
+def _dashboard_truth(sim: SimSetup | None, record: FlightRecord, outline) -> dict | None:
+    """The true maximum and the plume's outline in the survey's frame (emulated flights)."""
+    if sim is None or record.true_max_xy_m is None:
+        return None
+    tx, ty = record.true_max_xy_m
+    ex, ey = sim.true_max_xy_m()  # the same point in the emulator's frame: shift the outline
+    shifted = [[[round(x + tx - ex, 1), round(y + ty - ey, 1)] for x, y in line] for line in outline or []]
+    return {"max_xy_m": [tx, ty], "outline_m": shifted}
 
 
 def _sim_truth(sim: SimSetup, truth: tuple[float, float], frame: LocalFrame) -> tuple[float, float]:

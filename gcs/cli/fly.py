@@ -56,6 +56,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--forward", action="append", metavar="URL",
                    help="also send all vehicle traffic here, e.g. udpout:127.0.0.1:14550 for QGroundControl")
     p.add_argument("--print-config", action="store_true", help="print the default mission.toml and exit")
+    p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="serve the web dashboard (default 127.0.0.1:8765; on another address "
+                        "actions need the token printed at start)")
     sim = p.add_argument_group("emulated flights (--sim)")
     sim.add_argument("--speedup", type=float, default=None, metavar="S",
                      help="simulated seconds per wall second (default 10); with --connect, the "
@@ -188,6 +191,14 @@ class OperatorControls:
         self.armed_kill = False
 
 
+def announce_dashboard(server) -> None:
+    """Print where the dashboard is (and its token) on stderr, before anything else."""
+    print(f"dashboard: {server.operator_url}", file=sys.stderr, flush=True)
+    if server.requires_token:
+        print(f"dashboard: operator token {server.token} (viewers without it are read-only)",
+              file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     from gcs.config import ConfigError, default_toml, load_config
     from gcs.display import Display
@@ -199,6 +210,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.sim is None and not args.connect:
         raise UsageError("one of --sim N or --connect URL is required")
+    if args.dashboard is not None:
+        from gcs.dashboard.server import DashboardError, parse_bind
+
+        try:
+            parse_bind(args.dashboard)
+        except DashboardError as exc:
+            raise UsageError(str(exc)) from None
     try:
         cfg = load_config(args.config, _overrides(args))
     except ConfigError as exc:
@@ -253,7 +271,8 @@ def run(args: argparse.Namespace) -> int:
         return await run_flight(cfg, out_dir=out, connect=args.connect, sim=sim, display=display,
                                 signing_key_file=args.signing_key, forward=args.forward,
                                 on_runner=lambda r, _control: holder.__setitem__("runner", r),
-                                speedup=args.speedup if args.connect else None)
+                                speedup=args.speedup if args.connect else None,
+                                dashboard=args.dashboard, on_dashboard=announce_dashboard)
 
     try:
         record = asyncio.run(main())

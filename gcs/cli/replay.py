@@ -47,6 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-fit", action="store_true", help="skip the plume fit")
     p.add_argument("--bootstrap", type=int, default=50, metavar="N",
                    help="bootstrap resamples for the fit's uncertainty (default 50)")
+    p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="show the flight in the web dashboard with play/pause, speed and a time "
+                        "scrubber (default 127.0.0.1:8765), until Ctrl-C")
     p.add_argument("--full-decode", action="store_true",
                    help="read with pymavlink's own reader, decoding every message (slower; a check)")
     p.set_defaults(run=run)
@@ -74,6 +77,15 @@ def _check(args) -> Path:
         raise UsageError(f"--speed must be > 0, got {args.speed:g}")
     if args.bootstrap < 0:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.dashboard is not None:
+        from gcs.dashboard.server import DashboardError, parse_bind
+
+        if args.play:
+            raise UsageError("--dashboard and --play: choose one")
+        try:
+            parse_bind(args.dashboard)
+        except DashboardError as exc:
+            raise UsageError(str(exc)) from None
     return path
 
 
@@ -163,4 +175,40 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(summary))
         if out is not None:
             print(f"outputs: {out}")
+    if args.dashboard is not None:
+        from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
+
+        source = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
+                              contact_ppm=contact_threshold_ppm(truth))
+        return _serve(source, args.dashboard)
     return 0
+
+
+def _serve(source, bind: str) -> int:
+    """Serve the replay dashboard until Ctrl-C or SIGTERM."""
+    import asyncio
+    import signal
+
+    from gcs.cli.fly import announce_dashboard
+    from gcs.dashboard.server import DashboardError, DashboardServer, parse_bind
+
+    async def main() -> int:
+        server = DashboardServer(source, *parse_bind(bind))
+        try:
+            await server.start()
+        except DashboardError as exc:
+            print(f"locus replay: {exc}", file=sys.stderr)
+            return EXIT_UNREADABLE
+        announce_dashboard(server)
+        print("locus replay: serving the dashboard; Ctrl-C to stop", file=sys.stderr, flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            await stop.wait()
+        finally:
+            await server.close()
+        return 0
+
+    return asyncio.run(main())

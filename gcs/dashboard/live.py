@@ -1,0 +1,214 @@
+"""What the dashboard shows during a flight, read from the fleet and the mission objects.
+
+:class:`LiveSource` is the dashboard server's source during ``locus fly``. Each snapshot
+reads the live objects: the fleet's vehicle states (position, mode, battery, link age),
+the mission strategy (phase, formation tree, heirs, current waypoint, the spiral ahead,
+best reading) and the runner (losses, samples). Positions are converted to the survey's
+local frame in one pymap3d call per snapshot. Nothing is estimated here that the ground
+station does not already know; the page only draws.
+
+Its actions are the operator's: ``pause`` and ``resume`` (the swarm holds; no new
+waypoints), ``abort`` (every vehicle returns home) and ``kill`` (disarm every vehicle),
+each answered with a result per vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+
+import numpy as np
+
+__all__ = ["LiveSource", "event_kind"]
+
+TRAIL_S = 120.0  # seconds of trail per vehicle
+TRAIL_EVERY_S = 1.0
+SPIRAL_AHEAD = 16  # spiral points drawn ahead of the swarm while it searches
+
+_KINDS = (  # (kind, pattern) for events logged as text only; the first match wins
+    ("takeoff", r"^take-off"),
+    ("contact", r"^plume contact"),
+    ("loss", r"^lost: |out of the survey|no CO2 reading"),
+    ("heir", r"^heir "),
+    ("healing", r"^healing"),
+    ("healed", r"^healed in"),
+    ("rebalance", r"^rebalance"),
+    ("reinsert", r"^re-insertion|is back"),
+    ("done", r"^survey ended"),
+    ("rtl", r"^bringing the swarm"),
+    ("operator", r"^operator|^paused|^resumed"),
+    ("link", r"^vehicle \d+ link "),
+)
+
+
+def event_kind(text: str) -> str:
+    """The timeline's kind of a logged event line."""
+    for kind, pattern in _KINDS:
+        if re.search(pattern, text):
+            return kind
+    return "info"
+
+
+class LiveSource:
+    """The dashboard's view of a live flight.
+
+    The source exists from the session's start (the page shows the vehicles being waited
+    for and the pre-flight events); :meth:`attach` gives it the mission once it starts.
+    """
+
+    actions = frozenset({"pause", "resume", "abort", "kill"})
+
+    def __init__(self) -> None:
+        self.view = None
+        self.frame = None
+        self.fence: dict | None = None
+        self.truth: dict | None = None
+        self.algorithm = "-"
+        self.generation = 0
+        self._events: list[dict] = []
+        self._samples: list[list] = []
+        self._trails: dict[int, deque] = {}
+        self._last_trail = -math.inf
+        self._heading: dict[int, float] = {}
+        self._xy: dict[int, tuple[float, float]] = {}
+
+    def attach(self, view, frame, *, fence: dict | None = None, truth: dict | None = None,
+               algorithm: str = "locus") -> None:
+        """The mission has started.
+
+        Args:
+            view: the session's display view (:class:`gcs.session._View`): fleet,
+                strategy, runner and the vehicles flown.
+            frame: the survey's local frame.
+            fence: ``{"radius_m", "alt_max_m"}`` of the circular fence around home, or None.
+            truth: on emulated flights, ``{"max_xy_m": [x, y], "outline_m": [[[x, y], ...]]}``.
+        """
+        self.view, self.frame, self.fence, self.truth, self.algorithm = view, frame, fence, truth, algorithm
+        self._trails = {s: deque(maxlen=int(TRAIL_S / TRAIL_EVERY_S)) for s in view.sysids}
+        self.generation += 1
+
+    # ------------------------------------------------------------------ inputs
+    @property
+    def runner(self):
+        return self.view.runner
+
+    def add_event(self, t_s: float, text: str, **fields) -> None:
+        """An event of the flight (the session's event log calls this)."""
+        kind = fields.pop("kind", None) or event_kind(text)
+        sysids = fields.get("sysids") or [int(x) for x in re.findall(r"vehicle (\d+)", text)]
+        if kind == "loss" and not sysids:
+            sysids = [int(x) for x in re.findall(r"\d+", text.partition(":")[2])]
+        at = [self._xy[s] for s in sysids if s in self._xy] or list(self._xy.values())
+        x = y = None
+        if at:
+            x, y = float(np.mean([p[0] for p in at])), float(np.mean([p[1] for p in at]))
+        self._events.append({"t_s": round(float(t_s), 2), "kind": kind, "text": text, "x": x, "y": y,
+                             "sysids": sysids})
+
+    # ------------------------------------------------------------------ source protocol
+    def static(self) -> dict:
+        doc = {"mode": "live", "algorithm": self.algorithm, "fence": self.fence, "truth": self.truth,
+               "sysids": list(self.view.sysids) if self.view is not None else [], "origin": None}
+        if self.frame is not None:
+            o = self.frame.origin
+            doc["origin"] = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_amsl_m": o.alt_amsl_m}
+        return doc
+
+    def samples(self) -> list[list]:
+        if self.view is None:
+            return self._samples
+        rec = self.runner.record.samples
+        for s in rec[len(self._samples):]:
+            self._samples.append([round(s.t_s, 2), s.sysid, round(s.x_m, 2), round(s.y_m, 2),
+                                  round(s.co2_ppm, 2)])
+        return self._samples
+
+    def events(self) -> list[dict]:
+        return self._events
+
+    def snapshot(self) -> dict:
+        view = self.view
+        if view is None:
+            return {"t_s": None, "headline": {"phase": "waiting for vehicles"}, "paused": False,
+                    "vehicles": [], "trails": {}, "waypoint": None, "spiral": [], "estimate": None}
+        runner = self.runner
+        t = runner.t()
+        rows = view.vehicle_rows()
+        self._positions(rows)
+        lost = runner.lost
+        for row in rows:
+            row["lost"] = row["sysid"] in lost
+        if t - self._last_trail >= TRAIL_EVERY_S:
+            self._last_trail = t
+            for row in rows:
+                if row.get("x") is not None and not row["lost"]:
+                    self._trails[row["sysid"]].append((round(row["x"], 2), round(row["y"], 2)))
+        s = view.strategy
+        head = view.headline()
+        doc = {"t_s": round(t, 2), "unix_s": round(runner.clock.unix_s(), 3), "headline": head,
+               "paused": runner.paused, "vehicles": rows,
+               "trails": {str(k): list(v) for k, v in self._trails.items()}}
+        doc.update(self._mission_geometry(s))
+        return doc
+
+    async def act(self, name: str, msg: dict) -> dict:
+        if self.view is None:
+            raise ValueError("the survey has not started yet")
+        runner = self.runner
+        live = [s for s in runner.sysids if s not in runner.lost]
+        if name == "pause":
+            runner.pause()
+            return {"text": "paused: every vehicle holds where it is",
+                    "vehicles": {str(s): "holding" for s in live}}
+        if name == "resume":
+            runner.resume()
+            return {"text": "resumed", "vehicles": {str(s): "resumed" for s in live}}
+        if name == "abort":
+            results = await runner.return_home("aborted by operator")
+            return {"text": "abort: every vehicle returns home",
+                    "vehicles": {str(k): v.value for k, v in results.items()}}
+        if name == "kill":
+            results = await runner.kill()
+            return {"text": "kill: every vehicle disarmed",
+                    "vehicles": {str(k): v.value for k, v in results.items()}}
+        raise ValueError(f"unknown action {name!r}")
+
+    # ------------------------------------------------------------------ helpers
+    def _positions(self, rows: list[dict]) -> None:
+        fleet = self.view.fleet
+        have = [(row, fleet.vehicles[row["sysid"]]) for row in rows
+                if row["sysid"] in fleet.vehicles and math.isfinite(fleet.vehicles[row["sysid"]].lat_deg)]
+        if not have:
+            return
+        lat = np.array([v.lat_deg for _, v in have])
+        lon = np.array([v.lon_deg for _, v in have])
+        x, y, _ = self.frame.to_local(lat, lon, np.full(len(have), self.frame.origin.alt_amsl_m))
+        x, y = np.atleast_1d(x), np.atleast_1d(y)
+        for k, (row, v) in enumerate(have):
+            sid = row["sysid"]
+            vn, ve, _ = v.vel_ned_m_s
+            if math.hypot(vn, ve) > 0.3:  # course over ground; kept while hovering
+                self._heading[sid] = math.degrees(math.atan2(ve, vn)) % 360.0
+            row.update(x=round(float(x[k]), 2), y=round(float(y[k]), 2), z=round(v.alt_rel_m, 2),
+                       heading_deg=round(self._heading.get(sid, 0.0), 1))
+            self._xy[sid] = (float(x[k]), float(y[k]))
+
+    def _mission_geometry(self, s) -> dict:
+        """The current waypoint, the spiral ahead, and the best reading so far."""
+        out: dict = {"waypoint": None, "spiral": [], "estimate": None}
+        wp = getattr(s, "waypoint_m", None)
+        if wp is not None:
+            out["waypoint"] = [round(float(wp[0]), 2), round(float(wp[1]), 2)]
+        spiral = getattr(s, "spiral", None)
+        if spiral is not None and not getattr(s, "plume_contact", False):
+            k = int(getattr(s, "spiral_index", 0))
+            out["spiral"] = [[round(c, 2) for c in spiral.point(i)] for i in range(k, k + SPIRAL_AHEAD)]
+        best_xy = getattr(s, "best_xy_m", None)
+        best = getattr(s, "best_value", None)
+        if best_xy is not None and best is not None and math.isfinite(best):
+            out["estimate"] = {"x": best_xy[0], "y": best_xy[1], "ppm": best}
+        elif self._samples:  # MoBS: the best reading of the swarm
+            b = max(self._samples, key=lambda r: r[4])
+            out["estimate"] = {"x": b[2], "y": b[3], "ppm": b[4]}
+        return out

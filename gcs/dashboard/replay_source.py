@@ -1,0 +1,289 @@
+"""What the dashboard shows in replay: a reconstructed flight, at a time the operator picks.
+
+:class:`ReplaySource` is the dashboard server's source during ``locus replay --dashboard``.
+It holds what the replay reconstructed (:class:`gcs.replay.Reconstruction`, with local
+positions from :func:`gcs.replay_outputs.local_tables` and the heir moves from
+:func:`gcs.replay.heir_moves`) and answers "what did the ground station know at time t":
+each vehicle's position (the 1 Hz track, interpolated), heading, mode, arming, link state
+(by the replay's link gaps, the live STALE/LOST thresholds), last CO2 reading; the samples
+and events up to t; the heir moves under way, drawn as arrows to their slots.
+
+Its actions are the replay's controls: ``play``, ``pause``, ``speed`` and ``seek``. The
+replay clock runs on wall time scaled by the speed; seeking backwards starts a new
+generation, so the pages are sent the samples and events again from the start.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time
+
+import numpy as np
+
+__all__ = ["ReplaySource", "contact_threshold_ppm", "run_config"]
+
+TRAIL_S = 120.0
+MAX_STATUSTEXTS = 200
+
+
+class _Track:
+    """One vehicle's local track as arrays (t, x, y, z), interpolated at any time."""
+
+    def __init__(self, rows: list[tuple]):
+        a = np.array([(r[0], r[6], r[7], r[5]) for r in rows], dtype=float).reshape(-1, 4)
+        self.t, self.x, self.y, self.z = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+
+    def at(self, t: float) -> tuple[float, float, float] | None:
+        if not len(self.t) or t < self.t[0]:
+            return None
+        t = min(t, float(self.t[-1]))
+        return (float(np.interp(t, self.t, self.x)), float(np.interp(t, self.t, self.y)),
+                float(np.interp(t, self.t, self.z)))
+
+    def heading_deg(self, t: float) -> float | None:
+        k = int(np.searchsorted(self.t, t, side="right"))
+        for j in range(min(k, len(self.t) - 1), 0, -1):  # the last step that moved
+            dx, dy = self.x[j] - self.x[j - 1], self.y[j] - self.y[j - 1]
+            if math.hypot(dx, dy) > 0.05:
+                return math.degrees(math.atan2(dx, dy)) % 360.0
+        return None
+
+    def trail(self, t: float) -> list[list[float]]:
+        i, j = np.searchsorted(self.t, [t - TRAIL_S, t], side="right")
+        return [[round(float(x), 2), round(float(y), 2)] for x, y in zip(self.x[i:j], self.y[i:j])]
+
+
+def _last_before(pairs: list[tuple], t: float, default=None):
+    """The value of the last (time, value) pair at or before ``t``."""
+    k = bisect.bisect_right([p[0] for p in pairs], t)
+    return pairs[k - 1][1] if k else default
+
+
+class ReplaySource:
+    """The dashboard's view of a replayed flight.
+
+    Args:
+        rec: the reconstruction.
+        frame: the local frame (origin) of the map, or None when the log has no position.
+        samples, tracks: :func:`gcs.replay_outputs.local_tables` of ``rec``.
+        moves, heals: :func:`gcs.replay.heir_moves` of ``rec``.
+        truth: the run's ``summary.json`` for a flight of ours (true maximum), or None.
+        fit: the plume fit (the estimate drawn at the end), or None.
+        clock: wall clock (seconds), for the tests.
+    """
+
+    actions = frozenset({"play", "pause", "speed", "seek"})
+
+    def __init__(self, rec, frame, samples: list[tuple], tracks: list[tuple], moves: list[dict],
+                 heals: list[dict], *, truth: dict | None = None, fit: dict | None = None,
+                 contact_ppm: float | None = None, clock=time.monotonic):
+        self.rec, self.frame = rec, frame
+        self.duration_s = float(rec.end_s)
+        self.generation = 0
+        self.playing = False
+        self.speed = 10.0
+        self._clock = clock
+        self._t0, self._anchor = 0.0, clock()
+        self._truth = truth
+        self._fit = fit
+        self._tracks = {sid: _Track([r for r in tracks if r[1] == sid]) for sid in rec.vehicles}
+        self._sample_rows = [[round(r[0], 2), r[1], round(r[5], 2), round(r[6], 2), round(r[7], 2)]
+                             for r in samples]
+        self._sample_t = [r[0] for r in self._sample_rows]
+        self._moves = moves
+        self._events = self._build_events(heals, contact_ppm)
+        self._event_t = [e["t_s"] for e in self._events]
+        self._shown_t = 0.0
+
+    # ------------------------------------------------------------------ clock
+    def now(self) -> float:
+        t = self._t0 + ((self._clock() - self._anchor) * self.speed if self.playing else 0.0)
+        if t >= self.duration_s:
+            t, self.playing = self.duration_s, False
+            self._t0, self._anchor = t, self._clock()
+        return max(0.0, t)
+
+    def _set_time(self, t: float) -> None:
+        self._t0, self._anchor = min(max(0.0, t), self.duration_s), self._clock()
+
+    # ------------------------------------------------------------------ source protocol
+    def static(self) -> dict:
+        doc: dict = {"mode": "replay", "algorithm": "-", "sysids": sorted(self.rec.vehicles), "fence": None,
+                     "origin": None, "truth": None, "duration_s": self.duration_s}
+        if self.frame is not None:
+            o = self.frame.origin
+            doc["origin"] = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_amsl_m": o.alt_amsl_m}
+        truth = self._truth or {}
+        true_max = truth.get("true_max_xy_m")
+        if isinstance(true_max, list) and len(true_max) == 2:
+            doc["truth"] = {"max_xy_m": true_max, "outline_m": []}
+        cfg = run_config(truth).get("preflight")
+        if isinstance(cfg, dict) and cfg.get("fence_enable"):
+            doc["fence"] = {"radius_m": cfg.get("fence_radius_m"), "alt_max_m": cfg.get("fence_alt_max_m")}
+        return doc
+
+    def samples(self) -> list[list]:
+        return self._sample_rows[:bisect.bisect_right(self._sample_t, self._shown_t)]
+
+    def events(self) -> list[dict]:
+        return self._events[:bisect.bisect_right(self._event_t, self._shown_t)]
+
+    def snapshot(self) -> dict:
+        t = self.now()
+        if t < self._shown_t:  # rewound: the pages start again from the beginning
+            self.generation += 1
+        self._shown_t = t
+        rows = [self._vehicle(sid, t) for sid in sorted(self.rec.vehicles)]
+        shown = self.samples()
+        estimate = None
+        if t >= self.duration_s and self._fit and self._fit.get("max_xy_m"):  # the fit, at the end
+            x, y = self._fit["max_xy_m"]
+            estimate = {"x": x, "y": y, "ppm": self._fit.get("background_ppm", 0.0) + self._fit["peak_ppm"],
+                        "fit": True}
+        elif shown:
+            b = max(shown, key=lambda r: r[4])
+            estimate = {"x": b[2], "y": b[3], "ppm": b[4]}
+        lost = sum(1 for r in rows if r["lost"])
+        heals = sum(1 for e in self.events() if e["kind"] == "healed")
+        return {"t_s": round(t, 2), "paused": False,
+                "headline": {"phase": "replay" + (" (playing)" if self.playing else ""),
+                             "waypoints": None, "losses": lost, "heals": heals},
+                "vehicles": rows,
+                "trails": {str(sid): tr.trail(t) for sid, tr in self._tracks.items()},
+                "waypoint": None, "spiral": [], "estimate": estimate,
+                "replay": {"t_s": round(t, 2), "duration_s": round(self.duration_s, 2),
+                           "playing": self.playing, "speed": self.speed}}
+
+    async def act(self, name: str, msg: dict) -> dict:
+        if name == "play":
+            t = self.now()
+            if t >= self.duration_s:
+                t = 0.0
+            self.playing = True
+            self._set_time(t)
+            return {"text": f"playing at {self.speed:g}x"}
+        if name == "pause":
+            self._set_time(self.now())
+            self.playing = False
+            return {"text": f"paused at {self._t0:.1f} s"}
+        if name == "speed":
+            speed = _number(msg, "speed")
+            if not 0 < speed <= 1000:
+                raise ValueError(f"speed must be within (0, 1000], got {speed:g}")
+            self._set_time(self.now())
+            self.speed = speed
+            return {"text": f"speed {speed:g}x"}
+        if name == "seek":
+            t = _number(msg, "t_s")
+            self._set_time(t)
+            return {"text": f"at {self._t0:.1f} s"}
+        raise ValueError(f"unknown action {name!r}")
+
+    # ------------------------------------------------------------------ helpers
+    def _vehicle(self, sid: int, t: float) -> dict:
+        v = self.rec.vehicles[sid]
+        row: dict = {"sysid": sid, "slot": None, "level": None, "parent": None, "heir": None,
+                     "mode": _last_before(v.modes, t, "-"), "armed": _last_before(v.arming, t, False),
+                     "battery": None, "link": "CONNECTED", "age": None, "co2": None, "lost": False}
+        if t < v.first_s:
+            row["link"] = "-"
+        for g in v.gaps:
+            end = g["end_s"] if g["end_s"] is not None else math.inf
+            if g["stale_at_s"] <= t < end:
+                lost = g["lost_at_s"] is not None and t >= g["lost_at_s"]
+                row.update(link="LOST" if lost else "STALE", age=round(t - g["start_s"], 1), lost=lost)
+        k = bisect.bisect_right([s[0] for s in v.samples], t)
+        if k:
+            row["co2"] = v.samples[k - 1][4]
+        p = self._tracks[sid].at(t)
+        if p is not None:
+            row.update(x=round(p[0], 2), y=round(p[1], 2), z=round(p[2], 2),
+                       heading_deg=round(self._tracks[sid].heading_deg(t) or 0.0, 1))
+        for m in self._moves:
+            if m["sysid"] == sid and m["descend_s"] <= t < (m["arrived_s"] or self.duration_s):
+                to = self._local(m["to"]["lat_deg"], m["to"]["lon_deg"])
+                if to is not None:
+                    row["heir_to"] = [round(to[0], 2), round(to[1], 2)]
+        return row
+
+    def _local(self, lat: float, lon: float) -> tuple[float, float] | None:
+        if self.frame is None:
+            return None
+        x, y, _ = self.frame.to_local(lat, lon, self.frame.origin.alt_amsl_m)
+        return float(x), float(y)
+
+    def _at(self, sysids: list[int], t: float) -> tuple[float | None, float | None]:
+        ps = [p for p in (self._tracks[s].at(t) for s in sysids if s in self._tracks) if p is not None]
+        if not ps:
+            ps = [p for p in (tr.at(t) for tr in self._tracks.values()) if p is not None]
+        if not ps:
+            return None, None
+        return round(float(np.mean([p[0] for p in ps])), 2), round(float(np.mean([p[1] for p in ps])), 2)
+
+    def _build_events(self, heals: list[dict], contact_ppm: float | None) -> list[dict]:
+        ev: list[tuple[float, str, str, list[int]]] = []
+        for v in self.rec.vehicles.values():
+            ev.append((v.first_s, "info", f"vehicle {v.sysid} heard", [v.sysid]))
+            first_arm = True
+            for t, armed in v.arming:
+                if armed and first_arm:
+                    ev.append((t, "takeoff", f"take-off: vehicle {v.sysid} armed", [v.sysid]))
+                    first_arm = False
+                elif not armed:
+                    ev.append((t, "info", f"vehicle {v.sysid} disarmed", [v.sysid]))
+            for t, mode in v.modes:
+                ev.append((t, "rtl" if mode == "RTL" else "info", f"vehicle {v.sysid} mode {mode}", [v.sysid]))
+            for g in v.gaps:
+                ev.append((g["stale_at_s"], "link", f"vehicle {v.sysid} link STALE", [v.sysid]))
+            for t, text in v.statustexts[:MAX_STATUSTEXTS]:
+                ev.append((t, "info", f"vehicle {v.sysid}: {text}", [v.sysid]))
+        for t, sid in self.rec.losses:
+            ev.append((t, "loss", f"lost: {sid}", [sid]))
+        for t, sid in self.rec.returns:
+            ev.append((t, "reinsert", f"vehicle {sid} is back", [sid]))
+        for m in self._moves:
+            ev.append((m["descend_s"], "heir", f"heir {m['sysid']} dispatched (loss of {m['loss']['sysid']})",
+                       [m["sysid"]]))
+        for h in heals:
+            if h.get("end_s") is not None:
+                text = f"healed in {h['recovery_s']:.1f} s (loss of {h['loss']['sysid']})"
+                ev.append((h["end_s"], "healed", text, [m["sysid"] for m in h["moves"]]))
+        if contact_ppm is not None:
+            first = next((r for r in self._sample_rows if r[4] >= contact_ppm), None)
+            if first is not None:
+                ev.append((first[0], "contact", f"plume contact: {first[4]:.1f} ppm at vehicle {first[1]}",
+                           [first[1]]))
+        ev.append((self.duration_s, "done", "end of the log", []))
+        ev.sort(key=lambda e: e[0])
+        out = []
+        for t, kind, text, sysids in ev:
+            x, y = self._at(sysids, t)
+            out.append({"t_s": round(t, 2), "kind": kind, "text": text, "x": x, "y": y, "sysids": sysids})
+        return out
+
+
+def run_config(summary: dict | None) -> dict:
+    """The flight's configuration from a run folder's ``summary.json`` ({} if not ours)."""
+    extra = (summary or {}).get("extra")
+    cfg = extra.get("config") if isinstance(extra, dict) else None
+    return cfg if isinstance(cfg, dict) else {}
+
+
+def contact_threshold_ppm(summary: dict | None) -> float | None:
+    """The reading that counted as plume contact in that flight, or None."""
+    survey = run_config(summary).get("survey")
+    try:
+        return float(survey["background_ppm"]) + float(survey["contact_ppm"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _number(msg: dict, key: str) -> float:
+    try:
+        value = float(msg[key])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{key} must be a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{key} must be finite")
+    return value

@@ -1,0 +1,285 @@
+"""The dashboard's web server: the page, its assets, and a WebSocket that pushes state.
+
+Theory of operation
+-------------------
+The server runs in the ground station's own asyncio loop (``locus fly --dashboard``, or
+``locus replay --dashboard``), next to the fleet, on aiohttp. It serves one page and its
+assets, all shipped in the package (``gcs/dashboard/static``: no CDN, no map tiles, no
+build step), and one WebSocket, ``/ws``.
+
+Every ``1 / rate_hz`` seconds it asks its *source* (:class:`~gcs.dashboard.live.LiveSource`
+during a flight, :class:`~gcs.dashboard.replay_source.ReplaySource` in replay) for a
+snapshot, once, and sends it to every open page. Samples and events only grow, so each
+page is sent the ones it has not seen (a cursor per page); when the source rewinds (a
+replay scrubbed backwards) its ``generation`` changes and the pages are sent everything
+again. The page only draws what it is sent: nothing is recomputed there.
+
+Actions (pause, resume, abort, kill; play, pause, speed and seek in replay) arrive on the
+same WebSocket and are answered there with a per-vehicle result. Security:
+
+* The server binds to loopback by default. Bound to any other address it requires the
+  run's token (printed at start, in the operator's URL ``?token=...``) for actions; a page
+  opened without it is a read-only viewer, and its actions are refused.
+* A WebSocket whose ``Origin`` is not the page's own host is refused, so another web site
+  open in the operator's browser cannot drive the swarm through the loopback port.
+* Abort and kill must carry ``confirm: true`` (the page asks the operator first).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ipaddress
+import json
+import logging
+import math
+import secrets
+import socket
+from importlib import resources
+from pathlib import Path
+from urllib.parse import urlsplit
+
+from aiohttp import WSMsgType, web
+
+__all__ = ["DashboardError", "DashboardServer", "is_loopback", "parse_bind"]
+
+log = logging.getLogger("gcs.dashboard")
+
+DEFAULT_PORT = 8765
+CONFIRM_ACTIONS = frozenset({"abort", "kill"})
+STATIC = Path(str(resources.files("gcs.dashboard") / "static"))
+
+
+class DashboardError(Exception):
+    """The dashboard cannot start (bad address, port in use): one line for the operator."""
+
+
+def parse_bind(text: str | None) -> tuple[str, int]:
+    """``[HOST][:PORT]`` (default 127.0.0.1:8765; port 0 picks a free one)."""
+    if not text:
+        return "127.0.0.1", DEFAULT_PORT
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = text, str(DEFAULT_PORT)
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        number = int(port)
+    except ValueError:
+        raise DashboardError(f"dashboard address {text!r}: port {port!r} is not a number") from None
+    if not 0 <= number <= 65535:
+        raise DashboardError(f"dashboard address {text!r}: port {number} is out of range")
+    return host, number
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _finite(obj):
+    """JSON has no NaN: floats that are not finite become null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def _dumps(doc: dict) -> str:
+    return json.dumps(_finite(doc), separators=(",", ":"), default=str)
+
+
+class _Page:
+    """One open WebSocket: what it may do and what it has been sent."""
+
+    def __init__(self, ws: web.WebSocketResponse, can_act: bool):
+        self.ws = ws
+        self.can_act = can_act
+        self.generation = -1
+        self.samples = 0
+        self.events = 0
+
+
+class DashboardServer:
+    """Serve ``source`` on ``host:port`` (see the module docstring).
+
+    Args:
+        source: what the dashboard shows and what its actions do: ``static()``,
+            ``snapshot()``, ``samples()``, ``events()``, ``generation``, ``actions`` and
+            ``async act(name, message)``.
+        host, port: where to listen (port 0: a free one).
+        rate_hz: snapshots pushed per second.
+        token: the operator token (default: a fresh random one).
+    """
+
+    def __init__(self, source, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
+                 rate_hz: float = 4.0, token: str | None = None):
+        self.source = source
+        self.host = host
+        self.port = port
+        self.rate_hz = rate_hz
+        self.token = token or secrets.token_urlsafe(18)
+        self.requires_token = not is_loopback(host)
+        self._pages: set[_Page] = set()
+        self._runner: web.AppRunner | None = None
+        self._pusher: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ addresses
+    @property
+    def url(self) -> str:
+        """The viewers' URL (read-only when a token is required)."""
+        host = self.host
+        if host in ("0.0.0.0", "::"):
+            host = socket.gethostname()
+        if ":" in host:
+            host = f"[{host}]"
+        return f"http://{host}:{self.port}/"
+
+    @property
+    def operator_url(self) -> str:
+        """The operator's URL: with the token when one is required."""
+        return self.url + (f"?token={self.token}" if self.requires_token else "")
+
+    # ------------------------------------------------------------------ life cycle
+    async def start(self) -> str:
+        """Listen; returns the operator's URL."""
+        app = web.Application()
+        app.router.add_get("/", self._index)
+        app.router.add_get("/ws", self._websocket)
+        app.router.add_get("/favicon.ico", self._no_content)
+        app.router.add_static("/static/", STATIC, show_index=False)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port, reuse_address=True)
+        try:
+            await site.start()
+        except OSError as exc:
+            await self._runner.cleanup()
+            raise DashboardError(f"dashboard cannot listen on {self.host}:{self.port}: "
+                                 f"{exc.strerror or exc}") from None
+        if self.port == 0:
+            self.port = site._server.sockets[0].getsockname()[1]  # aiohttp has no API for it
+        self._pusher = asyncio.ensure_future(self._push_loop())
+        return self.operator_url
+
+    async def close(self) -> None:
+        if self._pusher is not None:
+            self._pusher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._pusher
+        for page in list(self._pages):
+            with contextlib.suppress(Exception):
+                await page.ws.close()
+        if self._runner is not None:
+            await self._runner.cleanup()
+
+    async def push_now(self) -> None:
+        """Send a snapshot to every page now (after an action, a seek)."""
+        if self._pages:
+            await self._broadcast()
+
+    # ------------------------------------------------------------------ HTTP
+    async def _index(self, request: web.Request) -> web.StreamResponse:
+        return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+    async def _no_content(self, request: web.Request) -> web.StreamResponse:
+        return web.Response(status=204)
+
+    def _same_origin(self, request: web.Request) -> bool:
+        origin = request.headers.get("Origin")
+        if origin is None:  # not a browser (a script on this machine): no cross-site risk
+            return True
+        return urlsplit(origin).netloc.lower() == request.host.lower()
+
+    async def _websocket(self, request: web.Request) -> web.StreamResponse:
+        if not self._same_origin(request):
+            log.warning("dashboard: refused a WebSocket from origin %s", request.headers.get("Origin"))
+            return web.Response(status=403, text="cross-origin WebSocket refused")
+        given = request.query.get("token", "")
+        can_act = (not self.requires_token) or secrets.compare_digest(given, self.token)
+        ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=1 << 16)
+        await ws.prepare(request)
+        page = _Page(ws, can_act)
+        hello = {"type": "hello", "can_act": can_act, "token_required": self.requires_token,
+                 "actions": sorted(self.source.actions)}
+        if given and not can_act:
+            hello["warning"] = "wrong token: this page is a read-only viewer"
+        await ws.send_str(_dumps(hello))
+        self._pages.add(page)
+        await self._send_state(page, self.source.snapshot())
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    await self._on_message(page, msg.data)
+                elif msg.type == WSMsgType.ERROR:
+                    break
+        finally:
+            self._pages.discard(page)
+        return ws
+
+    # ------------------------------------------------------------------ actions
+    async def _on_message(self, page: _Page, text: str) -> None:
+        try:
+            msg = json.loads(text)
+        except ValueError:
+            msg = None
+        if not isinstance(msg, dict):
+            await page.ws.send_str(_dumps({"type": "result", "ok": False, "error": "not a JSON object"}))
+            return
+        if msg.get("type") != "action":
+            return
+        name = str(msg.get("action", ""))
+        reply = {"type": "result", "id": msg.get("id"), "action": name}
+        if not page.can_act:
+            reply.update(ok=False, error="read-only viewer: actions need the operator's token")
+        elif name not in self.source.actions:
+            reply.update(ok=False, error=f"unknown action {name!r}")
+        elif name in CONFIRM_ACTIONS and msg.get("confirm") is not True:
+            reply.update(ok=False, error=f"{name} must be confirmed")
+        else:
+            try:
+                result = await self.source.act(name, msg)
+            except ValueError as exc:
+                reply.update(ok=False, error=str(exc))
+            else:
+                reply.update(ok=True, **result)
+        with contextlib.suppress(ConnectionError):
+            await page.ws.send_str(_dumps(reply))
+        if reply.get("ok"):
+            await self.push_now()
+
+    # ------------------------------------------------------------------ state
+    async def _push_loop(self) -> None:
+        while True:
+            await asyncio.sleep(1.0 / self.rate_hz)
+            if self._pages:
+                try:
+                    await self._broadcast()
+                except Exception:  # a snapshot must never end the flight
+                    log.exception("dashboard: snapshot failed")
+
+    async def _broadcast(self) -> None:
+        snap = self.source.snapshot()
+        await asyncio.gather(*(self._send_state(p, snap) for p in list(self._pages)))
+
+    async def _send_state(self, page: _Page, snap: dict) -> None:
+        gen = self.source.generation
+        doc = {"type": "state", **snap}
+        if page.generation != gen:
+            page.generation, page.samples, page.events = gen, 0, 0
+            doc["reset"] = True
+            doc["static"] = self.source.static()
+        samples, events = self.source.samples(), self.source.events()
+        doc["samples_add"] = samples[page.samples:]
+        doc["events_add"] = events[page.events:]
+        page.samples, page.events = len(samples), len(events)
+        try:
+            await page.ws.send_str(_dumps(doc))
+        except (ConnectionError, RuntimeError):
+            self._pages.discard(page)

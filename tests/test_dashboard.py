@@ -1,0 +1,262 @@
+"""The dashboard's server, its security and its replay source, without a browser.
+
+A short emulated flight is recorded once (3 vehicles, the root fails so a heir flies); the
+replay source is built from it exactly as ``locus replay --dashboard`` builds it, and served
+on real sockets; a real WebSocket client (aiohttp's) plays the page.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import aiohttp
+import numpy as np
+import pytest
+
+from gcs.cli import main
+from gcs.dashboard.live import LiveSource, event_kind
+from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
+from gcs.dashboard.server import DashboardError, DashboardServer, is_loopback, parse_bind
+from gcs.replay import heir_moves, replay_file
+from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
+from missions.geo import GlobalPoint, LocalFrame
+
+ROOT = Path(__file__).resolve().parents[1]
+LOCUS = [sys.executable, "-m", "gcs.cli"]
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("dash") / "run"
+    subprocess.run(LOCUS + ["fly", "--sim", "3", "--speedup", "20", "--quiet", "--out", str(out),
+                            "--fail", "1@40", "--set", "mission.max_duration_s=80"],
+                   check=True, cwd=ROOT, capture_output=True, timeout=120)
+    return out / "flight.tlog"
+
+
+class FakeWallClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def replay_source(tlog: Path, clock=None) -> tuple[ReplaySource, object, list, list]:
+    rec, _stats = replay_file(tlog)
+    truth = read_run_truth(tlog)
+    frame = LocalFrame(GlobalPoint(*choose_origin(rec, truth)))
+    samples, tracks = local_tables(rec, frame)
+    moves, heals = heir_moves(rec)
+    kw = {"clock": clock} if clock is not None else {}
+    src = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth,
+                       contact_ppm=contact_threshold_ppm(truth), **kw)
+    return src, rec, samples, tracks
+
+
+# --------------------------------------------------------------------------- addresses
+
+
+def test_bind_addresses():
+    assert parse_bind(None) == ("127.0.0.1", 8765)
+    assert parse_bind("0.0.0.0:9000") == ("0.0.0.0", 9000)
+    assert parse_bind(":0") == ("127.0.0.1", 0)
+    assert parse_bind("[::1]:8000") == ("::1", 8000)
+    for bad in ("host:port", "127.0.0.1:70000"):
+        with pytest.raises(DashboardError):
+            parse_bind(bad)
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10")
+
+
+def test_bad_dashboard_address_is_one_line_and_exit_2(capsys):
+    assert main(["fly", "--sim", "2", "--dashboard", "nowhere:port"]) == 2
+    err = capsys.readouterr().err
+    assert "port 'port' is not a number" in err and "Traceback" not in err
+    assert main(["replay", "missing.tlog", "--dashboard"]) == 2
+
+
+def test_event_kinds_of_the_flight_log():
+    assert event_kind("lost: 3, 4") == "loss"
+    assert event_kind("healed in 12.3 s") == "healed"
+    assert event_kind("heir 4 dispatched to slot 0") == "heir"
+    assert event_kind("vehicle 3 is back: rejoining") == "reinsert"
+    assert event_kind("survey ended: converged") == "done"
+    assert event_kind("plume contact: 431.0 ppm at vehicle 1") == "contact"
+    assert event_kind("waiting for vehicles") == "info"
+
+
+# --------------------------------------------------------------------------- replay source
+
+
+def test_replay_source_follows_the_reconstruction(flight):
+    clock = FakeWallClock()
+    src, rec, samples, tracks = replay_source(flight, clock)
+    assert src.duration_s == pytest.approx(rec.end_s)
+    assert sorted(src.static()["sysids"]) == sorted(rec.vehicles)
+    # at t = 0 nothing has been sampled yet; seek to the loss of vehicle 1 plus 5 s
+    loss_t = next(t for t, s in rec.losses if s == 1)
+    asyncio.run(src.act("seek", {"t_s": loss_t + 5}))
+    snap = src.snapshot()
+    assert snap["replay"]["t_s"] == pytest.approx(loss_t + 5, abs=0.01)
+    by = {v["sysid"]: v for v in snap["vehicles"]}
+    assert by[1]["lost"] and by[1]["link"] == "LOST"
+    assert not by[2]["lost"]
+    assert len(src.samples()) == sum(1 for r in samples if r[0] <= loss_t + 5)
+    # vehicle 2's position is its track interpolated at that time
+    mine = np.array([(r[0], r[6], r[7]) for r in tracks if r[1] == 2])
+    assert by[2]["x"] == pytest.approx(np.interp(loss_t + 5, mine[:, 0], mine[:, 1]), abs=0.01)
+    assert by[2]["y"] == pytest.approx(np.interp(loss_t + 5, mine[:, 0], mine[:, 2]), abs=0.01)
+    kinds = [e["kind"] for e in src.events()]
+    assert "loss" in kinds and "takeoff" in kinds and "heir" in kinds
+    assert "healed" not in kinds or src.events()[kinds.index("healed")]["t_s"] <= loss_t + 5
+    # playing advances the replay clock by wall time x speed; rewinding starts a new generation
+    gen = src.generation
+    asyncio.run(src.act("speed", {"speed": 4}))
+    asyncio.run(src.act("play", {}))
+    clock.t += 2.5
+    assert src.snapshot()["replay"]["t_s"] == pytest.approx(loss_t + 15, abs=0.01)
+    assert src.generation == gen
+    asyncio.run(src.act("seek", {"t_s": 1.0}))
+    src.snapshot()
+    assert src.generation == gen + 1 and len(src.samples()) == sum(1 for r in samples if r[0] <= 1.0)
+    # the clock stops at the end of the log
+    clock.t += 10_000
+    snap = src.snapshot()
+    assert snap["replay"]["t_s"] == pytest.approx(src.duration_s, abs=0.01) and not snap["replay"]["playing"]
+    with pytest.raises(ValueError):
+        asyncio.run(src.act("speed", {"speed": -1}))
+    with pytest.raises(ValueError):
+        asyncio.run(src.act("seek", {"t_s": "soon"}))
+
+
+# --------------------------------------------------------------------------- server
+
+
+async def _session(url: str, *, origin: str | None = None):
+    session = aiohttp.ClientSession()
+    headers = {"Origin": origin} if origin else {}
+    try:
+        ws = await session.ws_connect(url, headers=headers)
+    except BaseException:
+        await session.close()
+        raise
+    return session, ws
+
+
+async def _recv(ws, type_: str) -> dict:
+    while True:
+        msg = json.loads((await ws.receive(timeout=5)).data)
+        if msg["type"] == type_:
+            return msg
+
+
+def test_loopback_page_acts_and_gets_increments(flight):
+    src, _rec, samples, _ = replay_source(flight)
+
+    async def go():
+        server = DashboardServer(src, "127.0.0.1", 0, rate_hz=20)
+        url = await server.start()
+        assert not server.requires_token and "token" not in url
+        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws")
+        try:
+            hello = await _recv(ws, "hello")
+            assert hello["can_act"] and set(hello["actions"]) == {"play", "pause", "speed", "seek"}
+            first = await _recv(ws, "state")
+            assert first["reset"] and first["static"]["mode"] == "replay"
+            await ws.send_str(json.dumps({"type": "action", "id": 7, "action": "seek", "t_s": src.duration_s}))
+            result = await _recv(ws, "result")
+            assert result["ok"] and result["id"] == 7
+            got = 0
+            while got < len(samples):  # the samples arrive once each, in increments
+                state = await _recv(ws, "state")
+                got += len(state["samples_add"])
+            assert got == len(samples)
+            await ws.send_str(json.dumps({"type": "action", "action": "warp"}))
+            assert "unknown action" in (await _recv(ws, "result"))["error"]
+            # the page and its assets are served from the package
+            async with session.get(f"http://127.0.0.1:{server.port}/") as r:
+                assert r.status == 200 and "LoCUS dashboard" in await r.text()
+            async with session.get(f"http://127.0.0.1:{server.port}/static/app.js") as r:
+                assert r.status == 200 and "WebSocket" in await r.text()
+        finally:
+            await ws.close()
+            await session.close()
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_other_address_needs_the_token_and_viewers_are_read_only(flight):
+    src, *_ = replay_source(flight)
+
+    async def go():
+        server = DashboardServer(src, "0.0.0.0", 0, rate_hz=20)
+        url = await server.start()
+        assert server.requires_token and url.endswith(f"?token={server.token}")
+        base = f"ws://127.0.0.1:{server.port}/ws"
+        try:
+            for query, can_act in (("", False), ("?token=wrong", False), (f"?token={server.token}", True)):
+                session, ws = await _session(base + query)
+                try:
+                    hello = await _recv(ws, "hello")
+                    assert hello["can_act"] is can_act and hello["token_required"]
+                    await ws.send_str(json.dumps({"type": "action", "action": "seek", "t_s": 5}))
+                    result = await _recv(ws, "result")
+                    assert result["ok"] is can_act
+                    if not can_act:
+                        assert "read-only" in result["error"]
+                finally:
+                    await ws.close()
+                    await session.close()
+            # a page of another web site cannot open the WebSocket
+            with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+                await _session(base + f"?token={server.token}", origin="http://evil.example")
+            assert exc.value.status == 403
+        finally:
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_abort_and_kill_must_be_confirmed():
+    async def go():
+        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20)
+        await server.start()
+        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws",
+                                     origin=f"http://127.0.0.1:{server.port}")
+        try:
+            state = await _recv(ws, "state")
+            assert state["headline"]["phase"] == "waiting for vehicles" and state["vehicles"] == []
+            await ws.send_str(json.dumps({"type": "action", "action": "kill"}))
+            assert (await _recv(ws, "result"))["error"] == "kill must be confirmed"
+            await ws.send_str(json.dumps({"type": "action", "action": "kill", "confirm": True}))
+            assert "not started" in (await _recv(ws, "result"))["error"]
+        finally:
+            await ws.close()
+            await session.close()
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_port_in_use_is_one_clear_error():
+    async def go():
+        first = DashboardServer(LiveSource(), "127.0.0.1", 0)
+        await first.start()
+        try:
+            second = DashboardServer(LiveSource(), "127.0.0.1", first.port)
+            second_error = None
+            try:
+                await second.start()
+            except DashboardError as exc:
+                second_error = str(exc)
+            assert second_error and f"127.0.0.1:{first.port}" in second_error
+        finally:
+            await first.close()
+
+    asyncio.run(go())

@@ -1,0 +1,242 @@
+"""The dashboard in a real headless browser (Debian's Chromium driven by Playwright).
+
+One emulated survey is flown with ``locus fly --dashboard``: the page must show every
+vehicle in its table; the root vehicle is killed and must be marked lost, with the heir's
+dispatch and the heal in the timeline; Pause must stop the waypoints (checked in the
+flight's own tlog: no guided target leaves the ground station while paused) and Resume
+start them again; Abort, confirmed, brings the swarm home. The recorded flight is then
+replayed with ``locus replay --dashboard`` and scrubbed to a time.
+
+Screenshots go to the test's folder, and to ``$LOCUS_SCREENSHOT_DIR`` when it is set (the
+user guide's pictures come from there). The tests skip when Chromium or Playwright is
+missing, unless ``LOCUS_REQUIRE_BROWSER=1`` (set by ``.ci/run``, which installs them).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.replay import fast_messages, replay_file
+from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
+from missions.geo import GlobalPoint, LocalFrame
+
+ROOT = Path(__file__).resolve().parents[1]
+LOCUS = [sys.executable, "-m", "gcs.cli"]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+REQUIRED = os.environ.get("LOCUS_REQUIRE_BROWSER") == "1"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+
+try:
+    from playwright.sync_api import expect, sync_playwright
+except ImportError:  # pragma: no cover - the dev extras install it
+    sync_playwright = None
+
+if sync_playwright is None or CHROMIUM is None:
+    reason = "Playwright and Debian's chromium are needed (apt-get install chromium)"
+    if REQUIRED:
+        raise RuntimeError(f"LOCUS_REQUIRE_BROWSER=1 but {reason}")
+    pytestmark = pytest.mark.skip(reason=reason)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _screenshot(page, tmp_path: Path, name: str) -> Path:
+    path = tmp_path / name
+    page.screenshot(path=str(path))
+    assert path.stat().st_size > 10_000  # a rendered page, not an empty one
+    extra = os.environ.get("LOCUS_SCREENSHOT_DIR")
+    if extra:
+        Path(extra).mkdir(parents=True, exist_ok=True)
+        shutil.copy(path, Path(extra) / name)
+    return path
+
+
+class Process:
+    """A ``locus`` command in the background, its stderr read for the dashboard's URL."""
+
+    def __init__(self, args: list[str], log: Path):
+        self.log = log
+        self._file = open(log, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(LOCUS + args, cwd=ROOT, stdout=self._file, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+
+    def url(self, timeout_s: float = 60.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m = re.search(r"dashboard: (http://\S+)", self.log.read_text())
+            if m:
+                return m.group(1)
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        raise AssertionError(f"no dashboard URL; output:\n{self.log.read_text()}")
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise AssertionError(f"still running after {timeout_s} s; output:\n{self.log.read_text()}") from None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+        self._file.close()
+
+
+def _targets_sent(tlog: Path, t0_unix: float, t1_unix: float) -> int:
+    """Guided targets the ground station (sysid 255) sent between two times of its clock."""
+    n = 0
+    for t, msg in fast_messages(tlog, types=("SET_POSITION_TARGET_GLOBAL_INT",)):
+        if (t0_unix <= t <= t1_unix and msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"
+                and msg.get_srcSystem() == 255):
+            n += 1
+    return n
+
+
+@pytest.fixture(scope="module")
+def live_flight(browser, tmp_path_factory):
+    """Fly the survey with the dashboard open and drive it from the page; returns the run folder
+    and what the page showed."""
+    tmp = tmp_path_factory.mktemp("dashboard")
+    out = tmp / "run"
+    fly = Process(["fly", "--sim", "6", "--speedup", "8", "--fail", "1@60", "--dashboard", "127.0.0.1:0",
+                   "--out", str(out), "--log-style", "plain"], tmp / "fly.log")
+    seen: dict = {"tmp": tmp}
+    try:
+        url = fly.url()
+        page = browser.new_page(viewport={"width": 1500, "height": 900})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(url)
+        expect(page.locator("#mode-badge")).to_have_text("live flight", timeout=60_000)
+        expect(page.locator("#vehicle-count")).to_have_text("6", timeout=60_000)
+        expect(page.locator("#vehicles tbody tr")).to_have_count(6)
+        seen["rows"] = page.locator("#vehicles tbody tr").evaluate_all("rs => rs.map(r => +r.dataset.sysid)")
+        # vehicle 1 (the formation's root) is killed at 60 s: lost, a heir flies, healed
+        expect(page.locator('#vehicles tr[data-sysid="1"]')).to_have_class(re.compile(r"\blost\b"),
+                                                                          timeout=90_000)
+        expect(page.locator('#events li[data-kind="heir"]').first).to_be_visible(timeout=30_000)
+        expect(page.locator('#events li[data-kind="healed"]').first).to_be_visible(timeout=90_000)
+        seen["lost_class"] = page.locator('#vehicles tr[data-sysid="1"]').get_attribute("class")
+        seen["lost_count"] = page.locator("#lost-count").inner_text()
+        _screenshot(page, tmp, "dashboard-live.png")
+        # Pause: the swarm holds, and no waypoint leaves the ground station until Resume
+        page.click("#pause")
+        expect(page.locator("#action-result")).to_contain_text("paused", timeout=10_000)
+        expect(page.locator("#phase")).to_contain_text("(paused)", timeout=10_000)
+        seen["result_text"] = page.locator("#action-result").inner_text()
+        waypoints = page.locator("#waypoints").inner_text()
+        unix = "window.dashboard.state.unix_s"  # the ground station's clock: the tlog's stamps
+        time.sleep(1.5)  # the hold targets themselves are sent at the pause
+        t_a = page.evaluate(unix)
+        time.sleep(4.0)
+        t_b = page.evaluate(unix)
+        seen["waypoints_paused"] = (waypoints, page.locator("#waypoints").inner_text())
+        page.click("#resume")
+        expect(page.locator("#phase")).not_to_contain_text("(paused)", timeout=10_000)
+        time.sleep(4.0)
+        t_c = page.evaluate(unix)
+        # Abort asks first; cancelled, nothing happens; confirmed, every vehicle returns home
+        page.click("#abort")
+        expect(page.locator("#confirm")).to_be_visible()
+        page.click("#confirm-no")
+        expect(page.locator("#confirm")).to_be_hidden()
+        page.click("#abort")
+        page.click("#confirm-yes")
+        expect(page.locator("#action-result")).to_contain_text("returns home", timeout=20_000)
+        seen["abort_text"] = page.locator("#action-result").inner_text()
+        seen["errors"] = errors
+        page.close()
+        assert fly.wait(240) == 0
+        tlog = out / "flight.tlog"
+        seen["paused_targets"] = _targets_sent(tlog, t_a, t_b)
+        seen["resumed_targets"] = _targets_sent(tlog, t_b + 4.0, t_c)
+        seen["log"] = fly.log.read_text()
+    finally:
+        fly.stop()
+    seen["out"] = out
+    return seen
+
+
+def test_live_dashboard_shows_the_swarm_and_its_heal(live_flight):
+    assert sorted(live_flight["rows"]) == [1, 2, 3, 4, 5, 6]
+    assert live_flight["lost_class"] == "lost" and live_flight["lost_count"] == "1"
+    assert live_flight["errors"] == []
+    log = live_flight["log"]
+    assert re.search(r"heir \d dispatched to slot 0", log) and "healed in" in log
+
+
+def test_pause_stops_the_waypoints_and_resume_restarts_them(live_flight):
+    before, after = live_flight["waypoints_paused"]
+    assert before == after
+    assert live_flight["paused_targets"] == 0
+    assert live_flight["resumed_targets"] > 0  # the check can see targets when there are some
+    assert "holding" in live_flight["result_text"]
+
+
+def test_abort_reports_each_vehicle_and_ends_the_survey(live_flight):
+    text = live_flight["abort_text"]
+    assert re.findall(r"\b[2-6]: ACCEPTED", text)
+    assert "survey ended: aborted by operator" in live_flight["log"]
+
+
+def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
+    tmp = live_flight["tmp"]
+    tlog = live_flight["out"] / "flight.tlog"
+    rec, _ = replay_file(tlog)
+    frame = LocalFrame(GlobalPoint(*choose_origin(rec, read_run_truth(tlog))))
+    _samples, tracks = local_tables(rec, frame)
+    loss_t = next(t for t, s in rec.losses if s == 1)
+    replay = Process(["replay", str(tlog), "--no-fit", "--dashboard", "127.0.0.1:0"], tmp / "replay.log")
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 900})
+        page.goto(replay.url())
+        expect(page.locator("#mode-badge")).to_have_text("replay", timeout=20_000)
+        expect(page.locator("#replay-bar")).to_be_visible()
+        for t in (loss_t + 10.0, loss_t - 10.0):
+            page.locator("#scrubber").fill(f"{t:.1f}")
+            page.locator("#scrubber").dispatch_event("input")
+            expect(page.locator("#replay-time")).to_contain_text(f"{t:.1f} s /", timeout=10_000)
+            row = page.locator('#vehicles tr[data-sysid="1"]')
+            if t > loss_t:
+                expect(row).to_have_class(re.compile(r"\blost\b"))
+            else:
+                expect(row).not_to_have_class(re.compile(r"\blost\b"))
+            state = page.evaluate("window.dashboard.state")
+            v2 = next(v for v in state["vehicles"] if v["sysid"] == 2)
+            mine = np.array([(r[0], r[6], r[7]) for r in tracks if r[1] == 2])
+            assert v2["x"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 1]), abs=0.02)
+            assert v2["y"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 2]), abs=0.02)
+        page.locator("#scrubber").fill(f"{loss_t + 10.0:.1f}")
+        page.locator("#scrubber").dispatch_event("input")
+        page.click("#play")
+        expect(page.locator("#play")).to_have_text("Pause", timeout=10_000)
+        time.sleep(1.0)
+        t_now = page.evaluate("window.dashboard.state.replay.t_s")
+        assert t_now > loss_t + 10.5  # playing at 10x
+        _screenshot(page, tmp, "dashboard-replay.png")
+        page.close()
+    finally:
+        replay.stop()
