@@ -140,6 +140,11 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator('#events li[data-kind="heir"]').first).to_be_visible(timeout=30_000)
         expect(page.locator('#events li[data-kind="healed"]').first).to_be_visible(timeout=90_000)
         seen["lost_class"] = page.locator('#vehicles tr[data-sysid="1"]').get_attribute("class")
+        # clicking an event centres the map where it happened
+        loss = page.locator('#events li[data-kind="loss"]').first
+        loss.click()
+        event = page.evaluate("window.dashboard.events.find(e => e.kind === 'loss')")
+        seen["centred"] = (event["x"], event["y"], page.evaluate("[window.dashboardView.cx, window.dashboardView.cy]"))
         seen["lost_count"] = page.locator("#lost-count").inner_text()
         _screenshot(page, tmp, "dashboard-live.png")
         # Pause: the swarm holds, and no waypoint leaves the ground station until Resume
@@ -167,6 +172,12 @@ def live_flight(browser, tmp_path_factory):
         page.click("#confirm-yes")
         expect(page.locator("#action-result")).to_contain_text("returns home", timeout=20_000)
         seen["abort_text"] = page.locator("#action-result").inner_text()
+        # Kill, confirmed: every vehicle is disarmed at once (they fall: the flight ends)
+        page.click("#kill")
+        expect(page.locator("#confirm-text")).to_contain_text("KILL")
+        page.click("#confirm-yes")
+        expect(page.locator("#action-result")).to_contain_text("disarmed", timeout=20_000)
+        seen["kill_text"] = page.locator("#action-result").inner_text()
         seen["errors"] = errors
         page.close()
         assert fly.wait(240) == 0
@@ -196,10 +207,16 @@ def test_pause_stops_the_waypoints_and_resume_restarts_them(live_flight):
     assert "holding" in live_flight["result_text"]
 
 
-def test_abort_reports_each_vehicle_and_ends_the_survey(live_flight):
-    text = live_flight["abort_text"]
-    assert re.findall(r"\b[2-6]: ACCEPTED", text)
+def test_abort_and_kill_report_each_vehicle(live_flight):
+    assert len(re.findall(r"\b[2-6]: ACCEPTED", live_flight["abort_text"])) == 5
     assert "survey ended: aborted by operator" in live_flight["log"]
+    assert len(re.findall(r"\b[1-6]: [A-Z_]+", live_flight["kill_text"])) == 6
+    assert len(re.findall(r"\b[2-6]: ACCEPTED", live_flight["kill_text"])) == 5
+
+
+def test_clicking_an_event_centres_the_map_there(live_flight):
+    x, y, (cx, cy) = live_flight["centred"]
+    assert x is not None and (cx, cy) == pytest.approx((x, y))
 
 
 def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):

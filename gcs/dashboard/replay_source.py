@@ -88,8 +88,8 @@ class ReplaySource:
         self._truth = truth
         self._fit = fit
         self._tracks = {sid: _Track([r for r in tracks if r[1] == sid]) for sid in rec.vehicles}
-        self._sample_rows = [[round(r[0], 2), r[1], round(r[5], 2), round(r[6], 2), round(r[7], 2)]
-                             for r in samples]
+        self._sample_rows = [[round(float(r[0]), 2), int(r[1]), round(float(r[5]), 2), round(float(r[6]), 2),
+                              round(float(r[7]), 2)] for r in samples]
         self._sample_t = [r[0] for r in self._sample_rows]
         self._moves = moves
         self._events = self._build_events(heals, contact_ppm)
@@ -243,8 +243,10 @@ class ReplaySource:
         for t, sid in self.rec.returns:
             ev.append((t, "reinsert", f"vehicle {sid} is back", [sid]))
         for m in self._moves:
-            ev.append((m["descend_s"], "heir", f"heir {m['sysid']} dispatched (loss of {m['loss']['sysid']})",
-                       [m["sysid"]]))
+            # a log does not say whether a move replaced the lost vehicle or rebalanced the tree
+            text = (f"heir or rebalance: vehicle {m['sysid']} moves to a new slot "
+                    f"(after the loss of {m['loss']['sysid']})")
+            ev.append((m["descend_s"], "heir", text, [m["sysid"]]))
         for h in heals:
             if h.get("end_s") is not None:
                 text = f"healed in {h['recovery_s']:.1f} s (loss of {h['loss']['sysid']})"

@@ -193,14 +193,17 @@ function addEvent(e) {
     if (e.x !== null && e.x !== undefined) { view.cx = e.x; view.cy = e.y; view.auto = false; view.touched = true; markDirty(); }
     if (store.static.mode === "replay" && store.hello && store.hello.can_act) send("seek", { t_s: e.t_s });
   });
-  $("events").appendChild(li);
-  li.scrollIntoView({ block: "nearest" });
+  const list = $("events");
+  const atEnd = list.scrollTop + list.clientHeight >= list.scrollHeight - 4;
+  list.appendChild(li);
+  if (atEnd) list.scrollTop = list.scrollHeight; // follow the newest unless the operator scrolled up
 }
 
 // ------------------------------------------------------------------ map
 const map = $("map");
 const ctx = map.getContext("2d");
 const view = { cx: 0, cy: 0, scale: 2, auto: true, touched: false }; // scale: px per metre
+window.dashboardView = view;
 let dirty = true;
 const markDirty = () => { dirty = true; };
 
