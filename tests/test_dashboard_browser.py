@@ -232,7 +232,7 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
         page.goto(replay.url())
         expect(page.locator("#mode-badge")).to_have_text("replay", timeout=20_000)
         expect(page.locator("#replay-bar")).to_be_visible()
-        for t in (loss_t + 10.0, loss_t - 10.0):
+        for t in (round(loss_t + 10.0, 1), round(loss_t - 10.0, 1)):  # the scrubber's step: 0.1 s
             page.locator("#scrubber").fill(f"{t:.1f}")
             page.locator("#scrubber").dispatch_event("input")
             expect(page.locator("#replay-time")).to_contain_text(f"{t:.1f} s /", timeout=10_000)
