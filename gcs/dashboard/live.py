@@ -139,13 +139,17 @@ class LiveSource:
         lost = runner.lost
         for row in rows:
             row["lost"] = row["sysid"] in lost
+            for k, v in row.items():  # no reading yet, no battery report: null, not NaN
+                if isinstance(v, float) and not math.isfinite(v):
+                    row[k] = None
         if t - self._last_trail >= TRAIL_EVERY_S:
             self._last_trail = t
             for row in rows:
                 if row.get("x") is not None and not row["lost"]:
                     self._trails[row["sysid"]].append((round(row["x"], 2), round(row["y"], 2)))
         s = view.strategy
-        head = view.headline()
+        head = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in view.headline().items()}
         doc = {"t_s": round(t, 2), "unix_s": round(runner.clock.unix_s(), 3), "headline": head,
                "paused": runner.paused, "vehicles": rows,
                "trails": {str(k): list(v) for k, v in self._trails.items()}}

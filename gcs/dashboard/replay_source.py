@@ -24,7 +24,8 @@ import numpy as np
 __all__ = ["ReplaySource", "contact_threshold_ppm", "run_config"]
 
 TRAIL_S = 120.0
-MAX_STATUSTEXTS = 200
+MAX_STATUSTEXTS = 200  # per vehicle
+STATUSTEXT_REPEAT_S = 10.0
 
 
 class _Track:
@@ -236,8 +237,13 @@ class ReplaySource:
                 ev.append((t, "rtl" if mode == "RTL" else "info", f"vehicle {v.sysid} mode {mode}", [v.sysid]))
             for g in v.gaps:
                 ev.append((g["stale_at_s"], "link", f"vehicle {v.sysid} link STALE", [v.sysid]))
-            for t, text in v.statustexts[:MAX_STATUSTEXTS]:
-                ev.append((t, "info", f"vehicle {v.sysid}: {text}", [v.sysid]))
+            last: dict[str, float] = {}  # an autopilot repeating itself is one event per 10 s
+            kept = 0
+            for t, text in v.statustexts:
+                if t - last.get(text, -math.inf) >= STATUSTEXT_REPEAT_S and kept < MAX_STATUSTEXTS:
+                    ev.append((t, "info", f"vehicle {v.sysid}: {text}", [v.sysid]))
+                    kept += 1
+                last[text] = t
         for t, sid in self.rec.losses:
             ev.append((t, "loss", f"lost: {sid}", [sid]))
         for t, sid in self.rec.returns:

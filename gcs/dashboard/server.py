@@ -92,7 +92,11 @@ def _finite(obj):
 
 
 def _dumps(doc: dict) -> str:
-    return json.dumps(_finite(doc), separators=(",", ":"), default=str)
+    """Compact JSON; NaN and infinities (not JSON) become null, on the slow path only."""
+    try:
+        return json.dumps(doc, separators=(",", ":"), default=str, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(doc), separators=(",", ":"), default=str)
 
 
 class _Page:
@@ -212,7 +216,7 @@ class DashboardServer:
             hello["warning"] = "wrong token: this page is a read-only viewer"
         await ws.send_str(_dumps(hello))
         self._pages.add(page)
-        await self._send_state(page, self.source.snapshot())
+        await self._send_state(page, _dumps(self.source.snapshot()))
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
@@ -265,21 +269,23 @@ class DashboardServer:
                     log.exception("dashboard: snapshot failed")
 
     async def _broadcast(self) -> None:
-        snap = self.source.snapshot()
+        snap = _dumps(self.source.snapshot())  # encoded once for every page
         await asyncio.gather(*(self._send_state(p, snap) for p in list(self._pages)))
 
-    async def _send_state(self, page: _Page, snap: dict) -> None:
+    async def _send_state(self, page: _Page, snap: str) -> None:
+        """The snapshot (JSON, shared by the pages) with this page's increments."""
         gen = self.source.generation
-        doc = {"type": "state", **snap}
+        own: dict = {"type": "state"}
         if page.generation != gen:
             page.generation, page.samples, page.events = gen, 0, 0
-            doc["reset"] = True
-            doc["static"] = self.source.static()
+            own["reset"] = True
+            own["static"] = self.source.static()
         samples, events = self.source.samples(), self.source.events()
-        doc["samples_add"] = samples[page.samples:]
-        doc["events_add"] = events[page.events:]
+        own["samples_add"] = samples[page.samples:]
+        own["events_add"] = events[page.events:]
         page.samples, page.events = len(samples), len(events)
+        text = _dumps(own)[:-1] + "," + snap[1:] if snap != "{}" else _dumps(own)
         try:
-            await page.ws.send_str(_dumps(doc))
+            await page.ws.send_str(text)
         except (ConnectionError, RuntimeError):
             self._pages.discard(page)
