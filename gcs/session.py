@@ -414,8 +414,10 @@ def _dashboard_truth(sim: SimSetup | None, record: FlightRecord, outline) -> dic
         return None
     tx, ty = record.true_max_xy_m
     ex, ey = sim.true_max_xy_m()  # the same point in the emulator's frame: shift the outline
-    shifted = [[[round(x + tx - ex, 1), round(y + ty - ey, 1)] for x, y in line] for line in outline or []]
-    return {"max_xy_m": [tx, ty], "outline_m": shifted}
+    dx, dy = tx - ex, ty - ey
+    shifted = [[[round(x + dx, 1), round(y + dy, 1)] for x, y in line] for line in outline or []]
+    sx, sy = sim.source_m
+    return {"max_xy_m": [tx, ty], "source_xy_m": [sx + dx, sy + dy], "outline_m": shifted}
 
 
 def _sim_truth(sim: SimSetup, truth: tuple[float, float], frame: LocalFrame) -> tuple[float, float]:

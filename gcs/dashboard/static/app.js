@@ -323,6 +323,7 @@ function drawMap() {
       line.forEach(([x, y], i) => { const [px, py] = toPx(x, y); if (i) ctx.lineTo(px, py); else ctx.moveTo(px, py); });
       ctx.stroke();
     }
+    if (st.truth.source_xy_m) marker(...toPx(...st.truth.source_xy_m), "◆", "#ff5ec4", 13 * dpr);
     if (st.truth.max_xy_m) marker(...toPx(...st.truth.max_xy_m), "✚", "#ff5ec4", 16 * dpr);
   }
   // CO2 samples
