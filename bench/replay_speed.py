@@ -4,8 +4,10 @@ Builds a big synthetic tlog by concatenating copies of ``--tlog`` (each copy re-
 follow the previous one, frames unchanged) up to ``--frames`` frames, then on that same
 file, in one run, measures
 
-* ours: :func:`gcs.replay.replay_file` (scan, CRC check, decode the needed types, feed the
-  fleet, reconstruct) in this process, frames per wall second;
+* ours: :func:`gcs.replay.replay_file` (scan and CRC-check every frame; heartbeats, home,
+  status texts and commands decoded by pymavlink's classes and fed one by one through the
+  fleet; positions, CO2 readings and guided targets decoded per chunk with numpy and
+  reconstructed vectorised; no plume fit, no files) in this process, frames per wall second;
 * mavlogdump: ``mavlogdump.py FILE`` printing every message to /dev/null (a subprocess,
   whose interpreter start-up is included: under a second here);
 
@@ -72,7 +74,7 @@ def main() -> None:
         dump_s = time.perf_counter() - t
     ours, theirs = n / ours_s, n / dump_s
     print(f"log: {n} frames, {size_mb:.1f} MB (copies of {args.tlog.name}); "
-          f"{rec.messages} decoded by the fast path, {len(rec.vehicles)} vehicles")
+          f"{rec.messages} decoded ({100 * rec.messages / n:.0f} %), {len(rec.vehicles)} vehicles")
     print(f"ours (replay + reconstruction): {ours_s:6.2f} s  {ours:10,.0f} frames/s")
     print(f"mavlogdump.py (printing):       {dump_s:6.2f} s  {theirs:10,.0f} frames/s")
     print(f"ratio: {ours / theirs:.1f}x (goal >= 5x)")

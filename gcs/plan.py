@@ -31,7 +31,10 @@ Flight time per vehicle (seconds), with ArduCopter's defaults where the plan has
   hovering at every spiral waypoint (the CO2 reading);
 * RTL: climb to the vehicle's ``RTL_ALT`` (staggered: ``rtl_alt_base + k * step``), fly
   home, loiter ``RTL_LOIT_TIME`` (5 s), descend at ``WPNAV_SPEED_DN`` (1.5 m/s) to 10 m and
-  at ``LAND_SPEED`` (0.5 m/s) below.
+  at ``LAND_SPEED`` (0.5 m/s) below. With rally points, ArduCopter's RTL goes instead to
+  the nearest rally point when it is within ``RALLY_LIMIT_KM`` (0.3 km) and nearer than
+  home (``RALLY_INCL_HOME`` 1), at the higher of the rally point's altitude and
+  ``RTL_ALT``, and lands there (on ground as high as home: the plan knows no terrain).
 
 The margin is battery endurance minus flight time. The area covered is an estimate: the
 length of the centre's path times the formation's width (``2 * height * r_max``; the
@@ -42,8 +45,9 @@ Warnings (never errors: the plan is for review) are raised when the flight does 
 the battery or leaves it less than the reserve, when a waypoint or a track between
 waypoints leaves the fence (circle about home, inclusion zones, exclusion zones; every
 inclusion zone must hold the vehicle, as ArduPilot requires) or the altitude or a return
-altitude reaches the fence ceiling, and when a parent-child link of the formation exceeds
-the radio range.
+altitude reaches the fence ceiling, when a rally point lies outside the fence or is so high
+that vehicles returning to it would lose their staggered return altitudes, and when a
+parent-child link of the formation exceeds the radio range.
 
 Pure: no I/O (file formats are in :mod:`gcs.plan_formats`, the picture in
 :mod:`gcs.plan_map`).
@@ -92,6 +96,8 @@ ACCEL_M_S2 = 2.5
 """ArduCopter ``WPNAV_ACCEL`` default, m/s^2."""
 FENCE_CHECK_STEP_M = 2.0
 """Tracks are checked against the fence at points this far apart, metres."""
+RALLY_LIMIT_M = 300.0
+"""ArduPilot ``RALLY_LIMIT_KM`` default (0.3 km): a farther rally point is not used, metres."""
 
 
 class PlanError(ValueError):
@@ -175,6 +181,8 @@ class PlanRequest:
             which then starts at the last of them.
         rtl_alt_base_m, rtl_alt_step_m: vehicle ``k`` returns at ``base + k * step``.
         sysids: MAVLink system id of each vehicle in launch order (default ``1..N``).
+        rally_points_deg: rally points ``(lat, lon, alt)``, the altitude in metres above
+            home (> 0): where RTL may go instead of home (see the module docstring).
     """
 
     home: GlobalPoint
@@ -194,6 +202,7 @@ class PlanRequest:
     rtl_alt_base_m: float = 15.0
     rtl_alt_step_m: float = 2.0
     sysids: tuple[int, ...] | None = None
+    rally_points_deg: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.drones, bool) or not isinstance(self.drones, int) or self.drones < 1:
@@ -217,12 +226,20 @@ class PlanRequest:
             if len(set(self.sysids)) != len(self.sysids) or not all(
                     1 <= s <= 254 for s in self.sysids):
                 raise PlanError(f"system ids must be distinct and in [1, 254]: {list(self.sysids)}")
+        for k, point in enumerate(self.rally_points_deg, start=1):
+            if len(point) != 3:
+                raise PlanError(f"rally point {k}: expected (lat, lon, alt), got {point!r}")
+            lat, lon, alt = point
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                raise PlanError(f"rally point {k}: {lat:g}, {lon:g} is not a latitude, longitude")
+            if not (math.isfinite(alt) and alt > 0):
+                raise PlanError(f"rally point {k}: altitude must be > 0 m above home, got {alt:g}")
 
 
 @dataclass(frozen=True, slots=True)
 class Warning_:
     """One warning of a plan: a kind (``battery``, ``reserve``, ``fence``, ``fence_alt``,
-    ``radio_range``) and a one-line message."""
+    ``rally``, ``radio_range``) and a one-line message."""
 
     kind: str
     message: str
@@ -241,8 +258,12 @@ class VehiclePlan:
         offset_m: slot offset from the swarm centre, east and north metres.
         xy_m: its waypoints (the centre route + offset), shape ``(n, 2)``, local metres.
         lat_deg, lon_deg: the same waypoints in WGS-84, shape ``(n,)``.
-        rtl_alt_m: its return altitude above home, metres.
+        rtl_alt_m: its ``RTL_ALT`` above home, metres.
         times_s: ``takeoff``, ``assembly``, ``route``, ``sampling``, ``rtl`` seconds.
+        returns_to: the rally point (index into ``rally_points_deg``) its RTL at the end of
+            the search goes to, or ``None`` for home.
+        return_alt_m: the altitude of that return above home, metres (``RTL_ALT``, or a
+            higher rally point's altitude).
     """
 
     sysid: int
@@ -258,6 +279,8 @@ class VehiclePlan:
     lon_deg: np.ndarray
     rtl_alt_m: float
     times_s: dict[str, float]
+    returns_to: int | None = None
+    return_alt_m: float = 0.0
 
     @property
     def flight_s(self) -> float:
@@ -284,6 +307,7 @@ class Plan:
         battery_radius_m: the spiral radius the battery allows when the full search does not
             fit, else ``None``.
         warnings: what to look at before flying.
+        rally_xy_m: the rally points in local metres, shape ``(r, 2)``.
     """
 
     request: PlanRequest
@@ -298,6 +322,7 @@ class Plan:
     coverage: dict[str, float]
     battery_radius_m: float | None
     warnings: list[Warning_]
+    rally_xy_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
 
     @property
     def worst(self) -> VehiclePlan:
@@ -343,15 +368,35 @@ def _densify(xy: np.ndarray, step_m: float) -> np.ndarray:
     return np.vstack([xy[idx] + seg[idx] * frac[:, None], xy[-1:]])
 
 
-def _rtl_s(climb_m: float, home_distance_m, rtl_alt_m: float, cruise: PointMass):
-    """Seconds of an ArduCopter RTL (climb, fly home, loiter, descend, land); vectorised
-    over ``home_distance_m``."""
+def _rtl_s(climb_m, distance_m, rtl_alt_m, cruise: PointMass):
+    """Seconds of an ArduCopter RTL (climb, fly to the return point, loiter, descend, land);
+    vectorised over its arguments."""
     climb = PointMass(CLIMB_SPEED_M_S, ACCEL_M_S2)
     down = PointMass(DESCENT_SPEED_M_S, ACCEL_M_S2)
-    fast = max(rtl_alt_m - LAND_ALT_LOW_M, 0.0)
-    slow = min(rtl_alt_m, LAND_ALT_LOW_M)
-    return (climb.duration_s(max(climb_m, 0.0)) + cruise.duration_s(home_distance_m)
+    fast = np.maximum(np.asarray(rtl_alt_m, dtype=float) - LAND_ALT_LOW_M, 0.0)
+    slow = np.minimum(rtl_alt_m, LAND_ALT_LOW_M)
+    return (climb.duration_s(np.maximum(climb_m, 0.0)) + cruise.duration_s(distance_m)
             + RTL_LOITER_S + down.duration_s(fast) + slow / LAND_SPEED_M_S)
+
+
+def _return_points(xy: np.ndarray, rally_xy: np.ndarray, rally_alt: np.ndarray,
+                   rtl_alt_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where ArduCopter's RTL goes from each point of ``xy`` (AP_Rally): the nearest rally
+    point if it is within :data:`RALLY_LIMIT_M` and nearer than home, else home.
+
+    Returns:
+        per point: the distance to it (m), the return altitude above home (m: the higher of
+        ``RTL_ALT`` and the rally point's), and the rally point's index (-1: home).
+    """
+    home_m = np.hypot(xy[:, 0], xy[:, 1])
+    if not len(rally_xy):
+        return home_m, np.full(len(xy), float(rtl_alt_m)), np.full(len(xy), -1)
+    d = np.hypot(xy[:, None, 0] - rally_xy[None, :, 0], xy[:, None, 1] - rally_xy[None, :, 1])
+    j = np.argmin(d, axis=1)
+    dj = d[np.arange(len(xy)), j]
+    use = (dj <= RALLY_LIMIT_M) & (dj < home_m)
+    return (np.where(use, dj, home_m), np.where(use, np.maximum(rtl_alt_m, rally_alt[j]), rtl_alt_m),
+            np.where(use, j, -1))
 
 
 # ---------------------------------------------------------------------- the plan
@@ -397,6 +442,15 @@ def build_plan(req: PlanRequest) -> Plan:
     route_s = float(hop_s.sum())
     takeoff_s = float(PointMass(CLIMB_SPEED_M_S, ACCEL_M_S2).duration_s(req.altitude_m))
 
+    if req.rally_points_deg:
+        rlat = np.array([p[0] for p in req.rally_points_deg])
+        rlon = np.array([p[1] for p in req.rally_points_deg])
+        rx, ry, _ = frame.to_local(rlat, rlon, np.full(len(rlat), req.home.alt_amsl_m))
+        rally_xy = np.column_stack((np.atleast_1d(rx), np.atleast_1d(ry)))
+    else:
+        rally_xy = np.empty((0, 2))
+    rally_alt = np.array([p[2] for p in req.rally_points_deg], dtype=float)
+
     heirs = formation.heirs()
     sysids = req.sysids or tuple(range(1, req.drones + 1))
     offsets = formation.offsets()
@@ -409,7 +463,8 @@ def build_plan(req: PlanRequest) -> Plan:
         xy = centre + np.array([ox, oy])
         lat, lon, _ = frame.to_global(xy[:, 0], xy[:, 1], np.full(len(xy), req.altitude_m))
         rtl_alt = req.rtl_alt_base_m + k * req.rtl_alt_step_m
-        rtl = float(_rtl_s(rtl_alt - req.altitude_m, float(np.hypot(*xy[-1])), rtl_alt, cruise))
+        dist, ret_alt, to = (float(a[0]) for a in _return_points(xy[-1:], rally_xy, rally_alt, rtl_alt))
+        rtl = float(_rtl_s(ret_alt - req.altitude_m, dist, ret_alt, cruise))
         vehicles.append(VehiclePlan(
             sysid=sysids[k], drone=d, slot=formation.slot_of(d), level=formation.level_of(d),
             parent=formation.parent(d), heir=heirs[d], children=formation.children(d),
@@ -417,6 +472,7 @@ def build_plan(req: PlanRequest) -> Plan:
             rtl_alt_m=rtl_alt,
             times_s={"takeoff": takeoff_s, "assembly": assembly_s, "route": route_s,
                      "sampling": sampling_s, "rtl": rtl},
+            returns_to=None if to < 0 else int(to), return_alt_m=ret_alt,
         ))
 
     height = formation.height()
@@ -433,7 +489,7 @@ def build_plan(req: PlanRequest) -> Plan:
     }
 
     plan = Plan(req, frame, formation, full, spiral, n_spiral, centre, n_fixed, vehicles,
-                coverage, None, [])
+                coverage, None, [], rally_xy)
     plan.battery_radius_m = _battery_radius(plan, hop_s, is_sample, cruise)
     plan.warnings = _warnings(plan)
     return plan
@@ -451,9 +507,10 @@ def _battery_radius(plan: Plan, hop_s: np.ndarray, is_sample: np.ndarray,
                + np.concatenate([[0.0], np.cumsum(hop_s)])
                + np.cumsum(is_sample) * req.sample_s)
     total = np.zeros(len(elapsed))
+    rally_alt = np.array([p[2] for p in req.rally_points_deg], dtype=float)
     for v in plan.vehicles:
-        home_m = np.hypot(v.xy_m[:, 0], v.xy_m[:, 1])
-        rtl = _rtl_s(v.rtl_alt_m - req.altitude_m, home_m, v.rtl_alt_m, cruise)
+        dist, alt, _ = _return_points(v.xy_m, plan.rally_xy_m, rally_alt, v.rtl_alt_m)
+        rtl = _rtl_s(alt - req.altitude_m, dist, alt, cruise)
         total = np.maximum(total, elapsed + rtl)
     ok = np.nonzero(total <= req.battery_s)[0]
     ok = ok[ok >= plan.n_fixed]
@@ -480,6 +537,7 @@ def _warnings(plan: Plan) -> list[Warning_]:
             f"({100 * margin / req.battery_s:.0f} %) of battery left, less than the "
             f"{100 * req.reserve_fraction:.0f} % reserve")))
     out.extend(_fence_warnings(plan))
+    out.extend(_rally_warnings(plan))
     if req.radio_range_m is not None:
         over = [link for link in plan.formation.links() if link.length_m > req.radio_range_m]
         if over:
@@ -496,14 +554,19 @@ def _fence_warnings(plan: Plan) -> list[Warning_]:
     req, fence, frame = plan.request, plan.request.fence, plan.frame
     out: list[Warning_] = []
     if fence.alt_max_m is not None:
-        top = max(v.rtl_alt_m for v in plan.vehicles)
+        top = max(v.return_alt_m for v in plan.vehicles)
         if req.altitude_m >= fence.alt_max_m:
             out.append(Warning_("fence_alt", (
                 f"the survey altitude {req.altitude_m:g} m reaches the fence ceiling "
                 f"{fence.alt_max_m:g} m")))
         elif top >= fence.alt_max_m:
             out.append(Warning_("fence_alt", (
-                f"the highest return altitude (RTL_ALT) {top:g} m reaches the fence ceiling "
+                f"the highest return altitude {top:g} m reaches the fence ceiling "
+                f"{fence.alt_max_m:g} m")))
+        high = [k for k, p in enumerate(req.rally_points_deg, start=1) if p[2] >= fence.alt_max_m]
+        if high:
+            out.append(Warning_("fence_alt", (
+                f"rally point(s) {','.join(map(str, high))} reach the fence ceiling "
                 f"{fence.alt_max_m:g} m")))
     zones: list[tuple[str, np.ndarray | None, float | None, bool]] = []
     if fence.radius_m is not None:
@@ -539,4 +602,30 @@ def _fence_warnings(plan: Plan) -> list[Warning_]:
             ids = ",".join(map(str, bad_vehicles[:8])) + ("..." if len(bad_vehicles) > 8 else "")
             out.append(Warning_("fence", (
                 f"the tracks of {len(bad_vehicles)} vehicle(s) ({ids}) {verb} {what}{far}")))
+        if len(plan.rally_xy_m):
+            r = plan.rally_xy_m
+            if radius is not None:
+                inside = np.hypot(r[:, 0] - pts[0, 0], r[:, 1] - pts[0, 1]) <= radius
+            else:
+                inside = _inside_polygon(r, pts)
+            bad = np.flatnonzero(~inside if inclusion else inside) + 1
+            if len(bad):
+                out.append(Warning_("fence", (
+                    f"rally point(s) {','.join(map(str, bad.tolist()))} "
+                    f"{'outside' if inclusion else 'inside'} {what}")))
+    return out
+
+
+def _rally_warnings(plan: Plan) -> list[Warning_]:
+    """Rally points so high that the vehicles returning to them lose their stagger."""
+    out = []
+    for k, (_lat, _lon, alt) in enumerate(plan.request.rally_points_deg, start=1):
+        low = [v.sysid for v in plan.vehicles if v.rtl_alt_m < alt]
+        if len(low) >= 2:
+            ids = ",".join(map(str, low[:8])) + ("..." if len(low) > 8 else "")
+            lowest = min(v.rtl_alt_m for v in plan.vehicles)
+            out.append(Warning_("rally", (
+                f"rally point {k} at {alt:g} m is above the RTL_ALT of {len(low)} vehicles "
+                f"({ids}): returning to it they would fly at the same altitude (give it "
+                f"{lowest:g} m or less to keep the return altitudes staggered)")))
     return out

@@ -1,5 +1,5 @@
 """File formats of ``locus plan``: QGC WPL 110, QGroundControl ``.plan``, fleet manifest,
-GeoJSON and KML out; WPL 110 and ``.plan`` in (fences and fixed waypoints).
+GeoJSON and KML out; WPL 110 and ``.plan`` in (fences, fixed waypoints, rally points).
 
 Writers turn a :class:`~gcs.plan.Plan` into text or JSON-able documents; readers turn text
 into items and fence zones, raising :class:`PlanFileError` with one line that names the
@@ -17,7 +17,14 @@ Conventions followed (ArduPilot, QGroundControl):
   ``vehicleType`` 2 (quadrotor), ``plannedHomePosition`` and ``SimpleItem`` items *without*
   home (QGroundControl and MAVSDK's ``MissionRaw`` import insert it as item 0 for
   ArduPilot); ``geoFence`` version 2 (circles and polygons, ``[lat, lon]``),
-  ``rallyPoints`` version 2.
+  ``rallyPoints`` version 2 (``points``: ``[lat, lon, alt]``, altitude above home).
+* Fence and rally files for MAVProxy's ``fence load`` and ``rally load`` (pymavlink's
+  ``MissionItemProtocol_Fence`` / ``_Rally`` read them, as ``fence save`` / ``rally save``
+  write them): WPL 110 without a home item. Fence: one item per circle
+  (MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION/EXCLUSION, ``p1`` the radius) and per polygon vertex
+  (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION, ``p1`` the vertex count), frame 0;
+  the circle about home (``FENCE_RADIUS``) is written as an inclusion circle, as in the
+  ``.plan``. Rally: one MAV_CMD_NAV_RALLY_POINT per point, frame 3 (altitude above home).
 * GeoJSON (RFC 7946): ``[lon, lat, alt]`` positions, altitude metres AMSL, polygon rings
   closed and counter-clockwise. KML 2.2: ``lon,lat,alt`` with ``altitudeMode absolute``.
 """
@@ -38,15 +45,18 @@ __all__ = [
     "MANIFEST_SCHEMA_VERSION",
     "PlanFileError",
     "WplItem",
+    "fence_items",
     "geojson_doc",
     "kml_text",
     "manifest_doc",
     "mission_items",
     "parse_fence",
     "parse_qgc_plan",
+    "parse_rally",
     "parse_waypoints",
     "parse_wpl",
     "qgc_plan_doc",
+    "rally_items",
     "vehicle_file_stem",
     "wpl_text",
 ]
@@ -69,10 +79,14 @@ MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
 MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION = 5003
 MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION = 5004
+MAV_CMD_NAV_RALLY_POINT = 5100
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_TYPE_QUADROTOR = 2
 _GLOBAL_FRAMES = {MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_INT,
                   MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 10, 11}  # 10, 11: terrain frames
+_RELATIVE_FRAMES = {MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+RALLY_PARAMS = {"RALLY_LIMIT_KM": 0.3, "RALLY_INCL_HOME": 1}
+"""The ArduPilot rally parameters the plan's return legs assume (their defaults)."""
 
 
 class PlanFileError(ValueError):
@@ -137,6 +151,37 @@ def wpl_text(items: list[WplItem]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def fence_items(plan: Plan) -> list[WplItem]:
+    """The fence as mission items (MAV_MISSION_TYPE_FENCE), for MAVProxy's ``fence load``:
+    the circle about home, then every zone; empty when the fence has neither."""
+    fence, home = plan.request.fence, plan.request.home
+    items: list[WplItem] = []
+
+    def add(command: int, p1: float, lat: float, lon: float) -> None:
+        items.append(WplItem(len(items), MAV_FRAME_GLOBAL, command, (p1, 0, 0, 0, lat, lon, 0)))
+
+    if fence.radius_m is not None:
+        add(MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, fence.radius_m, home.lat_deg, home.lon_deg)
+    for z in fence.zones:
+        if z.kind == "circle":
+            add(MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if z.inclusion else MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                z.radius_m, *z.vertices_deg[0])
+        else:
+            command = (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if z.inclusion
+                       else MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+            for lat, lon in z.vertices_deg:
+                add(command, len(z.vertices_deg), lat, lon)
+    return items
+
+
+def rally_items(plan: Plan) -> list[WplItem]:
+    """The rally points as mission items (MAV_MISSION_TYPE_RALLY), for MAVProxy's
+    ``rally load``: MAV_CMD_NAV_RALLY_POINT, altitude above home."""
+    return [WplItem(k, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_CMD_NAV_RALLY_POINT,
+                    (0, 0, 0, 0, lat, lon, alt), autocontinue=0)
+            for k, (lat, lon, alt) in enumerate(plan.request.rally_points_deg)]
+
+
 def _fence_doc(plan: Plan) -> dict[str, Any]:
     fence, home = plan.request.fence, plan.request.home
     circles = []
@@ -186,7 +231,8 @@ def qgc_plan_doc(plan: Plan, v: VehiclePlan) -> dict[str, Any]:
             "items": items,
         },
         "geoFence": _fence_doc(plan),
-        "rallyPoints": {"points": [], "version": 2},
+        "rallyPoints": {"points": [[lat, lon, alt] for lat, lon, alt in req.rally_points_deg],
+                        "version": 2},
     }
 
 
@@ -221,6 +267,8 @@ def manifest_doc(plan: Plan, files: dict[int, dict[str, str]] | None = None) -> 
             params["FENCE_RADIUS"] = fence.radius_m
         if fence.alt_max_m is not None:
             params["FENCE_ALT_MAX"] = fence.alt_max_m
+        if req.rally_points_deg:
+            params.update(RALLY_PARAMS)
         vehicles.append({
             "sysid": v.sysid,
             "drone": v.drone,
@@ -231,6 +279,8 @@ def manifest_doc(plan: Plan, files: dict[int, dict[str, str]] | None = None) -> 
             "heir_sysid": None if v.heir is None else sid[v.heir],
             "offset_m": [_r(v.offset_m[0], 6), _r(v.offset_m[1], 6)],
             "rtl_alt_m": v.rtl_alt_m,
+            "returns_to": "home" if v.returns_to is None else f"rally point {v.returns_to + 1}",
+            "return_alt_m": v.return_alt_m,
             "waypoints": len(v.xy_m),
             "first_waypoint_deg": [float(v.lat_deg[0]), float(v.lon_deg[0])],
             "flight": {**{f"{k}_s": _r(t, 1) for k, t in v.times_s.items()},
@@ -291,6 +341,8 @@ def manifest_doc(plan: Plan, files: dict[int, dict[str, str]] | None = None) -> 
                        "vertices_deg": [list(p) for p in z.vertices_deg],
                        "radius_m": z.radius_m} for z in fence.zones],
         },
+        "rally_points": [{"lat_deg": lat, "lon_deg": lon, "alt_m": alt}
+                         for lat, lon, alt in req.rally_points_deg],
         "flight": {
             "battery_s": req.battery_s,
             "worst_sysid": worst.sysid,
@@ -371,6 +423,10 @@ def geojson_doc(plan: Plan) -> dict[str, Any]:
                                       "coordinates": [list(p) for p in track[1:-1]]},
                          "properties": {"name": f"vehicle {v.sysid} waypoints", "role": "waypoints",
                                         **props}})
+    for k, (lat, lon, alt) in enumerate(plan.request.rally_points_deg, start=1):
+        features.append({"type": "Feature",
+                         "geometry": {"type": "Point", "coordinates": [lon, lat, home.alt_amsl_m + alt]},
+                         "properties": {"name": f"rally point {k}", "role": "rally", "alt_m": alt}})
     for name, inclusion, ring in _fence_rings(plan):
         ring = _ccw(ring)
         coords = [[lon, lat] for lat, lon in ring] + [[ring[0][1], ring[0][0]]]
@@ -424,6 +480,12 @@ def kml_text(plan: Plan) -> str:
     line("swarm centre", "centre", _centre_route(plan))
     for v in plan.vehicles:
         line(f"vehicle {v.sysid}", "track", _vehicle_track(plan, v))
+    for k, (lat, lon, alt) in enumerate(plan.request.rally_points_deg, start=1):
+        pm = sub(doc, "Placemark")
+        sub(pm, "name", f"rally point {k}")
+        pt = sub(pm, "Point")
+        sub(pt, "altitudeMode", "absolute")
+        sub(pt, "coordinates", coords([(lon, lat, home.alt_amsl_m + alt)]))
     for name, _inclusion, ring in _fence_rings(plan):
         pm = sub(doc, "Placemark")
         sub(pm, "name", name)
@@ -660,3 +722,72 @@ def parse_waypoints(text: str, name: str) -> list[tuple[float, float]]:
     if not out:
         raise PlanFileError(f"{name}: no NAV_WAYPOINT items in it")
     return out
+
+
+def _plan_rally(doc: dict[str, Any], name: str) -> list[tuple[float, float, float | None]]:
+    rally = doc.get("rallyPoints", {})
+    if not isinstance(rally, dict):
+        raise _at(name, "$.rallyPoints", "expected an object")
+    points = rally.get("points", []) or []
+    if not isinstance(points, list):
+        raise _at(name, "$.rallyPoints.points", "expected a list of [lat, lon, alt]")
+    out = []
+    for k, p in enumerate(points):
+        path = f"$.rallyPoints.points[{k}]"
+        lat, lon = _latlon(p, name, path)
+        alt = _number(p[2], name, f"{path}[2]") if len(p) > 2 else None
+        if alt is not None and not math.isfinite(alt):
+            alt = None
+        out.append((lat, lon, alt))
+    return out
+
+
+def _legacy_rally(text: str, name: str) -> list[tuple[float, float, float | None]]:
+    """MAVProxy's old rally file: ``RALLY lat lon alt break_alt land_dir flags`` lines."""
+    out = []
+    for no, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.split()
+        if fields[0].upper() != "RALLY" or len(fields) != 7:
+            raise PlanFileError(f"{name}: line {no}: expected 'RALLY lat lon alt break_alt "
+                                f"land_dir flags' (MAVProxy's rally file) or a QGC WPL 110 or "
+                                f".plan file, got {line[:40]!r}")
+        try:
+            lat, lon, alt = (float(f) for f in fields[1:4])
+        except ValueError:
+            raise PlanFileError(f"{name}: line {no}: lat, lon and alt must be numbers") from None
+        out.append((lat, lon, alt))
+    return out
+
+
+def parse_rally(text: str, name: str) -> list[tuple[float, float, float | None]]:
+    """Rally points ``(lat, lon, alt above home or None)`` of a ``.plan`` (``rallyPoints``),
+    a WPL 110 file of MAV_CMD_NAV_RALLY_POINT items (MAVProxy's ``rally save``) or
+    MAVProxy's older ``RALLY ...`` file.
+
+    Raises:
+        PlanFileError: malformed, an altitude not above home, or no rally point in it.
+    """
+    if _is_plan(text):
+        points = _plan_rally(_load_json(text, name), name)
+    elif text.lstrip().startswith("QGC WPL"):
+        points = []
+        for it in parse_wpl(text, name):
+            if it.command != MAV_CMD_NAV_RALLY_POINT:
+                continue
+            if it.frame not in _RELATIVE_FRAMES:
+                raise PlanFileError(f"{name}: item {it.seq}: rally point frame {it.frame}: only "
+                                    "altitudes above home (frame 3 or 6) are supported")
+            points.append((it.params[4], it.params[5], it.params[6]))
+    else:
+        points = _legacy_rally(text, name)
+    for k, (lat, lon, _alt) in enumerate(points, start=1):
+        if not (_finite(lat) and _finite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180) or (
+                lat == 0 and lon == 0):
+            raise PlanFileError(f"{name}: rally point {k}: {lat:g}, {lon:g} is not a latitude, longitude")
+    if not points:
+        raise PlanFileError(f"{name}: no rally point in it (a .plan needs rallyPoints.points, a "
+                            "waypoint file MAV_CMD_NAV_RALLY_POINT items 5100)")
+    return points

@@ -2,39 +2,44 @@
 
 Theory of operation
 -------------------
-A ``.tlog`` is a sequence of records: an 8-byte big-endian count of microseconds since the
-Unix epoch, then one raw MAVLink 1 or 2 frame (see :mod:`gcs.tlog`). :func:`scan_tlog`
-streams the file in chunks and splits it into frames itself: per record it reads the stamp
-and the frame header with :mod:`struct` offsets (no per-byte Python), checks the frame's
-CRC (X.25 with the message's CRC extra, as pymavlink does) and yields it. What it cannot
-read it skips and reports (:class:`ScanStats`): garbage between records, cuts in the middle
-of a frame, bad CRCs, a truncated tail. After damage it resynchronises on the next record
-whose magic byte, CRC and stamp (within 3 days of the last good one, as pymavlink's own tlog
-reader requires) agree. Frames of message ids the dialect does not know are skipped and
-counted; their length is trusted when the next record starts where it says.
+:func:`gcs.tlog.scan_batches` streams the ``.tlog`` in chunks and splits each into its
+valid frames (stamp, message id, where the frame lies), skipping and reporting damage.
+Only the message types the reconstruction needs (:data:`NEEDED_TYPES`) are decoded; every
+other frame is CRC-checked, counted and dropped.
 
-:func:`fast_messages` decodes only the message types the reconstruction needs
-(:data:`NEEDED_TYPES`) with pymavlink's own message classes and unpackers, exactly as
-pymavlink's ``MAVLink.decode`` does, so the messages are identical to a full decode (the
-tests check this); :func:`full_messages` reads the log with pymavlink's ``mavutil`` and
-decodes everything, as a reference.
-
-:class:`Replay` feeds the messages, in log order, to the very :class:`gcs.fleet.Fleet`
-the live ground station uses (``passive=True``: it never sends), on a
-:class:`ReplayClock` whose time is the record's stamp. The fleet's link monitors are
-advanced at each threshold crossing, as its watchdog does live, so a heartbeat gap is
-STALE or LOST exactly when the live ground station would have called it so. Listeners on
-the fleet collect the reconstruction (:class:`Reconstruction`): vehicles, decimated tracks,
-distance flown, mode and arming changes, link gaps, CO2 samples paired with the position
-of nearest ``time_boot_ms`` (as the live runner pairs them), the commands the ground
-station sent, and, for flights of our own, losses and the heir moves that healed them
+:class:`Replay` feeds the frames, in log order, to the very :class:`gcs.fleet.Fleet` the
+live ground station uses (``passive=True``: it never sends), on a :class:`ReplayClock`
+whose time is the record's stamp. Heartbeats, modes, home, status texts, commands and their
+acknowledgements go one by one through ``Fleet.on_message``, decoded by pymavlink's own
+message classes. The fleet's link monitors are advanced at each threshold crossing, as its
+watchdog does live, so a heartbeat gap is STALE or LOST exactly when the live ground
+station would have called it so. Listeners on the fleet collect the reconstruction
+(:class:`Reconstruction`): vehicles, mode and arming changes, link gaps, the commands the
+ground station sent, and, for flights of our own, losses and the heir moves that healed them
 (:func:`heir_moves`).
+
+The bulk of a log is telemetry samples: positions (GLOBAL_POSITION_INT), CO2 readings
+(NAMED_VALUE_FLOAT) and the guided targets the ground station streams
+(SET_POSITION_TARGET_GLOBAL_INT). These change nothing the fleet's other messages depend
+on, so :meth:`Replay.feed_batch` takes them per chunk, vectorised: their payloads are read
+with numpy straight from the chunk (:func:`decode_payloads`, pymavlink's wire layout), and
+each vehicle's block goes to :meth:`VehicleLog.add_block`, which keeps the 1 Hz track and
+the distance flown and pairs every CO2 reading with the position of nearest
+``time_boot_ms`` among the vehicle's last 200, as the live runner pairs them. What stays
+per message is what the per-sample path could disturb: a sample counts only after its
+vehicle's discovery, and a sample's time can be the one that crosses a link threshold; both
+are honoured. Fed one message at a time (:meth:`Replay.feed`, as :func:`replay_file`
+does with ``full_decode``), the same samples are buffered and go through the same
+:meth:`VehicleLog.add_block`, so the two paths give the same reconstruction (the tests
+check this against pymavlink's full decode).
 
 :func:`play` re-sends the recorded frames to a UDP address at the recorded pace (scaled),
 so QGroundControl or MAVProxy can watch an old flight.
 
-Everything is streamed: memory does not grow with the file beyond what the
-reconstruction keeps (1 Hz tracks, the samples, the commands).
+Everything is streamed, and what the reconstruction keeps is compact: tracks, samples and
+guided targets are numpy blocks of 22 to 28 bytes a row (:class:`Table`), so memory grows
+only with them (about 28 bytes per CO2 reading, per track second of a vehicle and per
+guided target) and not with the file.
 """
 
 from __future__ import annotations
@@ -42,259 +47,56 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import re
 import socket
-import struct
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from pymavlink.mavutil import mode_string_v10
 
 from gcs.fleet import Fleet, LinkState, VehicleState
+from gcs.tlog import CHUNK_BYTES, MAGIC_V2, FrameBatch, ScanStats, scan_batches, scan_tlog
 from mavlink_sim import wire
 from mavlink_sim.wire import mavlink as M
 
 __all__ = [
     "NEEDED_TYPES",
+    "FrameBatch",
     "Reconstruction",
     "Replay",
     "ReplayClock",
     "ScanStats",
+    "Table",
+    "VehicleLog",
+    "decode_payloads",
     "fast_messages",
     "full_messages",
     "heir_moves",
+    "payload_dtype",
     "play",
     "replay_file",
+    "scan_batches",
     "scan_tlog",
 ]
 
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-STAMP_BYTES = 8
-STAMP_SLACK_US = 3 * 24 * 3600 * 10**6  # pymavlink's mavlogfile accepts stamps within 3 days
-CHUNK_BYTES = 1 << 22
-MAX_DAMAGE_REPORTED = 100
-
 #: Message types the reconstruction reads; every other frame is CRC-checked and skipped.
 NEEDED_TYPES: tuple[str, ...] = (
-    "HEARTBEAT", "GLOBAL_POSITION_INT", "NAMED_VALUE_FLOAT", "SYS_STATUS", "HOME_POSITION",
-    "STATUSTEXT", "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_MODE",
-    "SET_POSITION_TARGET_GLOBAL_INT",
+    "HEARTBEAT", "GLOBAL_POSITION_INT", "NAMED_VALUE_FLOAT", "HOME_POSITION", "STATUSTEXT",
+    "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
 )
 #: Messages a ground station sends to command a vehicle.
 COMMAND_TYPES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT"})
 
-_STAMP = struct.Struct(">Q")
+POSITIONS_KEPT = 200  # the fleet's VehicleState.positions: CO2 readings pair among these
+PENDING_ROWS = 4096  # samples buffered per vehicle when fed one message at a time
+_NO_POSITION = -(2**31)  # lat/lon/alt of a sample taken before the vehicle's first position
 
-try:  # pymavlink's x25crc uses fastcrc when it is installed; so do we
-    from fastcrc.crc16 import mcrf4xx as _crc16
-except ImportError:  # pragma: no cover - the same CRC from the standard library
-    import binascii
-
-    _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-    _REV16 = [int(f"{i:016b}"[::-1], 2) for i in range(1 << 16)]
-
-    def _crc16(data: bytes) -> int:
-        """CRC-16/MCRF4XX (MAVLink's X.25) = bit-reversed CRC-16/XMODEM of bit-reversed bytes."""
-        return _REV16[binascii.crc_hqx(bytes(data).translate(_REV8), 0xFFFF)]
-
-_CRC_EXTRA: dict[int, bytes] = {mid: bytes((cls.crc_extra,)) for mid, cls in M.mavlink_map.items()}
-
-
-# --------------------------------------------------------------------------- scanning
-
-
-@dataclass
-class ScanStats:
-    """What reading a tlog found: frames, and the damage skipped (byte offsets in the file).
-
-    Attributes:
-        bytes_total: bytes read.
-        frames: valid frames of known message types.
-        unknown_frames: frames of message ids the dialect does not know (skipped).
-        bad_crc_frames: well-formed frames whose CRC was wrong (skipped).
-        skipped_bytes: bytes that belonged to no valid frame (garbage, cut frames, bad CRCs,
-            a truncated tail).
-        damage: (offset, length, what) of skipped stretches (the first 100).
-        damage_count: how many stretches there were.
-        bad_stamps: valid frames whose stamp was more than 3 days from the previous one
-            (kept, with the previous stamp).
-        truncated_tail_bytes: bytes of an incomplete last record.
-    """
-
-    bytes_total: int = 0
-    frames: int = 0
-    unknown_frames: int = 0
-    bad_crc_frames: int = 0
-    skipped_bytes: int = 0
-    damage: list[tuple[int, int, str]] = field(default_factory=list)
-    damage_count: int = 0
-    bad_stamps: int = 0
-    truncated_tail_bytes: int = 0
-
-    @property
-    def damaged(self) -> bool:
-        return bool(self.skipped_bytes or self.bad_stamps)
-
-    def _skip(self, offset: int, length: int, what: str) -> None:
-        if length <= 0:
-            return
-        self.skipped_bytes += length
-        self.damage_count += 1
-        if len(self.damage) < MAX_DAMAGE_REPORTED:
-            self.damage.append((offset, length, what))
-
-    def as_dict(self) -> dict:
-        return {
-            "bytes_total": self.bytes_total, "frames": self.frames,
-            "unknown_frames": self.unknown_frames, "bad_crc_frames": self.bad_crc_frames,
-            "skipped_bytes": self.skipped_bytes, "damage_count": self.damage_count,
-            "damage": [{"offset": o, "bytes": n, "what": w} for o, n, w in self.damage],
-            "bad_stamps": self.bad_stamps, "truncated_tail_bytes": self.truncated_tail_bytes,
-        }
-
-    def warning(self) -> str | None:
-        """One line about the damage, or None for a clean file."""
-        if not self.damaged:
-            return None
-        parts = [(f"skipped {self.skipped_bytes} bytes in {self.damage_count} place"
-                 f"{'s' if self.damage_count != 1 else ''}")]
-        if self.damage:
-            o, n, w = self.damage[0]
-            parts.append(f"first at byte {o} ({n} bytes, {w})")
-        if self.bad_crc_frames:
-            parts.append(f"{self.bad_crc_frames} frame{'s' if self.bad_crc_frames != 1 else ''} "
-                         "with a bad CRC")
-        if self.truncated_tail_bytes:
-            parts.append(f"truncated last record ({self.truncated_tail_bytes} bytes)")
-        if self.bad_stamps:
-            parts.append(f"{self.bad_stamps} implausible time stamps")
-        return "; ".join(parts)
-
-
-def scan_tlog(path: str | Path, stats: ScanStats | None = None, *,
-              chunk_bytes: int = CHUNK_BYTES) -> Iterator[tuple[int, int, bytes]]:
-    """Stream the valid frames of a tlog.
-
-    Args:
-        path: the tlog.
-        stats: filled in as the file is read (frames, damage).
-        chunk_bytes: read size.
-
-    Yields:
-        (stamp in µs since the Unix epoch, message id, the raw frame) for every frame of a
-        known message type whose CRC is right, in file order.
-
-    Raises:
-        OSError: the file cannot be opened or read.
-    """
-    st = ScanStats() if stats is None else stats
-    crc_extra = _CRC_EXTRA
-    crc16 = _crc16
-    unpack_stamp = _STAMP.unpack_from
-    last_us: int | None = None
-    bad_from: int | None = None  # file offset where the current damaged stretch began
-    bad_what = ""
-    with open(path, "rb") as f:
-        buf = b""
-        base = 0  # file offset of buf[0]
-        eof = False
-        p = 0
-        while True:
-            n = len(buf)
-            if not eof and n - p < 600:  # a record (<= 288 bytes) and the next one's header
-                chunk = f.read(chunk_bytes)
-                st.bytes_total += len(chunk)
-                if not chunk:
-                    eof = True
-                buf = buf[p:] + chunk
-                base += p
-                p = 0
-                n = len(buf)
-            if p >= n:
-                break
-            # the fast path: one record per iteration
-            if n - p < STAMP_BYTES + 8:
-                if not eof:
-                    continue
-                got: tuple[int, int, int] | int = -2
-            else:
-                magic = buf[p + 8]
-                if magic == MAGIC_V2:
-                    got = (12 + buf[p + 9] + (13 if buf[p + 10] & 1 else 0), 10,
-                           buf[p + 15] | (buf[p + 16] << 8) | (buf[p + 17] << 16))
-                elif magic == MAGIC_V1:
-                    got = (8 + buf[p + 9], 6, buf[p + 13])
-                else:
-                    got = -1
-            if got == -2 or (got != -1 and p + STAMP_BYTES + got[0] > n):
-                if not eof:
-                    continue  # read more
-                if bad_from is None:
-                    st.truncated_tail_bytes = n - p
-                    st._skip(base + p, n - p, "truncated record at the end")
-                else:
-                    st._skip(bad_from, base + n - bad_from, bad_what)
-                bad_from = None
-                break
-            ok = False
-            if got != -1:
-                flen, hlen, msgid = got
-                start = p + STAMP_BYTES
-                end = start + flen
-                stamp = unpack_stamp(buf, p)[0]
-                plausible = last_us is None or abs(stamp - last_us) <= STAMP_SLACK_US
-                extra = crc_extra.get(msgid)
-                if extra is None:
-                    # unknown id: trust the length only if the next record starts there
-                    if plausible and (end == n and eof or end + 8 < n and buf[end + 8] in (MAGIC_V1, MAGIC_V2)):
-                        st.unknown_frames += 1
-                        ok = True
-                else:
-                    sig = 13 if hlen == 10 and buf[start + 2] & 1 else 0
-                    c_end = end - 2 - sig
-                    if crc16(buf[start + 1:c_end] + extra) == (buf[c_end] | (buf[c_end + 1] << 8)):
-                        if plausible or bad_from is None:
-                            ok = True
-                            if not plausible:
-                                st.bad_stamps += 1
-                                stamp = last_us
-                            last_us = stamp
-                            if bad_from is not None:
-                                st._skip(bad_from, base + p - bad_from, bad_what)
-                                bad_from = None
-                            st.frames += 1
-                            yield stamp, msgid, buf[start:end]
-                    elif bad_from is None and (end == n and eof or end + 8 < n and buf[end + 8] in (
-                            MAGIC_V1, MAGIC_V2)):
-                        # a whole frame, but damaged: skip it as a unit
-                        st.bad_crc_frames += 1
-                        st._skip(base + p, end - p, "bad CRC")
-                        p = end
-                        continue
-                if ok:
-                    if bad_from is not None:  # an unknown frame after damage
-                        st._skip(bad_from, base + p - bad_from, bad_what)
-                        bad_from = None
-                    p = end
-                    continue
-            # not a valid record here: resynchronise on the next magic byte
-            if bad_from is None:
-                bad_from = base + p
-                bad_what = "garbage or a cut frame"
-            q1 = buf.find(b"\xfd", p + 9)
-            q2 = buf.find(b"\xfe", p + 9)
-            cands = [q for q in (q1, q2) if q >= 0]
-            if cands:
-                p = min(cands) - STAMP_BYTES
-            else:
-                p = max(p + 1, n - STAMP_BYTES - 1) if not eof else n
-                if eof:
-                    st._skip(bad_from, base + n - bad_from, bad_what)
-                    bad_from = None
-        if bad_from is not None:
-            st._skip(bad_from, base + len(buf) - bad_from, bad_what)
+# kinds of frame in a batch
+_SKIP, _ONE_BY_ONE, _POSITION, _NAMED_FLOAT, _TARGET = range(5)
+_CO2_NAME = wire.CO2_NAME.encode().ljust(10, b"\x00")
 
 
 # --------------------------------------------------------------------------- decoding
@@ -365,10 +167,65 @@ class _Decoder:
         return m
 
 
+_NUMPY_CODES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4",
+                "Q": "<u8", "q": "<i8", "f": "<f4", "d": "<f8"}
+
+
+def payload_dtype(msgid: int) -> np.dtype:
+    """A message's payload as it lies on the wire, as a numpy record type.
+
+    The layout is pymavlink's (its ``unpacker`` format, fields in wire order, named as
+    pymavlink names them; ``char[N]`` as ``SN``, arrays as sub-arrays).
+
+    Raises:
+        KeyError: the dialect does not know ``msgid``.
+    """
+    cls = M.mavlink_map[msgid]
+    tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
+    fields: list[tuple] = []
+    for name, (count, code) in zip(cls.ordered_fieldnames, tokens, strict=True):
+        k = int(count or 1)
+        if code == "s":
+            fields.append((name, f"S{k}"))
+        else:
+            fields.append((name, _NUMPY_CODES[code]) if k == 1 else (name, _NUMPY_CODES[code], (k,)))
+    dtype = np.dtype(fields)
+    if dtype.itemsize != cls.unpacker.size:  # pragma: no cover - a format this does not read
+        raise ValueError(f"{cls.msgname}: cannot lay out {cls.unpacker.format!r}")
+    return dtype
+
+
+def decode_payloads(data: np.ndarray, starts: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """The payloads of many frames of one message type at once.
+
+    As pymavlink reads them: a MAVLink 2 payload truncated of its trailing zero bytes is
+    zero-extended, a longer one (a newer dialect's extensions) is cut to the known size.
+
+    Args:
+        data: the bytes the frames lie in (uint8).
+        starts: where each frame's magic byte is.
+        dtype: the payload's layout (:func:`payload_dtype`).
+
+    Returns:
+        one record per frame.
+    """
+    size = dtype.itemsize
+    starts = np.asarray(starts, dtype=np.int64)
+    hlen = np.where(data[starts] == MAGIC_V2, 10, 6)
+    plen = data[starts + 1]
+    k = np.arange(size)
+    idx = (starts + hlen)[:, None] + k
+    np.minimum(idx, len(data) - 1, out=idx)  # bytes past the payload are zeroed below
+    raw = data[idx]
+    raw[k >= plen[:, None]] = 0
+    return raw.view(dtype).reshape(-1)
+
+
 def fast_messages(path: str | Path, stats: ScanStats | None = None,
                   types: Iterable[str] = NEEDED_TYPES,
                   on_frame: Callable[[int, int], None] | None = None) -> Iterator[tuple[float, object]]:
-    """(stamp in Unix seconds, message) for every frame of ``types`` in the log.
+    """(stamp in Unix seconds, message) for every frame of ``types`` in the log, decoded
+    by pymavlink's own message classes (the messages equal a full decode's).
 
     Args:
         path: the tlog.
@@ -404,6 +261,114 @@ def full_messages(path: str | Path) -> Iterator[tuple[float, object]]:
             yield m._timestamp, m
     finally:
         log.close()
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _deg(c: np.ndarray) -> np.ndarray:
+    return c * 1e-7  # wire.from_deg_e7
+
+
+def _m(c: np.ndarray) -> np.ndarray:
+    return c / 1000.0  # mm, as the fleet converts them
+
+
+def _deg_or_nan(c: np.ndarray) -> np.ndarray:
+    return np.where(c == _NO_POSITION, math.nan, c * 1e-7)
+
+
+def _m_or_nan(c: np.ndarray) -> np.ndarray:
+    return np.where(c == _NO_POSITION, math.nan, c / 1000.0)
+
+
+def _float(c: np.ndarray) -> np.ndarray:
+    return c.astype(np.float64)
+
+
+Column = tuple[str, str, Callable[[np.ndarray], np.ndarray] | None]
+
+TRACK_COLUMNS: tuple[Column, ...] = (
+    ("t_s", "<f8", None), ("lat_deg", "<i4", _deg), ("lon_deg", "<i4", _deg),
+    ("alt_amsl_m", "<i4", _m), ("alt_rel_m", "<i4", _m), ("time_boot_ms", "<u4", None))
+SAMPLE_COLUMNS: tuple[Column, ...] = (
+    ("t_s", "<f8", None), ("lat_deg", "<i4", _deg_or_nan), ("lon_deg", "<i4", _deg_or_nan),
+    ("alt_rel_m", "<i4", _m_or_nan), ("co2_ppm", "<f4", _float), ("time_boot_ms", "<u4", None))
+TARGET_COLUMNS: tuple[Column, ...] = (
+    ("t_s", "<f8", None), ("sysid", "u1", None), ("lat_deg", "<i4", _deg), ("lon_deg", "<i4", _deg),
+    ("alt_m", "<f4", _float), ("frame", "u1", None))
+
+
+class Table:
+    """Rows of numbers kept compact: numpy record blocks, appended a block at a time.
+
+    Rows are stored as they came off the wire (degE7, mm, float32, ...) and read in SI
+    units, each column through its decoder: :meth:`column`, :meth:`array` (rows x columns,
+    float), iteration and indexing (tuples of Python numbers, as a list of tuples would
+    give), ``len``. Two tables are equal when their stored rows are bitwise equal.
+
+    Args:
+        columns: (name, numpy storage type, decoder or None) per column.
+    """
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __init__(self, columns: tuple[Column, ...]):
+        self.names = tuple(c[0] for c in columns)
+        self.dtype = np.dtype([(c[0], c[1]) for c in columns])
+        self._decoders = {c[0]: c[2] for c in columns}
+        self._blocks: list[np.ndarray] = []
+        self._n = 0
+
+    def new_block(self, n: int) -> np.ndarray:
+        """An empty block of ``n`` rows to fill and :meth:`append`."""
+        return np.empty(n, self.dtype)
+
+    def append(self, block: np.ndarray) -> None:
+        if block.dtype != self.dtype:
+            raise TypeError(f"block of {block.dtype}, table of {self.dtype}")
+        if len(block):
+            self._blocks.append(block)
+            self._n += len(block)
+            if len(self._blocks) >= 64:
+                self._blocks = [np.concatenate(self._blocks)]
+
+    def raw(self) -> np.ndarray:
+        """All rows as stored (one record array)."""
+        if len(self._blocks) != 1:
+            self._blocks = [np.concatenate(self._blocks) if self._blocks else self.new_block(0)]
+        return self._blocks[0]
+
+    def column(self, name: str, rows: slice | np.ndarray | None = None) -> np.ndarray:
+        """One column in SI units (of ``rows`` only, if given)."""
+        c = self.raw()[name] if rows is None else self.raw()[name][rows]
+        dec = self._decoders[name]
+        return c if dec is None else dec(c)
+
+    def array(self) -> np.ndarray:
+        """All rows, rows x columns, as float64."""
+        out = np.empty((self._n, len(self.names)))
+        for j, name in enumerate(self.names):  # one decoded column at a time
+            out[:, j] = self.column(name)
+        return out
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[tuple]:
+        return zip(*(self.column(n).tolist() for n in self.names), strict=True)
+
+    def __getitem__(self, i: int) -> tuple:
+        k = range(self._n)[i]
+        return tuple(x[0] for x in (self.column(n, slice(k, k + 1)).tolist() for n in self.names))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Table):
+            return NotImplemented
+        return self.dtype == other.dtype and self.raw().tobytes() == other.raw().tobytes()
+
+    def __repr__(self) -> str:
+        return f"Table({self._n} rows: {', '.join(self.names)})"
 
 
 # --------------------------------------------------------------------------- reconstruction
@@ -445,9 +410,52 @@ class _ReplayLink:
     send_raw = send
 
 
+_RECENT = np.dtype([("boot", "<i8"), ("lat", "<i4"), ("lon", "<i4"), ("rel", "<i4")])
+
+
+def _nearest_in_window(boot: np.ndarray, count: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """For each reading, the index of the position of nearest ``time_boot_ms`` among the
+    (up to) :data:`POSITIONS_KEPT` positions before it, the oldest of equally near ones
+    (:meth:`gcs.fleet.VehicleState.position_at`).
+
+    Args:
+        boot: the positions' time_boot_ms, in log order (int64).
+        count: per reading, how many positions came before it (>= 1).
+        want: per reading, its time_boot_ms (int64).
+    """
+    lo = np.maximum(count - POSITIONS_KEPT, 0)
+    if len(boot) < 2 or bool(np.all(boot[1:] >= boot[:-1])):
+        # sorted (no reboot): the nearest is the last at or below, or the first at or above
+        below = np.minimum(np.searchsorted(boot, want, "right") - 1, count - 1)
+        has_below = below >= lo
+        v1 = boot[np.maximum(below, 0)]
+        first_v1 = np.maximum(np.searchsorted(boot, v1, "left"), lo)
+        above = np.maximum(np.searchsorted(boot, want, "left"), lo)
+        has_above = above < count
+        v2 = boot[np.minimum(above, len(boot) - 1)]
+        take_below = has_below & (~has_above | (want - v1 <= v2 - want))
+        return np.where(take_below, first_v1, above)
+    out = np.empty(len(count), dtype=np.int64)
+    span = np.arange(POSITIONS_KEPT)
+    for a in range(0, len(count), 1024):  # bounded memory: 1024 x 200 at a time
+        c, w = count[a:a + 1024], want[a:a + 1024]
+        idx = (c - POSITIONS_KEPT)[:, None] + span
+        valid = idx >= 0
+        np.maximum(idx, 0, out=idx)
+        d = np.abs(boot[idx] - w[:, None])
+        d[~valid] = np.iinfo(np.int64).max
+        out[a:a + 1024] = idx[np.arange(len(c)), np.argmin(d, axis=1)]
+    return out
+
+
 @dataclass
 class VehicleLog:
-    """One vehicle as the replay saw it (times in seconds from the log's start)."""
+    """One vehicle as the replay saw it (times in seconds from the log's start).
+
+    ``track`` (1 Hz: t_s, lat_deg, lon_deg, alt_amsl_m, alt_rel_m, time_boot_ms) and
+    ``samples`` (t_s, lat_deg, lon_deg, alt_rel_m, co2_ppm, time_boot_ms) are
+    :class:`Table` s; both paths of the replay feed them through :meth:`add_block`.
+    """
 
     sysid: int
     mav_type: int
@@ -458,21 +466,128 @@ class VehicleLog:
     distance_m: float = 0.0
     modes: list[tuple[float, str]] = field(default_factory=list)
     arming: list[tuple[float, bool]] = field(default_factory=list)
-    # 1 Hz track: (t_s, lat, lon, alt AMSL, alt rel, time_boot_ms)
-    track: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
-    # (t_s, lat, lon, alt rel, ppm, time_boot_ms)
-    samples: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
     gaps: list[dict] = field(default_factory=list)
     statustexts: list[tuple[float, str]] = field(default_factory=list)
     home: tuple[float, float, float] | None = None
-    _last_pos: tuple[float, float, float] | None = None
-    _last_track_s: float = -math.inf
-    _last_boot_ms: int = -1
-    _unsorted: bool = False
+    track_every_s: float = 1.0
+    _track: Table = field(default_factory=lambda: Table(TRACK_COLUMNS), repr=False)
+    _samples: Table = field(default_factory=lambda: Table(SAMPLE_COLUMNS), repr=False)
+    # carried from block to block
+    _recent: np.ndarray = field(default_factory=lambda: np.empty(0, _RECENT), repr=False, compare=False)
+    _last_fix: tuple[float, float, float] | None = field(default=None, repr=False, compare=False)
+    _last_track_s: float = field(default=-math.inf, repr=False, compare=False)
+    _pending_pos: list[tuple] = field(default_factory=list, repr=False, compare=False)
+    _pending_co2: list[tuple] = field(default_factory=list, repr=False, compare=False)
 
     @property
     def duration_s(self) -> float:
         return self.last_s - self.first_s
+
+    @property
+    def track(self) -> Table:
+        self.flush()
+        return self._track
+
+    @property
+    def samples(self) -> Table:
+        self.flush()
+        return self._samples
+
+    def buffer_position(self, seq: int, now: float, msg) -> None:
+        """One GLOBAL_POSITION_INT (fed one message at a time), for :meth:`add_block`."""
+        self._pending_pos.append((seq, now, msg.time_boot_ms, msg.lat, msg.lon, msg.alt,
+                                  msg.relative_alt))
+        if len(self._pending_pos) + len(self._pending_co2) >= PENDING_ROWS:
+            self.flush()
+
+    def buffer_co2(self, seq: int, now: float, boot_ms: int, ppm: float) -> None:
+        """One CO2 reading (fed one message at a time), for :meth:`add_block`."""
+        self._pending_co2.append((seq, now, boot_ms, ppm))
+        if len(self._pending_pos) + len(self._pending_co2) >= PENDING_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Reconstruct what is buffered."""
+        if not (self._pending_pos or self._pending_co2):
+            return
+        pos, co2 = self._pending_pos, self._pending_co2
+        self._pending_pos, self._pending_co2 = [], []
+        p = np.array(pos, dtype=np.float64).reshape(-1, 7)
+        c = np.array(co2, dtype=np.float64).reshape(-1, 4)
+        self.add_block(p[:, 0].astype(np.int64), p[:, 1], p[:, 2].astype(np.int64),
+                       p[:, 3].astype(np.int32), p[:, 4].astype(np.int32), p[:, 5].astype(np.int32),
+                       p[:, 6].astype(np.int32), c[:, 0].astype(np.int64), c[:, 1],
+                       c[:, 2].astype(np.int64), c[:, 3].astype(np.float32))
+
+    def add_block(self, pos_seq: np.ndarray, pos_t: np.ndarray, pos_boot: np.ndarray,
+                  lat_e7: np.ndarray, lon_e7: np.ndarray, alt_mm: np.ndarray, rel_mm: np.ndarray,
+                  co2_seq: np.ndarray, co2_t: np.ndarray, co2_boot: np.ndarray,
+                  co2_ppm: np.ndarray) -> None:
+        """Reconstruct a block of this vehicle's positions and CO2 readings.
+
+        ``*_seq`` say the order the two kinds came in (increasing, unique); ``*_t`` are the
+        replay clock's times. Positions as GLOBAL_POSITION_INT has them (degE7, mm);
+        readings: time_boot_ms and ppm (only valid CO2 readings). What a block leaves
+        (the last positions, the last fix, the track's last time) carries to the next, so
+        the result does not depend on how the samples are cut into blocks.
+        """
+        self.flush()
+        # CO2 readings: the position of nearest time_boot_ms among the last 200
+        if len(co2_seq):
+            recent = self._recent
+            boot = np.concatenate((recent["boot"], pos_boot))
+            count = len(recent) + np.searchsorted(pos_seq, co2_seq)
+            s = self._samples.new_block(len(co2_seq))
+            s["t_s"], s["co2_ppm"], s["time_boot_ms"] = co2_t, co2_ppm, co2_boot
+            s["lat_deg"] = s["lon_deg"] = s["alt_rel_m"] = _NO_POSITION
+            has = count > 0
+            if has.any():
+                pick = _nearest_in_window(boot, count[has], co2_boot[has])
+                s["lat_deg"][has] = np.concatenate((recent["lat"], lat_e7))[pick]
+                s["lon_deg"][has] = np.concatenate((recent["lon"], lon_e7))[pick]
+                s["alt_rel_m"][has] = np.concatenate((recent["rel"], rel_mm))[pick]
+            self._samples.append(s)
+        if not len(pos_seq):
+            return
+        keep = min(POSITIONS_KEPT, len(pos_seq))
+        r = np.empty(keep, _RECENT)
+        r["boot"], r["lat"], r["lon"], r["rel"] = (pos_boot[-keep:], lat_e7[-keep:], lon_e7[-keep:],
+                                                   rel_mm[-keep:])
+        self._recent = np.concatenate((self._recent, r))[-POSITIONS_KEPT:]
+        # distance and track: positions with a fix (0, 0 is "none yet")
+        fix = (lat_e7 != 0) | (lon_e7 != 0)
+        if not fix.any():
+            return
+        t, boot = pos_t[fix], pos_boot[fix]
+        la, lo, al, re_ = lat_e7[fix], lon_e7[fix], alt_mm[fix], rel_mm[fix]
+        lat, lon, rel = _deg(la), _deg(lo), _m(re_)
+        if self._last_fix is None:
+            plat, plon, prel = lat[:-1], lon[:-1], rel[:-1]
+            clat, clon, crel = lat[1:], lon[1:], rel[1:]
+        else:
+            plat = np.concatenate(([self._last_fix[0]], lat[:-1]))
+            plon = np.concatenate(([self._last_fix[1]], lon[:-1]))
+            prel = np.concatenate(([self._last_fix[2]], rel[:-1]))
+            clat, clon, crel = lat, lon, rel
+        dn = (clat - plat) * 111_194.9
+        de = (clon - plon) * 111_194.9 * np.cos(np.radians(clat))
+        seg = np.sqrt(dn * dn + de * de + (crel - prel) ** 2)
+        # summed in order, one addition at a time: the same total however it is cut
+        self.distance_m = float(np.add.accumulate(np.concatenate(([self.distance_m], seg)))[-1])
+        self._last_fix = (float(lat[-1]), float(lon[-1]), float(rel[-1]))
+        kept = []
+        last = self._last_track_s
+        every = self.track_every_s
+        for k, tk in enumerate(t.tolist()):
+            if tk - last >= every:
+                kept.append(k)
+                last = tk
+        self._last_track_s = last
+        if kept:
+            tr = self._track.new_block(len(kept))
+            tr["t_s"], tr["lat_deg"], tr["lon_deg"] = t[kept], la[kept], lo[kept]
+            tr["alt_amsl_m"], tr["alt_rel_m"], tr["time_boot_ms"] = al[kept], re_[kept], boot[kept]
+            self._track.append(tr)
 
 
 @dataclass
@@ -485,8 +600,8 @@ class Reconstruction:
         vehicles: by sysid, in order of discovery.
         commands: (t_s, source sysid, target sysid, type, command name, params) of every
             command sent to a vehicle (COMMAND_LONG/INT, SET_MODE), in order.
-        targets: (t_s, target sysid, lat deg, lon deg, alt m, frame) of every guided target
-            (SET_POSITION_TARGET_GLOBAL_INT).
+        targets: every guided target (SET_POSITION_TARGET_GLOBAL_INT): a :class:`Table`
+            of t_s, target sysid, lat_deg, lon_deg, alt_m, frame.
         acks: (t_s, sysid, command name, result name).
         losses: (t_s, sysid) of every vehicle the fleet declared LOST.
         returns: (t_s, sysid) of every LOST vehicle whose heartbeat came back.
@@ -500,27 +615,38 @@ class Reconstruction:
     messages: int = 0
     vehicles: dict[int, VehicleLog] = field(default_factory=dict)
     commands: list[tuple] = field(default_factory=list)
-    targets: list[tuple] = field(default_factory=list)
+    _targets: Table = field(default_factory=lambda: Table(TARGET_COLUMNS), repr=False)
     acks: list[tuple] = field(default_factory=list)
     losses: list[tuple[float, int]] = field(default_factory=list)
     returns: list[tuple[float, int]] = field(default_factory=list)
     gcs_sysids: set[int] = field(default_factory=set)
     duplicates: int = 0
     window_s: tuple[float, float | None] = (0.0, None)
+    _pending_targets: list[tuple] = field(default_factory=list, repr=False, compare=False)
 
+    @property
+    def targets(self) -> Table:
+        self.flush()
+        return self._targets
 
-def _nearest(positions, boot_ms: int) -> tuple[float, float, float] | None:
-    """:meth:`VehicleState.position_at` for positions in time order: the same answer (the
-    first of equally near ones), searched back from the newest."""
-    best = None
-    best_d = math.inf
-    for p in reversed(positions):
-        d = abs(p[0] - boot_ms)
-        if d <= best_d:
-            best, best_d = p, d
-        else:
-            break
-    return None if best is None else (best[1], best[2], best[3])
+    def buffer_target(self, now: float, msg) -> None:
+        """One guided target (fed one message at a time)."""
+        self._pending_targets.append((now, msg.target_system, msg.lat_int, msg.lon_int, msg.alt,
+                                      msg.coordinate_frame))
+        if len(self._pending_targets) >= PENDING_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Store what is buffered (targets, and each vehicle's samples)."""
+        if self._pending_targets:
+            rows = self._pending_targets
+            self._pending_targets = []
+            b = self._targets.new_block(len(rows))
+            for name, col in zip(self._targets.names, zip(*rows, strict=True), strict=True):
+                b[name] = col
+            self._targets.append(b)
+        for v in self.vehicles.values():
+            v.flush()
 
 
 def _enum_name(enum: str, value: int) -> str:
@@ -528,8 +654,24 @@ def _enum_name(enum: str, value: int) -> str:
     return e.name if e is not None else str(value)
 
 
+def _kind_table() -> np.ndarray:
+    """Per message id, how a batch treats the frame."""
+    kinds = np.zeros(max(M.mavlink_map) + 1, dtype=np.uint8)
+    bulk = {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _POSITION,
+            M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: _NAMED_FLOAT,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: _TARGET}
+    for mid, cls in M.mavlink_map.items():
+        if cls.msgname in NEEDED_TYPES:
+            kinds[mid] = bulk.get(mid, _ONE_BY_ONE)
+    return kinds
+
+
 class Replay:
     """Feed messages through a passive :class:`Fleet` on a :class:`ReplayClock`.
+
+    Two ways in, with the same result: :meth:`feed_batch` (a scanned chunk, samples
+    vectorised; what :func:`replay_file` uses) or :meth:`feed_frame_time` and :meth:`feed`
+    (one decoded message at a time, e.g. from pymavlink).
 
     Args:
         stale_s, lost_s: the fleet's link thresholds (the live defaults).
@@ -554,15 +696,22 @@ class Replay:
         self.fleet.on_link_state.append(self._on_link_state)
         self.fleet.on_discovered.append(self._on_discovered)
         self._pending_type: tuple[int, int] = (0, 0)
+        self._modes: dict[tuple[int, int, int, int], str] = {}
+        self._decoder = _Decoder(NEEDED_TYPES)
+        self._kinds = _kind_table()
+        self._dtypes = {k: payload_dtype(mid) for mid, k in (
+            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _POSITION),
+            (M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, _NAMED_FLOAT),
+            (M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT, _TARGET))}
+        self._seq = 0  # frames fed by batches so far: the order of samples across batches
+        self._batch_index = -1  # the frame of the batch being fed one by one
+        self._discovered_at: dict[int, int] = {}
 
     # ---------------------------------------------------------------- driving
     def feed_frame_time(self, stamp_us: int, sysid: int) -> None:
         """Count a valid frame from ``sysid`` (decoded or not) at its stamp."""
         t_unix = stamp_us * 1e-6
-        if self._t_unix0 is None:
-            self._t_unix0 = t_unix
-            self.clock.t0_unix_s = t_unix
-            self.rec.start_unix_s = t_unix
+        self._start(t_unix)
         t = t_unix - self._t_unix0
         if self.from_s <= t and (self.to_s is None or t <= self.to_s):
             self.rec.frames += 1
@@ -574,10 +723,7 @@ class Replay:
 
     def feed(self, t_unix: float, msg) -> None:
         """Replay one message recorded at ``t_unix``."""
-        if self._t_unix0 is None:
-            self._t_unix0 = t_unix
-            self.clock.t0_unix_s = t_unix
-            self.rec.start_unix_s = t_unix
+        self._start(t_unix)
         t = t_unix - self._t_unix0
         if t < self.from_s or (self.to_s is not None and t > self.to_s):
             return
@@ -595,6 +741,132 @@ class Replay:
             self._pending_type = (msg.type, msg.autopilot)
         self.fleet.on_message(self.link, msg)
 
+    def feed_batch(self, batch: FrameBatch) -> None:
+        """Replay a chunk of scanned frames (:func:`gcs.tlog.scan_batches`).
+
+        Frames of the one-by-one types are decoded and fed in order (:meth:`feed`);
+        positions, CO2 readings and guided targets are then taken together, each as fed
+        one by one would have taken it: a vehicle's samples only after its discovery, and
+        a link check wherever a sample's time crosses the next threshold.
+        """
+        n = len(batch)
+        if not n:
+            return
+        stamps = np.frombuffer(batch.stamps, dtype=np.int64)
+        msgids = np.frombuffer(batch.msgids, dtype=np.int64)
+        starts = np.frombuffer(batch.starts, dtype=np.int64)
+        data = np.frombuffer(batch.buf, dtype=np.uint8)
+        t_unix = stamps * 1e-6
+        self._start(float(t_unix[0]))
+        t = t_unix - self._t_unix0
+        win = t >= self.from_s
+        if self.to_s is not None:
+            win &= t <= self.to_s
+        kind = self._kinds[msgids]
+        fed = win & (kind != _SKIP)
+        sysid = np.where(data[starts] == MAGIC_V2, data[starts + 5], data[starts + 3])
+        # the replay clock at each frame: the latest time of the frames fed so far
+        now = np.maximum.accumulate(np.where(fed, t, -math.inf))
+        np.maximum(now, self.clock.t_s, out=now)
+
+        # one by one: heartbeats, home, status texts, commands, acknowledgements
+        self._discovered_at = {}
+        one = np.flatnonzero(fed & (kind == _ONE_BY_ONE)).tolist()
+        if one:
+            now_l = now.tolist()
+            stamps_l = stamps.tolist()
+            decode = self._decoder.decode
+            buf, b_starts, b_ends = batch.buf, batch.starts, batch.ends
+            for i in one:
+                before = now_l[i - 1] if i else self.clock.t_s
+                if before >= self._next_check_s:
+                    self._checks_before(now, i)
+                self.clock.t_s = before
+                self._batch_index = i
+                m = decode(int(msgids[i]), buf[b_starts[i]:b_ends[i]])
+                m._timestamp = t_unix_i = stamps_l[i] * 1e-6
+                self.feed(t_unix_i, m)
+        self._batch_index = -1
+        self._checks_before(now, n)
+        self.clock.t_s = float(now[-1])
+
+        # frames counted per vehicle: those after its discovery
+        after = np.full(256, -1, dtype=np.int64)
+        for s in range(256):
+            if s not in self.rec.vehicles:
+                after[s] = n
+        for s, i in self._discovered_at.items():
+            after[s] = i
+        counted = win & (np.arange(n) > after[sysid])
+        nwin = int(np.count_nonzero(win))
+        if nwin:
+            self.rec.frames += nwin
+            self._last_t = max(self._last_t, float(t[win].max()))
+        if counted.any():
+            cs, ct = sysid[counted], t[counted]
+            frames = np.bincount(cs, minlength=256)
+            last = np.full(256, -math.inf)
+            np.maximum.at(last, cs, ct)
+            for s in np.flatnonzero(frames).tolist():
+                lv = self.rec.vehicles[s]
+                lv.frames += int(frames[s])
+                lv.last_s = max(lv.last_s, float(last[s]))
+
+        # samples, vectorised
+        bulk = fed & (kind >= _POSITION)
+        self.rec.messages += int(np.count_nonzero(bulk))
+        seq0 = self._seq
+        self._seq += n
+        tg = np.flatnonzero(bulk & (kind == _TARGET))
+        if len(tg):
+            p = decode_payloads(data, starts[tg], self._dtypes[_TARGET])
+            b = self.rec._targets.new_block(len(tg))
+            b["t_s"], b["sysid"], b["lat_deg"], b["lon_deg"] = now[tg], p["target_system"], p["lat_int"], p["lon_int"]
+            b["alt_m"], b["frame"] = p["alt"], p["coordinate_frame"]
+            self.rec.flush()
+            self.rec._targets.append(b)
+        mine = bulk & counted
+        ps = np.flatnonzero(mine & (kind == _POSITION))
+        ns = np.flatnonzero(mine & (kind == _NAMED_FLOAT))
+        pos = decode_payloads(data, starts[ps], self._dtypes[_POSITION])
+        nvf = decode_payloads(data, starts[ns], self._dtypes[_NAMED_FLOAT])
+        co2 = (nvf["name"] == _CO2_NAME) & np.isfinite(nvf["value"])
+        ns, nvf = ns[co2], nvf[co2]
+        psys, nsys = sysid[ps], sysid[ns]
+        for s in np.union1d(psys, nsys).tolist():
+            pk, nk = psys == s, nsys == s
+            p, q = pos[pk], nvf[nk]
+            lv = self.rec.vehicles[s]
+            lv.add_block(seq0 + ps[pk], now[ps[pk]], p["time_boot_ms"].astype(np.int64), p["lat"],
+                         p["lon"], p["alt"], p["relative_alt"], seq0 + ns[nk], now[ns[nk]],
+                         q["time_boot_ms"].astype(np.int64), q["value"])
+            self._update_vehicle(self.fleet.vehicles[s], p, q)
+
+    @staticmethod
+    def _update_vehicle(v: VehicleState, pos: np.ndarray, co2: np.ndarray) -> None:
+        """Leave the fleet's vehicle state as the samples, fed one by one, would have."""
+        if len(pos):
+            last = pos[-1]
+            v.lat_deg, v.lon_deg = wire.from_deg_e7(int(last["lat"])), wire.from_deg_e7(int(last["lon"]))
+            v.alt_amsl_m, v.alt_rel_m = int(last["alt"]) / 1000.0, int(last["relative_alt"]) / 1000.0
+            v.vel_ned_m_s = (int(last["vx"]) / 100.0, int(last["vy"]) / 100.0, int(last["vz"]) / 100.0)
+            v.position_boot_ms = int(last["time_boot_ms"])
+            tail = pos[-POSITIONS_KEPT:]
+            v.positions.extend(zip(tail["time_boot_ms"].tolist(), _deg(tail["lat"]).tolist(),
+                                   _deg(tail["lon"]).tolist(), _m(tail["relative_alt"]).tolist(),
+                                   strict=True))
+        if len(co2):
+            v.co2_ppm, v.co2_boot_ms = float(co2["value"][-1]), int(co2["time_boot_ms"][-1])
+
+    def _checks_before(self, now: np.ndarray, i: int) -> None:
+        """The link checks the batch's frames before ``i`` trigger, each at its frame's time."""
+        while True:
+            j = int(np.searchsorted(now, self._next_check_s, "left"))
+            if j >= i:
+                return
+            self.clock.t_s = float(now[j])
+            self._advance_links()
+
     def finish(self) -> Reconstruction:
         """Close the replay at the last record's time; returns the reconstruction."""
         end = max(self.clock.t_s, self._last_t)
@@ -602,12 +874,19 @@ class Replay:
         self._advance_links()
         self.rec.end_s = end
         self.rec.duplicates = self.fleet.duplicates
+        self.rec.flush()
         for v in self.rec.vehicles.values():
             for g in v.gaps:
                 if g["end_s"] is None:
                     g["open"] = True
                     g["duration_s"] = end - g["start_s"]
         return self.rec
+
+    def _start(self, t_unix: float) -> None:
+        if self._t_unix0 is None:
+            self._t_unix0 = t_unix
+            self.clock.t0_unix_s = t_unix
+            self.rec.start_unix_s = t_unix
 
     def _advance_links(self) -> None:
         self.fleet.check_links()
@@ -617,7 +896,9 @@ class Replay:
     def _on_discovered(self, v: VehicleState) -> None:
         now = self.clock.t_s
         mav_type, autopilot = self._pending_type
-        self.rec.vehicles[v.sysid] = VehicleLog(v.sysid, mav_type, autopilot, now, now)
+        self.rec.vehicles[v.sysid] = VehicleLog(v.sysid, mav_type, autopilot, now, now,
+                                                track_every_s=self.track_every_s)
+        self._discovered_at[v.sysid] = self._batch_index
         self._next_check_s = min(self._next_check_s, now + self.fleet.stale_s)
 
     def _on_link_state(self, v: VehicleState, state: LinkState) -> None:
@@ -644,6 +925,13 @@ class Replay:
             g["lost_at_s"] = last_hb + self.fleet.lost_s
             self.rec.losses.append((last_hb + self.fleet.lost_s, v.sysid))
 
+    def _mode_name(self, msg) -> str:
+        key = (msg.autopilot, msg.type, msg.base_mode, msg.custom_mode)
+        name = self._modes.get(key)
+        if name is None:
+            name = self._modes[key] = mode_string_v10(msg)
+        return name
+
     def _on_vehicle_message(self, v: VehicleState, msg) -> None:
         lv = self.rec.vehicles.get(v.sysid)
         if lv is None:
@@ -651,33 +939,13 @@ class Replay:
         now = self.clock.t_s
         mtype = msg.get_type()
         if mtype == "GLOBAL_POSITION_INT":
-            if msg.lat == 0 and msg.lon == 0:
-                return  # no fix yet
-            lat, lon, alt, rel = v.lat_deg, v.lon_deg, v.alt_amsl_m, v.alt_rel_m
-            last = lv._last_pos
-            if last is not None:
-                dn = (lat - last[0]) * 111_194.9
-                de = (lon - last[1]) * 111_194.9 * math.cos(math.radians(lat))
-                lv.distance_m += math.sqrt(dn * dn + de * de + (rel - last[2]) ** 2)
-            lv._last_pos = (lat, lon, rel)
-            if msg.time_boot_ms < lv._last_boot_ms:
-                lv._unsorted = True  # a reboot: the nearest position needs the full search
-            lv._last_boot_ms = msg.time_boot_ms
-            if now - lv._last_track_s >= self.track_every_s:
-                lv._last_track_s = now
-                lv.track.append((now, lat, lon, alt, rel, msg.time_boot_ms))
+            lv.buffer_position(self.rec.messages, now, msg)
         elif mtype == "NAMED_VALUE_FLOAT":
-            if v.co2_boot_ms == msg.time_boot_ms and wire.co2_ppm(msg) is not None:
-                # nearest time_boot_ms, as the live runner pairs them
-                at = v.position_at(v.co2_boot_ms) if lv._unsorted else _nearest(v.positions,
-                                                                                 v.co2_boot_ms)
-                if at is None:
-                    lat, lon, rel = v.lat_deg, v.lon_deg, v.alt_rel_m
-                else:
-                    lat, lon, rel = at
-                lv.samples.append((now, lat, lon, rel, v.co2_ppm, v.co2_boot_ms))
+            ppm = wire.co2_ppm(msg)
+            if ppm is not None:
+                lv.buffer_co2(self.rec.messages, now, msg.time_boot_ms, ppm)
         elif mtype == "HEARTBEAT":
-            name = mode_string_v10(msg)
+            name = self._mode_name(msg)
             if not lv.modes or lv.modes[-1][1] != name:
                 lv.modes.append((now, name))
             if not lv.arming or lv.arming[-1][1] != v.armed:
@@ -694,8 +962,7 @@ class Replay:
     def _on_command(self, now: float, mtype: str, msg) -> None:
         src = msg.get_srcSystem()
         if mtype == "SET_POSITION_TARGET_GLOBAL_INT":
-            self.rec.targets.append((now, msg.target_system, msg.lat_int * 1e-7, msg.lon_int * 1e-7,
-                                     float(msg.alt), msg.coordinate_frame))
+            self.rec.buffer_target(now, msg)
         elif mtype == "SET_MODE":
             self.rec.commands.append((now, src, msg.target_system, mtype, "SET_MODE",
                                       (msg.base_mode, msg.custom_mode)))
@@ -713,31 +980,34 @@ class Replay:
 
 def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
                 full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
-                lost_s: float = wire.LOST_AFTER_S) -> tuple[Reconstruction, ScanStats]:
+                lost_s: float = wire.LOST_AFTER_S,
+                chunk_bytes: int = CHUNK_BYTES) -> tuple[Reconstruction, ScanStats]:
     """Replay a whole tlog; returns the reconstruction and what the scan found.
 
     Args:
         path: the tlog.
         from_s, to_s: the window, seconds from the log's first record.
-        full_decode: read with pymavlink's own reader (every message decoded) instead of the
-            fast path; the reconstruction is the same (slower, for checking).
+        full_decode: read with pymavlink's own reader (every message decoded and fed one
+            by one) instead of the fast path; the reconstruction is the same (slower, for
+            checking).
         stale_s, lost_s: link thresholds.
+        chunk_bytes: read size (the fast path's working set is a few times this).
 
     Raises:
         OSError: the file cannot be read.
     """
     r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
     stats = ScanStats()
-    feed = r.feed
     if full_decode:
+        feed = r.feed
         for t, m in full_messages(path):
             r.feed_frame_time(round(t * 1e6), m.get_srcSystem())
             feed(t, m)
         stats.bytes_total = os.path.getsize(path)
         stats.frames = r.rec.frames
     else:
-        for t, m in fast_messages(path, stats, on_frame=r.feed_frame_time):
-            feed(t, m)
+        for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes):
+            r.feed_batch(batch)
     return r.finish(), stats
 
 
@@ -747,7 +1017,11 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
 def _distinct_targets(rec: Reconstruction) -> dict[int, list[tuple[float, float, float, float]]]:
     """Per vehicle, each guided target when it changed: (t_s, lat, lon, alt)."""
     out: dict[int, list[tuple[float, float, float, float]]] = {}
-    for t, sysid, lat, lon, alt, _frame in rec.targets:
+    tg = rec.targets
+    if not len(tg):
+        return out
+    for t, sysid, lat, lon, alt in zip(*(tg.column(n).tolist() for n in (
+            "t_s", "sysid", "lat_deg", "lon_deg", "alt_m")), strict=True):
         seq = out.setdefault(sysid, [])
         if not seq or (abs(seq[-1][1] - lat) > 2e-7 or abs(seq[-1][2] - lon) > 2e-7
                        or abs(seq[-1][3] - alt) > 0.05):
@@ -759,6 +1033,20 @@ def _m_between(a: tuple[float, float], b: tuple[float, float]) -> float:
     dn = (a[0] - b[0]) * 111_194.9
     de = (a[1] - b[1]) * 111_194.9 * math.cos(math.radians(a[0]))
     return math.hypot(dn, de)
+
+
+def _arrival(track: np.ndarray, climb: tuple[float, float, float, float], until_s: float | None,
+             arrive_m: float) -> float | None:
+    """The first track time from the climb on (to ``until_s``) within ``arrive_m`` of it."""
+    t = track[:, 0]
+    ok = t >= climb[0]
+    if until_s is not None:
+        ok &= t <= until_s
+    dn = (track[:, 1] - climb[1]) * 111_194.9
+    de = (track[:, 2] - climb[2]) * 111_194.9 * np.cos(np.radians(track[:, 1]))
+    ok &= (np.hypot(dn, de) <= arrive_m) & (np.abs(track[:, 4] - climb[3]) <= arrive_m)
+    k = np.flatnonzero(ok)
+    return float(t[k[0]]) if len(k) else None
 
 
 def heir_moves(rec: Reconstruction, *, window_s: float = 300.0, min_drop_m: float = 0.5,
@@ -780,6 +1068,7 @@ def heir_moves(rec: Reconstruction, *, window_s: float = 300.0, min_drop_m: floa
     if not losses:
         return [], []
     targets = _distinct_targets(rec)
+    tracks: dict[int, np.ndarray] = {}
     moves: list[dict] = []
     for sysid, seq in targets.items():
         i = 1
@@ -804,11 +1093,9 @@ def heir_moves(rec: Reconstruction, *, window_s: float = 300.0, min_drop_m: floa
             arrived = None
             v = rec.vehicles.get(sysid)
             if v is not None:
-                for tp in v.track:
-                    if tp[0] >= climb[0] and (nxt is None or tp[0] <= nxt) and (
-                            _m_between(tp[1:3], climb[1:3]) <= arrive_m and abs(tp[4] - climb[3]) <= arrive_m):
-                        arrived = tp[0]
-                        break
+                if sysid not in tracks:
+                    tracks[sysid] = v.track.array()
+                arrived = _arrival(tracks[sysid], climb, nxt, arrive_m)
             if arrived is None:
                 arrived = nxt
             moves.append({"sysid": sysid, "loss": {"t_s": loss[-1][0], "sysid": loss[-1][1]},

@@ -13,18 +13,20 @@
                     heir moves, the fitted source with its bootstrap cloud, the true maximum
 ``timeseries.png``  altitude and CO2 per vehicle over time
 
+The tables are numpy arrays (one row per sample or track point) and the files are written
+row by row, so a long log's outputs need no more memory than its samples and tracks.
 matplotlib is imported only when drawing.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
-import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
+from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
@@ -70,7 +72,7 @@ def choose_origin(rec: Reconstruction, truth: dict | None) -> tuple[float, float
         if v.home is not None and not (v.home[0] == 0 and v.home[1] == 0):
             return v.home
     for v in rec.vehicles.values():
-        if v.track:
+        if len(v.track):
             t = v.track[0]
             return t[1], t[2], t[3] - t[4]
     return None
@@ -89,36 +91,66 @@ def _name(enum: str, value: int) -> str:
     return e.name if e is not None else str(value)
 
 
-def local_tables(rec: Reconstruction, frame: LocalFrame | None) -> tuple[list[tuple], list[tuple]]:
-    """(samples, tracks) rows with local x/y, in the CSV columns' order, by time."""
-    samples, tracks = [], []
-    for v in rec.vehicles.values():
-        if v.samples:
-            a = np.array(v.samples, dtype=float)
-            x, y = _local(frame, a[:, 1], a[:, 2])
-            samples += [(s[0], v.sysid, s[1], s[2], s[3], float(xx), float(yy), s[4], s[5])
-                        for s, xx, yy in zip(v.samples, x, y, strict=True)]
-        if v.track:
-            a = np.array(v.track, dtype=float)
-            x, y = _local(frame, a[:, 1], a[:, 2])
-            tracks += [(p[0], v.sysid, p[1], p[2], p[3], p[4], float(xx), float(yy), p[5])
-                       for p, xx, yy in zip(v.track, x, y, strict=True)]
-    samples.sort(key=lambda r: (r[0], r[1]))
-    tracks.sort(key=lambda r: (r[0], r[1]))
-    return samples, tracks
+def local_tables(rec: Reconstruction, frame: LocalFrame | None) -> tuple[np.ndarray, np.ndarray]:
+    """(samples, tracks): float arrays, one row per CO2 sample / track point, columns as in
+    the CSV files (:data:`SAMPLE_FIELDS`, :data:`TRACK_FIELDS`) with local x/y, by time
+    then sysid."""
+    # table columns -> output columns (x, y: the local position of lat, lon)
+    layouts = (("samples", SAMPLE_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_rel_m": 4,
+                                           "co2_ppm": 7, "time_boot_ms": 8}),
+               ("track", TRACK_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_amsl_m": 4,
+                                        "alt_rel_m": 5, "time_boot_ms": 8}))
+    out = []
+    for attr, fields, where in layouts:
+        tables = [(v.sysid, getattr(v, attr)) for v in rec.vehicles.values()]
+        t = np.empty((sum(len(tab) for _, tab in tables), len(fields)))
+        i = 0
+        for sysid, tab in tables:
+            j = i + len(tab)
+            for name, col in where.items():
+                t[i:j, col] = tab.column(name)
+            t[i:j, 1] = sysid
+            xc, yc = fields.index("x_m"), fields.index("y_m")
+            for a in range(i, j, 1 << 16):  # bounded temporaries
+                b = min(a + (1 << 16), j)
+                t[a:b, xc], t[a:b, yc] = _local(frame, t[a:b, 2], t[a:b, 3])
+            i = j
+        order = np.lexsort((t[:, 1], t[:, 0]))  # stable: a vehicle's rows keep their order
+        for c in range(t.shape[1]):  # in place, a column at a time
+            t[:, c] = t[order, c]
+        out.append(t)
+    return out[0], out[1]
 
 
-def _max_co2(rows: list[tuple]) -> dict | None:
-    ok = [r for r in rows if math.isfinite(r[7]) and math.isfinite(r[2]) and math.isfinite(r[3])]
-    if not ok:
+def _max_co2(rows: np.ndarray, mask: np.ndarray | None = None) -> dict | None:
+    """The highest reading of ``rows`` (of those ``mask`` selects), the first of equals."""
+    ok = np.isfinite(rows[:, 7]) & np.isfinite(rows[:, 2]) & np.isfinite(rows[:, 3])
+    if mask is not None:
+        ok &= mask
+    if not ok.any():
         return None
-    r = max(ok, key=lambda r: r[7])
-    return {"ppm": r[7], "t_s": r[0], "sysid": r[1], "lat_deg": r[2], "lon_deg": r[3],
-            "alt_rel_m": r[4], "x_m": r[5], "y_m": r[6]}
+    k = np.flatnonzero(ok)
+    r = rows[k[int(np.argmax(rows[k, 7]))]]
+    return {"ppm": float(r[7]), "t_s": float(r[0]), "sysid": int(r[1]), "lat_deg": float(r[2]),
+            "lon_deg": float(r[3]), "alt_rel_m": float(r[4]), "x_m": float(r[5]), "y_m": float(r[6])}
+
+
+def _rows(a: np.ndarray, block: int = 8192) -> Iterator[list]:
+    """The rows of ``a`` as lists of Python numbers, a block at a time (bounded memory)."""
+    for i in range(0, len(a), block):
+        yield from a[i:i + block].tolist()
+
+
+def _by_sysid(rows: np.ndarray) -> dict[int, np.ndarray]:
+    """Rows grouped by their sysid column (in order of first appearance)."""
+    if not len(rows):
+        return {}
+    ids, first = np.unique(rows[:, 1], return_index=True)
+    return {int(s): rows[rows[:, 1] == s] for s in ids[np.argsort(first)]}
 
 
 def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: LocalFrame | None,
-                  samples: list[tuple], moves: list[dict], heals: list[dict], fit: dict | None,
+                  samples: np.ndarray, moves: list[dict], heals: list[dict], fit: dict | None,
                   truth: dict | None) -> dict:
     """The replay's summary as plain JSON data (see the module docstring)."""
     by_name: dict[str, int] = {}
@@ -126,13 +158,13 @@ def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: L
         by_name[c[4]] = by_name.get(c[4], 0) + 1
     vehicles = []
     for v in rec.vehicles.values():
-        mine = [r for r in samples if r[1] == v.sysid]
+        mine = samples[:, 1] == v.sysid
         vehicles.append({
             "sysid": v.sysid, "type": _name("MAV_TYPE", v.mav_type),
             "autopilot": _name("MAV_AUTOPILOT", v.autopilot),
             "first_s": v.first_s, "last_s": v.last_s, "duration_s": v.duration_s,
             "frames": v.frames, "distance_m": v.distance_m, "track_points": len(v.track),
-            "samples": len(mine), "max_co2": _max_co2(mine),
+            "samples": int(np.count_nonzero(mine)), "max_co2": _max_co2(samples, mine),
             "modes": [{"t_s": t, "mode": m} for t, m in v.modes],
             "arming": [{"t_s": t, "armed": a} for t, a in v.arming],
             "link_gaps": v.gaps,
@@ -236,13 +268,11 @@ def _cell(v) -> str:
     return str(v)
 
 
-def _csv(fields: tuple[str, ...], rows: list[tuple]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+def _write_csv(f, fields: tuple[str, ...], rows: np.ndarray) -> None:
+    w = csv.writer(f, lineterminator="\n")
     w.writerow(fields)
-    for r in rows:
+    for r in _rows(rows):
         w.writerow([_cell(x) for x in r])
-    return buf.getvalue()
 
 
 def _pos(lon, lat, alt=None) -> list[float] | None:
@@ -254,78 +284,73 @@ def _pos(lon, lat, alt=None) -> list[float] | None:
     return p
 
 
-def build_geojson(samples: list[tuple], tracks: list[tuple], summary: dict) -> dict:
-    """RFC 7946 FeatureCollection: samples, tracks, the fitted maximum/source, the truth."""
-    feats = []
+def _geojson_features(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[dict]:
     alt0 = (summary.get("origin") or {}).get("alt_amsl_m")
-    for r in samples:
+    for r in _rows(samples):
         p = _pos(r[3], r[2], None if alt0 is None else alt0 + r[4])
-        feats.append({"type": "Feature", "geometry": None if p is None else {"type": "Point", "coordinates": p},
-                      "properties": {"kind": "sample", "t_s": r[0], "sysid": r[1], "co2_ppm": r[7],
-                                     "alt_rel_m": r[4]}})
-    by: dict[int, list[tuple]] = {}
-    for r in tracks:
-        by.setdefault(r[1], []).append(r)
-    for sysid, pts in by.items():
-        coords = [c for c in (_pos(p[3], p[2], p[4]) for p in pts) if c is not None]
+        yield {"type": "Feature", "geometry": None if p is None else {"type": "Point", "coordinates": p},
+               "properties": {"kind": "sample", "t_s": r[0], "sysid": int(r[1]), "co2_ppm": r[7],
+                              "alt_rel_m": r[4]}}
+    for sysid, pts in _by_sysid(tracks).items():
+        coords = [c for c in (_pos(p[3], p[2], p[4]) for p in _rows(pts)) if c is not None]
         if not coords:
             continue
         geom = ({"type": "LineString", "coordinates": coords} if len(coords) >= 2
                 else {"type": "Point", "coordinates": coords[0]})
-        feats.append({"type": "Feature", "geometry": geom,
-                      "properties": {"kind": "track", "sysid": sysid, "points": len(coords),
-                                     "t_start_s": pts[0][0], "t_end_s": pts[-1][0]}})
+        yield {"type": "Feature", "geometry": geom,
+               "properties": {"kind": "track", "sysid": sysid, "points": len(coords),
+                              "t_start_s": float(pts[0, 0]), "t_end_s": float(pts[-1, 0])}}
     e = summary.get("source_estimate")
     if e and "max_lat_deg" in e:
         for key in ("max", "source"):
-            feats.append({"type": "Feature",
-                          "geometry": {"type": "Point", "coordinates": _pos(e[f"{key}_lon_deg"], e[f"{key}_lat_deg"])},
-                          "properties": {"kind": f"fit_{key}", "x_m": e[f"{key}_xy_m"][0],
-                                         "y_m": e[f"{key}_xy_m"][1]}})
-    return {"type": "FeatureCollection", "features": _jsonable(feats)}
+            yield {"type": "Feature",
+                   "geometry": {"type": "Point", "coordinates": _pos(e[f"{key}_lon_deg"], e[f"{key}_lat_deg"])},
+                   "properties": {"kind": f"fit_{key}", "x_m": e[f"{key}_xy_m"][0], "y_m": e[f"{key}_xy_m"][1]}}
 
 
-def build_kml(samples: list[tuple], tracks: list[tuple], summary: dict) -> bytes:
+def _geojson_text(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[str]:
+    yield '{"type":"FeatureCollection","features":['
+    for k, feat in enumerate(_geojson_features(samples, tracks, summary)):
+        yield ("," if k else "") + json.dumps(_jsonable(feat), allow_nan=False, separators=(",", ":"))
+    yield "]}\n"
+
+
+def build_geojson(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> dict:
+    """RFC 7946 FeatureCollection: samples, tracks, the fitted maximum/source."""
+    return {"type": "FeatureCollection",
+            "features": [_jsonable(f) for f in _geojson_features(samples, tracks, summary)]}
+
+
+def _kml_text(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[str]:
     """KML 2.2 document: a folder of tracks (absolute altitude) and one of samples."""
-    ET.register_namespace("", KML_NS)
-    q = lambda tag: f"{{{KML_NS}}}{tag}"
-    kml = ET.Element(q("kml"))
-    doc = ET.SubElement(kml, q("Document"))
-    ET.SubElement(doc, q("name")).text = f"locus replay: {Path(summary['file']).name}"
-    ft = ET.SubElement(doc, q("Folder"))
-    ET.SubElement(ft, q("name")).text = "tracks"
-    by: dict[int, list[tuple]] = {}
-    for r in tracks:
-        by.setdefault(r[1], []).append(r)
-    for sysid, pts in by.items():
-        pm = ET.SubElement(ft, q("Placemark"))
-        ET.SubElement(pm, q("name")).text = f"vehicle {sysid}"
-        ls = ET.SubElement(pm, q("LineString"))
-        ET.SubElement(ls, q("altitudeMode")).text = "absolute"
-        ET.SubElement(ls, q("coordinates")).text = " ".join(
-            f"{p[3]:.8f},{p[2]:.8f},{p[4]:.2f}" for p in pts if math.isfinite(p[2]))
-    fs = ET.SubElement(doc, q("Folder"))
-    ET.SubElement(fs, q("name")).text = "CO2 samples"
+    yield f'<?xml version="1.0" encoding="utf-8"?>\n<kml xmlns="{KML_NS}"><Document>'
+    yield f"<name>{escape('locus replay: ' + Path(summary['file']).name)}</name>"
+    yield "<Folder><name>tracks</name>"
+    for sysid, pts in _by_sysid(tracks).items():
+        coords = " ".join(f"{p[3]:.8f},{p[2]:.8f},{p[4]:.2f}" for p in _rows(pts) if math.isfinite(p[2]))
+        yield (f"<Placemark><name>vehicle {sysid}</name><LineString><altitudeMode>absolute</altitudeMode>"
+               f"<coordinates>{coords}</coordinates></LineString></Placemark>")
+    yield "</Folder><Folder><name>CO2 samples</name>"
     alt0 = (summary.get("origin") or {}).get("alt_amsl_m") or 0.0
-    for r in samples:
+    for r in _rows(samples):
         if not (math.isfinite(r[2]) and math.isfinite(r[3])):
             continue
-        pm = ET.SubElement(fs, q("Placemark"))
-        ET.SubElement(pm, q("name")).text = f"{r[7]:.1f} ppm"
-        ed = ET.SubElement(pm, q("ExtendedData"))
-        for k, val in (("sysid", r[1]), ("t_s", f"{r[0]:.3f}"), ("co2_ppm", f"{r[7]:.3f}")):
-            d = ET.SubElement(ed, q("Data"), name=k)
-            ET.SubElement(d, q("value")).text = str(val)
-        pt = ET.SubElement(pm, q("Point"))
-        ET.SubElement(pt, q("altitudeMode")).text = "absolute"
-        ET.SubElement(pt, q("coordinates")).text = f"{r[3]:.8f},{r[2]:.8f},{alt0 + r[4]:.2f}"
+        data = "".join(f"<Data name={quoteattr(k)}><value>{val}</value></Data>" for k, val in (
+            ("sysid", int(r[1])), ("t_s", f"{r[0]:.3f}"), ("co2_ppm", f"{r[7]:.3f}")))
+        yield (f"<Placemark><name>{r[7]:.1f} ppm</name><ExtendedData>{data}</ExtendedData>"
+               f"<Point><altitudeMode>absolute</altitudeMode>"
+               f"<coordinates>{r[3]:.8f},{r[2]:.8f},{alt0 + r[4]:.2f}</coordinates></Point></Placemark>")
+    yield "</Folder>"
     e = summary.get("source_estimate")
     if e and "max_lat_deg" in e:
-        pm = ET.SubElement(doc, q("Placemark"))
-        ET.SubElement(pm, q("name")).text = "fitted plume maximum"
-        pt = ET.SubElement(pm, q("Point"))
-        ET.SubElement(pt, q("coordinates")).text = f"{e['max_lon_deg']:.8f},{e['max_lat_deg']:.8f},0"
-    return ET.tostring(kml, encoding="utf-8", xml_declaration=True)
+        yield (f"<Placemark><name>fitted plume maximum</name><Point>"
+               f"<coordinates>{e['max_lon_deg']:.8f},{e['max_lat_deg']:.8f},0</coordinates></Point></Placemark>")
+    yield "</Document></kml>\n"
+
+
+def build_kml(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> bytes:
+    """KML 2.2 document: a folder of tracks (absolute altitude) and one of samples."""
+    return "".join(_kml_text(samples, tracks, summary)).encode("utf-8")
 
 
 def _formation_times(summary: dict, chosen: list[float] | None) -> list[float]:
@@ -353,17 +378,15 @@ def _write_map(f, samples, tracks, summary, fit, formation_at) -> None:
     fig = Figure(figsize=(9.0, 7.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    by: dict[int, np.ndarray] = {}
-    for r in tracks:
-        by.setdefault(r[1], []).append(r)
-    by = {k: np.array(v, dtype=float) for k, v in by.items()}
+    by = _by_sysid(tracks)
     for sysid, a in by.items():
         ax.plot(a[:, 6], a[:, 7], color="0.55", lw=0.8, alpha=0.8, zorder=2)
         ax.annotate(str(sysid), (a[-1, 6], a[-1, 7]), fontsize=7, color="0.3")
     handles = [Line2D([], [], color="0.55", lw=0.8, label="tracks (1 Hz)")]
-    ok = sorted((r for r in samples if math.isfinite(r[5]) and math.isfinite(r[7])), key=lambda r: r[7])
-    if ok:
-        sc = ax.scatter([r[5] for r in ok], [r[6] for r in ok], c=[r[7] for r in ok], cmap="viridis",
+    ok = samples[np.isfinite(samples[:, 5]) & np.isfinite(samples[:, 7])]
+    ok = ok[np.argsort(ok[:, 7], kind="stable")]  # the highest drawn last, on top
+    if len(ok):
+        sc = ax.scatter(ok[:, 5], ok[:, 6], c=ok[:, 7], cmap="viridis",
                         s=6 if len(ok) > 1000 else 10, linewidths=0, zorder=3, rasterized=True)
         fig.colorbar(sc, ax=ax, label="CO2 (ppm)", shrink=0.8)
     times = _formation_times(summary, formation_at)
@@ -430,15 +453,15 @@ def _write_timeseries(f, samples, tracks, summary) -> None:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for v in summary["vehicles"]:
         sid = v["sysid"]
-        tr = [r for r in tracks if r[1] == sid]
-        if tr:
-            line, = ax1.plot([r[0] for r in tr], [r[5] for r in tr], lw=0.9, label=f"{sid}")
+        tr = tracks[tracks[:, 1] == sid]
+        if len(tr):
+            line, = ax1.plot(tr[:, 0], tr[:, 5], lw=0.9, label=f"{sid}")
             colour = line.get_color()
         else:
             colour = None
-        sm = [r for r in samples if r[1] == sid]
-        if sm:
-            ax2.plot([r[0] for r in sm], [r[7] for r in sm], lw=0.7, color=colour, label=f"{sid}")
+        sm = samples[samples[:, 1] == sid]
+        if len(sm):
+            ax2.plot(sm[:, 0], sm[:, 7], lw=0.7, color=colour, label=f"{sid}")
     for x in summary["losses"]:
         for ax in (ax1, ax2):
             ax.axvline(x["t_s"], color="tab:red", lw=0.8, ls="--")
@@ -452,9 +475,12 @@ def _write_timeseries(f, samples, tracks, summary) -> None:
     fig.savefig(f, format="png", dpi=90)
 
 
-def write_replay_folder(out_dir: Path, summary: dict, samples: list[tuple], tracks: list[tuple],
+def write_replay_folder(out_dir: Path, summary: dict, samples: np.ndarray, tracks: np.ndarray,
                         fit: dict | None, formation_at: list[float] | None = None) -> dict[str, Path]:
     """Write the replay's files into the existing folder ``out_dir``; never overwrite.
+
+    Args:
+        samples, tracks: the tables of :func:`local_tables`.
 
     Raises:
         FileExistsError: one of the files is already there (nothing is written then).
@@ -463,18 +489,16 @@ def write_replay_folder(out_dir: Path, summary: dict, samples: list[tuple], trac
     for p in paths.values():
         if p.exists() or p.is_symlink():
             raise FileExistsError(f"{p} already exists; not overwriting it")
-    texts = {
-        "summary": json.dumps(summary, indent=2, allow_nan=False) + "\n",
-        "samples": _csv(SAMPLE_FIELDS, samples),
-        "tracks": _csv(TRACK_FIELDS, tracks),
-        "geojson": json.dumps(build_geojson(samples, tracks, summary), allow_nan=False,
-                              separators=(",", ":")) + "\n",
+    writers = {
+        "summary": lambda f: f.write(json.dumps(summary, indent=2, allow_nan=False) + "\n"),
+        "samples": lambda f: _write_csv(f, SAMPLE_FIELDS, samples),
+        "tracks": lambda f: _write_csv(f, TRACK_FIELDS, tracks),
+        "geojson": lambda f: f.writelines(_geojson_text(samples, tracks, summary)),
+        "kml": lambda f: f.writelines(_kml_text(samples, tracks, summary)),
     }
-    for k, text in texts.items():
-        with open(paths[k], "x", encoding="utf-8", newline="") as f:
-            f.write(text)
-    with open(paths["kml"], "xb") as f:
-        f.write(build_kml(samples, tracks, summary))
+    for key, write in writers.items():
+        with open(paths[key], "x", encoding="utf-8", newline="") as f:
+            write(f)
     for key, draw in (("map", lambda f: _write_map(f, samples, tracks, summary, fit, formation_at)),
                       ("timeseries", lambda f: _write_timeseries(f, samples, tracks, summary))):
         f = open(paths[key], "xb")  # noqa: SIM115 - removed if drawing fails

@@ -297,7 +297,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     finally:
         display.stop()
         if server is not None:
-            await server.close()
+            await server.close(f"the flight has ended; its run folder is {out_dir}")
         await fleet.close()
         for f in forwards:
             await f.close()

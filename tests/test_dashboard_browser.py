@@ -178,9 +178,13 @@ def live_flight(browser, tmp_path_factory):
         page.click("#confirm-yes")
         expect(page.locator("#action-result")).to_contain_text("disarmed", timeout=20_000)
         seen["kill_text"] = page.locator("#action-result").inner_text()
+        # the flight ends: the page keeps its last state and says so
+        expect(page.locator("#link-status")).to_have_text("ended", timeout=240_000)
+        expect(page.locator("#ended-note")).to_contain_text("the flight has ended")
+        expect(page.locator("#pause")).to_be_disabled()
         seen["errors"] = errors
         page.close()
-        assert fly.wait(240) == 0
+        assert fly.wait(60) == 0
         tlog = out / "flight.tlog"
         seen["paused_targets"] = _targets_sent(tlog, t_a, t_b)
         seen["resumed_targets"] = _targets_sent(tlog, t_b + 4.0, t_c)

@@ -20,12 +20,15 @@ from gcs.cli import main
 from gcs.plan import Fence, FenceZone, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
+    fence_items,
     mission_items,
     parse_fence,
     parse_qgc_plan,
+    parse_rally,
     parse_waypoints,
     parse_wpl,
     qgc_plan_doc,
+    rally_items,
     wpl_text,
 )
 from missions.geo import GlobalPoint
@@ -140,7 +143,7 @@ def test_cli_writes_every_file_and_they_load_in_pymavlink(tmp_path, capsys):
     assert code == 0, err
     d = tmp_path / "out"
     names = sorted(p.name for p in d.iterdir())
-    assert names == sorted(["manifest.json", "plan.geojson", "plan.kml"]
+    assert names == sorted(["manifest.json", "plan.geojson", "plan.kml", "fence.waypoints"]
                            + [f"vehicle_{k:02d}.{ext}" for k in range(1, 11) for ext in ("waypoints", "plan")])
     assert "slots per level 0:1  1:9" in out and "margin" in out and "WARNING" not in out
     manifest = json.loads((d / "manifest.json").read_text())
@@ -160,6 +163,15 @@ def test_cli_writes_every_file_and_they_load_in_pymavlink(tmp_path, capsys):
         assert loader.wp(count - 1).command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
         first = manifest["vehicles"][k - 1]["first_waypoint_deg"]
         assert (wps[0].x, wps[0].y) == pytest.approx(first, abs=1e-8)
+    # the fence file, as MAVProxy's `fence load` reads it (pymavlink's fence loader)
+    fence = mavwp.MissionItemProtocol_Fence()
+    fence.load(str(d / "fence.waypoints"))
+    assert fence.count() == 1
+    c = fence.item(0)
+    assert (c.command, c.frame, c.param1) == (M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, M.MAV_FRAME_GLOBAL, 300.0)
+    assert (c.x, c.y) == pytest.approx((37.751, 14.9934), abs=1e-8)
+    assert c.mission_type == M.MAV_MISSION_TYPE_FENCE
+    assert manifest["files"]["fence"] == "fence.waypoints" and "rally" not in manifest["files"]
 
 
 def _check_plan_schema(doc: dict) -> None:
@@ -344,3 +356,147 @@ def test_malformed_waypoint_files_give_one_line_errors(tmp_path, capsys, text, e
 def test_bad_flags_give_one_line_errors(tmp_path, capsys, extra, expected):
     code, _, err = run_plan(tmp_path, capsys, *extra)
     assert code == 2 and err.count("\n") == 1 and expected in err, err
+
+
+# ------------------------------------------------------------------- rally points
+
+
+def _near_the_end(plan, east_m: float = 20.0) -> tuple[float, float]:
+    """A point ``east_m`` east of the end of the search (lat, lon)."""
+    x, y = plan.centre_xy_m[-1]
+    p = plan.frame.point(float(x) + east_m, float(y))
+    return float(p.lat_deg), float(p.lon_deg)
+
+
+def test_rtl_goes_to_the_nearest_rally_point_within_the_limit():
+    base = build_plan(request())
+    lat, lon = _near_the_end(base)
+    far = base.frame.point(-400, 0)  # beyond RALLY_LIMIT_KM of the search's end
+    plan = build_plan(request(rally_points_deg=((float(far.lat_deg), float(far.lon_deg), 30.0),
+                                                (lat, lon, 25.0))))
+    assert [v.returns_to for v in plan.vehicles] == [1] * 10
+    assert [v.return_alt_m for v in plan.vehicles] == [v.rtl_alt_m for v in plan.vehicles]  # 25 <= RTL_ALT
+    for a, b in zip(base.vehicles, plan.vehicles, strict=True):
+        assert b.times_s["rtl"] < a.times_s["rtl"] - 20  # 20 m instead of ~150 m
+        assert b.times_s["route"] == a.times_s["route"]
+    only_far = build_plan(request(rally_points_deg=((float(far.lat_deg), float(far.lon_deg), 30.0),)))
+    assert [v.returns_to for v in only_far.vehicles] == [None] * 10
+    assert [v.times_s["rtl"] for v in only_far.vehicles] == [v.times_s["rtl"] for v in base.vehicles]
+    # a rally point above RTL_ALT: that altitude, climbed to and descended from
+    high = build_plan(request(rally_points_deg=((lat, lon, 60.0),)))
+    assert {v.return_alt_m for v in high.vehicles} == {60.0}
+    assert high.vehicles[0].times_s["rtl"] > plan.vehicles[0].times_s["rtl"]
+
+
+def test_rally_point_warnings():
+    base = build_plan(request(fence=Fence(100.0, 50.0), search_radius_m=40.0))
+    lat, lon = _near_the_end(base, 10.0)
+    outside = base.frame.point(0, 150)
+    plan = build_plan(request(fence=Fence(100.0, 50.0), search_radius_m=40.0,
+                              rally_points_deg=((lat, lon, 60.0),
+                                                (float(outside.lat_deg), float(outside.lon_deg), 20.0))))
+    msgs = {w.kind: [] for w in plan.warnings}
+    for w in plan.warnings:
+        msgs[w.kind].append(w.message)
+    assert any("rally point(s) 2 outside the 100 m fence circle" in m for m in msgs["fence"])
+    assert any("rally point(s) 1 reach the fence ceiling 50 m" in m for m in msgs["fence_alt"])
+    assert msgs["rally"] == [("rally point 1 at 60 m is above the RTL_ALT of 10 vehicles (1,2,3,4,5,6,7,8...): "
+                              "returning to it they would fly at the same altitude (give it 25 m or less "
+                              "to keep the return altitudes staggered)")]
+    quiet = build_plan(request(rally_points_deg=((lat, lon, 25.0),)))
+    assert quiet.warnings == []
+
+
+def test_rally_points_are_exported_and_import_back(tmp_path, capsys):
+    base = build_plan(request())
+    a = _near_the_end(base)
+    b = _near_the_end(base, -30.0)
+    code, out, err = run_plan(tmp_path, capsys, "--rally", f"{a[0]:.8f},{a[1]:.8f},30",
+                              "--rally", f"{b[0]:.8f},{b[1]:.8f}")
+    assert code == 0, err
+    assert "rally points: 1: " in out and "RTL goes to rally point" in out
+    d = tmp_path / "out"
+    want = [(round(a[0], 8), round(a[1], 8), 30.0), (round(b[0], 8), round(b[1], 8), 25.0)]  # default: --rtl-alt
+    doc = json.loads((d / "vehicle_01.plan").read_text())
+    _check_plan_schema(doc)
+    assert doc["rallyPoints"]["points"] == [list(p) for p in want]  # QGC: [lat, lon, alt above home]
+    manifest = json.loads((d / "manifest.json").read_text())
+    assert manifest["rally_points"] == [{"lat_deg": p[0], "lon_deg": p[1], "alt_m": p[2]} for p in want]
+    assert manifest["files"]["rally"] == "rally.waypoints"
+    assert all(v["params"]["RALLY_LIMIT_KM"] == 0.3 and v["params"]["RALLY_INCL_HOME"] == 1
+               for v in manifest["vehicles"])
+    assert {v["returns_to"] for v in manifest["vehicles"]} <= {"rally point 1", "rally point 2"}
+    gj = json.loads((d / "plan.geojson").read_text())
+    pts = [f["geometry"]["coordinates"] for f in gj["features"] if f["properties"]["role"] == "rally"]
+    assert pts == [[p[1], p[0], 2900.0 + p[2]] for p in want]
+    # MAVProxy's `rally load` reads rally.waypoints with pymavlink's rally loader
+    loader = mavwp.MissionItemProtocol_Rally()
+    loader.load(str(d / "rally.waypoints"))
+    assert loader.count() == 2
+    got = [loader.item(i) for i in range(2)]
+    assert {(w.command, w.frame, w.mission_type) for w in got} == {
+        (M.MAV_CMD_NAV_RALLY_POINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_MISSION_TYPE_RALLY)}
+    assert [(w.x, w.y, w.z) for w in got] == [pytest.approx(p, abs=1e-8) for p in want]
+    # and every format imports back, also through --rally-file
+    for name in ("vehicle_01.plan", "rally.waypoints"):
+        text = (d / name).read_text()
+        assert parse_rally(text, name) == [pytest.approx(p, abs=1e-8) for p in want]
+    legacy = tmp_path / "mavproxy.rally"  # MAVProxy's older `rally save` format
+    legacy.write_text("".join(f"RALLY {p[0]:f}\t{p[1]:f}\t{p[2]:f}\t0\t0\t0\n" for p in want))
+    assert parse_rally(legacy.read_text(), "r") == [pytest.approx(p, abs=1e-6) for p in want]
+    code, _, err = run_plan(tmp_path, capsys, "--rally-file", str(d / "vehicle_01.plan"), out="again")
+    assert code == 0, err
+    again = json.loads((tmp_path / "again" / "manifest.json").read_text())
+    assert again["rally_points"] == manifest["rally_points"]
+
+
+def test_fence_file_holds_every_zone_and_imports_back():
+    frame = build_plan(request()).frame
+    square = tuple((float(p.lat_deg), float(p.lon_deg))
+                   for p in (frame.point(x, y) for x, y in ((-200, -200), (200, -200), (200, 200), (-200, 200))))
+    hole = frame.point(60, 0)
+    zones = (FenceZone("polygon", True, square),
+             FenceZone("circle", False, ((float(hole.lat_deg), float(hole.lon_deg)),), 5.0))
+    plan = build_plan(request(fence=Fence(300.0, 100.0, zones)))
+    items = fence_items(plan)
+    assert [i.command for i in items] == [5003, 5001, 5001, 5001, 5001, 5004]
+    assert [i.seq for i in items] == list(range(6)) and {i.frame for i in items} == {0}
+    text = wpl_text(items)
+    back = parse_fence(text, "fence.waypoints")
+    assert back[0] == FenceZone("circle", True, ((HOME.lat_deg, HOME.lon_deg),), 300.0)
+    assert [(z.kind, z.inclusion, z.radius_m) for z in back[1:]] == [("polygon", True, None), ("circle", False, 5.0)]
+    assert np.allclose(back[1].vertices_deg, square, atol=1e-8, rtol=0)
+    assert fence_items(build_plan(request(fence=Fence(None, 100.0)))) == []
+    assert rally_items(plan) == []
+
+
+@pytest.mark.parametrize("extra,expected", [
+    (["--rally", "37.75,14.99,x"], "--rally '37.75,14.99,x': LAT, LON and ALT must be numbers"),
+    (["--rally", "37.75"], "--rally '37.75': expected LAT,LON or LAT,LON,ALT"),
+    (["--rally", "95,14.99"], "--rally '95,14.99': latitude must be in [-90, 90]"),
+    (["--rally", "37.75,14.99,0"], "--rally '37.75,14.99,0': altitude must be > 0 m above home"),
+    (["--rally-file", "nowhere.plan"], "--rally-file nowhere.plan: no such file"),
+])
+def test_bad_rally_flags_give_one_line_errors(tmp_path, capsys, extra, expected):
+    code, _, err = run_plan(tmp_path, capsys, *extra)
+    assert code == 2 and err.count("\n") == 1 and expected in err, err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name,text,expected", [
+    ("a.plan", '{"fileType": "Plan", "rallyPoints": {"points": [[37.7, "x", 10]]}}',
+     "a.plan: $.rallyPoints.points[0][1]: expected a number"),
+    ("b.plan", '{"fileType": "Plan", "rallyPoints": {"points": []}}', "b.plan: no rally point in it"),
+    ("c.plan", '{"fileType": "Plan", "rallyPoints": {"points": [[37.7]]}}',
+     "c.plan: $.rallyPoints.points[0]: expected [lat, lon]"),
+    ("d.waypoints", "QGC WPL 110\n0\t0\t0\t5100\t0\t0\t0\t0\t37.7\t14.9\t2920\t0\n",
+     "d.waypoints: item 0: rally point frame 0: only altitudes above home"),
+    ("e.rally", "RALLY 37.7 14.9 20\n", "e.rally: line 1: expected 'RALLY lat lon alt break_alt land_dir flags'"),
+    ("f.rally", "RALLY 37.7 x 20 0 0 0\n", "f.rally: line 1: lat, lon and alt must be numbers"),
+    ("g.rally", "RALLY 37.7 14.9 -5 0 0 0\n", "rally point 1: altitude must be > 0 m above home, got -5"),
+])
+def test_malformed_rally_files_give_one_line_errors(tmp_path, capsys, name, text, expected):
+    path = tmp_path / name
+    path.write_text(text)
+    code, out, err = run_plan(tmp_path, capsys, "--rally-file", str(path))
+    assert code == 2 and out == "" and err.count("\n") == 1 and expected in err, err

@@ -3,21 +3,26 @@
 Two short flights of the emulator are recorded once per module: one flown by our ground
 station (``locus fly --sim``, with a loss that needs a heir), one by MAVProxy (its own tlog).
 The replay's vehicles, durations and sample counts are checked against an independent count
-made here with pymavlink's own tlog reader; the fast path against a full pymavlink decode;
-damaged copies, ``--play`` and the JSON summary's schema too.
+made here with pymavlink's own tlog reader; the fast path (vectorised samples) against a
+full pymavlink decode fed one message at a time, however the log is cut into chunks and
+also across reboots (concatenated flights); damaged copies, ``--play``, the JSON summary's
+schema, and that memory grows only with the compact rows the reconstruction keeps.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
+import tracemalloc
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -29,7 +34,22 @@ from interop_helpers import free_tcp_port_base, running_swarm, wait_for
 from pymavlink import mavutil
 
 from gcs.cli import main
-from gcs.replay import NEEDED_TYPES, ScanStats, fast_messages, full_messages, replay_file, scan_tlog
+from gcs.fleet import VehicleState
+from gcs.replay import (
+    NEEDED_TYPES,
+    SAMPLE_COLUMNS,
+    Replay,
+    ScanStats,
+    Table,
+    decode_payloads,
+    fast_messages,
+    full_messages,
+    payload_dtype,
+    replay_file,
+    scan_batches,
+    scan_tlog,
+)
+from gcs.replay import _nearest_in_window as nearest_in_window
 from mavlink_sim.wire import CopterMode
 
 M = mavutil.mavlink
@@ -63,8 +83,8 @@ def mavproxy_flight(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("mavproxy")
     tlog = tmp / "mavproxy.tlog"
     base = free_tcp_port_base(vehicles=1)
-    script = "; ".join(["set param_ftp false", "long SET_MESSAGE_INTERVAL 33 250000",
-                        "arm throttle", "repeat add 1 mode GUIDED", "repeat add 1 takeoff 15"])
+    script = ("set param_ftp false; long SET_MESSAGE_INTERVAL 33 250000; arm throttle; "
+              "repeat add 1 mode GUIDED; repeat add 1 takeoff 15")
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["MAVLINK20"] = "1"
     with running_swarm(vehicles=1, tcp_port_base=base, speedup=5.0) as swarm:
@@ -92,6 +112,17 @@ def mavproxy_flight(tmp_path_factory) -> Path:
 
 def _third_party() -> list[Path]:
     return sorted(THIRD_PARTY.glob("*.tlog")) if THIRD_PARTY.is_dir() else []
+
+
+def _concatenated(src: Path, dst: Path, copies: int) -> Path:
+    """``copies`` re-stamped copies of ``src`` end to end: time_boot_ms restarts in each
+    (the vehicles "reboot"), as in the benchmarks' big logs."""
+    records = [(s, f) for s, _, f in scan_tlog(src)]
+    span = records[-1][0] - records[0][0] + 100_000
+    with open(dst, "wb") as out:
+        for k in range(copies):
+            out.writelines(struct.pack(">Q", s + k * span) + f for s, f in records)
+    return dst
 
 
 # --------------------------------------------------------------------------- independent count
@@ -144,7 +175,7 @@ def test_own_flight_matches_pymavlink_count_and_finds_the_heir(own_flight):
     assert rec.gcs_sysids == {255}
     names = {c[4] for c in rec.commands}
     assert {"MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_NAV_TAKEOFF", "MAV_CMD_DO_SET_MODE"} <= names
-    assert rec.targets
+    assert len(rec.targets) > 100 and set(rec.targets.column("sysid").tolist()) == {1, 2, 3}
     from gcs.replay import heir_moves
 
     moves, heals = heir_moves(rec)
@@ -188,18 +219,140 @@ def _same_messages(path: Path) -> int:
     return len(fast)
 
 
-def _same_reconstruction(path: Path) -> None:
-    a, _ = replay_file(path)
-    b, _ = replay_file(path, full_decode=True)
+def _same_reconstruction(path: Path, **window) -> None:
+    a, _ = replay_file(path, **window)
+    b, _ = replay_file(path, full_decode=True, **window)
     assert a.frames == b.frames
     for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns", "gcs_sysids", "end_s"):
         assert getattr(a, attr) == getattr(b, attr), attr
+    for v in a.vehicles.values():  # Table equality is bitwise; and the rows are there
+        assert len(v.track) == len(b.vehicles[v.sysid].track)
+        assert v.samples.array().tobytes() == b.vehicles[v.sysid].samples.array().tobytes()
 
 
 def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
     for path in [own_flight, mavproxy_flight, *_third_party()]:
         assert _same_messages(path) > 0
         _same_reconstruction(path)
+    _same_reconstruction(own_flight, from_s=20.0, to_s=55.0)
+
+
+def test_fast_path_equals_full_decode_across_reboots(own_flight, tmp_path):
+    big = _concatenated(own_flight, tmp_path / "three.tlog", 3)
+    _same_reconstruction(big)
+    rec, _ = replay_file(big)
+    one, _ = replay_file(own_flight)
+    for sysid, v in rec.vehicles.items():
+        assert len(v.samples) == 3 * len(one.vehicles[sysid].samples)
+        boot = v.samples.column("time_boot_ms")
+        assert (np.diff(boot.astype(np.int64)) < 0).sum() == 2  # two reboots
+        # only the first flight's first readings come before any position
+        no_fix = ~np.isfinite(v.samples.column("lat_deg"))
+        assert no_fix.sum() == (~np.isfinite(one.vehicles[sysid].samples.column("lat_deg"))).sum()
+        assert not no_fix[len(v.samples) // 3:].any()
+
+
+@pytest.mark.parametrize("msgid", [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                                   M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_HEARTBEAT])
+def test_vectorised_payloads_equal_pymavlink(own_flight, mavproxy_flight, msgid):
+    dtype = payload_dtype(msgid)
+    name = M.mavlink_map[msgid].msgname
+    for path in [own_flight, mavproxy_flight, *_third_party()]:
+        rows = []
+        for b in scan_batches(path, chunk_bytes=50_000):
+            k = np.flatnonzero(np.frombuffer(b.msgids, dtype=np.int64) == msgid)
+            rows.append(decode_payloads(np.frombuffer(b.buf, np.uint8),
+                                        np.frombuffer(b.starts, dtype=np.int64)[k], dtype))
+        got = np.concatenate(rows)
+        want = [m for _, m in full_messages(path) if m.get_type() == name]
+        assert len(got) == len(want)
+        for r, m in zip(got, want, strict=True):
+            for field in dtype.names:
+                value, theirs = r[field].item(), getattr(m, field)
+                if isinstance(value, bytes):  # pymavlink strips the trailing NULs (and decodes)
+                    value = value.rstrip(b"\x00")
+                    theirs = theirs.encode() if isinstance(theirs, str) else theirs
+                assert repr(value) == repr(theirs), (path.name, name, field)
+
+
+def test_reconstruction_does_not_depend_on_how_the_log_is_cut(own_flight):
+    """Small chunks (samples in many blocks), and pymavlink messages fed one by one through
+    the same Replay, leave the same reconstruction and the same fleet state."""
+    whole, _ = replay_file(own_flight)
+    cut = Replay()
+    for b in scan_batches(own_flight, chunk_bytes=3000):
+        cut.feed_batch(b)
+    one = Replay()
+    for t, m in fast_messages(own_flight, on_frame=one.feed_frame_time):
+        one.feed(t, m)
+    for r in (cut, one):
+        rec = r.finish()
+        for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns", "end_s"):
+            assert getattr(rec, attr) == getattr(whole, attr), attr
+    for sysid, v in cut.fleet.vehicles.items():
+        w = one.fleet.vehicles[sysid]
+        for attr in ("lat_deg", "lon_deg", "alt_amsl_m", "alt_rel_m", "vel_ned_m_s", "position_boot_ms",
+                     "co2_ppm", "co2_boot_ms", "mode", "armed", "home"):
+            assert getattr(v, attr) == getattr(w, attr), attr
+        assert list(v.positions) == list(w.positions) and len(v.positions) > 100
+
+
+def test_nearest_position_is_the_fleets():
+    """The vectorised pairing picks what VehicleState.position_at would (the oldest of
+    equally near positions among the last 200), sorted or not."""
+    rng = np.random.default_rng(42)  # seeded: the same cases every run
+    for case in range(40):
+        n = int(rng.integers(1, 700))
+        boot = np.sort(rng.integers(0, 3000, n)) if case % 2 else rng.integers(0, 3000, n)
+        count = rng.integers(1, n + 1, 60)
+        want = rng.integers(-100, 3100, 60)
+        got = nearest_in_window(boot.astype(np.int64), count, want.astype(np.int64))
+        for c, w, g in zip(count.tolist(), want.tolist(), got.tolist(), strict=True):
+            v = VehicleState(1, None, None, None)
+            for k in range(c):
+                v.positions.append((int(boot[k]), float(k), 0.0, 0.0))
+            assert v.position_at(w)[0] == g  # the index, carried as "lat"
+
+
+def test_table_reads_like_a_list_of_tuples():
+    t = Table(SAMPLE_COLUMNS)
+    assert len(t) == 0 and not t and list(t) == [] and t.array().shape == (0, 6)
+    b = t.new_block(2)
+    b["t_s"], b["lat_deg"], b["lon_deg"] = (1.5, 2.5), (351950060, -(2**31)), (-1065961330, 0)
+    b["alt_rel_m"], b["co2_ppm"], b["time_boot_ms"] = (20_500, -(2**31)), (420.25, 600.5), (1000, 2000)
+    t.append(b)
+    rows = list(t)
+    assert rows[0] == (1.5, 35.195006, -106.596133, 20.5, 420.25, 1000)
+    assert type(rows[0][5]) is int and math.isnan(rows[1][1]) and math.isnan(rows[1][3])
+    assert t[-1][4] == 600.5 and t[0] == rows[0]
+    with pytest.raises(IndexError):
+        t[2]
+    other = Table(SAMPLE_COLUMNS)
+    other.append(b[:1])
+    assert other != t
+    other.append(b[1:])
+    assert other == t and t.array()[0, 1] == pytest.approx(35.195006)
+
+
+def _kept_rows(rec) -> int:
+    return len(rec.targets) + sum(len(v.samples) + len(v.track) for v in rec.vehicles.values())
+
+
+def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
+    """Four times the log (read in the same small chunks) costs less than 80 bytes per extra
+    row kept (28 per sample, 1 Hz track point or guided target, and the commands sent): no
+    Python object per frame or per sample (a tuple per sample, as before, was ~250 bytes)."""
+    peaks, rows = [], []
+    for copies in (1, 4):
+        path = _concatenated(own_flight, tmp_path / f"x{copies}.tlog", copies)
+        tracemalloc.start()
+        rec, stats = replay_file(path, chunk_bytes=1 << 15)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        rows.append(_kept_rows(rec))
+        assert stats.bytes_total > 4 * (1 << 15)
+    per_row = (peaks[1] - peaks[0]) / (rows[1] - rows[0])
+    assert rows[1] > 3.9 * rows[0] and per_row < 80, per_row
 
 
 # --------------------------------------------------------------------------- damage
@@ -252,6 +405,19 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     rnd.write_bytes(data[:20000] + bytes([0xFD, 0xFE] * 500) + rng.bytes(3000) + data[20000:])
     code, s, err = _replay_cli(rnd, capsys)
     assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] >= n - 2
+
+
+def test_a_cut_inside_the_last_header_is_a_truncated_tail(own_flight, tmp_path):
+    data = own_flight.read_bytes()
+    frames = list(scan_tlog(own_flight))
+    full = sum(len(f) + 8 for _, _, f in frames[:-1])
+    assert data[full + 8] == 0xFD
+    for keep in (16, 17):  # stamp, magic, length... but not yet the message id
+        path = tmp_path / f"cut{keep}.tlog"
+        path.write_bytes(data[:full + keep])
+        st = ScanStats()
+        assert len(list(scan_tlog(path, st))) == len(frames) - 1
+        assert st.truncated_tail_bytes == keep and st.damage[0][2] == "truncated record at the end"
 
 
 def test_unreadable_and_missing_files(tmp_path, capsys):

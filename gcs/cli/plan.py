@@ -20,22 +20,27 @@ from gcs.cli.common import UsageError, new_output_dir
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
+    fence_items,
     geojson_doc,
     kml_text,
     manifest_doc,
     mission_items,
     parse_fence,
+    parse_rally,
     parse_waypoints,
     qgc_plan_doc,
+    rally_items,
     vehicle_file_stem,
     wpl_text,
 )
 from missions.geo import GlobalPoint
 from missions.locus import Packing
 
-__all__ = ["add_parser", "parse_home", "run", "write_outputs"]
+__all__ = ["add_parser", "parse_home", "parse_rally_point", "run", "write_outputs"]
 
 MANIFEST = "manifest.json"
+FENCE = "fence.waypoints"
+RALLY = "rally.waypoints"
 GEOJSON = "plan.geojson"
 KML = "plan.kml"
 MAP = "map.png"
@@ -84,6 +89,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--waypoints-file", metavar="F",
                    help="fixed swarm-centre waypoints (.plan or WPL 110) flown before the "
                         "spiral, which starts at the last of them")
+    p.add_argument("--rally", action="append", default=[], metavar="LAT,LON[,ALT]",
+                   help="a rally point (may repeat): RTL goes to the nearest one within 300 m "
+                        "instead of home; ALT above home, m (default: --rtl-alt)")
+    p.add_argument("--rally-file", metavar="F",
+                   help="rally points from a QGroundControl .plan, a WPL 110 file or a "
+                        "MAVProxy rally file (before those of --rally)")
     p.add_argument("--rtl-alt", type=float, metavar="M",
                    help="RTL_ALT of the first vehicle, m above home (default 15; vehicle k "
                         "returns 2 m higher per k), above --altitude")
@@ -112,6 +123,27 @@ def parse_home(text: str) -> GlobalPoint:
     if not math.isfinite(alt):
         raise UsageError(f"--home {text!r}: altitude must be a finite number")
     return GlobalPoint(lat, lon, alt)
+
+
+def parse_rally_point(text: str, default_alt_m: float) -> tuple[float, float, float]:
+    """``"37.75,14.99[,25]"`` to ``(lat, lon, alt above home)``; one clear error otherwise."""
+    parts = [s.strip() for s in text.split(",")]
+    if len(parts) not in (2, 3):
+        raise UsageError(f"--rally {text!r}: expected LAT,LON or LAT,LON,ALT (degrees, degrees, "
+                         "metres above home)")
+    try:
+        values = [float(s) for s in parts]
+    except ValueError:
+        raise UsageError(f"--rally {text!r}: LAT, LON and ALT must be numbers") from None
+    lat, lon = values[0], values[1]
+    alt = values[2] if len(values) == 3 else default_alt_m
+    if not -90 <= lat <= 90:
+        raise UsageError(f"--rally {text!r}: latitude must be in [-90, 90]")
+    if not -180 <= lon <= 180:
+        raise UsageError(f"--rally {text!r}: longitude must be in [-180, 180]")
+    if not (math.isfinite(alt) and alt > 0):
+        raise UsageError(f"--rally {text!r}: altitude must be > 0 m above home")
+    return lat, lon, alt
 
 
 def _positive(value: float | None, flag: str, *, zero_ok: bool = False) -> None:
@@ -202,6 +234,15 @@ def build_request(args: argparse.Namespace) -> PlanRequest:
         except PlanFileError as exc:
             raise UsageError(str(exc)) from None
     pre, sv = cfg.preflight, cfg.survey
+    rally: list[tuple[float, float, float]] = []
+    if args.rally_file:
+        text, name = _read(args.rally_file, "--rally-file")
+        try:
+            rally += [(lat, lon, pre.rtl_alt_base_m if alt is None else alt)
+                      for lat, lon, alt in parse_rally(text, name)]
+        except PlanFileError as exc:
+            raise UsageError(str(exc)) from None
+    rally += [parse_rally_point(t, pre.rtl_alt_base_m) for t in args.rally]
     fence = Fence(
         radius_m=pre.fence_radius_m if pre.fence_enable else None,
         alt_max_m=pre.fence_alt_max_m if pre.fence_enable else None,
@@ -215,6 +256,7 @@ def build_request(args: argparse.Namespace) -> PlanRequest:
             reserve_fraction=args.reserve_pct / 100.0, fence=fence,
             radio_range_m=args.radio_range, fixed_waypoints_deg=fixed,
             rtl_alt_base_m=pre.rtl_alt_base_m, rtl_alt_step_m=pre.rtl_alt_step_m, sysids=sysids,
+            rally_points_deg=tuple(rally),
         )
     except PlanError as exc:
         raise UsageError(str(exc)) from None
@@ -238,10 +280,15 @@ def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False) -> dict[str,
         _write(out / f"{stem}.waypoints", wpl_text(mission_items(plan, v)))
         _write(out / f"{stem}.plan", json.dumps(qgc_plan_doc(plan, v), indent=2) + "\n")
         files[v.sysid] = {"waypoints": f"{stem}.waypoints", "plan": f"{stem}.plan"}
+    fleet_files = {"manifest": MANIFEST, "geojson": GEOJSON, "kml": KML}
+    for key, name, items in (("fence", FENCE, fence_items(plan)), ("rally", RALLY, rally_items(plan))):
+        if items:  # for MAVProxy's `fence load` / `rally load`
+            _write(out / name, wpl_text(items))
+            fleet_files[key] = name
     _write(out / GEOJSON, json.dumps(geojson_doc(plan)) + "\n")
     _write(out / KML, kml_text(plan))
     manifest = manifest_doc(plan, files)
-    manifest["files"] = {"manifest": MANIFEST, "geojson": GEOJSON, "kml": KML}
+    manifest["files"] = fleet_files
     if draw_map:
         from gcs.plan_map import plot_plan
 
@@ -289,6 +336,16 @@ def print_summary(plan: Plan, manifest: dict[str, Any], out_dir: Path, out: Text
               f"{v.rtl_alt_m:>6g}m {t['takeoff']:>7.0f}s {t['assembly']:>7.0f}s "
               f"{t['route']:>6.0f}s {t['sampling']:>7.0f}s {t['rtl']:>5.0f}s "
               f"{v.flight_s:>6.0f}s {margin:>6.0f}s", file=out)
+    if req.rally_points_deg:
+        print("rally points: " + "; ".join(f"{k}: {lat:.6f}, {lon:.6f}, {alt:g} m"
+                                          for k, (lat, lon, alt) in enumerate(req.rally_points_deg, 1)),
+              file=out)
+        to: dict[str, list[str]] = {}
+        for v in plan.vehicles:
+            where = "home" if v.returns_to is None else f"rally point {v.returns_to + 1}"
+            to.setdefault(where, []).append(str(v.sysid))
+        print("after the search, RTL goes to " + "; ".join(f"{w} (vehicles {','.join(ids)})"
+                                                            for w, ids in to.items()), file=out)
     worst = plan.worst
     margin = req.battery_s - worst.flight_s
     print(f"longest flight: vehicle {worst.sysid}, {_minutes(worst.flight_s)} of "
@@ -297,8 +354,11 @@ def print_summary(plan: Plan, manifest: dict[str, Any], out_dir: Path, out: Text
     for w in plan.warnings:
         print(f"WARNING: {w.message}", file=out)
     n = len(plan.vehicles)
-    extra = f", {MAP}" if "map" in manifest["files"] else ""
-    print(f"wrote {2 * n + 3 + bool(extra)} files to {out_dir}: {n} x .waypoints (QGC WPL 110), "
+    fleet = manifest["files"]
+    extra = "".join(f", {fleet[k]}{note}" for k, note in (
+        ("fence", " (MAVProxy fence load)"), ("rally", " (MAVProxy rally load)"), ("map", ""))
+        if k in fleet)
+    print(f"wrote {2 * n + len(fleet)} files to {out_dir}: {n} x .waypoints (QGC WPL 110), "
           f"{n} x .plan (QGroundControl), {MANIFEST}, {GEOJSON}, {KML}{extra}", file=out)
 
 

@@ -155,8 +155,7 @@ def run(args: argparse.Namespace) -> int:
     samples, tracks = local_tables(rec, frame)
     fit = None
     if not args.no_fit and frame is not None:
-        fit = fit_plume([r[5] for r in samples], [r[6] for r in samples], [r[7] for r in samples],
-                        bootstrap=args.bootstrap)
+        fit = fit_plume(samples[:, 5], samples[:, 6], samples[:, 7], bootstrap=args.bootstrap)
     moves, heals = heir_moves(rec) if rec.targets else ([], [])
     summary = build_summary(rec, stats, path=path, frame=frame, samples=samples, moves=moves,
                             heals=heals, fit=fit, truth=truth)
@@ -208,7 +207,7 @@ def _serve(source, bind: str) -> int:
         try:
             await stop.wait()
         finally:
-            await server.close()
+            await server.close("the replay has stopped")
         return 0
 
     return asyncio.run(main())

@@ -29,11 +29,15 @@ STATUSTEXT_REPEAT_S = 10.0
 
 
 class _Track:
-    """One vehicle's local track as arrays (t, x, y, z), interpolated at any time."""
+    """One vehicle's local track as arrays (t, x, y, z), interpolated at any time.
 
-    def __init__(self, rows: list[tuple]):
-        a = np.array([(r[0], r[6], r[7], r[5]) for r in rows], dtype=float).reshape(-1, 4)
-        self.t, self.x, self.y, self.z = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    Args:
+        rows: its rows of :func:`gcs.replay_outputs.local_tables`'s tracks (t, sysid, lat,
+            lon, alt AMSL, alt rel, x, y, time_boot_ms).
+    """
+
+    def __init__(self, rows: np.ndarray):
+        self.t, self.x, self.y, self.z = rows[:, 0], rows[:, 6], rows[:, 7], rows[:, 5]
 
     def at(self, t: float) -> tuple[float, float, float] | None:
         if not len(self.t) or t < self.t[0]:
@@ -55,10 +59,17 @@ class _Track:
         return [[round(float(x), 2), round(float(y), 2)] for x, y in zip(self.x[i:j], self.y[i:j])]
 
 
-def _last_before(pairs: list[tuple], t: float, default=None):
-    """The value of the last (time, value) pair at or before ``t``."""
-    k = bisect.bisect_right([p[0] for p in pairs], t)
-    return pairs[k - 1][1] if k else default
+class _Steps:
+    """A value that changes at times: (time, value) pairs in time order."""
+
+    def __init__(self, pairs, default=None):
+        self.t = [float(p[0]) for p in pairs]
+        self.values = [p[1] for p in pairs]
+        self.default = default
+
+    def at(self, t: float):
+        k = bisect.bisect_right(self.t, t)
+        return self.values[k - 1] if k else self.default
 
 
 class ReplaySource:
@@ -67,7 +78,8 @@ class ReplaySource:
     Args:
         rec: the reconstruction.
         frame: the local frame (origin) of the map, or None when the log has no position.
-        samples, tracks: :func:`gcs.replay_outputs.local_tables` of ``rec``.
+        samples, tracks: :func:`gcs.replay_outputs.local_tables` of ``rec`` (arrays, one
+            row per sample / track point, by time).
         moves, heals: :func:`gcs.replay.heir_moves` of ``rec``.
         truth: the run's ``summary.json`` for a flight of ours (true maximum), or None.
         fit: the plume fit (the estimate drawn at the end), or None.
@@ -76,7 +88,7 @@ class ReplaySource:
 
     actions = frozenset({"play", "pause", "speed", "seek"})
 
-    def __init__(self, rec, frame, samples: list[tuple], tracks: list[tuple], moves: list[dict],
+    def __init__(self, rec, frame, samples, tracks, moves: list[dict],
                  heals: list[dict], *, truth: dict | None = None, fit: dict | None = None,
                  contact_ppm: float | None = None, clock=time.monotonic):
         self.rec, self.frame = rec, frame
@@ -88,10 +100,15 @@ class ReplaySource:
         self._t0, self._anchor = 0.0, clock()
         self._truth = truth
         self._fit = fit
-        self._tracks = {sid: _Track([r for r in tracks if r[1] == sid]) for sid in rec.vehicles}
-        self._sample_rows = [[round(float(r[0]), 2), int(r[1]), round(float(r[5]), 2), round(float(r[6]), 2),
-                              round(float(r[7]), 2)] for r in samples]
-        self._sample_t = [r[0] for r in self._sample_rows]
+        tracks = np.asarray(tracks, dtype=float).reshape(-1, 9)
+        samples = np.asarray(samples, dtype=float).reshape(-1, 9)
+        self._tracks = {sid: _Track(tracks[tracks[:, 1] == sid]) for sid in rec.vehicles}
+        self._modes = {sid: _Steps(v.modes, "-") for sid, v in rec.vehicles.items()}
+        self._armed = {sid: _Steps(v.arming, False) for sid, v in rec.vehicles.items()}
+        self._co2 = {sid: _Steps(samples[samples[:, 1] == sid][:, [0, 7]].tolist()) for sid in rec.vehicles}
+        cols = np.round(samples[:, [0, 1, 5, 6, 7]], 2)
+        self._sample_rows = [[t, int(s), x, y, ppm] for t, s, x, y, ppm in cols.tolist()]
+        self._sample_t = cols[:, 0].tolist()
         self._moves = moves
         self._events = self._build_events(heals, contact_ppm)
         self._event_t = [e["t_s"] for e in self._events]
@@ -185,8 +202,8 @@ class ReplaySource:
     def _vehicle(self, sid: int, t: float) -> dict:
         v = self.rec.vehicles[sid]
         row: dict = {"sysid": sid, "slot": None, "level": None, "parent": None, "heir": None,
-                     "mode": _last_before(v.modes, t, "-"), "armed": _last_before(v.arming, t, False),
-                     "battery": None, "link": "CONNECTED", "age": None, "co2": None, "lost": False}
+                     "mode": self._modes[sid].at(t), "armed": self._armed[sid].at(t), "battery": None,
+                     "link": "CONNECTED", "age": None, "co2": self._co2[sid].at(t), "lost": False}
         if t < v.first_s:
             row["link"] = "-"
         for g in v.gaps:
@@ -194,9 +211,6 @@ class ReplaySource:
             if g["stale_at_s"] <= t < end:
                 lost = g["lost_at_s"] is not None and t >= g["lost_at_s"]
                 row.update(link="LOST" if lost else "STALE", age=round(t - g["start_s"], 1), lost=lost)
-        k = bisect.bisect_right([s[0] for s in v.samples], t)
-        if k:
-            row["co2"] = v.samples[k - 1][4]
         p = self._tracks[sid].at(t)
         if p is not None:
             row.update(x=round(p[0], 2), y=round(p[1], 2), z=round(p[2], 2),

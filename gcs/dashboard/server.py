@@ -172,13 +172,17 @@ class DashboardServer:
         self._pusher = asyncio.ensure_future(self._push_loop())
         return self.operator_url
 
-    async def close(self) -> None:
+    async def close(self, reason: str = "the ground station has stopped") -> None:
+        """Stop serving; the open pages are sent a last snapshot and told why."""
         if self._pusher is not None:
             self._pusher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._pusher
+        with contextlib.suppress(Exception):
+            await self.push_now()
         for page in list(self._pages):
             with contextlib.suppress(Exception):
+                await page.ws.send_str(_dumps({"type": "bye", "text": reason}))
                 await page.ws.close()
         if self._runner is not None:
             await self._runner.cleanup()

@@ -12,6 +12,7 @@ const store = {
   samples: [],        // [t, sysid, x, y, ppm]
   events: [],         // {t_s, kind, text, x, y, sysids}
   connected: false,
+  ended: false,       // the server closed for good (the flight is over)
 };
 window.dashboard = store; // for the browser tests and the curious operator
 
@@ -26,6 +27,7 @@ function connect() {
   ws.onopen = () => { store.connected = true; retryMs = 500; setStatus(); };
   ws.onclose = () => {
     store.connected = false; setStatus();
+    if (store.ended) return; // the server said goodbye: nothing to reconnect to
     setTimeout(connect, retryMs); retryMs = Math.min(retryMs * 2, 5000);
   };
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
@@ -57,12 +59,17 @@ function onMessage(msg) {
     renderState();
   } else if (msg.type === "result") {
     onResult(msg);
+  } else if (msg.type === "bye") {
+    store.ended = true;
+    $("ended-note").textContent = `${msg.text}: the page shows the last state`;
+    $("ended-note").hidden = false;
+    for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber"]) $(id).disabled = true;
   }
 }
 
 function setStatus() {
   const el = $("link-status");
-  el.textContent = store.connected ? "live" : "offline: reconnecting…";
+  el.textContent = store.connected ? "live" : store.ended ? "ended" : "offline: reconnecting…";
   el.classList.toggle("online", store.connected);
 }
 
