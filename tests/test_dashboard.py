@@ -260,3 +260,20 @@ def test_port_in_use_is_one_clear_error():
             await first.close()
 
     asyncio.run(go())
+
+
+def test_a_huge_log_shows_every_kth_reading_but_estimates_from_all(flight, monkeypatch):
+    import gcs.dashboard.replay_source as rs
+
+    monkeypatch.setattr(rs, "MAX_SAMPLES_SHOWN", 50)
+    src, _rec, samples, _ = replay_source(flight)
+    samples = np.asarray(samples)
+    assert len(samples) > 200 and src.samples_stride == -(-len(samples) // 50)
+    asyncio.run(src.act("seek", {"t_s": src.duration_s - 1}))
+    snap = src.snapshot()
+    shown = src.samples()
+    assert 40 <= len(shown) <= 50
+    upto = samples[(samples[:, 0] <= src.duration_s - 1) & np.isfinite(samples[:, [5, 6, 7]]).all(axis=1)]
+    best = upto[np.argmax(upto[:, 7])]
+    assert snap["estimate"]["ppm"] == pytest.approx(best[7], abs=0.01)
+    assert (snap["estimate"]["x"], snap["estimate"]["y"]) == pytest.approx((best[5], best[6]), abs=0.01)

@@ -24,6 +24,7 @@ import numpy as np
 __all__ = ["ReplaySource", "contact_threshold_ppm", "run_config"]
 
 TRAIL_S = 120.0
+MAX_SAMPLES_SHOWN = 20_000
 MAX_STATUSTEXTS = 200  # per vehicle
 STATUSTEXT_REPEAT_S = 10.0
 
@@ -107,8 +108,20 @@ class ReplaySource:
         self._armed = {sid: _Steps(v.arming, False) for sid, v in rec.vehicles.items()}
         self._co2 = {sid: _Steps(samples[samples[:, 1] == sid][:, [0, 7]].tolist()) for sid in rec.vehicles}
         cols = np.round(samples[:, [0, 1, 5, 6, 7]], 2)
-        self._sample_rows = [[t, int(s), x, y, ppm] for t, s, x, y, ppm in cols.tolist()]
-        self._sample_t = cols[:, 0].tolist()
+        # the best reading up to each sample (the running estimate), over every sample
+        ok = np.isfinite(cols[:, 2:5]).all(axis=1)  # a reading with a place
+        ppm = np.where(ok, cols[:, 4], -np.inf)
+        best = np.maximum.accumulate(ppm) if len(ppm) else ppm
+        better = ppm > np.concatenate(([-np.inf], best[:-1]))  # the first reading of each new best
+        self._best_row = np.maximum.accumulate(np.where(better, np.arange(len(ppm)), 0))
+        self._best_ppm = ppm
+        self._all_t = cols[:, 0]
+        self._all = cols
+        # the map draws at most MAX_SAMPLES_SHOWN readings: every k-th one of a huge log
+        stride = max(1, math.ceil(len(cols) / MAX_SAMPLES_SHOWN))
+        self.samples_stride = stride
+        self._sample_rows = [[t, int(s), x, y, v] for t, s, x, y, v in cols[::stride].tolist()]
+        self._sample_t = cols[::stride, 0].tolist()
         self._moves = moves
         self._events = self._build_events(heals, contact_ppm)
         self._event_t = [e["t_s"] for e in self._events]
@@ -153,15 +166,16 @@ class ReplaySource:
             self.generation += 1
         self._shown_t = t
         rows = [self._vehicle(sid, t) for sid in sorted(self.rec.vehicles)]
-        shown = self.samples()
         estimate = None
         if t >= self.duration_s and self._fit and self._fit.get("max_xy_m"):  # the fit, at the end
             x, y = self._fit["max_xy_m"]
             estimate = {"x": x, "y": y, "ppm": self._fit.get("background_ppm", 0.0) + self._fit["peak_ppm"],
                         "fit": True}
-        elif shown:
-            b = max(shown, key=lambda r: r[4])
-            estimate = {"x": b[2], "y": b[3], "ppm": b[4]}
+        else:
+            k = int(np.searchsorted(self._all_t, t, side="right"))
+            if k and self._best_ppm[self._best_row[k - 1]] > -np.inf:
+                _t, _s, x, y, v = self._all[self._best_row[k - 1]].tolist()
+                estimate = {"x": x, "y": y, "ppm": v}
         lost = sum(1 for r in rows if r["lost"])
         heals = sum(1 for e in self.events() if e["kind"] == "healed")
         return {"t_s": round(t, 2), "paused": False,
@@ -272,10 +286,10 @@ class ReplaySource:
                 text = f"healed in {h['recovery_s']:.1f} s (loss of {h['loss']['sysid']})"
                 ev.append((h["end_s"], "healed", text, [m["sysid"] for m in h["moves"]]))
         if contact_ppm is not None:
-            first = next((r for r in self._sample_rows if r[4] >= contact_ppm), None)
-            if first is not None:
-                ev.append((first[0], "contact", f"plume contact: {first[4]:.1f} ppm at vehicle {first[1]}",
-                           [first[1]]))
+            above = np.flatnonzero(self._all[:, 4] >= contact_ppm)
+            if len(above):
+                t, sid, _x, _y, ppm = self._all[above[0]].tolist()
+                ev.append((t, "contact", f"plume contact: {ppm:.1f} ppm at vehicle {int(sid)}", [int(sid)]))
         ev.append((self.duration_s, "done", "end of the log", []))
         ev.sort(key=lambda e: e[0])
         out = []
