@@ -6,9 +6,10 @@ then replays it in a fresh subprocess and reports the subprocess's peak resident
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``), what it was before the replay (the
 interpreter and its imports), the throughput, and what the reconstruction kept. With
 ``--cli`` it also runs ``locus replay FILE --json --no-fit`` (the summary, no files) and
-reports that process's peak.
+reports that process's peak; with ``--outputs``, ``locus replay FILE --json --out DIR``
+(the plume fit with its bootstrap, and every file: CSV, GeoJSON, KML, the two PNGs).
 
-Run: ``python bench/replay_memory.py --tlog runs/X/flight.tlog [--sizes 0.2,2] [--cli]``.
+Run: ``python bench/replay_memory.py --tlog runs/X/flight.tlog [--sizes 0.2,2] [--cli] [--outputs]``.
 Figures are recorded in docs/performance.md ("Replay").
 """
 
@@ -99,6 +100,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="0.2,2", help="log sizes in GB, comma-separated")
     parser.add_argument("--cli", action="store_true",
                         help="also measure `locus replay FILE --json --no-fit`")
+    parser.add_argument("--outputs", action="store_true",
+                        help="also measure `locus replay FILE --json --out DIR` (fit and all files)")
     parser.add_argument("--dir", type=Path, help="build the logs here (default: a temporary folder)")
     args = parser.parse_args()
     try:
@@ -113,7 +116,8 @@ def main() -> None:
     try:
         print(f"source: {args.tlog} ({args.tlog.stat().st_size / 1e6:.1f} MB); logs in {tmp}")
         print(f"{'log':>9} {'frames':>11} {'replay s':>9} {'frames/s':>10} {'RSS before':>11} "
-              f"{'peak RSS':>9} {'kept rows':>10}" + ("  CLI s  CLI peak" if args.cli else ""))
+              f"{'peak RSS':>9} {'kept rows':>10}" + ("  CLI s  CLI peak" if args.cli else "")
+              + ("  --out s  --out peak  files" if args.outputs else ""))
         for gb in sizes:
             big = tmp / f"{gb:g}GB.tlog"
             n = build_log(args.tlog, big, int(gb * 1e9))
@@ -130,6 +134,13 @@ def main() -> None:
                 cli_s, cli_kb = _peak_of([sys.executable, "-m", "gcs.cli", "replay", str(big),
                                           "--json", "--no-fit"])
                 line += f"  {cli_s:5.0f}  {cli_kb / 1024:6.0f}MB"
+            if args.outputs:
+                folder = tmp / f"{gb:g}GB-out"
+                out_s, out_kb = _peak_of([sys.executable, "-m", "gcs.cli", "replay", str(big),
+                                          "--json", "--out", str(folder)])
+                files = sum(f.stat().st_size for f in folder.iterdir())
+                line += f"  {out_s:7.0f}  {out_kb / 1024:8.0f}MB  {files / 1e9:4.2f}GB"
+                shutil.rmtree(folder)
             print(line, flush=True)
             big.unlink()
     finally:

@@ -8,13 +8,17 @@ failures (one chunk, as the experiment runner would hand a worker) and reports
 * their ratio (goal: 10^6, a one-hour 20-drone mission in under 0.1 s of CPU);
 * CPU milliseconds per trial.
 
-Run: ``python bench/sim_speed.py [--drones 20] [--trials 100]``.
+``--repeat K`` runs each chunk K times and reports the median CPU time (the machine is
+shared; one run can be off by tens of percent).
+
+Run: ``python bench/sim_speed.py [--drones 20] [--trials 100] [--repeat 1]``.
 Figures are recorded in docs/performance.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 from mavlink_sim.batch import run_trials
@@ -26,6 +30,7 @@ def main() -> None:
     parser.add_argument("--drones", type=int, default=20)
     parser.add_argument("--trials", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--repeat", type=int, default=1, help="runs per chunk (median)")
     args = parser.parse_args()
     config = SimConfig()
     print(f"{'algorithm':>9} {'plume':>9} {'trials':>6} {'drone_s':>12} {'cpu_s':>7} "
@@ -34,9 +39,12 @@ def main() -> None:
         for plume in ("smooth", "perturbed"):
             specs = [TrialSpec("bench", 0, k, args.seed, algorithm, healing, args.drones, plume)
                      for k in range(args.trials)]
-            t0 = time.process_time()
-            records = run_trials(specs, config)
-            cpu_s = time.process_time() - t0
+            times = []
+            for _ in range(max(args.repeat, 1)):
+                t0 = time.process_time()
+                records = run_trials(specs, config)
+                times.append(time.process_time() - t0)
+            cpu_s = statistics.median(times)
             ended_s = sum(r.t_max_flux_s if r.found else config.max_ticks / 16 for r in records)
             drone_s = ended_s * args.drones
             print(f"{algorithm:>9} {plume:>9} {len(specs):>6} {drone_s:>12.3g} {cpu_s:>7.2f} "

@@ -12,17 +12,18 @@ that maximum (x, y), ``theta``, log peak, log ``d*``, log ``a`` and ``b``, start
 highest reading in eight wind directions, solved with :func:`scipy.optimize.least_squares`
 (soft L1 loss), and its spread estimated by refitting bootstrap resamples of the samples.
 
-Pure: arrays in, a dict out.
+Pure: arrays in (or chunks of them, :func:`fit_plume_chunks`), a dict out.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 
 import numpy as np
 from scipy.optimize import least_squares
 
-__all__ = ["fit_plume", "plume_model"]
+__all__ = ["MAX_FIT_SAMPLES", "fit_plume", "fit_plume_chunks", "plume_model"]
 
 MAX_FIT_SAMPLES = 2000
 
@@ -75,13 +76,54 @@ def fit_plume(x_m, y_m, ppm, *, bootstrap: int = 50, seed: int = 0) -> dict | No
         background), ``bootstrap_max_xy_m`` (the resampled maxima) and ``bootstrap``.
     """
     x, y, z = (np.asarray(v, dtype=float) for v in (x_m, y_m, ppm))
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-    x, y, z = x[ok], y[ok], z[ok]
+    return fit_plume_chunks(lambda: iter([(x, y, z)]), bootstrap=bootstrap, seed=seed)
+
+
+def fit_plume_chunks(chunks: Callable[[], Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]]], *,
+                     bootstrap: int = 50, seed: int = 0) -> dict | None:
+    """:func:`fit_plume` of samples read a chunk at a time (the same fit, in bounded memory).
+
+    Args:
+        chunks: called (twice) for the samples, in the same order each time: (x_m, y_m,
+            ppm) arrays per chunk.
+        bootstrap, seed: as for :func:`fit_plume`.
+    """
+    # first pass: how many finite samples, and where the highest is (the first of equals)
+    n, top, top_at = 0, -math.inf, -1
+    for cx, cy, cz in chunks():
+        cz = np.asarray(cz, dtype=float)
+        ok = np.isfinite(cx) & np.isfinite(cy) & np.isfinite(cz)
+        zz = cz[ok]
+        if len(zz):
+            k = int(np.argmax(zz))
+            if zz[k] > top:
+                top, top_at = float(zz[k]), n + k
+        n += len(zz)
     rng = np.random.default_rng(seed)
-    if len(z) > MAX_FIT_SAMPLES:
-        keep = np.sort(rng.choice(len(z), MAX_FIT_SAMPLES, replace=False))
-        keep = np.union1d(keep, [int(np.argmax(z))])
-        x, y, z = x[keep], y[keep], z[keep]
+    keep = None  # all of them
+    if n > MAX_FIT_SAMPLES:
+        keep = np.sort(rng.choice(n, MAX_FIT_SAMPLES, replace=False))
+        keep = np.union1d(keep, [top_at])
+    # second pass: gather those kept
+    xs, ys, zs, at = [], [], [], 0
+    for cx, cy, cz in chunks():
+        cx, cy, cz = (np.asarray(v, dtype=float) for v in (cx, cy, cz))
+        ok = np.isfinite(cx) & np.isfinite(cy) & np.isfinite(cz)
+        cx, cy, cz = cx[ok], cy[ok], cz[ok]
+        if keep is not None:
+            lo, hi = np.searchsorted(keep, (at, at + len(cz)))
+            pick = keep[lo:hi] - at
+            cx, cy, cz = cx[pick], cy[pick], cz[pick]
+        at += int(np.count_nonzero(ok))
+        xs.append(cx)
+        ys.append(cy)
+        zs.append(cz)
+    x, y, z = (np.concatenate(v) if v else np.empty(0) for v in (xs, ys, zs))
+    return _fit(x, y, z, rng, bootstrap)
+
+
+def _fit(x: np.ndarray, y: np.ndarray, z: np.ndarray, rng: np.random.Generator,
+         bootstrap: int) -> dict | None:
     if len(z) < 20:
         return None
     b0 = float(np.percentile(z, 20))

@@ -36,20 +36,28 @@ check this against pymavlink's full decode).
 :func:`play` re-sends the recorded frames to a UDP address at the recorded pace (scaled),
 so QGroundControl or MAVProxy can watch an old flight.
 
-Everything is streamed, and what the reconstruction keeps is compact: tracks, samples and
-guided targets are numpy blocks of 22 to 28 bytes a row (:class:`Table`), so memory grows
-only with them (about 28 bytes per CO2 reading, per track second of a vehicle and per
-guided target) and not with the file.
+Everything is streamed, and what the reconstruction keeps is compact: tracks, samples,
+guided targets, the commands sent and their acknowledgements are numpy blocks of 22 to 80
+bytes a row (:class:`Table`, :class:`RowLog`), and memory stays flat however long the log:
+beyond :data:`MEMORY_BUDGET_BYTES` (64 MB for all tables together) the largest tables spill
+their rows to unnamed temporary files, and everything that reads them (the outputs of
+:mod:`gcs.replay_outputs`, :func:`heir_moves`, the plume fit) reads a chunk at a time. What
+stays in memory grows only with the events (modes, arming, link gaps, losses, moves), which
+the summary lists one by one.
 """
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 import os
 import re
 import socket
+import tempfile
 import time
+import weakref
+from array import array
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,11 +71,13 @@ from mavlink_sim import wire
 from mavlink_sim.wire import mavlink as M
 
 __all__ = [
+    "MEMORY_BUDGET_BYTES",
     "NEEDED_TYPES",
     "FrameBatch",
     "Reconstruction",
     "Replay",
     "ReplayClock",
+    "RowLog",
     "ScanStats",
     "Table",
     "VehicleLog",
@@ -299,6 +309,29 @@ TARGET_COLUMNS: tuple[Column, ...] = (
     ("alt_m", "<f4", _float), ("frame", "u1", None))
 
 
+#: Bytes the tables of all replays may hold in memory together; beyond, the largest spill
+#: their rows to unnamed temporary files (:class:`Table`). ``LOCUS_REPLAY_MEMORY_MB``
+#: sets it (MB; 0 spills every block).
+MEMORY_BUDGET_BYTES = int(float(os.environ.get("LOCUS_REPLAY_MEMORY_MB", "64")) * (1 << 20))
+#: Rows per chunk when a table is read a piece at a time (:meth:`Table.chunks`).
+CHUNK_ROWS = 1 << 16
+
+_LIVE_TABLES: weakref.WeakValueDictionary = weakref.WeakValueDictionary()  # id -> table
+
+
+def _spill_over_budget() -> None:
+    """Spill the largest in-memory tables until they hold half the budget or less."""
+    tables = list(_LIVE_TABLES.values())
+    held = sum(t._mem_bytes for t in tables)
+    if held <= MEMORY_BUDGET_BYTES:
+        return
+    for t in sorted(tables, key=lambda t: t._mem_bytes, reverse=True):
+        if held <= MEMORY_BUDGET_BYTES // 2 or not t._mem_bytes:
+            break
+        held -= t._mem_bytes
+        t.spill()
+
+
 class Table:
     """Rows of numbers kept compact: numpy record blocks, appended a block at a time.
 
@@ -306,6 +339,13 @@ class Table:
     units, each column through its decoder: :meth:`column`, :meth:`array` (rows x columns,
     float), iteration and indexing (tuples of Python numbers, as a list of tuples would
     give), ``len``. Two tables are equal when their stored rows are bitwise equal.
+
+    Memory is bounded: when the tables together hold more than
+    :data:`MEMORY_BUDGET_BYTES`, the largest write their rows to an unnamed temporary file
+    each (``tempfile.TemporaryFile``, in ``$TMPDIR``: nothing is left behind, even if the
+    process is killed) and keep only what comes after in memory. Read big tables a piece
+    at a time (:meth:`chunks`, :meth:`read`, :meth:`take`, :meth:`decode`); :meth:`raw`,
+    :meth:`column` and :meth:`array` of a whole table load it all.
 
     Args:
         columns: (name, numpy storage type, decoder or None) per column.
@@ -317,8 +357,15 @@ class Table:
         self.names = tuple(c[0] for c in columns)
         self.dtype = np.dtype([(c[0], c[1]) for c in columns])
         self._decoders = {c[0]: c[2] for c in columns}
-        self._blocks: list[np.ndarray] = []
+        self._blocks: list[np.ndarray] = []  # the rows after those on disk
         self._n = 0
+        self._mem_bytes = 0
+        self._file = None  # the spilled rows, or None
+        self._disk_rows = 0
+        #: whether the first column never decreases (the merge of :mod:`gcs.replay_outputs`)
+        self.sorted = True
+        self._last_key = -math.inf
+        _LIVE_TABLES[id(self)] = self
 
     def new_block(self, n: int) -> np.ndarray:
         """An empty block of ``n`` rows to fill and :meth:`append`."""
@@ -327,20 +374,118 @@ class Table:
     def append(self, block: np.ndarray) -> None:
         if block.dtype != self.dtype:
             raise TypeError(f"block of {block.dtype}, table of {self.dtype}")
-        if len(block):
-            self._blocks.append(block)
-            self._n += len(block)
-            if len(self._blocks) >= 64:
-                self._blocks = [np.concatenate(self._blocks)]
+        if not len(block):
+            return
+        key = block[self.names[0]]
+        if self.sorted and not (key[0] >= self._last_key and bool(np.all(key[1:] >= key[:-1]))):
+            self.sorted = False
+        self._last_key = key[-1]
+        self._blocks.append(block)
+        self._n += len(block)
+        self._mem_bytes += block.nbytes
+        if len(self._blocks) >= 64:
+            self._blocks = [np.concatenate(self._blocks)]
+        _spill_over_budget()
+
+    @property
+    def spilled(self) -> bool:
+        """Whether some rows are on disk."""
+        return self._disk_rows > 0
+
+    def spill(self) -> None:
+        """Move the rows held in memory to the table's temporary file.
+
+        Raises:
+            OSError: the temporary folder cannot take them (full, not writable).
+        """
+        if not self._blocks:
+            return
+        try:
+            if self._file is None:
+                self._file = tempfile.TemporaryFile(prefix="locus-replay-")  # noqa: SIM115 - closed in close()
+            f = self._file
+            f.seek(0, os.SEEK_END)
+            for b in self._blocks:
+                f.write(memoryview(np.ascontiguousarray(b)).cast("B"))
+            f.flush()
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot keep the replay's rows in {tempfile.gettempdir()} "
+                                     f"(set TMPDIR): {exc.strerror or exc}") from exc
+        self._disk_rows += sum(len(b) for b in self._blocks)
+        self._blocks = []
+        self._mem_bytes = 0
+
+    def close(self) -> None:
+        """Drop the rows (and the temporary file)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        self._blocks, self._n, self._mem_bytes, self._disk_rows = [], 0, 0, 0
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Rows ``start`` to ``stop`` (clipped to the table) as stored, a new record array."""
+        start, stop = max(0, start), min(stop, self._n)
+        out = self.new_block(max(0, stop - start))
+        if not len(out):
+            return out
+        at = 0
+        if start < self._disk_rows:  # from the file
+            k = min(stop, self._disk_rows) - start
+            size = self.dtype.itemsize
+            view = out[:k].view(np.uint8)
+            got = os.preadv(self._file.fileno(), [view], start * size)
+            if got != k * size:  # pragma: no cover - the file is ours
+                raise OSError(f"replay table file: read {got} of {k * size} bytes")
+            at = k
+        pos = self._disk_rows
+        for b in self._blocks:
+            if at >= len(out):
+                break
+            lo, hi = max(start + at - pos, 0), min(stop - pos, len(b))
+            if lo < hi:
+                out[at:at + hi - lo] = b[lo:hi]
+                at += hi - lo
+            pos += len(b)
+        return out
+
+    def chunks(self, rows: int | None = None, start: int = 0) -> Iterator[np.ndarray]:
+        """The rows as stored, ``rows`` (:data:`CHUNK_ROWS`) at a time, from row ``start``."""
+        rows = rows or CHUNK_ROWS
+        for a in range(start, self._n, rows):
+            yield self.read(a, a + rows)
+
+    def take(self, index: np.ndarray) -> np.ndarray:
+        """The rows at ``index`` (increasing row numbers), as stored."""
+        index = np.asarray(index, dtype=np.int64)
+        out = self.new_block(len(index))
+        for a in range(0, len(index), CHUNK_ROWS):  # runs of nearby rows read together
+            part = index[a:a + CHUNK_ROWS]
+            lo = int(part[0])
+            if int(part[-1]) - lo < 4 * CHUNK_ROWS:
+                out[a:a + len(part)] = self.read(lo, int(part[-1]) + 1)[part - lo]
+            else:
+                for k, i in enumerate(part.tolist()):
+                    out[a + k] = self.read(i, i + 1)[0]
+        return out
+
+    def decode(self, rows: np.ndarray, name: str) -> np.ndarray:
+        """Column ``name`` of stored ``rows`` (from :meth:`read`, :meth:`chunks`) in SI units."""
+        dec = self._decoders[name]
+        return rows[name] if dec is None else dec(rows[name])
 
     def raw(self) -> np.ndarray:
-        """All rows as stored (one record array)."""
+        """All rows as stored (one record array; read from disk if spilled)."""
+        if self._disk_rows:
+            return self.read(0, self._n)
         if len(self._blocks) != 1:
             self._blocks = [np.concatenate(self._blocks) if self._blocks else self.new_block(0)]
         return self._blocks[0]
 
     def column(self, name: str, rows: slice | np.ndarray | None = None) -> np.ndarray:
         """One column in SI units (of ``rows`` only, if given)."""
+        if isinstance(rows, slice) and rows.step in (None, 1) and self._disk_rows:
+            a, b, _ = rows.indices(self._n)
+            return self.decode(self.read(a, b), name)
         c = self.raw()[name] if rows is None else self.raw()[name][rows]
         dec = self._decoders[name]
         return c if dec is None else dec(c)
@@ -348,27 +493,34 @@ class Table:
     def array(self) -> np.ndarray:
         """All rows, rows x columns, as float64."""
         out = np.empty((self._n, len(self.names)))
-        for j, name in enumerate(self.names):  # one decoded column at a time
-            out[:, j] = self.column(name)
+        a = 0
+        for rows in self.chunks():
+            for j, name in enumerate(self.names):  # one decoded column at a time
+                out[a:a + len(rows), j] = self.decode(rows, name)
+            a += len(rows)
         return out
 
     def __len__(self) -> int:
         return self._n
 
     def __iter__(self) -> Iterator[tuple]:
-        return zip(*(self.column(n).tolist() for n in self.names), strict=True)
+        for rows in self.chunks():
+            yield from zip(*(self.decode(rows, n).tolist() for n in self.names), strict=True)
 
     def __getitem__(self, i: int) -> tuple:
         k = range(self._n)[i]
-        return tuple(x[0] for x in (self.column(n, slice(k, k + 1)).tolist() for n in self.names))
+        rows = self.read(k, k + 1)
+        return tuple(self.decode(rows, n).tolist()[0] for n in self.names)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Table):
             return NotImplemented
-        return self.dtype == other.dtype and self.raw().tobytes() == other.raw().tobytes()
+        if self.dtype != other.dtype or len(self) != len(other):
+            return False
+        return all(a.tobytes() == b.tobytes() for a, b in zip(self.chunks(), other.chunks(), strict=True))
 
     def __repr__(self) -> str:
-        return f"Table({self._n} rows: {', '.join(self.names)})"
+        return f"Table({self._n} rows: {', '.join(self.names)}{', spilled' if self._disk_rows else ''})"
 
 
 # --------------------------------------------------------------------------- reconstruction
@@ -590,6 +742,92 @@ class VehicleLog:
             self._track.append(tr)
 
 
+class RowLog:
+    """An append-only list of tuples kept compact: rows of a :class:`Table`, buffered a few
+    thousand at a time, turned back into the same tuples when read (iteration, indexing,
+    ``len``; equal when the stored rows are).
+
+    Args:
+        columns: of the table.
+        to_tuple: a stored row (Python numbers, in column order) -> the tuple.
+    """
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __init__(self, columns: tuple[Column, ...], to_tuple: Callable[[tuple], tuple]):
+        self._table = Table(columns)
+        self._to_tuple = to_tuple
+        self._pending: list[tuple] = []
+
+    def add(self, *row) -> None:
+        """Append a row (its values in column order, as stored)."""
+        self._pending.append(row)
+        if len(self._pending) >= PENDING_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._pending:
+            rows, self._pending = self._pending, []
+            b = self._table.new_block(len(rows))
+            for name, col in zip(self._table.names, zip(*rows, strict=True), strict=True):
+                b[name] = col
+            self._table.append(b)
+
+    @property
+    def table(self) -> Table:
+        self.flush()
+        return self._table
+
+    def __len__(self) -> int:
+        return len(self._table) + len(self._pending)
+
+    def __iter__(self) -> Iterator[tuple]:
+        to_tuple = self._to_tuple
+        for row in self.table:
+            yield to_tuple(row)
+
+    def __getitem__(self, i: int) -> tuple:
+        return self._to_tuple(self.table[i])
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, RowLog):
+            return NotImplemented
+        return self.table == other.table
+
+    def __repr__(self) -> str:
+        return f"RowLog({len(self)} rows)"
+
+
+_COMMAND_KINDS = ("SET_MODE", "COMMAND_LONG", "COMMAND_INT")
+COMMAND_COLUMNS: tuple[Column, ...] = (
+    ("t_s", "<f8", None), ("src", "u1", None), ("target", "u1", None), ("kind", "u1", None),
+    ("command", "<u4", None), *((f"p{i}", "<f8", None) for i in range(1, 8)))
+ACK_COLUMNS: tuple[Column, ...] = (
+    ("t_s", "<f8", None), ("sysid", "u1", None), ("command", "<u4", None), ("result", "u1", None))
+
+
+def _command_tuple(r: tuple) -> tuple:
+    t, src, target, kind, command, *p = r
+    if kind == 0:
+        return (t, src, target, "SET_MODE", "SET_MODE", (int(p[0]), int(p[1])))
+    if kind == 1:
+        return (t, src, target, "COMMAND_LONG", _enum_name("MAV_CMD", command), tuple(p))
+    return (t, src, target, "COMMAND_INT", _enum_name("MAV_CMD", command),
+            (p[0], p[1], p[2], p[3], int(p[4]), int(p[5]), p[6]))
+
+
+def _ack_tuple(r: tuple) -> tuple:
+    return (r[0], r[1], _enum_name("MAV_CMD", r[2]), _enum_name("MAV_RESULT", r[3]))
+
+
+def _command_log() -> RowLog:
+    return RowLog(COMMAND_COLUMNS, _command_tuple)
+
+
+def _ack_log() -> RowLog:
+    return RowLog(ACK_COLUMNS, _ack_tuple)
+
+
 @dataclass
 class Reconstruction:
     """What a replay reconstructs (times in seconds from the log's first record).
@@ -599,10 +837,11 @@ class Reconstruction:
         frames: frames replayed (in the window); messages: those decoded.
         vehicles: by sysid, in order of discovery.
         commands: (t_s, source sysid, target sysid, type, command name, params) of every
-            command sent to a vehicle (COMMAND_LONG/INT, SET_MODE), in order.
+            command sent to a vehicle (COMMAND_LONG/INT, SET_MODE), in order (a
+            :class:`RowLog`: a compact list of these tuples).
         targets: every guided target (SET_POSITION_TARGET_GLOBAL_INT): a :class:`Table`
             of t_s, target sysid, lat_deg, lon_deg, alt_m, frame.
-        acks: (t_s, sysid, command name, result name).
+        acks: (t_s, sysid, command name, result name) (a :class:`RowLog`).
         losses: (t_s, sysid) of every vehicle the fleet declared LOST.
         returns: (t_s, sysid) of every LOST vehicle whose heartbeat came back.
         gcs_sysids: the ground stations heard (HEARTBEAT of type GCS).
@@ -614,9 +853,9 @@ class Reconstruction:
     frames: int = 0
     messages: int = 0
     vehicles: dict[int, VehicleLog] = field(default_factory=dict)
-    commands: list[tuple] = field(default_factory=list)
+    commands: RowLog = field(default_factory=_command_log)
     _targets: Table = field(default_factory=lambda: Table(TARGET_COLUMNS), repr=False)
-    acks: list[tuple] = field(default_factory=list)
+    acks: RowLog = field(default_factory=_ack_log)
     losses: list[tuple[float, int]] = field(default_factory=list)
     returns: list[tuple[float, int]] = field(default_factory=list)
     gcs_sysids: set[int] = field(default_factory=set)
@@ -645,6 +884,8 @@ class Reconstruction:
             for name, col in zip(self._targets.names, zip(*rows, strict=True), strict=True):
                 b[name] = col
             self._targets.append(b)
+        self.commands.flush()
+        self.acks.flush()
         for v in self.vehicles.values():
             v.flush()
 
@@ -956,32 +1197,27 @@ class Replay:
             if len(lv.statustexts) < 1000:
                 lv.statustexts.append(v.statustexts[-1])
         elif mtype == "COMMAND_ACK":
-            self.rec.acks.append((now, v.sysid, _enum_name("MAV_CMD", msg.command),
-                                  _enum_name("MAV_RESULT", msg.result)))
+            self.rec.acks.add(now, v.sysid, msg.command, msg.result)
 
     def _on_command(self, now: float, mtype: str, msg) -> None:
         src = msg.get_srcSystem()
         if mtype == "SET_POSITION_TARGET_GLOBAL_INT":
             self.rec.buffer_target(now, msg)
         elif mtype == "SET_MODE":
-            self.rec.commands.append((now, src, msg.target_system, mtype, "SET_MODE",
-                                      (msg.base_mode, msg.custom_mode)))
+            self.rec.commands.add(now, src, msg.target_system, 0, 0, msg.base_mode, msg.custom_mode,
+                                  0.0, 0.0, 0.0, 0.0, 0.0)
         elif mtype == "COMMAND_LONG":
-            self.rec.commands.append((now, src, msg.target_system, mtype,
-                                      _enum_name("MAV_CMD", msg.command),
-                                      (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5,
-                                       msg.param6, msg.param7)))
+            self.rec.commands.add(now, src, msg.target_system, 1, msg.command, msg.param1, msg.param2,
+                                  msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         else:
-            self.rec.commands.append((now, src, msg.target_system, mtype,
-                                      _enum_name("MAV_CMD", msg.command),
-                                      (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y,
-                                       msg.z)))
+            self.rec.commands.add(now, src, msg.target_system, 2, msg.command, msg.param1, msg.param2,
+                                  msg.param3, msg.param4, msg.x, msg.y, msg.z)
 
 
 def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
                 full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
                 lost_s: float = wire.LOST_AFTER_S,
-                chunk_bytes: int = CHUNK_BYTES) -> tuple[Reconstruction, ScanStats]:
+                chunk_bytes: int | None = None) -> tuple[Reconstruction, ScanStats]:
     """Replay a whole tlog; returns the reconstruction and what the scan found.
 
     Args:
@@ -991,7 +1227,8 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
             by one) instead of the fast path; the reconstruction is the same (slower, for
             checking).
         stale_s, lost_s: link thresholds.
-        chunk_bytes: read size (the fast path's working set is a few times this).
+        chunk_bytes: read size (default :data:`gcs.tlog.CHUNK_BYTES`, 4 MB; the fast path's
+            working set is a few times this).
 
     Raises:
         OSError: the file cannot be read.
@@ -1006,7 +1243,7 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
         stats.bytes_total = os.path.getsize(path)
         stats.frames = r.rec.frames
     else:
-        for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes):
+        for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes or CHUNK_BYTES):
             r.feed_batch(batch)
     return r.finish(), stats
 
@@ -1014,18 +1251,31 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
 # --------------------------------------------------------------------------- heir moves
 
 
-def _distinct_targets(rec: Reconstruction) -> dict[int, list[tuple[float, float, float, float]]]:
-    """Per vehicle, each guided target when it changed: (t_s, lat, lon, alt)."""
-    out: dict[int, list[tuple[float, float, float, float]]] = {}
+_DISTINCT_COLUMNS: tuple[Column, ...] = (("t_s", "<f8", None), ("lat", "<f8", None),
+                                        ("lon", "<f8", None), ("alt", "<f8", None))
+
+
+def _distinct_targets(rec: Reconstruction) -> dict[int, Table]:
+    """Per vehicle, each guided target when it changed: (t_s, lat, lon, alt) rows.
+
+    The targets are read a chunk at a time and the kept ones stored in tables (32 bytes a
+    row, spilled to disk like the others), not as Python objects.
+    """
+    out: dict[int, Table] = {}
+    last: dict[int, tuple[float, float, float]] = {}
     tg = rec.targets
-    if not len(tg):
-        return out
-    for t, sysid, lat, lon, alt in zip(*(tg.column(n).tolist() for n in (
-            "t_s", "sysid", "lat_deg", "lon_deg", "alt_m")), strict=True):
-        seq = out.setdefault(sysid, [])
-        if not seq or (abs(seq[-1][1] - lat) > 2e-7 or abs(seq[-1][2] - lon) > 2e-7
-                       or abs(seq[-1][3] - alt) > 0.05):
-            seq.append((t, lat, lon, alt))
+    for rows in tg.chunks():
+        kept: dict[int, array] = {}
+        for t, sysid, lat, lon, alt in zip(*(tg.decode(rows, n).tolist() for n in (
+                "t_s", "sysid", "lat_deg", "lon_deg", "alt_m")), strict=True):
+            prev = last.get(sysid)
+            if prev is None or (abs(prev[0] - lat) > 2e-7 or abs(prev[1] - lon) > 2e-7
+                                or abs(prev[2] - alt) > 0.05):
+                last[sysid] = (lat, lon, alt)
+                kept.setdefault(sysid, array("d")).extend((t, lat, lon, alt))
+        for sysid, a in kept.items():
+            tab = out.setdefault(sysid, Table(_DISTINCT_COLUMNS))
+            tab.append(np.frombuffer(a, dtype=np.float64).view(tab.dtype).reshape(-1))
     return out
 
 
@@ -1035,18 +1285,37 @@ def _m_between(a: tuple[float, float], b: tuple[float, float]) -> float:
     return math.hypot(dn, de)
 
 
-def _arrival(track: np.ndarray, climb: tuple[float, float, float, float], until_s: float | None,
-             arrive_m: float) -> float | None:
-    """The first track time from the climb on (to ``until_s``) within ``arrive_m`` of it."""
-    t = track[:, 0]
-    ok = t >= climb[0]
-    if until_s is not None:
-        ok &= t <= until_s
-    dn = (track[:, 1] - climb[1]) * 111_194.9
-    de = (track[:, 2] - climb[2]) * 111_194.9 * np.cos(np.radians(track[:, 1]))
-    ok &= (np.hypot(dn, de) <= arrive_m) & (np.abs(track[:, 4] - climb[3]) <= arrive_m)
-    k = np.flatnonzero(ok)
-    return float(t[k[0]]) if len(k) else None
+class _TrackReader:
+    """A vehicle's track read a chunk at a time from a given time on (the track is in
+    time order; the first time of each chunk is kept to find where to start)."""
+
+    def __init__(self, track: Table):
+        self.track = track
+        self.rows = CHUNK_ROWS
+        self.starts = np.array([track.read(a, a + 1)["t_s"][0] for a in range(0, len(track), self.rows)])
+
+    def arrival(self, climb: tuple[float, float, float, float], until_s: float | None,
+                arrive_m: float) -> float | None:
+        """The first track time from the climb on (to ``until_s``) within ``arrive_m`` of it."""
+        tab = self.track
+        first = 0
+        if tab.sorted:
+            first = max(int(np.searchsorted(self.starts, climb[0], "left")) - 1, 0) * self.rows
+        for rows in tab.chunks(self.rows, start=first):
+            t = tab.decode(rows, "t_s")
+            lat, lon = tab.decode(rows, "lat_deg"), tab.decode(rows, "lon_deg")
+            ok = t >= climb[0]
+            if until_s is not None:
+                ok &= t <= until_s
+            dn = (lat - climb[1]) * 111_194.9
+            de = (lon - climb[2]) * 111_194.9 * np.cos(np.radians(lat))
+            ok &= (np.hypot(dn, de) <= arrive_m) & (np.abs(tab.decode(rows, "alt_rel_m") - climb[3]) <= arrive_m)
+            k = np.flatnonzero(ok)
+            if len(k):
+                return float(t[k[0]])
+            if tab.sorted and until_s is not None and len(t) and t[-1] > until_s:
+                return None
+        return None
 
 
 def heir_moves(rec: Reconstruction, *, window_s: float = 300.0, min_drop_m: float = 0.5,
@@ -1067,43 +1336,61 @@ def heir_moves(rec: Reconstruction, *, window_s: float = 300.0, min_drop_m: floa
     losses = sorted(rec.losses)
     if not losses:
         return [], []
+    loss_t = [x[0] for x in losses]
     targets = _distinct_targets(rec)
-    tracks: dict[int, np.ndarray] = {}
+    tracks: dict[int, _TrackReader] = {}
     moves: list[dict] = []
     for sysid, seq in targets.items():
-        i = 1
-        while i < len(seq):
-            t, lat, lon, alt = seq[i]
-            prev = seq[i - 1]
-            loss = [x for x in losses if x[0] <= t and t - x[0] <= window_s and x[1] != sysid]
-            if not (alt < prev[3] - min_drop_m and _m_between((lat, lon), prev[1:3]) < arrive_m and loss):
-                i += 1
-                continue
-            low = alt
-            j = i + 1
-            while j < len(seq) and abs(seq[j][3] - low) <= 0.05:
-                j += 1
-            if j >= len(seq) or seq[j][3] <= low + min_drop_m or j == i + 1:
-                i += 1
-                continue
-            climb = seq[j]
-            route = [(prev[1], prev[2], prev[3])] + [(s[1], s[2], s[3]) for s in seq[i:j + 1]]
-            path_m = sum(_m_between(a[:2], b[:2]) + abs(a[2] - b[2]) for a, b in itertools.pairwise(route))
-            nxt = seq[j + 1][0] if j + 1 < len(seq) else None
-            arrived = None
-            v = rec.vehicles.get(sysid)
-            if v is not None:
-                if sysid not in tracks:
-                    tracks[sysid] = v.track.array()
-                arrived = _arrival(tracks[sysid], climb, nxt, arrive_m)
-            if arrived is None:
-                arrived = nxt
-            moves.append({"sysid": sysid, "loss": {"t_s": loss[-1][0], "sysid": loss[-1][1]},
-                          "descend_s": t, "transit_s": seq[i + 1][0], "climb_s": climb[0],
-                          "arrived_s": arrived, "low_alt_m": low, "alt_m": climb[3],
-                          "from": {"lat_deg": prev[1], "lon_deg": prev[2]},
-                          "to": {"lat_deg": climb[1], "lon_deg": climb[2]}, "path_m": path_m})
-            i = j + 1
+        n = len(seq)
+        skip_to = 0
+        for a in range(1, n, CHUNK_ROWS):
+            blk = seq.read(a - 1, a + CHUNK_ROWS)
+            # where a move can start: a target lower than the previous one at the same place
+            lat_a, lon_a, alt_a = blk["lat"], blk["lon"], blk["alt"]
+            dn = (lat_a[1:] - lat_a[:-1]) * 111_194.9
+            de = (lon_a[1:] - lon_a[:-1]) * 111_194.9 * np.cos(np.radians(lat_a[1:]))
+            starts = a + np.flatnonzero((alt_a[1:] < alt_a[:-1] - min_drop_m)
+                                        & (np.hypot(dn, de) < arrive_m * 1.001))
+            for i in starts.tolist():
+                if i < skip_to:
+                    continue
+                prev, (t, lat, lon, alt) = seq.read(i - 1, i + 1).tolist()
+                lo, hi = bisect.bisect_left(loss_t, t - window_s - 1.0), bisect.bisect_right(loss_t, t)
+                loss = [x for x in losses[lo:hi] if x[0] <= t and t - x[0] <= window_s and x[1] != sysid]
+                if not (alt < prev[3] - min_drop_m and _m_between((lat, lon), prev[1:3]) < arrive_m and loss):
+                    continue
+                low = alt
+                j = i + 1
+                while j < n:  # the transit: targets at the low altitude
+                    run = seq.read(j, j + 256)["alt"]
+                    off = np.flatnonzero(~(np.abs(run - low) <= 0.05))
+                    if len(off):
+                        j += int(off[0])
+                        break
+                    j += len(run)
+                if j >= n or j == i + 1:
+                    continue
+                route_rows = seq.read(i, j + 2).tolist()
+                climb = route_rows[j - i]
+                if climb[3] <= low + min_drop_m:
+                    continue
+                route = [(prev[1], prev[2], prev[3])] + [r[1:] for r in route_rows[:j - i + 1]]
+                path_m = sum(_m_between(a[:2], b[:2]) + abs(a[2] - b[2]) for a, b in itertools.pairwise(route))
+                nxt = route_rows[j - i + 1][0] if j + 1 < n else None
+                arrived = None
+                v = rec.vehicles.get(sysid)
+                if v is not None:
+                    if sysid not in tracks:
+                        tracks[sysid] = _TrackReader(v.track)
+                    arrived = tracks[sysid].arrival(climb, nxt, arrive_m)
+                if arrived is None:
+                    arrived = nxt
+                moves.append({"sysid": sysid, "loss": {"t_s": loss[-1][0], "sysid": loss[-1][1]},
+                              "descend_s": t, "transit_s": route_rows[1][0], "climb_s": climb[0],
+                              "arrived_s": arrived, "low_alt_m": low, "alt_m": climb[3],
+                              "from": {"lat_deg": prev[1], "lon_deg": prev[2]},
+                              "to": {"lat_deg": climb[1], "lon_deg": climb[2]}, "path_m": path_m})
+                skip_to = j + 1
     moves.sort(key=lambda m: m["descend_s"])
     heals = []
     for t, sysid in losses:

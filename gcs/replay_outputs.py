@@ -13,9 +13,14 @@
                     heir moves, the fitted source with its bootstrap cloud, the true maximum
 ``timeseries.png``  altitude and CO2 per vehicle over time
 
-The tables are numpy arrays (one row per sample or track point) and the files are written
-row by row, so a long log's outputs need no more memory than its samples and tracks.
-matplotlib is imported only when drawing.
+Memory stays flat however long the log: :class:`ReplayRows` reads the reconstruction's
+tables a chunk at a time, merging the vehicles' rows by time then sysid (each vehicle's
+rows are in time order), so the summary (per-vehicle counts and maxima), the CSV, GeoJSON
+and KML files (written as text, a chunk at a time, no document tree) and the plume fit's
+subsample never hold all rows; the two PNGs draw at most :data:`PLOT_POINTS` samples and
+track points (every k-th beyond; only logs of hundreds of vehicle-hours have more).
+:func:`local_tables` gives all rows at once as arrays (72 bytes a row; the dashboard uses
+them). matplotlib is imported only when drawing.
 """
 
 from __future__ import annotations
@@ -31,12 +36,12 @@ from xml.sax.saxutils import escape, quoteattr
 import numpy as np
 
 from gcs.outputs import _jsonable
-from gcs.replay import Reconstruction, ScanStats
+from gcs.replay import Reconstruction, ScanStats, Table
 from mavlink_sim.wire import mavlink as M
 from missions.geo import GlobalPoint, LocalFrame
 
-__all__ = ["FILE_NAMES", "build_summary", "choose_origin", "read_run_truth", "summary_text",
-           "write_replay_folder"]
+__all__ = ["FILE_NAMES", "PLOT_POINTS", "ReplayRows", "build_summary", "choose_origin",
+           "local_tables", "read_run_truth", "summary_text", "write_replay_folder"]
 
 FILE_NAMES = {"summary": "summary.json", "samples": "samples.csv", "tracks": "tracks.csv",
               "geojson": "replay.geojson", "kml": "replay.kml", "map": "map.png",
@@ -91,34 +96,185 @@ def _name(enum: str, value: int) -> str:
     return e.name if e is not None else str(value)
 
 
+#: Most samples, and most track points, the map and the time series draw (evenly
+#: decimated beyond: on logs of hundreds of vehicle-hours; every file has every row).
+PLOT_POINTS = 500_000
+#: Rows a merged chunk of :class:`ReplayRows` holds (about 72 bytes each).
+MERGE_ROWS = 1 << 18
+
+# table columns -> output columns (x, y: the local position of lat, lon)
+_LAYOUTS = {"samples": (SAMPLE_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_rel_m": 4,
+                                        "co2_ppm": 7, "time_boot_ms": 8}),
+            "track": (TRACK_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_amsl_m": 4,
+                                     "alt_rel_m": 5, "time_boot_ms": 8})}
+
+
+def _local_rows(kind: str, tab: Table, rows: np.ndarray, sysid: int,
+                frame: LocalFrame | None) -> np.ndarray:
+    """Stored ``rows`` of a vehicle's table as output rows (float, with local x/y)."""
+    fields, where = _LAYOUTS[kind]
+    t = np.empty((len(rows), len(fields)))
+    for name, col in where.items():
+        t[:, col] = tab.decode(rows, name)
+    t[:, 1] = sysid
+    xc, yc = fields.index("x_m"), fields.index("y_m")
+    t[:, xc], t[:, yc] = _local(frame, t[:, 2], t[:, 3])
+    return t
+
+
+def _sorted_rows(t: np.ndarray) -> np.ndarray:
+    order = np.lexsort((t[:, 1], t[:, 0]))  # stable: a vehicle's rows keep their order
+    for c in range(t.shape[1]):  # in place, a column at a time
+        t[:, c] = t[order, c]
+    return t
+
+
+def _all_rows(rec: Reconstruction, frame: LocalFrame | None, kind: str) -> np.ndarray:
+    """Every row of ``kind`` at once, by time then sysid (any table order)."""
+    fields, _ = _LAYOUTS[kind]
+    parts = [(v.sysid, getattr(v, kind)) for v in rec.vehicles.values()]
+    t = np.empty((sum(len(tab) for _, tab in parts), len(fields)))
+    i = 0
+    for sysid, tab in parts:
+        for rows in tab.chunks():
+            t[i:i + len(rows)] = _local_rows(kind, tab, rows, sysid, frame)
+            i += len(rows)
+    return _sorted_rows(t)
+
+
+def _merged(rec: Reconstruction, frame: LocalFrame | None, kind: str) -> Iterator[np.ndarray]:
+    """The rows of ``kind`` by time then sysid, a chunk at a time: each vehicle's table is
+    in time order, so they are merged, and each chunk holds every row of its times."""
+    parts = [(v.sysid, getattr(v, kind)) for v in rec.vehicles.values()]
+    parts = [(s, tab) for s, tab in parts if len(tab)]
+    if not parts:
+        return
+    if not all(tab.sorted for _, tab in parts):  # pragma: no cover - the replay keeps them sorted
+        yield _all_rows(rec, frame, kind)
+        return
+    per = max(1, MERGE_ROWS // len(parts))
+    want = [per] * len(parts)
+    cursor = [0] * len(parts)
+    buf = [tab.new_block(0) for _, tab in parts]
+    while True:
+        for k, (_, tab) in enumerate(parts):
+            need = want[k] - len(buf[k])
+            if need > 0 and cursor[k] < len(tab):
+                more = tab.read(cursor[k], cursor[k] + need)
+                cursor[k] += len(more)
+                buf[k] = np.concatenate((buf[k], more)) if len(buf[k]) else more
+        live = [k for k, (_, tab) in enumerate(parts) if cursor[k] < len(tab)]
+        if live:  # rows before the earliest last time buffered of a table not yet all read
+            cut = min(buf[k]["t_s"][-1] for k in live)
+            take = [int(np.searchsorted(b["t_s"], cut, "left")) for b in buf]
+            if not any(take):  # a run of equal times longer than the buffer: read more of it
+                for k in live:
+                    if buf[k]["t_s"][-1] == cut:
+                        want[k] *= 2
+                continue
+        else:
+            take = [len(b) for b in buf]
+        pieces = [_local_rows(kind, parts[k][1], buf[k][:n], parts[k][0], frame)
+                  for k, n in enumerate(take) if n]
+        if pieces:
+            yield _sorted_rows(np.concatenate(pieces)) if len(pieces) > 1 else pieces[0]
+        buf = [b[n:] for b, n in zip(buf, take, strict=True)]
+        want = [max(per, w // 2) for w in want]
+        if not live:
+            return
+
+
+class ReplayRows:
+    """The samples and tracks of a reconstruction in the CSV files' columns, read a chunk at
+    a time (memory does not grow with them): rows by time then sysid, local x/y.
+
+    Args:
+        rec: the reconstruction.
+        frame: the local frame (None: x/y are NaN).
+    """
+
+    def __init__(self, rec: Reconstruction, frame: LocalFrame | None):
+        self.rec, self.frame = rec, frame
+
+    @property
+    def samples_count(self) -> int:
+        return sum(len(v.samples) for v in self.rec.vehicles.values())
+
+    @property
+    def tracks_count(self) -> int:
+        return sum(len(v.track) for v in self.rec.vehicles.values())
+
+    def samples(self) -> Iterator[np.ndarray]:
+        """The samples (:data:`SAMPLE_FIELDS`), chunks of rows."""
+        return _merged(self.rec, self.frame, "samples")
+
+    def tracks(self) -> Iterator[np.ndarray]:
+        """The track points (:data:`TRACK_FIELDS`), chunks of rows."""
+        return _merged(self.rec, self.frame, "track")
+
+    def track_order(self) -> list[int]:
+        """The sysids with a track, in order of their first point (as in :meth:`tracks`)."""
+        firsts = [(v.track[0][0], v.sysid) for v in self.rec.vehicles.values() if len(v.track)]
+        return [s for _, s in sorted(firsts)]
+
+    def track_of(self, sysid: int) -> Iterator[np.ndarray]:
+        """One vehicle's track points, chunks of rows (in time order)."""
+        tab = self.rec.vehicles[sysid].track
+        for rows in tab.chunks():
+            yield _local_rows("track", tab, rows, sysid, self.frame)
+
+    def plot_arrays(self, most: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(samples, tracks) for drawing: every row, or every k-th beyond ``most``
+        (:data:`PLOT_POINTS`) of each."""
+        most = most or PLOT_POINTS
+        return (_decimated(self.samples(), self.samples_count, most, len(SAMPLE_FIELDS)),
+                _decimated(self.tracks(), self.tracks_count, most, len(TRACK_FIELDS)))
+
+
+class _ArrayRows(ReplayRows):
+    """:class:`ReplayRows` of arrays (:func:`local_tables`)."""
+
+    def __init__(self, samples: np.ndarray, tracks: np.ndarray):
+        self._s = np.asarray(samples, dtype=float).reshape(-1, len(SAMPLE_FIELDS))
+        self._t = np.asarray(tracks, dtype=float).reshape(-1, len(TRACK_FIELDS))
+        self._by = _by_sysid(self._t)
+
+    samples_count = property(lambda self: len(self._s))
+    tracks_count = property(lambda self: len(self._t))
+
+    def samples(self) -> Iterator[np.ndarray]:
+        return iter([self._s]) if len(self._s) else iter([])
+
+    def tracks(self) -> Iterator[np.ndarray]:
+        return iter([self._t]) if len(self._t) else iter([])
+
+    def track_order(self) -> list[int]:
+        return list(self._by)
+
+    def track_of(self, sysid: int) -> Iterator[np.ndarray]:
+        return iter([self._by[sysid]])
+
+
+def _decimated(chunks: Iterator[np.ndarray], n: int, most: int, width: int) -> np.ndarray:
+    stride = max(1, -(-n // most))
+    out, at = [], 0
+    for c in chunks:
+        out.append(c[(-at) % stride::stride].copy() if stride > 1 else c)  # not a view: the chunk goes
+        at += len(c)
+    return np.concatenate(out) if out else np.empty((0, width))
+
+
 def local_tables(rec: Reconstruction, frame: LocalFrame | None) -> tuple[np.ndarray, np.ndarray]:
     """(samples, tracks): float arrays, one row per CO2 sample / track point, columns as in
     the CSV files (:data:`SAMPLE_FIELDS`, :data:`TRACK_FIELDS`) with local x/y, by time
-    then sysid."""
-    # table columns -> output columns (x, y: the local position of lat, lon)
-    layouts = (("samples", SAMPLE_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_rel_m": 4,
-                                           "co2_ppm": 7, "time_boot_ms": 8}),
-               ("track", TRACK_FIELDS, {"t_s": 0, "lat_deg": 2, "lon_deg": 3, "alt_amsl_m": 4,
-                                        "alt_rel_m": 5, "time_boot_ms": 8}))
+    then sysid. All in memory (72 bytes a row): :class:`ReplayRows` reads them a chunk at
+    a time."""
+    rows = ReplayRows(rec, frame)
     out = []
-    for attr, fields, where in layouts:
-        tables = [(v.sysid, getattr(v, attr)) for v in rec.vehicles.values()]
-        t = np.empty((sum(len(tab) for _, tab in tables), len(fields)))
-        i = 0
-        for sysid, tab in tables:
-            j = i + len(tab)
-            for name, col in where.items():
-                t[i:j, col] = tab.column(name)
-            t[i:j, 1] = sysid
-            xc, yc = fields.index("x_m"), fields.index("y_m")
-            for a in range(i, j, 1 << 16):  # bounded temporaries
-                b = min(a + (1 << 16), j)
-                t[a:b, xc], t[a:b, yc] = _local(frame, t[a:b, 2], t[a:b, 3])
-            i = j
-        order = np.lexsort((t[:, 1], t[:, 0]))  # stable: a vehicle's rows keep their order
-        for c in range(t.shape[1]):  # in place, a column at a time
-            t[:, c] = t[order, c]
-        out.append(t)
+    for chunks, width in ((rows.samples(), len(SAMPLE_FIELDS)), (rows.tracks(), len(TRACK_FIELDS))):
+        parts = list(chunks)
+        out.append(np.concatenate(parts) if len(parts) > 1 else parts[0] if parts
+                   else np.empty((0, width)))
     return out[0], out[1]
 
 
@@ -131,8 +287,28 @@ def _max_co2(rows: np.ndarray, mask: np.ndarray | None = None) -> dict | None:
         return None
     k = np.flatnonzero(ok)
     r = rows[k[int(np.argmax(rows[k, 7]))]]
+    return _max_dict(r)
+
+
+def _max_dict(r: np.ndarray) -> dict:
     return {"ppm": float(r[7]), "t_s": float(r[0]), "sysid": int(r[1]), "lat_deg": float(r[2]),
             "lon_deg": float(r[3]), "alt_rel_m": float(r[4]), "x_m": float(r[5]), "y_m": float(r[6])}
+
+
+def _vehicle_max_co2(v, frame: LocalFrame | None) -> dict | None:
+    """A vehicle's highest reading (the first of equals), read a chunk at a time."""
+    tab = v.samples
+    best, row = -math.inf, None
+    for rows in tab.chunks():
+        ppm = tab.decode(rows, "co2_ppm")
+        ok = np.isfinite(ppm) & np.isfinite(tab.decode(rows, "lat_deg")) & np.isfinite(tab.decode(rows, "lon_deg"))
+        if not ok.any():
+            continue
+        k = np.flatnonzero(ok)
+        i = k[int(np.argmax(ppm[k]))]
+        if row is None or ppm[i] > best:
+            best, row = ppm[i], rows[i:i + 1]
+    return None if row is None else _max_dict(_local_rows("samples", tab, row, v.sysid, frame)[0])
 
 
 def _rows(a: np.ndarray, block: int = 8192) -> Iterator[list]:
@@ -150,21 +326,36 @@ def _by_sysid(rows: np.ndarray) -> dict[int, np.ndarray]:
 
 
 def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: LocalFrame | None,
-                  samples: np.ndarray, moves: list[dict], heals: list[dict], fit: dict | None,
-                  truth: dict | None) -> dict:
-    """The replay's summary as plain JSON data (see the module docstring)."""
+                  moves: list[dict], heals: list[dict], fit: dict | None, truth: dict | None,
+                  samples: np.ndarray | None = None) -> dict:
+    """The replay's summary as plain JSON data (see the module docstring).
+
+    Args:
+        samples: the samples of :func:`local_tables`, if at hand; else they are read from
+            ``rec`` a chunk at a time (the same summary).
+    """
     by_name: dict[str, int] = {}
     for c in rec.commands:
         by_name[c[4]] = by_name.get(c[4], 0) + 1
+    streamed = samples is None and all(v.samples.sorted for v in rec.vehicles.values())
+    if samples is None and not streamed:  # pragma: no cover - the replay keeps them sorted
+        samples = _all_rows(rec, frame, "samples")
     vehicles = []
+    maxima = []
     for v in rec.vehicles.values():
-        mine = samples[:, 1] == v.sysid
+        if streamed:
+            count, best = len(v.samples), _vehicle_max_co2(v, frame)
+            if best is not None:
+                maxima.append(best)
+        else:
+            mine = samples[:, 1] == v.sysid
+            count, best = int(np.count_nonzero(mine)), _max_co2(samples, mine)
         vehicles.append({
             "sysid": v.sysid, "type": _name("MAV_TYPE", v.mav_type),
             "autopilot": _name("MAV_AUTOPILOT", v.autopilot),
             "first_s": v.first_s, "last_s": v.last_s, "duration_s": v.duration_s,
             "frames": v.frames, "distance_m": v.distance_m, "track_points": len(v.track),
-            "samples": int(np.count_nonzero(mine)), "max_co2": _max_co2(samples, mine),
+            "samples": count, "max_co2": best,
             "modes": [{"t_s": t, "mode": m} for t, m in v.modes],
             "arming": [{"t_s": t, "armed": a} for t, a in v.arming],
             "link_gaps": v.gaps,
@@ -195,7 +386,8 @@ def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: L
         "losses": [{"t_s": t, "sysid": s} for t, s in rec.losses],
         "returns": [{"t_s": t, "sysid": s} for t, s in rec.returns],
         "heals": heals, "heir_moves": moves,
-        "samples_count": len(samples), "max_co2": _max_co2(samples),
+        "samples_count": sum(v["samples"] for v in vehicles) if streamed else len(samples),
+        "max_co2": (_first_of_highest(maxima) if streamed else _max_co2(samples)),
         "source_estimate": None, "truth": None,
     }
     if fit is not None:
@@ -217,6 +409,15 @@ def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: L
             t["best_sample_to_true_m"] = math.hypot(mx["x_m"] - tx, mx["y_m"] - ty)
         out["truth"] = t
     return _jsonable(out)
+
+
+def _first_of_highest(maxima: list[dict]) -> dict | None:
+    """Of the vehicles' highest readings, the highest; of equals, the first by time then sysid
+    (the first in the samples' order)."""
+    if not maxima:
+        return None
+    top = max(m["ppm"] for m in maxima)
+    return min((m for m in maxima if m["ppm"] == top), key=lambda m: (m["t_s"], m["sysid"]))
 
 
 def summary_text(s: dict) -> str:
@@ -268,11 +469,12 @@ def _cell(v) -> str:
     return str(v)
 
 
-def _write_csv(f, fields: tuple[str, ...], rows: np.ndarray) -> None:
+def _write_csv(f, fields: tuple[str, ...], chunks: Iterator[np.ndarray]) -> None:
     w = csv.writer(f, lineterminator="\n")
     w.writerow(fields)
-    for r in _rows(rows):
-        w.writerow([_cell(x) for x in r])
+    for rows in chunks:
+        for r in _rows(rows):
+            w.writerow([_cell(x) for x in r])
 
 
 def _pos(lon, lat, alt=None) -> list[float] | None:
@@ -284,62 +486,109 @@ def _pos(lon, lat, alt=None) -> list[float] | None:
     return p
 
 
-def _geojson_features(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[dict]:
+def _as_rows(samples, tracks) -> ReplayRows:
+    return samples if isinstance(samples, ReplayRows) else _ArrayRows(samples, tracks)
+
+
+def _dumps(obj) -> str:
+    return json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":"))
+
+
+def _track_feature_text(rows: ReplayRows, sysid: int) -> Iterator[str]:
+    """One vehicle's track as a GeoJSON Feature's text, its coordinates written a chunk at a
+    time (the text ``json.dumps`` gives the whole feature)."""
+    points, first_t, last_t, single = 0, None, None, None
+    for pts in rows.track_of(sysid):  # how many coordinates: LineString, Point or nothing
+        ok = np.isfinite(pts[:, 3]) & np.isfinite(pts[:, 2])
+        points += int(np.count_nonzero(ok))
+        if first_t is None and len(pts):
+            first_t = float(pts[0, 0])
+        if len(pts):
+            last_t = float(pts[-1, 0])
+        if single is None and ok.any():
+            p = pts[np.flatnonzero(ok)[0]]
+            single = _pos(p[3], p[2], p[4])
+    if not points:
+        return
+    if points == 1:
+        yield '{"type":"Feature","geometry":' + _dumps({"type": "Point", "coordinates": single})
+    else:
+        yield '{"type":"Feature","geometry":{"type":"LineString","coordinates":['
+        sep = ""
+        for pts in rows.track_of(sysid):
+            coords = [c for c in (_pos(p[3], p[2], p[4]) for p in _rows(pts)) if c is not None]
+            if coords:
+                yield sep + ",".join(_dumps(c) for c in coords)
+                sep = ","
+        yield "]}"
+    yield ',"properties":' + _dumps({"kind": "track", "sysid": sysid, "points": points,
+                                     "t_start_s": first_t, "t_end_s": last_t}) + "}"
+
+
+def _geojson_text(samples, tracks, summary: dict) -> Iterator[str]:
+    """The GeoJSON document's text: samples (Points), tracks (LineStrings), the fit."""
+    rows = _as_rows(samples, tracks)
+    yield '{"type":"FeatureCollection","features":['
+    sep = ""
     alt0 = (summary.get("origin") or {}).get("alt_amsl_m")
-    for r in _rows(samples):
-        p = _pos(r[3], r[2], None if alt0 is None else alt0 + r[4])
-        yield {"type": "Feature", "geometry": None if p is None else {"type": "Point", "coordinates": p},
-               "properties": {"kind": "sample", "t_s": r[0], "sysid": int(r[1]), "co2_ppm": r[7],
-                              "alt_rel_m": r[4]}}
-    for sysid, pts in _by_sysid(tracks).items():
-        coords = [c for c in (_pos(p[3], p[2], p[4]) for p in _rows(pts)) if c is not None]
-        if not coords:
-            continue
-        geom = ({"type": "LineString", "coordinates": coords} if len(coords) >= 2
-                else {"type": "Point", "coordinates": coords[0]})
-        yield {"type": "Feature", "geometry": geom,
-               "properties": {"kind": "track", "sysid": sysid, "points": len(coords),
-                              "t_start_s": float(pts[0, 0]), "t_end_s": float(pts[-1, 0])}}
+    for chunk in rows.samples():
+        for r in _rows(chunk):
+            p = _pos(r[3], r[2], None if alt0 is None else alt0 + r[4])
+            yield sep + _dumps({"type": "Feature",
+                                "geometry": None if p is None else {"type": "Point", "coordinates": p},
+                                "properties": {"kind": "sample", "t_s": r[0], "sysid": int(r[1]),
+                                               "co2_ppm": r[7], "alt_rel_m": r[4]}})
+            sep = ","
+    for sysid in rows.track_order():
+        first = True
+        for part in _track_feature_text(rows, sysid):
+            yield (sep if first else "") + part
+            first = False
+        if not first:
+            sep = ","
     e = summary.get("source_estimate")
     if e and "max_lat_deg" in e:
         for key in ("max", "source"):
-            yield {"type": "Feature",
-                   "geometry": {"type": "Point", "coordinates": _pos(e[f"{key}_lon_deg"], e[f"{key}_lat_deg"])},
-                   "properties": {"kind": f"fit_{key}", "x_m": e[f"{key}_xy_m"][0], "y_m": e[f"{key}_xy_m"][1]}}
-
-
-def _geojson_text(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[str]:
-    yield '{"type":"FeatureCollection","features":['
-    for k, feat in enumerate(_geojson_features(samples, tracks, summary)):
-        yield ("," if k else "") + json.dumps(_jsonable(feat), allow_nan=False, separators=(",", ":"))
+            yield sep + _dumps({"type": "Feature",
+                                "geometry": {"type": "Point", "coordinates": _pos(e[f"{key}_lon_deg"], e[f"{key}_lat_deg"])},
+                                "properties": {"kind": f"fit_{key}", "x_m": e[f"{key}_xy_m"][0],
+                                               "y_m": e[f"{key}_xy_m"][1]}})
+            sep = ","
     yield "]}\n"
 
 
 def build_geojson(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> dict:
-    """RFC 7946 FeatureCollection: samples, tracks, the fitted maximum/source."""
-    return {"type": "FeatureCollection",
-            "features": [_jsonable(f) for f in _geojson_features(samples, tracks, summary)]}
+    """RFC 7946 FeatureCollection: samples, tracks, the fitted maximum/source (in memory)."""
+    return json.loads("".join(_geojson_text(samples, tracks, summary)))
 
 
-def _kml_text(samples: np.ndarray, tracks: np.ndarray, summary: dict) -> Iterator[str]:
+def _kml_text(samples, tracks, summary: dict) -> Iterator[str]:
     """KML 2.2 document: a folder of tracks (absolute altitude) and one of samples."""
+    rows = _as_rows(samples, tracks)
     yield f'<?xml version="1.0" encoding="utf-8"?>\n<kml xmlns="{KML_NS}"><Document>'
     yield f"<name>{escape('locus replay: ' + Path(summary['file']).name)}</name>"
     yield "<Folder><name>tracks</name>"
-    for sysid, pts in _by_sysid(tracks).items():
-        coords = " ".join(f"{p[3]:.8f},{p[2]:.8f},{p[4]:.2f}" for p in _rows(pts) if math.isfinite(p[2]))
+    for sysid in rows.track_order():
         yield (f"<Placemark><name>vehicle {sysid}</name><LineString><altitudeMode>absolute</altitudeMode>"
-               f"<coordinates>{coords}</coordinates></LineString></Placemark>")
+               f"<coordinates>")
+        sep = ""
+        for pts in rows.track_of(sysid):
+            coords = " ".join(f"{p[3]:.8f},{p[2]:.8f},{p[4]:.2f}" for p in _rows(pts) if math.isfinite(p[2]))
+            if coords:
+                yield sep + coords
+                sep = " "
+        yield "</coordinates></LineString></Placemark>"
     yield "</Folder><Folder><name>CO2 samples</name>"
     alt0 = (summary.get("origin") or {}).get("alt_amsl_m") or 0.0
-    for r in _rows(samples):
-        if not (math.isfinite(r[2]) and math.isfinite(r[3])):
-            continue
-        data = "".join(f"<Data name={quoteattr(k)}><value>{val}</value></Data>" for k, val in (
-            ("sysid", int(r[1])), ("t_s", f"{r[0]:.3f}"), ("co2_ppm", f"{r[7]:.3f}")))
-        yield (f"<Placemark><name>{r[7]:.1f} ppm</name><ExtendedData>{data}</ExtendedData>"
-               f"<Point><altitudeMode>absolute</altitudeMode>"
-               f"<coordinates>{r[3]:.8f},{r[2]:.8f},{alt0 + r[4]:.2f}</coordinates></Point></Placemark>")
+    for chunk in rows.samples():
+        for r in _rows(chunk):
+            if not (math.isfinite(r[2]) and math.isfinite(r[3])):
+                continue
+            data = "".join(f"<Data name={quoteattr(k)}><value>{val}</value></Data>" for k, val in (
+                ("sysid", int(r[1])), ("t_s", f"{r[0]:.3f}"), ("co2_ppm", f"{r[7]:.3f}")))
+            yield (f"<Placemark><name>{r[7]:.1f} ppm</name><ExtendedData>{data}</ExtendedData>"
+                   f"<Point><altitudeMode>absolute</altitudeMode>"
+                   f"<coordinates>{r[3]:.8f},{r[2]:.8f},{alt0 + r[4]:.2f}</coordinates></Point></Placemark>")
     yield "</Folder>"
     e = summary.get("source_estimate")
     if e and "max_lat_deg" in e:
@@ -475,12 +724,15 @@ def _write_timeseries(f, samples, tracks, summary) -> None:
     fig.savefig(f, format="png", dpi=90)
 
 
-def write_replay_folder(out_dir: Path, summary: dict, samples: np.ndarray, tracks: np.ndarray,
-                        fit: dict | None, formation_at: list[float] | None = None) -> dict[str, Path]:
+def write_replay_folder(out_dir: Path, summary: dict, samples: ReplayRows | np.ndarray,
+                        tracks: np.ndarray | None, fit: dict | None,
+                        formation_at: list[float] | None = None) -> dict[str, Path]:
     """Write the replay's files into the existing folder ``out_dir``; never overwrite.
 
     Args:
-        samples, tracks: the tables of :func:`local_tables`.
+        samples, tracks: a :class:`ReplayRows` (the files are written a chunk at a time;
+            ``tracks`` is then None) or the arrays of :func:`local_tables`. The two PNGs draw
+            at most :data:`PLOT_POINTS` samples and track points (every k-th beyond).
 
     Raises:
         FileExistsError: one of the files is already there (nothing is written then).
@@ -489,18 +741,20 @@ def write_replay_folder(out_dir: Path, summary: dict, samples: np.ndarray, track
     for p in paths.values():
         if p.exists() or p.is_symlink():
             raise FileExistsError(f"{p} already exists; not overwriting it")
+    rows = _as_rows(samples, tracks)
     writers = {
         "summary": lambda f: f.write(json.dumps(summary, indent=2, allow_nan=False) + "\n"),
-        "samples": lambda f: _write_csv(f, SAMPLE_FIELDS, samples),
-        "tracks": lambda f: _write_csv(f, TRACK_FIELDS, tracks),
-        "geojson": lambda f: f.writelines(_geojson_text(samples, tracks, summary)),
-        "kml": lambda f: f.writelines(_kml_text(samples, tracks, summary)),
+        "samples": lambda f: _write_csv(f, SAMPLE_FIELDS, rows.samples()),
+        "tracks": lambda f: _write_csv(f, TRACK_FIELDS, rows.tracks()),
+        "geojson": lambda f: f.writelines(_geojson_text(rows, None, summary)),
+        "kml": lambda f: f.writelines(_kml_text(rows, None, summary)),
     }
     for key, write in writers.items():
         with open(paths[key], "x", encoding="utf-8", newline="") as f:
             write(f)
-    for key, draw in (("map", lambda f: _write_map(f, samples, tracks, summary, fit, formation_at)),
-                      ("timeseries", lambda f: _write_timeseries(f, samples, tracks, summary))):
+    shown_samples, shown_tracks = rows.plot_arrays()
+    for key, draw in (("map", lambda f: _write_map(f, shown_samples, shown_tracks, summary, fit, formation_at)),
+                      ("timeseries", lambda f: _write_timeseries(f, shown_samples, shown_tracks, summary))):
         f = open(paths[key], "xb")  # noqa: SIM115 - removed if drawing fails
         try:
             with f:

@@ -39,9 +39,10 @@ when its strategy declares the mission done, or at ``max_ticks``.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -52,7 +53,7 @@ from mavlink_sim.experiments.trials import (
     TrialRecord,
     TrialSpec,
     plume_seed,
-    trial_seed,
+    trial_seeds,
 )
 from mavlink_sim.failures import TICK_S, FailureModel
 from mavlink_sim.plume import (
@@ -60,11 +61,11 @@ from mavlink_sim.plume import (
     PLUME_LENGTH_M,
     THRESHOLD,
     NormalisedPlume,
-    normalised_value_in_frame,
+    normalised_value_at,
 )
+from missions._numpy import count_nonzero
 from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
-from missions.streams import DroneStreams
 from missions.protocol import (
     Arrivals,
     GoTo,
@@ -76,6 +77,7 @@ from missions.protocol import (
     Sample,
     TakeOff,
 )
+from missions.streams import DroneStreams
 
 __all__ = ["BatchSim", "run_trials"]
 
@@ -83,8 +85,12 @@ _FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
-_count = np.count_nonzero  # a Python int; cheaper than ndarray.any() on small arrays
+_count = count_nonzero  # cheaper than ndarray.any() on small arrays
 _max = np.maximum.reduce  # ndarray.max without its Python wrapper
+_min = np.minimum.reduce
+_add = np.add.reduce
+_CLEARANCE_SLACK_M = 1e-6  # taken off clearances: far more than their rounding errors
+_RECHECK_M = 20.0  # flown before clearances found at the plume are worked out again
 
 
 @dataclass(eq=False)
@@ -92,7 +98,7 @@ class _Trial:
     spec: TrialSpec | None
     lanes: np.ndarray
     plume: NormalisedPlume
-    failure_rng: np.random.Generator
+    failure_rng: np.random.Generator | np.random.SeedSequence
     p_f: float = 0.0
     p_p: float = 0.0
     strategy: Any = None
@@ -101,6 +107,14 @@ class _Trial:
     end_tick: int = -1
     end_reason: str = ""
     found: bool = False
+    # Clearances (a trial alone in its simulator, event mode): lower bounds on the
+    # horizontal distance from any point of any lane's plan (its hop, or where it
+    # hovers) to the plume's maximum and to the plume's box, less the longest hops
+    # planned since they were worked out (see BatchSim._fly).
+    peak_clear_m: float = -math.inf
+    box_clear_m: float = -math.inf
+    flown_m: float = 0.0  # longest hops planned, summed
+    recheck_m: float = 0.0  # flown_m from which the clearances may be worked out again
 
     @property
     def running(self) -> bool:
@@ -115,11 +129,13 @@ class _Group:
     strategy: Any
     lanes: np.ndarray
     trials: list[_Trial] = field(default_factory=list)
+    independent: bool = field(init=False)
+    """Its drones never interact (MoBS): their events may be batched across ticks.
+    Otherwise they share one clock, ``clock`` (ticks; ``BatchSim.now`` of its lanes)."""
+    clock: int = 0
 
-    @property
-    def independent(self) -> bool:
-        """Its drones never interact (MoBS): their events may be batched across ticks."""
-        return bool(getattr(self.strategy, "independent_drones", False))
+    def __post_init__(self) -> None:
+        self.independent = bool(getattr(self.strategy, "independent_drones", False))
 
 
 class BatchSim:
@@ -148,10 +164,14 @@ class BatchSim:
         plume: NormalisedPlume,
         n_drones: int,
         failures: FailureModel,
-        failure_rng: np.random.Generator,
+        failure_rng: np.random.Generator | np.random.SeedSequence,
         spec: TrialSpec | None = None,
     ) -> _Trial:
-        """Add a trial with ``n_drones`` lanes at the take-off point; returns its handle."""
+        """Add a trial with ``n_drones`` lanes at the take-off point; returns its handle.
+
+        ``failure_rng`` is the trial's source of failures: a generator, or the seed
+        sequence to make one from (only the per-tick reference draws from it; events
+        draw from per-drone streams spawned from its seed sequence)."""
         lanes = np.arange(self._n, self._n + n_drones)
         self._n += n_drones
         trial = _Trial(spec, lanes, plume, failure_rng,
@@ -186,9 +206,12 @@ class BatchSim:
     def _allocate(self) -> None:
         n = self._n
         self._running = len(self._trials)
-        self.pos = np.zeros((n, 3))
-        self.frm = np.zeros((n, 3))
-        self.to = np.zeros((n, 3))
+        self._all = np.arange(n)  # every lane, in order: index arrays equal to it become it
+        self._all_list = self._all.tolist()
+        self._all_live = True  # no lane has failed or ended yet
+        self._invalidations = 0  # holds, failures, ends and re-flights in flight (_push)
+        self.pos = np.zeros((n, 3))  # where a lane is, or where its hop started if moving
+        self.to = np.zeros((n, 3))  # the end of its latest hop
         self.hop_m = np.zeros(n)
         self.t0 = np.zeros(n, dtype=np.int64)
         self.t1 = np.zeros(n, dtype=np.int64)
@@ -225,85 +248,117 @@ class BatchSim:
             self.p_p[lanes] = trial.p_p
             self.q[lanes] = 1.0 - (1.0 - trial.p_f) * (1.0 - trial.p_p)
         for g_index, g in enumerate(self._groups):
+            if len(g.lanes) == n and g.lanes.tolist() == self._all_list:
+                g.lanes = self._all
             self.group_of[g.lanes] = g_index
             self.vehicle_of[g.lanes] = np.arange(len(g.lanes))
         # Constant from here on: shortcuts for the common cases.
-        self._windless = not np.any(self.wind)  # no plume frame to turn
-        flags = np.unique(self.perturbed)
-        self._one_plume = bool(flags[0]) if len(flags) == 1 else None  # every lane's variant
-        self._any_p_p = bool(np.any(self.p_p > 0))  # any rate that changes with the plan
+        trials = self._trials
+        self._windless = not any(t.plume.wind_dir_rad for t in trials)  # no frame to turn
+        flags = {t.plume.perturbed for t in trials}
+        self._one_plume = flags.pop() if len(flags) == 1 else None  # every lane's variant
+        self._any_p_p = any(t.p_p > 0 for t in trials)  # any rate that changes with the plan
         self._all_drawn = False  # every lane has drawn its first candidate
-        if not self.per_tick:
+        # A trial alone in an event-mode simulator keeps clearances (see _fly).
+        self._solo = self._trials[0] if len(self._trials) == 1 and not self.per_tick else None
+        if self._solo is not None:
+            self._work_out_clearances(self._solo)
+        self._can_fail = self._any_p_p or any(t.p_f > 0 for t in trials)
+        if not self._can_fail:
+            self._all_drawn = True  # no lane can fail: no candidates, no streams
+        elif not self.per_tick:
             self._fail_random = DroneStreams(
-                [s for t in self._trials
-                 for s in t.failure_rng.bit_generator.seed_seq.spawn(len(t.lanes))])
+                [s for t in trials for s in _seed_sequence(t.failure_rng).spawn(len(t.lanes))])
             self._replan_failures(np.arange(n), self.now)
             self._all_drawn = True
 
     def _push(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
+        """Queue an event on lanes that are live, active and of ``versions`` now.
+
+        An arrival or success event turns invalid only when one of its drones stops
+        flying that hop first: it is held, fails or ends, or is sent elsewhere while in
+        flight (a drone is given a new hop only after arriving otherwise). Each of those
+        counts in :attr:`_invalidations`; the event carries the count, and if it has not
+        moved by the time the event is taken, the lanes need no look."""
         if tick > self.config.max_ticks:
             return
         self._seq += 1
-        heapq.heappush(self._events, (int(tick), kind, self._seq, lanes, versions))
+        heapq.heappush(self._events,
+                       (int(tick), kind, self._seq, lanes, versions, self._invalidations))
 
     def _run_events(self) -> None:
         events = self._events
-        independent = np.array([g.independent for g in self._groups])
-        in_batch = np.zeros(self._n, dtype=bool)
-        batch: list[tuple[np.ndarray, int]] = []
+        independent = [g.independent for g in self._groups]
+        one_group = len(independent) == 1
+        in_batch = np.zeros(self._n, dtype=bool)  # (kept only where failure events come)
+        track = self._can_fail
+        batch: list[np.ndarray] = []  # lanes of the arrivals gathered, and their ticks
+        batch_ticks: list[int] = []
         batch_start = 0
 
         def passes_batch(event: tuple) -> bool:
             """May this event be taken while independent arrivals wait in the batch?"""
-            tick, kind, _, lanes, _ = event
-            if not independent[self.group_of[lanes[0]]]:
+            tick, kind, _, lanes, _, _ = event
+            if not independent[0 if one_group else self.group_of[lanes[0]]]:
                 return False
             if kind == _ARRIVE:
                 return tick < batch_start + _BATCH_TICKS
-            return kind == _FAIL and not in_batch[lanes].any()
+            return kind == _FAIL and not _count(in_batch[lanes])
 
         while True:
             if batch and not (events and passes_batch(events[0])):
-                lanes = np.concatenate([b[0] for b in batch])
-                in_batch[lanes] = False
-                self._arrive(lanes, np.concatenate([np.full(len(b[0]), b[1]) for b in batch]))
+                lanes = np.concatenate(batch)
+                if track:
+                    in_batch[lanes] = False
+                self._arrive(lanes, np.array(batch_ticks).repeat([len(b) for b in batch]))
                 batch.clear()
+                batch_ticks.clear()
             if not events or self._running == 0:
                 return
-            tick, kind, _, lanes, versions = heapq.heappop(events)
+            tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
             if kind == _FAIL:
                 self._failure_event(tick, lanes, versions)
                 continue
-            ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
-            n_ok = _count(ok)
+            if stamp == self._invalidations:  # nothing invalidated since it was queued
+                ok, n_ok = None, len(lanes)
+            else:
+                ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
+                n_ok = _count(ok)
             if n_ok == 0:
                 continue
+            if n_ok < len(lanes):
+                lanes = lanes[ok]
             if kind == _SUCCESS:
                 trial = self._trials[self.trial_of[lanes[0]]]
                 if trial.running:
                     self._end(trial, tick, "found")
-            elif independent[self.group_of[lanes[0]]]:
+            elif independent[0 if one_group else self.group_of[lanes[0]]]:
                 # Independent drones: gather the arrivals of the next few ticks and handle
                 # them in one call, each drone at its own tick. A success, or a failure of
                 # a drone in the batch, ends the batch first, so every drone still sees
                 # its own events in order.
                 if not batch:
                     batch_start = tick
-                batch.append((lanes[ok], tick))
-                in_batch[lanes[ok]] = True
+                batch.append(lanes)
+                batch_ticks.append(tick)
+                if track:
+                    in_batch[lanes] = True
             else:
-                self._arrive(lanes if n_ok == len(lanes) else lanes[ok], np.full(n_ok, tick))
+                self._arrive(lanes, tick)
 
     def _run_per_tick(self) -> None:
         """Reference: every tick, per-tick failure draws and success checks."""
         events = self._events
         models = [FailureModel(t.p_f, t.p_p) for t in self._trials]
+        generators = [_generator(t.failure_rng) for t in self._trials]
         radius = self.config.success_radius_m
         for tick in range(1, self.config.max_ticks + 1):
             if self._running == 0:
                 return
             running = [k for k, t in enumerate(self._trials) if t.running]
             self.now[:] = tick
+            for g in self._groups:
+                g.clock = tick
             for k in running:
                 trial = self._trials[k]
                 lanes = trial.lanes[self.alive[trial.lanes]]
@@ -311,14 +366,14 @@ class BatchSim:
                     continue
                 here = self._position_at(lanes, tick)
                 readings = self._reading(lanes, here[:, :2])
-                failed = models[k].step(np.ones(len(lanes), bool), readings, trial.failure_rng)
+                failed = models[k].step(np.ones(len(lanes), bool), readings, generators[k])
                 if failed.any():
                     self._fail(lanes[failed], tick)
                 near = np.hypot(*(here[:, :2] - self.peak[lanes]).T) <= radius
                 if trial.running and (near & self.alive[lanes]).any():
                     self._end(trial, tick, "found")
             while events and events[0][0] <= tick:
-                _, kind, _, lanes, versions = heapq.heappop(events)
+                _, kind, _, lanes, versions, _ = heapq.heappop(events)
                 if kind != _ARRIVE:
                     continue
                 ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
@@ -327,48 +382,79 @@ class BatchSim:
 
     # ---------------------------------------------------------------- events
 
-    def _set_clock(self, g: _Group, lanes: np.ndarray, ticks: np.ndarray) -> None:
-        """Advance the clocks of an event's lanes; a formation's drones share one clock."""
+    def _set_clock(self, g: _Group, lanes: np.ndarray, ticks: int | np.ndarray) -> None:
+        """Advance the clocks of an event's lanes (``ticks``: one per lane, or one for
+        all); a formation's drones share one clock."""
         if g.independent:
             self.now[lanes] = ticks
+            return
+        tick = int(_max(ticks)) if isinstance(ticks, np.ndarray) else ticks
+        g.clock = tick
+        if g.lanes is self._all:
+            self.now.fill(tick)
         else:
-            self.now[g.lanes] = _max(ticks)
+            self.now[g.lanes] = tick
+
+    def _clock(self, g: _Group, lanes: np.ndarray) -> int | np.ndarray:
+        """The clocks of ``lanes`` of ``g``: one tick for a formation, else one per lane."""
+        return self.now[lanes] if g.independent else g.clock
+
+    def _vehicles(self, g: _Group, lanes: np.ndarray) -> np.ndarray:
+        """The vehicle ids of ``lanes`` of ``g`` (the lanes themselves when ``g`` drives
+        every lane in order; the simulator never changes an index array it made)."""
+        return lanes if g.lanes is self._all else self.vehicle_of[lanes]
 
     def _by_group(self, lanes: np.ndarray):
+        """``(group, its lanes among lanes, their selector)`` for each group there."""
         if len(self._groups) == 1:
-            yield self._groups[0], slice(None)
+            yield self._groups[0], lanes, slice(None)
             return
         groups = self.group_of[lanes]
         for g_index in np.unique(groups):
             sel = groups == g_index
-            yield self._groups[g_index], sel
+            yield self._groups[g_index], lanes[sel], sel
 
     def _fail(self, lanes: np.ndarray, tick: int) -> None:
-        self.pos[lanes] = self._position_at(lanes, tick)
-        self._account_partial_hops(lanes, tick)
+        self._stop(lanes, tick)
         self.alive[lanes] = False
         self.moving[lanes] = False
-        for g, sel in self._by_group(lanes):
-            mine = lanes[sel]
-            self._set_clock(g, mine, np.full(len(mine), tick))
+        self._invalidations += 1
+        self._all_live = False
+        for g, mine, _ in self._by_group(lanes):
+            self._set_clock(g, mine, tick)
             self._execute(g, g.strategy.handle(Losses(tick * TICK_S, self.vehicle_of[mine])))
         for t_index in np.unique(self.trial_of[lanes]):
             trial = self._trials[t_index]
             if trial.running and not self.alive[trial.lanes].any():
                 self._end(trial, tick, "all lost")
 
-    def _arrive(self, lanes: np.ndarray, ticks: np.ndarray) -> None:
-        self.pos[lanes] = self.to[lanes]
-        self.distance_m[lanes] += self.hop_m[lanes]
-        self.moving[lanes] = False
-        for g, sel in self._by_group(lanes):
-            mine = lanes[sel]
-            self._set_clock(g, mine, ticks[sel])
-            obs = Arrivals(_max(ticks[sel]) * TICK_S, self.vehicle_of[mine], self.pos[mine])
-            self._execute(g, g.strategy.handle(obs))
+    def _arrive(self, lanes: np.ndarray, ticks: int | np.ndarray) -> None:
+        """``lanes`` reached their targets, each at its tick of ``ticks`` (or all at one)."""
+        if lanes is self._all:
+            np.copyto(self.pos, self.to)
+            self.distance_m += self.hop_m
+            self.moving.fill(False)
+        else:
+            self.pos[lanes] = self.to.take(lanes, axis=0)
+            self.distance_m[lanes] += self.hop_m[lanes]
+            self.moving[lanes] = False
+        if len(self._groups) == 1:
+            self._arrive_group(self._groups[0], lanes, ticks)
+            return
+        one_tick = not isinstance(ticks, np.ndarray)
+        for g, mine, sel in self._by_group(lanes):
+            self._arrive_group(g, mine, ticks if one_tick else ticks[sel])
+
+    def _arrive_group(self, g: _Group, lanes: np.ndarray, ticks: int | np.ndarray) -> None:
+        self._set_clock(g, lanes, ticks)
+        t_s = (_max(ticks) if isinstance(ticks, np.ndarray) else ticks) * TICK_S
+        obs = Arrivals(t_s, self._vehicles(g, lanes), self.pos.take(lanes, axis=0))
+        self._execute(g, g.strategy.handle(obs))
 
     def _end(self, trial: _Trial, tick: int, reason: str) -> None:
         self._running -= 1
+        self._invalidations += 1
+        self._all_live = False
         trial.end_tick = tick
         trial.end_reason = reason
         trial.found = reason == "found"
@@ -377,8 +463,7 @@ class BatchSim:
         lanes = trial.lanes
         moving = lanes[self.moving[lanes] & self.alive[lanes]]
         if len(moving):
-            self.pos[moving] = self._position_at(moving, tick)
-            self._account_partial_hops(moving, tick)
+            self._stop(moving, tick)
             self.moving[moving] = False
         self.active[lanes] = False
 
@@ -391,31 +476,34 @@ class BatchSim:
         while todo:
             cmd = todo.pop(0)
             if isinstance(cmd, GoTo):
-                lanes = g.lanes[cmd.drones]
-                ok = self.alive[lanes] & self.active[lanes]
+                lanes, ok = self._commanded(g, cmd.drones)
                 target = np.asarray(cmd.xyz_m, float)
-                if _count(ok) < len(lanes):
+                if ok is not None:
                     lanes, target = lanes[ok], target[ok]
-                self._fly(lanes, target, together=cmd.formation)
+                self._fly(g, lanes, target, together=cmd.formation)
             elif isinstance(cmd, Sample):
-                lanes = g.lanes[cmd.drones]
-                ok = self.alive[lanes] & self.active[lanes]
-                if _count(ok) < len(lanes):
+                lanes, ok = self._commanded(g, cmd.drones)
+                if ok is not None:
                     lanes = lanes[ok]
                 if len(lanes) == 0:
                     continue
-                ticks = self.now[lanes]
-                xy = self._position_at(lanes, ticks)[:, :2]
-                values = self._reading(lanes, xy)
-                self._note_contact(lanes, values, ticks)
-                obs = Readings(_max(ticks) * TICK_S, self.vehicle_of[lanes], xy, values)
+                tick = self._clock(g, lanes)
+                xy = self._position_at(lanes, tick)[:, :2]
+                if self._solo is not None and self._solo.box_clear_m > 0:
+                    values = np.zeros(len(lanes))  # every drone is clear of the plume's box
+                else:
+                    values = self._reading(lanes, xy)
+                    self._note_contact(lanes, values, tick)
+                t_s = (_max(tick) if g.independent else tick) * TICK_S
+                obs = Readings(t_s, self._vehicles(g, lanes), xy, values)
                 todo[:0] = g.strategy.handle(obs)
             elif isinstance(cmd, TakeOff):
-                lanes = g.lanes[cmd.drones]
-                lanes = lanes[self.alive[lanes] & self.active[lanes]]
-                target = self.pos[lanes].copy()
+                lanes, ok = self._commanded(g, cmd.drones)
+                if ok is not None:
+                    lanes = lanes[ok]
+                target = self.pos.take(lanes, axis=0)
                 target[:, 2] = cmd.alt_m
-                self._fly(lanes, target, together=False)
+                self._fly(g, lanes, target, together=False)
             elif isinstance(cmd, (Hold, Land)):
                 lanes = g.lanes[cmd.drones]
                 self._hold(lanes[self.alive[lanes] & self.active[lanes]])
@@ -424,53 +512,153 @@ class BatchSim:
                     if trial.running:
                         self._end(trial, int(self.now[trial.lanes].max()), cmd.reason)
 
-    def _note_contact(self, lanes: np.ndarray, values: np.ndarray, ticks: np.ndarray) -> None:
+    def _commanded(self, g: _Group, drones: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The lanes of a command's ``drones`` and which of them are live and active
+        (``None``: all of them). Lanes listing every lane in order are :attr:`_all`, so
+        that whole-array shortcuts can tell by identity."""
+        # (Commands carry fresh arrays: the drones of a strategy driving every lane in
+        # order are their lanes.)
+        lanes = drones if g.lanes is self._all and type(drones) is np.ndarray else g.lanes[drones]
+        if len(lanes) == self._n and lanes.tolist() == self._all_list:
+            lanes = self._all
+        if self._all_live:
+            return lanes, None
+        ok = self.alive[lanes] & self.active[lanes]
+        return lanes, (None if _count(ok) == len(lanes) else ok)
+
+    def _note_contact(self, lanes: np.ndarray, values: np.ndarray,
+                      ticks: int | np.ndarray) -> None:
+        """Keep each trial's first tick of a reading at or above the threshold."""
         hit = values >= THRESHOLD
         if not _count(hit):
             return
-        for lane, tick in zip(lanes[hit], ticks[hit]):
-            trial = self._trials[self.trial_of[lane]]
+        if len(self._trials) == 1:
+            trial = self._trials[0]
+            first = ticks if not isinstance(ticks, np.ndarray) else int(_min(ticks[hit]))
+            if trial.contact_tick < 0 or first < trial.contact_tick:
+                trial.contact_tick = first
+            return
+        if not isinstance(ticks, np.ndarray):
+            ticks = np.full(len(lanes), ticks)
+        # Each trial's earliest tick among the hits.
+        trial_of, first = self.trial_of[lanes[hit]], ticks[hit]
+        order = np.lexsort((first, trial_of))
+        trial_of, first = trial_of[order], first[order]
+        lead = np.concatenate(([True], trial_of[1:] != trial_of[:-1])).nonzero()[0]
+        for k, tick in zip(trial_of[lead].tolist(), first[lead].tolist()):
+            trial = self._trials[k]
             if trial.contact_tick < 0 or tick < trial.contact_tick:
-                trial.contact_tick = int(tick)
+                trial.contact_tick = tick
 
-    def _fly(self, lanes: np.ndarray, target: np.ndarray, *, together: bool) -> None:
+    def _fly(self, g: _Group, lanes: np.ndarray, target: np.ndarray, *, together: bool
+             ) -> None:
         if len(lanes) == 0:
             return
-        tick = self.now[lanes]
-        if _count(self.moving[lanes]):  # retargeted in flight
-            busy = self.moving[lanes]
-            self.pos[lanes[busy]] = self._position_at(lanes[busy], tick[busy])
-            self._account_partial_hops(lanes[busy], tick[busy])
-        frm = self.pos[lanes]
-        d = np.sqrt(((target - frm) ** 2).sum(axis=1))
-        ticks = np.ceil(self.body.duration_s(d) / TICK_S - _EPS).astype(np.int64)
-        self.frm[lanes] = frm
-        self.to[lanes] = target
-        self.hop_m[lanes] = d
-        self.t0[lanes] = tick
-        self.t1[lanes] = tick + ticks
-        self.moving[lanes] = True
-        self.ver[lanes] += 1
-        versions = self.ver[lanes]
-        if together:
-            self._push(int(_max(tick + ticks)), _ARRIVE, lanes, versions)
+        tick = self.now[lanes] if g.independent else g.clock
+        busy = self.moving if lanes is self._all else self.moving[lanes]
+        if _count(busy):  # retargeted in flight
+            self._invalidations += 1
+            t_busy = tick[busy] if isinstance(tick, np.ndarray) else tick
+            self._stop(lanes[busy], t_busy)
+        frm = self.pos.take(lanes, axis=0)
+        diff = target - frm
+        d = np.sqrt(_add(np.multiply(diff, diff, out=diff), axis=1))  # |target - frm|
+        # Arrival ticks: the first tick at or after each hop's end. A formation that needs
+        # only the last of them gets it from the longest hop (the rounding is monotonic).
+        ticks = None
+        if self._any_p_p or not together or isinstance(tick, np.ndarray):
+            ticks = np.ceil(self.body.duration_s(d) / TICK_S - _EPS).astype(np.int64)
+        if lanes is self._all:
+            np.copyto(self.to, target)
+            np.copyto(self.hop_m, d)
+            if isinstance(tick, np.ndarray):
+                self.t0[:] = tick
+            else:
+                self.t0.fill(tick)
+            self.moving.fill(True)
+            self.ver += 1
+            versions = self.ver.copy()
         else:
-            arrive = tick + ticks
-            for t_arrive in np.unique(arrive):
-                sel = arrive == t_arrive
-                self._push(int(t_arrive), _ARRIVE, lanes[sel], versions[sel])
-        if not self.per_tick:
+            self.to[lanes] = target
+            self.hop_m[lanes] = d
+            self.t0[lanes] = tick
+            self.moving[lanes] = True
+            versions = self.ver[lanes] + 1
+            self.ver[lanes] = versions
+        if ticks is not None and self._any_p_p:
+            self.t1[lanes] = tick + ticks  # read by the in-plume failure model only
+        longest = None
+        if ticks is None:
+            longest = float(_max(d))
+            last_s = self.body.longest_duration_s(d, longest)
+            self._push(tick + math.ceil(last_s / TICK_S - _EPS), _ARRIVE, lanes, versions)
+        elif together:
+            self._push(int(_max(tick + ticks)), _ARRIVE, lanes, versions)
+        else:  # one event per arrival tick, in tick order, lanes in their order
+            at = tick + ticks
+            by_tick, ver_by_tick = lanes, versions
+            if _count(at[1:] < at[:-1]):  # (in order already when the hops are alike)
+                order = np.argsort(at, kind="stable")
+                at, by_tick, ver_by_tick = at[order], lanes[order], versions[order]
+            cuts = [] if at[0] == at[-1] else ((at[1:] != at[:-1]).nonzero()[0] + 1).tolist()
+            for lo, hi in zip([0, *cuts], [*cuts, len(at)]):
+                self._push(int(at[lo]), _ARRIVE, by_tick[lo:hi], ver_by_tick[lo:hi])
+        if self.per_tick:
+            return
+        solo = self._solo
+        if solo is None:
             self._predict_success(lanes, tick, frm, d)
-            self._replan_failures(lanes, tick)
+        else:
+            # Every new hop starts on the old plan and stays within its length of there.
+            longest = float(_max(d)) if longest is None else longest
+            solo.peak_clear_m -= longest
+            solo.box_clear_m -= longest
+            solo.flown_m += longest
+            if solo.peak_clear_m <= self.config.success_radius_m:
+                self._predict_success(lanes, tick, frm, d)  # a hop may come near
+            if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
+                    and solo.flown_m >= solo.recheck_m):
+                self._work_out_clearances(solo)
+        self._replan_failures(lanes, tick)
+
+    def _work_out_clearances(self, trial: _Trial) -> None:
+        """Set the trial's clearances from the lanes' plans now. Where the plans touch
+        the plume's box (inside it, following the gradient) the next try waits until
+        the drones have flown on a while. (Lost drones are left out: they fly no more.)"""
+        lanes = trial.lanes if self._all_live else trial.lanes[self.alive[trial.lanes]]
+        if len(lanes) == 0:
+            return
+        # Every point of a lane's plan (where it is and where it is going) lies on its
+        # latest hop, from pos (moving) to to: bound those ends in the plume's frame.
+        frm, to = self.pos.take(lanes, axis=0), self.to.take(lanes, axis=0)
+        plume = trial.plume
+        if plume.wind_dir_rad:
+            rel = _plume_frame(np.concatenate((frm, to))[:, :2] - plume.source_xy_m,
+                               plume.wind_dir_rad)
+            (x_lo, y_lo), (x_hi, y_hi) = _min(rel, axis=0).tolist(), _max(rel, axis=0).tolist()
+        else:  # the frame is the world's, shifted (and the shift keeps the order)
+            x_lo, y_lo, _ = _min(np.minimum(frm, to), axis=0).tolist()
+            x_hi, y_hi, _ = _max(np.maximum(frm, to), axis=0).tolist()
+            x_src, y_src = plume.source_xy_m
+            x_lo, x_hi, y_lo, y_hi = x_lo - x_src, x_hi - x_src, y_lo - y_src, y_hi - y_src
+        peak_x = plume.max_downwind_m  # on the centreline
+        trial.peak_clear_m = math.hypot(max(x_lo - peak_x, peak_x - x_hi, 0.0),
+                                        max(y_lo, -y_hi, 0.0)) - _CLEARANCE_SLACK_M
+        trial.box_clear_m = math.hypot(max(-x_hi, x_lo - PLUME_LENGTH_M, 0.0),
+                                       max(y_lo - PLUME_HALF_WIDTH_M,
+                                           -PLUME_HALF_WIDTH_M - y_hi, 0.0)
+                                       ) - _CLEARANCE_SLACK_M
+        touching = (trial.peak_clear_m <= self.config.success_radius_m
+                    or trial.box_clear_m <= 0)
+        trial.recheck_m = trial.flown_m + (_RECHECK_M if touching else 0.0)
 
     def _hold(self, lanes: np.ndarray) -> None:
         busy = lanes[self.moving[lanes]]
         if len(busy) == 0:
             return
+        self._invalidations += 1
         tick = self.now[busy]
-        here = self._position_at(busy, tick)
-        self._account_partial_hops(busy, tick)
-        self.pos[busy] = here
+        self._stop(busy, tick)
         self.moving[busy] = False
         self.ver[busy] += 1
         if not self.per_tick:
@@ -480,56 +668,66 @@ class BatchSim:
 
     def _position_at(self, lanes: np.ndarray, tick) -> np.ndarray:
         """Positions at ``tick`` (scalar or per lane), metres."""
-        out = self.pos[lanes]  # a copy: lanes is an index array
-        busy = self.moving[lanes]
+        out = self.pos.take(lanes, axis=0)  # a copy
+        busy = self.moving if lanes is self._all else self.moving[lanes]
         if _count(busy):
             lb = lanes[busy]
-            t = np.broadcast_to(np.asarray(tick), lanes.shape)[busy]
-            elapsed = (t - self.t0[lb]) * TICK_S
-            d = self.hop_m[lb]
-            s = self.body.travelled_m(d, elapsed)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                frac = np.where(d > 0, s / d, 1.0)
-            out[busy] = self.frm[lb] + frac[:, None] * (self.to[lb] - self.frm[lb])
+            out[busy] = self._along_hops(lb, np.broadcast_to(np.asarray(tick), lanes.shape)[busy])[1]
         return out
 
-    def _account_partial_hops(self, lanes: np.ndarray, tick) -> None:
-        """Add the distance flown so far on hops cut short at ``tick`` (scalar or per lane)."""
-        busy = self.moving[lanes]
-        if busy.any():
+    def _stop(self, lanes: np.ndarray, tick) -> None:
+        """Cut the hops of the moving ``lanes`` short at ``tick`` (scalar or per lane): they
+        stay where they are then, and the distance flown so far counts."""
+        busy = self.moving if lanes is self._all else self.moving[lanes]
+        if _count(busy):
             lb = lanes[busy]
-            elapsed = (np.broadcast_to(tick, lanes.shape)[busy] - self.t0[lb]) * TICK_S
-            self.distance_m[lb] += self.body.travelled_m(self.hop_m[lb], elapsed)
+            flown_m, here = self._along_hops(lb, np.broadcast_to(np.asarray(tick),
+                                                                 lanes.shape)[busy])
+            self.pos[lb] = here
+            self.distance_m[lb] += flown_m
+
+    def _along_hops(self, lanes: np.ndarray, ticks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance flown and position at ``ticks`` on the hops of the moving ``lanes``."""
+        elapsed = (ticks - self.t0[lanes]) * TICK_S
+        d = self.hop_m[lanes]
+        flown_m = self.body.travelled_m(d, elapsed)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(d > 0, flown_m / d, 1.0)
+        start = self.pos[lanes]  # (a moving lane's pos is where its hop started)
+        return flown_m, start + frac[:, None] * (self.to[lanes] - start)
 
     def _reading(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Normalised plume readings of ``lanes`` at ``xy`` (each lane's own trial plume)."""
-        rel = xy - self.src[lanes]
+        rel = xy - self.src.take(lanes, axis=0)
         if not self._windless:
             rel = _plume_frame(rel, self.wind[lanes])
         if self._one_plume is not None:  # one plume variant: no selection
-            return normalised_value_in_frame(rel[:, 0], rel[:, 1], self._one_plume)
+            return normalised_value_at(rel, self._one_plume)
         out = np.empty(len(lanes))
         pert = self.perturbed[lanes]
         for flag in (False, True):
             sel = pert == flag
             if sel.any():
-                out[sel] = normalised_value_in_frame(rel[sel, 0], rel[sel, 1], flag)
+                out[sel] = normalised_value_at(rel[sel], flag)
         return out
 
-    def _predict_success(self, lanes: np.ndarray, tick: np.ndarray,
+    def _predict_success(self, lanes: np.ndarray, tick: int | np.ndarray,
                          frm: np.ndarray | None = None, hop_m: np.ndarray | None = None) -> None:
         """Queue the first tick each new hop (or the hover after it) lies within the
         success radius of the lane's trial maximum (``frm`` and ``hop_m``: the lanes'
-        rows of ``self.frm`` and ``self.hop_m``, when the caller has them)."""
+        rows of ``self.pos`` and ``self.hop_m``, when the caller has them)."""
         r = self.config.success_radius_m
-        p0 = (self.frm[lanes, :2] if frm is None else frm[:, :2]) - self.peak[lanes]
-        if ((p0 * p0).sum(axis=1) > ((self.hop_m[lanes] if hop_m is None else hop_m) + r) ** 2
-                ).all():
+        if frm is None:
+            frm = self.pos.take(lanes, axis=0)
+        p0 = frm[:, :2] - self.peak.take(lanes, axis=0)
+        p0_sq = _add(p0 * p0, axis=1)
+        if _count(p0_sq > ((self.hop_m[lanes] if hop_m is None else hop_m) + r) ** 2
+                  ) == len(lanes):
             return  # no hop comes near its maximum (the usual case)
-        u = self.to[lanes, :2] - self.frm[lanes, :2]
+        u = self.to.take(lanes, axis=0)[:, :2] - frm[:, :2]
         a = (u * u).sum(axis=1)
         b = 2.0 * (u * p0).sum(axis=1)
-        c = (p0 * p0).sum(axis=1) - r * r
+        c = p0_sq - r * r
         disc = b * b - 4.0 * a * c
         inside_now = c <= 0
         reach = inside_now | ((a > 0) & (disc >= 0))
@@ -543,7 +741,7 @@ class BatchSim:
         if not hit.any():
             return
         lh = lanes[hit]
-        start = tick[hit]
+        start = tick[hit] if isinstance(tick, np.ndarray) else np.full(len(lh), tick)
         d = self.hop_m[lh]
         t_in = self.body.time_to_travel_s(d, np.clip(f_in[hit], 0, 1) * d)
         t_out = np.where(f_out[hit] >= 1.0, np.inf,
@@ -564,11 +762,16 @@ class BatchSim:
         if self._all_drawn and not self._any_p_p:
             return  # no lane is fresh (see below)
         fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
-        if not fresh.any():
+        n_fresh = _count(fresh)
+        if not n_fresh:
             return
-        lanes, tick = lanes[fresh], tick[fresh]
+        if n_fresh < len(lanes):
+            lanes, tick = lanes[fresh], np.broadcast_to(tick, fresh.shape)[fresh]
+        elif not isinstance(tick, np.ndarray):
+            tick = np.full(len(lanes), tick)
         moving = self.moving[lanes]
-        rest = np.where(moving[:, None], self.to[lanes, :2], self.pos[lanes, :2])
+        rest = np.where(moving[:, None], self.to.take(lanes, axis=0)[:, :2],
+                        self.pos.take(lanes, axis=0)[:, :2])
         r = self._reading(lanes, rest)
         self.hover_p[lanes] = 1.0 - (1.0 - self.p_f[lanes]) * (1.0 - self.p_p[lanes] * r)
         hop_bound = np.where(self._plan_near_plume(lanes), self.q[lanes], self.p_f[lanes])
@@ -581,6 +784,34 @@ class BatchSim:
         and queue one event, at the earliest, for the batch (it queues the rest again
         when it fires). A candidate past the end of the rate's span becomes a switch to
         the next rate at that end (geometric gaps forget the past)."""
+        if len(lanes) == 1:  # most draws are one drone's (a rate switch, a rejection)
+            self._next_candidate(lanes, int(tick[0]))
+        else:
+            self._draw_candidates(lanes, tick)
+
+    def _next_candidate(self, lanes: np.ndarray, tick: int) -> None:
+        """:meth:`_draw_candidates` for one lane in plain floats: the same operations on
+        the same numbers (``log`` and ``log1p`` still numpy's, whose last bit may differ
+        from ``math``'s), without the cost of one-element arrays."""
+        lane = int(lanes[0])
+        u = 1.0 - self._fail_random.random_one(lane)  # in (0, 1]
+        bound = float(self.bound[lane])
+        gaps = float(_NEVER)  # (as the vector path's where() makes it: a float)
+        if bound > 0:  # then log1p(-bound) < 0: no division by zero
+            log_stay = (float(np.log1p(-bound)) if bound < 1.0  # (log1p(-1) = -inf)
+                        else -math.inf if bound == 1.0 else math.nan)
+            ratio = float(np.log(u)) / log_stay
+            if math.isfinite(ratio):
+                gaps = math.floor(ratio) + 1.0
+        ticks = tick + int(min(gaps, float(_NEVER - tick)))
+        self.fail_ver[lane] += 1
+        bound_end = int(self.bound_end[lane])
+        self.switching[lane] = ticks > bound_end
+        self.fail_tick[lane] = fail_tick = min(ticks, bound_end)
+        if fail_tick <= self.config.max_ticks:
+            self._push(fail_tick, _FAIL, lanes, self.fail_ver[lanes])
+
+    def _draw_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
         u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
         bound = self.bound[lanes]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -588,8 +819,9 @@ class BatchSim:
         gaps = np.where(np.isfinite(gaps) & (bound > 0), gaps, _NEVER)
         ticks = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
         self.fail_ver[lanes] += 1
-        self.switching[lanes] = ticks > self.bound_end[lanes]
-        self.fail_tick[lanes] = np.minimum(ticks, self.bound_end[lanes])
+        bound_end = self.bound_end[lanes]
+        self.switching[lanes] = ticks > bound_end
+        self.fail_tick[lanes] = np.minimum(ticks, bound_end)
         self._queue_candidates(lanes)
 
     def _queue_candidates(self, lanes: np.ndarray) -> None:
@@ -643,19 +875,32 @@ class BatchSim:
         one edge of its plume's box (upwind, past its length, beyond its width): there
         it reads zero."""
         moving = self.moving[lanes][:, None]
-        a = np.where(moving, self.frm[lanes, :2], self.pos[lanes, :2])
-        b = np.where(moving, self.to[lanes, :2], self.pos[lanes, :2])
-        a = _plume_frame(a - self.src[lanes], self.wind[lanes])
-        b = _plume_frame(b - self.src[lanes], self.wind[lanes])
+        a = self.pos.take(lanes, axis=0)[:, :2]  # where each hop starts (or the drone hovers)
+        b = np.where(moving, self.to.take(lanes, axis=0)[:, :2], a)
+        src = self.src.take(lanes, axis=0)
+        a, b = a - src, b - src
+        if not self._windless:
+            wind = self.wind[lanes]
+            a, b = _plume_frame(a, wind), _plume_frame(b, wind)
         length, half_width = PLUME_LENGTH_M, PLUME_HALF_WIDTH_M
         return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
                  | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
                  | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
 
 
-def _plume_frame(rel: np.ndarray, wind_rad: np.ndarray) -> np.ndarray:
-    """Offsets from the source turned into a frame whose +x is downwind."""
-    if not np.any(wind_rad):
+def _seed_sequence(rng: np.random.Generator | np.random.SeedSequence
+                   ) -> np.random.SeedSequence:
+    return rng if isinstance(rng, np.random.SeedSequence) else rng.bit_generator.seed_seq
+
+
+def _generator(rng: np.random.Generator | np.random.SeedSequence) -> np.random.Generator:
+    return np.random.default_rng(rng) if isinstance(rng, np.random.SeedSequence) else rng
+
+
+def _plume_frame(rel: np.ndarray, wind_rad: float | np.ndarray) -> np.ndarray:
+    """Offsets from the source turned into a frame whose +x is downwind (``wind_rad``: the
+    wind's direction, one or one per row)."""
+    if not (_count(wind_rad) if isinstance(wind_rad, np.ndarray) else wind_rad):
         return rel
     c, s = np.cos(wind_rad), np.sin(wind_rad)
     out = np.empty_like(rel)
@@ -663,6 +908,8 @@ def _plume_frame(rel: np.ndarray, wind_rad: np.ndarray) -> np.ndarray:
     out[..., 1] = -s * rel[..., 0] + c * rel[..., 1]
     return out
 
+
+_SPEC_FIELDS = tuple(f.name for f in fields(TrialSpec))
 
 _PLUMES = {False: NormalisedPlume((0.0, 0.0), 0.0, False), True: NormalisedPlume((0.0, 0.0), 0.0, True)}
 
@@ -702,27 +949,29 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
 def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> list[_Trial]:
     trials = []
     for spec in specs:
-        mission_seed, failure_seed = trial_seed(spec).spawn(2)
+        mission_seed, failure_seed = trial_seeds(spec)
         plume = NormalisedPlume.random(
             np.random.default_rng(plume_seed(spec)),
             radius_m=config.source_radius_m,
             perturbed=spec.plume == "perturbed",
         )
         trial = sim.add_trial(plume, spec.n_drones, FailureModel(spec.p_f, spec.p_p),
-                              np.random.default_rng(failure_seed), spec)
+                              failure_seed, spec)
         trial.mission_seed = mission_seed
         trials.append(trial)
     return trials
 
 
 def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> LocusSurvey:
-    survey = LocusConfig(
-        r_min_m=config.r_min_m,
-        r_max_m=config.r_max_m,
-        altitude_m=config.altitude_m,
-        healing=spec.healing,
-    )
-    return LocusSurvey(survey, np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
+    return LocusSurvey(_locus_config(config, spec.healing),
+                       np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
+
+
+@functools.lru_cache(maxsize=16)
+def _locus_config(config: SimConfig, healing: str) -> LocusConfig:
+    """The survey parameters of ``config`` (immutable: one serves every trial)."""
+    return LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
+                       altitude_m=config.altitude_m, healing=healing)
 
 
 def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> MobsSurvey:
@@ -736,7 +985,7 @@ def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
     strategy = trial.strategy
     lanes = trial.lanes
     return TrialRecord(
-        **asdict(spec),
+        **{name: getattr(spec, name) for name in _SPEC_FIELDS},
         found=trial.found,
         t_contact_s=trial.contact_tick * TICK_S if trial.contact_tick >= 0 else math.nan,
         t_max_flux_s=trial.end_tick * TICK_S if trial.found else math.nan,

@@ -67,8 +67,10 @@ class FailureModel:
     p_plume_per_tick: float = 0.0
 
     def __post_init__(self) -> None:
-        _checked_probability(self.p_generic_per_tick, "p_generic_per_tick")
-        _checked_probability(self.p_plume_per_tick, "p_plume_per_tick")
+        for name in ("p_generic_per_tick", "p_plume_per_tick"):
+            p = getattr(self, name)
+            if not (isinstance(p, (float, int)) and 0 <= p <= 1):  # plain numbers: no numpy
+                _checked_probability(p, name)
 
     def p_per_tick(self, readings: ArrayLike) -> np.ndarray:
         """Probability of failing on one tick, ``1 - (1 - p_f)(1 - p_p r)``.

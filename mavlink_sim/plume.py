@@ -40,6 +40,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import minimize_scalar
 
+from missions._numpy import count_nonzero
+
 __all__ = [
     "PLUME_HALF_WIDTH_M",
     "PLUME_LENGTH_M",
@@ -48,6 +50,7 @@ __all__ = [
     "GaussianPlume",
     "NormalisedPlume",
     "PlumeField",
+    "normalised_value_at",
     "normalised_value_in_frame",
     "plume_frame",
 ]
@@ -111,10 +114,32 @@ def _gaussian(d: np.ndarray, c: np.ndarray, q: float, k: float, u: float, h: flo
 def _experiment_field(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool) -> np.ndarray:
     """The authors' field before range cut, normalisation and threshold."""
     s = _METRES_PER_SCALED_UNIT
-    value = _gaussian(d_m / s, c_m / s, _Q, _K, _U, _H)
-    if perturbed:
-        value = value * (0.8 + 0.2 * np.sin(4 * d_m))
-    return value
+    return _rippled(_gaussian(d_m / s, c_m / s, _Q, _K, _U, _H), d_m, perturbed)
+
+
+def _rippled(value: np.ndarray, d_m: np.ndarray, perturbed: bool) -> np.ndarray:
+    return value * (0.8 + 0.2 * np.sin(4 * d_m)) if perturbed else value
+
+
+def _in_box_field(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool,
+                  rel_m: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_experiment_field` inside the plume's box (``0 < d_m``, ``|c_m| <= 20``;
+    ``rel_m``: the points as ``(d_m, c_m)`` rows, scaled in one operation if given).
+
+    Once every scaled ``d`` exceeds 1e-280, :func:`_gaussian`'s guards change nothing
+    there (every point is downwind and the exponent cannot overflow), so the same
+    operations run without them.
+    """
+    s = _METRES_PER_SCALED_UNIT
+    if rel_m is None:
+        d, c = d_m / s, c_m / s
+    else:
+        scaled = rel_m / s
+        d, c = scaled[:, 0], scaled[:, 1]
+    if not np.minimum.reduce(d) > 1e-280:
+        return _rippled(_gaussian(d, c, _Q, _K, _U, _H), d_m, perturbed)
+    exponent = -np.log(d) - _U * (c**2 + _H**2) / (4 * _K * d)
+    return _rippled(_Q / (2 * np.pi * _K) * np.exp(exponent), d_m, perturbed)
 
 
 @functools.cache
@@ -206,14 +231,41 @@ def normalised_value_in_frame(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool)
     ``c_m`` crosswind of the source, metres, float arrays of one shape. Returns a new array.
     """
     inside = (d_m > 0) & (d_m <= PLUME_LENGTH_M) & (np.abs(c_m) <= PLUME_HALF_WIDTH_M)
+    n_inside = count_nonzero(inside)
+    if not n_inside:  # evaluate only inside the plume's box (most points of a survey lie
+        return np.zeros(d_m.shape)  # outside it)
+    if n_inside == inside.size:
+        return _normalised_in_box(d_m, c_m, perturbed).reshape(d_m.shape)
     out = np.zeros(d_m.shape)
-    if inside.any():  # evaluate only inside the plume's box (most points of a survey
-        d_in, c_in = d_m[inside], c_m[inside]  # lie outside it)
-        value = _experiment_field(d_in, c_in, perturbed)
-        # min: keep round-off at the peak from reading a hair above 1.
-        value = np.minimum(value / _centreline_max(perturbed)[1], 1.0)
-        out[inside] = np.where(value >= THRESHOLD, value, 0.0)
+    out[inside] = _normalised_in_box(d_m[inside], c_m[inside], perturbed)
     return out
+
+
+def normalised_value_at(rel_m: np.ndarray, perturbed: bool) -> np.ndarray:
+    """:func:`normalised_value_in_frame` of plume-frame offsets ``rel_m``, shape ``(n, 2)``
+    (downwind, crosswind), metres: the same values, in fewer array operations (the batch
+    simulator's readings). Returns a new array of shape ``(n,)``."""
+    d_m, c_m = rel_m[:, 0], rel_m[:, 1]
+    inside = (d_m > 0) & (d_m <= PLUME_LENGTH_M) & (np.abs(c_m) <= PLUME_HALF_WIDTH_M)
+    n_inside = count_nonzero(inside)
+    if not n_inside:
+        return np.zeros(len(rel_m))
+    if n_inside == len(rel_m):
+        return _normalised_in_box(d_m, c_m, perturbed, rel_m)
+    rel_in = rel_m[inside]
+    out = np.zeros(len(rel_m))
+    out[inside] = _normalised_in_box(rel_in[:, 0], rel_in[:, 1], perturbed, rel_in)
+    return out
+
+
+def _normalised_in_box(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool,
+                       rel_m: np.ndarray | None = None) -> np.ndarray:
+    """The normalised value at points inside the plume's box (``rel_m``: the points as
+    rows, when the caller has them)."""
+    value = _in_box_field(d_m, c_m, perturbed, rel_m)
+    # min: keep round-off at the peak from reading a hair above 1.
+    value = np.minimum(value / _centreline_max(perturbed)[1], 1.0)
+    return np.where(value >= THRESHOLD, value, 0.0)
 
 
 @dataclass(frozen=True, slots=True)

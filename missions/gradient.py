@@ -44,6 +44,7 @@ __all__ = ["FitIssue", "PlaneFit", "ReadingWindow", "fit_plane", "gradient_step"
 _CLOSED_FORM_RATIO = 1e-3
 _FLOAT_EPS = np.finfo(float).eps
 _add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
 
 
 class FitIssue(str, Enum):
@@ -141,77 +142,107 @@ def fit_plane(
         raise ValueError(f"{len(xy_m)} positions but {n} values")
     if n == 0:
         return PlaneFit((math.nan, math.nan), math.nan, (0.0, 0.0), 0, FitIssue.TOO_FEW_READINGS)
+    return _fit(xy_m, values, collinear_rtol, zero_rtol)
 
+
+def _fit(xy_m: np.ndarray, values: np.ndarray, collinear_rtol: float = 1e-6,
+         zero_rtol: float = 1e-9, rows: np.ndarray | None = None) -> PlaneFit:
+    """:func:`fit_plane` of checked arrays: ``xy_m`` of shape ``(n, 2)`` and ``values`` of
+    shape ``(n,)``, float, ``n >= 1``; ``rows``, when given, an ``(n, 3)`` array whose
+    columns are ``xy_m`` and ``values`` (a :class:`ReadingWindow`'s), centred in one go.
+
+    Every sum and product below is the one the first version made, element by element
+    and in the same order (a dot product gives the same sum whatever the strides of its
+    operands), so the results are the same to the last bit.
+    """
+    n = len(values)
     # The sums behind the means (the reductions ``mean`` itself does, divided by n below);
     # a non-finite input makes a sum non-finite, so finite sums need no element check.
     sums = _add_reduce(xy_m, axis=0)
     sum_value = float(_add_reduce(values))
-    if not (math.isfinite(sum_value) and math.isfinite(float(sums[0]))
-            and math.isfinite(float(sums[1]))):
-        if not (np.all(np.isfinite(xy_m)) and np.all(np.isfinite(values))):
-            raise ValueError("positions and values must be finite")
+    sum_x, sum_y = sums.tolist()
+    if not math.isfinite(sum_value + sum_x + sum_y) and not (  # inf or nan in a sum
+            np.all(np.isfinite(xy_m)) and np.all(np.isfinite(values))):  # (or too big)
+        raise ValueError("positions and values must be finite")
 
-    centroid = sums / n
-    mean_value = sum_value / n
-    centred = xy_m - centroid
-    dv = values - mean_value
+    centroid_x, centroid_y, mean_value = sum_x / n, sum_y / n, sum_value / n
+    if rows is None:
+        centred = xy_m - sums / n
+        dv = values - mean_value
+    else:
+        centred_rows = rows - (centroid_x, centroid_y, mean_value)
+        centred, dv = centred_rows[:, :2], centred_rows[:, 2]
     # The 2 x 2 normal equations of the centred problem, solved in closed form when they
     # are well conditioned (the common case, and much faster than an SVD); otherwise
     # lstsq, which also gives the minimum-norm slope of a degenerate fit.
     cx, cy = centred[:, 0], centred[:, 1]
-    sxx, syy, sxy = float(cx @ cx), float(cy @ cy), float(cx @ cy)
+    sxx, syy, sxy = float(cx.dot(cx)), float(cy.dot(cy)), float(cx.dot(cy))  # as cx @ cx
     half_gap = math.hypot((sxx - syy) / 2.0, sxy)
     l_max = (sxx + syy) / 2.0 + half_gap
     det = sxx * syy - sxy * sxy
     l_min = max(det / l_max, 0.0) if l_max > 0 else 0.0
     s_max, s_min = math.sqrt(l_max), math.sqrt(l_min)
     if n >= 3 and s_min > _CLOSED_FORM_RATIO * s_max:
-        sxv, syv = float(cx @ dv), float(cy @ dv)
+        sxv, syv = float(cx.dot(dv)), float(cy.dot(dv))
         slope = ((syy * sxv - sxy * syv) / det, (sxx * syv - sxy * sxv) / det)
     else:
         slope, _, _, singular = np.linalg.lstsq(centred, dv, rcond=None)
+        slope = (float(slope[0]), float(slope[1]))
         # lstsq returns fewer singular values for fewer rows than columns.
         s_max = float(singular[0]) if len(singular) else 0.0
         s_min = float(singular[1]) if len(singular) > 1 else 0.0
 
     # Rounding of the coordinates themselves and of their mean leaves up to about
-    # n * eps * |xy| of spurious spread: no tolerance may fall below that floor.
-    resolution_m = n * _FLOAT_EPS * float(np.abs(xy_m).max())
+    # n * eps * |xy| of spurious spread: no tolerance may fall below that floor. It is
+    # worked out only when it matters: |xy| is at most |centroid| + sqrt(sxx) (or syy),
+    # and twice the floor from that bound is well below s_min in any real survey.
+    bound_m = max(abs(centroid_x) + math.sqrt(sxx), abs(centroid_y) + math.sqrt(syy))
+    if s_min > max(collinear_rtol * s_max, 2.0 * n * _FLOAT_EPS * bound_m):
+        resolution_m = 0.0  # below s_min: it decides nothing
+    else:
+        resolution_m = n * _FLOAT_EPS * float(_max_reduce(np.abs(xy_m), axis=None))
 
+    issue: FitIssue | None = None
     if n < 3:
-        issue: FitIssue | None = FitIssue.TOO_FEW_READINGS
+        issue = FitIssue.TOO_FEW_READINGS
     elif s_min <= max(collinear_rtol * s_max, resolution_m):
         issue = FitIssue.COLLINEAR
-    elif math.hypot(*slope) * s_max / math.sqrt(n) <= zero_rtol * float(np.abs(values).max()):
-        # s_max / sqrt(n) is the rms spread of the positions along their main axis.
-        issue = FitIssue.ZERO_GRADIENT
     else:
-        issue = None
-    return PlaneFit(
-        centroid_m=(float(centroid[0]), float(centroid[1])),
-        value_at_centroid=mean_value,
-        gradient=(float(slope[0]), float(slope[1])),
-        n_readings=n,
-        issue=issue,
-    )
+        # s_max / sqrt(n) is the rms spread of the positions along their main axis.
+        change = math.hypot(*slope) * s_max / math.sqrt(n)
+        # |values| is at most |mean| + sqrt(sum dv^2): a change above twice the tolerance
+        # from that bound needs no exact maximum.
+        clear = zero_rtol >= 0 and change > 2.0 * zero_rtol * (
+            abs(mean_value) + math.sqrt(float(dv.dot(dv))))
+        if not clear and change <= zero_rtol * float(_max_reduce(np.abs(values))):
+            issue = FitIssue.ZERO_GRADIENT
+    return PlaneFit((centroid_x, centroid_y), mean_value, slope, n, issue)
 
 
 class ReadingWindow:
-    """The last ``capacity`` readings, oldest first (a numpy ring buffer).
+    """The last ``capacity`` readings, oldest first.
+
+    The readings lie in consecutive rows of a buffer several capacities long; new ones are
+    written after the newest, and when the buffer's end is reached the kept readings move
+    back to its start (once every few capacities' worth of readings). So the window is
+    always one slice of the buffer, oldest first, and fitting it needs no copy.
 
     Args:
         capacity: readings kept (>= 1); LoCUS uses ``2 * N_alive``.
     """
 
+    _SPARE = 8  # buffer rows per unit of capacity
+
     def __init__(self, capacity: int) -> None:
-        self._data = np.empty((_checked(capacity), 3))  # x_m, y_m, value
+        self._capacity = _checked(capacity)
+        self._data = np.empty((self._SPARE * capacity, 3))  # x_m, y_m, value
         self._start = 0  # row of the oldest reading
         self._count = 0
 
     @property
     def capacity(self) -> int:
         """Readings kept."""
-        return len(self._data)
+        return self._capacity
 
     def __len__(self) -> int:
         return self._count
@@ -226,43 +257,44 @@ class ReadingWindow:
         values = np.asarray(values, dtype=float).reshape(-1)
         if len(xy_m) != len(values):
             raise ValueError(f"{len(xy_m)} positions but {len(values)} values")
-        cap = self.capacity
-        if len(values) >= cap:  # only the newest `cap` survive
-            self._data[:, :2] = xy_m[-cap:]
-            self._data[:, 2] = values[-cap:]
+        self._append(xy_m, values)
+
+    def _append(self, xy_m: np.ndarray, values: np.ndarray) -> None:
+        """:meth:`add_many` of checked arrays (float, shapes ``(m, 2)`` and ``(m,)``)."""
+        m, cap, data = len(values), self._capacity, self._data
+        if m >= cap:  # only the newest `cap` survive
+            data[:cap, :2] = xy_m[m - cap:]
+            data[:cap, 2] = values[m - cap:]
             self._start, self._count = 0, cap
             return
-        # The rows after the newest reading, wrapping round: one or two slices.
-        m = len(values)
-        first = (self._start + self._count) % cap
-        head = min(m, cap - first)
-        data = self._data
-        data[first:first + head, :2] = xy_m[:head]
-        data[first:first + head, 2] = values[:head]
-        if head < m:
-            data[: m - head, :2] = xy_m[head:]
-            data[: m - head, 2] = values[head:]
-        overflow = max(self._count + len(values) - cap, 0)
-        self._start = (self._start + overflow) % cap
-        self._count = min(self._count + len(values), cap)
+        kept = min(self._count, cap - m)  # older readings that stay
+        end = self._start + self._count
+        start = end - kept
+        if end + m > len(data):  # at the buffer's end: move the kept readings to its start
+            data[:kept] = data[start:end]
+            start, end = 0, kept
+        data[end:end + m, :2] = xy_m
+        data[end:end + m, 2] = values
+        self._start, self._count = start, kept + m
+
+    def _view(self) -> np.ndarray:
+        """The readings, oldest first, shape ``(n, 3)`` (x_m, y_m, value): a view of the
+        buffer, valid until the next change; do not modify."""
+        return self._data[self._start:self._start + self._count]
 
     def _ordered(self) -> np.ndarray:
         """A fresh C-ordered copy of the readings, oldest first."""
-        start, data = self._start, self._data
-        end = start + self._count
-        cap = len(data)
-        if end <= cap:
-            return data[start:end].copy()
-        return np.concatenate((data[start:], data[: end - cap]))
+        return self._view().copy()
 
     def resize(self, capacity: int) -> None:
         """Keep at most ``capacity`` readings from now on, dropping the oldest extra ones."""
         capacity = _checked(capacity)
-        if capacity == self.capacity:
+        if capacity == self._capacity:
             return
-        kept = self._ordered()[-capacity:]
-        self._data = np.empty((capacity, 3))
-        self._data[: len(kept)] = kept
+        kept = self._view()[max(self._count - capacity, 0):]
+        data = np.empty((self._SPARE * capacity, 3))
+        data[: len(kept)] = kept
+        self._data, self._capacity = data, capacity
         self._start, self._count = 0, len(kept)
 
     def clear(self) -> None:
@@ -271,7 +303,7 @@ class ReadingWindow:
 
     def copy(self) -> ReadingWindow:
         """An independent copy."""
-        other = ReadingWindow(self.capacity)
+        other = ReadingWindow(self._capacity)
         other._data = self._data.copy()
         other._start, other._count = self._start, self._count
         return other
@@ -288,7 +320,7 @@ class ReadingWindow:
 
     def fit(self, **tolerances: float) -> PlaneFit:
         """:func:`fit_plane` over the window (``tolerances`` are passed on)."""
-        data = self._ordered()
+        data = self._view()
         return fit_plane(data[:, :2], data[:, 2], **tolerances)
 
 
@@ -331,11 +363,11 @@ def gradient_step(
     unit = fit.unit_gradient
     if unit is None:
         raise ValueError(f"no gradient to follow: the fit is not well-posed ({fit.issue})")
-    u_radius, u_angle, u_rotation = rng.random(3)
+    u_radius, u_angle, u_rotation = rng.random(3).tolist()
     jitter_radius_m = jitter_m * math.sqrt(u_radius)
     jitter_angle_rad = 2.0 * math.pi * u_angle
     next_m = (
         current_m[0] + step_m * unit[0] + jitter_radius_m * math.cos(jitter_angle_rad),
         current_m[1] + step_m * unit[1] + jitter_radius_m * math.sin(jitter_angle_rad),
     )
-    return next_m, max_rotation_rad * float(u_rotation)
+    return next_m, max_rotation_rad * u_rotation

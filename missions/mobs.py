@@ -76,6 +76,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import ArrayLike
 
+from missions._numpy import count_nonzero
 from missions.protocol import (
     Arrivals,
     Command,
@@ -88,7 +89,13 @@ from missions.protocol import (
     TakeOff,
     ids,
 )
-from missions.search import end_of_spoke, moth_step, outward_directions, spoke_waypoints_m
+from missions.search import (
+    end_of_spoke,
+    moth_step,
+    outward_directions,
+    spoke_headings_rad,
+    spoke_radii_m,
+)
 from missions.streams import RandomSource, as_random_source
 
 __all__ = ["MobsConfig", "MobsSurvey", "Mode"]
@@ -101,8 +108,11 @@ class Mode(IntEnum):
     MOTH = 1
 
 
-# What each drone waits for (private: drivers see the commands).
-_IDLE, _FLYING, _SAMPLING = 0, 1, 2
+# What each drone waits for (private: drivers see the commands); a lost drone waits for
+# nothing (so one look at the phase tells whether a report is due and the drone alive).
+_IDLE, _FLYING, _SAMPLING, _LOST = 0, 1, 2, -1
+_MOTH = int(Mode.MOTH)  # plain ints compare faster with numpy arrays than IntEnum members
+_count = count_nonzero
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,6 +193,8 @@ class MobsSurvey:
         if self._drones.ndim != 1 or n == 0:
             raise ValueError("drones must be a non-empty 1-D sequence of ids")
         self._sorted_rows = np.argsort(self._drones, kind="stable")
+        # Ids 0 .. n-1 in order (a batch simulator's): id i is row i.
+        self._identity = self._drones.tolist() == list(range(n))
         self._sorted_ids = self._drones[self._sorted_rows]
         repeated = self._sorted_ids[1:][self._sorted_ids[1:] == self._sorted_ids[:-1]]
         if repeated.size:
@@ -203,6 +215,10 @@ class MobsSurvey:
         self._alive = np.ones(n, dtype=bool)
         self._airborne = np.zeros(n, dtype=bool)  # arrived somewhere since take-off
         self._spoke_position = np.zeros(n, dtype=np.int64)  # 0: the take-off centre
+        # The direction of each drone's current spoke k, kept while it walks it.
+        self._spoke_k = np.full(n, -2, dtype=np.int64)  # (-2: none yet; k >= -1)
+        self._spoke_cos = np.zeros(n)
+        self._spoke_sin = np.zeros(n)
         self._target_xy_m = np.tile(self._centre_m, (n, 1))
         self._direction = np.full((n, 2), np.nan)  # moth heading, unit vector
         self._previous = np.zeros(n)  # previous moth reading, zeroed below threshold
@@ -273,6 +289,11 @@ class MobsSurvey:
             ValueError: for unknown or repeated ids.
         """
         drones = ids(drones)
+        if (self._identity and drones.size  # rows are ids: check range and repeats only
+                and int(np.minimum.reduce(drones)) >= 0
+                and int(np.maximum.reduce(drones)) < self._drones.size
+                and (drones.size == 1 or int(np.maximum.reduce(np.bincount(drones))) == 1)):
+            return drones
         found = np.minimum(np.searchsorted(self._sorted_ids, drones), self._sorted_ids.size - 1)
         unknown = self._sorted_ids[found] != drones
         if unknown.any():
@@ -314,7 +335,9 @@ class MobsSurvey:
         if isinstance(obs, Arrivals):
             return self._on_arrivals(obs)
         if isinstance(obs, Losses):
-            self._alive[self.rows_of(obs.drones)] = False
+            rows = self.rows_of(obs.drones)
+            self._alive[rows] = False
+            self._phase[rows] = _LOST
             return []
         if isinstance(obs, Returns):
             return self._on_returns(obs)
@@ -322,7 +345,9 @@ class MobsSurvey:
 
     def _on_arrivals(self, obs: Arrivals) -> list[Command]:
         rows = self.rows_of(obs.drones)
-        rows = rows[self._alive[rows] & (self._phase[rows] == _FLYING)]
+        due = self._phase[rows] == _FLYING  # (and alive)
+        if _count(due) < len(due):
+            rows = rows[due]
         if rows.size == 0:
             return []
         self._phase[rows] = _SAMPLING
@@ -338,39 +363,51 @@ class MobsSurvey:
                 f"{rows.size} drones need values (n,) and xy_m (n, 2), got "
                 f"{values.shape} and {xy_m.shape}"
             )
-        due = self._alive[rows] & (self._phase[rows] == _SAMPLING)
-        if not due.all():
+        due = self._phase[rows] == _SAMPLING  # (and alive)
+        if _count(due) < len(due):
             rows, values, xy_m = rows[due], values[due], xy_m[due]
         if rows.size == 0:
             return []
         cfg = self._config
 
         better = values > self._best_value[rows]
-        self._best_value[rows[better]] = values[better]
-        self._best_xy_m[rows[better]] = xy_m[better]
+        if _count(better):
+            improved = rows[better]
+            self._best_value[improved] = values[better]
+            self._best_xy_m[improved] = xy_m[better]
 
         contact = values >= cfg.contact_threshold
+        in_moth = self._mode[rows] == _MOTH
+        targets_m = np.empty((len(rows), 3))  # the GoTo's targets; xy filled below
+        targets_m[:, 2] = cfg.altitude_m
+        targets_xy_m = targets_m[:, :2]
+        if not (_count(contact) or _count(in_moth)):
+            # Every drone walks on along its spoke (the usual case before contact); spoke
+            # drones keep their mode and their zero count of 0.
+            position = self._spoke_position[rows] + 1
+            self._spoke_position[rows] = position
+            self._spoke_targets(rows, position, targets_xy_m)
+            self._target_xy_m[rows] = targets_xy_m
+            self._phase[rows] = _FLYING
+            return [GoTo(self._drones[rows], targets_m)]
+
         values = np.where(contact, values, 0.0)
-        in_moth = self._mode[rows] == Mode.MOTH
         zeros = np.where(contact, 0, self._zeros[rows] + 1)
         reverting = in_moth & (zeros > cfg.max_zero_readings)
         # Moth steps: every contact (new or not) and the moth drones that do not revert.
         stepping = contact | (in_moth & ~reverting)
         walking = ~stepping
-
-        targets_xy_m = np.empty_like(xy_m)
-        if walking.any():
+        if _count(walking):
             walkers = rows[walking]
-            position = self._spoke_position[walkers]
-            position = np.where(
-                reverting[walking], end_of_spoke(position, cfg.spoke_points), position + 1
-            )
+            position = self._spoke_position[walkers] + 1
+            if _count(reverting):
+                position = np.where(reverting[walking],
+                                    end_of_spoke(position - 1, cfg.spoke_points), position)
             self._spoke_position[walkers] = position
-            targets_xy_m[walking] = spoke_waypoints_m(
-                self._centre_m, self._heading_rad[walkers], position, cfg.spoke_points,
-                cfg.spacing_m,
-            )
-        if stepping.any():
+            walk_xy_m = np.empty((len(walkers), 2))
+            self._spoke_targets(walkers, position, walk_xy_m)
+            targets_xy_m[walking] = walk_xy_m
+        if _count(stepping):
             moths = rows[stepping]
             here_m, value = xy_m[stepping], values[stepping]
             entering = ~in_moth[stepping]
@@ -383,11 +420,28 @@ class MobsSurvey:
             )
             self._previous[moths] = value
 
-        self._mode[rows] = np.where(stepping, Mode.MOTH, Mode.SPOKE)
+        self._mode[rows] = stepping  # Mode.MOTH where stepping, else Mode.SPOKE
         self._zeros[rows] = np.where(stepping, zeros, 0)
         self._target_xy_m[rows] = targets_xy_m
         self._phase[rows] = _FLYING
-        return [GoTo(self._drones[rows], self._at_altitude(targets_xy_m))]
+        return [GoTo(self._drones[rows], targets_m)]
+
+    def _spoke_targets(self, rows: np.ndarray, position: np.ndarray, out: np.ndarray) -> None:
+        """``spoke_waypoints_m(centre, headings[rows], position, ...)`` into ``out``, shape
+        ``(len(rows), 2)``: the same arithmetic, with each drone's spoke direction (its
+        cosine and sine) worked out once per spoke rather than at every waypoint."""
+        cfg = self._config
+        k, j = np.divmod(position - 1, 2 * cfg.spoke_points)
+        new = k != self._spoke_k[rows]
+        if _count(new):
+            turned, k_new = rows[new], k[new]
+            heading = spoke_headings_rad(self._heading_rad[turned], k_new)
+            self._spoke_k[turned] = k_new
+            self._spoke_cos[turned] = np.cos(heading)
+            self._spoke_sin[turned] = np.sin(heading)
+        r_m = spoke_radii_m(cfg.spoke_points, cfg.spacing_m)[j]
+        np.add(self._centre_m[0], r_m * self._spoke_cos[rows], out=out[:, 0])
+        np.add(self._centre_m[1], r_m * self._spoke_sin[rows], out=out[:, 1])
 
     def _on_returns(self, obs: Returns) -> list[Command]:
         rows = self.rows_of(obs.drones)

@@ -59,7 +59,9 @@ __all__ = [
 
 
 def ids(drones) -> np.ndarray:
-    """Drone ids as a 1-D int64 array."""
+    """Drone ids as a 1-D int64 array (``drones`` itself when it is one)."""
+    if type(drones) is np.ndarray and drones.dtype == np.int64 and drones.ndim == 1:
+        return drones
     return np.atleast_1d(np.asarray(drones, dtype=np.int64))
 
 

@@ -43,13 +43,15 @@ row that needs one, in row order (:func:`random_directions`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from missions.streams import RandomSource
 from numpy.typing import ArrayLike
+
+from missions._numpy import count_nonzero
+from missions.streams import RandomSource
 
 __all__ = [
     "AT_CENTRE_M",
@@ -64,6 +66,7 @@ __all__ = [
     "random_directions",
     "spiral_radius_for",
     "spoke_headings_rad",
+    "spoke_radii_m",
     "spoke_waypoints_m",
 ]
 
@@ -224,15 +227,30 @@ def spoke_waypoints_m(
         ValueError: for a negative position.
     """
     position = np.asarray(position, dtype=np.int64)
-    if np.any(position < 0):
+    if count_nonzero(position < 0):
         raise ValueError("spoke sequence positions must be >= 0")
     # Position 0 gives k = -1, j = 2n - 1 and so a radius of 0: the centre, no special case.
     k, j = np.divmod(position - 1, 2 * n_points)
-    r_m = (n_points - np.abs(n_points - 1 - j)) * spacing_m
+    r_m = spoke_radii_m(n_points, spacing_m)[j]
     heading = spoke_headings_rad(heading_rad, k)
-    return np.asarray(centre_m, dtype=float) + np.stack(
-        (r_m * np.cos(heading), r_m * np.sin(heading)), axis=-1
-    )
+    centre_m = np.asarray(centre_m, dtype=float)
+    x_m, y_m = r_m * np.cos(heading), r_m * np.sin(heading)
+    shape = x_m.shape if centre_m.ndim == 1 else np.broadcast_shapes(x_m.shape,
+                                                                     centre_m.shape[:-1])
+    out = np.empty(shape + (2,))
+    np.add(centre_m[..., 0], x_m, out=out[..., 0])  # centre + (x, y), column by column
+    np.add(centre_m[..., 1], y_m, out=out[..., 1])
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def spoke_radii_m(n_points: int, spacing_m: float) -> np.ndarray:
+    """Distance from the centre of place ``j = (position - 1) mod 2n`` of a spoke (out
+    and back), for ``j = 0 .. 2n - 1``, metres (read-only; kept per geometry)."""
+    j = np.arange(2 * n_points)
+    radii = (n_points - np.abs(n_points - 1 - j)) * spacing_m
+    radii.setflags(write=False)
+    return radii
 
 
 def end_of_spoke(position: ArrayLike, n_points: int = 100) -> np.ndarray:
@@ -374,7 +392,7 @@ def moth_step(
     """
     direction = np.array(direction, dtype=float)
     redraw = ~(np.asarray(reading) > np.asarray(previous_reading)) | np.isnan(direction[:, 0])
-    count = int(np.count_nonzero(redraw))
+    count = int(count_nonzero(redraw))
     if count:
         direction[redraw] = random_directions(source, np.asarray(rows)[redraw])
     return np.asarray(xy_m, dtype=float) + step_m * direction, direction

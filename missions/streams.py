@@ -18,6 +18,8 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from missions._numpy import count_nonzero
+
 __all__ = ["DroneStreams", "RandomSource", "SharedStream", "as_random_source"]
 
 
@@ -56,11 +58,20 @@ class DroneStreams:
     def __len__(self) -> int:
         return len(self._generators)
 
+    def random_one(self, row: int) -> float:
+        """``random([row])[0]``, as a Python float (the same number, the same advance)."""
+        cursor = int(self._cursor[row])
+        if cursor >= self._block:
+            self._pool[row] = self._generators[row].random(self._block)
+            cursor = 0
+        self._cursor[row] = cursor + 1
+        return float(self._pool[row, cursor])
+
     def random(self, rows: np.ndarray) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
         cursor = self._cursor[rows]
         spent = cursor >= self._block
-        if np.count_nonzero(spent):  # rare: a block lasts `block` draws
+        if count_nonzero(spent):  # rare: a block lasts `block` draws
             for row in rows[spent]:
                 self._pool[row] = self._generators[row].random(self._block)
                 self._cursor[row] = 0

@@ -6,7 +6,9 @@ The replay's vehicles, durations and sample counts are checked against an indepe
 made here with pymavlink's own tlog reader; the fast path (vectorised samples) against a
 full pymavlink decode fed one message at a time, however the log is cut into chunks and
 also across reboots (concatenated flights); damaged copies, ``--play``, the JSON summary's
-schema, and that memory grows only with the compact rows the reconstruction keeps.
+schema, that memory grows only with the compact rows the reconstruction keeps, and that
+the whole analysis (summary, fit, files) stays flat once the tables spill to disk, with the
+same results.
 """
 
 from __future__ import annotations
@@ -334,6 +336,67 @@ def test_table_reads_like_a_list_of_tuples():
     assert other == t and t.array()[0, 1] == pytest.approx(35.195006)
 
 
+def test_table_spills_to_disk_and_reads_the_same(monkeypatch):
+    import gcs.replay as replay_mod
+
+    monkeypatch.setattr(replay_mod, "MEMORY_BUDGET_BYTES", 0)  # every block goes to disk
+    monkeypatch.setattr(replay_mod, "CHUNK_ROWS", 7)
+    t, mem = Table(SAMPLE_COLUMNS), []
+    for k in range(5):
+        b = t.new_block(10)
+        b["t_s"] = np.arange(10) + 10 * k
+        b["lat_deg"], b["lon_deg"], b["alt_rel_m"] = 351950060 + k, -1065961330, 20_000
+        b["co2_ppm"], b["time_boot_ms"] = np.arange(10) * 1.5, np.arange(10)
+        t.append(b)
+        mem.append(b)
+        assert t.spilled and not t._blocks
+    whole = np.concatenate(mem)
+    assert len(t) == 50 and t.sorted and t.raw().tobytes() == whole.tobytes()
+    assert t.read(8, 23).tobytes() == whole[8:23].tobytes() and len(t.read(45, 99)) == 5
+    assert b"".join(c.tobytes() for c in t.chunks()) == whole.tobytes()
+    assert [len(c) for c in t.chunks(start=40)] == [7, 3]
+    assert t.take(np.array([0, 9, 31, 49])).tobytes() == whole[[0, 9, 31, 49]].tobytes()
+    assert t[-1] == list(t)[-1] and t[12][0] == 12.0 and t.column("t_s", slice(3, 5)).tolist() == [3.0, 4.0]
+    late = t.new_block(1)
+    late[0] = whole[0]  # earlier than the last row: no longer in time order
+    t.append(late)
+    assert not t.sorted and len(t) == 51
+    t.close()
+    assert len(t) == 0 and t._file is None
+
+
+def test_spilled_replay_gives_the_same_outputs(own_flight, monkeypatch):
+    """Tables spilled to disk, read a few rows at a time and merged in small chunks: the
+    same reconstruction, rows, summary and heir moves as all in memory."""
+    import gcs.replay as replay_mod
+    import gcs.replay_outputs as outputs_mod
+    from gcs.replay import heir_moves
+    from gcs.replay_outputs import build_summary, choose_origin, local_tables, read_run_truth
+    from missions.geo import GlobalPoint, LocalFrame
+
+    rec, stats = replay_file(own_flight)
+    truth = read_run_truth(own_flight)
+    frame = LocalFrame(GlobalPoint(*choose_origin(rec, truth)))
+    samples, tracks = local_tables(rec, frame)
+    moves, heals = heir_moves(rec)
+    want = build_summary(rec, stats, path=own_flight, frame=frame, samples=samples, moves=moves,
+                         heals=heals, fit=None, truth=truth)
+    assert moves and want["max_co2"] is not None
+    monkeypatch.setattr(replay_mod, "MEMORY_BUDGET_BYTES", 0)
+    monkeypatch.setattr(replay_mod, "CHUNK_ROWS", 50)
+    monkeypatch.setattr(outputs_mod, "MERGE_ROWS", 5)  # ties across chunks, buffers that grow
+    rec2, _ = replay_file(own_flight)
+    assert rec2.targets.spilled and all(v.samples.spilled and v.track.spilled for v in rec2.vehicles.values())
+    for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns"):
+        assert getattr(rec2, attr) == getattr(rec, attr), attr
+    s2, t2 = local_tables(rec2, frame)
+    assert s2.tobytes() == samples.tobytes() and t2.tobytes() == tracks.tobytes()
+    assert heir_moves(rec2) == (moves, heals)
+    got = build_summary(rec2, stats, path=own_flight, frame=frame, moves=moves, heals=heals, fit=None,
+                        truth=truth)
+    assert got == want
+
+
 def _kept_rows(rec) -> int:
     return len(rec.targets) + sum(len(v.samples) + len(v.track) for v in rec.vehicles.values())
 
@@ -353,6 +416,82 @@ def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
         assert stats.bytes_total > 4 * (1 << 15)
     per_row = (peaks[1] - peaks[0]) / (rows[1] - rows[0])
     assert rows[1] > 3.9 * rows[0] and per_row < 80, per_row
+
+
+def _steady_flight(path: Path, seconds: int, copies: int = 1) -> Path:
+    """A synthetic log of one vehicle surveying a CO2 plume: heartbeats at 1 Hz, positions
+    and CO2 readings at 5 Hz, no mode change and no link gap, so that a longer log adds
+    rows (samples, track points) and nothing else; ``copies`` re-stamped copies."""
+    from mavlink_sim.plume import NormalisedPlume
+
+    plume = NormalisedPlume(source_xy_m=(40.0, 30.0), wind_dir_rad=0.3)
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    t0 = 1_700_000_000_000_000
+    lat0, lon0 = 35.1950060, -106.5961330
+    with open(path, "wb") as out:
+        for k in range(copies):
+            for i in range(seconds * 5):
+                t_us = t0 + (k * (seconds + 1) * 5 + i) * 200_000
+                boot = i * 200
+                x, y = 30.0 + i % 70, 25.0 + 2.5 * (i // 70 % 10)  # a lawnmower over the plume
+                lat, lon = lat0 + y / 111_194.9, lon0 + x / (111_194.9 * math.cos(math.radians(lat0)))
+                ppm = 420 + 200 * float(plume.value(np.array([x]), np.array([y]))[0])
+                msgs = [M.MAVLink_global_position_int_message(boot, round(lat * 1e7), round(lon * 1e7),
+                                                              1_620_000, 20_000, 0, 0, 0, 0),
+                        M.MAVLink_named_value_float_message(boot, b"CO2", ppm)]
+                if i % 5 == 0:
+                    msgs.insert(0, M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR,
+                                                               M.MAV_AUTOPILOT_ARDUPILOTMEGA, 209, 4,
+                                                               M.MAV_STATE_ACTIVE, 3))
+                out.writelines(struct.pack(">Q", t_us) + m.pack(mav) for m in msgs)
+    return path
+
+
+def test_memory_is_flat_for_the_whole_analysis(tmp_path, monkeypatch, capsys):
+    """`locus replay --json --out DIR` with the plume fit: the tables spill beyond their
+    budget and every output reads them a chunk at a time, so four times the log (four times
+    the samples and track points) costs no more memory. Budgets are shrunk to a few kB so
+    that a small log shows it (kept in memory, the rows alone cost 28 bytes each). The two
+    PNGs are drawn from at most PLOT_POINTS rows each (checked here; drawing them is left to
+    test_json_summary_schema_and_files, as matplotlib under tracemalloc is slow)."""
+    import gcs.replay as replay_mod
+    import gcs.replay_outputs as outputs_mod
+
+    monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 1 << 15)  # read the log 32 kB at a time
+    monkeypatch.setattr(replay_mod, "MEMORY_BUDGET_BYTES", 32_768)
+    monkeypatch.setattr(replay_mod, "CHUNK_ROWS", 128)
+    monkeypatch.setattr(outputs_mod, "MERGE_ROWS", 256)
+    monkeypatch.setattr(outputs_mod, "PLOT_POINTS", 500)
+    drawn: list[int] = []
+
+    def draw(f, samples, tracks, *_):
+        drawn.extend((len(samples), len(tracks)))
+        f.write(b"\x89PNG")
+
+    monkeypatch.setattr(outputs_mod, "_write_map", draw)
+    monkeypatch.setattr(outputs_mod, "_write_timeseries", draw)
+    small = _steady_flight(tmp_path / "small.tlog", 150, copies=2)  # each fills every buffer
+    big = _steady_flight(tmp_path / "big.tlog", 150, copies=8)
+    args = ["--json", "--bootstrap", "0", "--formation-at", "10"]
+    warm = _steady_flight(tmp_path / "warm.tlog", 60)
+    assert main(["replay", str(warm), *args, "--out", str(tmp_path / "warm")]) == 0  # imports, caches
+    capsys.readouterr()
+    peaks, rows = [], []
+    for path in (small, big):
+        out = tmp_path / path.stem
+        drawn.clear()
+        tracemalloc.start()
+        code = main(["replay", str(path), *args, "--out", str(out)])
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        s = json.loads(capsys.readouterr().out)
+        assert code == 0 and s["source_estimate"] is not None
+        rows.append(s["samples_count"] + sum(v["track_points"] for v in s["vehicles"]))
+        assert len((out / "samples.csv").read_text().splitlines()) == s["samples_count"] + 1
+        assert len(drawn) == 4 and max(drawn) <= 500 and drawn[0] >= 250
+    assert rows[1] > 3.9 * rows[0] > 1700
+    per_row = (peaks[1] - peaks[0]) / (rows[1] - rows[0])
+    assert per_row < 5, (peaks, rows, per_row)
 
 
 # --------------------------------------------------------------------------- damage
@@ -529,10 +668,10 @@ def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
 # --------------------------------------------------------------------------- plume fit
 
 
-def test_plume_fit_recovers_the_emulator_plume():
+def test_plume_fit_recovers_the_emulator_plume(monkeypatch):
     import numpy as np
 
-    from gcs.plumefit import fit_plume
+    from gcs.plumefit import fit_plume, fit_plume_chunks
     from mavlink_sim.plume import NormalisedPlume
 
     plume = NormalisedPlume(source_xy_m=(40.0, 30.0), wind_dir_rad=0.3)
@@ -547,4 +686,10 @@ def test_plume_fit_recovers_the_emulator_plume():
     assert abs(fit["background_ppm"] - 420) < 1
     assert fit["std"]["max_x_m"] < 2 and len(fit["bootstrap_max_xy_m"]) == 10
     assert fit_plume(x[:10], y[:10], ppm[:10]) is None
+    # read a chunk at a time (the subsample of a large set gathered by index): the same fit
+    x[7] = np.nan
+    for most in (2000, 700):
+        monkeypatch.setattr("gcs.plumefit.MAX_FIT_SAMPLES", most)
+        chunks = lambda: ((x[a:a + 333], y[a:a + 333], ppm[a:a + 333]) for a in range(0, len(x), 333))
+        assert fit_plume_chunks(chunks, bootstrap=3) == fit_plume(x, y, ppm, bootstrap=3)
     assert fit_plume(x, y, np.full(len(x), 420.0)) is None

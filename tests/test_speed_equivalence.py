@@ -3,10 +3,35 @@
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
 
 import numpy as np
 
-from missions.gradient import _CLOSED_FORM_RATIO, FitIssue, PlaneFit, ReadingWindow, fit_plane
+from mavlink_sim import batch
+from mavlink_sim.batch import _NEVER, BatchSim, run_trials
+from mavlink_sim.dynamics import PointMass
+from mavlink_sim.experiments.trials import SimConfig, TrialSpec, trial_seed, trial_seeds
+from mavlink_sim.failures import FailureModel
+from mavlink_sim.plume import (
+    PLUME_HALF_WIDTH_M,
+    PLUME_LENGTH_M,
+    THRESHOLD,
+    NormalisedPlume,
+    _centreline_max,
+    _experiment_field,
+    normalised_value_at,
+    normalised_value_in_frame,
+)
+from missions.gradient import (
+    _CLOSED_FORM_RATIO,
+    FitIssue,
+    PlaneFit,
+    ReadingWindow,
+    _fit,
+    fit_plane,
+)
+from missions.mobs import MobsConfig, MobsSurvey
+from missions.search import spoke_headings_rad, spoke_waypoints_m
 
 
 def reference_fit(xy_m, values, collinear_rtol=1e-6, zero_rtol=1e-9):
@@ -79,3 +104,181 @@ def test_reading_window_keeps_the_newest_readings_in_order():
             cap = int(rng.integers(1, 9))
             window.resize(cap)
             kept = kept[-cap:]
+
+
+def test_fit_of_a_window_is_bit_identical_to_the_reference():
+    """The survey's fit of its window (three columns centred at once, bounds instead of
+    exact maxima where they decide nothing) against the reference."""
+    rng = np.random.default_rng(8)
+    for t in range(3000):
+        n = int(rng.integers(1, 45))
+        rows = (rng.normal(size=(n, 3)) * rng.choice([1, 3, 1e3, 1e-3, 1e-7])
+                + rng.normal(size=3) * rng.choice([0, 50, 1e5, 1e9]))
+        if t % 5 == 1:
+            rows[:, 1] = 2 * rows[:, 0] + 1  # collinear
+        if t % 5 == 2:
+            rows[:, 2] = 0.3  # flat
+        if t % 5 == 3:
+            rows[:, 2] = rows[0, 2] + 1e-10 * rng.normal(size=n)  # almost flat
+        buffer = np.empty((n + 7, 3))  # a window is a slice of its buffer
+        buffer[3:3 + n] = rows
+        window = buffer[3:3 + n]
+        xy, v = window[:, :2], window[:, 2]
+        expected = repr(reference_fit(xy, v))
+        assert repr(_fit(xy, v, rows=window)) == expected
+        assert repr(_fit(xy, v)) == expected
+
+
+def test_reading_window_view_is_its_ordered_copy():
+    rng = np.random.default_rng(4)
+    window = ReadingWindow(6)
+    for _ in range(300):
+        m = int(rng.integers(0, 14))
+        window.add_many(rng.normal(size=(m, 2)), rng.normal(size=m))
+        assert window._view().tolist() == window._ordered().tolist()
+        if rng.random() < 0.1:
+            window.resize(int(rng.integers(1, 9)))
+
+
+def reference_normalised(d_m, c_m, perturbed):
+    """normalised_value_in_frame as first written: the guarded field on the box's points."""
+    inside = (d_m > 0) & (d_m <= PLUME_LENGTH_M) & (np.abs(c_m) <= PLUME_HALF_WIDTH_M)
+    out = np.zeros(d_m.shape)
+    if inside.any():
+        value = _experiment_field(d_m[inside], c_m[inside], perturbed)
+        value = np.minimum(value / _centreline_max(perturbed)[1], 1.0)
+        out[inside] = np.where(value >= THRESHOLD, value, 0.0)
+    return out
+
+
+def test_plume_readings_are_bit_identical_to_the_reference():
+    rng = np.random.default_rng(6)
+    edges = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-200, PLUME_LENGTH_M,
+                      np.nextafter(PLUME_LENGTH_M, 1e3), 1.4, 1.9])
+    for t in range(400):
+        n = int(rng.integers(1, 40))
+        d = rng.uniform(-20, 230, n) if t % 3 else rng.uniform(0, 12, n)
+        c = rng.normal(size=n) * rng.choice([0.5, 5, 25])
+        if t % 4 == 0:  # boundaries and tiny downwind distances
+            d[: min(n, len(edges))] = edges[: min(n, len(edges))]
+            c[::3] = rng.choice([PLUME_HALF_WIDTH_M, -PLUME_HALF_WIDTH_M, 0.0, -0.0])
+        if t % 7 == 0:  # every point inside the box
+            d, c = rng.uniform(0.01, 199, n), rng.uniform(-19, 19, n)
+        for perturbed in (False, True):
+            expected = reference_normalised(d, c, perturbed)
+            assert normalised_value_in_frame(d, c, perturbed).tobytes() == expected.tobytes()
+            rel = np.column_stack((d, c))
+            assert normalised_value_at(rel, perturbed).tobytes() == expected.tobytes()
+
+
+def test_hop_durations_are_bit_identical_to_the_formula():
+    body = PointMass(5.0, 2.5)  # full speed after 10 m
+    rng = np.random.default_rng(2)
+    for t in range(500):
+        d = rng.uniform(0, 20 if t % 2 else 9.9, int(rng.integers(1, 30)))
+        expected = np.where(d >= 10.0, d / 5.0 + 5.0 / 2.5, 2.0 * np.sqrt(d / 2.5))
+        assert body.duration_s(d).tobytes() == expected.tobytes()
+        assert body.longest_duration_s(d) == float(expected.max())
+        assert body.longest_duration_s(d, float(d.max())) == float(expected.max())
+
+
+def reference_spoke_waypoints(centre_m, heading_rad, position, n_points, spacing_m):
+    """spoke_waypoints_m as first written."""
+    k, j = np.divmod(np.asarray(position, dtype=np.int64) - 1, 2 * n_points)
+    r_m = (n_points - np.abs(n_points - 1 - j)) * spacing_m
+    heading = spoke_headings_rad(heading_rad, k)
+    return np.asarray(centre_m, dtype=float) + np.stack(
+        (r_m * np.cos(heading), r_m * np.sin(heading)), axis=-1)
+
+
+def test_spoke_waypoints_are_bit_identical_to_the_reference():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(1, 60))
+        heading = rng.uniform(0, 2 * math.pi, n)
+        position = rng.integers(0, 2000, n)
+        centre = rng.normal(size=2) * 30
+        points, spacing = int(rng.integers(1, 120)), float(rng.choice([1.0, 0.7, 3.0]))
+        expected = reference_spoke_waypoints(centre, heading, position, points, spacing)
+        got = spoke_waypoints_m(centre, heading, position, points, spacing)
+        assert got.tobytes() == expected.tobytes()
+        # MoBS's own spoke targets, which keep each drone's spoke direction.
+        survey = MobsSurvey(MobsConfig(spoke_points=points, spacing_m=spacing),
+                            np.random.default_rng(0), np.arange(n), tuple(centre), heading)
+        for step in range(3):
+            out = np.empty((n, 2))
+            survey._spoke_targets(np.arange(n), position + step, out)
+            expected = reference_spoke_waypoints(centre, heading, position + step, points,
+                                                 spacing)
+            assert out.tobytes() == expected.tobytes()
+
+
+class _PlainSim(BatchSim):
+    """The batch simulator without its shortcuts: no clearances, every event looked at,
+    every failure candidate drawn with arrays."""
+
+    def _allocate(self) -> None:
+        super()._allocate()
+        self._solo = None
+
+    def _push(self, tick, kind, lanes, versions) -> None:
+        self._invalidations += 1  # no event is ever known to be valid without a look
+        super()._push(tick, kind, lanes, versions)
+
+    def _next_candidate(self, lanes, tick) -> None:
+        self._draw_candidates(lanes, np.full(len(lanes), tick))  # one-drone draws as arrays
+
+
+def test_simulator_shortcuts_do_not_change_any_record(monkeypatch):
+    specs = [TrialSpec("eq", point, k, 4, algorithm, healing, n, plume, p_f, p_p)
+             for point, (n, plume, p_f, p_p) in enumerate(
+                 ((20, "smooth", 0.0, 0.0), (6, "perturbed", 0.0, 0.0),
+                  (10, "smooth", 2e-4, 0.0), (10, "perturbed", 0.0, 3e-2),
+                  (20, "smooth", 1e-4, 1e-1)))
+             for algorithm, healing in (("locus", "heal"), ("locus", "none"), ("mobs", "-"))
+             for k in range(2)]
+    config = SimConfig(source_radius_m=40.0)
+    fast = [asdict(r) for spec in specs for r in run_trials([spec], config)]
+    monkeypatch.setattr(batch, "BatchSim", _PlainSim)
+    plain = [asdict(r) for spec in specs for r in run_trials([spec], config)]
+    assert repr(fast) == repr(plain)
+    assert sum(r["found"] for r in fast) >= len(specs) // 2  # the trials do find maxima
+
+
+def test_trial_seeds_are_the_children_of_the_trial_seed():
+    for spec in (TrialSpec("exp3", 4, 7, 11, "locus", "heal", 20, "smooth"),
+                 TrialSpec("x", 0, 0, 0, "mobs", "-", 1, "perturbed")):
+        for made, spawned in zip(trial_seeds(spec), trial_seed(spec).spawn(2)):
+            assert made.spawn_key == spawned.spawn_key and made.entropy == spawned.entropy
+            assert made.generate_state(8).tolist() == spawned.generate_state(8).tolist()
+
+
+def test_one_drone_failure_draws_match_the_array_ones():
+    class Idle:
+        def start(self, t_s):
+            return []
+
+    def sim():
+        s = BatchSim(SimConfig(max_ticks=10**7))
+        trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 40, FailureModel(1e-3, 1e-2),
+                            np.random.SeedSequence(9))
+        s.attach(Idle(), [trial])
+        s._allocate()
+        rng = np.random.default_rng(1)  # rates from 0 to 1, tiny ones, spans ending anywhere
+        s.bound[:] = rng.choice([0.0, 1.0, 1e-300, 1e-12, 0.3, 0.999999], 40)
+        s.bound[::3] = rng.random(len(s.bound[::3]))
+        s.bound_end[:] = rng.choice([5, 10**6, _NEVER], 40)
+        return s
+
+    one, arrays = sim(), sim()
+    for k in range(600):  # far more draws than a stream's block
+        lane = np.array([k % 40])
+        tick = int(k // 40 * 37)
+        one._next_candidate(lane, tick)
+        with np.errstate(over="ignore"):  # a gap beyond any float at a rate of 1e-300
+            arrays._draw_candidates(lane, np.full(1, tick))
+    for name in ("fail_tick", "fail_ver", "switching"):
+        assert getattr(one, name).tobytes() == getattr(arrays, name).tobytes()
+    assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
+    assert all(np.array_equal(a[3], b[3]) and np.array_equal(a[4], b[4])
+               for a, b in zip(one._events, arrays._events))

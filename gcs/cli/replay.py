@@ -124,12 +124,12 @@ def run(args: argparse.Namespace) -> int:
     if logging.getLogger().level >= logging.WARNING:  # link changes are the replay's output
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
 
-    from gcs.plumefit import fit_plume
+    from gcs.plumefit import fit_plume_chunks
     from gcs.replay import heir_moves, replay_file
     from gcs.replay_outputs import (
+        ReplayRows,
         build_summary,
         choose_origin,
-        local_tables,
         read_run_truth,
         summary_text,
         write_replay_folder,
@@ -152,22 +152,28 @@ def run(args: argparse.Namespace) -> int:
             frame = LocalFrame(GlobalPoint(*origin))
         except ValueError:
             frame = None
-    samples, tracks = local_tables(rec, frame)
-    fit = None
-    if not args.no_fit and frame is not None:
-        fit = fit_plume(samples[:, 5], samples[:, 6], samples[:, 7], bootstrap=args.bootstrap)
-    moves, heals = heir_moves(rec) if rec.targets else ([], [])
-    summary = build_summary(rec, stats, path=path, frame=frame, samples=samples, moves=moves,
-                            heals=heals, fit=fit, truth=truth)
-    warning = stats.warning()
-    if warning:
-        print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
-    if out is not None:
-        out.mkdir(exist_ok=True)
-        try:
-            write_replay_folder(out, summary, samples, tracks, fit, formation_at)
-        except FileExistsError as exc:
-            raise UsageError(str(exc)) from None
+    # samples and tracks are read from the reconstruction a chunk at a time: memory stays
+    # flat however long the log (the tables spill to temporary files beyond a budget)
+    rows = ReplayRows(rec, frame)
+    try:
+        fit = None
+        if not args.no_fit and frame is not None:
+            fit = fit_plume_chunks(lambda: ((c[:, 5], c[:, 6], c[:, 7]) for c in rows.samples()),
+                                   bootstrap=args.bootstrap)
+        moves, heals = heir_moves(rec) if rec.targets else ([], [])
+        summary = build_summary(rec, stats, path=path, frame=frame, moves=moves, heals=heals, fit=fit,
+                                truth=truth)
+        warning = stats.warning()
+        if warning:
+            print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
+        if out is not None:
+            out.mkdir(exist_ok=True)
+            write_replay_folder(out, summary, rows, None, fit, formation_at)
+    except FileExistsError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:  # the outputs or the rows spilled to disk
+        print(f"locus replay: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_UNREADABLE
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
     else:
@@ -176,7 +182,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"outputs: {out}")
     if args.dashboard is not None:
         from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
+        from gcs.replay_outputs import local_tables
 
+        samples, tracks = local_tables(rec, frame)  # the dashboard holds them in memory
         source = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
                               contact_ppm=contact_threshold_ppm(truth))
         return _serve(source, args.dashboard)

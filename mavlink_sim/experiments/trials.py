@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-__all__ = ["SimConfig", "TrialRecord", "TrialSpec", "plume_seed", "trial_seed"]
+__all__ = ["SimConfig", "TrialRecord", "TrialSpec", "plume_seed", "trial_seed", "trial_seeds"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,6 +113,14 @@ def trial_seed(spec: TrialSpec) -> np.random.SeedSequence:
     return np.random.SeedSequence(
         spec.seed, spawn_key=(_experiment_key(spec.experiment), spec.point, spec.trial)
     )
+
+
+def trial_seeds(spec: TrialSpec) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """``trial_seed(spec).spawn(2)``: the seeds of the trial's mission choices and of its
+    failures, made directly (the children of a fresh sequence, without it)."""
+    key = (_experiment_key(spec.experiment), spec.point, spec.trial)
+    return (np.random.SeedSequence(spec.seed, spawn_key=(*key, 0)),
+            np.random.SeedSequence(spec.seed, spawn_key=(*key, 1)))
 
 
 def plume_seed(spec: TrialSpec) -> np.random.SeedSequence:

@@ -37,6 +37,7 @@ tree.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -168,7 +169,11 @@ class SlotLayout:
     ) -> SlotLayout:
         """Layout with ``levels`` shells, or the fewest shells holding ``min_slots`` slots."""
         _check_geometry(r_min_m, r_max_m)
-        packing = Packing(packing)
+        return _built(cls, r_min_m, r_max_m, Packing(packing), levels, min_slots)
+
+    @classmethod
+    def _build(cls, r_min_m: float, r_max_m: float, packing: Packing, levels: int | None,
+               min_slots: int) -> SlotLayout:
         counts = [1]
         total = 1
         while (levels is not None and len(counts) < levels) or (
@@ -276,3 +281,11 @@ class SlotLayout:
         out[:, 0] = centre_m[0] + c * self.x_m - s * self.y_m
         out[:, 1] = centre_m[1] + s * self.x_m + c * self.y_m
         return out
+
+
+@functools.lru_cache(maxsize=256)
+def _built(cls: type[SlotLayout], r_min_m: float, r_max_m: float, packing: Packing,
+           levels: int | None, min_slots: int) -> SlotLayout:
+    """:meth:`SlotLayout.build`'s layouts, kept: a layout is immutable, so one built for
+    a geometry serves every formation of it (the batch simulator builds thousands)."""
+    return cls._build(r_min_m, r_max_m, packing, levels, min_slots)

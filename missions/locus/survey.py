@@ -48,7 +48,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike
 
-from missions.gradient import ReadingWindow, fit_plane, gradient_step
+from missions.gradient import ReadingWindow, _fit, gradient_step
 from missions.locus.formation import Formation, Move
 from missions.locus.slots import FormationError, Packing
 from missions.protocol import (
@@ -168,12 +168,14 @@ class LocusSurvey:
         self.config = config
         self._rng = rng
         self._vehicle = ids(drones)
-        if len(np.unique(self._vehicle)) != len(self._vehicle) or len(self._vehicle) == 0:
+        vehicles = self._vehicle.tolist()
+        if len(set(vehicles)) != len(vehicles) or not vehicles:
             raise FormationError("a survey needs one or more distinct drone ids")
-        n = len(self._vehicle)
-        self._index = {int(v): i for i, v in enumerate(self._vehicle)}
+        n = len(vehicles)
+        self._index = {v: i for i, v in enumerate(vehicles)}
+        self._all_indices = list(range(n))
         # Vehicle ids 0 .. n-1 in order (the batch simulator's): id i is index i.
-        self._identity = bool(np.array_equal(self._vehicle, np.arange(n)))
+        self._identity = self._vehicle.ndim == 1 and vehicles == self._all_indices
         self.formation = Formation(
             n, config.r_min_m, config.r_max_m, config.packing, descent_m=config.descent_m
         )
@@ -192,6 +194,12 @@ class LocusSurvey:
         self._tree_cache: list[int] | None = None
         self._tree_vehicle: np.ndarray | None = None
         self._tree_xy: tuple[np.ndarray, np.ndarray] | None = None
+        self._tree_set: frozenset[int] | None = None
+        # The tree's slot offsets as (sx, sx, 0) and (sy, sy, 1) rows, and the terms of
+        # its targets at one rotation (see _slot_targets).
+        self._tree_rows: tuple[np.ndarray, ...] | None = None
+        self._tree_terms: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._waypoint3 = np.zeros(3)  # (x, y, 0) of the waypoint
         self._pending: set[int] = set()  # drones whose latest target is not reached yet
         self._awaiting: set[int] = set()  # drones whose reading is not in yet
         self._cycle_xy: list[np.ndarray] = []
@@ -211,12 +219,23 @@ class LocusSurvey:
         self._contact = False
         self._stall = 0
         # Statistics a driver may report.
+        self.last_move: Move | None = None  # the slot change flown last (heir, rebalance, insert)
         self.heals = 0  # heir replacements flown
         self.heal_episodes = 0
         self.healing_s = 0.0
         self.waypoints = 0
 
     # ------------------------------------------------------------------ queries
+
+    @property
+    def vehicle_ids(self) -> np.ndarray:
+        """The drone ids the survey flies, by the formation's drone index."""
+        return self._vehicle
+
+    @property
+    def plume_contact(self) -> bool:
+        """A reading of the swarm has reached the contact threshold (the spiral is over)."""
+        return self._contact
 
     @property
     def tree_drones(self) -> np.ndarray:
@@ -253,19 +272,26 @@ class LocusSurvey:
     # ---------------------------------------------------------- observations
 
     def _indices(self, drones: np.ndarray) -> list[int]:
+        return self._rows(drones)[0]
+
+    def _rows(self, drones: np.ndarray) -> tuple[list[int], np.ndarray | list[int] | slice]:
+        """Indices of ``drones``, as a list and as an index for numpy arrays."""
         if (self._identity and isinstance(drones, np.ndarray) and drones.ndim == 1
                 and drones.dtype == np.int64):
             idx = drones.tolist()
+            if idx == self._all_indices:
+                return idx, slice(None)
             if not idx or (min(idx) >= 0 and max(idx) < len(self._vehicle)):
-                return idx
+                return idx, drones
         try:
-            return [self._index[int(d)] for d in drones]
+            idx = [self._index[int(d)] for d in drones]
         except KeyError as exc:
             raise ValueError(f"drone {exc.args[0]} is not part of this survey") from None
+        return idx, idx
 
     def _on_arrivals(self, obs: Arrivals) -> list[Command]:
-        idx = self._indices(obs.drones)
-        self._pos[idx] = obs.xyz_m
+        idx, rows = self._rows(obs.drones)
+        self._pos[rows] = obs.xyz_m
         self._pending.difference_update(idx)
         if self._mover is not None and self._mover in idx:
             if self._legs:  # next leg of the safe route
@@ -281,17 +307,24 @@ class LocusSurvey:
             return []
         idx = self._indices(obs.drones)
         awaiting = self._awaiting
-        keep = [k for k, i in enumerate(idx) if i in awaiting]
+        if idx and awaiting.issuperset(idx):  # every reading is awaited (the usual case)
+            keep: range | list[int] = range(len(idx))
+        else:
+            keep = [k for k, i in enumerate(idx) if i in awaiting]
         if keep:
             xy = np.asarray(obs.xy_m, dtype=float).reshape(-1, 2)
             values = np.asarray(obs.values, dtype=float).reshape(-1)
-            if len(keep) == len(xy) == len(values):  # all of them: plain copies
+            awaiting.difference_update(idx if len(keep) == len(idx) else [idx[k] for k in keep])
+            if len(keep) == len(xy) == len(values):  # all of them
+                if not awaiting and not self._cycle_values:
+                    # The waypoint's readings in one batch (the simulator's): they are
+                    # used before this call returns, so no copies.
+                    return self._decide(obs.t_s, xy, values)
                 xy, values = xy.copy(), values.copy()
             else:
                 xy, values = xy[keep], values[keep]
             self._cycle_xy.append(xy)
             self._cycle_values.append(values)
-            awaiting.difference_update(idx if len(keep) == len(idx) else [idx[k] for k in keep])
         if self._awaiting:
             return []
         return self._decide(obs.t_s)
@@ -360,7 +393,8 @@ class LocusSurvey:
 
     def _tree_changed(self) -> None:
         """Forget the cached tree: the formation or the live set changed."""
-        self._tree_cache = self._tree_vehicle = self._tree_xy = None
+        self._tree_cache = self._tree_vehicle = self._tree_xy = self._tree_set = None
+        self._tree_rows = self._tree_terms = None
 
     def _tree(self) -> list[int]:
         """The live drones of the formation, slot order (cached; do not modify)."""
@@ -370,6 +404,12 @@ class LocusSurvey:
             tree = self._tree_cache = [i for i in self.formation.drones if alive[i]]
         return tree
 
+    def _tree_members(self) -> set[int]:
+        """The drones of :meth:`_tree`, a fresh set."""
+        if self._tree_set is None:
+            self._tree_set = frozenset(self._tree())
+        return set(self._tree_set)
+
     def _tree_vehicles(self) -> np.ndarray:
         """Vehicle ids of :meth:`_tree`, a fresh array."""
         if self._tree_vehicle is None:
@@ -377,25 +417,51 @@ class LocusSurvey:
         return self._tree_vehicle.copy()
 
     def _slot_targets(self, drones: list[int]) -> np.ndarray:
-        if drones is self._tree_cache and self._tree_xy is not None:
+        """Where ``drones`` go: their slots turned by the rotation about the waypoint, at
+        the survey altitude; ``(x + c sx - s sy, y + s sx + c sy, altitude)`` for a slot
+        offset ``(sx, sy)``, ``c`` and ``s`` the rotation's cosine and sine."""
+        tree = drones is self._tree_cache
+        if tree and self._tree_xy is not None:
             x, y = self._tree_xy
         else:
             slots = [self.formation.slot_of(i) for i in drones]
             lay = self.formation.layout
             x, y = lay.x_m[slots], lay.y_m[slots]
-            if drones is self._tree_cache:
+            if tree:
                 self._tree_xy = (x, y)
         c, s = math.cos(self.rotation_rad), math.sin(self.rotation_rad)
-        out = np.empty((len(drones), 3))
-        out[:, 0] = self.waypoint_m[0] + c * x - s * y
-        out[:, 1] = self.waypoint_m[1] + s * x + c * y
-        out[:, 2] = self.config.altitude_m
+        if not tree:
+            out = np.empty((len(drones), 3))
+            out[:, 0] = self.waypoint_m[0] + c * x - s * y
+            out[:, 1] = self.waypoint_m[1] + s * x + c * y
+            out[:, 2] = self.config.altitude_m
+            return out
+        # The whole tree, every waypoint: the same sums, (waypoint + (c sx, s sx, 0)) +
+        # (-s sy, c sy, altitude), with the terms kept while the rotation stays (on the
+        # spiral).
+        terms = self._tree_terms
+        if terms is None or terms[0] != self.rotation_rad:
+            if self._tree_rows is None:
+                n = len(drones)
+                self._tree_rows = (np.column_stack((x, x, np.zeros(n))),
+                                   np.column_stack((y, y, np.ones(n))), np.empty((n, 3)),
+                                   np.empty((n, 3)), np.zeros(3), np.empty(3))
+            rows_x, rows_y, turned_x, turned_y, factors_x, factors_y = self._tree_rows
+            factors_x[0], factors_x[1] = c, s
+            factors_y[0], factors_y[1], factors_y[2] = -s, c, self.config.altitude_m
+            terms = self._tree_terms = (self.rotation_rad,
+                                        np.multiply(rows_x, factors_x, out=turned_x),
+                                        np.multiply(rows_y, factors_y, out=turned_y))
+        waypoint = self._waypoint3
+        waypoint[:2] = self.waypoint_m
+        out = terms[1] + waypoint
+        out += terms[2]
         return out
 
     def _fly_swarm(self, phase: Phase) -> list[Command]:
         tree = self._tree()
         self.phase = phase
-        self._pending = set(tree)
+        self._pending = self._tree_members()
         return [GoTo(self._tree_vehicles(), self._slot_targets(tree), formation=True)]
 
     def _advance(self, t_s: float) -> list[Command]:
@@ -415,7 +481,7 @@ class LocusSurvey:
         if not tree:
             return self._finish("no active drones")
         self.phase = Phase.SAMPLING
-        self._awaiting = set(tree)
+        self._awaiting = self._tree_members()
         self._cycle_xy.clear()
         self._cycle_values.clear()
         return [Sample(self._tree_vehicles())]
@@ -466,41 +532,48 @@ class LocusSurvey:
         x, y = self._pos[i, 0], self._pos[i, 1]
         self._legs = deque([np.array([target[0], target[1], low]), target])
         self._mover = i
+        self.last_move = move
         self._pending = {i}
         return [GoTo(self._vehicle[[i]], np.array([[x, y, low]]))]
 
-    def _decide(self, t_s: float) -> list[Command]:
-        """All readings of this waypoint are in: choose the next waypoint and fly there."""
+    def _decide(self, t_s: float, xy: np.ndarray | None = None,
+                values: np.ndarray | None = None) -> list[Command]:
+        """All readings of this waypoint are in (``xy`` and ``values`` when they came in
+        one batch, else the cycle's batches): choose the next waypoint and fly there."""
         if self._unprocessed or self._joining:
             return self._at_waypoint(t_s)  # heal first, then sample again
         self.waypoints += 1
-        if self._cycle_values:
-            if len(self._cycle_values) == 1:  # one batch of readings (the simulator's)
+        if values is None and self._cycle_values:
+            if len(self._cycle_values) == 1:
                 xy, values = self._cycle_xy[0], self._cycle_values[0]
             else:
                 xy = np.concatenate(self._cycle_xy)
                 values = np.concatenate(self._cycle_values)
-            self._window.resize(max(2 * len(values), 1))
-            self._window.add_many(xy, values)
-            k = int(np.argmax(values))
-            improved = values[k] > self.best_value + self.config.stall_margin
-            if values[k] > self.best_value:
-                self.best_value = float(values[k])
+        window = self._window
+        if values is not None:
+            if 2 * len(values) != window.capacity:
+                window.resize(2 * len(values))
+            window._append(xy, values)
+            k = int(values.argmax())
+            best = float(values[k])  # the maximum (NaN if any reading is NaN)
+            improved = best > self.best_value + self.config.stall_margin
+            if best > self.best_value:
+                self.best_value = best
                 self.best_xy_m = (float(xy[k, 0]), float(xy[k, 1]))
-            self._contact = self._contact or bool(values.max() >= self.config.contact_threshold)
+            self._contact = self._contact or best >= self.config.contact_threshold
             if self.config.stall_waypoints is not None and self._contact:
                 self._stall = 0 if improved else self._stall + 1
                 if self._stall >= self.config.stall_waypoints:
                     return [Land(self.alive_drones, home=True), *self._finish("converged")]
-        window = self._window._ordered()
-        window_xy, window_values = window[:, :2], window[:, 2]
-        if len(window) < 3 and np.isfinite(window).all():
-            well_posed = False  # too few readings: what fit_plane would say
-        else:
-            fit = fit_plane(window_xy, window_values)
+        readings = window._view()
+        in_plume = (len(readings) > 0 and float(np.maximum.reduce(readings[:, 2]))
+                    >= self.config.contact_threshold)
+        if in_plume and len(readings) >= 3:
+            fit = _fit(readings[:, :2], readings[:, 2], rows=readings)
             well_posed = fit.well_posed
-        in_plume = bool(np.maximum.reduce(window_values, initial=-math.inf)
-                        >= self.config.contact_threshold)
+        else:  # no contact in the window, or too few readings: no gradient to follow
+            well_posed = False
+            _check_finite(readings)  # as the fit would
         if well_posed and in_plume:
             (x, y), turn = gradient_step(
                 (float(self.waypoint_m[0]), float(self.waypoint_m[1])), fit, self._rng,
@@ -519,6 +592,13 @@ class LocusSurvey:
         self.done = MissionDone(reason, self.best_xy_m,
                                 None if self.best_xy_m is None else self.best_value)
         return [self.done]
+
+
+def _check_finite(readings: np.ndarray) -> None:
+    """Raise as :func:`~missions.gradient.fit_plane` does for non-finite readings."""
+    if (not math.isfinite(float(np.add.reduce(readings, axis=None)))  # inf or nan in a sum
+            and not np.isfinite(readings).all()):
+        raise ValueError("positions and values must be finite")
 
 
 def _full_levels(formation: Formation) -> int:
