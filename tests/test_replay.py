@@ -530,14 +530,17 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     assert code == 0 and "bad CRC" in err
     assert s["damage"]["bad_crc_frames"] == 3 and s["frames"] == n - 3
     assert [d["offset"] for d in s["damage"]["damage"]] == offsets
-    # garbage between records, and a cut frame followed by a good one
+    # garbage between two records, and a frame cut short followed by a good one (at record
+    # boundaries of this flight, so the damage is the same whatever the flight's timing)
+    starts = np.cumsum([0] + [len(f) + 8 for _, _, f in frames])
+    a, b = int(starts[60]), int(starts[200])
     g = tmp_path / "garbage.tlog"
     rng = np.random.default_rng(20261213)  # seeded: the damage is the same every run
     junk = rng.bytes(777).replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
-    g.write_bytes(data[:5000] + junk + data[5000:9000] + data[9000:9030] + data[9030:])
+    g.write_bytes(data[:a] + junk + data[a:b] + data[b:b + 20] + data[int(starts[201]):])
     code, s, err = _replay_cli(g, capsys)
-    assert code == 0 and s["damage"]["skipped_bytes"] >= 777
-    assert s["frames"] >= n - 3
+    assert code == 0 and s["damage"]["skipped_bytes"] >= 777 + 20
+    assert n - 2 <= s["frames"] <= n - 1
     assert s["vehicles"] and len(s["vehicles"]) == 3
     # random garbage with magic bytes everywhere
     rnd = tmp_path / "rnd.tlog"
