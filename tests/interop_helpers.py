@@ -1,4 +1,5 @@
-"""Shared plumbing for the interoperability tests: free ports, a running swarm, waiting.
+"""Shared plumbing for the interoperability tests: free ports, a running swarm, waiting,
+and a short recorded flight of our own ground station.
 
 The interop tests drive the emulator (:mod:`mavlink_sim`) with real third-party clients
 (MAVSDK, MAVProxy, pymavlink) over real sockets on 127.0.0.1. Nothing here is a mock: it
@@ -9,12 +10,26 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 
-__all__ = ["free_tcp_port_base", "free_udp_port", "running_swarm", "wait_for"]
+__all__ = ["fly_short_survey", "free_tcp_port_base", "free_udp_port", "running_swarm", "wait_for"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fly_short_survey(out: Path) -> Path:
+    """``locus fly`` a 3-vehicle emulated survey into ``out`` (about 10 s); vehicle 1, the
+    formation's root, fails at 40 s so a heir flies. Returns its tlog."""
+    subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "3", "--speedup", "20", "--quiet",
+                    "--out", str(out), "--fail", "1@40", "--set", "mission.max_duration_s=80"],
+                   check=True, cwd=ROOT, capture_output=True, timeout=120)
+    return out / "flight.tlog"
 
 
 def free_udp_port() -> int:

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import asyncio
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import aiohttp
 import numpy as np
 import pytest
+from interop_helpers import fly_short_survey
 
 from gcs.cli import main
 from gcs.dashboard.live import LiveSource, event_kind
@@ -25,17 +24,10 @@ from gcs.replay import heir_moves, replay_file
 from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
 from missions.geo import GlobalPoint, LocalFrame
 
-ROOT = Path(__file__).resolve().parents[1]
-LOCUS = [sys.executable, "-m", "gcs.cli"]
-
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("dash") / "run"
-    subprocess.run(LOCUS + ["fly", "--sim", "3", "--speedup", "20", "--quiet", "--out", str(out),
-                            "--fail", "1@40", "--set", "mission.max_duration_s=80"],
-                   check=True, cwd=ROOT, capture_output=True, timeout=120)
-    return out / "flight.tlog"
+    return fly_short_survey(tmp_path_factory.mktemp("dash") / "run")
 
 
 class FakeWallClock:

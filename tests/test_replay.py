@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_tcp_port_base, running_swarm, wait_for
+from interop_helpers import fly_short_survey, free_tcp_port_base, running_swarm, wait_for
 from pymavlink import mavutil
 
 from gcs.cli import main
@@ -66,11 +66,7 @@ LOCUS = [sys.executable, "-m", "gcs.cli"]
 @pytest.fixture(scope="module")
 def own_flight(tmp_path_factory) -> Path:
     """A 3-vehicle survey flown by our ground station; vehicle 1 (the root) fails."""
-    out = tmp_path_factory.mktemp("own") / "run"
-    subprocess.run(LOCUS + ["fly", "--sim", "3", "--speedup", "20", "--quiet", "--out", str(out),
-                            "--fail", "1@40", "--set", "mission.max_duration_s=80"],
-                   check=True, cwd=ROOT, capture_output=True, timeout=120)
-    return out / "flight.tlog"
+    return fly_short_survey(tmp_path_factory.mktemp("own") / "run")
 
 
 @pytest.fixture(scope="module")
