@@ -538,11 +538,13 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     assert code == 0 and s["damage"]["skipped_bytes"] >= 777 + 20
     assert n - 2 <= s["frames"] <= n - 1
     assert s["vehicles"] and len(s["vehicles"]) == 3
-    # random garbage with magic bytes everywhere
+    # random garbage with magic bytes everywhere, between two records: all of it skipped,
+    # every frame kept (inserted inside a frame, some of it would count as that frame's)
     rnd = tmp_path / "rnd.tlog"
-    rnd.write_bytes(data[:20000] + bytes([0xFD, 0xFE] * 500) + rng.bytes(3000) + data[20000:])
+    c = int(starts[300])
+    rnd.write_bytes(data[:c] + bytes([0xFD, 0xFE] * 500) + rng.bytes(3000) + data[c:])
     code, s, err = _replay_cli(rnd, capsys)
-    assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] >= n - 2
+    assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] == n
 
 
 def test_a_cut_inside_the_last_header_is_a_truncated_tail(own_flight, tmp_path):
