@@ -86,32 +86,11 @@ def test_mavproxy_loads_and_uploads_a_waypoint_file(tmp_path):
         plan, d = _plan(tmp_path, swarm.config.home)
         items = mission_items(plan, plan.vehicles[2])
         path = d / "vehicle_03.waypoints"
-        env = {k: val for k, val in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-        env.update(MAVLINK20="1", PYTHONUNBUFFERED="1")
         # --cmd runs before the first heartbeat names the target: repeat until it lands
-        script = f"set param_ftp false; repeat add 3 wp load {path}"
-        with open(out_txt, "w") as out:
-            proc = subprocess.Popen(
-                [_mavproxy(), f"--master=tcp:127.0.0.1:{base}", f"--state-basedir={tmp_path}",
-                 "--non-interactive", "--cmd", script],
-                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path,
-                env=env, start_new_session=True,
-            )
-        try:
-            def uploaded() -> bool:
-                if proc.poll() is not None:
-                    raise AssertionError(f"MAVProxy exited early:\n{out_txt.read_text()}")
-                return len(v.mission) == len(items) - 1 and "Sent all" in out_txt.read_text()
-
-            wait_for(uploaded, 40, "MAVProxy to upload the plan's waypoint file")
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        text = out_txt.read_text()
+        text = _run_mavproxy(
+            tmp_path, base, f"set param_ftp false; repeat add 3 wp load {path}",
+            lambda: len(v.mission) == len(items) - 1 and "Sent all" in out_txt.read_text(),
+            "MAVProxy to upload the plan's waypoint file")
         assert f"Loaded {len(items)} waypoints from {path}" in text
         assert "Unable to load" not in text
         assert [it.seq for it in v.mission] == list(range(1, len(items)))
