@@ -18,7 +18,8 @@ from pathlib import Path
 
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 
-__all__ = ["fly_short_survey", "free_tcp_port_base", "free_udp_port", "running_swarm", "wait_for"]
+__all__ = ["fly_short_survey", "free_tcp_port_base", "free_udp_port", "running_swarm", "stop_process",
+           "wait_for"]
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,3 +94,13 @@ def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, poll_
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(poll_s)
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """SIGTERM, then SIGKILL if it has not exited within ``timeout_s``."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

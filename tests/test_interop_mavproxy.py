@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -28,7 +27,7 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, wait_for
+from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, stop_process, wait_for
 from pymavlink import mavutil
 
 from mavlink_sim.autopilot import DEFAULT_PARAMS
@@ -114,12 +113,7 @@ def test_mavproxy_headless_session_sees_mode_and_position_and_records_a_tlog(tmp
                      "and fetch the parameters")
             time.sleep(0.5)
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
             listener.close()
         text = out_txt.read_text()
 

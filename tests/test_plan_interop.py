@@ -15,14 +15,13 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, wait_for
+from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, stop_process, wait_for
 
 from gcs.cli.plan import write_outputs
 from gcs.plan import Fence, FenceZone, PlanRequest, build_plan
@@ -63,12 +62,7 @@ def _run_mavproxy(tmp_path: Path, base: int, script: str, done, what: str) -> st
 
         wait_for(finished, 40, what)
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
     return out_txt.read_text()
 
 

@@ -17,7 +17,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import socket
 import struct
 import subprocess
@@ -32,7 +31,13 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import fly_short_survey, free_tcp_port_base, running_swarm, wait_for
+from interop_helpers import (
+    fly_short_survey,
+    free_tcp_port_base,
+    running_swarm,
+    stop_process,
+    wait_for,
+)
 from pymavlink import mavutil
 
 from gcs.cli import main
@@ -99,12 +104,7 @@ def mavproxy_flight(tmp_path_factory) -> Path:
                      "MAVProxy to take off")
             time.sleep(1.0)
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
     return tlog
 
 
