@@ -28,12 +28,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
-from gcs.clock import Clock
+from gcs.clock import Clock, wait_future
 from gcs.link import Link
 from mavlink_sim import wire
 from mavlink_sim.wire import CopterMode, mavlink as M
@@ -179,6 +180,14 @@ DEFAULT_STREAMS = {
 }
 
 Listener = Callable[[VehicleState, object], None]
+
+PENDING_INPUT_WALL_S = 0.5
+"""Longest wall time the link watchdog lets the links read input already waiting in their
+sockets before it evaluates the heartbeat ages."""
+
+RETRY_BACKOFF = 1.5
+"""Each retry of a command waits this many times longer for its acknowledgement than the
+try before (a lossy or congested link gets more time, not just more tries)."""
 
 LOSS_GROUP_S = 0.02
 """Vehicles whose heartbeats stopped within this many clock seconds are declared LOST in
@@ -333,11 +342,21 @@ class Fleet:
 
     async def _watchdog_loop(self) -> None:
         while True:
+            if self._next_deadline_s() <= self.clock.now():
+                await self._read_pending_input()
             self.check_links()
             # wake just after the next threshold crossing, and at least every 0.1 s; the
             # margin lets vehicles that fell silent together (their last heartbeats a few ms
             # apart) turn LOST in one pass, so they are one loss group (Outer-Level First)
             await self.clock.sleep(min(0.1, self._next_deadline_s() - self.clock.now() + LOSS_GROUP_S))
+
+    async def _read_pending_input(self) -> None:
+        """Let the links read what has already arrived before a vehicle is declared STALE
+        or LOST: when this process was stalled, the missing heartbeat may be waiting in a
+        socket. Bounded (``PENDING_INPUT_WALL_S``) so a flood cannot hold the watchdog."""
+        give_up = time.monotonic() + PENDING_INPUT_WALL_S
+        while any(link.has_unread_input() for link in self.links) and time.monotonic() < give_up:
+            await asyncio.sleep(0)
 
     def _next_deadline_s(self) -> float:
         nxt = float("inf")
@@ -368,8 +387,9 @@ class Fleet:
                       verify_timeout_s: float = 3.0, as_int: bool = False,
                       frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) -> CommandResult:
         """Send a command (COMMAND_LONG, or COMMAND_INT with x/y as degE7), await its ACK
-        (``timeout_s`` clock seconds per try, ``retries`` more tries), then wait until
-        ``verify`` holds. Never raises for a vehicle's answer."""
+        (``timeout_s`` clock seconds for the first try, each retry ``RETRY_BACKOFF`` times
+        longer, ``retries`` more tries; no more tries once the vehicle is LOST), then wait
+        until ``verify`` holds. Never raises for a vehicle's answer."""
         v = self.vehicles.get(sysid)
         if v is None or v.link_state is LinkState.LOST:
             return CommandResult.NOT_CONNECTED
@@ -387,13 +407,14 @@ class Fleet:
                 msg = M.MAVLink_command_long_message(sysid, 1, command, min(attempt, 255), *p)
             self._send(v, msg)
             try:
-                result = await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
-                break
-            except asyncio.TimeoutError:
-                continue
+                if await wait_future(self.clock, fut, timeout_s * RETRY_BACKOFF ** attempt):
+                    result = fut.result()
+                    break
             finally:
                 if self._acks.get(key) is fut:
                     del self._acks[key]
+            if v.link_state is LinkState.LOST:
+                return CommandResult.NOT_CONNECTED
         if result is None:
             return CommandResult.TIMEOUT
         outcome = _MAV_RESULT.get(result, CommandResult.FAILED)
@@ -441,15 +462,17 @@ class Fleet:
         if v is None or v.link_state is LinkState.LOST:
             return CommandResult.NOT_CONNECTED
         loop = asyncio.get_running_loop()
-        for _ in range(retries + 1):
+        for attempt in range(retries + 1):
             fut = loop.create_future()
             self._param_waiters[(sysid, name)] = fut
             self._send(v, M.MAVLink_param_set_message(sysid, 1, name.encode(), float(value),
                                                       M.MAV_PARAM_TYPE_REAL32))
             try:
-                echoed = await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
-            except asyncio.TimeoutError:
-                continue
+                if not await wait_future(self.clock, fut, timeout_s * RETRY_BACKOFF ** attempt):
+                    if v.link_state is LinkState.LOST:
+                        return CommandResult.NOT_CONNECTED
+                    continue
+                echoed = fut.result()
             finally:
                 self._param_waiters.pop((sysid, name), None)
             return CommandResult.ACCEPTED if math.isclose(echoed, value, rel_tol=1e-6, abs_tol=1e-6) else (
@@ -461,16 +484,17 @@ class Fleet:
         if v is None:
             return None
         loop = asyncio.get_running_loop()
-        for _ in range(retries + 1):
+        for attempt in range(retries + 1):
             fut = loop.create_future()
             self._param_waiters[(sysid, name)] = fut
             self._send(v, M.MAVLink_param_request_read_message(sysid, 1, name.encode(), -1))
             try:
-                return await asyncio.wait_for(fut, timeout_s / self.clock.speedup)
-            except asyncio.TimeoutError:
-                continue
+                if await wait_future(self.clock, fut, timeout_s * RETRY_BACKOFF ** attempt):
+                    return fut.result()
             finally:
                 self._param_waiters.pop((sysid, name), None)
+            if v.link_state is LinkState.LOST:
+                return None
         return None
 
     async def request_streams(self, sysid: int) -> dict[int, CommandResult]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import select
 import socket
 import threading
 import time
@@ -213,6 +214,34 @@ class Link:
                 self.on_message(self, m)
             except Exception:  # a handler bug must not kill the link
                 log.exception("%s: error handling %s", self.url, m.get_type())
+
+    def has_unread_input(self) -> bool:
+        """Bytes have reached this link's sockets that the loop has not read yet.
+
+        The link watchdog asks before it declares a vehicle STALE or LOST: after the ground
+        station itself was stalled (a busy machine), the heartbeat it is missing may be
+        waiting in a socket buffer."""
+        if self._closed:
+            return False
+        socks = []
+        if self._udp is not None:
+            socks.append(self._udp.get_extra_info("socket"))
+        for w in self._writers:
+            socks.append(w.get_extra_info("socket"))
+        fds = [s.fileno() for s in socks if s is not None and s.fileno() >= 0]
+        if self._serial is not None:
+            try:
+                if self._serial.in_waiting:
+                    return True
+            except (OSError, ValueError, AttributeError):
+                pass
+        if not fds:
+            return False
+        try:
+            readable, _, _ = select.select(fds, [], [], 0)
+        except (OSError, ValueError):
+            return False
+        return bool(readable)
 
     # ------------------------------------------------------------------ sending
     def send(self, msg, target_system: int | None = None) -> None:

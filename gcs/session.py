@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.clock import ScaledClock
+from gcs.clock import FollowingClock, ScaledClock
 from gcs.display import Display
 from gcs.fleet import Fleet
 from gcs.link import Link, LinkError
@@ -41,6 +42,14 @@ log = logging.getLogger("gcs.session")
 
 TLOG_NAME = "flight.tlog"
 EMULATOR_LOG = "emulator.log"
+
+EMULATOR_START_TIMEOUT_S = 120.0
+"""Real seconds the emulator child may take to open its links and say it is ready (it
+starts a Python interpreter and imports numpy and scipy: seconds on a busy laptop)."""
+
+EMULATOR_CLOCK_LEAD_S = 0.5
+"""How far (simulated seconds) the ground station's clock may run ahead of the last time
+the emulator published: the emulator's own catch-up allowance at speed-up 10."""
 
 
 class FlightError(Exception):
@@ -101,6 +110,29 @@ class SimSetup:
         field = np.asarray(plume.value(xx, yy), dtype=float)
         lines = contourpy.contour_generator(xx, yy, field / np.nanmax(field)).lines(level)
         return [np.round(line, 1).tolist() for line in lines if len(line) > 2]
+
+    def validate(self) -> None:
+        """Raise ValueError naming the option for a value the emulator would refuse."""
+        if not 1 <= self.vehicles <= 254:
+            raise ValueError(f"--sim {self.vehicles}: between 1 and 254 vehicles")
+        if not (math.isfinite(self.speedup) and 0 < self.speedup <= 100):
+            raise ValueError(f"--speedup must be within (0, 100], got {self.speedup:g}")
+        if not all(math.isfinite(x) for x in self.source_m):
+            raise ValueError(f"--source {self.source_m[0]:g},{self.source_m[1]:g}: expected finite E,N in metres")
+        if max(abs(x) for x in self.source_m) > 10_000:
+            raise ValueError(f"--source {self.source_m[0]:g},{self.source_m[1]:g}: at most 10 km from home "
+                             "(the emulated swarm flies within a few km)")
+        if not math.isfinite(self.wind_from_deg):
+            raise ValueError(f"--wind-from {self.wind_from_deg:g}: expected degrees from north")
+        if not 0 <= self.loss_pct < 100:
+            raise ValueError(f"--loss must be within 0..100, got {self.loss_pct:g}")
+        for name in ("peak_ppm", "background_ppm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v:g}")
+        lat, lon, alt = self.home
+        if not (math.isfinite(alt) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ValueError(f"home {lat:g},{lon:g},{alt:g}: latitude -90..90, longitude -180..180")
 
     def command(self, port: int, signing_key: str | None, duration_s: float) -> list[str]:
         lat, lon, alt = self.home
@@ -207,7 +239,15 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     truth = sim.true_max_xy_m() if sim is not None else None
     outline = sim.plume_outline_m() if sim is not None and dashboard is not None else None
     speedup = sim.speedup if sim is not None else (speedup or 1.0)
-    clock = ScaledClock(speedup)
+    clock_fd = clock_reader = None
+    if sim is not None:
+        from mavlink_sim.clockshare import ClockReader, new_clock_file
+
+        clock_fd = new_clock_file()
+        clock_reader = ClockReader(clock_fd)
+        clock = FollowingClock(speedup, clock_reader, max_lead_s=EMULATOR_CLOCK_LEAD_S)
+    else:
+        clock = ScaledClock(speedup)
     fleet = Fleet(clock, stale_s=ln.stale_s, lost_s=ln.lost_s)
     tlog = TlogWriter(out_dir / TLOG_NAME)
     emulator: subprocess.Popen | None = None
@@ -244,6 +284,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     links: list[Link] = []
     forwards: list[Link] = []
     control: EmulatorControl | None = None
+    watch: EmulatorWatch | None = None
     emulator_log = None
     try:
         for url in urls:
@@ -259,16 +300,29 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             fleet.listeners.append(lambda v, msg: [f.send_raw(bytes(msg.get_msgbuf())) for f in forwards])
         if sim is not None:
             duration = m.max_duration_s + 600.0
-            cmd = sim.command(port, key_file, duration) + ["--faults-from-stdin"]
+            ready_r, ready_w = os.pipe()
+            cmd = sim.command(port, key_file, duration) + [
+                "--faults-from-stdin", "--ready-fd", str(ready_w), "--clock-fd", str(clock_fd),
+                "--parent-pid", str(os.getpid())]
             emulator_log = open(out_dir / EMULATOR_LOG, "x")  # noqa: SIM115 - closed below
-            emulator = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=emulator_log,
-                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            try:
+                emulator = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=emulator_log,
+                                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                                            pass_fds=(ready_w, clock_fd))
+            finally:
+                os.close(ready_w)
+            watch = EmulatorWatch(emulator, ready_r, out_dir / EMULATOR_LOG)
             control = EmulatorControl(emulator)
+            await watch.wait_ready(EMULATOR_START_TIMEOUT_S)
             event(f"emulator started: {sim.vehicles} vehicles at speed-up {sim.speedup:g}")
-    except LinkError as exc:
+    except (LinkError, FlightError) as exc:
         tlog.close()
         if server is not None:
             await server.close()
+        if emulator is not None:
+            _stop_emulator(emulator)
+        if emulator_log is not None:
+            emulator_log.close()
         raise FlightError(str(exc)) from None
 
     record: FlightRecord | None = None
@@ -279,7 +333,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         try:
             hook = (lambda runner: on_runner(runner, control)) if on_runner is not None else None
             record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
-                                lambda: t_start.__setitem__(0, clock.now()), live, outline)
+                                on_start, live, outline, where=", ".join(urls))
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -289,9 +343,32 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             await asyncio.sleep(1.0)
             tlog.flush(time.monotonic())
 
+    started = {"mission": False}
+
+    async def emulator_exit() -> None:
+        """The emulator child died: before the mission, the flight cannot start; during
+        it, vehicle time runs on freely so its vehicles go LOST as a crash would."""
+        nonlocal failure
+        line = await watch.wait_exit()
+        clock.release()
+        if not started["mission"]:
+            failure = FlightError(line)
+            raise _Stop()
+        event(line)
+        log.error("%s", line)
+        await asyncio.Event().wait()
+
+    extra = [mission, flush_tlog]
+    if watch is not None:
+        extra.append(emulator_exit)
+
+    def on_start() -> None:
+        started["mission"] = True
+        t_start.__setitem__(0, clock.now())
+
     try:
         try:
-            await fleet.run(extra=[mission, flush_tlog])
+            await fleet.run(extra=extra)
         except* _Stop:
             pass
     finally:
@@ -303,15 +380,15 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             await f.close()
         tlog.close()
         if emulator is not None:
-            emulator.send_signal(signal.SIGTERM)
-            try:
-                emulator.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                emulator.kill()
+            _stop_emulator(emulator)
+            watch.close()
             emulator_log.close()
             if emulator.returncode not in (0, -signal.SIGTERM):
                 log.warning("emulator exited with status %s; see %s", emulator.returncode,
                             out_dir / EMULATOR_LOG)
+        if clock_reader is not None:
+            clock_reader.close()
+            os.close(clock_fd)
     if failure is not None:
         raise failure
     assert record is not None
@@ -319,6 +396,100 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     record.extra["tlog"] = TLOG_NAME
     write_run_folder(record, out_dir)
     return record
+
+
+def _stop_emulator(emulator: subprocess.Popen) -> None:
+    if emulator.poll() is None:
+        emulator.send_signal(signal.SIGTERM)
+    try:
+        emulator.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        emulator.kill()
+        emulator.wait()
+
+
+def last_line(path: Path) -> str:
+    """The last non-empty line of a log file ("" if none)."""
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
+
+
+class EmulatorWatch:
+    """The readiness handshake with the emulator child, and its end.
+
+    The child inherits the write end of a pipe (``locus sim --ready-fd``), writes ``ready``
+    once its links are open, and holds it until it exits: end of file on the read end means
+    the child is gone, whenever that happens. All waits are real seconds (machine time)."""
+
+    def __init__(self, process: subprocess.Popen, ready_fd: int, log_path: Path):
+        self.process = process
+        self.log_path = log_path
+        self._fd = ready_fd
+        self._buf = b""
+        self._eof = asyncio.Event()
+        self._ready = asyncio.Event()
+        os.set_blocking(ready_fd, False)
+        asyncio.get_running_loop().add_reader(ready_fd, self._on_readable)
+
+    def _on_readable(self) -> None:
+        try:
+            data = os.read(self._fd, 256)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            self._eof.set()
+            return
+        self._buf += data
+        if b"ready\n" in self._buf:
+            self._ready.set()
+
+    def exit_line(self) -> str:
+        try:
+            status = self.process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            status = None
+        said = last_line(self.log_path)
+        head = f"the emulator exited (status {status})" if status is not None else "the emulator closed its pipe"
+        return f"{head}: {said}" if said else f"{head}; see {self.log_path}"
+
+    async def wait_ready(self, timeout_s: float) -> None:
+        """Until the child says it is ready; FlightError with its own last line if it dies
+        first, or after ``timeout_s`` real seconds."""
+        ready = asyncio.ensure_future(self._ready.wait())
+        gone = asyncio.ensure_future(self._eof.wait())
+        try:
+            await asyncio.wait({ready, gone}, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            ready.cancel()
+            gone.cancel()
+        if self._ready.is_set():
+            return
+        if self._eof.is_set():
+            raise FlightError(self.exit_line())
+        raise FlightError(f"the emulator did not report ready in {timeout_s:g} s of real time; "
+                          f"see {self.log_path}")
+
+    async def wait_exit(self) -> str:
+        """Until the child exits; returns the line that says so."""
+        await self._eof.wait()
+        return self.exit_line()
+
+    def close(self) -> None:
+        if not self._eof.is_set():
+            try:
+                asyncio.get_running_loop().remove_reader(self._fd)
+            except RuntimeError:
+                pass
+        try:
+            os.close(self._fd)
+        except OSError:
+            pass
 
 
 class EmulatorControl:
@@ -330,8 +501,11 @@ class EmulatorControl:
 
     def send(self, line: str) -> None:
         if self._process.stdin is not None and self._process.poll() is None:
-            self._process.stdin.write(line.strip() + "\n")
-            self._process.stdin.flush()
+            try:
+                self._process.stdin.write(line.strip() + "\n")
+                self._process.stdin.flush()
+            except (BrokenPipeError, OSError):
+                log.warning("emulator gone: fault %r not sent", line)
 
 
 class _Stop(Exception):
@@ -344,8 +518,20 @@ def _relay_back(links: list[Link], msg) -> None:
         link.send_raw(bytes(msg.get_msgbuf()), getattr(msg, "target_system", None))
 
 
+async def wait_real(predicate, timeout_s: float, poll_s: float = 0.1) -> bool:
+    """Poll ``predicate`` until true or ``timeout_s`` real seconds pass (machine time: how
+    long discovery takes depends on this computer and its links, not on vehicle time)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= end:
+            return False
+        await asyncio.sleep(poll_s)
+
+
 async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: Display, event, algorithm,
-               on_runner, on_mission_start=lambda: None, live=None, outline=None):
+               on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = ""):
     m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
@@ -357,10 +543,12 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
                                 for v in vs)
 
     event("waiting for vehicles")
-    ok = await fleet.wait_for(ready, m.discover_timeout_s, poll_s=0.1)
+    ok = await wait_real(ready, m.discover_timeout_s)
     sysids = sorted(s for s in fleet.vehicles if not m.vehicles or s in m.vehicles)
     if not sysids:
-        raise FlightError(f"no vehicle heard within {m.discover_timeout_s:g} s")
+        heard = sorted(fleet.vehicles)
+        also = f" (heard {', '.join(map(str, heard))}, not in mission.vehicles)" if heard else ""
+        raise FlightError(f"no vehicle heard in {m.discover_timeout_s:g} s of real time on {where}{also}")
     if not ok:
         event(f"only {len(sysids)} vehicle(s) ready of {expect}; flying those with a position")
         sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]

@@ -365,8 +365,13 @@ class Swarm:
         while self.t + self.dt <= end + 1e-9:
             self._tick()
 
-    def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
-        """Run in real (scaled) time until ``duration_s`` simulated seconds or ``stop``."""
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None,
+            on_time: Callable[[float, float], None] | None = None) -> None:
+        """Run in real (scaled) time until ``duration_s`` simulated seconds or ``stop``.
+
+        ``on_time(sim_s, mono_s)`` is called after every batch of ticks with the simulated
+        time reached and the ``time.monotonic()`` it was reached at (see
+        :mod:`mavlink_sim.clockshare`)."""
         if self.clock is None:
             self.clock = ScaledClock()
         stop = stop or self._stop
@@ -392,10 +397,14 @@ class Swarm:
                     now = self.t + backlog
                 # only the ticks due now, not those falling due meanwhile: a loop that cannot
                 # keep up must come back here to slip, serve its sockets and see ``stop``
+                ticked = False
                 while self.t + self.dt <= now:
                     self._tick()
+                    ticked = True
                     if duration_s is not None and self.t - start_t >= duration_s - 1e-9:
                         break
+                if ticked and on_time is not None:
+                    on_time(self.t, time.monotonic())
                 timeout = clock.wall_until(self.t + self.dt - start_t)
                 for key, _ in sel.select(min(timeout, 0.05)):
                     self._on_readable(sel, key)

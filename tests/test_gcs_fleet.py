@@ -14,7 +14,7 @@ import math
 import pytest
 
 from gcs.clock import ScaledClock
-from gcs.fleet import CommandResult, Fleet, LinkMonitor, LinkState
+from gcs.fleet import RETRY_BACKOFF, CommandResult, Fleet, LinkMonitor, LinkState
 from gcs.link import Link
 from gcs.tlog import TlogWriter
 from mavlink_sim.wire import CopterMode
@@ -262,7 +262,9 @@ def test_command_times_out_after_every_retry():
     assert result is CommandResult.TIMEOUT
     assert [m.confirmation for m in tries] == [0, 1, 2, 3]
     assert all(m.target_system == 1 and m.target_component == 1 and m.param1 == 1 for m in tries)
-    assert took == pytest.approx(2.0, abs=0.5)  # 4 tries x 0.5 simulated seconds
+    # each retry waits RETRY_BACKOFF times longer than the try before: 0.5, 0.75, 1.125, 1.69 s
+    # (a lower bound: a busy machine may only make it longer)
+    assert took >= sum(0.5 * RETRY_BACKOFF ** k for k in range(4)) - 1e-6
 
 
 def test_command_retried_after_a_lost_first_try_is_accepted():

@@ -88,7 +88,7 @@ def _faults(args) -> list[str]:
             if not sid.strip().isdigit():
                 raise UsageError(f"--fail {text!r}: {sid!r} is not a system id")
             try:
-                if not float(t) >= 0:
+                if not (math.isfinite(float(t)) and float(t) >= 0):
                     raise ValueError
             except ValueError:
                 raise UsageError(f"--fail {text!r}: {t!r} is not a time >= 0") from None
@@ -202,6 +202,7 @@ def announce_dashboard(server) -> None:
 def run(args: argparse.Namespace) -> int:
     from gcs.config import ConfigError, default_toml, load_config
     from gcs.display import Display
+    from gcs.link import LinkError, parse_link_url
     from gcs.outputs import summary_text
     from gcs.session import FlightError, SimSetup, run_flight
 
@@ -229,19 +230,26 @@ def run(args: argparse.Namespace) -> int:
     if args.sim is not None:
         if not 1 <= args.sim <= 254:
             raise UsageError(f"--sim {args.sim}: between 1 and 254 vehicles")
-        if not (math.isfinite(args.speedup) and 0 < args.speedup <= 100):
-            raise UsageError(f"--speedup must be within (0, 100], got {args.speedup:g}")
-        if not 0 <= args.loss < 100:
-            raise UsageError(f"--loss must be within 0..100, got {args.loss:g}")
         try:
             e, n = (float(x) for x in args.source.split(","))
         except ValueError:
             raise UsageError(f"--source {args.source!r}: expected E,N in metres") from None
+        if not 0 <= args.seed < 2**32:
+            raise UsageError(f"--seed {args.seed}: expected 0 .. 2**32-1")
         sim = SimSetup(vehicles=args.sim, speedup=args.speedup, seed=args.seed, faults=_faults(args),
                        source_m=(e, n), wind_from_deg=args.wind_from, plume=args.plume,
                        loss_pct=args.loss, background_ppm=cfg.survey.background_ppm)
+        try:  # what the emulator child would refuse is refused here, before it starts
+            sim.validate()
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     elif args.fail or args.cut or args.loss:
         raise UsageError("--fail, --cut and --loss schedule faults in the emulator: use them with --sim")
+    for url in [*(args.connect or []), *(args.forward or list(cfg.links.forward or []))]:
+        try:
+            parse_link_url(url)
+        except LinkError as exc:
+            raise UsageError(str(exc)) from None
     if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
     out = _out_dir(args.out)

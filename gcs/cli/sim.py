@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -86,6 +87,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--stats-json", metavar="FILE",
                    help="write link and vehicle counters here on exit")
+    parent = p.add_argument_group(
+        "for a parent process (locus fly --sim starts the emulator with these)")
+    parent.add_argument("--ready-fd", type=int, metavar="FD",
+                        help="write one line 'ready' to this inherited file descriptor once "
+                             "every link is open and the swarm runs")
+    parent.add_argument("--clock-fd", type=int, metavar="FD",
+                        help="publish the simulated time into this inherited shared file "
+                             "after every tick (mavlink_sim.clockshare)")
+    parent.add_argument("--parent-pid", type=int, metavar="PID",
+                        help="stop when process PID (the parent) is gone")
     p.set_defaults(run=run)
 
 
@@ -283,8 +294,61 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
         raise UsageError(str(exc)) from None
 
 
+def _check_output_file(path: str, option: str) -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{option} {path}: is a directory")
+    if not p.parent.is_dir():
+        raise UsageError(f"{option} {path}: folder {p.parent} does not exist")
+    if not os.access(p.parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UsageError(f"{option} {path}: not writable")
+
+
+def _exit_with_parent(parent_pid: int, stop: threading.Event) -> None:
+    """Stop when ``parent_pid`` is no longer this process's parent (it died: we were
+    re-parented). Linux also sends SIGTERM at once when the parent dies (PR_SET_PDEATHSIG);
+    the watch thread is the portable fallback and closes that call's race."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while not stop.wait(0.5):
+            if os.getppid() != parent_pid:
+                print("locus sim: parent process gone; stopping", file=sys.stderr, flush=True)
+                stop.set()
+                return
+
+    if os.getppid() != parent_pid:
+        stop.set()
+        return
+    threading.Thread(target=watch, daemon=True, name="parent watch").start()
+
+
+def _inherited_fd(fd: int | None, option: str) -> int | None:
+    if fd is None:
+        return None
+    try:
+        os.fstat(fd)
+    except OSError:
+        raise UsageError(f"{option} {fd}: not an open file descriptor") from None
+    return fd
+
+
 def run(args: argparse.Namespace) -> int:
     config = build_config(args)
+    if args.stats_json:
+        _check_output_file(args.stats_json, "--stats-json")
+    ready_fd = _inherited_fd(args.ready_fd, "--ready-fd")
+    clock_fd = _inherited_fd(args.clock_fd, "--clock-fd")
     faults = [parse_fault(opt, text)
               for opt in ("kill", "cut", "impair", "sensor-fail", "drain")
               for text in getattr(args, opt.replace("-", "_"))]
@@ -321,11 +385,23 @@ def run(args: argparse.Namespace) -> int:
               f"plume {args.plume}; links {where}", flush=True)
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if args.parent_pid is not None:
+        _exit_with_parent(args.parent_pid, stop)
+    on_time = None
+    if clock_fd is not None:
+        from mavlink_sim.clockshare import ClockPublisher
+
+        on_time = ClockPublisher(clock_fd).publish
+    if ready_fd is not None:
+        try:
+            os.write(ready_fd, b"ready\n")
+        except OSError:
+            pass  # the parent is gone; the parent watch stops us
     if args.faults_from_stdin:
         threading.Thread(target=_read_fault_lines, args=(swarm, sys.stdin, stop), daemon=True,
                          name="fault lines").start()
     try:
-        swarm.run(duration_s=args.duration, stop=stop)
+        swarm.run(duration_s=args.duration, stop=stop, on_time=on_time)
     except KeyboardInterrupt:
         pass
     finally:
