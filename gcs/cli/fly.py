@@ -144,6 +144,18 @@ def _out_dir(path: str | None) -> Path:
     return out
 
 
+def _tidy_failed_run(out: Path, *, remove_folder: bool) -> list[str]:
+    """A flight that never started leaves no empty run folder behind: empty files go, and
+    the folder too if nothing is left; returns the names kept (e.g. the emulator's log)."""
+    for f in out.iterdir():
+        if f.is_file() and f.stat().st_size == 0:
+            f.unlink()
+    kept = sorted(f.name for f in out.iterdir())
+    if not kept and remove_folder:
+        out.rmdir()
+    return kept
+
+
 def _stdin_is_interactive() -> bool:
     """Operator commands come from a terminal or a pipe (not /dev/null or a file)."""
     try:
@@ -252,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
+    existed = args.out is not None and Path(args.out).exists()
     out = _out_dir(args.out)
     style = "quiet" if args.quiet else args.log_style or ("table" if sys.stdout.isatty() else "plain")
     display = Display(style)
@@ -286,6 +299,9 @@ def run(args: argparse.Namespace) -> int:
         record = asyncio.run(main())
     except FlightError as exc:
         print(f"locus fly: {exc}", file=sys.stderr)
+        kept = _tidy_failed_run(out, remove_folder=not existed)
+        if kept:
+            print(f"locus fly: kept in {out}: {', '.join(kept)}", file=sys.stderr)
         return EXIT_FLIGHT
     text = summary_text(record)
     if style == "json":
