@@ -6,11 +6,16 @@
     one row per CO2 sample (plain CSV; empty cells for values that are not finite).
 ``co2.geojson``
     an RFC 7946 FeatureCollection ([lon, lat, alt AMSL] positions): one Point per sample
-    (``kind="sample"``), one Point for the estimate (``kind="estimate"``), one Point for the
+    (``kind="sample"``), one Point for the estimate (``kind="estimate"``, only when the
+    maximum was found; otherwise ``kind="best_reading"``), one Point for the
     true maximum when it is known (``kind="true_max"``) and one LineString per vehicle track
     (``kind="track"``; a Point when the vehicle has a single track point).
 ``summary.json``
-    the outcome: found, estimate, distance to the true maximum, times, losses, heals, ...
+    the outcome: ``found`` (true only when the survey ended by its convergence rule with a
+    live swarm, see :func:`gcs.record.judge`), ``outcome`` and ``outcome_reason``,
+    ``end_reason``, the estimate (null unless found), the best reading (always, with where
+    and by whom), distance to the true maximum, times, losses, heals, the kill report,
+    the pre-flight section (per vehicle, and the parameters set with why), ...
 ``map.png``
     tracks, samples coloured by ppm, formation snapshots, losses, estimate, true maximum.
 
@@ -35,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, TrackPoint
+from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, Outcome, TrackPoint, judge
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = [
@@ -43,6 +48,7 @@ __all__ = [
     "FILE_NAMES",
     "build_geojson",
     "build_summary",
+    "outcome_of",
     "summary_text",
     "write_run_folder",
 ]
@@ -143,9 +149,10 @@ def _tracks_by_vehicle(record: FlightRecord) -> dict[int, list[TrackPoint]]:
     return out
 
 
-def _estimate_xy(record: FlightRecord) -> tuple[float, float] | None:
-    """The estimate's local (x, y) metres: from x_m/y_m, else from lat/lon; None if unknown."""
-    est = record.estimate
+def _estimate_xy(record: FlightRecord, est: dict | None = None) -> tuple[float, float] | None:
+    """The estimate's (or ``est``'s) local (x, y) metres: from x_m/y_m, else from lat/lon;
+    None if unknown."""
+    est = record.estimate if est is None else est
     if not est:
         return None
     x, y = _num(est.get("x_m")), _num(est.get("y_m"))
@@ -158,9 +165,10 @@ def _estimate_xy(record: FlightRecord) -> tuple[float, float] | None:
     return float(e), float(n)
 
 
-def _estimate_latlon(record: FlightRecord) -> tuple[float, float] | None:
-    """The estimate's (lat, lon) degrees: from lat_deg/lon_deg, else from x/y; or None."""
-    est = record.estimate
+def _estimate_latlon(record: FlightRecord, est: dict | None = None) -> tuple[float, float] | None:
+    """The estimate's (or ``est``'s) (lat, lon) degrees: from lat_deg/lon_deg, else from x/y;
+    or None."""
+    est = record.estimate if est is None else est
     if not est:
         return None
     lat, lon = _num(est.get("lat_deg")), _num(est.get("lon_deg"))
@@ -173,8 +181,8 @@ def _estimate_latlon(record: FlightRecord) -> tuple[float, float] | None:
     return float(la), float(lo)
 
 
-def _distance_to_true_max(record: FlightRecord) -> float | None:
-    xy = _estimate_xy(record)
+def _distance_to_true_max(record: FlightRecord, est: dict | None = None) -> float | None:
+    xy = _estimate_xy(record, est)
     if xy is None or record.true_max_xy_m is None:
         return None
     tx, ty = record.true_max_xy_m
@@ -203,8 +211,47 @@ def _started_iso(started_unix_s: float) -> str | None:
         timespec="milliseconds")
 
 
+def outcome_of(record: FlightRecord) -> tuple[str, str]:
+    """(outcome, why) of a flight (an :class:`~gcs.record.Outcome` value and one sentence):
+    as the runner judged it, else judged now by the same rule."""
+    if record.outcome is not None:
+        return str(record.outcome), record.outcome_reason or ""
+    outcome, why = judge(record)
+    return str(outcome), why
+
+
 def _found(record: FlightRecord) -> bool:
-    return record.estimate is not None and record.first_contact_s is not None
+    return outcome_of(record)[0] == Outcome.FOUND
+
+
+def _best_reading(record: FlightRecord) -> dict | None:
+    """The highest reading of the flight: ppm, where (local E/N and lat/lon), by whom, when;
+    the estimate's point when there are no samples; None when there is neither."""
+    ok = [s for s in record.samples if _finite(s.co2_ppm)]
+    if ok:
+        b = max(ok, key=lambda s: s.co2_ppm)
+        best = {"co2_ppm": b.co2_ppm, "x_m": b.x_m, "y_m": b.y_m, "lat_deg": b.lat_deg,
+                "lon_deg": b.lon_deg, "sysid": b.sysid, "t_s": b.t_s}
+    elif record.estimate:
+        best = {k: record.estimate.get(k) for k in ("co2_ppm", "x_m", "y_m", "lat_deg", "lon_deg",
+                                                      "sysid", "t_s")}
+    else:
+        return None
+    xy, ll = _estimate_xy(record, best), _estimate_latlon(record, best)
+    if xy is not None:
+        best["x_m"], best["y_m"] = xy
+    if ll is not None:
+        best["lat_deg"], best["lon_deg"] = ll
+    best["distance_to_true_max_m"] = _distance_to_true_max(record, best)
+    return best
+
+
+def _where(record: FlightRecord, point: dict) -> str:
+    ll, xy = _estimate_latlon(record, point), _estimate_xy(record, point)
+    where = "n/a" if ll is None else f"{ll[0]:.7f}, {ll[1]:.7f}"
+    if xy is not None:
+        where += f" (x {xy[0]:.1f} m, y {xy[1]:.1f} m)"
+    return where
 
 
 # --- CSV ----------------------------------------------------------------------------------
@@ -259,10 +306,12 @@ def build_geojson(record: FlightRecord) -> dict:
              "co2_ppm": _num(s.co2_ppm), "alt_rel_m": _num(s.alt_rel_m),
              "waypoint": int(s.waypoint)},
         ))
-    est_ll = _estimate_latlon(record)
-    if record.estimate is not None and est_ll is not None:
-        props = {"kind": "estimate"}
-        props.update(_jsonable({k: v for k, v in record.estimate.items() if k != "kind"}))
+    found = _found(record)
+    point = record.estimate if found else _best_reading(record)
+    est_ll = None if point is None else _estimate_latlon(record, point)
+    if point is not None and est_ll is not None:
+        props = {"kind": "estimate" if found else "best_reading"}
+        props.update(_jsonable({k: v for k, v in point.items() if k != "kind"}))
         features.append(_feature({"type": "Point", "coordinates": _position(est_ll[1], est_ll[0])},
                                  props))
     if record.true_max_xy_m is not None and all(_finite(v) for v in record.true_max_xy_m):
@@ -291,14 +340,21 @@ def build_geojson(record: FlightRecord) -> dict:
 def build_summary(record: FlightRecord) -> dict:
     """The content of ``summary.json`` (plain JSON data; NaN and inf already None)."""
     o = record.origin
+    outcome, why = outcome_of(record)
+    found = outcome == Outcome.FOUND
     summary = {
-        "found": _found(record),
-        "estimate": record.estimate,
-        "distance_to_true_max_m": _distance_to_true_max(record),
+        "found": found,
+        "outcome": outcome,
+        "outcome_reason": why,
+        "end_reason": record.end_reason,
+        "estimate": record.estimate if found else None,
+        "best_reading": _best_reading(record),
+        "distance_to_true_max_m": _distance_to_true_max(record) if found else None,
         "true_max_xy_m": record.true_max_xy_m,
         "time_to_contact_s": record.first_contact_s,
-        "time_to_max_s": None if record.estimate is None else record.estimate.get("t_s"),
-        "end_reason": record.end_reason,
+        "time_to_max_s": None if record.estimate is None or not found else record.estimate.get("t_s"),
+        "live_at_end": record.live_at_end,
+        "kill": record.kill,
         "duration_s": record.duration_s,
         "algorithm": record.algorithm,
         "origin": {"lat_deg": o[0], "lon_deg": o[1], "alt_amsl_m": o[2]},
@@ -310,7 +366,7 @@ def build_summary(record: FlightRecord) -> dict:
         "heals_count": len(record.heals),
         "healing_time_s": _healing_time_s(record),
         "samples_count": len(record.samples),
-        "preflight": record.preflight,
+        "preflight": {"vehicles": record.preflight, "params": record.preflight_params},
         "started": _started_iso(record.started_unix_s),
         "started_unix_s": record.started_unix_s,
         "extra": record.extra,
@@ -326,22 +382,34 @@ def summary_text(record: FlightRecord) -> str:
     """A few human lines about the flight's outcome, for the command line."""
     lines: list[str] = []
     est = record.estimate
-    found = _found(record)
-    if est is not None:
-        ll = _estimate_latlon(record)
-        xy = _estimate_xy(record)
-        where = "n/a" if ll is None else f"{ll[0]:.7f}, {ll[1]:.7f}"
-        if xy is not None:
-            where += f" (x {xy[0]:.1f} m, y {xy[1]:.1f} m)"
-        head = "Plume maximum found" if found else "Plume not found (no contact); best reading"
-        lines.append(f"{head}: {_fmt(est.get('co2_ppm'), '.1f', ' ppm')} at {where}")
+    outcome, why = outcome_of(record)
+    found = outcome == Outcome.FOUND
+    best = _best_reading(record)
+    if record.kill is not None:
+        k = record.kill
+        acked = ", ".join(str(s) for s in k.get("disarmed", [])) or "none"
+        lines.append(f"KILLED at {_fmt(k.get('t_s'))}: disarmed (acknowledged) {acked}")
+        missing = k.get("not_acknowledged") or {}
+        if missing:
+            lines.append("No disarm acknowledgement from: "
+                         + ", ".join(f"{s} ({r})" for s, r in missing.items()))
+    if found:
+        who = f" by vehicle {est['sysid']}" if est.get("sysid") is not None else ""
+        lines.append(f"Plume maximum found: {_fmt(est.get('co2_ppm'), '.1f', ' ppm')} at "
+                     f"{_where(record, est)}{who}")
     else:
-        lines.append("Plume not found: no reading taken")
-    dist = _distance_to_true_max(record)
+        lines.append(f"Plume maximum not found: {why}")
+        if best is not None:
+            who = f" by vehicle {best['sysid']}" if best.get("sysid") is not None else ""
+            lines.append(f"Best reading: {_fmt(best.get('co2_ppm'), '.1f', ' ppm')} at "
+                         f"{_where(record, best)}{who} at {_fmt(best.get('t_s'))}")
+        else:
+            lines.append("Best reading: none (no reading taken)")
+    dist = _distance_to_true_max(record) if found else (None if best is None else best["distance_to_true_max_m"])
     if dist is not None:
-        lines.append(f"Distance to the true maximum: {dist:.1f} m")
+        lines.append(f"Distance to the true maximum{'' if found else ' (best reading)'}: {dist:.1f} m")
     lines.append(f"Time to contact: {_fmt(record.first_contact_s)}; time to max: "
-                 f"{_fmt(None if est is None else est.get('t_s'))}")
+                 f"{_fmt(None if est is None or not found else est.get('t_s'))}")
     vehicles = ", ".join(str(s) for s in record.sysids) or "none"
     lines.append(f"Vehicles ({record.algorithm}): {vehicles}; {len(record.samples)} samples; "
                  f"duration {_fmt(record.duration_s)}")
@@ -360,6 +428,9 @@ def summary_text(record: FlightRecord) -> str:
                      + "; ".join(parts))
     if record.returns:
         lines.append("Returned: " + ", ".join(f"{s} at {_fmt(t)}" for t, s in record.returns))
+    fs = (record.preflight_params or {}).get("FS_GCS_TIMEOUT")
+    if fs and fs.get("why"):
+        lines.append(f"Pre-flight: {fs['why']}")
     lines.append(f"End: {record.end_reason or 'unknown'}")
     return "\n".join(lines)
 
@@ -500,11 +571,17 @@ def _write_map(record: FlightRecord, f) -> None:
     # Start point, estimate and true maximum.
     ax.plot(0.0, 0.0, marker="^", ms=8, color="k", ls="", zorder=5)
     handles.append(Line2D([], [], marker="^", ls="", color="k", ms=7, label="start"))
-    est = _estimate_xy(record)
-    if est is not None:
+    found = _found(record)
+    best = _best_reading(record)
+    est = _estimate_xy(record) if found else (None if best is None else _estimate_xy(record, best))
+    if est is not None and found:
         ax.plot(*est, marker="*", ms=18, color="gold", markeredgecolor="k", ls="", zorder=7)
         handles.append(Line2D([], [], marker="*", ls="", color="gold", markeredgecolor="k",
                               ms=13, label="estimate"))
+    elif est is not None:
+        ax.plot(*est, marker="D", ms=10, color="none", markeredgecolor="k", mew=1.5, ls="", zorder=7)
+        handles.append(Line2D([], [], marker="D", ls="", color="none", markeredgecolor="k",
+                              ms=8, label="best reading (not a maximum)"))
     tm = record.true_max_xy_m
     if tm is not None and all(_finite(v) for v in tm):
         ax.plot(float(tm[0]), float(tm[1]), marker="+", ms=16, mew=2.2, color="tab:red",
@@ -517,8 +594,8 @@ def _write_map(record: FlightRecord, f) -> None:
     ax.set_ylabel("north (m)")
     ax.grid(True, color="0.92", lw=0.6, zorder=0)
     title = f"{record.algorithm} survey: end reason {record.end_reason or 'unknown'}"
-    dist = _distance_to_true_max(record)
-    title += "\n" + ("maximum found" if _found(record) else "maximum not found")
+    dist = _distance_to_true_max(record) if found else None
+    title += "\n" + ("maximum found" if found else f"maximum not found ({outcome_of(record)[1]})")
     if dist is not None:
         title += f", {dist:.1f} m from the true maximum"
     ax.set_title(title, fontsize=11)

@@ -220,8 +220,9 @@ def test_summary_values(run):
     assert s["heals_count"] == 1
     assert s["healing_time_s"] == pytest.approx(2.5)
     assert s["samples_count"] == 15
-    assert s["preflight"] == {"1": {"gps": "ok"}, "2": {"gps": "ok"},
-                              "3": {"battery": "low: 40 %"}}
+    assert s["preflight"] == {"vehicles": {"1": {"gps": "ok"}, "2": {"gps": "ok"},
+                                           "3": {"battery": "low: 40 %"}}, "params": {}}
+    assert s["outcome"] == "found" and s["outcome_reason"] == "converged with 3 vehicles live"
     started = datetime.fromisoformat(s["started"])
     assert started.utcoffset().total_seconds() == 0
     assert started.timestamp() == pytest.approx(STARTED, abs=1e-3)
@@ -237,9 +238,11 @@ def test_summary_found_needs_contact(tmp_path):
     record.estimate = dict(record.estimate, co2_ppm=float("nan"))
     s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
     assert s["found"] is False
+    assert s["outcome"] == "not found" and "without plume contact" in s["outcome_reason"]
     assert s["time_to_contact_s"] is None
     assert s["distance_to_true_max_m"] is None
-    assert s["estimate"]["co2_ppm"] is None
+    assert s["estimate"] is None  # not found: no estimate of a maximum is claimed
+    assert s["best_reading"]["co2_ppm"] == max(c.co2_ppm for c in record.samples)
     assert s["heals"][0] == {"start_s": 5.0, "end_s": None, "duration_s": None, "lost": []}
     assert s["heals_count"] == 2
     assert s["healing_time_s"] == pytest.approx(1.0 + (12.0 - 5.0))  # open until the end
@@ -324,3 +327,67 @@ def test_summary_text(run):
     assert "Returned: 3 at 9.0 s" in text
     assert "converged" in text
     assert 5 <= len(text.splitlines()) <= 12
+
+
+# --- what "found" means ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("end_reason", ["time limit", "all lost", "aborted by operator",
+                                        "no active drones"])
+def test_only_convergence_is_found(tmp_path, end_reason):
+    record = _record()
+    record.end_reason = end_reason
+    s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
+    assert s["found"] is False and s["outcome"] == "not found"
+    assert s["outcome_reason"].startswith(end_reason)
+    assert s["estimate"] is None and s["distance_to_true_max_m"] is None and s["time_to_max_s"] is None
+    best = s["best_reading"]
+    top = max(record.samples, key=lambda c: c.co2_ppm)
+    assert (best["co2_ppm"], best["sysid"], best["x_m"], best["y_m"]) == (top.co2_ppm, top.sysid, top.x_m, top.y_m)
+    assert best["lat_deg"] == pytest.approx(top.lat_deg) and best["lon_deg"] == pytest.approx(top.lon_deg)
+    kinds = [f["properties"]["kind"] for f in json.loads((tmp_path / "co2.geojson").read_text())["features"]]
+    assert "estimate" not in kinds and kinds.count("best_reading") == 1
+    text = summary_text(record)
+    assert "Plume maximum found" not in text
+    assert f"Plume maximum not found: {end_reason}" in text
+    assert f"by vehicle {top.sysid}" in text and f"{top.lat_deg:.7f}" in text
+    assert f"x {top.x_m:.1f} m, y {top.y_m:.1f} m" in text
+
+
+def test_a_lone_survivor_that_converged_has_not_found_the_maximum(tmp_path):
+    record = _record()
+    record.live_at_end = [2]
+    s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
+    assert s["found"] is False and s["outcome"] == "not found"
+    assert s["outcome_reason"].startswith("lone survivor") and "vehicle 2 alone" in s["outcome_reason"]
+    assert s["live_at_end"] == [2]
+    assert "lone survivor" in summary_text(record)
+
+
+def test_live_at_end_is_derived_from_losses_and_returns_when_unknown():
+    from gcs.record import judge, live_at_end
+
+    record = _record()  # 3 lost at 5.2 and back at 9.0
+    assert live_at_end(record) == [1, 2, 3]
+    record.losses += [(10.0, 1), (11.0, 3)]
+    assert live_at_end(record) == [2]
+    assert judge(record)[0] == "not found"
+
+
+def test_a_kill_is_reported_with_who_acknowledged(tmp_path):
+    record = _record()
+    record.end_reason = "killed"
+    record.kill = {"t_s": 8.0, "disarmed": [1, 2], "not_acknowledged": {3: "TIMEOUT"}}
+    s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
+    assert s["found"] is False and s["outcome"] == "killed"
+    assert s["kill"] == {"t_s": 8.0, "disarmed": [1, 2], "not_acknowledged": {"3": "TIMEOUT"}}
+    text = summary_text(record)
+    assert "KILLED at 8.0 s: disarmed (acknowledged) 1, 2" in text
+    assert "No disarm acknowledgement from: 3 (TIMEOUT)" in text
+
+
+def test_the_runner_s_judgement_is_what_is_written(tmp_path):
+    record = _record()
+    record.outcome, record.outcome_reason = "not found", "time limit: because the test says so"
+    s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
+    assert (s["found"], s["outcome_reason"]) == (False, "time limit: because the test says so")
