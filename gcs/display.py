@@ -95,9 +95,11 @@ class Display:
         if src is None:
             return "LoCUS"
         h = src.headline()
+        # the runner's phase wins over the strategy's: after a kill it is "killed"
+        phase = getattr(getattr(src, "runner", None), "phase", None) or h.get("phase", "-")
         best = h.get("best_ppm")
         best_s = f"{best:.1f} ppm" if best is not None and math.isfinite(best) else "-"
-        return (f"t {h.get('t_s', 0):.0f} s  phase {h.get('phase', '-')}  waypoints {h.get('waypoints', 0)}  "
+        return (f"t {h.get('t_s', 0):.0f} s  phase {phase}  waypoints {h.get('waypoints', 0)}  "
                 f"best {best_s}  losses {h.get('losses', 0)}  heals {h.get('heals', 0)}")
 
 

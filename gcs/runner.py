@@ -7,6 +7,12 @@ into the strategy's observations and its commands into MAVLink, on the fleet's c
 
 * ``TakeOff``: GUIDED, arm, NAV_TAKEOFF for each drone (concurrently); a drone that
   cannot take off is reported lost.
+* Commands on a lossy radio: every take-off step, mode change and parameter set is
+  retried at the operation level (:func:`retry`: backoff, bounded by a deadline in
+  vehicle-clock seconds) on top of :meth:`Fleet.command`'s own per-try retries, for as
+  long as the vehicle's heartbeat lives. A vehicle is left out of the survey only when it
+  says no, its heartbeat is LOST, or the deadline passes; it is reported once per change
+  of its state, never once per poll.
 * ``GoTo``: local ENU targets become ``SET_POSITION_TARGET_GLOBAL_INT`` (pymap3d,
   altitude above each vehicle's home), re-sent every ``retarget_s`` until the drone
   arrives, so a lost packet never strands it. A drone has *arrived* when its reported
@@ -20,7 +26,12 @@ into the strategy's observations and its commands into MAVLink, on the fleet's c
 * Link state LOST becomes :class:`~missions.protocol.Losses` (every vehicle that went LOST
   in the same watchdog pass in one batch, so LoCUS applies Outer-Level First); a LOST
   vehicle whose heartbeat returns while flying is put back in GUIDED and reported in
-  :class:`~missions.protocol.Returns`.
+  :class:`~missions.protocol.Returns` (one that never got off the ground is taken off
+  first).
+* The end: :func:`gcs.record.judge` says whether the maximum was found (the strategy's
+  convergence rule with two or more vehicles live) or why not. ``kill`` disarms every
+  vehicle at once and cancels everything of ours under way: nothing is switched to RTL
+  after it, and the record says which vehicles acknowledged the disarm.
 
 The strategy itself never sees MAVLink, the clock or the sockets, so the same strategy
 object also runs in the batch simulator and in replay.
@@ -31,13 +42,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
-from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint
+from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint, judge
 from mavlink_sim.wire import CopterMode, mavlink as M
 from missions.geo import LocalFrame
 from missions.protocol import (
@@ -54,9 +65,54 @@ from missions.protocol import (
     ids,
 )
 
-__all__ = ["MissionRunner", "RunnerSettings", "preflight"]
+__all__ = ["FS_GCS_TIMEOUT_MAX_S", "FS_GCS_TIMEOUT_MIN_S", "RETRYABLE", "MissionRunner",
+           "PreflightSettings", "RetryPolicy", "RunnerSettings", "fs_gcs_timeout", "preflight",
+           "preflight_params", "retry"]
 
 log = logging.getLogger("gcs.runner")
+
+
+#: Answers worth asking again: nothing came back, or the vehicle said "not now". A refusal
+#: (DENIED, FAILED, UNSUPPORTED) is final, and NOT_CONNECTED means the heartbeat is LOST.
+RETRYABLE = frozenset({CommandResult.TIMEOUT, CommandResult.NOT_VERIFIED,
+                       CommandResult.TEMPORARILY_REJECTED, CommandResult.IN_PROGRESS})
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """Operation-level retries, vehicle-clock seconds.
+
+    Each try is a whole :meth:`Fleet.command` (itself up to ``links.command_retries`` + 1
+    sends); between tries the runner waits ``backoff_s``, doubling up to ``max_backoff_s``,
+    and gives up once the next try would start after ``deadline_s``.
+    """
+
+    deadline_s: float = 30.0
+    backoff_s: float = 1.0
+    max_backoff_s: float = 8.0
+
+
+async def retry(fleet: Fleet, sysid: int, op: Callable[[], Awaitable[CommandResult]], policy: RetryPolicy,
+                *, stop: Callable[[], bool] = lambda: False) -> CommandResult:
+    """``op()`` until it is ok, gets a final answer, the vehicle's link is LOST, ``stop()``
+    holds, or ``policy.deadline_s`` (vehicle clock) has passed; returns the last result.
+
+    ``stop`` is checked before every try, so nothing is sent once it holds (after a kill).
+    """
+    end = fleet.clock.now() + policy.deadline_s
+    delay = policy.backoff_s
+    while True:
+        if stop():
+            return CommandResult.CANCELLED
+        res = await op()
+        if res.ok or res not in RETRYABLE:
+            return res
+        v = fleet.vehicles.get(sysid)
+        if v is None or v.link_state is LinkState.LOST or fleet.clock.now() + delay > end:
+            return res
+        log.info("vehicle %d: %s; trying again in %g s", sysid, res.value, delay)
+        await fleet.clock.sleep(delay)
+        delay = min(2 * delay, policy.max_backoff_s)
 
 
 @dataclass(frozen=True)
@@ -72,13 +128,30 @@ class RunnerSettings:
     contact_ppm: float = 421.0  # readings at or above this are plume contact
     poll_s: float = 0.05
     track_every_s: float = 1.0
+    retry: RetryPolicy = RetryPolicy()  # take-off steps and mode changes
+    kill_retry: RetryPolicy = RetryPolicy(deadline_s=10.0, backoff_s=0.5, max_backoff_s=2.0)
+
+
+#: ArduCopter's range for FS_GCS_TIMEOUT, seconds.
+FS_GCS_TIMEOUT_MIN_S = 2.0
+FS_GCS_TIMEOUT_MAX_S = 120.0
 
 
 @dataclass(frozen=True)
 class PreflightSettings:
+    """What pre-flight checks and sets.
+
+    ``fs_gcs_timeout_s`` is the configured FS_GCS_TIMEOUT; :func:`fs_gcs_timeout` raises it
+    to at least ``gcs_lost_s + fs_gcs_margin_s`` (whole seconds), so that a vehicle's own GCS
+    failsafe cannot fire before the ground station declares it LOST (``links.lost_s``).
+    """
+
     min_battery_pct: float = 60.0
     fs_gcs_enable: int = 1
     fs_gcs_timeout_s: float = 5.0
+    gcs_lost_s: float = 5.0
+    fs_gcs_margin_s: float = 2.0
+    retry: RetryPolicy = RetryPolicy()
     fence_enable: bool = True
     fence_radius_m: float = 300.0
     fence_alt_max_m: float = 100.0
@@ -86,13 +159,48 @@ class PreflightSettings:
     rtl_alt_step_m: float = 2.0
 
 
+def fs_gcs_timeout(settings: PreflightSettings) -> tuple[float | None, str]:
+    """The FS_GCS_TIMEOUT to set (seconds, or None when no legal value is safe) and why.
+
+    The ground station declares a vehicle LOST ``gcs_lost_s`` after its last heartbeat; the
+    vehicle starts its own failsafe FS_GCS_TIMEOUT after the last GCS heartbeat it heard.
+    After a link cut, the vehicle's last GCS heartbeat can be up to one GCS heartbeat
+    period (1 s) older than the ground station's last vehicle heartbeat, and the watchdog
+    and the radio add their latency: the margin (2 s by default) covers both. A configured
+    value below ``gcs_lost_s + margin`` is raised to it (rounded up to whole seconds, as
+    ArduCopter's parameter steps), never lowered.
+    """
+    lost, margin, conf = settings.gcs_lost_s, settings.fs_gcs_margin_s, settings.fs_gcs_timeout_s
+    need = max(FS_GCS_TIMEOUT_MIN_S, float(math.ceil(lost + margin - 1e-9)))
+    rule = f">= LOST after {lost:g} s + {margin:g} s margin"
+    if need > FS_GCS_TIMEOUT_MAX_S and conf < need:
+        return None, (f"FS_GCS_TIMEOUT would have to be {need:g} s ({rule}), above ArduCopter's "
+                      f"{FS_GCS_TIMEOUT_MAX_S:g} s: lower links.lost_s")
+    if conf >= need:
+        return conf, f"FS_GCS_TIMEOUT {conf:g} s: {rule} (preflight.fs_gcs_timeout_s)"
+    return need, (f"FS_GCS_TIMEOUT {need:g} s: {rule} (raised from preflight.fs_gcs_timeout_s = "
+                  f"{conf:g} s)")
+
+
+def preflight_params(settings: PreflightSettings) -> dict[str, dict]:
+    """What pre-flight sets on every vehicle beyond the configuration's own values, and why
+    (for the events and the summary's preflight section)."""
+    value, why = fs_gcs_timeout(settings)
+    return {"FS_GCS_TIMEOUT": {"value_s": value, "configured_s": settings.fs_gcs_timeout_s,
+                               "lost_s": settings.gcs_lost_s, "margin_s": settings.fs_gcs_margin_s,
+                               "why": why}}
+
+
 async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings) -> dict[int, dict[str, str]]:
     """Check (and set) each vehicle before take-off; one report per vehicle.
 
     Each report maps a check to ``"ok"`` or the reason it failed: link, position, battery,
-    gcs_failsafe (FS_GCS_ENABLE / FS_GCS_TIMEOUT set), fence (FENCE_*), rtl_alt (RTL_ALT
-    staggered: vehicle k of ``sysids`` gets base + k * step).
+    gcs_failsafe (FS_GCS_ENABLE / FS_GCS_TIMEOUT set, the timeout from
+    :func:`fs_gcs_timeout`), fence (FENCE_*), rtl_alt (RTL_ALT staggered: vehicle k of
+    ``sysids`` gets base + k * step). Every parameter set is retried by
+    ``settings.retry`` while the vehicle's heartbeat lives.
     """
+    timeout_s, timeout_why = fs_gcs_timeout(settings)
 
     async def one(k: int, sysid: int) -> dict[str, str]:
         v = fleet.vehicles.get(sysid)
@@ -107,13 +215,17 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
 
         async def params(pairs) -> str:
             for name, value in pairs:
-                res = await fleet.set_param(sysid, name, value)
+                res = await retry(fleet, sysid, lambda n=name, x=value: fleet.set_param(sysid, n, x),
+                                  settings.retry)
                 if res is not CommandResult.ACCEPTED:
                     return f"{name} not set ({res.value})"
             return "ok"
 
-        report["gcs_failsafe"] = await params([("FS_GCS_ENABLE", settings.fs_gcs_enable),
-                                               ("FS_GCS_TIMEOUT", settings.fs_gcs_timeout_s)])
+        if timeout_s is None:
+            report["gcs_failsafe"] = timeout_why
+        else:
+            report["gcs_failsafe"] = await params([("FS_GCS_ENABLE", settings.fs_gcs_enable),
+                                                   ("FS_GCS_TIMEOUT", timeout_s)])
         fence = [("FENCE_ENABLE", 1 if settings.fence_enable else 0)]
         if settings.fence_enable:
             fence += [("FENCE_RADIUS", settings.fence_radius_m), ("FENCE_ALT_MAX", settings.fence_alt_max_m)]
@@ -172,6 +284,13 @@ class MissionRunner:
         self._guided_seen: set[int] = set()  # flying in GUIDED under our control
         self._commanding: dict[int, int] = {}  # mode changes we have under way, per vehicle
         self._last_move = None
+        self._link_lost: set[int] = set()  # LOST by heartbeat and not heard since
+        self._grounded: set[int] = set()  # never got off the ground under us
+        self._takeoff_alt_m: float | None = None
+        self._out_state: dict[int, str] = {}  # why a vehicle is out, as last reported
+        self._ended = False  # the survey is over (bring-down, or killed)
+        self._killed = False
+        self._kill_done = asyncio.Event()
         fleet.on_link_state.append(self._on_link_state)
 
     @property
@@ -183,6 +302,18 @@ class MissionRunner:
     def paused(self) -> bool:
         return self._paused
 
+    @property
+    def killed(self) -> bool:
+        return self._killed
+
+    @property
+    def phase(self) -> str:
+        """The mission phase as the operator should see it: ``"killed"`` after a kill, else
+        the strategy's phase (``"-"`` when it has none)."""
+        if self._killed:
+            return "killed"
+        return getattr(getattr(self.strategy, "phase", None), "value", "-")
+
     # ------------------------------------------------------------------ time
     def t(self) -> float:
         return self.clock.now() - self.t0
@@ -191,13 +322,25 @@ class MissionRunner:
     def _on_link_state(self, v: VehicleState, state: LinkState) -> None:
         if v.sysid not in self.sysids:
             return
-        if state is LinkState.LOST and v.sysid not in self._lost:
-            self._lost.add(v.sysid)
-            self._new_losses.append(v.sysid)
-            self._wake.set()
-        elif state is LinkState.CONNECTED and v.sysid in self._lost and v.sysid not in self._sent_home:
-            self._new_returns.append(v.sysid)
-            self._wake.set()
+        if state is LinkState.LOST:
+            self._link_lost.add(v.sysid)
+            if v.sysid not in self._lost:
+                self._lost.add(v.sysid)
+                self._new_losses.append(v.sysid)
+                self._wake.set()
+        elif state is LinkState.CONNECTED and v.sysid in self._link_lost:
+            # Only a vehicle that went LOST comes back: a STALE -> CONNECTED flap of one we
+            # left out ourselves (refused GUIDED, left GUIDED) changes nothing.
+            self._link_lost.discard(v.sysid)
+            if v.sysid in self._lost and v.sysid not in self._sent_home and not self._ended:
+                self._new_returns.append(v.sysid)
+                self._wake.set()
+
+    def _report_out(self, sysid: int, state: str, text: str) -> None:
+        """One event per change of a vehicle's out-of-survey state, however often it is seen."""
+        if self._out_state.get(sysid) != state:
+            self._out_state[sysid] = state
+            self.on_event(text)
 
     # ------------------------------------------------------------------ control
     def pause(self) -> None:
@@ -216,22 +359,60 @@ class MissionRunner:
             self.on_event("resumed")
 
     def abort(self, reason: str = "aborted") -> None:
-        """End the survey now: every live vehicle returns home."""
-        self._aborted = reason
+        """End the survey now: every live vehicle returns home (nothing after a kill)."""
+        if self._killed:
+            self.on_event(f"{reason} ignored: the vehicles were killed")
+            return
+        if self._aborted is None and self._done is None:
+            self._aborted = reason
+        self._wake.set()
 
     async def return_home(self, reason: str = "aborted") -> dict[int, CommandResult]:
-        """End the survey now and send every live vehicle home (RTL); one result per vehicle."""
-        self._aborted = reason
+        """End the survey now and send every live vehicle home (RTL); one result per vehicle.
+        After a kill nothing is sent and the result is empty."""
+        if self._killed:
+            self.on_event(f"{reason} ignored: the vehicles were killed")
+            return {}
+        if self._aborted is None and self._done is None:
+            self._aborted = reason
         self._wake.set()
         live = [s for s in self._live() if s not in self._sent_home]
         self._guided_seen.difference_update(live)
         self._sent_home.update(live)
-        return await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.RTL))
+        return await self.fleet.each(live, lambda s: self._set_mode(s, CopterMode.RTL))
 
     async def kill(self) -> dict[int, CommandResult]:
-        """Disarm every vehicle at once (they fall): the operator's last resort."""
-        self._aborted = "killed"
-        return await self.fleet.each(self.sysids, lambda s: self.fleet.disarm(s, force=True))
+        """Disarm every vehicle now (they fall): the operator's last resort.
+
+        Everything of ours under way (take-offs, mode changes, RTLs) is cancelled first, and
+        nothing is switched to RTL or LAND afterwards. The disarm is retried
+        (``settings.kill_retry``) until each vehicle acknowledges it, its heartbeat is LOST,
+        or the deadline passes; ``record.kill`` says who acknowledged and who did not.
+        """
+        if self._killed:
+            await self._kill_done.wait()
+            return {}
+        self._killed = True
+        if not self._ended:
+            self._aborted = "killed"
+        t = self.t()
+        for task in list(self._tasks):
+            task.cancel()
+        self._wake.set()
+        self.on_event("KILL: disarming every vehicle", kind="kill", sysids=list(self.sysids))
+        try:
+            results = await self.fleet.each(self.sysids, lambda s: retry(
+                self.fleet, s, lambda: self.fleet.disarm(s, force=True), self.settings.kill_retry))
+            disarmed = [s for s, r in results.items() if r.ok]
+            missing = {s: r.value for s, r in results.items() if not r.ok}
+            self.record.kill = {"t_s": t, "disarmed": disarmed, "not_acknowledged": missing}
+            text = "killed: disarmed " + (", ".join(map(str, disarmed)) or "none")
+            if missing:
+                text += "; no acknowledgement from " + ", ".join(f"{s} ({r})" for s, r in missing.items())
+            self.on_event(text, kind="kill", sysids=disarmed)
+            return results
+        finally:
+            self._kill_done.set()
 
     # ------------------------------------------------------------------ flying
     async def fly(self) -> FlightRecord:
@@ -248,6 +429,8 @@ class MissionRunner:
             except asyncio.TimeoutError:
                 pass
             self._wake.clear()
+            if self._aborted is not None:
+                break
             if self.t() > s.max_duration_s:
                 self._aborted = "time limit"
                 break
@@ -257,13 +440,21 @@ class MissionRunner:
             self._step()
             if all(x in self._lost for x in self.sysids) and self._done is None:
                 self._aborted = "all lost"
-        rec.end_reason = self._done.reason if self._done is not None else self._aborted
+        self._ended = True
+        # A strategy's MissionDone wins unless the operator stopped the survey first.
+        rec.end_reason = self._aborted if self._aborted is not None else self._done.reason
+        rec.live_at_end = self._live()
         self.on_event(f"survey ended: {rec.end_reason}")
         self._finish_estimate()
-        await self._bring_down(home=(self.settings.end == "home") or self._aborted is not None)
+        if not self._killed:
+            await self._bring_down(home=(self.settings.end == "home") or self._aborted is not None)
+        if self._killed:
+            await self._kill_done.wait()
         rec.duration_s = self.t()
         for t in list(self._tasks):
             t.cancel()
+        rec.outcome, rec.outcome_reason = judge(rec)
+        self.on_event(f"outcome: {rec.outcome} ({rec.outcome_reason})")
         return rec
 
     def _step(self) -> None:
@@ -319,8 +510,8 @@ class MissionRunner:
                 self._readings(got, t)
             for sid in timed_out:
                 del self._awaiting_sample[sid]
-                self.on_event(f"vehicle {sid}: no CO2 reading in {self.settings.sample_timeout_s:g} s; "
-                              "sent home")
+                self._report_out(sid, "no reading", f"vehicle {sid}: no CO2 reading in "
+                                 f"{self.settings.sample_timeout_s:g} s; sent home")
                 self._send_home(sid)
                 self._lost.add(sid)
                 self.record.losses.append((t, sid))
@@ -340,7 +531,7 @@ class MissionRunner:
                 continue
             if sid in self._guided_seen and not self._commanding.get(sid):
                 why = "disarmed" if not v.armed else f"switched to {v.mode_name}"
-                self.on_event(f"vehicle {sid} {why} on its own: out of the survey")
+                self._report_out(sid, "left guided", f"vehicle {sid} {why} on its own: out of the survey")
                 self._guided_seen.discard(sid)
                 self._lost.add(sid)
                 self._sent_home.add(sid)
@@ -505,26 +696,50 @@ class MissionRunner:
         self._sent_home.add(sysid)
         self._spawn(self._set_mode(sysid, CopterMode.RTL))
 
+    def _retry(self, sysid: int, op: Callable[[], Awaitable[CommandResult]]) -> Awaitable[CommandResult]:
+        """``op`` retried by ``settings.retry``; nothing is sent after a kill."""
+        return retry(self.fleet, sysid, op, self.settings.retry, stop=lambda: self._killed)
+
     async def _set_mode(self, sysid: int, mode: CopterMode) -> CommandResult:
-        """A mode change of ours (not to be mistaken for the vehicle leaving on its own)."""
+        """A mode change of ours (not to be mistaken for the vehicle leaving on its own),
+        retried while the vehicle's heartbeat lives."""
         self._guided_seen.discard(sysid)
         self._commanding[sysid] = self._commanding.get(sysid, 0) + 1
         try:
-            return await self.fleet.set_mode(sysid, mode)
+            return await self._retry(sysid, lambda: self.fleet.set_mode(sysid, mode))
         finally:
             self._commanding[sysid] -= 1
 
-    async def _take_off(self, sysid: int, alt_m: float) -> None:
+    async def _lift(self, sysid: int, alt_m: float) -> tuple[str, CommandResult] | None:
+        """GUIDED, arm and NAV_TAKEOFF, each retried; None when all went through, else the
+        step that failed and its result."""
         f = self.fleet
-        for step in (lambda: self._set_mode(sysid, CopterMode.GUIDED), lambda: f.arm(sysid),
-                     lambda: f.takeoff(sysid, alt_m)):
+        for name, step in (("GUIDED", lambda: self._set_mode(sysid, CopterMode.GUIDED)),
+                           ("arm", lambda: self._retry(sysid, lambda: f.arm(sysid))),
+                           ("take-off", lambda: self._retry(sysid, lambda: f.takeoff(sysid, alt_m)))):
             res = await step()
             if not res.ok:
-                self.on_event(f"vehicle {sysid}: take-off failed ({res.value}); out of the survey")
-                if sysid not in self._lost:
-                    self._lost.add(sysid)
-                    self._new_losses.append(sysid)
+                return name, res
+        self._grounded.discard(sysid)
+        return None
+
+    async def _take_off(self, sysid: int, alt_m: float) -> None:
+        self._takeoff_alt_m = alt_m
+        self._grounded.add(sysid)
+        failed = await self._lift(sysid, alt_m)
+        if failed is not None:
+            if self._killed:
                 return
+            name, res = failed
+            if sysid in self._link_lost:  # LOST while taking off: already reported as a loss
+                return
+            self._report_out(sysid, "take-off failed",
+                             f"vehicle {sysid}: take-off failed ({name} {res.value}); out of the survey")
+            if sysid not in self._lost:
+                self._lost.add(sysid)
+                self._new_losses.append(sysid)
+                self._wake.set()
+            return
         p = self.position(sysid)
         x, y = (float(p[0]), float(p[1])) if p is not None else (0.0, 0.0)
         target = np.array([x, y, alt_m])
@@ -535,17 +750,36 @@ class MissionRunner:
 
     async def _take_back(self, sysid: int) -> None:
         v = self.fleet.vehicles.get(sysid)
-        if v is None or not v.armed or v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
-            self.on_event(f"vehicle {sysid} is back but not flying; left out")
+        if v is None or self._ended:
             return
+        if not v.armed or v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+            alt = self._takeoff_alt_m
+            if sysid not in self._grounded or alt is None:
+                self._report_out(sysid, "back on the ground",
+                                 f"vehicle {sysid} is back but not flying; left out")
+                return
+            # Its link went while it was taking off: take it off again, then it rejoins.
+            self.on_event(f"vehicle {sysid} is back on the ground: taking off again")
+            failed = await self._lift(sysid, alt)
+            if failed is not None:
+                self._report_out(sysid, "take-off failed", f"vehicle {sysid} is back but its take-off "
+                                 f"failed ({failed[0]} {failed[1].value}); left out")
+                return
+            await self.fleet.wait_for(lambda: v.alt_rel_m >= alt - max(self.settings.acceptance_m, 0.5)
+                                      or v.link_state is LinkState.LOST or self._ended,
+                                      self.settings.land_timeout_s, poll_s=0.2)
+            if self._ended or v.link_state is LinkState.LOST:
+                return
         res = await self._set_mode(sysid, CopterMode.GUIDED)
         if not res.ok:
-            self.on_event(f"vehicle {sysid} is back but refused GUIDED ({res.value}); left out")
+            self._report_out(sysid, "refused guided",
+                             f"vehicle {sysid} is back but refused GUIDED ({res.value}); left out")
             return
         self._hold(sysid)
         p = self.position(sysid)
-        if p is None or sysid not in self._lost:
+        if p is None or sysid not in self._lost or self._ended:
             return
+        self._out_state.pop(sysid, None)
         self._lost.discard(sysid)
         t = self.t()
         self.record.returns.append((t, sysid))
@@ -583,18 +817,27 @@ class MissionRunner:
                         "co2_ppm": ppm, "t_s": best.t_s, "sysid": best.sysid}
 
     async def _bring_down(self, *, home: bool) -> None:
+        """RTL (or LAND) every live vehicle and wait until they have disarmed. The mode
+        changes run as tasks of ours, so a kill cancels them (nothing is switched after)."""
         self._guided_seen.clear()  # from here on modes change by our own hand
         live = [s for s in self._live() if s not in self._sent_home]
-        if home:
-            results = await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.RTL))
-        else:
-            results = await self.fleet.each(live, lambda s: self.fleet.set_mode(s, CopterMode.LAND))
-        for sid, res in results.items():
-            if not res.ok:
+        mode = CopterMode.RTL if home else CopterMode.LAND
+        tasks = []
+        for sid in live:
+            task = asyncio.ensure_future(self._set_mode(sid, mode))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+            tasks.append(task)
+        results = await asyncio.gather(*tasks, return_exceptions=True)
+        if self._killed:
+            return
+        for sid, res in zip(live, results):
+            if isinstance(res, CommandResult) and not res.ok:
                 self.on_event(f"vehicle {sid}: {'RTL' if home else 'LAND'} {res.value}")
         flying = [s for s in self.sysids if s not in self._lost or s in self._sent_home]
         self.on_event("bringing the swarm " + ("home" if home else "down"))
         await self.fleet.wait_for(
-            lambda: all(not self.fleet.vehicles[s].armed for s in flying if s in self.fleet.vehicles
-                        and self.fleet.vehicles[s].link_state is not LinkState.LOST),
+            lambda: self._killed or all(
+                not self.fleet.vehicles[s].armed for s in flying if s in self.fleet.vehicles
+                and self.fleet.vehicles[s].link_state is not LinkState.LOST),
             self.settings.land_timeout_s, poll_s=0.5)

@@ -28,7 +28,7 @@ from gcs.display import Display
 from gcs.fleet import Fleet
 from gcs.link import Link, LinkError
 from gcs.record import FlightRecord
-from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight
+from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight, preflight_params
 from gcs.tlog import TlogWriter
 from mavlink_sim import wire
 from missions.geo import GlobalPoint, LocalFrame
@@ -366,8 +366,11 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
         sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]
     pre = PreflightSettings(
         min_battery_pct=pf.min_battery_pct, fs_gcs_enable=pf.fs_gcs_enable, fs_gcs_timeout_s=pf.fs_gcs_timeout_s,
+        gcs_lost_s=cfg.links.lost_s,  # FS_GCS_TIMEOUT >= LOST + margin (runner.fs_gcs_timeout)
         fence_enable=pf.fence_enable, fence_radius_m=pf.fence_radius_m, fence_alt_max_m=pf.fence_alt_max_m,
         rtl_alt_base_m=pf.rtl_alt_base_m, rtl_alt_step_m=pf.rtl_alt_step_m)
+    pre_params = preflight_params(pre)
+    event("pre-flight: " + pre_params["FS_GCS_TIMEOUT"]["why"])
     report = await preflight(fleet, sysids, pre)
     passed = [s for s in sysids if all(v == "ok" for v in report[s].values())]
     for s in sysids:
@@ -377,7 +380,8 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
         raise FlightError("no vehicle passed the pre-flight checks")
     origin = tuple(m.origin) if m.origin else fleet.vehicles[passed[0]].home
     frame = LocalFrame(GlobalPoint(*origin))
-    record = FlightRecord(origin=tuple(float(x) for x in origin), preflight=report)
+    record = FlightRecord(origin=tuple(float(x) for x in origin), preflight=report,
+                          preflight_params=pre_params)
     record.algorithm = algorithm or m.algorithm
     if sim is not None:
         record.true_max_xy_m = _sim_truth(sim, truth, frame)

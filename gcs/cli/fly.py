@@ -23,7 +23,12 @@ from gcs.cli.common import UsageError, new_output_dir
 
 __all__ = ["add_parser", "run"]
 
-EXIT_FLIGHT = 1
+#: Exit statuses of ``locus fly`` (documented in docs/user-guide.md, "Exit status").
+EXIT_FOUND = 0  # the survey ended by its convergence rule with a live swarm: maximum found
+EXIT_FLIGHT = 1  # the flight could not start or failed (links, no vehicle, pre-flight)
+EXIT_USAGE = 2  # bad command line or configuration (raised as UsageError)
+EXIT_NOT_FOUND = 3  # flown, but ended without finding the maximum (time limit, all lost, abort, ...)
+EXIT_KILLED = 4  # the operator killed the vehicles (disarmed in the air)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -280,9 +285,26 @@ def run(args: argparse.Namespace) -> int:
         print(f"locus fly: {exc}", file=sys.stderr)
         return EXIT_FLIGHT
     text = summary_text(record)
+    status = exit_status(record)
     if style == "json":
-        print(json.dumps({"event": "summary", "run_folder": str(out), "text": text}))
+        print(json.dumps({"event": "summary", "run_folder": str(out), "text": text,
+                          "outcome": str(record.outcome), "exit_status": status}))
     else:
         print(text)
         print(f"run folder: {out}")
-    return 0
+    return status
+
+
+def exit_status(record) -> int:
+    """``locus fly``'s exit status for a flown survey (docs/user-guide.md, "Exit status"):
+    0 the maximum was found, 3 the survey ended without finding it, 4 the vehicles were
+    killed. (1 is a flight error, 2 bad usage: those never reach a record.)"""
+    from gcs.outputs import outcome_of
+    from gcs.record import Outcome
+
+    outcome = outcome_of(record)[0]
+    if outcome == Outcome.FOUND:
+        return EXIT_FOUND
+    if outcome == Outcome.KILLED:
+        return EXIT_KILLED
+    return EXIT_NOT_FOUND
