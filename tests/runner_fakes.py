@@ -6,7 +6,7 @@ takes milliseconds of wall time and nothing depends on this machine's speed.
 
 :class:`FakeFleet` has the parts of :class:`gcs.fleet.Fleet` the runner uses, over point-mass
 vehicles: commands answer after ``ack_s`` (or :attr:`FakeFleet.drops` makes the next ones
-time out after ``timeout_s``, as a whole :meth:`Fleet.command` with its retries would),
+time out after ``timeout_s``, sent four times as :meth:`Fleet.command` with its retries would),
 GUIDED targets are flown at ``speed_m_s``, RTL and LAND descend and disarm, a CO2 reading
 comes every 0.2 s, and :meth:`FakeFleet.silence` stops a vehicle's heartbeat so that the real
 :class:`gcs.fleet.LinkMonitor` turns it STALE and LOST. Every command sent is logged in
@@ -89,6 +89,7 @@ class FakeFleet:
         self.frame = LocalFrame(GlobalPoint(*ORIGIN))
         self.stale_s, self.lost_s = stale_s, lost_s
         self.ack_s, self.timeout_s, self.speed_m_s = ack_s, timeout_s, speed_m_s
+        self.tries = 4  # one send and 3 retries per Fleet.command
         self.field = field or (lambda x, y: 420.0 + 30.0 * math.exp(-((x - 20) ** 2 + (y - 10) ** 2) / 200.0))
         self.on_link_state: list = []
         self.vehicles: dict[int, VehicleState] = {}
@@ -189,7 +190,11 @@ class FakeFleet:
         if sysid in self.silent or self.drops[(sysid, name)] > 0:
             if self.drops[(sysid, name)] > 0:
                 self.drops[(sysid, name)] -= 1
-            await asyncio.sleep(self.timeout_s)
+            # Fleet.command's own tries: the same command again every timeout_s / tries
+            for _ in range(self.tries - 1):
+                await asyncio.sleep(self.timeout_s / self.tries)
+                self.sent.append((self.clock.now(), sysid, name, value))
+            await asyncio.sleep(self.timeout_s / self.tries)
             return CommandResult.TIMEOUT
         await asyncio.sleep(self.ack_s)
         if (sysid, name) in self.refuse:

@@ -74,16 +74,22 @@ def test_json_events_and_outputs_of_a_short_flight(tmp_path):
     out = tmp_path / "run"
     res = run_locus("fly", "--sim", "3", "--speedup", "20", "--log-style", "json", "--out", str(out),
                     "--set", "mission.max_duration_s=40", timeout=120)
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 3, res.stderr  # flown, but the time limit is not a maximum found
     events = [json.loads(line) for line in res.stdout.splitlines() if line.strip()]
     names = [e["event"] for e in events]
     assert any(n.startswith("pre-flight vehicle 1: ok") for n in names)
     assert "survey ended: time limit" in names
     assert events[-1]["event"] == "summary" and events[-1]["run_folder"] == str(out)
+    assert (events[-1]["outcome"], events[-1]["exit_status"]) == ("not found", 3)
+    assert "Plume maximum not found: time limit" in events[-1]["text"]
+    assert any(n.startswith("pre-flight: FS_GCS_TIMEOUT 7 s: >= LOST after 5 s + 2 s margin") for n in names)
     for name in ("flight.tlog", "co2.csv", "co2.geojson", "summary.json", "map.png"):
         assert (out / name).stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["end_reason"] == "time limit"
+    assert summary["found"] is False and summary["outcome"] == "not found"
+    assert summary["estimate"] is None and summary["best_reading"]["sysid"] in (1, 2, 3)
+    assert summary["preflight"]["params"]["FS_GCS_TIMEOUT"]["value_s"] == 7
     assert summary["vehicles"] == [1, 2, 3]
 
 
@@ -102,7 +108,7 @@ def test_ctrl_c_aborts_and_brings_everyone_home(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 3, stderr  # aborted: ended without finding the maximum
     assert "aborting" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["end_reason"] == "aborted by operator"
@@ -136,7 +142,7 @@ def test_operator_commands_pause_resume_and_abort_from_standard_input(tmp_path):
             proc.kill()
     text = "".join(seen)
     assert "paused: all holding" in text and "resumed" in text
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 3, stderr
     assert json.loads((out / "summary.json").read_text())["end_reason"] == "aborted by operator"
 
 
@@ -144,7 +150,7 @@ def test_mobs_baseline_can_be_flown_live(tmp_path):
     out = tmp_path / "run"
     res = run_locus("fly", "--sim", "3", "--speedup", "20", "--algorithm", "mobs", "--quiet",
                     "--out", str(out), "--set", "mission.max_duration_s=60", timeout=120)
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 3, res.stderr  # MoBS has no convergence rule: only the time limit ends it
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["algorithm"] == "mobs"
+    assert summary["algorithm"] == "mobs" and summary["found"] is False
     assert summary["samples_count"] > 10

@@ -194,9 +194,10 @@ def test_lost_take_off_commands_are_retried_and_the_vehicle_stays_in():
     record = run_virtual(fly(fleet, runner))
     assert record.losses == []
     assert record.outcome == "found" and record.live_at_end == [1, 2, 3]
-    assert len(fleet.names("mode", sysid=2)) >= 3 and len(fleet.names("arm", sysid=2)) == 2
-    # the retries wait (backoff), they do not hammer: 1 s, then 2 s between GUIDED tries
-    guided = [t for t, _, _, m in fleet.names("mode", sysid=2) if m == "GUIDED"]
+    assert len(fleet.names("arm", sysid=2)) == fleet.tries + 1  # one lost Fleet.command, then one ok
+    # the retries wait (backoff), they do not hammer: 1 s, then 2 s between GUIDED operations
+    guided = [t for t, _, _, m in fleet.names("mode", sysid=2) if m == "GUIDED"][::fleet.tries]
+    assert len(guided) == 3
     assert guided[1] - guided[0] >= fleet.timeout_s + 1.0 - 1e-9
     assert guided[2] - guided[1] >= fleet.timeout_s + 2.0 - 1e-9
     assert not any("out of the survey" in text for _, text in events)
@@ -308,7 +309,7 @@ def test_preflight_sets_the_raised_timeout_and_retries_lost_parameter_sets():
     assert all(v == "ok" for r in report.values() for v in r.values()), report
     assert fleet.params[1]["FS_GCS_TIMEOUT"] == 7.0 and fleet.params[2]["FS_GCS_TIMEOUT"] == 7.0
     assert fleet.params[2]["RTL_ALT"] == 1700
-    assert len(fleet.names("param FS_GCS_TIMEOUT", sysid=1)) == 3
+    assert len(fleet.names("param FS_GCS_TIMEOUT", sysid=1)) == 2 * fleet.tries + 1
     params = preflight_params(settings)["FS_GCS_TIMEOUT"]
     assert params["value_s"] == 7.0 and params["configured_s"] == 5.0 and params["lost_s"] == 5.0
 
