@@ -23,7 +23,8 @@ from collections import defaultdict
 import numpy as np
 
 from gcs.fleet import CommandResult, LinkMonitor, LinkState, VehicleState
-from mavlink_sim.wire import CopterMode, mavlink as M
+from mavlink_sim.wire import CopterMode
+from mavlink_sim.wire import mavlink as M
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = ["FakeFleet", "VirtualClock", "run_virtual"]

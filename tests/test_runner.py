@@ -10,9 +10,27 @@ import pytest
 
 from gcs.fleet import CommandResult
 from gcs.record import FlightRecord
-from gcs.runner import (MissionRunner, PreflightSettings, RetryPolicy, RunnerSettings, fs_gcs_timeout,
-                        preflight, preflight_params)
-from missions.protocol import Arrivals, GoTo, Land, Losses, MissionDone, Readings, Returns, Sample, TakeOff, ids
+from gcs.runner import (
+    MissionRunner,
+    PreflightSettings,
+    RetryPolicy,
+    RunnerSettings,
+    fs_gcs_timeout,
+    preflight,
+    preflight_params,
+)
+from missions.protocol import (
+    Arrivals,
+    GoTo,
+    Land,
+    Losses,
+    MissionDone,
+    Readings,
+    Returns,
+    Sample,
+    TakeOff,
+    ids,
+)
 from tests.runner_fakes import ORIGIN, FakeFleet, run_virtual
 
 
@@ -276,13 +294,13 @@ def test_a_vehicle_lost_while_taking_off_takes_off_again_when_it_returns_and_rej
 
 
 @pytest.mark.parametrize("lost_s, configured_s, expect_s, why", [
-    (5.0, 5.0, 7.0, "FS_GCS_TIMEOUT 7 s: >= LOST after 5 s + 2 s margin "
-                    "(raised from preflight.fs_gcs_timeout_s = 5 s)"),
+    (5.0, 5.0, 7.0, ("FS_GCS_TIMEOUT 7 s: >= LOST after 5 s + 2 s margin "
+                    "(raised from preflight.fs_gcs_timeout_s = 5 s)")),
     (5.0, 10.0, 10.0, "FS_GCS_TIMEOUT 10 s: >= LOST after 5 s + 2 s margin (preflight.fs_gcs_timeout_s)"),
-    (5.5, 2.0, 8.0, "FS_GCS_TIMEOUT 8 s: >= LOST after 5.5 s + 2 s margin "
-                    "(raised from preflight.fs_gcs_timeout_s = 2 s)"),
-    (0.5, 2.0, 3.0, "FS_GCS_TIMEOUT 3 s: >= LOST after 0.5 s + 2 s margin "
-                    "(raised from preflight.fs_gcs_timeout_s = 2 s)"),
+    (5.5, 2.0, 8.0, ("FS_GCS_TIMEOUT 8 s: >= LOST after 5.5 s + 2 s margin "
+                    "(raised from preflight.fs_gcs_timeout_s = 2 s)")),
+    (0.5, 2.0, 3.0, ("FS_GCS_TIMEOUT 3 s: >= LOST after 0.5 s + 2 s margin "
+                    "(raised from preflight.fs_gcs_timeout_s = 2 s)")),
 ])
 def test_fs_gcs_timeout_is_never_shorter_than_lost_plus_margin(lost_s, configured_s, expect_s, why):
     value, text = fs_gcs_timeout(PreflightSettings(gcs_lost_s=lost_s, fs_gcs_timeout_s=configured_s))
