@@ -417,7 +417,9 @@ class PreflightSection(_Section):
                               "ground station (0 = nothing, 1 = RTL, 5 = land; see ArduCopter).")
     fs_gcs_timeout_s: float = _key(5.0, _number(ge=2, le=120),
                                    "FS_GCS_TIMEOUT: after this long without the ground "
-                                   "station, seconds.")
+                                   "station, seconds; raised to links.lost_s + 2 s when shorter, "
+                                   "so a vehicle's own failsafe never fires before the ground "
+                                   "station would declare it LOST.")
     fence_enable: bool = _key(True, _boolean, "FENCE_ENABLE: a circular and altitude fence.")
     fence_radius_m: float = _key(300.0, _number(ge=30, le=10000),
                                  "FENCE_RADIUS: around home, metres.")

@@ -343,17 +343,18 @@ class Fleet:
     async def _watchdog_loop(self) -> None:
         while True:
             if self._next_deadline_s() <= self.clock.now():
-                await self._read_pending_input()
+                await self.catch_up()
             self.check_links()
             # wake just after the next threshold crossing, and at least every 0.1 s; the
             # margin lets vehicles that fell silent together (their last heartbeats a few ms
             # apart) turn LOST in one pass, so they are one loss group (Outer-Level First)
             await self.clock.sleep(min(0.1, self._next_deadline_s() - self.clock.now() + LOSS_GROUP_S))
 
-    async def _read_pending_input(self) -> None:
-        """Let the links read what has already arrived before a vehicle is declared STALE
-        or LOST: when this process was stalled, the missing heartbeat may be waiting in a
-        socket. Bounded (``PENDING_INPUT_WALL_S``) so a flood cannot hold the watchdog."""
+    async def catch_up(self) -> None:
+        """Let the links read what has already arrived, before a timeout is acted on (a
+        vehicle declared STALE or LOST, a reading given up): when this process was stalled,
+        what is missing may be waiting in a socket. Bounded (``PENDING_INPUT_WALL_S``) so
+        a flood cannot hold the caller."""
         give_up = time.monotonic() + PENDING_INPUT_WALL_S
         while any(link.has_unread_input() for link in self.links) and time.monotonic() < give_up:
             await asyncio.sleep(0)

@@ -438,6 +438,8 @@ class MissionRunner:
             self._track()
             if self._paused:
                 continue
+            if self._sample_overdue():
+                await self.fleet.catch_up()  # the reading may be waiting in a socket
             self._step()
             if all(x in self._lost for x in self.sysids) and self._done is None:
                 self._aborted = "all lost"
@@ -457,6 +459,10 @@ class MissionRunner:
         rec.outcome, rec.outcome_reason = judge(rec)
         self.on_event(f"outcome: {rec.outcome} ({rec.outcome_reason})")
         return rec
+
+    def _sample_overdue(self) -> bool:
+        t = self.t()
+        return any(t - t_req > self.settings.sample_timeout_s for _, t_req in self._awaiting_sample.values())
 
     def _step(self) -> None:
         t = self.t()

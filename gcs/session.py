@@ -168,7 +168,7 @@ class _View:
         s = self.strategy
         return {
             "t_s": self.runner.t(),
-            "phase": getattr(getattr(s, "phase", None), "value", "-"),
+            "phase": self.runner.phase,
             "waypoints": getattr(s, "waypoints", 0),
             "best_ppm": getattr(s, "best_value", None),
             "losses": len(self.runner.record.losses),

@@ -241,6 +241,9 @@ class FakeFleet:
             self.target[sysid] = np.array([float(x), float(y), float(alt_rel_m)])
         return True
 
+    async def catch_up(self) -> None:
+        """Nothing waits in a socket here: every message is delivered when it is made."""
+
     async def each(self, sysids, op):
         sysids = list(sysids)
         results = await asyncio.gather(*(op(s) for s in sysids))

@@ -174,8 +174,11 @@ class LiveSource:
                     "vehicles": {str(k): v.value for k, v in results.items()}}
         if name == "kill":
             results = await runner.kill()
-            return {"text": "kill: every vehicle disarmed",
-                    "vehicles": {str(k): v.value for k, v in results.items()}}
+            deaf = sorted(k for k, v in results.items() if not v.ok)
+            text = ("kill: every vehicle disarmed" if not deaf else
+                    "kill: disarmed " + (", ".join(str(k) for k in sorted(results) if k not in deaf) or "none")
+                    + "; no acknowledgement from " + ", ".join(map(str, deaf)))
+            return {"text": text, "vehicles": {str(k): v.value for k, v in results.items()}}
         raise ValueError(f"unknown action {name!r}")
 
     # ------------------------------------------------------------------ helpers
