@@ -29,6 +29,7 @@ __all__ = [
     "COMPONENT_AUTOPILOT",
     "GCS_SYSID",
     "LOST_AFTER_S",
+    "MAX_VEHICLES",
     "STALE_AFTER_S",
     "ArduCopterProfile",
     "CopterMode",
@@ -46,6 +47,9 @@ __all__ = [
 
 GCS_SYSID = 255
 """System id of the ground station (ArduPilot's SYSID_MYGCS default)."""
+MAX_VEHICLES = 254
+"""Most vehicles one ground station can tell apart: MAVLink system ids are one byte, 0 is
+broadcast and 255 the ground station, which leaves 1..254."""
 GCS_COMPONENT = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, as MAVProxy and QGroundControl
 COMPONENT_AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1  # MAVSDK only recognises component 1
 

@@ -1,12 +1,24 @@
-"""Pieces every ``locus`` sub-command shares: one-line errors and safe output files."""
+"""Pieces every ``locus`` sub-command shares: one-line errors, safe output files and the
+formation check of ``formation``, ``plan`` and ``experiment``."""
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
-from typing import NoReturn
+from typing import Iterable, NoReturn
 
-__all__ = ["EXIT_USAGE", "OneLineParser", "UsageError", "new_output_dir", "new_output_file"]
+from mavlink_sim.wire import MAX_VEHICLES
+from missions.locus.slots import FormationError, check_layout_size
+
+__all__ = [
+    "EXIT_USAGE",
+    "OneLineParser",
+    "UsageError",
+    "check_formation",
+    "new_output_dir",
+    "new_output_file",
+]
 
 EXIT_USAGE = 2
 
@@ -50,3 +62,33 @@ def new_output_dir(path: str, *, option: str = "--out") -> Path:
     elif not out.parent.is_dir():
         raise UsageError(f"{option} {path}: folder {out.parent} does not exist")
     return out
+
+
+def check_formation(drones: int | Iterable[int], r_min_m: float, r_max_m: float,
+                    packing: str = "paper", *, drones_flag: str = "--drones") -> None:
+    """The one check of a formation request, before anything is built: ``--drones`` (or
+    every swarm size) in 1..:data:`~mavlink_sim.wire.MAX_VEHICLES` (the MAVLink system
+    ids), ``--r-min`` and ``--r-max`` positive and finite, ``r_min <= r_max``, and a layout
+    within :func:`missions.locus.slots.max_layout_slots`.
+
+    Raises:
+        UsageError: one line naming the flag and, for the layout, the limit.
+    """
+    sizes = (drones,) if isinstance(drones, int) else tuple(drones)
+    for n in sizes:
+        if n < 1:
+            raise UsageError(f"{drones_flag} {n}: a formation needs at least 1 drone")
+        if n > MAX_VEHICLES:
+            raise UsageError(f"{drones_flag} {n}: at most {MAX_VEHICLES} vehicles (MAVLink "
+                             "system ids 1..254; 255 is the ground station)")
+    for flag, value in (("--r-min", r_min_m), ("--r-max", r_max_m)):
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{flag} must be a positive number of metres, got {value:g}")
+    if r_min_m > r_max_m:
+        raise UsageError(f"--r-min {r_min_m:g} is larger than --r-max {r_max_m:g}: r_min must "
+                         "not exceed r_max (the shell spacing is at least the safety spacing)")
+    for n in sizes:
+        try:
+            check_layout_size(n, r_min_m, r_max_m, packing)
+        except FormationError as exc:
+            raise UsageError(f"--r-min {r_min_m:g} --r-max {r_max_m:g}: {exc}") from None

@@ -8,7 +8,6 @@ run the figures and ``report.md`` are (re)written from every stored trial.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shlex
 import sys
@@ -17,7 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, check_formation
 from mavlink_sim.experiments.grid import (
     DEFAULT_P_RANGE,
     PLUMES,
@@ -84,12 +83,10 @@ def _parsed(parse: Callable, text: str, option: str):
         raise UsageError(f"{option} {text!r}: {exc}") from None
 
 
-def _sim_config(args: argparse.Namespace) -> SimConfig:
-    for option, value in (("--r-min", args.r_min), ("--r-max", args.r_max)):
-        if not (math.isfinite(value) and value > 0):
-            raise UsageError(f"{option} must be a positive number of metres, got {value:g}")
-    if args.r_min > args.r_max:
-        raise UsageError(f"--r-min {args.r_min:g} is larger than --r-max {args.r_max:g}")
+def _sim_config(args: argparse.Namespace, sizes: list[int]) -> SimConfig:
+    """The simulation settings, checked for every swarm size flown (before a trial starts:
+    the workers would fail far from the command line)."""
+    check_formation(sizes, args.r_min, args.r_max, drones_flag="--sizes")
     if args.max_ticks < 1:
         raise UsageError(f"--max-ticks must be at least 1, got {args.max_ticks}")
     return SimConfig(r_min_m=args.r_min, r_max_m=args.r_max, max_ticks=args.max_ticks)
@@ -161,13 +158,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     sizes = _parsed(parse_sizes, args.sizes, "--sizes") if args.sizes is not None else None
     p_values = _parsed(parse_probabilities, args.p, "--p") if args.p is not None else None
-    sim_config = _sim_config(args)
     _check_where(args)
     try:
         experiments = define_experiments(names, trials=args.trials, sizes=sizes,
                                          p_values=p_values, plume=args.plume)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    sim_config = _sim_config(args, sorted({n for e in experiments for n in e.sizes}))
     out = Path(args.out)
     started_s = time.perf_counter()
     try:

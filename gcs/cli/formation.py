@@ -12,7 +12,7 @@ import math
 import sys
 from typing import Any, TextIO
 
-from gcs.cli.common import UsageError, new_output_file
+from gcs.cli.common import UsageError, check_formation, new_output_file
 from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
 from gcs.plots import FormationState
 
@@ -147,6 +147,7 @@ def build_report(
         UsageError: for impossible geometry or ids that are not (or no longer) in the
             formation.
     """
+    check_formation(n_drones, r_min_m, r_max_m, packing)
     if comm_range_m is not None and not (math.isfinite(comm_range_m) and comm_range_m > 0):
         raise UsageError(f"--comm-range must be a positive number of metres, got {comm_range_m}")
     if not math.isfinite(rotation_deg):

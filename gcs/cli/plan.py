@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.cli.common import UsageError, new_output_dir
+from gcs.cli.common import UsageError, check_formation, new_output_dir
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
@@ -174,8 +174,7 @@ def build_request(args: argparse.Namespace) -> PlanRequest:
     """
     from gcs.config import ConfigError, load_config
 
-    for value, flag in ((args.r_min, "--r-min"), (args.r_max, "--r-max"),
-                        (args.altitude, "--altitude"), (args.search_radius, "--search-radius"),
+    for value, flag in ((args.altitude, "--altitude"), (args.search_radius, "--search-radius"),
                         (args.speed, "--speed"), (args.battery_s, "--battery-s"),
                         (args.fence_radius, "--fence-radius"), (args.fence_alt, "--fence-alt"),
                         (args.radio_range, "--radio-range"), (args.rtl_alt, "--rtl-alt")):
@@ -185,8 +184,6 @@ def build_request(args: argparse.Namespace) -> PlanRequest:
         raise UsageError(f"--speed must be in [0.2, 20] m/s (ArduCopter WPNAV_SPEED), got {args.speed:g}")
     if not (math.isfinite(args.reserve_pct) and 0 <= args.reserve_pct < 100):
         raise UsageError(f"--reserve-pct must be in [0, 100), got {args.reserve_pct:g}")
-    if args.drones is not None and args.drones < 1:
-        raise UsageError(f"--drones must be >= 1, got {args.drones}")
     if args.no_fence and (args.fence_radius is not None or args.fence_alt is not None):
         raise UsageError("--no-fence cannot be combined with --fence-radius or --fence-alt")
     home = parse_home(args.home) if args.home is not None else None
@@ -214,10 +211,12 @@ def build_request(args: argparse.Namespace) -> PlanRequest:
         raise UsageError("--home LAT,LON,ALT is required (or [mission] origin in --config)")
     home = GlobalPoint(*cfg.mission.origin)
     listed = cfg.mission.vehicles
-    drones = args.drones or cfg.mission.expect_vehicles or len(listed)
-    if not drones:
+    drones = args.drones if args.drones is not None else (
+        cfg.mission.expect_vehicles or len(listed))
+    if not drones and args.drones is None:
         raise UsageError("--drones N is required (or [mission] vehicles in --config)")
     sysids = tuple(listed) if len(listed) == drones else None
+    check_formation(drones, cfg.survey.r_min_m, cfg.survey.r_max_m, cfg.survey.packing)
 
     zones = ()
     if args.fence_file:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from decimal import Decimal
 
 from mavlink_sim.experiments.trials import TrialSpec
+from mavlink_sim.wire import MAX_VEHICLES
 
 __all__ = [
     "EXPERIMENT_NAMES",
@@ -208,6 +209,8 @@ def _parse_size(text: str) -> int:
     size = int(text)
     if size < 1:
         raise ValueError(f"swarm size {size} is below 1")
+    if size > MAX_VEHICLES:  # checked before a range is expanded: "1-100000000" is refused
+        raise ValueError(f"swarm size {size} is above {MAX_VEHICLES} (MAVLink system ids 1..254)")
     return size
 
 

@@ -1,9 +1,18 @@
 """The LoCUS formation: slots, the balanced range-limited tree, heirs and recovery."""
 
 from missions.locus.formation import Formation, Link, Move, MoveReason, safe_route_length_m
-from missions.locus.slots import FormationError, Packing, SlotLayout, level_size
+from missions.locus.slots import (
+    SLOTS_PER_DRONE,
+    FormationError,
+    Packing,
+    SlotLayout,
+    check_layout_size,
+    level_size,
+    max_layout_slots,
+)
 
 __all__ = [
+    "SLOTS_PER_DRONE",
     "Formation",
     "FormationError",
     "Link",
@@ -11,6 +20,8 @@ __all__ = [
     "MoveReason",
     "Packing",
     "SlotLayout",
+    "check_layout_size",
     "level_size",
+    "max_layout_slots",
     "safe_route_length_m",
 ]

@@ -50,7 +50,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from missions.locus.slots import FormationError, Packing, SlotLayout
+from missions.locus.slots import FormationError, Packing, SlotLayout, check_layout_size
 
 __all__ = ["Formation", "Link", "Move", "MoveReason", "safe_route_length_m"]
 
@@ -113,7 +113,8 @@ class Formation:
             ``packing`` are then taken from it and must not be given).
 
     Raises:
-        FormationError: for impossible geometry or a non-positive drone count.
+        FormationError: for impossible geometry, a non-positive drone count, or a layout
+            over the slot budget (:func:`~missions.locus.slots.check_layout_size`).
     """
 
     def __init__(
@@ -133,6 +134,7 @@ class Formation:
         if layout is None:
             if r_min_m is None or r_max_m is None:
                 raise FormationError("give r_min_m and r_max_m, or a layout")
+            check_layout_size(int(n_drones), r_min_m, r_max_m, packing)  # before building
             layout = SlotLayout.build(r_min_m, r_max_m, packing, min_slots=int(n_drones))
         elif r_min_m is not None or r_max_m is not None:
             raise FormationError("give either r_min_m/r_max_m or a layout, not both")

@@ -30,6 +30,14 @@ of a turn, so the nearest parent is found with exact integer arithmetic: ties ar
 never floating-point accidents. The layout depends only on ``(r_min, r_max, packing)`` and
 the number of levels; a layout with more levels extends one with fewer, slot for slot.
 
+What is built is bounded by what is flown: a layout for ``N`` drones holds at most
+:data:`SLOTS_PER_DRONE` slots per drone (:func:`check_layout_size`, counted before anything
+is built). Only the outermost shell has empty slots, and it grows with ``r_max / r_min``
+(level 1 alone holds about ``2 * pi * r_max / r_min``); past that budget nearly all of it
+would stay empty -- the drones bunched ``r_min`` apart on a sliver of one shell -- while
+every formation operation pays for every slot (``r_max / r_min = 1e6`` is 6.3 million
+slots for any swarm).
+
 The layout is a plain value: it never changes once built. Rotating or translating the
 formation (:meth:`SlotLayout.positions`) moves the slots in the world without touching the
 tree.
@@ -46,15 +54,23 @@ from typing import Sequence
 import numpy as np
 
 __all__ = [
+    "SLOTS_PER_DRONE",
     "FormationError",
     "Packing",
     "SlotLayout",
+    "check_layout_size",
     "level_size",
+    "max_layout_slots",
 ]
 
 # Relative slack added before flooring a slot count, so that quotients that are exact
 # integers in real arithmetic (2*pi / asin(1/2) == 12) are not lost to rounding.
 _COUNT_EPSILON = 1e-9
+
+SLOTS_PER_DRONE = 256
+"""Most slots a layout may hold per drone flown (see the module docstring): 254 drones
+(every MAVLink system id) get 65,024 slots, built in well under a second; ``r_max / r_min``
+up to about 80 is always accepted, and up to about 40 * N for N drones."""
 
 
 class FormationError(ValueError):
@@ -96,18 +112,77 @@ def level_size(level: int, r_min_m: float, r_max_m: float, packing: Packing | st
     packing = Packing(packing)
     if level < 0:
         raise FormationError(f"level must be >= 0, got {level}")
+    count = _level_count(level, r_min_m, r_max_m, packing)
+    if count is None:
+        raise FormationError(
+            f"r_max / r_min = {r_max_m / r_min_m:g} is too large: level {level} would hold "
+            "more slots than a float can count"
+        )
+    return count
+
+
+def _level_count(level: int, r_min_m: float, r_max_m: float, packing: Packing) -> int | None:
+    """:func:`level_size` for checked arguments; ``None`` when the count is beyond floats
+    (``r_min / radius`` underflows to 0 or the quotient overflows)."""
     if level == 0:
         return 1
     radius = level * r_max_m
+    ratio = r_min_m / radius if packing is Packing.PAPER else r_min_m / (2.0 * radius)
+    if not ratio > 0 or not math.isfinite(radius):
+        return None
     if packing is Packing.PAPER:
-        quotient = 2.0 * math.pi / math.asin(min(1.0, r_min_m / radius))
-        return math.floor(quotient * (1.0 + _COUNT_EPSILON))
-    quotient = math.pi / math.asin(r_min_m / (2.0 * radius))
+        quotient = 2.0 * math.pi / math.asin(min(1.0, ratio))
+        return math.floor(quotient * (1.0 + _COUNT_EPSILON)) if math.isfinite(quotient) else None
+    quotient = math.pi / math.asin(ratio)
+    if not math.isfinite(quotient):
+        return None
     count = math.floor(quotient * (1.0 + _COUNT_EPSILON))
     # The epsilon may only restore an exact integer: never accept a chord visibly short.
     while count > 1 and 2.0 * radius * math.sin(math.pi / count) < r_min_m * (1.0 - 1e-12):
         count -= 1
     return count
+
+
+def max_layout_slots(n_drones: int) -> int:
+    """Most slots a layout for ``n_drones`` drones may hold: :data:`SLOTS_PER_DRONE` each."""
+    return SLOTS_PER_DRONE * max(1, int(n_drones))
+
+
+def check_layout_size(
+    n_drones: int, r_min_m: float, r_max_m: float, packing: Packing | str = Packing.PAPER
+) -> int:
+    """Check, before building anything, that the layout for ``n_drones`` drones fits
+    :func:`max_layout_slots`; the levels are counted one by one and the count stops as soon
+    as it exceeds the budget, so this is quick however absurd the geometry.
+
+    Args:
+        n_drones: drones flown (>= 1).
+        r_min_m, r_max_m, packing: the geometry (see :func:`level_size`).
+
+    Returns:
+        The number of slots the layout holds (the fewest whole shells for ``n_drones``).
+
+    Raises:
+        FormationError: bad geometry, or a layout over the budget; the message names
+            ``r_max / r_min``, the slots it would need and the limit.
+    """
+    _check_geometry(r_min_m, r_max_m)
+    packing = Packing(packing)
+    limit = max_layout_slots(n_drones)
+    total, level = 1, 0
+    while total < n_drones:
+        level += 1
+        count = _level_count(level, r_min_m, r_max_m, packing)
+        total = None if count is None else total + count
+        if total is None or total > limit:
+            need = ("more slots than a float can count" if total is None
+                    else f"{total} slots" if total < 10**9 else f"about {float(total):.2g} slots")
+            raise FormationError(
+                f"r_max / r_min = {r_max_m / r_min_m:g} would need {need} for {n_drones} "
+                f"drones; at most {SLOTS_PER_DRONE} slots per drone ({limit}) are built: "
+                "bring r_max closer to r_min"
+            )
+    return total
 
 
 def _nearest_parents(n_child: int, n_parent: int, parent_start: int) -> np.ndarray:
