@@ -9,11 +9,12 @@ far, losses and heals. Events (contact, losses, heals, the end) scroll above it.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
 from typing import TextIO
+
+from mavlink_sim import strict_json
 
 __all__ = ["Display"]
 
@@ -54,7 +55,8 @@ class Display:
     def event(self, t_s: float, text: str, **fields) -> None:
         if self.style == "json":
             doc = {"t_s": round(t_s, 3), "event": text, **fields}
-            self.stream.write(json.dumps(doc, default=str) + "\n")
+            # a missing reading (NaN) is null: every line stays strict JSON for the reader
+            self.stream.write(strict_json.dumps(doc, nonfinite="null", default=str) + "\n")
             self.stream.flush()
         elif self.style == "table" and self._console is not None:
             self._console.print(f"[dim]{t_s:8.1f} s[/dim]  {text}")

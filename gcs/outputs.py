@@ -27,7 +27,6 @@ import csv
 import dataclasses
 import enum
 import io
-import json
 import math
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -36,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, TrackPoint
+from mavlink_sim import strict_json
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = [
@@ -116,7 +116,7 @@ def _jsonable(obj):
 
 
 def _dumps(data) -> str:
-    return json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
+    return strict_json.dumps(_jsonable(data), indent=2) + "\n"
 
 
 def _frame(record: FlightRecord) -> LocalFrame:
@@ -557,8 +557,7 @@ def write_run_folder(record: FlightRecord, out_dir: Path) -> dict[str, Path]:
     # Build the text first, so a bad record fails before anything lands on disk.
     texts = {
         "csv": _csv_text(record.samples),
-        "geojson": json.dumps(build_geojson(record), allow_nan=False,
-                              separators=(",", ":")) + "\n",
+        "geojson": strict_json.dumps(build_geojson(record), compact=True) + "\n",
         "summary": _dumps(build_summary(record)),
     }
     for key, text in texts.items():

@@ -70,6 +70,9 @@ __all__ = [
     "CLIMB_SPEED_M_S",
     "DESCENT_SPEED_M_S",
     "LAND_SPEED_M_S",
+    "MAX_BATTERY_S",
+    "MAX_HEIGHT_M",
+    "MAX_MISSION_ITEMS",
     "RTL_LOITER_S",
     "Fence",
     "FenceZone",
@@ -98,6 +101,14 @@ FENCE_CHECK_STEP_M = 2.0
 """Tracks are checked against the fence at points this far apart, metres."""
 RALLY_LIMIT_M = 300.0
 """ArduPilot ``RALLY_LIMIT_KM`` default (0.3 km): a farther rally point is not used, metres."""
+MAX_BATTERY_S = 86_400.0
+"""Longest battery endurance accepted, seconds: a day (no battery multirotor comes close;
+the Dragonfly flies an hour)."""
+MAX_HEIGHT_M = 10_000.0
+"""Highest altitude above home accepted (survey, RTL, fence ceiling), metres: MAVLink
+carries altitudes as float32, and no multirotor survey climbs 10 km above its home."""
+MAX_MISSION_ITEMS = 65_535
+"""Most items in one vehicle's mission: MAVLink's MISSION_COUNT counts in a uint16."""
 
 
 class PlanError(ValueError):
@@ -215,6 +226,29 @@ class PlanRequest:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise PlanError(f"{name} must be a number >= 0, got {value!r}")
+        if self.battery_s > MAX_BATTERY_S:
+            raise PlanError(f"battery endurance {self.battery_s:g} s is over a day "
+                            f"({MAX_BATTERY_S:g} s): no battery multirotor flies that long")
+        if self.sample_s > self.battery_s:
+            raise PlanError(f"sampling time {self.sample_s:g} s per waypoint is longer than "
+                            f"the battery lasts ({self.battery_s:g} s)")
+        for name in ("altitude_m", "rtl_alt_base_m", "rtl_alt_step_m"):
+            if getattr(self, name) > MAX_HEIGHT_M:
+                raise PlanError(f"{name} {getattr(self, name):g} m is above the "
+                                f"{MAX_HEIGHT_M:g} m a survey may fly above home")
+        if self.fence.alt_max_m is not None and not (
+                math.isfinite(self.fence.alt_max_m) and 0 < self.fence.alt_max_m <= MAX_HEIGHT_M):
+            raise PlanError(f"fence ceiling must be in (0, {MAX_HEIGHT_M:g}] m above home, "
+                            f"got {self.fence.alt_max_m:g}")
+        # No search reaches farther than a vehicle can fly out and back on one battery.
+        reach_m = self.speed_m_s * self.battery_s / 2.0
+        if self.search_radius_m > reach_m:
+            raise PlanError(
+                f"search radius {self.search_radius_m:g} m is beyond one battery's out-and-back "
+                f"range: {self.speed_m_s:g} m/s x {self.battery_s:g} s / 2 = {reach_m:.0f} m")
+        if self.fence.radius_m is not None and not (
+                math.isfinite(self.fence.radius_m) and self.fence.radius_m > 0):
+            raise PlanError(f"fence radius must be a positive number, got {self.fence.radius_m:g}")
         if not 0 <= self.reserve_fraction < 1:
             raise PlanError(f"reserve_fraction must be in [0, 1), got {self.reserve_fraction!r}")
         if self.radio_range_m is not None and not (
@@ -431,6 +465,12 @@ def build_plan(req: PlanRequest) -> Plan:
         start = (0.0, 0.0)
     spiral = ArchimedeanSpiral.for_formation(start, full, req.r_max_m)
     n_spiral = spiral.waypoints_to_radius(req.search_radius_m)
+    items = len(fixed) + n_spiral + 5  # home, take-off, speed, the route, RTL
+    if items > MAX_MISSION_ITEMS:  # counted before any waypoint is built
+        raise PlanError(
+            f"the spiral to {req.search_radius_m:g} m needs {items} mission items per vehicle "
+            f"(arms {2 * spiral.r_s_m:g} m apart); MAVLink missions hold at most "
+            f"{MAX_MISSION_ITEMS}: reduce the search radius or widen r_max")
     centre = np.vstack([fixed, spiral.points(0, n_spiral + 1)])
     n_fixed = len(fixed)
 

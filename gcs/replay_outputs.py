@@ -37,6 +37,7 @@ import numpy as np
 
 from gcs.outputs import _jsonable
 from gcs.replay import Reconstruction, ScanStats, Table
+from mavlink_sim import strict_json
 from mavlink_sim.wire import mavlink as M
 from missions.geo import GlobalPoint, LocalFrame
 
@@ -491,7 +492,7 @@ def _as_rows(samples, tracks) -> ReplayRows:
 
 
 def _dumps(obj) -> str:
-    return json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":"))
+    return strict_json.dumps(_jsonable(obj), compact=True)
 
 
 def _track_feature_text(rows: ReplayRows, sysid: int) -> Iterator[str]:
@@ -743,7 +744,7 @@ def write_replay_folder(out_dir: Path, summary: dict, samples: ReplayRows | np.n
             raise FileExistsError(f"{p} already exists; not overwriting it")
     rows = _as_rows(samples, tracks)
     writers = {
-        "summary": lambda f: f.write(json.dumps(summary, indent=2, allow_nan=False) + "\n"),
+        "summary": lambda f: f.write(strict_json.dumps(summary, indent=2) + "\n"),
         "samples": lambda f: _write_csv(f, SAMPLE_FIELDS, rows.samples()),
         "tracks": lambda f: _write_csv(f, TRACK_FIELDS, rows.tracks()),
         "geojson": lambda f: f.writelines(_geojson_text(rows, None, summary)),

@@ -563,15 +563,15 @@ def test_a_cut_inside_the_last_header_is_a_truncated_tail(own_flight, tmp_path):
 def test_unreadable_and_missing_files(tmp_path, capsys):
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
-    assert main(["replay", str(empty)]) == 1
+    assert main(["replay", str(empty)]) == 2  # refused as input, before any replay
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no MAVLink frame" in err
+    assert err.count("\n") == 1 and "is empty: no MAVLink frames" in err
     junk = tmp_path / "junk.tlog"
     junk.write_bytes(np.random.default_rng(5).bytes(5000))  # seeded: same every run
     assert main(["replay", str(junk)]) == 1
     assert main(["replay", str(tmp_path / "nope.tlog")]) == 2
     assert "no such file" in capsys.readouterr().err
-    assert main(["replay", str(empty), "--from", "5", "--to", "2"]) == 2
+    assert main(["replay", str(junk), "--from", "5", "--to", "2"]) == 2
 
 
 # --------------------------------------------------------------------------- outputs

@@ -16,6 +16,7 @@ __all__ = [
     "OneLineParser",
     "UsageError",
     "check_formation",
+    "input_file",
     "new_output_dir",
     "new_output_file",
 ]
@@ -92,3 +93,38 @@ def check_formation(drones: int | Iterable[int], r_min_m: float, r_max_m: float,
             check_layout_size(n, r_min_m, r_max_m, packing)
         except FormationError as exc:
             raise UsageError(f"--r-min {r_min_m:g} --r-max {r_max_m:g}: {exc}") from None
+
+
+def input_file(path: str, *, flag: str = "", what: str = "file",
+               empty: str = "is empty") -> Path:
+    """Check that ``path`` names a non-empty regular file; says what is wrong ("no such
+    file", "is a directory", "is not a regular file", ``empty``) otherwise.
+
+    Args:
+        path: as the user typed it (named in the message, after ``flag`` if given).
+        flag: the option that named it, e.g. ``"--fence-file"``.
+        what: what the file should be, for "is a directory, not a ..." (e.g. "telemetry log").
+        empty: the words for an empty file (e.g. "is empty: no MAVLink frames").
+
+    Raises:
+        UsageError: one line.
+    """
+    name = f"{flag} {path}" if flag else path
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        missing = None if p.parent.is_dir() else p.parent
+        raise UsageError(f"{name}: no such file" + (
+            "" if missing is None else f" (folder {missing} does not exist)")) from None
+    except NotADirectoryError:
+        raise UsageError(f"{name}: no such file (a part of the path is a file)") from None
+    except OSError as exc:
+        raise UsageError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    if p.is_dir():
+        raise UsageError(f"{name} is a directory, not a {what}")
+    if not p.is_file():
+        raise UsageError(f"{name} is not a regular file (a device, pipe or socket)")
+    if st.st_size == 0:
+        raise UsageError(f"{name} {empty}")
+    return p

@@ -7,14 +7,14 @@ The report is built once as a plain document (:func:`build_report`); the text ta
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import Any, TextIO
 
 from gcs.cli.common import UsageError, check_formation, new_output_file
-from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
 from gcs.plots import FormationState
+from mavlink_sim import strict_json
+from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
 
 __all__ = ["add_parser", "build_report", "parse_fail_group", "run"]
 
@@ -266,8 +266,7 @@ def run(args: argparse.Namespace) -> int:
         rotation_deg=args.rotation_deg,
     )
     if args.json:
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(strict_json.dumps(report, indent=2) + "\n")
     else:
         print_report(report, sys.stdout)
     if plot_path is not None:

@@ -10,13 +10,12 @@ flags override them, as for ``locus fly``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.cli.common import UsageError, check_formation, new_output_dir
+from gcs.cli.common import UsageError, check_formation, input_file, new_output_dir
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
@@ -33,6 +32,7 @@ from gcs.plan_formats import (
     vehicle_file_stem,
     wpl_text,
 )
+from mavlink_sim import strict_json
 from missions.geo import GlobalPoint
 from missions.locus import Packing
 
@@ -156,6 +156,7 @@ def _positive(value: float | None, flag: str, *, zero_ok: bool = False) -> None:
 
 
 def _read(path: str, flag: str) -> tuple[str, str]:
+    input_file(path, flag=flag, what="plan or waypoint file")
     try:
         return Path(path).read_text(encoding="utf-8"), path
     except FileNotFoundError:
@@ -277,14 +278,14 @@ def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False) -> dict[str,
     for v in plan.vehicles:
         stem = vehicle_file_stem(v)
         _write(out / f"{stem}.waypoints", wpl_text(mission_items(plan, v)))
-        _write(out / f"{stem}.plan", json.dumps(qgc_plan_doc(plan, v), indent=2) + "\n")
+        _write(out / f"{stem}.plan", strict_json.dumps(qgc_plan_doc(plan, v), indent=2) + "\n")
         files[v.sysid] = {"waypoints": f"{stem}.waypoints", "plan": f"{stem}.plan"}
     fleet_files = {"manifest": MANIFEST, "geojson": GEOJSON, "kml": KML}
     for key, name, items in (("fence", FENCE, fence_items(plan)), ("rally", RALLY, rally_items(plan))):
         if items:  # for MAVProxy's `fence load` / `rally load`
             _write(out / name, wpl_text(items))
             fleet_files[key] = name
-    _write(out / GEOJSON, json.dumps(geojson_doc(plan)) + "\n")
+    _write(out / GEOJSON, strict_json.dumps(geojson_doc(plan)) + "\n")
     _write(out / KML, kml_text(plan))
     manifest = manifest_doc(plan, files)
     manifest["files"] = fleet_files
@@ -293,7 +294,7 @@ def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False) -> dict[str,
 
         plot_plan(plan, out / MAP)
         manifest["files"]["map"] = MAP
-    _write(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    _write(out / MANIFEST, strict_json.dumps(manifest, indent=2) + "\n")
     return manifest
 
 
@@ -370,8 +371,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     manifest = write_outputs(plan, out_dir, draw_map=args.map)
     if args.json:
-        json.dump({**manifest, "out_dir": str(out_dir)}, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(strict_json.dumps({**manifest, "out_dir": str(out_dir)}, indent=2) + "\n")
     else:
         print_summary(plan, manifest, out_dir, sys.stdout)
     return 0

@@ -8,13 +8,13 @@ to ``--out DIR``. ``--play URL`` re-sends the frames at the recorded pace instea
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
 from pathlib import Path
 
-from gcs.cli.common import UsageError, new_output_dir
+from gcs.cli.common import UsageError, input_file, new_output_dir
+from mavlink_sim import strict_json
 
 __all__ = ["add_parser", "run"]
 
@@ -65,9 +65,7 @@ def _times(text: str | None) -> list[float] | None:
 
 
 def _check(args) -> Path:
-    path = Path(args.tlog)
-    if not path.is_file():
-        raise UsageError(f"{args.tlog}: no such file")
+    path = input_file(args.tlog, what="telemetry log", empty="is empty: no MAVLink frames")
     for name, v in (("--from", args.from_s), ("--to", args.to_s)):
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise UsageError(f"{name} must be a time >= 0 s, got {v:g}")
@@ -175,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"locus replay: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_UNREADABLE
     if args.json:
-        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+        sys.stdout.write(strict_json.dumps(summary) + "\n")
     else:
         print(summary_text(summary))
         if out is not None:

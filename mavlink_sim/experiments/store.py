@@ -27,6 +27,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, Iterable
 
+from mavlink_sim import strict_json
 from mavlink_sim.experiments.trials import TrialRecord
 
 __all__ = ["CONFIG_FILE", "TRIALS_FILE", "ResultStore", "StoreError", "read_records"]
@@ -133,7 +134,7 @@ class ResultStore:
 
     def __init__(self, folder: str | Path, config: dict[str, Any]) -> None:
         self.folder = Path(folder)
-        self.config = json.loads(json.dumps(config))  # as it reads back from the file
+        self.config = json.loads(strict_json.dumps(config))  # as it reads back from the file
         self._file: io.BufferedWriter | None = None
         self.records: list[TrialRecord] = []
         self._open()
@@ -170,8 +171,7 @@ class ResultStore:
         else:
             tmp = self.folder / _CONFIG_TMP
             with open(tmp, "w") as f:
-                json.dump(self.config, f, indent=2)
-                f.write("\n")
+                f.write(strict_json.dumps(self.config, indent=2) + "\n")
                 f.flush()
                 os.fsync(f.fileno())
             tmp.replace(self.config_path)
