@@ -32,6 +32,10 @@ from mavlink_sim.experiments.trials import SimConfig, TrialRecord
 __all__ = ["add_parser", "run"]
 
 EXIT_INTERRUPTED = 130
+MAX_TRIALS = 100_000
+"""Most trials per point: a thousand times the paper's 100 (beyond it the run is days)."""
+MAX_TICKS = 10_000_000
+"""Longest trial time limit, ticks of 1/16 s: 7.2 simulated days, ten times the paper's."""
 REPORT_FILE = "report.md"
 
 
@@ -87,12 +91,26 @@ def _sim_config(args: argparse.Namespace, sizes: list[int]) -> SimConfig:
     """The simulation settings, checked for every swarm size flown (before a trial starts:
     the workers would fail far from the command line)."""
     check_formation(sizes, args.r_min, args.r_max, drones_flag="--sizes")
-    if args.max_ticks < 1:
-        raise UsageError(f"--max-ticks must be at least 1, got {args.max_ticks}")
+    if not 1 <= args.max_ticks <= MAX_TICKS:
+        raise UsageError(f"--max-ticks must be in 1..{MAX_TICKS} (10^7 ticks of 1/16 s are "
+                         f"7.2 simulated days, ten times the paper's limit), got {args.max_ticks}")
     return SimConfig(r_min_m=args.r_min, r_max_m=args.r_max, max_ticks=args.max_ticks)
 
 
+def _check_out(path: str) -> None:
+    """Before any work: ``--out`` is a folder or a new one in an existing folder (a typo
+    never creates a chain of folders); what may be in it the results store checks."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {path}: exists and is not a folder")
+    if not out.exists() and not out.parent.is_dir():
+        raise UsageError(f"--out {path}: folder {out.parent} does not exist")
+
+
 def _check_where(args: argparse.Namespace) -> None:
+    if args.trials > MAX_TRIALS:  # "at least 1" is the grid's check
+        raise UsageError(f"--trials {args.trials}: at most {MAX_TRIALS} per point (the paper "
+                         "runs 100)")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.workers is not None and args.scheduler is not None:
@@ -152,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
     from mavlink_sim.experiments.figures import write_figures
     from mavlink_sim.experiments.report import write_report
 
+    _check_out(args.out)
     try:
         names = parse_experiment_names(args.experiments)
     except ValueError as exc:
