@@ -8,7 +8,6 @@ run the figures and ``report.md`` are (re)written from every stored trial.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shlex
 import sys
@@ -17,7 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, check_formation
 from mavlink_sim.experiments.grid import (
     DEFAULT_P_RANGE,
     PLUMES,
@@ -33,6 +32,10 @@ from mavlink_sim.experiments.trials import SimConfig, TrialRecord
 __all__ = ["add_parser", "run"]
 
 EXIT_INTERRUPTED = 130
+MAX_TRIALS = 100_000
+"""Most trials per point: a thousand times the paper's 100 (beyond it the run is days)."""
+MAX_TICKS = 10_000_000
+"""Longest trial time limit, ticks of 1/16 s: 7.2 simulated days, ten times the paper's."""
 REPORT_FILE = "report.md"
 
 
@@ -84,18 +87,30 @@ def _parsed(parse: Callable, text: str, option: str):
         raise UsageError(f"{option} {text!r}: {exc}") from None
 
 
-def _sim_config(args: argparse.Namespace) -> SimConfig:
-    for option, value in (("--r-min", args.r_min), ("--r-max", args.r_max)):
-        if not (math.isfinite(value) and value > 0):
-            raise UsageError(f"{option} must be a positive number of metres, got {value:g}")
-    if args.r_min > args.r_max:
-        raise UsageError(f"--r-min {args.r_min:g} is larger than --r-max {args.r_max:g}")
-    if args.max_ticks < 1:
-        raise UsageError(f"--max-ticks must be at least 1, got {args.max_ticks}")
+def _sim_config(args: argparse.Namespace, sizes: list[int]) -> SimConfig:
+    """The simulation settings, checked for every swarm size flown (before a trial starts:
+    the workers would fail far from the command line)."""
+    check_formation(sizes, args.r_min, args.r_max, drones_flag="--sizes")
+    if not 1 <= args.max_ticks <= MAX_TICKS:
+        raise UsageError(f"--max-ticks must be in 1..{MAX_TICKS} (10^7 ticks of 1/16 s are "
+                         f"7.2 simulated days, ten times the paper's limit), got {args.max_ticks}")
     return SimConfig(r_min_m=args.r_min, r_max_m=args.r_max, max_ticks=args.max_ticks)
 
 
+def _check_out(path: str) -> None:
+    """Before any work: ``--out`` is a folder or a new one in an existing folder (a typo
+    never creates a chain of folders); what may be in it the results store checks."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {path}: exists and is not a folder")
+    if not out.exists() and not out.parent.is_dir():
+        raise UsageError(f"--out {path}: folder {out.parent} does not exist")
+
+
 def _check_where(args: argparse.Namespace) -> None:
+    if args.trials > MAX_TRIALS:  # "at least 1" is the grid's check
+        raise UsageError(f"--trials {args.trials}: at most {MAX_TRIALS} per point (the paper "
+                         "runs 100)")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.workers is not None and args.scheduler is not None:
@@ -155,19 +170,20 @@ def run(args: argparse.Namespace) -> int:
     from mavlink_sim.experiments.figures import write_figures
     from mavlink_sim.experiments.report import write_report
 
+    _check_out(args.out)
     try:
         names = parse_experiment_names(args.experiments)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     sizes = _parsed(parse_sizes, args.sizes, "--sizes") if args.sizes is not None else None
     p_values = _parsed(parse_probabilities, args.p, "--p") if args.p is not None else None
-    sim_config = _sim_config(args)
     _check_where(args)
     try:
         experiments = define_experiments(names, trials=args.trials, sizes=sizes,
                                          p_values=p_values, plume=args.plume)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    sim_config = _sim_config(args, sorted({n for e in experiments for n in e.sizes}))
     out = Path(args.out)
     started_s = time.perf_counter()
     try:
