@@ -264,3 +264,17 @@ def test_kill_9_of_fly_takes_its_emulator_with_it(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: str(d), "is a directory"),
+    (lambda d: str(d / "no" / "such" / "stats.json"), "does not exist"),
+    (lambda d: (d / "mine.json").write_text("keep") and str(d / "mine.json"), "already exists"),
+])
+def test_sim_checks_its_stats_file_before_it_runs(make, message, tmp_path):
+    path = make(tmp_path)
+    res = run_locus("sim", "--vehicles", "1", "--duration", "100000", "--stats-json", path, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr and "Traceback" not in res.stderr
+    if path.endswith("mine.json"):
+        assert Path(path).read_text() == "keep"

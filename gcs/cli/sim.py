@@ -8,7 +8,6 @@ instance k does on 5760 + 10 k). Faults are scheduled in simulated seconds.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import signal
@@ -260,6 +259,8 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
             raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {value:g}")
     if not (math.isfinite(args.co2_noise) and args.co2_noise >= 0):
         raise UsageError(f"--co2-noise must be >= 0, got {args.co2_noise:g}")
+    if args.spacing > 1000:
+        raise UsageError(f"--spacing must be at most 1000 m (a launch grid on one field), got {args.spacing:g}")
     if args.speedup > 1000:
         raise UsageError(f"--speedup must be at most 1000, got {args.speedup:g}")
     source = tuple(_floats(args.source, 2, "--source"))
@@ -303,8 +304,10 @@ def _check_output_file(path: str, option: str) -> None:
         raise UsageError(f"{option} {path}: is a directory")
     if not p.parent.is_dir():
         raise UsageError(f"{option} {path}: folder {p.parent} does not exist")
-    if not os.access(p.parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise UsageError(f"{option} {path}: not writable")
+    if p.exists():
+        raise UsageError(f"{option} {path}: already exists (not overwritten)")
+    if not os.access(p.parent, os.W_OK):
+        raise UsageError(f"{option} {path}: folder {p.parent} is not writable")
 
 
 def _exit_with_parent(parent_pid: int, stop: threading.Event) -> None:
@@ -409,8 +412,10 @@ def run(args: argparse.Namespace) -> int:
         stats = swarm.stats()
         swarm.close()
     if args.stats_json:
-        with open(args.stats_json, "w") as fh:
-            json.dump(stats, fh, indent=2)
+        from mavlink_sim import strict_json
+
+        with open(args.stats_json, "x") as fh:
+            fh.write(strict_json.dumps(stats, indent=2, nonfinite="null") + "\n")
     if not args.quiet:
         print(f"locus sim: stopped at t = {stats['sim_time_s']:.1f} s simulated "
               f"(slip {stats['slip_s']:.2f} s)", file=sys.stderr)
