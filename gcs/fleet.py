@@ -6,9 +6,17 @@ Vehicles are discovered by HEARTBEAT (an autopilot, component 1). Each gets a
 :class:`VehicleState` that telemetry keeps current (mode, armed, position, home, battery,
 GPS, last CO2 reading) and a :class:`LinkMonitor`, the pure link-state machine::
 
-    CONNECTED --(no heartbeat for stale_s)--> STALE --(no heartbeat for lost_s)--> LOST
-        ^                                                                        |
-        +-------------------------- heartbeat --------------------------------+
+    CONNECTED --(nothing heard for stale_s)--> STALE --(nothing heard for lost_s)--> LOST
+        ^                                                                          |
+        +------------------- a frame from the vehicle's autopilot ----------------+
+
+Every accepted frame from the vehicle's autopilot component counts as "heard" (its
+heartbeat, its position stream, an acknowledgement), as QGroundControl and MAVProxy judge
+a link; frames from other components of the system (a companion computer) do not. Before
+the watchdog declares a vehicle STALE or LOST it lets the links read what is already
+waiting in their sockets (:meth:`Fleet.catch_up`), so a ground station that was itself
+stalled by a busy machine judges its vehicles on what they sent, not on what it had not
+yet read.
 
 Thresholds (2.5 s and 5 s by default) are measured on the injected clock, so they are
 simulated seconds when the swarm is emulated at speed-up. A second autopilot claiming a
@@ -306,6 +314,13 @@ class Fleet:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             v.statustexts.append((self.clock.now(), text))
             log.info("vehicle %d: %s", src, text)
+        if mtype != "HEARTBEAT" and msg.get_srcComponent() == wire.COMPONENT_AUTOPILOT:
+            # any frame from its autopilot shows the vehicle is there, as QGroundControl and
+            # MAVProxy judge a link: on a lossy radio five heartbeats in a row go missing
+            # far more often than every frame of five seconds of telemetry
+            change = v.monitor.heartbeat(self.clock.now())
+            if change is not None:
+                self._state_changed(v, change)
         for cb in self.listeners:
             cb(v, msg)
 

@@ -278,3 +278,48 @@ def test_sim_checks_its_stats_file_before_it_runs(make, message, tmp_path):
     assert message in res.stderr and "Traceback" not in res.stderr
     if path.endswith("mine.json"):
         assert Path(path).read_text() == "keep"
+
+
+# ---------------------------------------------------------------- what counts as heard
+class ManualClock:
+    speedup = 1.0
+
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def unix_s(self) -> float:
+        return 1.7e9 + self.t
+
+
+def _frame(codec, msg):
+    parser = wire.new_codec(0, 0)
+    return parser.parse_buffer(wire.pack(msg, codec))[0]
+
+
+def test_any_frame_from_the_autopilot_keeps_a_vehicle_connected_but_a_companion_s_do_not():
+    clock = ManualClock()
+    fleet = Fleet(clock, streams={}, passive=True)
+    link = Link("udpin:127.0.0.1:9", clock, fleet.on_message)
+    link.peers[7] = ("127.0.0.1", 5000)
+    changes = []
+    fleet.on_link_state.append(lambda v, state: changes.append((round(clock.t, 1), state)))
+    autopilot = wire.new_codec(7, wire.COMPONENT_AUTOPILOT)
+    companion = wire.new_codec(7, 191)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3)
+    fleet.on_message(link, _frame(autopilot, hb))  # discovered
+    pos = M.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
+    co2 = M.MAVLink_named_value_float_message(0, b"CO2", 500.0)
+    for _ in range(100):  # 10 s of position frames, no heartbeat at all
+        clock.t += 0.1
+        fleet.on_message(link, _frame(autopilot, pos))
+        fleet.check_links()
+    assert changes == []
+    for _ in range(60):  # 6 s of the companion computer's CO2 only
+        clock.t += 0.1
+        fleet.on_message(link, _frame(companion, co2))
+        fleet.check_links()
+    assert [s for _, s in changes] == [LinkState.STALE, LinkState.LOST]
+    assert changes[-1][0] == pytest.approx(15.0, abs=0.11)  # 5 s after the last autopilot frame
