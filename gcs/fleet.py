@@ -90,6 +90,16 @@ _MAV_RESULT = {
 }
 
 
+def _report_crash(task: asyncio.Task) -> None:
+    """A background task of the fleet that died of a bug says so (never silently)."""
+    if not task.cancelled() and task.exception() is not None:
+        log.error("%s failed", task.get_coro().__qualname__, exc_info=task.exception())
+
+
+_TRY_AGAIN = frozenset({CommandResult.TIMEOUT, CommandResult.TEMPORARILY_REJECTED,
+                        CommandResult.IN_PROGRESS, CommandResult.NOT_CONNECTED})
+
+
 class LinkMonitor:
     """CONNECTED -> STALE -> LOST by heartbeat age (pure; time is passed in).
 
@@ -193,6 +203,9 @@ PENDING_INPUT_WALL_S = 0.5
 """Longest wall time the link watchdog lets the links read input already waiting in their
 sockets before it evaluates the heartbeat ages."""
 
+STREAM_REQUEST_DEADLINE_S = 60.0
+"""Clock seconds the fleet keeps asking a vehicle for telemetry that was not acknowledged."""
+
 RETRY_BACKOFF = 1.5
 """Each retry of a command waits this many times longer for its acknowledgement than the
 try before (a lossy or congested link gets more time, not just more tries)."""
@@ -256,7 +269,9 @@ class Fleet:
                 for cb in self.on_discovered:
                     cb(v)
                 if not self.passive:
-                    self._stream_tasks[src] = asyncio.ensure_future(self.request_streams(src))
+                    task = asyncio.ensure_future(self.request_streams(src))
+                    task.add_done_callback(_report_crash)
+                    self._stream_tasks[src] = task
             elif (v.link is not link or v.peer != peer) and v.link_state is not LinkState.LOST:
                 self.duplicates += 1
                 if self.duplicates == 1 or self.duplicates % 100 == 0:
@@ -513,13 +528,33 @@ class Fleet:
                 return None
         return None
 
-    async def request_streams(self, sysid: int) -> dict[int, CommandResult]:
-        """Ask one vehicle for the telemetry the ground station needs."""
-        out = {}
-        for msg_id, hz in self.streams.items():
-            out[msg_id] = await self.command(sysid, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-        await self.command(sysid, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
-        return out
+    async def request_streams(self, sysid: int, *, deadline_s: float = STREAM_REQUEST_DEADLINE_S
+                              ) -> dict[int, CommandResult]:
+        """Ask one vehicle for the telemetry the ground station needs; requests that were
+        not acknowledged (a lossy radio) are asked again, with a growing pause, until
+        ``deadline_s`` clock seconds have passed or the vehicle is LOST. A vehicle that
+        answers UNSUPPORTED or DENIED is not asked again for that message."""
+        out: dict[int, CommandResult] = {}
+        want = dict(self.streams)
+        home: CommandResult | None = None
+        end = self.clock.now() + deadline_s
+        pause = 1.0
+        while True:
+            for msg_id, hz in list(want.items()):
+                out[msg_id] = await self.command(sysid, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+                if out[msg_id] not in _TRY_AGAIN:
+                    del want[msg_id]
+            v = self.vehicles.get(sysid)
+            if home is None or (home in _TRY_AGAIN and (v is None or v.home is None)):
+                home = await self.command(sysid, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+            done = not want and (home not in _TRY_AGAIN or (v is not None and v.home is not None))
+            if done or v is None or v.link_state is LinkState.LOST or self.clock.now() >= end:
+                if want:
+                    log.warning("vehicle %d: no answer to stream requests for %s", sysid,
+                                ", ".join(str(m) for m in sorted(want)))
+                return out
+            await self.clock.sleep(pause)
+            pause = min(pause * 2.0, 8.0)
 
     async def each(self, sysids, op: Callable[[int], Awaitable[CommandResult]]) -> dict[int, CommandResult]:
         """Run ``op`` for every vehicle concurrently; one result per vehicle."""

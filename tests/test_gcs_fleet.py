@@ -409,3 +409,29 @@ def test_forwarding_to_a_gcs_that_connects_to_us_with_the_same_sysid():
                 qgc.close()
 
     run(main())
+
+
+def test_stream_requests_lost_on_a_lossy_radio_are_asked_again_until_acknowledged():
+    gps = M.MAVLINK_MSG_ID_GPS_RAW_INT
+
+    def deaf_at_first(fake, msg):
+        if msg.get_type() != "COMMAND_LONG":
+            return
+        if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and int(msg.param1) == gps:
+            fake.gps_asks = getattr(fake, "gps_asks", 0) + 1
+            if fake.gps_asks <= 6:  # more than one command's every retry
+                return
+        fake.ack(msg)
+
+    async def main():
+        port = free_udp_port()
+        async with fleet_on([f"udpin:127.0.0.1:{port}"], streams={gps: 1.0}) as fleet:
+            fake = await FakeVehicle(1, port, respond=deaf_at_first).start()
+            await until(lambda: 1 in fleet.vehicles, 5, "the fake vehicle")
+            result = await asyncio.wait_for(fleet._stream_tasks[1], 30)
+            fake.close()
+            return result, fake.gps_asks
+
+    result, asks = run(main(), timeout_s=60)
+    assert result == {gps: CommandResult.ACCEPTED}
+    assert asks == 7
