@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench load-check clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,15 @@ bench: $(BIN)/python
 	$(BIN)/python bench/formation_bench.py
 	$(BIN)/python bench/heir_paths.py
 	$(BIN)/python bench/sim_speed.py
+
+# The main job, the emulated flights at the speed-ups the docs show, and the whole suite,
+# each with two CPU-bound processes beside it (bench/under_load.py; see docs/performance.md).
+load-check: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 10 --speedup 10 --fail 3@150 --fail 2,5@350 --quiet
+	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 6 --quiet
+	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 5 --speedup 20 --fail 3@120 --set mission.max_duration_s=400 --quiet
+	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/python -m pytest -q
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
