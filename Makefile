@@ -31,7 +31,7 @@ load-check: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 10 --speedup 10 --fail 3@150 --fail 2,5@350 --quiet
 	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 6 --quiet
-	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 5 --speedup 20 --fail 3@120 --set mission.max_duration_s=400 --quiet
+	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/locus fly --sim 5 --speedup 20 --fail 3@120 --quiet
 	$(BIN)/python bench/under_load.py --hogs 2 -- $(BIN)/python -m pytest -q
 
 clean:
