@@ -269,3 +269,110 @@ def test_a_huge_log_shows_every_kth_reading_but_estimates_from_all(flight, monke
     best = upto[np.argmax(upto[:, 7])]
     assert snap["estimate"]["ppm"] == pytest.approx(best[7], abs=0.01)
     assert (snap["estimate"]["x"], snap["estimate"]["y"]) == pytest.approx((best[5], best[6]), abs=0.01)
+
+
+# --------------------------------------------------------------------------- DNS rebinding
+
+
+class RecordingLiveSource(LiveSource):
+    """The live source, its actions recorded instead of sent to a fleet."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.done: list[str] = []
+
+    async def act(self, name: str, msg: dict) -> dict:
+        self.done.append(name)
+        return {"results": {}}
+
+
+async def _raw_ws(port: int, headers: dict, query: str = ""):
+    """A WebSocket to 127.0.0.1:port sending exactly these Host/Origin headers."""
+    session = aiohttp.ClientSession()
+    try:
+        ws = await session.ws_connect(f"ws://127.0.0.1:{port}/ws{query}", headers=headers)
+    except BaseException:
+        await session.close()
+        raise
+    return session, ws
+
+
+async def _try_pause(port: int, headers: dict, query: str = "") -> tuple[dict, dict]:
+    session, ws = await _raw_ws(port, headers, query)
+    try:
+        hello = await _recv(ws, "hello")
+        await ws.send_str(json.dumps({"type": "action", "action": "pause"}))
+        return hello, await _recv(ws, "result")
+    finally:
+        await ws.close()
+        await session.close()
+
+
+def test_dns_rebinding_host_gets_no_actions_on_loopback():
+    """A page of evil.example re-pointed at 127.0.0.1 sends its own name as Host and Origin."""
+
+    async def go():
+        src = RecordingLiveSource()
+        server = DashboardServer(src, "127.0.0.1", 0, rate_hz=20)
+        await server.start()
+        port = server.port
+        try:
+            for host in (f"evil.example:{port}", f"127.0.0.1.nip.io:{port}",
+                         f"localhost.evil.example:{port}", f"127.0.0.1:{port + 1}",
+                         "localhost", f"user@localhost:{port}", f"[::2]:{port}"):
+                hello, result = await _try_pause(port, {"Host": host, "Origin": f"http://{host}"})
+                assert hello["can_act"] is False, host
+                assert "read-only" in hello["warning"] and not result["ok"], host
+                assert "read-only" in result["error"], host
+                # without an Origin (no browser) the Host rule holds all the same
+                hello, result = await _try_pause(port, {"Host": host})
+                assert hello["can_act"] is False and not result["ok"], host
+            assert src.done == []
+            # the names the server really answers to, with the bound port, act
+            for host in (f"127.0.0.1:{port}", f"localhost:{port}", f"LOCALHOST:{port}", f"[::1]:{port}"):
+                hello, result = await _try_pause(port, {"Host": host, "Origin": f"http://{host}"})
+                assert hello["can_act"] and result["ok"], host
+            assert src.done == ["pause"] * 4
+            # the token still opens actions to a page opened under another name
+            hello, result = await _try_pause(port, {"Host": f"tunnel.example:{port}",
+                                                    "Origin": f"http://tunnel.example:{port}"},
+                                             f"?token={server.token}")
+            assert hello["can_act"] and result["ok"] and len(src.done) == 5
+        finally:
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_origin_must_match_host_on_the_websocket():
+    async def go():
+        src = RecordingLiveSource()
+        server = DashboardServer(src, "127.0.0.1", 0, rate_hz=20)
+        await server.start()
+        port = server.port
+        try:
+            for origin in (f"http://evil.example:{port}", "null", f"http://localhost:{port}",
+                           f"http://127.0.0.1:{port + 1}", "http://127.0.0.1"):
+                with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+                    await _raw_ws(port, {"Host": f"127.0.0.1:{port}", "Origin": origin})
+                assert exc.value.status == 403, origin
+            # a wrong Origin is refused even with the token
+            with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+                await _raw_ws(port, {"Host": f"127.0.0.1:{port}", "Origin": "http://evil.example"},
+                              f"?token={server.token}")
+            assert exc.value.status == 403
+            assert src.done == []
+        finally:
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_a_specific_bound_address_is_a_known_name_but_needs_the_token():
+    server = DashboardServer(LiveSource(), "192.168.1.10", 8000)
+    assert server.known_host("192.168.1.10:8000") and server.known_host("localhost:8000")
+    assert not server.known_host("192.168.1.10:8001") and not server.known_host(None)
+    assert not server.known_host("evil.example:8000") and not server.known_host("::1:8000")
+    assert server.requires_token
+    wildcard = DashboardServer(LiveSource(), "0.0.0.0", 8000)
+    assert not wildcard.known_host("0.0.0.0:8000") and wildcard.known_host("[::1]:8000")

@@ -20,8 +20,16 @@ same WebSocket and are answered there with a per-vehicle result. Security:
 * The server binds to loopback by default. Bound to any other address it requires the
   run's token (printed at start, in the operator's URL ``?token=...``) for actions; a page
   opened without it is a read-only viewer, and its actions are refused.
+* A request whose ``Host`` is not a name this server answers to (``localhost``,
+  ``127.0.0.1``, ``[::1]`` or the bound address, with the bound port) gets no actions
+  without the token. That is DNS rebinding: a web site whose name the attacker re-points
+  at 127.0.0.1 reaches the loopback port with its *own* name in ``Host`` and ``Origin``,
+  so an ``Origin`` check alone (the two headers agree) lets it through.
 * A WebSocket whose ``Origin`` is not the page's own host is refused, so another web site
-  open in the operator's browser cannot drive the swarm through the loopback port.
+  open in the operator's browser cannot drive the swarm through the loopback port. Both
+  rules live in one function (:meth:`DashboardServer._access`) that any route carrying
+  actions must ask; today only ``/ws`` does (the HTTP routes serve the page and its
+  assets, which are the same for everyone).
 * Abort and kill must carry ``confirm: true`` (the page asks the operator first).
 """
 
@@ -199,25 +207,74 @@ class DashboardServer:
     async def _no_content(self, request: web.Request) -> web.StreamResponse:
         return web.Response(status=204)
 
-    def _same_origin(self, request: web.Request) -> bool:
+    def _known_names(self) -> set[str]:
+        """The host names (lower case, IPv6 without brackets) this server answers to."""
+        names = {"localhost", "127.0.0.1", "::1"}
+        if self.host not in ("0.0.0.0", "::", ""):  # a wildcard is not a name anyone types
+            names.add(self.host.lower().strip("[]"))
+        return names
+
+    def known_host(self, header: str | None) -> bool:
+        """Whether a ``Host`` header names this server: a known name and the bound port.
+
+        A missing port means 80 (what a browser omits). Anything unparsable is unknown.
+        """
+        if not header:
+            return False
+        try:
+            parts = urlsplit("//" + header.strip())
+            port = parts.port if parts.port is not None else 80
+        except ValueError:
+            return False
+        if parts.username is not None or parts.path or parts.query or parts.fragment:
+            return False
+        return (parts.hostname or "") in self._known_names() and port == self.port
+
+    def _access(self, request: web.Request) -> tuple[bool, bool, str | None]:
+        """What a request may do: ``(allowed, can_act, warning)``.
+
+        * ``allowed`` is False for a browser page of another origin (an ``Origin`` header
+          whose host and port are not the request's ``Host``): it gets nothing.
+        * ``can_act``: the right token, or, when no token is required (loopback), a
+          ``Host`` that names this server. The token is compared in constant time.
+        """
+        host = request.headers.get("Host")
         origin = request.headers.get("Origin")
-        if origin is None:  # not a browser (a script on this machine): no cross-site risk
-            return True
-        return urlsplit(origin).netloc.lower() == request.host.lower()
+        if origin is not None:  # None: not a browser (a script on this machine), no cross-site risk
+            try:
+                netloc = urlsplit(origin).netloc.lower()
+            except ValueError:
+                netloc = ""
+            if not netloc or netloc != (host or "").lower():  # "null" has no netloc
+                return False, False, None
+        given = request.query.get("token", "")
+        if given and secrets.compare_digest(given, self.token):
+            return True, True, None
+        if given:
+            return True, False, "wrong token: this page is a read-only viewer"
+        if self.requires_token:
+            return True, False, None
+        if not self.known_host(host):
+            return True, False, (f"this page was opened as {host!r}, not as an address the "
+                                 f"dashboard answers to (http://127.0.0.1:{self.port}/): "
+                                 "it is a read-only viewer")
+        return True, True, None
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
-        if not self._same_origin(request):
+        allowed, can_act, warning = self._access(request)
+        if not allowed:
             log.warning("dashboard: refused a WebSocket from origin %s", request.headers.get("Origin"))
             return web.Response(status=403, text="cross-origin WebSocket refused")
-        given = request.query.get("token", "")
-        can_act = (not self.requires_token) or secrets.compare_digest(given, self.token)
+        if warning and not can_act and not request.query.get("token"):
+            log.warning("dashboard: a page opened as Host %r is read-only (DNS rebinding?)",
+                        request.headers.get("Host"))
         ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=1 << 16)
         await ws.prepare(request)
         page = _Page(ws, can_act)
         hello = {"type": "hello", "can_act": can_act, "token_required": self.requires_token,
                  "actions": sorted(self.source.actions)}
-        if given and not can_act:
-            hello["warning"] = "wrong token: this page is a read-only viewer"
+        if warning:
+            hello["warning"] = warning
         await ws.send_str(_dumps(hello))
         self._pages.add(page)
         await self._send_state(page, _dumps(self.source.snapshot()))
