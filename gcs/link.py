@@ -181,7 +181,7 @@ class Link:
     def _on_bytes(self, data: bytes, peer) -> None:
         parser = self._parser_for(peer)
         # Each stream has its own parser: add what this read rejected (not its running total).
-        unsigned0, badsig0 = parser.signing.reject_count, parser.signing.badsig_count
+        unsigned0, badsig0 = wire.signing_rejections(parser)
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:
@@ -193,9 +193,10 @@ class Link:
             parser.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
             parser.have_prefix_error = False
             self.stats.bad_data += 1
-        rejected = parser.signing.reject_count - unsigned0
-        self.stats.rejected_unsigned += rejected
-        self.stats.rejected_bad_signature += parser.signing.badsig_count - badsig0
+        unsigned1, badsig1 = wire.signing_rejections(parser)
+        self.stats.rejected_unsigned += unsigned1 - unsigned0
+        self.stats.rejected_bad_signature += badsig1 - badsig0
+        rejected = (unsigned1 - unsigned0) + (badsig1 - badsig0)
         for m in msgs:
             if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
                 if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA

@@ -54,10 +54,6 @@ class LinkStats:
     rejected_unsigned: int = 0
     rejected_bad_signature: int = 0
 
-    def add_codec(self, codec) -> None:
-        self.rejected_unsigned = codec.signing.reject_count
-        self.rejected_bad_signature = codec.signing.badsig_count
-
 
 def _new_parser(key: bytes | None) -> wire.mavlink.MAVLink:
     codec = wire.new_codec(0, 0, key)
@@ -75,21 +71,34 @@ def _reset_parser(codec) -> None:
 
 
 def parse_frames(codec, data: bytes, stats: LinkStats) -> list:
-    """Decode ``data`` with ``codec``; malformed input is counted, never raised."""
+    """Decode ``data`` with ``codec``; malformed input is counted, never raised.
+
+    Frames refused for signing are counted as such, not as bad data. ``stats`` may be
+    shared by several codecs (one per TCP client), so this read's rejections are added.
+    """
+    unsigned0, badsig0 = wire.signing_rejections(codec)
     try:
         msgs = codec.parse_buffer(data) or []
     except Exception:  # pymavlink can still raise on pathological input
+        msgs = None
+    unsigned1, badsig1 = wire.signing_rejections(codec)
+    stats.rejected_unsigned += unsigned1 - unsigned0
+    stats.rejected_bad_signature += badsig1 - badsig0
+    if msgs is None:
         stats.bad_data += 1
         _reset_parser(codec)
         return []
+    rejected = (unsigned1 - unsigned0) + (badsig1 - badsig0)
     good = []
     for m in msgs:
         if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
-            stats.bad_data += 1
+            if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
+                rejected -= 1
+            else:
+                stats.bad_data += 1
         else:
             good.append(m)
     stats.frames_in += len(good)
-    stats.add_codec(codec)
     return good
 
 

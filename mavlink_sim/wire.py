@@ -41,6 +41,7 @@ __all__ = [
     "new_codec",
     "parse_link_url",
     "pack",
+    "signing_rejections",
     "signing_timestamp",
 ]
 
@@ -124,8 +125,7 @@ def new_codec(sysid: int, component: int, key: bytes | None = None, link_id: int
     """A MAVLink 2 codec (no socket): packs frames as ``sysid``/``component`` and parses.
 
     With a signing key, outgoing frames are signed and incoming frames without a valid
-    signature are rejected (pymavlink counts them in ``codec.signing.reject_count`` and
-    ``badsig_count``).
+    signature are rejected (count them with :func:`signing_rejections`).
     """
     codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=component)
     codec.robust_parsing = True
@@ -135,6 +135,24 @@ def new_codec(sysid: int, component: int, key: bytes | None = None, link_id: int
         codec.signing.link_id = link_id
         codec.signing.timestamp = signing_timestamp()
     return codec
+
+
+def signing_rejections(codec: mavlink.MAVLink) -> tuple[int, int]:
+    """Frames ``codec`` has refused for signing so far: ``(unsigned, bad_signature)``.
+
+    pymavlink's counters overlap: ``badsig_count`` counts every signed frame whose
+    signature (or timestamp) fails the check, and ``reject_count`` every frame that
+    ``allow_unsigned_callback`` then refuses, which it is asked about for a badly signed
+    frame as well as for an unsigned one. Our parsers refuse everything unverified (a
+    callback that always returns False), so a bad signature adds one to both counters and
+    an unsigned frame to ``reject_count`` only. Every frame counted here comes back from
+    ``parse_buffer`` as BAD_DATA ("Invalid signature").
+
+    Returns:
+        Running totals since the codec was made; callers count one read by difference.
+    """
+    signing = codec.signing
+    return signing.reject_count - signing.badsig_count, signing.badsig_count
 
 
 def pack(msg: mavlink.MAVLink_message, codec: mavlink.MAVLink) -> bytes:

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 
 from mavlink_sim import wire
-from mavlink_sim.links import LinkStats, parse_frames
+from mavlink_sim.links import LinkStats, _new_parser, parse_frames
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 from tests.interop_helpers import free_tcp_port_base as free_tcp_base
 from tests.interop_helpers import free_udp_port
@@ -124,12 +124,39 @@ def test_signing_rejects_unsigned_and_wrongly_signed_frames_and_signs_its_own():
     assert parse_frames(check, raw, LinkStats()) == []  # nothing verifies with another key
 
 
+def test_signing_counts_unsigned_and_bad_signatures_apart_over_every_tcp_client():
+    """Real frames: unsigned, signed with another key, signed with ours, from two clients
+    whose parsers feed one LinkStats (each client has its own codec)."""
+    key = bytes(range(32))
+    heartbeat = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    stats = LinkStats()
+    parsers = [_new_parser(key), _new_parser(key)]
+    for sysid, parser in zip((5, 6), parsers):
+        assert parse_frames(parser, wire.pack(heartbeat, wire.new_codec(sysid, 1)), stats) == []
+        assert parse_frames(parser, wire.pack(heartbeat, wire.new_codec(sysid, 1)), stats) == []
+        forged = wire.pack(heartbeat, wire.new_codec(sysid, 1, bytes(reversed(range(32)))))
+        assert parse_frames(parser, forged, stats) == []
+        good = parse_frames(parser, wire.pack(heartbeat, wire.new_codec(sysid, 1, key)), stats)
+        assert [m.get_srcSystem() for m in good] == [sysid]
+    assert (stats.rejected_unsigned, stats.rejected_bad_signature) == (4, 2)
+    assert stats.bad_data == 0 and stats.frames_in == 2  # a refused frame is not bad data
+    assert wire.signing_rejections(parsers[0]) == (2, 1)
+    # all in one read: the same counts again
+    again = LinkStats()
+    blob = b"".join([wire.pack(heartbeat, wire.new_codec(7, 1)),
+                     wire.pack(heartbeat, wire.new_codec(7, 1, bytes(32))),
+                     wire.pack(heartbeat, wire.new_codec(7, 1, key))])
+    assert len(parse_frames(_new_parser(key), blob, again)) == 1
+    assert (again.rejected_unsigned, again.rejected_bad_signature, again.bad_data) == (1, 1, 0)
+
+
 def test_signing_over_udp_counts_rejected_frames(udp_swarm):
     key = bytes(range(1, 33))
     swarm, gcs = udp_swarm(1, signing_key=key)
-    gcs.setup_signing(key, sign_outgoing=True)
     hb = wait_for(gcs, "HEARTBEAT")
     assert hb is not None
+    # after the first frame: mavutil makes a new MAVLink 2 codec on it, dropping the signing
+    gcs.setup_signing(key, sign_outgoing=True)
     gcs.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                               M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
     assert wait_for(gcs, "COMMAND_ACK") is not None
@@ -144,7 +171,7 @@ def test_signing_over_udp_counts_rejected_frames(udp_swarm):
     time.sleep(0.5)
     sock.close()
     stats = swarm.stats()["links"][swarm.endpoints[0].name]
-    assert stats["rejected_unsigned"] >= 5
+    assert stats["rejected_unsigned"] >= 5 and stats["rejected_bad_signature"] == 0
     assert not swarm.vehicles[0].armed
 
 

@@ -319,8 +319,10 @@ def test_signing_accepts_signed_frames_and_counts_the_rest(tmp_path):
                 unsigned.heartbeat()
                 forger.heartbeat()
             unsigned.heartbeat()
-            await until(lambda: link.stats.rejected_bad_signature == 3 and link.stats.rejected_unsigned >= 4
+            await until(lambda: link.stats.rejected_bad_signature + link.stats.rejected_unsigned >= 7
                         and len(inbox.messages) == 3, 5, "every frame judged")
+            # four unsigned, three forged: each counted once, under its own reason
+            assert (link.stats.rejected_unsigned, link.stats.rejected_bad_signature) == (4, 3)
             assert {m.get_srcSystem() for m in inbox.messages} == {1}
             assert set(link.peers) == {1}  # a rejected frame does not make a peer
             assert link.stats.frames_in == 3 and link.stats.bad_data == 0
@@ -355,9 +357,11 @@ def test_signing_on_tcpin_counts_rejections_of_every_client():
                 await w.drain()
             await until(lambda: len(inbox.messages) == 2, 5, "the two signed heartbeats")
             assert {m.get_srcSystem() for m in inbox.messages} == {5, 6}
+            await until(lambda: link.stats.rejected_bad_signature + link.stats.rejected_unsigned >= 4,
+                        5, "the rejections of both clients")
             assert link.stats.rejected_bad_signature == 2
             assert link.stats.bad_data == 0
-            assert link.stats.rejected_unsigned == 4  # pymavlink counts a bad signature as a rejection too
+            assert link.stats.rejected_unsigned == 2  # a bad signature is not also "unsigned"
         finally:
             for w in clients:
                 w.close()
