@@ -221,3 +221,115 @@ def test_config_records_the_effective_configuration(tmp_path):
     assert exp3["p_values"] == [1e-3, 1e-4] and exp3["sizes"] == [20]
     assert exp3["variants"] == ["LoCUS-heal", "LoCUS-none", "LoCUS-freeze", "MoBS"]
     assert "locus_version" in doc
+
+
+# --------------------------------------------------------------------------- killed parent
+
+
+def _gone(process) -> bool:
+    """Exited (a zombie waiting for a reaper that is not us counts as exited)."""
+    import psutil
+
+    try:
+        return not process.is_running() or process.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def _wait_until(predicate, deadline_s: float, poll_s: float = 0.2) -> bool:
+    end = time.monotonic() + deadline_s  # a hang guard, not a timing claim
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(poll_s)
+    return True
+
+
+def _kill_leftovers(processes) -> None:
+    import psutil
+
+    for p in processes:
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+
+
+def test_sigkilled_locus_experiment_leaves_no_process_behind(tmp_path):
+    """The real command, two workers busy with real trials; kill -9; every child exits."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    psutil = pytest.importorskip("psutil")
+    locus = Path(sys.executable).with_name("locus")
+    proc = subprocess.Popen(
+        [str(locus), "experiment", "exp1", "--sizes", "20", "--trials", "2000",
+         "--workers", "2", "--out", str(tmp_path / "out")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    parent = psutil.Process(proc.pid)
+    children: list = []
+    try:
+        def workers_busy() -> bool:
+            children[:] = parent.children(recursive=True)
+            workers = [c for c in children if "spawn_main" in " ".join(c.cmdline())]
+            return len(workers) == 2 and all(c.cpu_times().user > 0.5 for c in workers)
+
+        assert _wait_until(workers_busy, 120), f"no busy workers: {proc.poll()=}"
+        children[:] = parent.children(recursive=True)  # workers and multiprocessing's helpers
+        assert len(children) >= 2
+        proc.kill()
+        proc.wait(timeout=30)
+        left = lambda: [c for c in children if not _gone(c)]  # noqa: E731
+        assert _wait_until(lambda: not left(), 30), (
+            f"still running after the parent's SIGKILL: {[(c.pid, c.cmdline()) for c in left()]}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_leftovers(children)
+        proc.stderr.close()
+
+
+_ORPHAN = """
+import os, sys, time
+import mavlink_sim.experiments.runner as runner
+if sys.argv[1] == "fallback":
+    runner._die_with_parent_linux = lambda sig: False  # the portable watcher alone
+runner.die_with_parent(os.getppid(), poll_s=0.1)
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+_MIDDLE = """
+import subprocess, sys, time
+child = subprocess.Popen([sys.executable, "-c", sys.argv[1], sys.argv[2]], stdout=subprocess.PIPE)
+assert child.stdout.readline() == b"ready\\n"
+print(child.pid, flush=True)
+time.sleep(600)
+"""
+
+
+@pytest.mark.parametrize("how", ["prctl", "fallback"])
+def test_die_with_parent_ends_a_process_whose_parent_is_killed(how):
+    import subprocess
+    import sys
+
+    psutil = pytest.importorskip("psutil")
+    if how == "prctl" and not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux's")
+    middle = subprocess.Popen([sys.executable, "-c", _MIDDLE, _ORPHAN, how], stdout=subprocess.PIPE)
+    orphan = None
+    try:
+        orphan = psutil.Process(int(middle.stdout.readline()))
+        assert not _gone(orphan)
+        middle.kill()
+        middle.wait(timeout=30)
+        assert _wait_until(lambda: _gone(orphan), 30), f"{how}: the orphan lives on"
+    finally:
+        if middle.poll() is None:
+            middle.kill()
+            middle.wait()
+        middle.stdout.close()
+        if orphan is not None:
+            _kill_leftovers([orphan])

@@ -30,6 +30,18 @@ Where chunks run:
   with ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard of ``spawn``.)
 * ``scheduler`` given: a Dask distributed cluster (``distributed.Client(scheduler)``); its
   workers must be able to import ``locus-gcs`` and the trial function.
+
+Nothing outlives the parent. A parent killed outright (SIGKILL, the OOM killer) cannot
+stop its pool, and a pool worker never notices on its own: it waits on a queue whose write
+end it holds itself. So each worker, first thing (:func:`_worker_init`), asks Linux to send
+it SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``; Linux sends it when the
+*thread* that started the worker ends, which is the one blocked in :func:`run_chunks` for
+the pool's whole life), checks the parent did not die before that, and starts a daemon
+thread that polls ``os.getppid()`` (the portable fallback: an orphan is re-parented). The
+only other helper process, multiprocessing's resource tracker, exits when the last
+process holding its pipe (parent and workers) is gone. The Dask path starts no process
+here: the ``Client`` connects to a scheduler someone else runs, which forgets this client's
+chunks when its connection drops.
 """
 
 from __future__ import annotations
@@ -39,6 +51,9 @@ import importlib.metadata
 import multiprocessing
 import os
 import signal
+import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from itertools import groupby
@@ -55,6 +70,7 @@ __all__ = [
     "ExperimentRun",
     "RunnerError",
     "TrialFn",
+    "die_with_parent",
     "load_trial_fn",
     "make_chunks",
     "run_chunk",
@@ -154,7 +170,46 @@ def run_chunk(trial_fn: TrialFn | str, specs: list[TrialSpec],
     return records
 
 
-def _ignore_sigint() -> None:
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+ORPHAN_POLL_S = 0.5  # how often the fallback watcher looks at os.getppid()
+
+
+def _die_with_parent_linux(sig: int) -> bool:
+    """``prctl(PR_SET_PDEATHSIG, sig)`` through libc; False where that is not possible."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, sig, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent_pid: int, poll_s: float) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(poll_s)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def die_with_parent(parent_pid: int, *, poll_s: float = ORPHAN_POLL_S) -> None:
+    """End this process (SIGTERM) when ``parent_pid``, its parent, dies, however it dies.
+
+    Linux: the kernel signals at once (``PR_SET_PDEATHSIG``). Everywhere: a daemon thread
+    notices the re-parenting within ``poll_s`` seconds. A parent already gone ends this
+    process now.
+    """
+    _die_with_parent_linux(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # it died before the kernel was asked to watch it
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=_watch_parent, args=(parent_pid, poll_s),
+                     name="locus-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent_pid: int) -> None:
+    """A pool worker's first act: die with the parent; leave Ctrl-C to the parent."""
+    die_with_parent(parent_pid)
     # Ctrl-C reaches the whole process group; only the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -179,7 +234,8 @@ def _run_pool(chunks: list[list[TrialSpec]], config: SimConfig, trial_fn: TrialF
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(chunks)),
         mp_context=multiprocessing.get_context("spawn"),
-        initializer=_ignore_sigint,
+        initializer=_worker_init,
+        initargs=(os.getpid(),),
     )
     try:
         futures = [pool.submit(run_chunk, trial_fn, chunk, config) for chunk in chunks]
