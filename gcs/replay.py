@@ -79,6 +79,7 @@ __all__ = [
     "ReplayClock",
     "RowLog",
     "ScanStats",
+    "Segment",
     "Table",
     "VehicleLog",
     "decode_payloads",
@@ -88,6 +89,7 @@ __all__ = [
     "payload_dtype",
     "play",
     "replay_file",
+    "replay_segments",
     "scan_batches",
     "scan_tlog",
 ]
@@ -1214,15 +1216,50 @@ class Replay:
                                   msg.param3, msg.param4, msg.x, msg.y, msg.z)
 
 
-def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
-                full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
-                lost_s: float = wire.LOST_AFTER_S,
-                chunk_bytes: int | None = None) -> tuple[Reconstruction, ScanStats]:
-    """Replay a whole tlog; returns the reconstruction and what the scan found.
+@dataclass
+class Segment:
+    """One recording of a tlog, reconstructed on its own (:mod:`gcs.segments`).
+
+    Attributes:
+        index: 1 for the log's first segment, 2 for the next, ...
+        rec: its reconstruction (times in seconds from the segment's first record).
+        first_frame: the index of its first valid frame in the log.
+        frames: its valid frames (in the window or not).
+        reason: why it starts (None for the first: the log's start).
+    """
+
+    index: int
+    rec: Reconstruction
+    first_frame: int
+    frames: int
+    reason: str | None
+
+    def as_dict(self, of: int) -> dict:
+        return {"index": self.index, "of": of, "first_frame": self.first_frame,
+                "frames": self.frames, "start_unix_s": self.rec.start_unix_s,
+                "reason": self.reason}
+
+
+def _piece(batch: FrameBatch, lo: int, hi: int) -> FrameBatch:
+    if lo == 0 and hi == len(batch):
+        return batch
+    return FrameBatch(batch.buf, batch.base, batch.stamps[lo:hi], batch.msgids[lo:hi],
+                      batch.starts[lo:hi], batch.ends[lo:hi])
+
+
+def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
+                    full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
+                    lost_s: float = wire.LOST_AFTER_S,
+                    chunk_bytes: int | None = None) -> tuple[list[Segment], ScanStats]:
+    """Replay a whole tlog, each of its segments on its own; returns them and the scan.
+
+    A tlog made of several recordings (``cat a.tlog b.tlog``, time going back, a long
+    silence, a vehicle rebooted: :mod:`gcs.segments`) is never merged: each segment gets
+    a fresh :class:`Replay`, and ``stats.segment_starts`` lists the boundaries.
 
     Args:
         path: the tlog.
-        from_s, to_s: the window, seconds from the log's first record.
+        from_s, to_s: the window, seconds from each segment's first record.
         full_decode: read with pymavlink's own reader (every message decoded and fed one
             by one) instead of the fast path; the reconstruction is the same (slower, for
             checking).
@@ -1233,19 +1270,67 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
     Raises:
         OSError: the file cannot be read.
     """
-    r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
+    from gcs.segments import Segmenter
+
+    cutter = Segmenter()
     stats = ScanStats()
+    opened: list[tuple[Replay, int, str | None]] = []
+
+    def start(first: int, reason: str | None) -> Replay:
+        r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
+        opened.append((r, first, reason))
+        return r
+
+    r: Replay | None = None
     if full_decode:
-        feed = r.feed
         for t, m in full_messages(path):
-            r.feed_frame_time(round(t * 1e6), m.get_srcSystem())
-            feed(t, m)
+            stamp_us = round(t * 1e6)
+            msgid, sysid = m.get_msgId(), m.get_srcSystem()
+            cut = cutter.frame(stamp_us, sysid, msgid,
+                               m.time_boot_ms if m.get_type() == "GLOBAL_POSITION_INT" else None)
+            if r is None or cut is not None:
+                r = start(cut.frame if cut else 0, cut.reason if cut else None)
+            r.feed_frame_time(stamp_us, sysid)
+            r.feed(t, m)
         stats.bytes_total = os.path.getsize(path)
-        stats.frames = r.rec.frames
+        stats.frames = cutter.frames
     else:
         for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes or CHUNK_BYTES):
-            r.feed_batch(batch)
-    return r.finish(), stats
+            for lo, hi, cut in cutter.split(batch):
+                if r is None or cut is not None:
+                    r = start(cut.frame if cut else 0, cut.reason if cut else None)
+                r.feed_batch(_piece(batch, lo, hi))
+    if r is None:
+        start(0, None)
+    stats.segment_starts = [b.as_dict() for b in cutter.boundaries]
+    ends = [first for _, first, _ in opened[1:]] + [cutter.frames]
+    return [Segment(i + 1, rep.finish(), first, end - first, reason)
+            for i, ((rep, first, reason), end) in enumerate(zip(opened, ends))], stats
+
+
+def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
+                full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
+                lost_s: float = wire.LOST_AFTER_S, chunk_bytes: int | None = None,
+                segment: int = 1) -> tuple[Reconstruction, ScanStats]:
+    """Replay one segment of a tlog (the first by default): its reconstruction and the scan.
+
+    Most logs are one segment, the whole log. For one made of several recordings
+    ``stats.segment_starts`` is not empty and ``stats.warning()`` says so; use
+    :func:`replay_segments` to have them all (each is reconstructed on its own either way).
+
+    Args:
+        segment: which one (1-based).
+        others: as :func:`replay_segments`.
+
+    Raises:
+        OSError: the file cannot be read.
+        IndexError: the log has fewer segments.
+    """
+    segments, stats = replay_segments(path, from_s=from_s, to_s=to_s, full_decode=full_decode,
+                                      stale_s=stale_s, lost_s=lost_s, chunk_bytes=chunk_bytes)
+    if not 1 <= segment <= len(segments):
+        raise IndexError(f"{path}: segment {segment} of {len(segments)}")
+    return segments[segment - 1].rec, stats
 
 
 # --------------------------------------------------------------------------- heir moves

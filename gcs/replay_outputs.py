@@ -327,12 +327,14 @@ def _by_sysid(rows: np.ndarray) -> dict[int, np.ndarray]:
 
 def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: LocalFrame | None,
                   moves: list[dict], heals: list[dict], fit: dict | None, truth: dict | None,
-                  samples: np.ndarray | None = None) -> dict:
+                  samples: np.ndarray | None = None, segment: dict | None = None) -> dict:
     """The replay's summary as plain JSON data (see the module docstring).
 
     Args:
         samples: the samples of :func:`local_tables`, if at hand; else they are read from
             ``rec`` a chunk at a time (the same summary).
+        segment: which segment of the log ``rec`` is (:meth:`gcs.replay.Segment.as_dict`);
+            kept as the summary's ``segment``.
     """
     by_name: dict[str, int] = {}
     for c in rec.commands:
@@ -373,6 +375,8 @@ def build_summary(rec: Reconstruction, stats: ScanStats, *, path: Path, frame: L
             timespec="milliseconds"),
         "duration_s": rec.end_s - rec.window_s[0] if rec.frames else 0.0,
         "window": {"from_s": rec.window_s[0], "to_s": rec.window_s[1]},
+        "segment": segment or {"index": 1, "of": 1, "first_frame": 0, "frames": stats.frames,
+                               "start_unix_s": start, "reason": None},
         "frames": rec.frames, "decoded": rec.messages, "damage": stats.as_dict(),
         "origin": None if frame is None else {"lat_deg": frame.origin.lat_deg,
                                               "lon_deg": frame.origin.lon_deg,
@@ -423,6 +427,11 @@ def _first_of_highest(maxima: list[dict]) -> dict | None:
 def summary_text(s: dict) -> str:
     """A few human lines about a replay summary."""
     lines = [f"{s['file']}: {s['frames']} frames, {s['duration_s']:.1f} s from {s['start'] or '?'}"]
+    seg = s.get("segment")
+    if seg and seg["of"] > 1:
+        lines[0] = (f"segment {seg['index']} of {seg['of']} (frames {seg['first_frame']}-"
+                    f"{seg['first_frame'] + seg['frames'] - 1}"
+                    + (f", starts where {seg['reason']}" if seg["reason"] else "") + f") of {lines[0]}")
     for v in s["vehicles"]:
         gaps = v["link_gaps"]
         lost = sum(1 for g in gaps if g["state"] == "LOST")

@@ -119,6 +119,8 @@ class ScanStats:
         bad_stamps: valid frames whose stamp was more than 3 days from the previous one
             (kept, with the previous stamp).
         truncated_tail_bytes: bytes of an incomplete last record.
+        segment_starts: where the log's later recordings start, when it holds several
+            (set by :func:`gcs.replay.replay_segments`; :meth:`gcs.segments.Boundary.as_dict`).
     """
 
     bytes_total: int = 0
@@ -130,6 +132,7 @@ class ScanStats:
     damage_count: int = 0
     bad_stamps: int = 0
     truncated_tail_bytes: int = 0
+    segment_starts: list[dict] = field(default_factory=list)
 
     @property
     def damaged(self) -> bool:
@@ -153,11 +156,21 @@ class ScanStats:
         }
 
     def warning(self) -> str | None:
-        """One line about the damage, or None for a clean file."""
+        """One line about the damage and the segments, or None for a clean, single log."""
+        parts = []
+        if self.segment_starts:
+            first = self.segment_starts[0]
+            back = sum("goes back" in b["reason"] and "time stamp" in b["reason"]
+                       for b in self.segment_starts)
+            parts.append(f"{len(self.segment_starts) + 1} recordings in one log, replayed as "
+                         f"separate segments, never merged (segment 2 starts at frame "
+                         f"{first['first_frame']}: {first['reason']})")
+            if back > 10 and back > len(self.segment_starts) // 2:
+                parts.append(f"time goes back {back} times: are the records in reverse order?")
         if not self.damaged:
-            return None
-        parts = [(f"skipped {self.skipped_bytes} bytes in {self.damage_count} place"
-                 f"{'s' if self.damage_count != 1 else ''}")]
+            return "; ".join(parts) or None
+        parts.append(f"skipped {self.skipped_bytes} bytes in {self.damage_count} place"
+                     f"{'s' if self.damage_count != 1 else ''}")
         if self.damage:
             o, n, w = self.damage[0]
             parts.append(f"first at byte {o} ({n} bytes, {w})")

@@ -34,9 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("tlog", metavar="FLIGHT.tlog", help="the telemetry log")
     p.add_argument("--from", dest="from_s", type=float, default=0.0, metavar="T",
-                   help="start at T seconds from the log's start (default 0)")
+                   help="start at T seconds from the log's start (of each segment; default 0)")
     p.add_argument("--to", dest="to_s", type=float, default=None, metavar="T",
-                   help="stop at T seconds from the log's start (default: the end)")
+                   help="stop at T seconds from the log's start (of each segment; default: the end)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     p.add_argument("--out", metavar="DIR", help="write the outputs into DIR (new or empty)")
     p.add_argument("--play", metavar="URL", help="re-send the frames instead, e.g. udpout:127.0.0.1:14550")
@@ -52,6 +52,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "scrubber (default 127.0.0.1:8765), until Ctrl-C")
     p.add_argument("--full-decode", action="store_true",
                    help="read with pymavlink's own reader, decoding every message (slower; a check)")
+    p.add_argument("--segment", type=int, metavar="K",
+                   help="a log holding several recordings (joined logs, time going back, a "
+                        "reboot) is replayed as segments: only the K-th (default: all; the "
+                        "dashboard shows the first)")
     p.set_defaults(run=run)
 
 
@@ -77,6 +81,8 @@ def _check(args) -> Path:
         raise UsageError(f"--speed must be > 0, got {args.speed:g}")
     if args.bootstrap < 0:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.segment is not None and args.segment < 1:
+        raise UsageError(f"--segment must be at least 1, got {args.segment}")
     if args.dashboard is not None:
         from gcs.dashboard.server import DashboardError, parse_bind
 
@@ -125,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
 
     from gcs.plumefit import fit_plume_chunks
-    from gcs.replay import heir_moves, replay_file
+    from gcs.replay import heir_moves, replay_segments
     from gcs.replay_outputs import (
         ReplayRows,
         build_summary,
@@ -137,55 +143,77 @@ def run(args: argparse.Namespace) -> int:
     from missions.geo import GlobalPoint, LocalFrame
 
     try:
-        rec, stats = replay_file(path, from_s=args.from_s, to_s=args.to_s, full_decode=args.full_decode)
+        segments, stats = replay_segments(path, from_s=args.from_s, to_s=args.to_s,
+                                          full_decode=args.full_decode)
     except OSError as exc:
         print(f"locus replay: {path}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_UNREADABLE
     if stats.frames == 0:
         print(f"locus replay: {path}: no MAVLink frame could be read", file=sys.stderr)
         return EXIT_UNREADABLE
+    if args.segment is not None and args.segment > len(segments):
+        raise UsageError(f"--segment {args.segment}: {path} has {len(segments)} segment"
+                         f"{'s' if len(segments) != 1 else ''}")
+    chosen = segments if args.segment is None else [segments[args.segment - 1]]
     truth = read_run_truth(path)
-    origin = choose_origin(rec, truth)
-    frame = None
-    if origin is not None:
-        try:
-            frame = LocalFrame(GlobalPoint(*origin))
-        except ValueError:
-            frame = None
-    # samples and tracks are read from the reconstruction a chunk at a time: memory stays
-    # flat however long the log (the tables spill to temporary files beyond a budget)
-    rows = ReplayRows(rec, frame)
+    warning = stats.warning()
+    if warning:
+        print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
+    done = []  # (segment, summary, frame, moves, heals, fit) of each one replayed
     try:
-        fit = None
-        if not args.no_fit and frame is not None:
-            fit = fit_plume_chunks(lambda: ((c[:, 5], c[:, 6], c[:, 7]) for c in rows.samples()),
-                                   bootstrap=args.bootstrap)
-        moves, heals = heir_moves(rec) if rec.targets else ([], [])
-        summary = build_summary(rec, stats, path=path, frame=frame, moves=moves, heals=heals, fit=fit,
-                                truth=truth)
-        warning = stats.warning()
-        if warning:
-            print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
         if out is not None:
             out.mkdir(exist_ok=True)
-            write_replay_folder(out, summary, rows, None, fit, formation_at)
+        for seg in chosen:
+            rec = seg.rec
+            origin = choose_origin(rec, truth)
+            frame = None
+            if origin is not None:
+                try:
+                    frame = LocalFrame(GlobalPoint(*origin))
+                except ValueError:
+                    frame = None
+            # samples and tracks are read from the reconstruction a chunk at a time: memory
+            # stays flat however long the log (the tables spill to temporary files)
+            rows = ReplayRows(rec, frame)
+            fit = None
+            if not args.no_fit and frame is not None:
+                fit = fit_plume_chunks(lambda rows=rows: ((c[:, 5], c[:, 6], c[:, 7]) for c in rows.samples()),
+                                       bootstrap=args.bootstrap)
+            moves, heals = heir_moves(rec) if rec.targets else ([], [])
+            summary = build_summary(rec, stats, path=path, frame=frame, moves=moves, heals=heals,
+                                    fit=fit, truth=truth, segment=seg.as_dict(len(segments)))
+            if out is not None:
+                folder = out if len(chosen) == 1 else out / f"segment-{seg.index}"
+                folder.mkdir(exist_ok=True)
+                write_replay_folder(folder, summary, rows, None, fit, formation_at)
+            done.append((seg, summary, frame, moves, heals, fit))
+        if out is not None and len(chosen) > 1:
+            index = {"file": str(path), "segments": [
+                {**seg.as_dict(len(segments)), "folder": f"segment-{seg.index}"} for seg, *_ in done]}
+            with open(out / "segments.json", "x", encoding="utf-8") as f:
+                f.write(json.dumps(index, indent=2, allow_nan=False) + "\n")
     except FileExistsError as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:  # the outputs or the rows spilled to disk
         print(f"locus replay: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_UNREADABLE
     if args.json:
-        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+        doc = done[0][1] if len(done) == 1 else {"file": str(path), "segments": [d[1] for d in done]}
+        sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
     else:
-        print(summary_text(summary))
+        print("\n".join(summary_text(d[1]) for d in done))
         if out is not None:
-            print(f"outputs: {out}")
+            print(f"outputs: {out}" + (f" (one folder per segment, {len(done)})" if len(done) > 1 else ""))
     if args.dashboard is not None:
         from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
         from gcs.replay_outputs import local_tables
 
-        samples, tracks = local_tables(rec, frame)  # the dashboard holds them in memory
-        source = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
+        seg, _summary, frame, moves, heals, fit = done[0]
+        if len(segments) > 1:
+            print(f"locus replay: the dashboard shows segment {seg.index} of {len(segments)} "
+                  "(--segment K for another)", file=sys.stderr)
+        samples, tracks = local_tables(seg.rec, frame)  # the dashboard holds them in memory
+        source = ReplaySource(seg.rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
                               contact_ppm=contact_threshold_ppm(truth))
         return _serve(source, args.dashboard)
     return 0
