@@ -49,6 +49,7 @@ the summary lists one by one.
 from __future__ import annotations
 
 import bisect
+import functools
 import itertools
 import math
 import os
@@ -183,6 +184,7 @@ _NUMPY_CODES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "
                 "Q": "<u8", "q": "<i8", "f": "<f4", "d": "<f8"}
 
 
+@functools.cache
 def payload_dtype(msgid: int) -> np.dtype:
     """A message's payload as it lies on the wire, as a numpy record type.
 
@@ -897,8 +899,16 @@ def _enum_name(enum: str, value: int) -> str:
     return e.name if e is not None else str(value)
 
 
+@functools.cache
+def _needed_decoder() -> _Decoder:
+    """One decoder of :data:`NEEDED_TYPES` for every replay (it is immutable): a log of
+    many segments makes a :class:`Replay` each, which must stay cheap."""
+    return _Decoder(NEEDED_TYPES)
+
+
+@functools.cache
 def _kind_table() -> np.ndarray:
-    """Per message id, how a batch treats the frame."""
+    """Per message id, how a batch treats the frame (shared, read-only)."""
     kinds = np.zeros(max(M.mavlink_map) + 1, dtype=np.uint8)
     bulk = {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _POSITION,
             M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: _NAMED_FLOAT,
@@ -906,6 +916,7 @@ def _kind_table() -> np.ndarray:
     for mid, cls in M.mavlink_map.items():
         if cls.msgname in NEEDED_TYPES:
             kinds[mid] = bulk.get(mid, _ONE_BY_ONE)
+    kinds.flags.writeable = False
     return kinds
 
 
@@ -940,7 +951,7 @@ class Replay:
         self.fleet.on_discovered.append(self._on_discovered)
         self._pending_type: tuple[int, int] = (0, 0)
         self._modes: dict[tuple[int, int, int, int], str] = {}
-        self._decoder = _Decoder(NEEDED_TYPES)
+        self._decoder = _needed_decoder()
         self._kinds = _kind_table()
         self._dtypes = {k: payload_dtype(mid) for mid, k in (
             (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _POSITION),
@@ -1270,13 +1281,26 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
     Raises:
         OSError: the file cannot be read.
     """
-    from gcs.segments import Segmenter
+    from gcs.segments import CLOCKED, Segmenter
 
     cutter = Segmenter()
     stats = ScanStats()
-    opened: list[tuple[Replay, int, str | None]] = []
+    done: list[tuple[Reconstruction, int, str | None]] = []
+    opened: list[tuple[Replay, int, str | None]] = []  # the one being fed
+
+    def close() -> None:
+        # finish the segment now and let its fleet go (the listeners are a reference
+        # cycle: without this, a log of many segments would hold every fleet until the
+        # garbage collector ran)
+        rep, first, reason = opened.pop()
+        done.append((rep.finish(), first, reason))
+        rep.fleet.listeners.clear()
+        rep.fleet.on_link_state.clear()
+        rep.fleet.on_discovered.clear()
 
     def start(first: int, reason: str | None) -> Replay:
+        if opened:
+            close()
         r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
         opened.append((r, first, reason))
         return r
@@ -1286,8 +1310,8 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
         for t, m in full_messages(path):
             stamp_us = round(t * 1e6)
             msgid, sysid = m.get_msgId(), m.get_srcSystem()
-            cut = cutter.frame(stamp_us, sysid, msgid,
-                               m.time_boot_ms if m.get_type() == "GLOBAL_POSITION_INT" else None)
+            cut = cutter.frame(stamp_us, sysid, m.get_srcComponent(), msgid,
+                               m.time_boot_ms if msgid in CLOCKED else None)
             if r is None or cut is not None:
                 r = start(cut.frame if cut else 0, cut.reason if cut else None)
             r.feed_frame_time(stamp_us, sysid)
@@ -1302,10 +1326,12 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
                 r.feed_batch(_piece(batch, lo, hi))
     if r is None:
         start(0, None)
+    del r
+    close()
     stats.segment_starts = [b.as_dict() for b in cutter.boundaries]
-    ends = [first for _, first, _ in opened[1:]] + [cutter.frames]
-    return [Segment(i + 1, rep.finish(), first, end - first, reason)
-            for i, ((rep, first, reason), end) in enumerate(zip(opened, ends))], stats
+    ends = [first for _, first, _ in done[1:]] + [cutter.frames]
+    return [Segment(i + 1, rec, first, end - first, reason)
+            for i, ((rec, first, reason), end) in enumerate(zip(done, ends))], stats
 
 
 def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,

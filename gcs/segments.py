@@ -20,10 +20,17 @@ CO2 readings pair with positions of the other flight. So the replay cuts the log
   what follows is another session, whose link states and pairings owe nothing to the
   one before (a log of incoming frames only, with every vehicle out of range for a
   minute, is split there too, and rightly: every vehicle was long LOST);
-* a GLOBAL_POSITION_INT whose ``time_boot_ms`` is more than :data:`BOOT_BACK_TOLERANCE_MS`
-  (1 s) below the latest of that vehicle in the segment: it rebooted, or the log was
-  joined to another. A link reorders frames by a fraction of a second (the emulator's
-  reorder fault holds a frame back 0.05 to 0.25 s).
+* a telemetry frame carrying the vehicle's clock (:data:`CLOCKED`: GLOBAL_POSITION_INT,
+  NAMED_VALUE_FLOAT, ATTITUDE, LOCAL_POSITION_NED) whose ``time_boot_ms`` is more than
+  :data:`BOOT_BACK_TOLERANCE_MS` (10 s) below the latest of that component (sysid and
+  component id: a companion computer has its own clock) in the segment: it rebooted, or
+  the log was joined to another. A reboot sets the clock back by the vehicle's whole
+  uptime, and a copter cannot fly within 10 s of boot (EKF and GPS first). Less is not a
+  reboot: a link reorders frames by a fraction of a second (the emulator's reorder fault
+  holds a frame back 0.05 to 0.25 s), and ArduPilot SITL's clock steps back by up to
+  1.4 s within one message type (UAVLogViewer's vtol.tlog). Such a cut falls on the
+  first frame with the new clock; the frames just before it that carry no clock (the
+  rebooted vehicle's first heartbeats) stay with the segment before.
 
 :class:`Segmenter` applies these rules to a stream of frames, either a whole
 :class:`~gcs.tlog.FrameBatch` at a time (vectorised, :meth:`Segmenter.split`) or one
@@ -40,12 +47,15 @@ import numpy as np
 from gcs.tlog import MAGIC_V2, FrameBatch
 from mavlink_sim.wire import mavlink as M
 
-__all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "GAP_S", "Boundary", "Segmenter"]
+__all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "CLOCKED", "GAP_S", "Boundary", "Segmenter"]
 
 BACK_TOLERANCE_S = 1.0
 GAP_S = 60.0
-BOOT_BACK_TOLERANCE_MS = 1000
-_POSITION_ID = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+BOOT_BACK_TOLERANCE_MS = 10_000
+#: Vehicle telemetry whose first field on the wire is ``time_boot_ms`` (uint32).
+CLOCKED = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                     M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+_CLOCKED_IDS = np.array(sorted(CLOCKED), dtype=np.int64)
 _NONE = -(2**62)
 
 
@@ -69,7 +79,7 @@ class Boundary:
 
 
 def boot_ms_of(buf: bytes | np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """``time_boot_ms`` of GLOBAL_POSITION_INT frames starting at ``starts`` in ``buf``.
+    """``time_boot_ms`` of :data:`CLOCKED` frames starting at ``starts`` in ``buf``.
 
     It is the payload's first field (uint32, little-endian); MAVLink 2 trims trailing zero
     bytes of a payload, so the missing ones are zeros.
@@ -116,10 +126,10 @@ class Segmenter:
             return f"the time stamp jumps {(stamp_us - self._max_us) * 1e-6:.1f} s forward"
         return None
 
-    def _reason_boot(self, sysid: int, boot_ms: int) -> str | None:
-        last = self._boot.get(sysid)
+    def _reason_boot(self, key: int, boot_ms: int) -> str | None:
+        last = self._boot.get(key)
         if last is not None and boot_ms < last - self.boot_back_ms:
-            return (f"vehicle {sysid}'s time_boot_ms goes back {(last - boot_ms) / 1000:.1f} s "
+            return (f"vehicle {key >> 8}'s time_boot_ms goes back {(last - boot_ms) / 1000:.1f} s "
                     "(a reboot, or another flight)")
         return None
 
@@ -131,20 +141,23 @@ class Segmenter:
         return b
 
     # ------------------------------------------------------------------ one by one
-    def frame(self, stamp_us: int, sysid: int, msgid: int, boot_ms: int | None = None) -> Boundary | None:
+    def frame(self, stamp_us: int, sysid: int, compid: int, msgid: int,
+              boot_ms: int | None = None) -> Boundary | None:
         """Take the next frame; returns the boundary it starts, if any.
 
-        ``boot_ms`` is read only for GLOBAL_POSITION_INT (``msgid`` 33).
+        ``boot_ms`` (its ``time_boot_ms``) is read only for the :data:`CLOCKED` types.
         """
         index = self.frames
         self.frames += 1
+        clocked = msgid in CLOCKED and boot_ms is not None
+        key = (sysid << 8) | compid
         reason = self._reason_time(stamp_us)
-        if reason is None and msgid == _POSITION_ID and boot_ms is not None:
-            reason = self._reason_boot(sysid, boot_ms)
+        if reason is None and clocked:
+            reason = self._reason_boot(key, boot_ms)
         cut = self._cut(index, stamp_us, reason) if reason is not None else None
         self._max_us = stamp_us if self._max_us is None else max(self._max_us, stamp_us)
-        if msgid == _POSITION_ID and boot_ms is not None:
-            self._boot[sysid] = max(self._boot.get(sysid, _NONE), boot_ms)
+        if clocked:
+            self._boot[key] = max(self._boot.get(key, _NONE), boot_ms)
         return cut
 
     # ------------------------------------------------------------------ a batch at a time
@@ -161,9 +174,11 @@ class Segmenter:
         msgids = np.frombuffer(batch.msgids, dtype=np.int64)
         starts = np.frombuffer(batch.starts, dtype=np.int64)
         data = np.frombuffer(batch.buf, dtype=np.uint8)
-        pos = np.flatnonzero(msgids == _POSITION_ID)
-        pos_sys = np.where(data[starts[pos]] == MAGIC_V2, data[starts[pos] + 5],
-                           data[starts[pos] + 3]).astype(np.int64)
+        pos = np.flatnonzero(np.isin(msgids, _CLOCKED_IDS))
+        v2 = data[starts[pos]] == MAGIC_V2
+        sysids = np.where(v2, data[starts[pos] + 5], data[starts[pos] + 3]).astype(np.int64)
+        compids = np.where(v2, data[starts[pos] + 6], data[starts[pos] + 4]).astype(np.int64)
+        pos_sys = (sysids << 8) | compids  # the clock's owner: sysid and component
         pos_boot = boot_ms_of(data, starts[pos])
         pieces: list[tuple[int, int, Boundary | None]] = []
         lo, pending = 0, None
@@ -208,8 +223,8 @@ class Segmenter:
             pending = self._cut(self.frames + hi, stamp, reason)
             # the first frame of the new segment: its stamp and position start the carries
             self._max_us = stamp
-            if msgids[hi] == _POSITION_ID:
-                k = int(np.searchsorted(pos, hi))
+            k = int(np.searchsorted(pos, hi))
+            if k < len(pos) and pos[k] == hi:
                 self._boot[int(pos_sys[k])] = int(pos_boot[k])
             pieces.append((hi, hi + 1, pending))
             pending = None

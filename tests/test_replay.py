@@ -53,10 +53,12 @@ from gcs.replay import (
     full_messages,
     payload_dtype,
     replay_file,
+    replay_segments,
     scan_batches,
     scan_tlog,
 )
 from gcs.replay import _nearest_in_window as nearest_in_window
+from gcs.segments import BACK_TOLERANCE_S, GAP_S
 from mavlink_sim.wire import CopterMode
 
 M = mavutil.mavlink
@@ -217,15 +219,21 @@ def _same_messages(path: Path) -> int:
     return len(fast)
 
 
-def _same_reconstruction(path: Path, **window) -> None:
-    a, _ = replay_file(path, **window)
-    b, _ = replay_file(path, full_decode=True, **window)
-    assert a.frames == b.frames
-    for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns", "gcs_sysids", "end_s"):
-        assert getattr(a, attr) == getattr(b, attr), attr
-    for v in a.vehicles.values():  # Table equality is bitwise; and the rows are there
-        assert len(v.track) == len(b.vehicles[v.sysid].track)
-        assert v.samples.array().tobytes() == b.vehicles[v.sysid].samples.array().tobytes()
+def _same_reconstruction(path: Path, **window) -> list:
+    """The fast path and pymavlink's full decode give the same segments, each the same."""
+    fast, _ = replay_segments(path, **window)
+    full, _ = replay_segments(path, full_decode=True, **window)
+    assert [(s.first_frame, s.frames, s.reason) for s in fast] == [
+        (s.first_frame, s.frames, s.reason) for s in full]
+    for sa, sb in zip(fast, full, strict=True):
+        a, b = sa.rec, sb.rec
+        assert a.frames == b.frames
+        for attr in ("vehicles", "commands", "targets", "acks", "losses", "returns", "gcs_sysids", "end_s"):
+            assert getattr(a, attr) == getattr(b, attr), attr
+        for v in a.vehicles.values():  # Table equality is bitwise; and the rows are there
+            assert len(v.track) == len(b.vehicles[v.sysid].track)
+            assert v.samples.array().tobytes() == b.vehicles[v.sysid].samples.array().tobytes()
+    return fast
 
 
 def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
@@ -235,19 +243,127 @@ def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
     _same_reconstruction(own_flight, from_s=20.0, to_s=55.0)
 
 
-def test_fast_path_equals_full_decode_across_reboots(own_flight, tmp_path):
+def _same_flight(seg_rec, one) -> None:
+    """A segment reconstructs the flight ``one`` again: nothing doubled, nothing lost."""
+    assert sorted(seg_rec.vehicles) == sorted(one.vehicles)
+    for sysid, v in seg_rec.vehicles.items():
+        w = one.vehicles[sysid]
+        assert len(v.samples) == len(w.samples) > 0
+        assert np.array_equal(v.samples.column("co2_ppm"), w.samples.column("co2_ppm"))
+        assert np.array_equal(v.samples.column("time_boot_ms"), w.samples.column("time_boot_ms"))
+        assert v.distance_m == pytest.approx(w.distance_m, rel=1e-9)
+        assert len(v.track) == len(w.track)
+    assert seg_rec.end_s == pytest.approx(one.end_s, abs=1e-5)
+    assert [s for _, s in seg_rec.losses] == [s for _, s in one.losses]
+    assert [t for t, _ in seg_rec.losses] == pytest.approx([t for t, _ in one.losses], abs=1e-5)
+
+
+def test_restamped_copies_are_one_segment_each_on_both_paths(own_flight, tmp_path):
+    """Copies end to end, time running on: each vehicle's time_boot_ms restarts (it
+    "reboots"), so each copy is its own segment, the same flight again, on both paths."""
     big = _concatenated(own_flight, tmp_path / "three.tlog", 3)
-    _same_reconstruction(big)
-    rec, _ = replay_file(big)
+    segments = _same_reconstruction(big)
     one, _ = replay_file(own_flight)
-    for sysid, v in rec.vehicles.items():
-        assert len(v.samples) == 3 * len(one.vehicles[sysid].samples)
-        boot = v.samples.column("time_boot_ms")
-        assert (np.diff(boot.astype(np.int64)) < 0).sum() == 2  # two reboots
-        # only the first flight's first readings come before any position
-        no_fix = ~np.isfinite(v.samples.column("lat_deg"))
-        assert no_fix.sum() == (~np.isfinite(one.vehicles[sysid].samples.column("lat_deg"))).sum()
-        assert not no_fix[len(v.samples) // 3:].any()
+    assert [s.index for s in segments] == [1, 2, 3]
+    assert segments[0].reason is None
+    assert all("time_boot_ms goes back" in s.reason for s in segments[1:])
+    # the cut falls on the first frame with a restarted clock (vehicle 1's first CO2
+    # reading); its first heartbeat, just before, stays with the copy before, so that
+    # vehicle is discovered a heartbeat later: nothing is doubled, a reading or two lost
+    for seg in segments:
+        assert sorted(seg.rec.vehicles) == sorted(one.vehicles)
+        for sysid, v in seg.rec.vehicles.items():
+            w = one.vehicles[sysid]
+            assert len(w.samples) - 5 <= len(v.samples) <= len(w.samples)
+            assert v.distance_m <= w.distance_m + 1e-6
+    assert sum(s.frames for s in segments) == 3 * sum(1 for _ in scan_tlog(own_flight))
+
+
+def _records(path: Path) -> list[bytes]:
+    return [struct.pack(">Q", s) + bytes(f) for s, _, f in scan_tlog(path)]
+
+
+def test_a_log_concatenated_with_itself_is_two_segments_never_merged(own_flight, tmp_path, capsys):
+    """`cat a.tlog a.tlog`: time goes back at the join. Two segments, each the flight."""
+    twice = tmp_path / "twice.tlog"
+    twice.write_bytes(own_flight.read_bytes() * 2)
+    segments = _same_reconstruction(twice)
+    one, one_stats = replay_file(own_flight)
+    assert len(segments) == 2 and "time stamp goes back" in segments[1].reason
+    assert segments[1].first_frame == one_stats.frames == segments[0].frames
+    for seg in segments:
+        _same_flight(seg.rec, one)
+    rec, stats = replay_file(twice)  # the first segment alone, and the warning says why
+    _same_flight(rec, one)
+    assert "2 recordings in one log" in stats.warning()
+    # the command: a warning, every output per segment, and an index
+    out = tmp_path / "out"
+    code, doc, err = _replay_cli(twice, capsys, "--out", str(out))
+    single_code, single, _ = _replay_cli(own_flight, capsys)
+    assert code == 0 == single_code
+    assert "warning" in err and "2 recordings in one log, replayed as separate segments" in err
+    assert [s["segment"]["index"] for s in doc["segments"]] == [1, 2]
+    assert single["segment"] == {"index": 1, "of": 1, "first_frame": 0, "frames": one_stats.frames,
+                                 "start_unix_s": single["start_unix_s"], "reason": None}
+    for k, summary in enumerate(doc["segments"], 1):
+        assert summary["segment"]["of"] == 2
+        assert summary["samples_count"] == single["samples_count"] > 0
+        assert [v["distance_m"] for v in summary["vehicles"]] == pytest.approx(
+            [v["distance_m"] for v in single["vehicles"]])
+        folder = out / f"segment-{k}"
+        assert json.loads((folder / "summary.json").read_text())["segment"]["index"] == k
+        rows = (folder / "samples.csv").read_text().splitlines()
+        assert len(rows) == single["samples_count"] + 1
+    index = json.loads((out / "segments.json").read_text())
+    assert [(s["index"], s["folder"]) for s in index["segments"]] == [(1, "segment-1"), (2, "segment-2")]
+    assert not (out / "samples.csv").exists()
+    # --segment K: that one alone, as a single log's outputs
+    code, doc2, _ = _replay_cli(twice, capsys, "--segment", "2")
+    assert code == 0 and doc2["segment"]["index"] == 2 and doc2["samples_count"] == single["samples_count"]
+    assert main(["replay", str(twice), "--segment", "3"]) == 2
+    assert "has 2 segments" in capsys.readouterr().err
+
+
+def test_copies_after_a_long_silence_are_separate_segments(own_flight, tmp_path):
+    """Time runs on but the recorder was silent for longer than the gap: a new session."""
+    records = [(s, f) for s, _, f in scan_tlog(own_flight)]
+    span = records[-1][0] - records[0][0] + round((GAP_S + 60) * 1e6)
+    later = tmp_path / "later.tlog"
+    with open(later, "wb") as out:
+        for k in range(2):
+            out.writelines(struct.pack(">Q", s + k * span) + f for s, f in records)
+    segments = _same_reconstruction(later)
+    one, _ = replay_file(own_flight)
+    assert len(segments) == 2 and "forward" in segments[1].reason
+    assert segments[1].first_frame == len(records)
+    for seg in segments:
+        _same_flight(seg.rec, one)
+
+
+def test_a_time_reversed_log_is_never_merged(own_flight, tmp_path, capsys):
+    """Records in reverse order, and the flight's two halves swapped."""
+    records = _records(own_flight)
+    one, _ = replay_file(own_flight)
+    total = sum(len(v.samples) for v in one.vehicles.values())
+    reversed_log = tmp_path / "reversed.tlog"
+    reversed_log.write_bytes(b"".join(reversed(records)))
+    segments = _same_reconstruction(reversed_log)
+    assert len(segments) > 0.5 * one.end_s / BACK_TOLERANCE_S  # time runs back all along
+    assert sum(s.frames for s in segments) == len(records)
+    assert all(s.rec.end_s <= BACK_TOLERANCE_S for s in segments)
+    assert sum(len(v.samples) for s in segments for v in s.rec.vehicles.values()) <= total
+    code, doc, err = _replay_cli(reversed_log, capsys)
+    assert code == 0 and len(doc["segments"]) == len(segments)
+    assert "are the records in reverse order?" in err
+    # the second half first: time goes back once, by about the flight's length
+    half = len(records) // 2
+    swapped = tmp_path / "swapped.tlog"
+    swapped.write_bytes(b"".join(records[half:] + records[:half]))
+    segments = _same_reconstruction(swapped)
+    assert len(segments) == 2 and segments[1].first_frame == len(records) - half
+    assert "time stamp goes back" in segments[1].reason
+    kept = [sum(len(v.samples) for v in s.rec.vehicles.values()) for s in segments]
+    assert sum(kept) <= total and min(kept) > 0
 
 
 @pytest.mark.parametrize("msgid", [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
@@ -405,10 +521,11 @@ def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
     for copies in (1, 4):
         path = _concatenated(own_flight, tmp_path / f"x{copies}.tlog", copies)
         tracemalloc.start()
-        rec, stats = replay_file(path, chunk_bytes=1 << 15)
+        segments, stats = replay_segments(path, chunk_bytes=1 << 15)
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-        rows.append(_kept_rows(rec))
+        assert len(segments) == copies  # the vehicles "reboot" in each copy
+        rows.append(sum(_kept_rows(s.rec) for s in segments))
         assert stats.bytes_total > 4 * (1 << 15)
     per_row = (peaks[1] - peaks[0]) / (rows[1] - rows[0])
     assert rows[1] > 3.9 * rows[0] and per_row < 80, per_row
@@ -417,7 +534,8 @@ def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
 def _steady_flight(path: Path, seconds: int, copies: int = 1) -> Path:
     """A synthetic log of one vehicle surveying a CO2 plume: heartbeats at 1 Hz, positions
     and CO2 readings at 5 Hz, no mode change and no link gap, so that a longer log adds
-    rows (samples, track points) and nothing else; ``copies`` re-stamped copies."""
+    rows (samples, track points) and nothing else; ``copies`` rounds of the lawnmower, one
+    after the other (1 s apart, the vehicle's clock running on: one flight, one segment)."""
     from mavlink_sim.plume import NormalisedPlume
 
     plume = NormalisedPlume(source_xy_m=(40.0, 30.0), wind_dir_rad=0.3)
@@ -428,7 +546,7 @@ def _steady_flight(path: Path, seconds: int, copies: int = 1) -> Path:
         for k in range(copies):
             for i in range(seconds * 5):
                 t_us = t0 + (k * (seconds + 1) * 5 + i) * 200_000
-                boot = i * 200
+                boot = (k * (seconds + 1) * 5 + i) * 200  # one flight: no reboot between copies
                 x, y = 30.0 + i % 70, 25.0 + 2.5 * (i // 70 % 10)  # a lawnmower over the plume
                 lat, lon = lat0 + y / 111_194.9, lon0 + x / (111_194.9 * math.cos(math.radians(lat0)))
                 ppm = 420 + 200 * float(plume.value(np.array([x]), np.array([y]))[0])
@@ -466,8 +584,9 @@ def test_memory_is_flat_for_the_whole_analysis(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(outputs_mod, "_write_map", draw)
     monkeypatch.setattr(outputs_mod, "_write_timeseries", draw)
-    small = _steady_flight(tmp_path / "small.tlog", 150, copies=2)  # each fills every buffer
-    big = _steady_flight(tmp_path / "big.tlog", 150, copies=8)
+    # each fills every buffer, and both have more samples than the fit keeps (MAX_FIT_SAMPLES)
+    small = _steady_flight(tmp_path / "small.tlog", 150, copies=3)
+    big = _steady_flight(tmp_path / "big.tlog", 150, copies=12)
     args = ["--json", "--bootstrap", "0", "--formation-at", "10"]
     warm = _steady_flight(tmp_path / "warm.tlog", 60)
     assert main(["replay", str(warm), *args, "--out", str(tmp_path / "warm")]) == 0  # imports, caches
