@@ -280,7 +280,9 @@ def test_sigkilled_locus_experiment_leaves_no_process_behind(tmp_path):
         assert len(children) >= 2
         proc.kill()
         proc.wait(timeout=30)
-        left = lambda: [c for c in children if not _gone(c)]  # noqa: E731
+        def left() -> list:
+            return [c for c in children if not _gone(c)]
+
         assert _wait_until(lambda: not left(), 30), (
             f"still running after the parent's SIGKILL: {[(c.pid, c.cmdline()) for c in left()]}")
     finally:
