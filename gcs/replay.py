@@ -1524,27 +1524,34 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
          monotonic: Callable[[], float] = time.monotonic) -> int:
     """Send the log's valid frames to ``host:port`` (UDP) at the recorded pace / ``speed``.
 
+    A log holding several recordings (:mod:`gcs.segments`) is played one segment after the
+    other, each at its own pace (not in a burst where time goes back); the window
+    ``from_s``, ``to_s`` applies to each, and ``stats.segment_starts`` lists the cuts.
+
     Returns:
         the number of frames sent.
 
     Raises:
         OSError: the file cannot be read or the socket not opened.
     """
+    from gcs.segments import Segmenter, frame_fields
+
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     sent = 0
     first_us: int | None = None
     wall0 = 0.0
     t_first_sent: float | None = None
+    cutter = Segmenter()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for stamp_us, _msgid, frame in scan_tlog(path, stats):
-            if first_us is None:
-                first_us = stamp_us
+        for stamp_us, msgid, frame in scan_tlog(path, stats):
+            sysid, compid, boot_ms = frame_fields(frame, msgid)
+            if cutter.frame(stamp_us, sysid, compid, msgid, boot_ms) is not None or first_us is None:
+                first_us = stamp_us  # a new segment: its own clock, paced from now
+                t_first_sent = None
             t = (stamp_us - first_us) * 1e-6
-            if t < from_s:
+            if t < from_s or (to_s is not None and t > to_s):
                 continue
-            if to_s is not None and t > to_s:
-                break
             if t_first_sent is None:
                 t_first_sent = t
                 wall0 = monotonic()
@@ -1554,4 +1561,6 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
                 sleep(delay)
             sock.sendto(frame, (host, port))
             sent += 1
+    if stats is not None:
+        stats.segment_starts = [b.as_dict() for b in cutter.boundaries]
     return sent

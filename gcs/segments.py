@@ -47,7 +47,8 @@ import numpy as np
 from gcs.tlog import MAGIC_V2, FrameBatch
 from mavlink_sim.wire import mavlink as M
 
-__all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "CLOCKED", "GAP_S", "Boundary", "Segmenter"]
+__all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "CLOCKED", "GAP_S", "Boundary", "Segmenter",
+           "boot_ms_of", "frame_fields"]
 
 BACK_TOLERANCE_S = 1.0
 GAP_S = 60.0
@@ -94,6 +95,17 @@ def boot_ms_of(buf: bytes | np.ndarray, starts: np.ndarray) -> np.ndarray:
         idx = np.where(present, starts + header + k, 0)
         out |= np.where(present, data[idx].astype(np.int64), 0) << (8 * k)
     return out
+
+
+def frame_fields(frame: bytes, msgid: int) -> tuple[int, int, int | None]:
+    """``(sysid, compid, time_boot_ms or None)`` of one frame, for :meth:`Segmenter.frame`."""
+    v2 = frame[0] == MAGIC_V2
+    sysid, compid = (frame[5], frame[6]) if v2 else (frame[3], frame[4])
+    if msgid not in CLOCKED:
+        return sysid, compid, None
+    header = 10 if v2 else 6
+    payload = bytes(frame[header:header + min(4, frame[1])])
+    return sysid, compid, int.from_bytes(payload.ljust(4, b"\0"), "little")
 
 
 class Segmenter:

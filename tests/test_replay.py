@@ -785,6 +785,30 @@ def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
     assert any(m is not None and m.get_type() == "HEARTBEAT" for m in msgs)
 
 
+def test_play_paces_each_segment_of_a_joined_log(own_flight, tmp_path):
+    """`cat a.tlog a.tlog` re-sent: the second copy at its own pace after the first, not in
+    a burst where time goes back (a virtual clock: nothing waits)."""
+    from gcs.replay import play
+
+    twice = tmp_path / "twice.tlog"
+    twice.write_bytes(own_flight.read_bytes() * 2)
+    stamps = [s for s, _, _ in scan_tlog(own_flight)]
+    span_s = (stamps[-1] - stamps[0]) * 1e-6
+    now = [0.0]
+
+    def sleep(d: float) -> None:
+        now[0] += d
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        stats = ScanStats()
+        sent = play(twice, "127.0.0.1", sink.getsockname()[1], speed=10, stats=stats,
+                    sleep=sleep, monotonic=lambda: now[0])
+    assert sent == 2 * len(stamps)
+    assert now[0] == pytest.approx(2 * span_s / 10, abs=0.01)
+    assert len(stats.segment_starts) == 1 and "2 recordings" in stats.warning()
+
+
 # --------------------------------------------------------------------------- plume fit
 
 

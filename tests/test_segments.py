@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.segments import BACK_TOLERANCE_S, BOOT_BACK_TOLERANCE_MS, GAP_S, Segmenter
+from gcs.segments import BACK_TOLERANCE_S, BOOT_BACK_TOLERANCE_MS, GAP_S, Segmenter, frame_fields
 from gcs.tlog import scan_batches, scan_tlog
 from mavlink_sim.wire import mavlink as M
 
@@ -42,11 +42,10 @@ def _cuts_both_ways(path: Path, chunk_bytes: int) -> list[tuple[int, str]]:
         pieces.extend(batched.split(b))
     single = Segmenter()
     for stamp, msgid, frame in scan_tlog(path):
-        v2 = frame[0] == 0xFD
-        boot = None
-        if msgid in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT):
-            boot = M.MAVLink(None).decode(bytearray(frame)).time_boot_ms
-        single.frame(stamp, frame[5] if v2 else frame[3], frame[6] if v2 else frame[4], msgid, boot)
+        sysid, compid, boot = frame_fields(frame, msgid)
+        if msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # the clock as pymavlink reads it
+            assert boot == M.MAVLink(None).decode(bytearray(frame)).time_boot_ms
+        single.frame(stamp, sysid, compid, msgid, boot)
     got = [(b.frame, b.reason) for b in batched.boundaries]
     assert got == [(b.frame, b.reason) for b in single.boundaries]
     assert batched.frames == single.frames
