@@ -33,8 +33,12 @@ does with ``full_decode``), the same samples are buffered and go through the sam
 :meth:`VehicleLog.add_block`, so the two paths give the same reconstruction (the tests
 check this against pymavlink's full decode).
 
+A log can hold several recordings (``cat a.tlog b.tlog``, time going back, a long
+silence, a vehicle rebooted): :func:`replay_segments` cuts it where :mod:`gcs.segments`
+says and gives each segment a :class:`Replay` of its own, so nothing is merged across a cut.
+
 :func:`play` re-sends the recorded frames to a UDP address at the recorded pace (scaled),
-so QGroundControl or MAVProxy can watch an old flight.
+so QGroundControl or MAVProxy can watch an old flight (segment after segment).
 
 Everything is streamed, and what the reconstruction keeps is compact: tracks, samples,
 guided targets, the commands sent and their acknowledgements are numpy blocks of 22 to 80
