@@ -13,13 +13,16 @@ CO2 readings pair with positions of the other flight. So the replay cuts the log
   segment so far. Smaller steps back stay in the segment (the replay clock never goes
   back for them): frames of two links written by two threads, or a wall clock slewed by
   NTP, are out of order by milliseconds, not seconds;
-* whose stamp is more than :data:`GAP_S` (60 s) *after* it. Our ground station records
+* whose stamp is more than :data:`GAP_S` (300 s) *after* it. Our ground station records
   its own 1 Hz heartbeat and the vehicles stream positions at several Hz, so a live
   recording is never a second without a frame; ArduPilot's GCS failsafe and our LOST
-  state come after 5 s. A log silent for 60 s (12 times that) had stopped recording:
-  what follows is another session, whose link states and pairings owe nothing to the
-  one before (a log of incoming frames only, with every vehicle out of range for a
-  minute, is split there too, and rightly: every vehicle was long LOST);
+  state come after 5 s. Five minutes without a single frame means the recorder had
+  stopped: what follows is another session. The gap is long because it is needed only
+  where nothing else tells (a vehicle that rebooted in between is cut by its clock, a
+  file joined to an older one by time going back), and a forward jump alone doubles
+  nothing: merged, it reads as a long loss of every link. And our sped-up recordings
+  stamp frames on the simulated clock: at speed-up 20 a ground station stalled for 3 s
+  by a busy machine leaves a 60 s hole, which must not cut a flight in two;
 * a telemetry frame carrying the vehicle's clock (:data:`CLOCKED`: GLOBAL_POSITION_INT,
   NAMED_VALUE_FLOAT, ATTITUDE, LOCAL_POSITION_NED) whose ``time_boot_ms`` is more than
   :data:`BOOT_BACK_TOLERANCE_MS` (10 s) below the latest of that component (sysid and
@@ -51,7 +54,7 @@ __all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "CLOCKED", "GAP_S", "Bo
            "boot_ms_of", "frame_fields"]
 
 BACK_TOLERANCE_S = 1.0
-GAP_S = 60.0
+GAP_S = 300.0
 BOOT_BACK_TOLERANCE_MS = 10_000
 #: Vehicle telemetry whose first field on the wire is ``time_boot_ms`` (uint32).
 CLOCKED = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,

@@ -78,7 +78,7 @@ def test_the_rules_at_their_thresholds(tmp_path, chunk_bytes):
     cuts = _cuts_both_ways(_write(tmp_path / "rules.tlog", frames), chunk_bytes)
     assert [i for i, _ in cuts] == [14, 16, 18]
     assert "time stamp goes back 1.4 s" in cuts[0][1]
-    assert "jumps 61.0 s forward" in cuts[1][1]
+    assert f"jumps {GAP_S + 1:.1f} s forward" in cuts[1][1]
     assert "vehicle 1's time_boot_ms goes back" in cuts[2][1]
 
 
