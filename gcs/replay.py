@@ -33,8 +33,12 @@ does with ``full_decode``), the same samples are buffered and go through the sam
 :meth:`VehicleLog.add_block`, so the two paths give the same reconstruction (the tests
 check this against pymavlink's full decode).
 
+A log can hold several recordings (``cat a.tlog b.tlog``, time going back, a long
+silence, a vehicle rebooted): :func:`replay_segments` cuts it where :mod:`gcs.segments`
+says and gives each segment a :class:`Replay` of its own, so nothing is merged across a cut.
+
 :func:`play` re-sends the recorded frames to a UDP address at the recorded pace (scaled),
-so QGroundControl or MAVProxy can watch an old flight.
+so QGroundControl or MAVProxy can watch an old flight (segment after segment).
 
 Everything is streamed, and what the reconstruction keeps is compact: tracks, samples,
 guided targets, the commands sent and their acknowledgements are numpy blocks of 22 to 80
@@ -49,6 +53,7 @@ the summary lists one by one.
 from __future__ import annotations
 
 import bisect
+import functools
 import itertools
 import math
 import os
@@ -79,6 +84,7 @@ __all__ = [
     "ReplayClock",
     "RowLog",
     "ScanStats",
+    "Segment",
     "Table",
     "VehicleLog",
     "decode_payloads",
@@ -88,6 +94,7 @@ __all__ = [
     "payload_dtype",
     "play",
     "replay_file",
+    "replay_segments",
     "scan_batches",
     "scan_tlog",
 ]
@@ -181,6 +188,7 @@ _NUMPY_CODES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "
                 "Q": "<u8", "q": "<i8", "f": "<f4", "d": "<f8"}
 
 
+@functools.cache
 def payload_dtype(msgid: int) -> np.dtype:
     """A message's payload as it lies on the wire, as a numpy record type.
 
@@ -895,8 +903,16 @@ def _enum_name(enum: str, value: int) -> str:
     return e.name if e is not None else str(value)
 
 
+@functools.cache
+def _needed_decoder() -> _Decoder:
+    """One decoder of :data:`NEEDED_TYPES` for every replay (it is immutable): a log of
+    many segments makes a :class:`Replay` each, which must stay cheap."""
+    return _Decoder(NEEDED_TYPES)
+
+
+@functools.cache
 def _kind_table() -> np.ndarray:
-    """Per message id, how a batch treats the frame."""
+    """Per message id, how a batch treats the frame (shared, read-only)."""
     kinds = np.zeros(max(M.mavlink_map) + 1, dtype=np.uint8)
     bulk = {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _POSITION,
             M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: _NAMED_FLOAT,
@@ -904,6 +920,7 @@ def _kind_table() -> np.ndarray:
     for mid, cls in M.mavlink_map.items():
         if cls.msgname in NEEDED_TYPES:
             kinds[mid] = bulk.get(mid, _ONE_BY_ONE)
+    kinds.flags.writeable = False
     return kinds
 
 
@@ -938,7 +955,7 @@ class Replay:
         self.fleet.on_discovered.append(self._on_discovered)
         self._pending_type: tuple[int, int] = (0, 0)
         self._modes: dict[tuple[int, int, int, int], str] = {}
-        self._decoder = _Decoder(NEEDED_TYPES)
+        self._decoder = _needed_decoder()
         self._kinds = _kind_table()
         self._dtypes = {k: payload_dtype(mid) for mid, k in (
             (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _POSITION),
@@ -1214,15 +1231,50 @@ class Replay:
                                   msg.param3, msg.param4, msg.x, msg.y, msg.z)
 
 
-def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
-                full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
-                lost_s: float = wire.LOST_AFTER_S,
-                chunk_bytes: int | None = None) -> tuple[Reconstruction, ScanStats]:
-    """Replay a whole tlog; returns the reconstruction and what the scan found.
+@dataclass
+class Segment:
+    """One recording of a tlog, reconstructed on its own (:mod:`gcs.segments`).
+
+    Attributes:
+        index: 1 for the log's first segment, 2 for the next, ...
+        rec: its reconstruction (times in seconds from the segment's first record).
+        first_frame: the index of its first valid frame in the log.
+        frames: its valid frames (in the window or not).
+        reason: why it starts (None for the first: the log's start).
+    """
+
+    index: int
+    rec: Reconstruction
+    first_frame: int
+    frames: int
+    reason: str | None
+
+    def as_dict(self, of: int) -> dict:
+        return {"index": self.index, "of": of, "first_frame": self.first_frame,
+                "frames": self.frames, "start_unix_s": self.rec.start_unix_s,
+                "reason": self.reason}
+
+
+def _piece(batch: FrameBatch, lo: int, hi: int) -> FrameBatch:
+    if lo == 0 and hi == len(batch):
+        return batch
+    return FrameBatch(batch.buf, batch.base, batch.stamps[lo:hi], batch.msgids[lo:hi],
+                      batch.starts[lo:hi], batch.ends[lo:hi])
+
+
+def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
+                    full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
+                    lost_s: float = wire.LOST_AFTER_S,
+                    chunk_bytes: int | None = None) -> tuple[list[Segment], ScanStats]:
+    """Replay a whole tlog, each of its segments on its own; returns them and the scan.
+
+    A tlog made of several recordings (``cat a.tlog b.tlog``, time going back, a long
+    silence, a vehicle rebooted: :mod:`gcs.segments`) is never merged: each segment gets
+    a fresh :class:`Replay`, and ``stats.segment_starts`` lists the boundaries.
 
     Args:
         path: the tlog.
-        from_s, to_s: the window, seconds from the log's first record.
+        from_s, to_s: the window, seconds from each segment's first record.
         full_decode: read with pymavlink's own reader (every message decoded and fed one
             by one) instead of the fast path; the reconstruction is the same (slower, for
             checking).
@@ -1233,19 +1285,82 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
     Raises:
         OSError: the file cannot be read.
     """
-    r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
+    from gcs.segments import CLOCKED, Segmenter
+
+    cutter = Segmenter()
     stats = ScanStats()
+    done: list[tuple[Reconstruction, int, str | None]] = []
+    opened: list[tuple[Replay, int, str | None]] = []  # the one being fed
+
+    def close() -> None:
+        # finish the segment now and let its fleet go (the listeners are a reference
+        # cycle: without this, a log of many segments would hold every fleet until the
+        # garbage collector ran)
+        rep, first, reason = opened.pop()
+        done.append((rep.finish(), first, reason))
+        rep.fleet.listeners.clear()
+        rep.fleet.on_link_state.clear()
+        rep.fleet.on_discovered.clear()
+
+    def start(first: int, reason: str | None) -> Replay:
+        if opened:
+            close()
+        r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
+        opened.append((r, first, reason))
+        return r
+
+    r: Replay | None = None
     if full_decode:
-        feed = r.feed
         for t, m in full_messages(path):
-            r.feed_frame_time(round(t * 1e6), m.get_srcSystem())
-            feed(t, m)
+            stamp_us = round(t * 1e6)
+            msgid, sysid = m.get_msgId(), m.get_srcSystem()
+            cut = cutter.frame(stamp_us, sysid, m.get_srcComponent(), msgid,
+                               m.time_boot_ms if msgid in CLOCKED else None)
+            if r is None or cut is not None:
+                r = start(cut.frame if cut else 0, cut.reason if cut else None)
+            r.feed_frame_time(stamp_us, sysid)
+            r.feed(t, m)
         stats.bytes_total = os.path.getsize(path)
-        stats.frames = r.rec.frames
+        stats.frames = cutter.frames
     else:
         for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes or CHUNK_BYTES):
-            r.feed_batch(batch)
-    return r.finish(), stats
+            for lo, hi, cut in cutter.split(batch):
+                if r is None or cut is not None:
+                    r = start(cut.frame if cut else 0, cut.reason if cut else None)
+                r.feed_batch(_piece(batch, lo, hi))
+    if r is None:
+        start(0, None)
+    del r
+    close()
+    stats.segment_starts = [b.as_dict() for b in cutter.boundaries]
+    ends = [first for _, first, _ in done[1:]] + [cutter.frames]
+    return [Segment(i + 1, rec, first, end - first, reason)
+            for i, ((rec, first, reason), end) in enumerate(zip(done, ends))], stats
+
+
+def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
+                full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
+                lost_s: float = wire.LOST_AFTER_S, chunk_bytes: int | None = None,
+                segment: int = 1) -> tuple[Reconstruction, ScanStats]:
+    """Replay one segment of a tlog (the first by default): its reconstruction and the scan.
+
+    Most logs are one segment, the whole log. For one made of several recordings
+    ``stats.segment_starts`` is not empty and ``stats.warning()`` says so; use
+    :func:`replay_segments` to have them all (each is reconstructed on its own either way).
+
+    Args:
+        segment: which one (1-based).
+        others: as :func:`replay_segments`.
+
+    Raises:
+        OSError: the file cannot be read.
+        IndexError: the log has fewer segments.
+    """
+    segments, stats = replay_segments(path, from_s=from_s, to_s=to_s, full_decode=full_decode,
+                                      stale_s=stale_s, lost_s=lost_s, chunk_bytes=chunk_bytes)
+    if not 1 <= segment <= len(segments):
+        raise IndexError(f"{path}: segment {segment} of {len(segments)}")
+    return segments[segment - 1].rec, stats
 
 
 # --------------------------------------------------------------------------- heir moves
@@ -1413,27 +1528,34 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
          monotonic: Callable[[], float] = time.monotonic) -> int:
     """Send the log's valid frames to ``host:port`` (UDP) at the recorded pace / ``speed``.
 
+    A log holding several recordings (:mod:`gcs.segments`) is played one segment after the
+    other, each at its own pace (not in a burst where time goes back); the window
+    ``from_s``, ``to_s`` applies to each, and ``stats.segment_starts`` lists the cuts.
+
     Returns:
         the number of frames sent.
 
     Raises:
         OSError: the file cannot be read or the socket not opened.
     """
+    from gcs.segments import Segmenter, frame_fields
+
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     sent = 0
     first_us: int | None = None
     wall0 = 0.0
     t_first_sent: float | None = None
+    cutter = Segmenter()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for stamp_us, _msgid, frame in scan_tlog(path, stats):
-            if first_us is None:
-                first_us = stamp_us
+        for stamp_us, msgid, frame in scan_tlog(path, stats):
+            sysid, compid, boot_ms = frame_fields(frame, msgid)
+            if cutter.frame(stamp_us, sysid, compid, msgid, boot_ms) is not None or first_us is None:
+                first_us = stamp_us  # a new segment: its own clock, paced from now
+                t_first_sent = None
             t = (stamp_us - first_us) * 1e-6
-            if t < from_s:
+            if t < from_s or (to_s is not None and t > to_s):
                 continue
-            if to_s is not None and t > to_s:
-                break
             if t_first_sent is None:
                 t_first_sent = t
                 wall0 = monotonic()
@@ -1443,4 +1565,6 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
                 sleep(delay)
             sock.sendto(frame, (host, port))
             sent += 1
+    if stats is not None:
+        stats.segment_starts = [b.as_dict() for b in cutter.boundaries]
     return sent
