@@ -444,6 +444,9 @@ class MissionRunner:
             if all(x in self._lost for x in self.sysids) and self._done is None:
                 self._aborted = "all lost"
         self._ended = True
+        for sid in self._new_losses:  # lost just before the end: recorded, nothing to heal now
+            self.record.losses.append((self.t(), sid))
+        self._new_losses = []
         # A strategy's MissionDone wins unless the operator stopped the survey first.
         rec.end_reason = self._aborted if self._aborted is not None else self._done.reason
         rec.live_at_end = self._live()

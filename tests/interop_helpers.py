@@ -26,10 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def fly_short_survey(out: Path) -> Path:
     """``locus fly`` a 3-vehicle emulated survey into ``out`` (about 10 s); vehicle 1, the
-    formation's root, fails at 40 s so a heir flies. Returns its tlog."""
-    subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "3", "--speedup", "20", "--quiet",
-                    "--out", str(out), "--fail", "1@40", "--set", "mission.max_duration_s=80"],
-                   check=True, cwd=ROOT, capture_output=True, timeout=120)
+    formation's root, fails at 40 s so a heir flies. It ends by its time limit (80 s), so
+    ``locus fly`` exits 3 (flown, maximum not found). Returns its tlog."""
+    res = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "3", "--speedup", "20", "--quiet",
+                          "--out", str(out), "--fail", "1@40", "--set", "mission.max_duration_s=80"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    if res.returncode != 3 or not (out / "summary.json").exists():
+        raise AssertionError(f"the short survey did not fly to its time limit (exit {res.returncode}): "
+                             f"{res.stderr.strip()[-500:]}")
     return out / "flight.tlog"
 
 

@@ -18,7 +18,6 @@ from mavlink_sim.experiments.store import read_records
 LOCUS = Path(sys.executable).with_name("locus")
 TESTS = Path(__file__).resolve().parent
 FAKE = ["--trial-fn", "test_experiment_runner:fake_trials"]
-SLOW = ["--trial-fn", "test_experiment_runner:slow_fake_trials"]
 SMALL = ["exp1", "exp3", "--trials", "3", "--sizes", "5,10", "--p", "1e-2,1e-3"]
 
 
@@ -26,10 +25,13 @@ def locus_cmd(*args: str) -> list[str]:
     return [str(LOCUS), "experiment", *args]
 
 
-def run_env() -> dict[str, str]:
-    """The environment of a `locus` subprocess that can import the fake trial functions."""
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get(
-        "PYTHONPATH", "")])}
+def run_env(gate: Path | None = None) -> dict[str, str]:
+    """The environment of a `locus` subprocess that can import the fake trial functions
+    (with ``gate``: ``gated_fake_trials`` holds every point but the first until it exists)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    if gate is not None:
+        env["LOCUS_TEST_GATE"] = str(gate)
+    return env
 
 
 def run_locus(*args: str) -> subprocess.CompletedProcess:
@@ -86,21 +88,22 @@ def wait_for_rows(path: Path, rows: int, proc: subprocess.Popen, timeout_s: floa
     raise AssertionError(f"fewer than {rows} rows after {timeout_s} s")
 
 
-KILL_RUN = ["exp1", "--sizes", "2-4", "--trials", "20", "--workers", "2", *SLOW]  # 120 trials
+GATED = ["--trial-fn", "test_experiment_runner:gated_fake_trials"]
+KILL_RUN = ["exp1", "--sizes", "2-4", "--trials", "20", "--workers", "2", *GATED]  # 120 trials
 
 
 def test_kill_9_loses_no_finished_trial_and_the_rerun_completes(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(),
+    proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(tmp_path / "gate"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     try:
-        wait_for_rows(out / "trials.csv", 20, proc)
+        wait_for_rows(out / "trials.csv", 20, proc)  # point 0 done; the others wait at the gate
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the run and its workers, as a crash would
         proc.wait()
     saved = keys(out)
-    assert 20 <= len(saved) < 120 and len(set(saved)) == len(saved)
+    assert sorted(saved) == [("exp1", 0, t) for t in range(20)]
 
     done = run_locus(*KILL_RUN, "--out", str(out))
     assert done.returncode == 0, done.stderr
@@ -116,10 +119,10 @@ def test_kill_9_loses_no_finished_trial_and_the_rerun_completes(tmp_path):
 
 def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(),
+    proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(tmp_path / "gate"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for_rows(out / "trials.csv", 20, proc)
+        wait_for_rows(out / "trials.csv", 20, proc)  # point 0 done; the others wait at the gate
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
@@ -128,6 +131,7 @@ def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
             proc.wait()
     assert proc.returncode == 130
     saved = keys(out)
+    assert sorted(saved) == [("exp1", 0, t) for t in range(20)]
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in stderr
     assert lines[0] == (f"locus experiment: interrupted; {len(saved)} of 120 trials are saved "

@@ -8,6 +8,7 @@ them as ``test_experiment_runner:fake_trials``; other test modules use them too.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import fields
 
@@ -61,6 +62,17 @@ def fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
 def slow_fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
     """``fake_trials`` taking 50 ms per trial, so a run can be interrupted midway."""
     time.sleep(0.05 * len(specs))
+    return fake_trials(specs, config)
+
+
+def gated_fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
+    """``fake_trials``, but the chunks of every point except point 0 wait until the file
+    named by ``$LOCUS_TEST_GATE`` exists (when it is set): a run that a test can interrupt
+    at a known place, however fast or slow the machine is."""
+    gate = os.environ.get("LOCUS_TEST_GATE")
+    if gate and any(s.point != 0 for s in specs):
+        while not os.path.exists(gate):
+            time.sleep(0.01)
     return fake_trials(specs, config)
 
 
