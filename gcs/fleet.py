@@ -223,12 +223,18 @@ class Fleet:
         stale_s, lost_s: link-state thresholds (clock seconds).
         streams: telemetry to request from each vehicle (message id -> Hz).
         passive: only listen (log replay): never send anything, not even stream requests.
+        heard_on: what keeps a vehicle CONNECTED: ``"any"`` frame from its autopilot (the
+            live ground station), or its ``"heartbeat"`` only (log replay, whose fast path
+            takes telemetry in bulk, not frame by frame).
     """
 
     def __init__(self, clock: Clock, *, stale_s: float = wire.STALE_AFTER_S,
                  lost_s: float = wire.LOST_AFTER_S, streams: dict[int, float] | None = None,
-                 passive: bool = False):
+                 passive: bool = False, heard_on: str = "any"):
         LinkMonitor(0.0, stale_s, lost_s)  # validate the thresholds now
+        if heard_on not in ("any", "heartbeat"):
+            raise ValueError(f"heard_on must be 'any' or 'heartbeat', got {heard_on!r}")
+        self.heard_on = heard_on
         self.clock = clock
         self.passive = passive
         self.stale_s = stale_s
@@ -329,7 +335,7 @@ class Fleet:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             v.statustexts.append((self.clock.now(), text))
             log.info("vehicle %d: %s", src, text)
-        if mtype != "HEARTBEAT" and msg.get_srcComponent() == wire.COMPONENT_AUTOPILOT:
+        if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == wire.COMPONENT_AUTOPILOT:
             # any frame from its autopilot shows the vehicle is there, as QGroundControl and
             # MAVProxy judge a link: on a lossy radio five heartbeats in a row go missing
             # far more often than every frame of five seconds of telemetry

@@ -940,7 +940,8 @@ class Replay:
     def __init__(self, *, stale_s: float = wire.STALE_AFTER_S, lost_s: float = wire.LOST_AFTER_S,
                  from_s: float = 0.0, to_s: float | None = None, track_every_s: float = 1.0):
         self.clock = ReplayClock()
-        self.fleet = Fleet(self.clock, stale_s=stale_s, lost_s=lost_s, passive=True)
+        # heartbeat gaps: the bulk telemetry below never passes through on_message one by one
+        self.fleet = Fleet(self.clock, stale_s=stale_s, lost_s=lost_s, passive=True, heard_on="heartbeat")
         self.link = _ReplayLink("replay")
         self.fleet.add_link(self.link)
         self.rec = Reconstruction(window_s=(from_s, to_s))
