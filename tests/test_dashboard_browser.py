@@ -184,7 +184,7 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator("#pause")).to_be_disabled()
         seen["errors"] = errors
         page.close()
-        assert fly.wait(60) == 0
+        assert fly.wait(60) == 4  # killed by the operator (docs/user-guide.md, exit status)
         tlog = out / "flight.tlog"
         seen["paused_targets"] = _targets_sent(tlog, t_a, t_b)
         seen["resumed_targets"] = _targets_sent(tlog, t_b + 4.0, t_c)
