@@ -119,8 +119,11 @@ def test_kill_9_loses_no_finished_trial_and_the_rerun_completes(tmp_path):
 
 def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
+    # A shell without job control starts background jobs with SIGINT ignored, and a child
+    # keeps that: give the run the default disposition, as a terminal's Ctrl-C finds it.
     proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(tmp_path / "gate"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         wait_for_rows(out / "trials.csv", 20, proc)  # point 0 done; the others wait at the gate
         proc.send_signal(signal.SIGINT)
