@@ -64,7 +64,6 @@ import asyncio
 import dataclasses
 import json
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -176,7 +175,7 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
     from gcs.clock import ScaledClock
     from gcs.fleet import Fleet
     from gcs.link import Link
-    from gcs.session import free_udp_port
+    from gcs.session import free_udp_port, stop_emulator
     from gcs.tlog import TlogWriter
 
     clock = ScaledClock(1.0)
@@ -241,11 +240,7 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
     finally:
         await fleet.close()
         tlog.close()
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            emu.kill()
+        stop_emulator(emu)
         emu_log.close()
     result.update(mode="idle", vehicles=vehicles, loadavg_1m=os.getloadavg()[0])
     return result

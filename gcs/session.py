@@ -36,7 +36,7 @@ from missions.geo import GlobalPoint, LocalFrame
 from missions.locus.survey import LocusSurvey
 from missions.mobs import MobsSurvey
 
-__all__ = ["FlightError", "SimSetup", "run_flight"]
+__all__ = ["FlightError", "SimSetup", "run_flight", "stop_emulator"]
 
 log = logging.getLogger("gcs.session")
 
@@ -320,7 +320,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         if server is not None:
             await server.close()
         if emulator is not None:
-            _stop_emulator(emulator)
+            stop_emulator(emulator)
         if emulator_log is not None:
             emulator_log.close()
         raise FlightError(str(exc)) from None
@@ -380,7 +380,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             await f.close()
         tlog.close()
         if emulator is not None:
-            _stop_emulator(emulator)
+            stop_emulator(emulator)
             watch.close()
             emulator_log.close()
             if emulator.returncode not in (0, -signal.SIGTERM):
@@ -398,7 +398,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     return record
 
 
-def _stop_emulator(emulator: subprocess.Popen) -> None:
+def stop_emulator(emulator: subprocess.Popen) -> None:
+    """SIGTERM the emulator child, wait up to 10 s, then kill it."""
     if emulator.poll() is None:
         emulator.send_signal(signal.SIGTERM)
     try:
