@@ -140,11 +140,23 @@ async def _session(url: str, *, origin: str | None = None):
     return session, ws
 
 
+async def _messages(ws, *, within_s: float = 30.0):
+    """The server's messages, decoded, for at most ``within_s`` real seconds (the server
+    pushes states at its own rate, so a wait for one kind must have an end)."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + within_s
+    while (left := deadline - loop.time()) > 0:
+        raw = await ws.receive(timeout=min(left, 10.0))
+        assert raw.type == aiohttp.WSMsgType.TEXT, f"the server closed the WebSocket: {raw!r}"
+        yield json.loads(raw.data)
+    raise AssertionError(f"nothing conclusive from the server in {within_s:.0f} s")
+
+
 async def _recv(ws, type_: str) -> dict:
-    while True:
-        msg = json.loads((await ws.receive(timeout=5)).data)
+    async for msg in _messages(ws):
         if msg["type"] == type_:
             return msg
+    raise AssertionError("unreachable")
 
 
 def test_loopback_page_acts_and_gets_increments(flight):
@@ -161,12 +173,18 @@ def test_loopback_page_acts_and_gets_increments(flight):
             first = await _recv(ws, "state")
             assert first["reset"] and first["static"]["mode"] == "replay"
             await ws.send_str(json.dumps({"type": "action", "id": 7, "action": "seek", "t_s": src.duration_s}))
-            result = await _recv(ws, "result")
-            assert result["ok"] and result["id"] == 7
-            got = 0
-            while got < len(samples):  # the samples arrive once each, in increments
-                state = await _recv(ws, "state")
-                got += len(state["samples_add"])
+            # the samples arrive once each, in increments; a state pushed by the server's
+            # own loop may come before or after the action's result
+            got, result = len(first["samples_add"]), None
+            async for msg in _messages(ws, within_s=60):
+                if msg["type"] == "result":
+                    result = msg
+                elif msg["type"] == "state":
+                    assert not msg.get("reset"), "a forward seek must not restart the increments"
+                    got += len(msg["samples_add"])
+                if result is not None and got >= len(samples):
+                    break
+            assert result is not None and result["ok"] and result["id"] == 7
             assert got == len(samples)
             await ws.send_str(json.dumps({"type": "action", "action": "warp"}))
             assert "unknown action" in (await _recv(ws, "result"))["error"]
