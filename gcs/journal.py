@@ -1,0 +1,460 @@
+"""The mission journal: what the strategy was told and what it answered, in the run folder.
+
+Theory of operation
+-------------------
+A mission strategy (``missions/``) is a pure, seeded state machine, so the sequence of
+observations it was given *is* the mission state: a new strategy built from the same
+configuration and seed, fed the same observations in the same order, is in the same state
+and answers with the same commands. The live flight core appends every call it makes into
+the strategy to ``journal.jsonl`` in the run folder; a restarted ground station
+(``locus fly --resume``) rebuilds the strategy by replaying it, and ``locus replay`` reads
+heals and heirs from what the strategy decided instead of guessing them from the shape of
+the guided targets.
+
+Format (JSON lines, one object per line, UTF-8; the first line is the header):
+
+* ``{"k": "header", "version": 1, "created_utc": ..., "strategy": "locus" | "mobs",
+  "seed": int, "roster": [sysid, ...], "origin": [lat, lon, alt], "config": {...},
+  "links": [url, ...], "speedup": float, ...}``: everything needed to rebuild the
+  strategy and reconnect to the vehicles. Extra keys are kept and ignored.
+* ``{"k": "start", "n": 0, "t_s": t, "cmds": [...]}``: ``strategy.start(t)``.
+* ``{"k": "obs", "n": i, "obs": {...}, "cmds": [...]}``: ``strategy.handle(obs)`` and
+  the commands it returned (see :func:`encode_observation`, :func:`encode_command`).
+* ``{"k": "note", "t_s": t, "what": ..., ...}``: what the driver did that the strategy did
+  not decide (a ground-station restart, vehicles taken back); not replayed.
+* ``{"k": "end", "t_s": t, "reason": ...}``: the survey ended; such a journal cannot be
+  resumed.
+
+Numbers are written with Python's shortest round-trip ``repr``, so float64 values come back
+bit for bit and a rebuilt strategy answers exactly as the recorded one did; the replay
+checks that it does (a strategy changed between versions, or a non-deterministic one, is
+reported, not silently continued).
+
+Durability: every record is written and flushed to the operating system at once (a
+``kill -9`` of the ground station loses nothing written); a background thread fsyncs the
+file at least once a second while records are pending, so a power loss loses at most
+the last second. A torn last line (the process died mid-write) is ignored when reading.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from missions.protocol import (
+    Arrivals,
+    Command,
+    GoTo,
+    Hold,
+    Land,
+    Losses,
+    MissionDone,
+    Observation,
+    Readings,
+    Returns,
+    Sample,
+    TakeOff,
+)
+
+__all__ = [
+    "JOURNAL_NAME",
+    "JournalData",
+    "JournalError",
+    "JournalWriter",
+    "JournalledStrategy",
+    "decode_command",
+    "decode_observation",
+    "encode_command",
+    "encode_observation",
+    "read_journal",
+    "replay_into",
+]
+
+JOURNAL_NAME = "journal.jsonl"
+VERSION = 1
+FSYNC_EVERY_S = 1.0
+
+_OBSERVATIONS = {c.__name__: c for c in (Arrivals, Readings, Losses, Returns)}
+_COMMANDS = {c.__name__: c for c in (TakeOff, GoTo, Sample, Hold, Land, MissionDone)}
+_INT_ARRAYS = frozenset({"drones"})
+
+
+class JournalError(Exception):
+    """A journal that cannot be written, read or replayed; the message says why."""
+
+
+# ------------------------------------------------------------------------ encoding
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON-ready Python values (arrays as nested lists, numpy scalars as
+    Python numbers); non-finite floats as the strings ``"inf"``, ``"-inf"``, ``"nan"``."""
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, (float, np.floating)):
+        x = float(value)
+        return x if math.isfinite(x) else repr(x)
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    return value
+
+
+def _number(x: Any) -> Any:
+    if isinstance(x, str) and x in ("inf", "-inf", "nan"):
+        return float(x)
+    if isinstance(x, list):
+        return [_number(v) for v in x]
+    return x
+
+
+def _encode(obj: Any, kinds: dict[str, type]) -> dict:
+    name = type(obj).__name__
+    if kinds.get(name) is not type(obj):
+        raise JournalError(f"not a journalled type: {obj!r}")
+    out: dict[str, Any] = {"type": name}
+    for f in dataclasses.fields(obj):
+        out[f.name] = _plain(getattr(obj, f.name))
+    return out
+
+
+def _decode(data: Any, kinds: dict[str, type], what: str) -> Any:
+    if not isinstance(data, dict) or data.get("type") not in kinds:
+        raise JournalError(f"not an {what}: {data!r:.80}")
+    cls = kinds[data["type"]]
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue  # a default (a field added after the journal was written)
+        value = data[f.name]
+        if f.type in ("np.ndarray", np.ndarray):
+            dtype = np.int64 if f.name in _INT_ARRAYS else np.float64
+            value = np.asarray(_number(value), dtype=dtype)
+            if dtype is np.float64 and f.name.endswith("xyz_m") and value.size == 0:
+                value = value.reshape(0, 3)
+            elif dtype is np.float64 and f.name.endswith("xy_m") and value.size == 0:
+                value = value.reshape(0, 2)
+        elif f.name == "best_xy_m" and value is not None:
+            value = tuple(float(v) for v in _number(value))
+        elif f.name == "best_value" and value is not None:
+            value = float(_number(value))
+        kw[f.name] = value
+    try:
+        return cls(**kw)
+    except TypeError as exc:
+        raise JournalError(f"a {data['type']} record is incomplete: {exc}") from None
+
+
+def encode_observation(obs: Observation) -> dict:
+    """An observation as a JSON-ready dict (``{"type": "Arrivals", "t_s": ..., ...}``)."""
+    return _encode(obs, _OBSERVATIONS)
+
+
+def decode_observation(data: Any) -> Observation:
+    """The observation :func:`encode_observation` wrote."""
+    return _decode(data, _OBSERVATIONS, "observation")
+
+
+def encode_command(cmd: Command) -> dict:
+    """A command as a JSON-ready dict (``{"type": "GoTo", "drones": [...], ...}``)."""
+    return _encode(cmd, _COMMANDS)
+
+
+def decode_command(data: Any) -> Command:
+    """The command :func:`encode_command` wrote."""
+    return _decode(data, _COMMANDS, "command")
+
+
+def _dumps(record: dict) -> str:
+    return json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n"
+
+
+# ------------------------------------------------------------------------- writing
+
+
+class JournalWriter:
+    """Appends records to a run folder's journal; see the module docstring.
+
+    Args:
+        path: the journal file. A new journal (``header`` given) must not exist yet; a
+            resumed one (``header=None``) must.
+        header: the header fields of a new journal.
+        fsync_every_s: the longest a written record waits for its fsync, real seconds.
+    """
+
+    def __init__(self, path: str | Path, header: dict | None = None, *,
+                 fsync_every_s: float = FSYNC_EVERY_S) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._closed = False
+        self._n = 0
+        self.last_sync_s = time.monotonic()
+        try:
+            if header is not None:
+                self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115
+            else:
+                data = read_journal(self.path)
+                self._n = data.next_n
+                if data.torn:
+                    # the process died mid-line: that record was never complete; cut it off
+                    # so the next record starts on a line of its own
+                    with open(self.path, "r+b") as f:
+                        f.truncate(data.complete_bytes)
+                self._file = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        except FileExistsError:
+            raise JournalError(f"{self.path} exists already; a flight never overwrites a journal") from None
+        except OSError as exc:
+            raise JournalError(f"cannot write the journal {self.path}: {exc.strerror or exc}") from None
+        if header is not None:
+            record = {"k": "header", "version": VERSION,
+                      "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
+            record.update(_plain(header))
+            self._write(record)
+        self._stop = threading.Event()
+        self._syncer = threading.Thread(target=self._sync_loop, args=(fsync_every_s,),
+                                        name="journal-fsync", daemon=True)
+        self._syncer.start()
+
+    # -------------------------------------------------------------------- records
+    def started(self, t_s: float, commands: Iterable[Command]) -> None:
+        """``strategy.start(t_s)`` returned ``commands``."""
+        self._write({"k": "start", "n": self._take_n(), "t_s": _plain(t_s),
+                     "cmds": [encode_command(c) for c in commands]})
+
+    def observed(self, obs: Observation, commands: Iterable[Command]) -> None:
+        """``strategy.handle(obs)`` returned ``commands``."""
+        self._write({"k": "obs", "n": self._take_n(), "obs": encode_observation(obs),
+                     "cmds": [encode_command(c) for c in commands]})
+
+    def note(self, t_s: float, what: str, **fields: Any) -> None:
+        """Something the driver did that the strategy did not decide (not replayed)."""
+        self._write({"k": "note", "t_s": _plain(t_s), "what": what, **_plain(fields)})
+
+    def ended(self, t_s: float, reason: str) -> None:
+        """The survey ended: the journal can no longer be resumed."""
+        self._write({"k": "end", "t_s": _plain(t_s), "reason": reason})
+        self.sync()
+
+    def _take_n(self) -> int:
+        n, self._n = self._n, self._n + 1
+        return n
+
+    def _write(self, record: dict) -> None:
+        line = _dumps(record)
+        with self._lock:
+            if self._closed:
+                raise JournalError(f"the journal {self.path} is closed")
+            self._file.write(line)
+            self._file.flush()  # in the OS now: a killed process loses nothing
+            self._dirty = True
+
+    # ----------------------------------------------------------------- durability
+    def sync(self) -> None:
+        """fsync now if anything is pending."""
+        with self._lock:
+            if self._closed or not self._dirty:
+                return
+            self._dirty = False
+            fd = self._file.fileno()
+        os.fsync(fd)
+        self.last_sync_s = time.monotonic()
+
+    def _sync_loop(self, every_s: float) -> None:
+        while not self._stop.wait(every_s):
+            try:
+                self.sync()
+            except OSError:  # the disk went away: the flight goes on, the next write reports it
+                pass
+
+    def close(self) -> None:
+        """Sync and close (idempotent)."""
+        self._stop.set()
+        self.sync()
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._file.close()
+
+    def __enter__(self) -> JournalWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------------- reading
+
+
+@dataclass
+class JournalEntry:
+    """One replayable call into the strategy."""
+
+    n: int
+    kind: str  # "start" or "obs"
+    t_s: float
+    obs: Observation | None
+    commands: list[dict]  # as recorded (encoded), for comparison
+
+
+@dataclass
+class JournalData:
+    """A journal as read: the header, the replayable entries, notes and the end."""
+
+    path: Path
+    header: dict
+    entries: list[JournalEntry] = field(default_factory=list)
+    notes: list[dict] = field(default_factory=list)
+    end: dict | None = None
+    torn: bool = False  # the last line was cut off (and ignored)
+    complete_bytes: int = 0  # the length of the file up to the end of its last whole line
+
+    @property
+    def next_n(self) -> int:
+        return self.entries[-1].n + 1 if self.entries else 0
+
+    @property
+    def last_t_s(self) -> float:
+        """The time of the latest record (the mission clock when the journal stopped)."""
+        times = [e.t_s for e in self.entries] + [float(r.get("t_s", 0.0)) for r in self.notes]
+        if self.end is not None:
+            times.append(float(self.end["t_s"]))
+        return max(times, default=0.0)
+
+    def commands(self) -> Iterator[Command]:
+        """Every recorded command, decoded, in order."""
+        for e in self.entries:
+            for c in e.commands:
+                yield decode_command(c)
+
+
+def read_journal(path: str | Path) -> JournalData:
+    """Read a journal, ignoring a torn last line; :class:`JournalError` says what is wrong."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise JournalError(f"no journal at {path}") from None
+    except OSError as exc:
+        raise JournalError(f"cannot read {path}: {exc.strerror or exc}") from None
+    lines = raw.split(b"\n")
+    torn = False
+    if lines and lines[-1] == b"":
+        lines.pop()
+    elif lines:
+        torn = True  # no newline after the last record: it was being written
+        lines.pop()
+    data: JournalData | None = None
+    for lineno, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except (ValueError, UnicodeDecodeError):
+            raise JournalError(f"{path}:{lineno}: not a journal record") from None
+        if not isinstance(rec, dict) or "k" not in rec:
+            raise JournalError(f"{path}:{lineno}: not a journal record")
+        kind = rec["k"]
+        if data is None:
+            if kind != "header":
+                raise JournalError(f"{path}: the first record is not a journal header")
+            if rec.get("version") != VERSION:
+                raise JournalError(f"{path}: journal version {rec.get('version')!r}; this "
+                                   f"ground station reads version {VERSION}")
+            data = JournalData(path, rec)
+            continue
+        try:
+            if kind == "start":
+                data.entries.append(JournalEntry(int(rec["n"]), "start", float(rec["t_s"]),
+                                                 None, list(rec["cmds"])))
+            elif kind == "obs":
+                obs = decode_observation(rec["obs"])
+                data.entries.append(JournalEntry(int(rec["n"]), "obs", float(obs.t_s), obs,
+                                                 list(rec["cmds"])))
+            elif kind == "note":
+                data.notes.append(rec)
+            elif kind == "end":
+                data.end = rec
+            else:
+                raise JournalError(f"{path}:{lineno}: unknown record kind {kind!r}")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise JournalError(f"{path}:{lineno}: a {kind!r} record is malformed ({exc})") from None
+        if data.entries and data.entries[-1].n != len(data.entries) - 1:
+            raise JournalError(f"{path}:{lineno}: entry {data.entries[-1].n} out of order "
+                               f"(expected {len(data.entries) - 1})")
+    if data is None:
+        raise JournalError(f"{path} is empty: the flight never started")
+    data.torn = torn
+    data.complete_bytes = raw.rfind(b"\n") + 1
+    return data
+
+
+def replay_into(strategy: Any, data: JournalData, *, verify: bool = True) -> int:
+    """Feed the journal's calls into a fresh ``strategy`` (built from the header's
+    configuration and seed); return the number of entries replayed.
+
+    With ``verify``, each answer must equal the recorded one; a difference raises
+    :class:`JournalError` naming the entry (the strategy is not the one that flew).
+    """
+    for e in data.entries:
+        got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
+        if verify:
+            mine = [encode_command(c) for c in got]
+            if mine != e.commands:
+                raise JournalError(
+                    f"{data.path}: entry {e.n} ({e.kind} at t = {e.t_s:.1f} s) does not replay: "
+                    f"the strategy now answers {_kinds(mine)} where the flight answered "
+                    f"{_kinds(e.commands)}; was the journal written by another version?")
+    return len(data.entries)
+
+
+def _kinds(cmds: list[dict]) -> str:
+    return "[" + ", ".join(c.get("type", "?") for c in cmds) + "]" if cmds else "nothing"
+
+
+class JournalledStrategy:
+    """A strategy whose every ``start`` and ``handle`` call is appended to a journal.
+
+    Everything else (``status()``, attributes) is the wrapped strategy's own, so a driver
+    uses it exactly as the strategy itself.
+    """
+
+    def __init__(self, strategy: Any, writer: JournalWriter) -> None:
+        self.__dict__["_strategy"] = strategy
+        self.__dict__["_journal"] = writer
+
+    @property
+    def wrapped(self) -> Any:
+        return self._strategy
+
+    def start(self, t_s: float) -> list[Command]:
+        commands = self._strategy.start(t_s)
+        self._journal.started(t_s, commands)
+        return commands
+
+    def handle(self, obs: Observation) -> list[Command]:
+        commands = self._strategy.handle(obs)
+        self._journal.observed(obs, commands)
+        return commands
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._strategy, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._strategy, name, value)
