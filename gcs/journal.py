@@ -73,12 +73,14 @@ __all__ = [
     "JournalError",
     "JournalWriter",
     "JournalledStrategy",
+    "ResumePoint",
     "decode_command",
     "decode_observation",
     "encode_command",
     "encode_observation",
     "read_journal",
     "replay_into",
+    "resume_point",
 ]
 
 JOURNAL_NAME = "journal.jsonl"
@@ -458,3 +460,85 @@ class JournalledStrategy:
 
     def __setattr__(self, name: str, value: Any) -> None:
         setattr(self._strategy, name, value)
+
+
+# --------------------------------------------------------------------- resuming
+
+
+@dataclass
+class ResumePoint:
+    """Where a journalled mission stood when its ground station stopped.
+
+    Attributes:
+        t_s: the mission time of the latest record.
+        lost: drones the strategy was told were lost (and not told were back).
+        outstanding: the commands a resumed driver must carry out again, because the
+            strategy is still waiting for their outcome: each drone's latest target
+            (``GoTo``/``TakeOff``, restricted to the drones that had not arrived) and
+            every reading asked for and not given (``Sample``).
+        done: the strategy's ``MissionDone``, if it had ended the mission.
+        ended: the journal's end record says the survey is over.
+    """
+
+    t_s: float
+    lost: set[int]
+    outstanding: list[Command]
+    done: MissionDone | None
+    ended: bool
+
+
+def resume_point(data: JournalData) -> ResumePoint:
+    """What is outstanding at the end of ``data`` (see :class:`ResumePoint`)."""
+    lost: set[int] = set()
+    # drone -> (sequence number, command) of its latest target and its open sample request
+    target: dict[int, tuple[int, Command]] = {}
+    sample: dict[int, int] = {}
+    done: MissionDone | None = None
+    seq = 0
+    for e in data.entries:
+        obs = e.obs
+        if isinstance(obs, Arrivals):
+            for d in obs.drones.tolist():
+                target.pop(d, None)
+        elif isinstance(obs, Readings):
+            for d in obs.drones.tolist():
+                sample.pop(d, None)
+        elif isinstance(obs, Losses):
+            for d in obs.drones.tolist():
+                lost.add(d)
+                target.pop(d, None)
+                sample.pop(d, None)
+        elif isinstance(obs, Returns):
+            lost.difference_update(obs.drones.tolist())
+        for raw in e.commands:
+            cmd = decode_command(raw)
+            seq += 1
+            if isinstance(cmd, (GoTo, TakeOff)):
+                for d in cmd.drones.tolist():
+                    target[d] = (seq, cmd)
+            elif isinstance(cmd, Sample):
+                for d in cmd.drones.tolist():
+                    sample[d] = seq
+            elif isinstance(cmd, (Hold, Land)):
+                for d in cmd.drones.tolist():
+                    target.pop(d, None)
+            elif isinstance(cmd, MissionDone):
+                done = cmd
+    outstanding: list[tuple[int, Command]] = []
+    by_command: dict[int, tuple[Command, list[int]]] = {}
+    for d, (k, cmd) in target.items():
+        by_command.setdefault(k, (cmd, []))[1].append(d)
+    for k, (cmd, drones) in by_command.items():
+        keep = [i for i, d in enumerate(cmd.drones.tolist()) if d in drones]
+        if isinstance(cmd, GoTo):
+            part: Command = GoTo(cmd.drones[keep].copy(), cmd.xyz_m[keep].copy(), cmd.formation)
+        else:
+            part = TakeOff(cmd.drones[keep].copy(), cmd.alt_m)
+        outstanding.append((k, part))
+    by_sample: dict[int, list[int]] = {}
+    for d, k in sample.items():
+        by_sample.setdefault(k, []).append(d)
+    for k, drones in by_sample.items():
+        outstanding.append((k, Sample(np.asarray(sorted(drones), dtype=np.int64))))
+    outstanding.sort(key=lambda kc: kc[0])
+    return ResumePoint(data.last_t_s, lost, [c for _, c in outstanding], done, data.end is not None)

@@ -20,6 +20,7 @@ from gcs.journal import (
     encode_observation,
     read_journal,
     replay_into,
+    resume_point,
 )
 from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
@@ -128,6 +129,7 @@ def _fly(strategy, *, losses_at=(), steps=400):
 
 
 def _locus(seed=3, **kw):
+    kw.setdefault("stall_waypoints", 8)  # as in real flights: the survey ends on its own
     return LocusSurvey(LocusConfig(**kw), np.random.default_rng(seed), [2, 4, 6, 8, 10, 12, 14])
 
 
@@ -236,3 +238,82 @@ def test_the_writer_fsyncs_pending_records_by_itself(tmp_path, monkeypatch):
     w.close()  # idempotent
     with pytest.raises(JournalError, match="closed"):
         w.note(2.0, "late")
+
+
+class _Driver:
+    """The ideal driver of _fly, as an object that can stop and carry on with another
+    strategy (the rebuilt one) and another queue (the resume point's outstanding commands)."""
+
+    def __init__(self, strategy):
+        roster = strategy.drones if hasattr(strategy, "drones") else strategy.vehicle_ids
+        self.pos = {int(d): np.zeros(3) for d in roster}
+        self.t = 0.0
+        self.strategy = strategy
+        self.queue = list(strategy.start(self.t))
+        self.done = None
+
+    def steps(self, n):
+        for _ in range(n):
+            if not self.queue:
+                return
+            cmd = self.queue.pop(0)
+            self.t += 1.0
+            if isinstance(cmd, MissionDone):
+                self.done = cmd
+            elif isinstance(cmd, (GoTo, TakeOff)):
+                drones = [int(d) for d in cmd.drones]
+                for k, d in enumerate(drones):
+                    if isinstance(cmd, GoTo):
+                        self.pos[d] = np.asarray(cmd.xyz_m[k], float)
+                    else:
+                        self.pos[d][2] = cmd.alt_m
+                self.queue += self.strategy.handle(
+                    Arrivals(self.t, np.array(drones), np.array([self.pos[d] for d in drones])))
+            elif isinstance(cmd, Sample):
+                xy = np.array([self.pos[int(d)][:2] for d in cmd.drones])
+                self.queue += self.strategy.handle(Readings(self.t, cmd.drones.copy(), xy, _plume(xy)))
+
+
+@pytest.mark.parametrize("cut", [3, 20, 45, 70])
+def test_a_mission_resumed_from_its_journal_ends_as_the_uninterrupted_one(tmp_path, cut):
+    whole = _Driver(_locus())
+    whole.steps(5000)
+    assert whole.done is not None and whole.done.reason == "converged"
+
+    path = tmp_path / "journal.jsonl"
+    w = JournalWriter(path, {"strategy": "locus"})
+    first = _Driver(JournalledStrategy(_locus(), w))
+    first.steps(cut)  # ... and the ground station is killed here
+    waiting = {(type(c).__name__, int(d)) for c in first.queue
+               if isinstance(c, (GoTo, TakeOff, Sample)) for d in c.drones}
+    w.close()
+
+    data = read_journal(path)
+    rebuilt = _locus()
+    replay_into(rebuilt, data)
+    point = resume_point(data)
+    assert not point.ended and point.done is None and point.lost == set()
+    assert point.t_s == pytest.approx(first.t) or cut < 5
+    got = {(type(c).__name__, int(d)) for c in point.outstanding for d in c.drones}
+    assert got == waiting  # exactly what the strategy was still waiting for
+    second = _Driver.__new__(_Driver)
+    second.pos, second.t, second.strategy, second.done = first.pos, first.t, rebuilt, None
+    second.queue = list(point.outstanding)
+    second.steps(5000)
+    assert second.done is not None and second.done.reason == whole.done.reason
+    assert second.done.best_xy_m == whole.done.best_xy_m
+    assert rebuilt.waypoints == whole.strategy.waypoints
+
+
+def test_the_resume_point_knows_losses_returns_and_the_end(tmp_path):
+    path = tmp_path / "journal.jsonl"
+    with JournalWriter(path, {"strategy": "locus"}) as w:
+        s = JournalledStrategy(_locus(), w)
+        _fly(s, losses_at=[(30, 4), (35, 6)], steps=60)
+        s.handle(Returns(70.0, np.array([6]), np.array([[0.0, 0.0, 10.0]])))
+    point = resume_point(read_journal(path))
+    assert point.lost == {4} and not point.ended
+    assert all(4 not in c.drones for c in point.outstanding)
+    with JournalWriter(path) as w:
+        w.ended(80.0, "converged")
+    assert resume_point(read_journal(path)).ended
