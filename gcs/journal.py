@@ -74,6 +74,7 @@ __all__ = [
     "JournalWriter",
     "JournalledStrategy",
     "ResumePoint",
+    "decisions",
     "decode_command",
     "decode_observation",
     "encode_command",
@@ -542,3 +543,78 @@ def resume_point(data: JournalData) -> ResumePoint:
         outstanding.append((k, Sample(np.asarray(sorted(drones), dtype=np.int64))))
     outstanding.sort(key=lambda kc: kc[0])
     return ResumePoint(data.last_t_s, lost, [c for _, c in outstanding], done, data.end is not None)
+
+
+# ------------------------------------------------------------------ what was decided
+
+
+def _phase_name(strategy: Any) -> str:
+    phase = getattr(strategy, "phase", None)
+    return str(getattr(phase, "value", phase or ""))
+
+
+def decisions(strategy: Any, data: JournalData) -> dict:
+    """Replay ``data`` into a fresh ``strategy`` (as :func:`replay_into`, verified) and
+    collect what it decided: every slot change it flew (heir, rebalance, insert), which loss
+    each answered, and the healing episodes, as the live ground station reported them.
+
+    Returns:
+        ``{"losses": [{"t_s", "sysid"}], "moves": [{"t_s", "sysid", "reason", "from_slot",
+        "to_slot", "path_m", "loss", "arrived_s"}], "heals": [{"start_s", "end_s",
+        "duration_s", "lost", "moves"}]}`` (times in mission seconds; ``loss`` is the latest
+        loss before the move, ``arrived_s`` the last arrival of the mover before its move
+        was over).
+    """
+    vehicle_ids = getattr(strategy, "vehicle_ids", None)
+    losses: list[dict] = []
+    moves: list[dict] = []
+    heals: list[dict] = []
+    heal: dict | None = None
+    last_move = None
+    current: dict | None = None
+
+    def close_move() -> None:
+        nonlocal current
+        if current is not None:
+            moves.append(current)
+            current = None
+
+    for e in data.entries:
+        before = _phase_name(strategy)
+        got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
+        if [encode_command(c) for c in got] != e.commands:
+            raise JournalError(f"{data.path}: entry {e.n} does not replay; the strategy is not "
+                               f"the one that flew")
+        after = _phase_name(strategy)
+        obs = e.obs
+        if isinstance(obs, Losses):
+            losses.extend({"t_s": obs.t_s, "sysid": int(d)} for d in obs.drones.tolist())
+        if isinstance(obs, Arrivals) and current is not None and current["sysid"] in obs.drones.tolist():
+            current["arrived_s"] = obs.t_s
+        move = getattr(strategy, "last_move", None)
+        if move is not None and move is not last_move:
+            last_move = move
+            close_move()
+            sysid = int(vehicle_ids[move.drone]) if vehicle_ids is not None else int(move.drone)
+            current = {"t_s": e.t_s, "sysid": sysid,
+                       "reason": str(getattr(move.reason, "value", move.reason)),
+                       "from_slot": move.from_slot, "to_slot": move.to_slot,
+                       "path_m": move.path_m,
+                       "loss": dict(losses[-1]) if losses else None, "arrived_s": None}
+            if heal is not None:
+                heal["moves"].append(sysid)
+        if before != after:
+            if after == "healing" and heal is None:
+                last_end = max((h["end_s"] or 0.0 for h in heals), default=-math.inf)
+                heal = {"start_s": e.t_s, "end_s": None, "duration_s": None,
+                        "lost": [x["sysid"] for x in losses if x["t_s"] >= last_end], "moves": []}
+                if current is not None and current["t_s"] == e.t_s:
+                    heal["moves"].append(current["sysid"])
+                heals.append(heal)
+            elif heal is not None and after != "healing":
+                heal["end_s"] = e.t_s
+                heal["duration_s"] = e.t_s - heal["start_s"]
+                heal = None
+                close_move()
+    close_move()
+    return {"losses": losses, "moves": moves, "heals": heals}

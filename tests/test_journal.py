@@ -14,6 +14,7 @@ from gcs.journal import (
     JournalError,
     JournalledStrategy,
     JournalWriter,
+    decisions,
     decode_command,
     decode_observation,
     encode_command,
@@ -317,3 +318,38 @@ def test_the_resume_point_knows_losses_returns_and_the_end(tmp_path):
     with JournalWriter(path) as w:
         w.ended(80.0, "converged")
     assert resume_point(read_journal(path)).ended
+
+
+def test_the_decisions_are_the_strategys_own_even_for_simultaneous_losses(tmp_path):
+    """Two drones lost at once: the journal says which heir went where (the guided-target
+    heuristic of other software's logs got this wrong)."""
+    path = tmp_path / "journal.jsonl"
+    flown = _locus()
+    reported = []
+    with JournalWriter(path, {"strategy": "locus"}) as w:
+        js = JournalledStrategy(flown, w)
+        real = js.handle
+
+        def spy(obs):
+            cmds = real(obs)
+            m = flown.last_move
+            if m is not None and (not reported or reported[-1] is not m):
+                reported.append(m)
+            return cmds
+
+        js.__dict__["handle"] = spy  # the driver's view: each move as it starts
+        _Driver(js).steps(30)
+        spy(Losses(31.0, np.array([2, 8])))  # the root and another, in one batch
+        d = _Driver.__new__(_Driver)
+        d.pos = {int(v): np.array([0.0, 0.0, 10.0]) for v in flown.vehicle_ids}
+        d.t, d.strategy, d.done = 31.0, js, None
+        d.queue = list(resume_point(read_journal(path)).outstanding)
+        d.steps(200)
+    got = decisions(_locus(), read_journal(path))
+    assert [(m["sysid"], m["reason"], m["to_slot"]) for m in got["moves"]] == \
+        [(int(flown.vehicle_ids[m.drone]), m.reason.value, m.to_slot) for m in reported]
+    assert got["moves"] and all(m["loss"] is not None for m in got["moves"])
+    assert {x["sysid"] for x in got["losses"]} == {2, 8}
+    assert got["heals"] and got["heals"][0]["lost"] == [2, 8]
+    assert got["heals"][0]["end_s"] is not None and got["heals"][0]["moves"]
+    assert flown.heals == sum(1 for m in got["moves"] if m["reason"] == "heir")
