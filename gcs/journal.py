@@ -17,7 +17,9 @@ Format (JSON lines, one object per line, UTF-8; the first line is the header):
   "seed": int, "roster": [sysid, ...], "origin": [lat, lon, alt], "config": {...},
   "links": [url, ...], "speedup": float, ...}``: everything needed to rebuild the
   strategy and reconnect to the vehicles. Extra keys are kept and ignored.
-* ``{"k": "start", "n": 0, "t_s": t, "cmds": [...]}``: ``strategy.start(t)``.
+* ``{"k": "start", "n": 0, "t_s": t, "cmds": [...], "unix_s": u}``: ``strategy.start(t)``;
+  ``unix_s`` is the flight clock's Unix time at mission time 0 (the tlog's timestamps are on
+  the same clock, so a replay can put the journal's times on the log's).
 * ``{"k": "obs", "n": i, "obs": {...}, "cmds": [...]}``: ``strategy.handle(obs)`` and
   the commands it returned (see :func:`encode_observation`, :func:`encode_command`).
 * ``{"k": "note", "t_s": t, "what": ..., ...}``: what the driver did that the strategy did
@@ -236,10 +238,11 @@ class JournalWriter:
         self._syncer.start()
 
     # -------------------------------------------------------------------- records
-    def started(self, t_s: float, commands: Iterable[Command]) -> None:
-        """``strategy.start(t_s)`` returned ``commands``."""
+    def started(self, t_s: float, commands: Iterable[Command], **fields: Any) -> None:
+        """``strategy.start(t_s)`` returned ``commands``; ``fields`` (e.g. ``unix_s``, the
+        flight clock's Unix time at mission time 0) are kept with it."""
         self._write({"k": "start", "n": self._take_n(), "t_s": _plain(t_s),
-                     "cmds": [encode_command(c) for c in commands]})
+                     "cmds": [encode_command(c) for c in commands], **_plain(fields)})
 
     def observed(self, obs: Observation, commands: Iterable[Command]) -> None:
         """``strategy.handle(obs)`` returned ``commands``."""
