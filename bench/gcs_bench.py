@@ -175,7 +175,7 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
     from gcs.clock import ScaledClock
     from gcs.fleet import Fleet
     from gcs.link import Link
-    from gcs.session import free_udp_port, stop_emulator
+    from gcs.cli.emulator import free_udp_port, stop_emulator
     from gcs.tlog import TlogWriter
 
     clock = ScaledClock(1.0)
@@ -250,7 +250,8 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
 def _fly_cpu(vehicles: int, seconds: float, seed: int, out: Path, profile_out: str | None,
              rcvbuf: int | None = None) -> dict:
     from gcs.config import load_config
-    from gcs.session import SimSetup, run_flight
+    from gcs.cli.emulator import SimSetup
+    from gcs.session import run_flight
 
     cfg = load_config(None, {"mission.max_duration_s": 1500.0, "mission.seed": seed})
     sim = SimSetup(vehicles=vehicles, speedup=1.0, seed=seed)
@@ -346,7 +347,8 @@ def _print_cpu(r: dict) -> None:
 def _latency_once(vehicles: int, speedup: float, seed: int, out: Path) -> dict:
     from gcs.config import load_config
     from gcs.fleet import LinkState
-    from gcs.session import SimSetup, run_flight
+    from gcs.cli.emulator import SimSetup
+    from gcs.session import run_flight
     from missions.locus.survey import Phase
 
     cfg = load_config(None, {"mission.max_duration_s": 1500.0, "mission.seed": seed})

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from mavlink_sim.wire import LOST_AFTER_S, STALE_AFTER_S
+from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.slots import Packing
 from missions.locus.survey import Healing, LocusConfig
 from missions.mobs import MobsConfig

@@ -14,7 +14,7 @@ import sys
 import time
 from typing import TextIO
 
-from mavlink_sim import strict_json
+from missions import strict_json
 
 __all__ = ["Display"]
 

@@ -44,8 +44,12 @@ from enum import Enum
 
 from gcs.clock import Clock, wait_future
 from gcs.link import Link
-from mavlink_sim import wire
-from mavlink_sim.wire import CopterMode, mavlink as M
+from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
+from locus_mavlink.ardupilot import ARDUCOPTER, FORCE_DISARM_MAGIC, CopterMode
+from locus_mavlink.co2 import co2_ppm
+from locus_mavlink.codec import COMPONENT_AUTOPILOT
+from locus_mavlink.codec import mavlink as M
+from locus_mavlink.units import deg_e7, from_deg_e7
 
 __all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState"]
 
@@ -108,7 +112,7 @@ class LinkMonitor:
         stale_s, lost_s: thresholds (lost_s > stale_s > 0).
     """
 
-    def __init__(self, now_s: float, stale_s: float = wire.STALE_AFTER_S, lost_s: float = wire.LOST_AFTER_S):
+    def __init__(self, now_s: float, stale_s: float = STALE_AFTER_S, lost_s: float = LOST_AFTER_S):
         if not 0 < stale_s < lost_s:
             raise ValueError(f"need 0 < stale ({stale_s}) < lost ({lost_s})")
         self.stale_s = stale_s
@@ -173,7 +177,7 @@ class VehicleState:
 
     @property
     def mode_name(self) -> str:
-        return wire.ARDUCOPTER.mode_name(self.mode) if self.mode >= 0 else "-"
+        return ARDUCOPTER.mode_name(self.mode) if self.mode >= 0 else "-"
 
     @property
     def has_position(self) -> bool:
@@ -228,8 +232,8 @@ class Fleet:
             takes telemetry in bulk, not frame by frame).
     """
 
-    def __init__(self, clock: Clock, *, stale_s: float = wire.STALE_AFTER_S,
-                 lost_s: float = wire.LOST_AFTER_S, streams: dict[int, float] | None = None,
+    def __init__(self, clock: Clock, *, stale_s: float = STALE_AFTER_S,
+                 lost_s: float = LOST_AFTER_S, streams: dict[int, float] | None = None,
                  passive: bool = False, heard_on: str = "any"):
         LinkMonitor(0.0, stale_s, lost_s)  # validate the thresholds now
         if heard_on not in ("any", "heartbeat"):
@@ -264,7 +268,7 @@ class Fleet:
             # live vehicle's new address): keep sending to the vehicle we know until it is LOST.
             link.peers[src] = v.peer
         if mtype == "HEARTBEAT":
-            if msg.get_srcComponent() != wire.COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (
+            if msg.get_srcComponent() != COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (
                     msg.autopilot == M.MAV_AUTOPILOT_INVALID):
                 return
             now = self.clock.now()
@@ -295,13 +299,13 @@ class Fleet:
         elif v is None or (v.link is not link or v.peer != peer):
             return  # not from a known vehicle (or from a refused duplicate)
         elif mtype == "GLOBAL_POSITION_INT":
-            v.lat_deg, v.lon_deg = wire.from_deg_e7(msg.lat), wire.from_deg_e7(msg.lon)
+            v.lat_deg, v.lon_deg = from_deg_e7(msg.lat), from_deg_e7(msg.lon)
             v.alt_amsl_m, v.alt_rel_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
             v.vel_ned_m_s = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
             v.position_boot_ms = msg.time_boot_ms
             v.positions.append((msg.time_boot_ms, v.lat_deg, v.lon_deg, v.alt_rel_m))
         elif mtype == "NAMED_VALUE_FLOAT":
-            ppm = wire.co2_ppm(msg)
+            ppm = co2_ppm(msg)
             if ppm is not None:
                 v.co2_ppm, v.co2_boot_ms = ppm, msg.time_boot_ms
         elif mtype == "COMMAND_ACK":
@@ -319,7 +323,7 @@ class Fleet:
             if fut is not None and not fut.done():
                 fut.set_result(float(msg.param_value))
         elif mtype == "HOME_POSITION":
-            v.home = (wire.from_deg_e7(msg.latitude), wire.from_deg_e7(msg.longitude), msg.altitude / 1000.0)
+            v.home = (from_deg_e7(msg.latitude), from_deg_e7(msg.longitude), msg.altitude / 1000.0)
         elif mtype == "SYS_STATUS":
             if msg.battery_remaining >= 0:
                 v.battery_pct = float(msg.battery_remaining)
@@ -335,7 +339,7 @@ class Fleet:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             v.statustexts.append((self.clock.now(), text))
             log.info("vehicle %d: %s", src, text)
-        if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == wire.COMPONENT_AUTOPILOT:
+        if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == COMPONENT_AUTOPILOT:
             # any frame from its autopilot shows the vehicle is there, as QGroundControl and
             # MAVProxy judge a link: on a lossy radio five heartbeats in a row go missing
             # far more often than every frame of five seconds of telemetry
@@ -479,7 +483,7 @@ class Fleet:
 
     async def disarm(self, sysid: int, *, force: bool = False) -> CommandResult:
         return await self.command(sysid, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                  wire.FORCE_DISARM_MAGIC if force else 0, verify=lambda v: not v.armed)
+                                  FORCE_DISARM_MAGIC if force else 0, verify=lambda v: not v.armed)
 
     async def takeoff(self, sysid: int, alt_m: float) -> CommandResult:
         """NAV_TAKEOFF. A retry after a lost ACK finds the vehicle already climbing and is
@@ -572,8 +576,8 @@ class Fleet:
         """A GUIDED position target (SET_POSITION_TARGET_GLOBAL_INT, altitude above home)."""
         mask = 0b110111111000  # position only
         return self.send(sysid, M.MAVLink_set_position_target_global_int_message(
-            0, sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, wire.deg_e7(lat_deg),
-            wire.deg_e7(lon_deg), float(alt_rel_m), 0, 0, 0, 0, 0, 0, 0, 0))
+            0, sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, deg_e7(lat_deg),
+            deg_e7(lon_deg), float(alt_rel_m), 0, 0, 0, 0, 0, 0, 0, 0))
 
     def live(self) -> list[VehicleState]:
         return [v for v in self.vehicles.values() if v.link_state is not LinkState.LOST]

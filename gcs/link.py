@@ -26,14 +26,16 @@ from collections.abc import Callable
 
 from gcs.clock import Clock
 from gcs.tlog import TlogWriter
-from mavlink_sim import wire
-from mavlink_sim.links import LinkStats
+from locus_mavlink.codec import GCS_COMPONENT, GCS_SYSID, new_codec, pack
+from locus_mavlink.parser import FrameParser, LinkStats
+from locus_mavlink.urls import LINK_KINDS
+from locus_mavlink.urls import parse_link_url as _parse_link_url
 
 __all__ = ["Link", "LinkError", "LinkStats", "parse_link_url"]
 
 log = logging.getLogger("gcs.link")
 
-KINDS = wire.LINK_KINDS
+KINDS = LINK_KINDS
 UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max
 
 
@@ -43,13 +45,13 @@ class LinkError(ValueError):
 
 def parse_link_url(url: str) -> tuple[str, str, int]:
     """``kind:HOST:PORT`` or ``serial:DEVICE:BAUD`` to (kind, host or device, port or baud)
-    (:func:`mavlink_sim.wire.parse_link_url`).
+    (:func:`locus_mavlink.urls.parse_link_url`).
 
     Raises:
         LinkError: not one of those forms.
     """
     try:
-        return wire.parse_link_url(url)
+        return _parse_link_url(url)
     except ValueError as exc:
         raise LinkError(str(exc)) from None
 
@@ -71,15 +73,14 @@ class Link:
 
     def __init__(self, url: str, clock: Clock, on_message: MessageHandler, *,
                  tlog: TlogWriter | None = None, key: bytes | None = None,
-                 sysid: int = wire.GCS_SYSID, component: int = wire.GCS_COMPONENT):
+                 sysid: int = GCS_SYSID, component: int = GCS_COMPONENT):
         self.url = url
         self.kind, self.where, self.number = parse_link_url(url)
         self.clock = clock
         self.on_message = on_message
         self.tlog = tlog
-        self.codec = wire.new_codec(sysid, component, key)
-        if key is not None:
-            self.codec.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+        self.codec = new_codec(sysid, component, key)  # packs (and signs) what we send
+        self.key = key
         self.stats = LinkStats()
         self.peers: dict[int, object] = {}  # sysid -> peer (udp address or tcp writer)
         self._udp: asyncio.DatagramTransport | None = None
@@ -166,46 +167,18 @@ class Link:
         self._serial_thread.start()
 
     # ------------------------------------------------------------------ receiving
-    def _parser_for(self, peer) -> object:
+    def _parser_for(self, peer) -> FrameParser:
         # Streams (TCP, serial) keep partial frames between reads; datagrams do not.
-        if self.kind in ("udpin", "udpout"):
-            return self.codec
-        p = self._parsers.get(peer)
+        key = "datagrams" if self.kind in ("udpin", "udpout") else peer
+        p = self._parsers.get(key)
         if p is None:
-            p = wire.new_codec(0, 0, self.codec.signing.secret_key)
-            if p.signing.secret_key is not None:
-                p.signing.sign_outgoing = False
-                p.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
-            self._parsers[peer] = p
+            p = self._parsers[key] = FrameParser(self.key, datagrams=key == "datagrams")
         return p
 
     def _on_bytes(self, data: bytes, peer) -> None:
-        parser = self._parser_for(peer)
-        # Each stream has its own parser: add what this read rejected (not its running total).
-        unsigned0, badsig0 = wire.signing_rejections(parser)
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:
-            msgs = []
-            self.stats.bad_data += 1
-        if self.kind in ("udpin", "udpout") and parser.buf_len():
-            parser.buf = bytearray()  # a frame never spans datagrams
-            parser.buf_index = 0
-            parser.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
-            parser.have_prefix_error = False
-            self.stats.bad_data += 1
-        unsigned1, badsig1 = wire.signing_rejections(parser)
-        self.stats.rejected_unsigned += unsigned1 - unsigned0
-        self.stats.rejected_bad_signature += badsig1 - badsig0
-        rejected = (unsigned1 - unsigned0) + (badsig1 - badsig0)
+        msgs, counts = self._parser_for(peer).feed(data)
+        self.stats.add(counts)
         for m in msgs:
-            if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
-                if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
-                    rejected -= 1
-                else:
-                    self.stats.bad_data += 1
-                continue
-            self.stats.frames_in += 1
             # Every sender is a peer, even one with our own sysid: a GCS we forward to over
             # udpin (QGroundControl is 255 too) is only reachable at the address it sent from.
             self.peers[m.get_srcSystem()] = peer
@@ -249,7 +222,7 @@ class Link:
         """Pack and send ``msg``: to the peer of ``target_system``, or to every peer."""
         if self._closed:
             return
-        self.send_raw(wire.pack(msg, self.codec), target_system)
+        self.send_raw(pack(msg, self.codec), target_system)
 
     def send_raw(self, frame: bytes, target_system: int | None = None) -> None:
         """Send an already packed frame as it is (forwarding); recorded like any frame out, so

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, Outcome, TrackPoint, judge
-from mavlink_sim import strict_json
+from missions import strict_json
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = [

@@ -26,7 +26,7 @@ Flight time per vehicle (seconds), with ArduCopter's defaults where the plan has
 * take-off: a vertical rest-to-rest hop to the altitude at ``WPNAV_SPEED_UP`` (2.5 m/s);
 * assembly: the horizontal hop from home to the vehicle's slot around the first waypoint;
   the swarm waits for its slowest member, so every vehicle spends the longest assembly;
-* route: one :class:`~mavlink_sim.dynamics.PointMass` hop (``speed``, 2.5 m/s^2) per
+* route: one :class:`~missions.dynamics.PointMass` hop (``speed``, 2.5 m/s^2) per
   centre hop (the same for every vehicle: the offsets are constant), plus ``sample_s`` of
   hovering at every spiral waypoint (the CO2 reading);
 * RTL: climb to the vehicle's ``RTL_ALT`` (staggered: ``rtl_alt_base + k * step``), fly
@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavlink_sim.dynamics import PointMass
+from missions.dynamics import PointMass
 from missions.geo import GlobalPoint, LocalFrame
 from missions.locus import Formation, FormationError, Packing
 from missions.locus.survey import _full_levels

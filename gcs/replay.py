@@ -57,7 +57,6 @@ import functools
 import itertools
 import math
 import os
-import re
 import socket
 import tempfile
 import time
@@ -71,9 +70,13 @@ import numpy as np
 from pymavlink.mavutil import mode_string_v10
 
 from gcs.fleet import Fleet, LinkState, VehicleState
+from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from gcs.tlog import CHUNK_BYTES, MAGIC_V2, FrameBatch, ScanStats, scan_batches, scan_tlog
-from mavlink_sim import wire
-from mavlink_sim.wire import mavlink as M
+from locus_mavlink.co2 import CO2_NAME_FIELD, co2_ppm
+from locus_mavlink.codec import GCS_COMPONENT, GCS_SYSID, configure_mavutil, new_codec
+from locus_mavlink.codec import mavlink as M
+from locus_mavlink.payloads import FastDecoder, decode_payloads, payload_dtype
+from locus_mavlink.units import from_deg_e7
 
 __all__ = [
     "MEMORY_BUDGET_BYTES",
@@ -113,130 +116,10 @@ _NO_POSITION = -(2**31)  # lat/lon/alt of a sample taken before the vehicle's fi
 
 # kinds of frame in a batch
 _SKIP, _ONE_BY_ONE, _POSITION, _NAMED_FLOAT, _TARGET = range(5)
-_CO2_NAME = wire.CO2_NAME.encode().ljust(10, b"\x00")
+_CO2_NAME = CO2_NAME_FIELD
 
 
 # --------------------------------------------------------------------------- decoding
-
-
-class _Decoder:
-    """pymavlink's ``MAVLink.decode`` for the needed types, without its second CRC pass
-    (the scanner checked it) and without signing (a log replay has no key)."""
-
-    __slots__ = ("plans",)
-
-    def __init__(self, types: Iterable[str]):
-        names = set(types)
-        self.plans: dict[int, tuple] = {}
-        for mid, cls in M.mavlink_map.items():
-            if cls.msgname not in names:
-                continue
-            simple = sum(cls.lengths) == len(cls.lengths)
-            probe = self._arrange(cls.unpacker.unpack(bytes(cls.unpacker.size)), tuple(cls.orders),
-                                  simple, tuple(cls.lengths))
-            strings = tuple(i for i, x in enumerate(probe) if isinstance(x, bytes))
-            self.plans[mid] = (cls, cls.unpacker.unpack, cls.unpacker.size, tuple(cls.orders),
-                               simple, tuple(cls.lengths), strings)
-
-    @staticmethod
-    def _arrange(t: tuple, orders: tuple, simple: bool, lengths: tuple) -> list:
-        """The unpacked payload in the message's field order (arrays as lists)."""
-        if simple:
-            return [t[o] for o in orders]
-        tlist = []
-        for order in orders:
-            ln = lengths[order]
-            tip = sum(lengths[:order])
-            fld = t[tip]
-            tlist.append(fld if ln == 1 or isinstance(fld, bytes) else list(t[tip:tip + ln]))
-        return tlist
-
-    def wants(self, msgid: int) -> bool:
-        return msgid in self.plans
-
-    def decode(self, msgid: int, frame: bytes):
-        cls, unpack, csize, orders, simple, lengths, strings = self.plans[msgid]
-        if frame[0] == MAGIC_V2:
-            hlen = 10
-            incompat, compat, seq, src, comp = frame[2], frame[3], frame[4], frame[5], frame[6]
-            sig = 13 if incompat & 1 else 0
-        else:
-            hlen = 6
-            incompat = compat = 0
-            seq, src, comp = frame[2], frame[3], frame[4]
-            sig = 0
-        mlen = frame[1]
-        mbuf = frame[hlen:hlen + mlen]
-        if mlen < csize:
-            mbuf = mbuf + bytes(csize - mlen)
-        elif mlen > csize:
-            mbuf = mbuf[:csize]
-        t = unpack(mbuf)
-        tlist = [t[o] for o in orders] if simple else self._arrange(t, orders, simple, lengths)
-        for i in strings:  # terminate the strings
-            tlist[i] = tlist[i].rstrip(b"\x00")
-        m = cls(*tlist)
-        m._signed = False
-        m._msgbuf = buf = bytearray(frame)
-        m._payload = buf[6:len(frame) - 2 - sig]
-        m._crc = frame[-2 - sig] | (frame[-1 - sig] << 8)
-        m._header = M.MAVLink_header(msgid, incompat, compat, mlen, seq, src, comp)
-        return m
-
-
-_NUMPY_CODES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4",
-                "Q": "<u8", "q": "<i8", "f": "<f4", "d": "<f8"}
-
-
-@functools.cache
-def payload_dtype(msgid: int) -> np.dtype:
-    """A message's payload as it lies on the wire, as a numpy record type.
-
-    The layout is pymavlink's (its ``unpacker`` format, fields in wire order, named as
-    pymavlink names them; ``char[N]`` as ``SN``, arrays as sub-arrays).
-
-    Raises:
-        KeyError: the dialect does not know ``msgid``.
-    """
-    cls = M.mavlink_map[msgid]
-    tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
-    fields: list[tuple] = []
-    for name, (count, code) in zip(cls.ordered_fieldnames, tokens, strict=True):
-        k = int(count or 1)
-        if code == "s":
-            fields.append((name, f"S{k}"))
-        else:
-            fields.append((name, _NUMPY_CODES[code]) if k == 1 else (name, _NUMPY_CODES[code], (k,)))
-    dtype = np.dtype(fields)
-    if dtype.itemsize != cls.unpacker.size:  # pragma: no cover - a format this does not read
-        raise ValueError(f"{cls.msgname}: cannot lay out {cls.unpacker.format!r}")
-    return dtype
-
-
-def decode_payloads(data: np.ndarray, starts: np.ndarray, dtype: np.dtype) -> np.ndarray:
-    """The payloads of many frames of one message type at once.
-
-    As pymavlink reads them: a MAVLink 2 payload truncated of its trailing zero bytes is
-    zero-extended, a longer one (a newer dialect's extensions) is cut to the known size.
-
-    Args:
-        data: the bytes the frames lie in (uint8).
-        starts: where each frame's magic byte is.
-        dtype: the payload's layout (:func:`payload_dtype`).
-
-    Returns:
-        one record per frame.
-    """
-    size = dtype.itemsize
-    starts = np.asarray(starts, dtype=np.int64)
-    hlen = np.where(data[starts] == MAGIC_V2, 10, 6)
-    plen = data[starts + 1]
-    k = np.arange(size)
-    idx = (starts + hlen)[:, None] + k
-    np.minimum(idx, len(data) - 1, out=idx)  # bytes past the payload are zeroed below
-    raw = data[idx]
-    raw[k >= plen[:, None]] = 0
-    return raw.view(dtype).reshape(-1)
 
 
 def fast_messages(path: str | Path, stats: ScanStats | None = None,
@@ -252,7 +135,7 @@ def fast_messages(path: str | Path, stats: ScanStats | None = None,
         on_frame: called with the stamp (µs) and source sysid of every valid frame, decoded
             or not.
     """
-    dec = _Decoder(types)
+    dec = FastDecoder(types)
     plans = dec.plans
     decode = dec.decode
     for stamp_us, msgid, frame in scan_tlog(path, stats):
@@ -268,6 +151,7 @@ def full_messages(path: str | Path) -> Iterator[tuple[float, object]]:
     """(stamp, message) for every message pymavlink's own tlog reader decodes (reference)."""
     from pymavlink import mavutil
 
+    configure_mavutil()  # mavutil reads MAVLINK20 when it loads the dialect
     log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
     try:
         while True:
@@ -285,7 +169,7 @@ def full_messages(path: str | Path) -> Iterator[tuple[float, object]]:
 
 
 def _deg(c: np.ndarray) -> np.ndarray:
-    return c * 1e-7  # wire.from_deg_e7
+    return c * 1e-7  # from_deg_e7
 
 
 def _m(c: np.ndarray) -> np.ndarray:
@@ -562,7 +446,7 @@ class _ReplayLink:
     def __init__(self, name: str):
         self.url = name
         self.peers: dict[int, object] = {}
-        self.codec = wire.new_codec(wire.GCS_SYSID, wire.GCS_COMPONENT)
+        self.codec = new_codec(GCS_SYSID, GCS_COMPONENT)
 
     def send(self, msg, target_system: int | None = None) -> None:  # pragma: no cover - passive
         pass
@@ -904,10 +788,10 @@ def _enum_name(enum: str, value: int) -> str:
 
 
 @functools.cache
-def _needed_decoder() -> _Decoder:
+def _needed_decoder() -> FastDecoder:
     """One decoder of :data:`NEEDED_TYPES` for every replay (it is immutable): a log of
     many segments makes a :class:`Replay` each, which must stay cheap."""
-    return _Decoder(NEEDED_TYPES)
+    return FastDecoder(NEEDED_TYPES)
 
 
 @functools.cache
@@ -937,7 +821,7 @@ class Replay:
         track_every_s: track decimation (the live runner records 1 Hz tracks).
     """
 
-    def __init__(self, *, stale_s: float = wire.STALE_AFTER_S, lost_s: float = wire.LOST_AFTER_S,
+    def __init__(self, *, stale_s: float = STALE_AFTER_S, lost_s: float = LOST_AFTER_S,
                  from_s: float = 0.0, to_s: float | None = None, track_every_s: float = 1.0):
         self.clock = ReplayClock()
         # heartbeat gaps: the bulk telemetry below never passes through on_message one by one
@@ -1106,7 +990,7 @@ class Replay:
         """Leave the fleet's vehicle state as the samples, fed one by one, would have."""
         if len(pos):
             last = pos[-1]
-            v.lat_deg, v.lon_deg = wire.from_deg_e7(int(last["lat"])), wire.from_deg_e7(int(last["lon"]))
+            v.lat_deg, v.lon_deg = from_deg_e7(int(last["lat"])), from_deg_e7(int(last["lon"]))
             v.alt_amsl_m, v.alt_rel_m = int(last["alt"]) / 1000.0, int(last["relative_alt"]) / 1000.0
             v.vel_ned_m_s = (int(last["vx"]) / 100.0, int(last["vy"]) / 100.0, int(last["vz"]) / 100.0)
             v.position_boot_ms = int(last["time_boot_ms"])
@@ -1200,7 +1084,7 @@ class Replay:
         if mtype == "GLOBAL_POSITION_INT":
             lv.buffer_position(self.rec.messages, now, msg)
         elif mtype == "NAMED_VALUE_FLOAT":
-            ppm = wire.co2_ppm(msg)
+            ppm = co2_ppm(msg)
             if ppm is not None:
                 lv.buffer_co2(self.rec.messages, now, msg.time_boot_ms, ppm)
         elif mtype == "HEARTBEAT":
@@ -1264,8 +1148,8 @@ def _piece(batch: FrameBatch, lo: int, hi: int) -> FrameBatch:
 
 
 def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
-                    full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
-                    lost_s: float = wire.LOST_AFTER_S,
+                    full_decode: bool = False, stale_s: float = STALE_AFTER_S,
+                    lost_s: float = LOST_AFTER_S,
                     chunk_bytes: int | None = None) -> tuple[list[Segment], ScanStats]:
     """Replay a whole tlog, each of its segments on its own; returns them and the scan.
 
@@ -1340,8 +1224,8 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
 
 
 def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
-                full_decode: bool = False, stale_s: float = wire.STALE_AFTER_S,
-                lost_s: float = wire.LOST_AFTER_S, chunk_bytes: int | None = None,
+                full_decode: bool = False, stale_s: float = STALE_AFTER_S,
+                lost_s: float = LOST_AFTER_S, chunk_bytes: int | None = None,
                 segment: int = 1) -> tuple[Reconstruction, ScanStats]:
     """Replay one segment of a tlog (the first by default): its reconstruction and the scan.
 

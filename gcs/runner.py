@@ -49,8 +49,8 @@ import numpy as np
 
 from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
 from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint, judge
-from mavlink_sim.wire import CopterMode
-from mavlink_sim.wire import mavlink as M
+from locus_mavlink.ardupilot import CopterMode
+from locus_mavlink.codec import mavlink as M
 from missions.geo import LocalFrame
 from missions.protocol import (
     Arrivals,

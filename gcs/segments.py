@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.tlog import MAGIC_V2, FrameBatch
-from mavlink_sim.wire import mavlink as M
+from locus_mavlink.codec import mavlink as M
 
 __all__ = ["BACK_TOLERANCE_S", "BOOT_BACK_TOLERANCE_MS", "CLOCKED", "GAP_S", "Boundary", "Segmenter",
            "boot_ms_of", "frame_fields"]

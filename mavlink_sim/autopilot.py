@@ -37,7 +37,8 @@ import numpy as np
 
 from mavlink_sim import wire
 from mavlink_sim.flight import POSITION, VELOCITY
-from mavlink_sim.wire import ARDUCOPTER, ArduCopterProfile, CopterMode, mavlink
+from locus_mavlink.ardupilot import ARDUCOPTER, ARDUCOPTER_PARAMS, ArduCopterProfile, CopterMode
+from locus_mavlink.codec import mavlink
 from mavlink_sim.world import SwarmWorld
 
 __all__ = ["DEFAULT_PARAMS", "MissionItem", "Vehicle"]
@@ -52,33 +53,8 @@ _UPLOAD_RETRIES = 8
 
 # name: (default, MAV_PARAM_TYPE, (min, max))
 DEFAULT_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
-    "SYSID_THISMAV": (1, M.MAV_PARAM_TYPE_INT16, (1, 255)),
-    "SYSID_MYGCS": (255, M.MAV_PARAM_TYPE_INT16, (1, 255)),
-    "FS_GCS_ENABLE": (0, M.MAV_PARAM_TYPE_INT8, (0, 7)),
-    "FS_GCS_TIMEOUT": (5.0, M.MAV_PARAM_TYPE_REAL32, (2.0, 120.0)),
-    "RTL_ALT": (1500, M.MAV_PARAM_TYPE_INT32, (200, 300000)),
-    "RTL_LOIT_TIME": (5000, M.MAV_PARAM_TYPE_INT32, (0, 60000)),
-    "WPNAV_SPEED": (500.0, M.MAV_PARAM_TYPE_REAL32, (20.0, 2000.0)),
-    "WPNAV_ACCEL": (250.0, M.MAV_PARAM_TYPE_REAL32, (50.0, 500.0)),
-    "WPNAV_SPEED_UP": (250.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
-    "WPNAV_SPEED_DN": (150.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 500.0)),
-    "WPNAV_RADIUS": (200.0, M.MAV_PARAM_TYPE_REAL32, (5.0, 1000.0)),
-    "LAND_SPEED": (50, M.MAV_PARAM_TYPE_INT16, (30, 200)),
-    "DISARM_DELAY": (10, M.MAV_PARAM_TYPE_INT8, (0, 127)),
-    # 1 = all checks, ArduCopter's default; GCSs read it (MAVProxy warns "Arming checks
-    # disabled" when it is missing). The emulator always runs its pre-arm checks.
-    "ARMING_CHECK": (1, M.MAV_PARAM_TYPE_INT32, (0, 2**20 - 1)),
-    "FENCE_ENABLE": (0, M.MAV_PARAM_TYPE_INT8, (0, 1)),
-    "FENCE_TYPE": (3, M.MAV_PARAM_TYPE_INT8, (0, 15)),
-    "FENCE_ACTION": (1, M.MAV_PARAM_TYPE_INT8, (0, 7)),
-    "FENCE_RADIUS": (300.0, M.MAV_PARAM_TYPE_REAL32, (30.0, 10000.0)),
-    "FENCE_ALT_MAX": (100.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
-    "BATT_CAPACITY": (10000, M.MAV_PARAM_TYPE_INT32, (100, 100000)),
-    "BATT_LOW_VOLT": (14.4, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
-    "BATT_CRT_VOLT": (14.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
-    "BATT_LOW_TIMER": (10, M.MAV_PARAM_TYPE_INT8, (0, 120)),
-    "BATT_FS_LOW_ACT": (2, M.MAV_PARAM_TYPE_INT8, (0, 6)),
-    "BATT_FS_CRT_ACT": (1, M.MAV_PARAM_TYPE_INT8, (0, 6)),
+    **ARDUCOPTER_PARAMS,  # ArduCopter's own (locus_mavlink.ardupilot); the emulator always
+    # runs its pre-arm checks, whatever ARMING_CHECK says
     # the emulator's own knobs
     "SIM_CO2_HZ": (2.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 50.0)),
     "SIM_CO2_NOISE": (0.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 1000.0)),

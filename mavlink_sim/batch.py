@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_sim.dynamics import PointMass
+from missions.dynamics import PointMass
 from mavlink_sim.experiments.trials import (
     SimConfig,
     TrialRecord,

@@ -13,9 +13,9 @@ Two topologies, as users already know them:
 :class:`LinkImpairment` is the per-vehicle fault model of a link (drop, delay, duplicate,
 reorder, cut), applied in both directions, seeded.
 
-Parsing uses one pymavlink codec per stream with robust parsing: malformed bytes become
-counted ``BAD_DATA`` and never raise. With a signing key the codec rejects unsigned and
-badly signed frames and counts them.
+Parsing uses one :class:`locus_mavlink.parser.FrameParser` per stream (the ground
+station's links use the same): malformed bytes are counted and never raise. With a signing
+key the parser rejects unsigned and badly signed frames and counts them.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavlink_sim import wire
+from locus_mavlink.parser import FrameParser, LinkStats
 
 __all__ = [
     "LinkImpairment",
@@ -44,62 +44,12 @@ _MAX_DATAGRAM = 65535
 _MAX_TCP_BACKLOG_BYTES = 1 << 20
 
 
-@dataclass
-class LinkStats:
-    """Counters of one endpoint (frames and messages, since start)."""
-
-    frames_in: int = 0
-    frames_out: int = 0
-    bad_data: int = 0
-    rejected_unsigned: int = 0
-    rejected_bad_signature: int = 0
-
-
-def _new_parser(key: bytes | None) -> wire.mavlink.MAVLink:
-    codec = wire.new_codec(0, 0, key)
-    if key is not None:
-        codec.signing.sign_outgoing = False
-        codec.signing.allow_unsigned_callback = lambda _mav, _msg_id: False  # count rejects
-    return codec
-
-
-def _reset_parser(codec) -> None:
-    codec.buf = bytearray()
-    codec.buf_index = 0
-    codec.expected_length = wire.mavlink.HEADER_LEN_V1 + 2
-    codec.have_prefix_error = False
-
-
-def parse_frames(codec, data: bytes, stats: LinkStats) -> list:
-    """Decode ``data`` with ``codec``; malformed input is counted, never raised.
-
-    Frames refused for signing are counted as such, not as bad data. ``stats`` may be
-    shared by several codecs (one per TCP client), so this read's rejections are added.
-    """
-    unsigned0, badsig0 = wire.signing_rejections(codec)
-    try:
-        msgs = codec.parse_buffer(data) or []
-    except Exception:  # pymavlink can still raise on pathological input
-        msgs = None
-    unsigned1, badsig1 = wire.signing_rejections(codec)
-    stats.rejected_unsigned += unsigned1 - unsigned0
-    stats.rejected_bad_signature += badsig1 - badsig0
-    if msgs is None:
-        stats.bad_data += 1
-        _reset_parser(codec)
-        return []
-    rejected = (unsigned1 - unsigned0) + (badsig1 - badsig0)
-    good = []
-    for m in msgs:
-        if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
-            if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
-                rejected -= 1
-            else:
-                stats.bad_data += 1
-        else:
-            good.append(m)
-    stats.frames_in += len(good)
-    return good
+def parse_frames(parser: FrameParser, data: bytes, stats: LinkStats) -> list:
+    """Decode ``data`` with ``parser``, adding what it counted to ``stats`` (which several
+    parsers may share, one per TCP client); malformed input is counted, never raised."""
+    msgs, counts = parser.feed(data)
+    stats.add(counts)
+    return msgs
 
 
 @dataclass
@@ -169,7 +119,7 @@ class UdpGcsEndpoint:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.codec = _new_parser(key)
+        self.parser = FrameParser(key, datagrams=True)
         self.stats = LinkStats()
         self.name = f"udpout:{host}:{port}"
 
@@ -197,10 +147,8 @@ class UdpGcsEndpoint:
                 break
             except OSError:
                 break
-            out.extend((None, m) for m in parse_frames(self.codec, data, self.stats))
-            if self.codec.buf_len():  # a frame never spans datagrams: drop a truncated tail
-                self.stats.bad_data += 1
-                _reset_parser(self.codec)
+            # (a frame never spans datagrams: the parser drops and counts a truncated tail)
+            out.extend((None, m) for m in parse_frames(self.parser, data, self.stats))
         return out
 
     def close(self) -> None:
@@ -210,7 +158,7 @@ class UdpGcsEndpoint:
 class _TcpClient:
     def __init__(self, sock: socket.socket, key: bytes | None):
         self.sock = sock
-        self.codec = _new_parser(key)
+        self.parser = FrameParser(key)
         self.pending = bytearray()
 
 
@@ -254,7 +202,7 @@ class TcpVehicleServer:
         if not data:
             self.drop(fd)
             return [], False
-        msgs = parse_frames(client.codec, data, self.stats)
+        msgs = parse_frames(client.parser, data, self.stats)
         return [(self.vehicle_index, m) for m in msgs], True
 
     def send(self, vehicle_index: int, frame: bytes) -> None:
@@ -299,7 +247,7 @@ class MemoryEndpoint:
         self.frames: list[tuple[int, bytes]] = []
         self.stats = LinkStats()
         self.name = "memory"
-        self.codec = _new_parser(key)
+        self.parser = FrameParser(key)
 
     def send(self, vehicle_index: int, frame: bytes) -> None:
         self.frames.append((vehicle_index, frame))
@@ -310,7 +258,7 @@ class MemoryEndpoint:
         data = b"".join(f for _, f in self.frames)
         if clear:
             self.frames.clear()
-        return parse_frames(self.codec, data, self.stats)
+        return parse_frames(self.parser, data, self.stats)
 
     def close(self) -> None:
         pass

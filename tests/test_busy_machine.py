@@ -23,7 +23,8 @@ from gcs.clock import FollowingClock, ScaledClock, wait_future
 from gcs.config import load_config
 from gcs.fleet import Fleet, LinkState
 from gcs.link import Link
-from gcs.session import FlightError, SimSetup, run_flight
+from gcs.cli.emulator import SimSetup
+from gcs.session import FlightError, run_flight
 from mavlink_sim import wire
 from mavlink_sim.clockshare import ClockPublisher, ClockReader, new_clock_file
 from tests.gcs_fakes import free_udp_port, run, until

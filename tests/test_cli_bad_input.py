@@ -122,7 +122,7 @@ def test_plan_outputs_are_strict_json(tmp_path):
 
 
 def test_strict_json_names_the_non_finite_value():
-    from mavlink_sim import strict_json
+    from missions import strict_json
 
     with pytest.raises(strict_json.NonFiniteError, match=r"\$\.vehicles\[0\]\.t is inf"):
         strict_json.dumps({"vehicles": [{"t": float("inf")}]})

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavlink_sim.dynamics import PointMass
+from missions.dynamics import PointMass
 
 body = PointMass(5.0, 2.5)
 

@@ -12,7 +12,8 @@ import pytest
 from pymavlink import mavutil
 
 from mavlink_sim import wire
-from mavlink_sim.links import LinkStats, _new_parser, parse_frames
+from locus_mavlink.parser import FrameParser
+from mavlink_sim.links import LinkStats, parse_frames
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 from tests.interop_helpers import free_tcp_port_base as free_tcp_base
 from tests.interop_helpers import free_udp_port
@@ -107,7 +108,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_frames_and_signs_its_own():
     # unsigned
     unsigned = wire.new_codec(255, 190)
     stats = LinkStats()
-    parser = g.swarm.endpoints[0].codec  # memory endpoint's parser has the key
+    parser = g.swarm.endpoints[0].parser  # memory endpoint's parser has the key
     assert parse_frames(parser, arm.pack(unsigned), stats) == []
     # wrong key
     forged = wire.new_codec(255, 190, wrong)
@@ -119,8 +120,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_frames_and_signs_its_own():
     frames = [f for _, f in g.mem.frames]
     g.run(0.1)
     raw = b"".join(f for _, f in g.mem.frames) or b"".join(frames)
-    check = wire.new_codec(0, 0, wrong)
-    check.signing.allow_unsigned_callback = lambda *_: False
+    check = FrameParser(wrong)
     assert parse_frames(check, raw, LinkStats()) == []  # nothing verifies with another key
 
 
@@ -130,7 +130,7 @@ def test_signing_counts_unsigned_and_bad_signatures_apart_over_every_tcp_client(
     key = bytes(range(32))
     heartbeat = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
     stats = LinkStats()
-    parsers = [_new_parser(key), _new_parser(key)]
+    parsers = [FrameParser(key), FrameParser(key)]
     for sysid, parser in zip((5, 6), parsers):
         assert parse_frames(parser, wire.pack(heartbeat, wire.new_codec(sysid, 1)), stats) == []
         assert parse_frames(parser, wire.pack(heartbeat, wire.new_codec(sysid, 1)), stats) == []
@@ -146,7 +146,7 @@ def test_signing_counts_unsigned_and_bad_signatures_apart_over_every_tcp_client(
     blob = b"".join([wire.pack(heartbeat, wire.new_codec(7, 1)),
                      wire.pack(heartbeat, wire.new_codec(7, 1, bytes(32))),
                      wire.pack(heartbeat, wire.new_codec(7, 1, key))])
-    assert len(parse_frames(_new_parser(key), blob, again)) == 1
+    assert len(parse_frames(FrameParser(key), blob, again)) == 1
     assert (again.rejected_unsigned, again.rejected_bad_signature, again.bad_data) == (1, 1, 0)
 
 
@@ -239,7 +239,7 @@ def test_fuzz_hundred_thousand_random_and_mutated_frames_never_stop_the_vehicle(
     v = g.vehicle()
     classes = [M.mavlink_map[getattr(M, f"MAVLINK_MSG_ID_{t}")] for t in _FUZZ_TYPES]
     codec = wire.new_codec(255, 190)
-    parser = wire.new_codec(0, 0)
+    parser = FrameParser()
     stats = LinkStats()
     sent = 0
     batch = []

@@ -22,7 +22,8 @@ from pymavlink import mavutil
 
 from gcs.config import load_config
 from gcs.display import Display
-from gcs.session import SimSetup, run_flight
+from gcs.cli.emulator import SimSetup
+from gcs.session import run_flight
 from mavlink_sim import wire
 from missions.locus.survey import Phase
 

@@ -22,7 +22,7 @@ from gcs.config import (
     load_config,
     parse_override,
 )
-from mavlink_sim.wire import LOST_AFTER_S, STALE_AFTER_S
+from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.survey import LocusConfig
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "examples" / "mission.toml"

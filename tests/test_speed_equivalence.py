@@ -9,7 +9,7 @@ import numpy as np
 
 from mavlink_sim import batch
 from mavlink_sim.batch import _NEVER, BatchSim, run_trials
-from mavlink_sim.dynamics import PointMass
+from missions.dynamics import PointMass
 from mavlink_sim.experiments.trials import SimConfig, TrialSpec, trial_seed, trial_seeds
 from mavlink_sim.failures import FailureModel
 from mavlink_sim.plume import (

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Iterable, NoReturn
 
-from mavlink_sim.wire import MAX_VEHICLES
+from locus_mavlink.codec import MAX_VEHICLES
 from missions.locus.slots import FormationError, check_layout_size
 
 __all__ = [
@@ -68,7 +68,7 @@ def new_output_dir(path: str, *, option: str = "--out") -> Path:
 def check_formation(drones: int | Iterable[int], r_min_m: float, r_max_m: float,
                     packing: str = "paper", *, drones_flag: str = "--drones") -> None:
     """The one check of a formation request, before anything is built: ``--drones`` (or
-    every swarm size) in 1..:data:`~mavlink_sim.wire.MAX_VEHICLES` (the MAVLink system
+    every swarm size) in 1..:data:`~locus_mavlink.codec.MAX_VEHICLES` (the MAVLink system
     ids), ``--r-min`` and ``--r-max`` positive and finite, ``r_min <= r_max``, and a layout
     within :func:`missions.locus.slots.max_layout_slots`.
 

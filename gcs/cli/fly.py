@@ -221,7 +221,8 @@ def run(args: argparse.Namespace) -> int:
     from gcs.display import Display
     from gcs.link import LinkError, parse_link_url
     from gcs.outputs import summary_text
-    from gcs.session import FlightError, SimSetup, run_flight
+    from gcs.cli.emulator import SimSetup
+    from gcs.session import FlightError, run_flight
 
     if args.print_config:
         sys.stdout.write(default_toml())

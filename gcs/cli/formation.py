@@ -13,7 +13,7 @@ from typing import Any, TextIO
 
 from gcs.cli.common import UsageError, check_formation, new_output_file
 from gcs.plots import FormationState
-from mavlink_sim import strict_json
+from missions import strict_json
 from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
 
 __all__ = ["add_parser", "build_report", "parse_fail_group", "run"]

@@ -32,7 +32,7 @@ from gcs.plan_formats import (
     vehicle_file_stem,
     wpl_text,
 )
-from mavlink_sim import strict_json
+from missions import strict_json
 from missions.geo import GlobalPoint
 from missions.locus import Packing
 

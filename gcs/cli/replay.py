@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from gcs.cli.common import UsageError, input_file, new_output_dir
-from mavlink_sim import strict_json
+from missions import strict_json
 
 __all__ = ["add_parser", "run"]
 

@@ -15,6 +15,7 @@ import sys
 import threading
 
 from gcs.cli.common import UsageError
+from gcs.keys import load_signing_key
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
 from mavlink_sim.swarm import Fault, ScaledClock, Swarm, SwarmConfig
@@ -282,7 +283,7 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
     key = None
     if args.signing_key:
         try:
-            key = wire.load_signing_key(args.signing_key)
+            key = load_signing_key(args.signing_key)
         except (OSError, ValueError) as exc:
             raise UsageError(f"--signing-key: {exc}") from None
     try:
@@ -412,7 +413,7 @@ def run(args: argparse.Namespace) -> int:
         stats = swarm.stats()
         swarm.close()
     if args.stats_json:
-        from mavlink_sim import strict_json
+        from missions import strict_json
 
         with open(args.stats_json, "x") as fh:
             fh.write(strict_json.dumps(stats, indent=2, nonfinite="null") + "\n")

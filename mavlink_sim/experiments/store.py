@@ -27,7 +27,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, Iterable
 
-from mavlink_sim import strict_json
+from missions import strict_json
 from mavlink_sim.experiments.trials import TrialRecord
 
 __all__ = ["CONFIG_FILE", "TRIALS_FILE", "ResultStore", "StoreError", "read_records"]

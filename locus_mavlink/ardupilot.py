@@ -1,0 +1,120 @@
+"""The ArduCopter profile: what ArduCopter does that MAVLink leaves open, in one place.
+
+Mode numbers (``HEARTBEAT.custom_mode``), which modes arm and which need a position, the
+mission's item-0-is-home quirk, the magic numbers of forced arming, and the parameters the
+ground station sets or reads (their defaults, types and ranges as ArduCopter 4.5 has them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from locus_mavlink.codec import mavlink
+
+__all__ = [
+    "ARDUCOPTER",
+    "ARDUCOPTER_PARAMS",
+    "FORCE_ARM_MAGIC",
+    "FORCE_DISARM_MAGIC",
+    "ArduCopterProfile",
+    "CopterMode",
+]
+
+M = mavlink
+
+FORCE_ARM_MAGIC = 2989  # COMPONENT_ARM_DISARM param2: arm despite failed checks
+FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: disarm even in flight
+
+
+class CopterMode(IntEnum):
+    """ArduCopter custom modes (HEARTBEAT.custom_mode)."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    BRAKE = 17
+
+
+#: ArduCopter parameters LoCUS uses: name -> (default, MAV_PARAM_TYPE, (min, max)), in the
+#: parameter's own units (RTL_ALT cm, WPNAV_SPEED cm/s, FS_GCS_TIMEOUT s, ...).
+ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
+    "SYSID_THISMAV": (1, M.MAV_PARAM_TYPE_INT16, (1, 255)),
+    "SYSID_MYGCS": (255, M.MAV_PARAM_TYPE_INT16, (1, 255)),
+    "FS_GCS_ENABLE": (0, M.MAV_PARAM_TYPE_INT8, (0, 7)),
+    "FS_GCS_TIMEOUT": (5.0, M.MAV_PARAM_TYPE_REAL32, (2.0, 120.0)),
+    "RTL_ALT": (1500, M.MAV_PARAM_TYPE_INT32, (200, 300000)),
+    "RTL_LOIT_TIME": (5000, M.MAV_PARAM_TYPE_INT32, (0, 60000)),
+    "WPNAV_SPEED": (500.0, M.MAV_PARAM_TYPE_REAL32, (20.0, 2000.0)),
+    "WPNAV_ACCEL": (250.0, M.MAV_PARAM_TYPE_REAL32, (50.0, 500.0)),
+    "WPNAV_SPEED_UP": (250.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
+    "WPNAV_SPEED_DN": (150.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 500.0)),
+    "WPNAV_RADIUS": (200.0, M.MAV_PARAM_TYPE_REAL32, (5.0, 1000.0)),
+    "LAND_SPEED": (50, M.MAV_PARAM_TYPE_INT16, (30, 200)),
+    "DISARM_DELAY": (10, M.MAV_PARAM_TYPE_INT8, (0, 127)),
+    # 1 = all checks, ArduCopter's default; GCSs read it (MAVProxy warns "Arming checks
+    # disabled" when it is missing).
+    "ARMING_CHECK": (1, M.MAV_PARAM_TYPE_INT32, (0, 2**20 - 1)),
+    "FENCE_ENABLE": (0, M.MAV_PARAM_TYPE_INT8, (0, 1)),
+    "FENCE_TYPE": (3, M.MAV_PARAM_TYPE_INT8, (0, 15)),
+    "FENCE_ACTION": (1, M.MAV_PARAM_TYPE_INT8, (0, 7)),
+    "FENCE_RADIUS": (300.0, M.MAV_PARAM_TYPE_REAL32, (30.0, 10000.0)),
+    "FENCE_ALT_MAX": (100.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
+    "BATT_CAPACITY": (10000, M.MAV_PARAM_TYPE_INT32, (100, 100000)),
+    "BATT_LOW_VOLT": (14.4, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_CRT_VOLT": (14.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_LOW_TIMER": (10, M.MAV_PARAM_TYPE_INT8, (0, 120)),
+    "BATT_FS_LOW_ACT": (2, M.MAV_PARAM_TYPE_INT8, (0, 6)),
+    "BATT_FS_CRT_ACT": (1, M.MAV_PARAM_TYPE_INT8, (0, 6)),
+}
+
+
+@dataclass(frozen=True)
+class ArduCopterProfile:
+    """Autopilot differences in one object: what ArduCopter does that MAVLink leaves open.
+
+    Attributes:
+        modes_needing_position: modes that refuse to engage without a position estimate.
+        modes_allowing_arming: modes ArduCopter arms in from a GCS command.
+        mission_item0_is_home: ArduPilot stores home as mission item 0; the first
+            waypoint a user plans is seq 1. QGroundControl and Mission Planner send a home
+            item first; MAVSDK's Mission plugin does not (its first item is taken as home),
+            so with ArduPilot MAVSDK users upload via MissionRaw with home at seq 0.
+        flight_sw_version: reported in AUTOPILOT_VERSION (4.5.7 official).
+        capabilities: AUTOPILOT_VERSION.capabilities (MAV_PROTOCOL_CAPABILITY bits).
+    """
+
+    modes_needing_position: frozenset[int] = frozenset(
+        {CopterMode.AUTO, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.BRAKE}
+    )
+    modes_allowing_arming: frozenset[int] = frozenset(
+        {CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.GUIDED, CopterMode.LOITER}
+    )
+    mission_item0_is_home: bool = True
+    flight_sw_version: int = (4 << 24) | (5 << 16) | (7 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+    capabilities: int = (
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+        | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+        | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+    )
+
+    def mode_name(self, custom_mode: int) -> str:
+        """``GUIDED`` for 4; ``MODE<n>`` for a number this profile does not know."""
+        try:
+            return CopterMode(custom_mode).name
+        except ValueError:
+            return f"MODE{custom_mode}"
+
+
+ARDUCOPTER = ArduCopterProfile()

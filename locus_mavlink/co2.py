@@ -1,0 +1,39 @@
+"""The CO2 reading's carrier, in one adapter so it can change.
+
+No standard MAVLink gas message exists. A reading goes as ``NAMED_VALUE_FLOAT`` named
+``"CO2"``, value in ppm, ``time_boot_ms`` the autopilot's (paired with the position of
+nearest ``time_boot_ms``). A real vehicle sends it from an ArduPilot Lua script
+(``gcs:send_named_float('CO2', ppm)``) or from the companion computer that reads the sensor;
+the emulator sends the same.
+"""
+
+from __future__ import annotations
+
+import math
+
+from locus_mavlink.codec import mavlink
+
+__all__ = ["CO2_NAME", "CO2_NAME_FIELD", "co2_message", "co2_ppm"]
+
+CO2_NAME = "CO2"
+"""NAMED_VALUE_FLOAT name of the CO2 reading (value in ppm)."""
+CO2_NAME_FIELD = CO2_NAME.encode().ljust(10, b"\x00")
+"""The name as it lies in the payload (``char[10]``, zero padded): bulk decoders match it."""
+
+
+def co2_message(time_boot_ms: int, ppm: float) -> mavlink.MAVLink_named_value_float_message:
+    """The CO2 reading as it goes on the wire."""
+    return mavlink.MAVLink_named_value_float_message(time_boot_ms, CO2_NAME.encode(), ppm)
+
+
+def co2_ppm(msg: mavlink.MAVLink_message) -> float | None:
+    """The CO2 reading carried by ``msg`` in ppm, or None when it is not one (or not finite)."""
+    if msg.get_type() != "NAMED_VALUE_FLOAT":
+        return None
+    name = msg.name
+    if isinstance(name, bytes):
+        name = name.decode("ascii", "replace")
+    if name.rstrip("\x00") != CO2_NAME:
+        return None
+    value = float(msg.value)
+    return value if math.isfinite(value) else None
