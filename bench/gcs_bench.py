@@ -172,10 +172,10 @@ def _profiler(path: str | None):
 # ---------------------------------------------------------------------------- cpu: idle
 async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out: str | None,
                 rcvbuf: int | None = None) -> dict:
+    from gcs.cli.emulator import free_udp_port, stop_emulator
     from gcs.clock import ScaledClock
     from gcs.fleet import Fleet
     from gcs.link import Link
-    from gcs.cli.emulator import free_udp_port, stop_emulator
     from gcs.tlog import TlogWriter
 
     clock = ScaledClock(1.0)
@@ -249,8 +249,8 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
 # ---------------------------------------------------------------------------- cpu: flying
 def _fly_cpu(vehicles: int, seconds: float, seed: int, out: Path, profile_out: str | None,
              rcvbuf: int | None = None) -> dict:
-    from gcs.config import load_config
     from gcs.cli.emulator import SimSetup
+    from gcs.config import load_config
     from gcs.session import run_flight
 
     cfg = load_config(None, {"mission.max_duration_s": 1500.0, "mission.seed": seed})
@@ -345,9 +345,9 @@ def _print_cpu(r: dict) -> None:
 
 # ---------------------------------------------------------------------------- latency
 def _latency_once(vehicles: int, speedup: float, seed: int, out: Path) -> dict:
+    from gcs.cli.emulator import SimSetup
     from gcs.config import load_config
     from gcs.fleet import LinkState
-    from gcs.cli.emulator import SimSetup
     from gcs.session import run_flight
     from missions.locus.survey import Phase
 

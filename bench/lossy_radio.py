@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lossy-"))
     base.mkdir(parents=True, exist_ok=True)
     rows = []
-    print(f"| seed | false STALE | false LOST | end | outcome | vehicles at end | distance to true max (m) | wall (s) |")
+    print("| seed | false STALE | false LOST | end | outcome | vehicles at end | distance to true max (m) | wall (s) |")
     print("|---:|---:|---:|---|---|---:|---:|---:|")
     for seed in args.seeds:
         r = fly(args.vehicles, args.loss, seed, args.speedup, base / f"loss{args.loss:g}-seed{seed}")

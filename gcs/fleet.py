@@ -133,7 +133,7 @@ class LinkMonitor:
         age = now_s - self.last_heartbeat_s
         new = LinkState.LOST if age >= self.lost_s else LinkState.STALE if age >= self.stale_s else (
             LinkState.CONNECTED)
-        if new is not self.state and not (new is LinkState.CONNECTED):
+        if new is not self.state and new is not LinkState.CONNECTED:
             self.state = new
             return new
         return None

@@ -120,7 +120,7 @@ class Link:
                 self._server = await asyncio.start_server(self._add_stream, self.where, self.number)
             elif self.kind == "serial":
                 self._open_serial(loop)
-        except (OSError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, OSError) as exc:
             raise LinkError(f"{self.url}: {exc}") from None
 
     def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:

@@ -37,8 +37,8 @@ import numpy as np
 
 from gcs.outputs import _jsonable
 from gcs.replay import Reconstruction, ScanStats, Table
-from missions import strict_json
 from locus_mavlink.codec import mavlink as M
+from missions import strict_json
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = ["FILE_NAMES", "PLOT_POINTS", "ReplayRows", "build_summary", "choose_origin",

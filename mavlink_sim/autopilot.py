@@ -35,10 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mavlink_sim import wire
-from mavlink_sim.flight import POSITION, VELOCITY
 from locus_mavlink.ardupilot import ARDUCOPTER, ARDUCOPTER_PARAMS, ArduCopterProfile, CopterMode
 from locus_mavlink.codec import mavlink
+from mavlink_sim import wire
+from mavlink_sim.flight import POSITION, VELOCITY
 from mavlink_sim.world import SwarmWorld
 
 __all__ = ["DEFAULT_PARAMS", "MissionItem", "Vehicle"]

@@ -47,7 +47,6 @@ from typing import Any
 
 import numpy as np
 
-from missions.dynamics import PointMass
 from mavlink_sim.experiments.trials import (
     SimConfig,
     TrialRecord,
@@ -64,6 +63,7 @@ from mavlink_sim.plume import (
     normalised_value_at,
 )
 from missions._numpy import count_nonzero
+from missions.dynamics import PointMass
 from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
 from missions.protocol import (

@@ -28,7 +28,7 @@ _DATA = struct.Struct("<dd")
 
 def new_clock_file() -> int:
     """An anonymous shared file for one clock (a file descriptor the child can inherit)."""
-    fh = tempfile.TemporaryFile()
+    fh = tempfile.TemporaryFile()  # noqa: SIM115 - closed below, once its fd is duplicated
     fd = os.dup(fh.fileno())
     fh.close()
     os.ftruncate(fd, SIZE)

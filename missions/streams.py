@@ -14,7 +14,8 @@ sources with the same small interface, ``random(rows) -> one U[0, 1) per row``:
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import pytest
 
+from gcs.cli.emulator import SimSetup
 from gcs.clock import FollowingClock, ScaledClock, wait_future
 from gcs.config import load_config
 from gcs.fleet import Fleet, LinkState
 from gcs.link import Link
-from gcs.cli.emulator import SimSetup
 from gcs.session import FlightError, run_flight
 from mavlink_sim import wire
 from mavlink_sim.clockshare import ClockPublisher, ClockReader, new_clock_file
@@ -113,7 +113,7 @@ def _burst_sender(port: int, stop: threading.Event, sysids=(1, 2, 3)) -> None:
     codecs = {s: wire.new_codec(s, wire.COMPONENT_AUTOPILOT) for s in sysids}
     try:
         while not stop.is_set():
-            for s, codec in codecs.items():
+            for codec in codecs.values():
                 for _ in range(30):
                     pos = M.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
                     sock.sendto(wire.pack(pos, codec), ("127.0.0.1", port))

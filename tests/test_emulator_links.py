@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from mavlink_sim import wire
 from locus_mavlink.parser import FrameParser
+from mavlink_sim import wire
 from mavlink_sim.links import LinkStats, parse_frames
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 from tests.interop_helpers import free_tcp_port_base as free_tcp_base

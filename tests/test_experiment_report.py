@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from test_experiment_runner import fake_trials
 
 from mavlink_sim.experiments.figures import FIGURE_FILES, write_figures
 from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
@@ -19,7 +20,6 @@ from mavlink_sim.experiments.report import (
     success_onset,
 )
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
-from test_experiment_runner import fake_trials
 
 LABELS = {"LoCUS-heal": ("locus", "heal"), "LoCUS-none": ("locus", "none"),
           "LoCUS-freeze": ("locus", "freeze"), "MoBS": ("mobs", "-")}

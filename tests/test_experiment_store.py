@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from test_experiment_runner import fake_trials
 
 from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
 from mavlink_sim.experiments.store import ResultStore, StoreError, read_records
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
-from test_experiment_runner import fake_trials
 
 CONFIG = {"seed": 0, "experiments": ["exp3"], "sim": {"r_min_m": 3.0}}
 
@@ -125,9 +125,8 @@ def test_new_folder_is_created_with_its_configuration(tmp_path):
 
 
 def test_a_folder_in_use_is_refused(tmp_path):
-    with ResultStore(tmp_path, CONFIG):
-        with pytest.raises(StoreError, match="in use by another run"):
-            ResultStore(tmp_path, CONFIG)
+    with ResultStore(tmp_path, CONFIG), pytest.raises(StoreError, match="in use by another run"):
+        ResultStore(tmp_path, CONFIG)
     with ResultStore(tmp_path, CONFIG):  # released on close
         pass
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
+from gcs.cli.emulator import SimSetup
 from gcs.config import load_config
 from gcs.display import Display
-from gcs.cli.emulator import SimSetup
 from gcs.session import run_flight
 from mavlink_sim import wire
 from missions.locus.survey import Phase

@@ -303,8 +303,8 @@ def test_fence_and_waypoint_files_on_the_command_line(tmp_path, capsys):
 @pytest.mark.parametrize("name,text,expected", [
     ("a.waypoints", "QGC WPL 100\n", "a.waypoints: line 1: expected the header 'QGC WPL 110'"),
     ("b.waypoints", "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\n", "b.waypoints: line 2: expected 12 tab-separated fields"),
-    ("c.waypoints", "QGC WPL 110\n\n0\t1\t0\t16\t0\t0\t0\t0\tx\t14\t0\t1\n", "c.waypoints: line 3: p1..p4, lat, lon and alt must be numbers"),
-    ("d.waypoints", "QGC WPL 110\n1\t1\t0\t16\t0\t0\t0\t0\t37\t14\t0\t1\n", "d.waypoints: line 2: item number 1, expected 0"),
+    ("c.waypoints", "QGC WPL 110\n\n0\t1\t0\t16\t0\t0\t0\t0\tx\t14\t0\t1\n", "c.waypoints: line 3: p1..p4, lat, lon and alt must be numbers"),  # noqa: E501
+    ("d.waypoints", "QGC WPL 110\n1\t1\t0\t16\t0\t0\t0\t0\t37\t14\t0\t1\n", "d.waypoints: line 2: item number 1, expected 0"),  # noqa: E501
     ("e.waypoints", "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t37\t14\t0\t1\n", "e.waypoints: no fence zone in it"),
     ("f.plan", '{"fileType": "Plan", "geoFence": {"circles": [{"circle": {"center": [37], "radius": 5}}]}}',
      "f.plan: $.geoFence.circles[0].circle.center: expected [lat, lon]"),
@@ -330,7 +330,7 @@ def test_malformed_fence_files_give_one_line_errors(tmp_path, capsys, name, text
 @pytest.mark.parametrize("text,expected", [
     ('{"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem"}]}}',
      "$.mission.items[0].type: only SimpleItem is supported"),
-    ('{"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0]}]}}',
+    ('{"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0]}]}}',  # noqa: E501
      "$.mission.items[0].params: expected a list of 7 numbers"),
     (('{"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem", "command": 16, '
       '"frame": 3, "params": [0, 0, 0, 0, "x", 1, 2], "autoContinue": true}]}}'),

@@ -739,7 +739,7 @@ def test_window(own_flight, capsys):
     code, s, _ = _replay_cli(own_flight, capsys, "--from", "20", "--to", "30")
     assert code == 0
     assert s["duration_s"] == pytest.approx(10, abs=0.5)
-    assert all(20 - 1e-6 <= v["first_s"] and v["last_s"] <= 30 + 1e-6 for v in s["vehicles"])
+    assert all(v["first_s"] >= 20 - 1e-6 and v["last_s"] <= 30 + 1e-6 for v in s["vehicles"])
 
 
 # --------------------------------------------------------------------------- play
@@ -834,6 +834,9 @@ def test_plume_fit_recovers_the_emulator_plume(monkeypatch):
     x[7] = np.nan
     for most in (2000, 700):
         monkeypatch.setattr("gcs.plumefit.MAX_FIT_SAMPLES", most)
-        chunks = lambda: ((x[a:a + 333], y[a:a + 333], ppm[a:a + 333]) for a in range(0, len(x), 333))
+
+        def chunks():
+            return ((x[a:a + 333], y[a:a + 333], ppm[a:a + 333]) for a in range(0, len(x), 333))
+
         assert fit_plume_chunks(chunks, bootstrap=3) == fit_plume(x, y, ppm, bootstrap=3)
     assert fit_plume(x, y, np.full(len(x), 420.0)) is None

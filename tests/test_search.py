@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from missions.streams import SharedStream
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -22,6 +21,7 @@ from missions.search import (
     spoke_headings_rad,
     spoke_waypoints_m,
 )
+from missions.streams import SharedStream
 
 coordinates = st.floats(-1e4, 1e4, allow_nan=False)
 centres = st.tuples(coordinates, coordinates)

@@ -9,7 +9,6 @@ import numpy as np
 
 from mavlink_sim import batch
 from mavlink_sim.batch import _NEVER, BatchSim, run_trials
-from missions.dynamics import PointMass
 from mavlink_sim.experiments.trials import SimConfig, TrialSpec, trial_seed, trial_seeds
 from mavlink_sim.failures import FailureModel
 from mavlink_sim.plume import (
@@ -22,6 +21,7 @@ from mavlink_sim.plume import (
     normalised_value_at,
     normalised_value_in_frame,
 )
+from missions.dynamics import PointMass
 from missions.gradient import (
     _CLOSED_FORM_RATIO,
     FitIssue,

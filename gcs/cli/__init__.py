@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from gcs.cli import experiment as experiment_cmd
 from gcs.cli import fly as fly_cmd
 from gcs.cli import formation as formation_cmd
-from gcs.cli import replay as replay_cmd
 from gcs.cli import plan as plan_cmd
+from gcs.cli import replay as replay_cmd
 from gcs.cli import sim as sim_cmd
 from gcs.cli.common import EXIT_USAGE, OneLineParser, UsageError
 

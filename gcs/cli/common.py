@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable, NoReturn
+from typing import NoReturn
 
 from locus_mavlink.codec import MAX_VEHICLES
 from missions.locus.slots import FormationError, check_layout_size

@@ -12,9 +12,9 @@ import os
 import shlex
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator
 
 from gcs.cli.common import UsageError, check_formation
 from mavlink_sim.experiments.grid import (

@@ -217,11 +217,11 @@ def announce_dashboard(server) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gcs.cli.emulator import SimSetup
     from gcs.config import ConfigError, default_toml, load_config
     from gcs.display import Display
     from gcs.link import LinkError, parse_link_url
     from gcs.outputs import summary_text
-    from gcs.cli.emulator import SimSetup
     from gcs.session import FlightError, run_flight
 
     if args.print_config:

@@ -15,8 +15,9 @@ through :class:`matplotlib.figure.Figure` (no pyplot, no global state, no displa
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 from mavlink_sim.experiments.grid import FAILURE_VARIANTS, label_of
 from mavlink_sim.experiments.report import PointSummary, TimeStats

@@ -54,11 +54,12 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from itertools import groupby
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from mavlink_sim.experiments.grid import Experiment, plan_specs
 from mavlink_sim.experiments.store import ResultStore

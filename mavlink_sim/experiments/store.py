@@ -23,12 +23,13 @@ import fcntl
 import io
 import json
 import os
+from collections.abc import Iterable
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
-from missions import strict_json
 from mavlink_sim.experiments.trials import TrialRecord
+from missions import strict_json
 
 __all__ = ["CONFIG_FILE", "TRIALS_FILE", "ResultStore", "StoreError", "read_records"]
 
@@ -179,7 +180,7 @@ class ResultStore:
 
     def _open(self) -> None:
         self._check_folder()
-        f = open(self.trials_path, "a+b")
+        f = open(self.trials_path, "a+b")  # noqa: SIM115 - held (and locked) until close()
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
