@@ -38,7 +38,6 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import minimize_scalar
 
 from missions._numpy import count_nonzero
 
@@ -145,6 +144,8 @@ def _in_box_field(d_m: np.ndarray, c_m: np.ndarray, perturbed: bool,
 @functools.cache
 def _centreline_max(perturbed: bool) -> tuple[float, float]:
     """``(d_m, value)`` of the field's maximum, which lies on the centreline."""
+    from scipy.optimize import minimize_scalar  # here: `locus fly --connect` loads no scipy
+
     d = np.linspace(0.0, _MAX_SEARCH_M, 10_001)[1:]
     step = d[1] - d[0]
     best = d[np.argmax(_experiment_field(d, np.zeros_like(d), perturbed))]
