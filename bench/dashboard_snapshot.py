@@ -18,9 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from gcs.cli.emulator import SimSetup
 from gcs.config import load_config
 from gcs.dashboard.server import _dumps
-from gcs.session import SimSetup, run_flight
+from gcs.session import run_flight
 
 
 def main() -> None:
