@@ -176,8 +176,14 @@ class Link:
         return p
 
     def _on_bytes(self, data: bytes, peer) -> None:
-        msgs, counts = self._parser_for(peer).feed(data)
+        parser = self._parser_for(peer)
+        msgs, counts = parser.feed(data)
         self.stats.add(counts)
+        if self.key is not None and msgs:
+            # As one pymavlink codec that sends and receives does: our signing timestamp
+            # never lags the newest one we accepted (a vehicle refuses stamps > 60 s old).
+            signing = self.codec.signing
+            signing.timestamp = max(signing.timestamp, parser.signing.timestamp)
         for m in msgs:
             # Every sender is a peer, even one with our own sysid: a GCS we forward to over
             # udpin (QGroundControl is 255 too) is only reachable at the address it sent from.
