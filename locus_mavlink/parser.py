@@ -29,12 +29,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from locus_mavlink.codec import mavlink, new_codec, signing_rejections
+from locus_mavlink.codec import mavlink, new_codec
 
 __all__ = ["FrameParser", "LinkStats", "ParseCounts"]
 
 
-@dataclass
+@dataclass(slots=True)
 class ParseCounts:
     """What one :meth:`FrameParser.feed` found (or a parser's running totals).
 
@@ -128,32 +128,46 @@ class FrameParser:
             counted; :attr:`totals` grows by the same counts.
         """
         codec = self._codec
-        counts = ParseCounts()
-        unsigned0, badsig0 = signing_rejections(codec)
+        signing = codec.signing
+        # signing_rejections() by hand: this runs once per datagram
+        reject0, badsig0 = signing.reject_count, signing.badsig_count
         try:
-            msgs = codec.parse_buffer(data) or []
+            msgs = codec.parse_buffer(data)
         except Exception:  # pymavlink can still raise on pathological input
-            msgs = None
-        unsigned1, badsig1 = signing_rejections(codec)
-        counts.rejected_unsigned = unsigned1 - unsigned0
-        counts.rejected_bad_signature = badsig1 - badsig0
-        good = []
-        if msgs is None:
-            counts.bad_data += 1
+            msgs = False
+        badsig = signing.badsig_count - badsig0
+        unsigned = signing.reject_count - reject0 - badsig
+        bad = 0
+        if msgs is False:
+            good = []
+            bad = 1
             self._reset()
         else:
-            rejected = counts.rejected_unsigned + counts.rejected_bad_signature
-            for m in msgs:
+            good = msgs or []
+            rejected = unsigned + badsig
+            for m in good:
                 if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
-                    if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
-                        rejected -= 1
+                    break
+            else:  # the usual case: every message is good
+                rejected = -1
+            if rejected >= 0:
+                kept = []
+                for m in good:
+                    if m.get_type() in ("BAD_DATA", "UNKNOWN") or m.get_msgId() < 0:
+                        if rejected > 0:  # pymavlink hands a rejected frame back as BAD_DATA
+                            rejected -= 1
+                        else:
+                            bad += 1
                     else:
-                        counts.bad_data += 1
-                else:
-                    good.append(m)
+                        kept.append(m)
+                good = kept
             if self.datagrams and codec.buf_len():  # a frame never spans datagrams
-                counts.bad_data += 1
+                bad += 1
                 self._reset()
-        counts.frames = len(good)
-        self.totals.add(counts)
+        counts = ParseCounts(len(good), bad, unsigned, badsig)
+        t = self.totals
+        t.frames += counts.frames
+        t.bad_data += bad
+        t.rejected_unsigned += unsigned
+        t.rejected_bad_signature += badsig
         return good, counts
