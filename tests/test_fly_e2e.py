@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
+from gcs.cli.emulator import SimSetup
 from gcs.config import load_config
 from gcs.display import Display
-from gcs.session import SimSetup, run_flight
+from gcs.session import run_flight
 from mavlink_sim import wire
 from missions.locus.survey import Phase
 
