@@ -60,9 +60,9 @@ _digests: list[tuple[tuple, str]] = []
 _plain_record = batch._record
 
 
-def _recording(sim, trial):
+def _recording(sim, trial, status):
     """batch._record, also digesting the trial's final state."""
-    record = _plain_record(sim, trial)
+    record = _plain_record(sim, trial, status)
     lanes = trial.lanes
     h = hashlib.sha256()
     for array in (sim.pos[lanes], sim.distance_m[lanes], sim.alive[lanes], sim.now[lanes]):

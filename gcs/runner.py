@@ -47,24 +47,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core import (
+    Action,
+    CoreSettings,
+    Event,
+    FleetSnapshot,
+    FlightCore,
+    Recorder,
+    SendTargets,
+    SetMode,
+    StartTakeOff,
+    TakeBack,
+    VehicleSnapshot,
+)
 from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
-from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint, judge
+from gcs.record import FlightRecord, judge
 from mavlink_sim.wire import CopterMode
 from mavlink_sim.wire import mavlink as M
 from missions.geo import LocalFrame
-from missions.protocol import (
-    Arrivals,
-    GoTo,
-    Hold,
-    Land,
-    Losses,
-    MissionDone,
-    Readings,
-    Returns,
-    Sample,
-    TakeOff,
-    ids,
-)
+from missions.protocol import Strategy
 
 __all__ = ["FS_GCS_TIMEOUT_MAX_S", "FS_GCS_TIMEOUT_MIN_S", "RETRYABLE", "MissionRunner",
            "PreflightSettings", "RetryPolicy", "RunnerSettings", "fs_gcs_timeout", "preflight",
@@ -240,22 +241,31 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
 
 
 class MissionRunner:
-    """Drive ``strategy`` with ``fleet``'s vehicles ``sysids`` (the strategy's drone ids).
+    """Drive ``strategy`` with ``fleet``'s vehicles ``sysids`` (the strategy's drone ids):
+    the async shell around :class:`gcs.core.FlightCore`.
+
+    The shell owns what takes time: the poll loop, take-offs, mode changes and their
+    retries, take-backs, the bring-down and the kill. They all run in one
+    :class:`asyncio.TaskGroup` for the length of :meth:`fly`, so a task that crashes ends
+    the flight with its exception instead of vanishing. Every decision (arrivals, readings,
+    losses, what the strategy is told and what it answers) is the core's.
 
     Args:
         fleet: the connected fleet.
-        strategy: a mission strategy (``start(t)``, ``handle(obs)``) over these drone ids.
+        strategy: a mission strategy (:class:`missions.protocol.Strategy`) over these ids.
         sysids: the vehicles flown, in the strategy's order.
         frame: local frame of the survey (origin = start point).
         settings: how to fly.
         record: filled in as the flight goes.
         on_event: called with one-line event descriptions (for the display or a log), and
             for the timeline's events a ``kind`` keyword (takeoff, heir, rebalance, reinsert).
+        recorder: sees every observation given to the strategy and every command list it
+            returned (:class:`gcs.core.Recorder`; the mission journal).
     """
 
-    def __init__(self, fleet: Fleet, strategy, sysids: list[int], frame: LocalFrame,
+    def __init__(self, fleet: Fleet, strategy: Strategy, sysids: list[int], frame: LocalFrame,
                  settings: RunnerSettings, record: FlightRecord,
-                 on_event: Callable[..., None] | None = None):
+                 on_event: Callable[..., None] | None = None, recorder: Recorder | None = None):
         self.fleet = fleet
         self.clock = fleet.clock
         self.strategy = strategy
@@ -264,40 +274,34 @@ class MissionRunner:
         self.settings = settings
         self.record = record
         self.on_event = on_event or (lambda text, **fields: None)
+        self.core = FlightCore(strategy, self.sysids, frame, CoreSettings(
+            acceptance_m=settings.acceptance_m, sample_timeout_s=settings.sample_timeout_s,
+            retarget_s=settings.retarget_s, contact_ppm=settings.contact_ppm,
+            track_every_s=settings.track_every_s), record, recorder)
         self.t0 = 0.0
-        self.targets: dict[int, np.ndarray] = {}  # sysid -> local target (x, y, z)
-        self._sent_at: dict[int, float] = {}
-        self._formation_groups: list[set[int]] = []
-        self._arrived: set[int] = set()
-        self._awaiting_sample: dict[int, tuple[int, float]] = {}  # sysid -> (boot ms after, t)
-        self._lost: set[int] = set()
-        self._sent_home: set[int] = set()
-        self._new_losses: list[int] = []
-        self._new_returns: list[int] = []
-        self._done: MissionDone | None = None
         self._aborted: str | None = None
         self._paused = False
         self._tasks: set[asyncio.Task] = set()
-        self._last_track = -math.inf
-        self._waypoint = 0
-        self._heal: HealEpisode | None = None
+        self._group: asyncio.TaskGroup | None = None
         self._wake = asyncio.Event()  # set by link changes: act on a loss at once
-        self._guided_seen: set[int] = set()  # flying in GUIDED under our control
         self._commanding: dict[int, int] = {}  # mode changes we have under way, per vehicle
-        self._last_move = None
         self._link_lost: set[int] = set()  # LOST by heartbeat and not heard since
         self._grounded: set[int] = set()  # never got off the ground under us
         self._takeoff_alt_m: float | None = None
-        self._out_state: dict[int, str] = {}  # why a vehicle is out, as last reported
         self._ended = False  # the survey is over (bring-down, or killed)
         self._killed = False
         self._kill_done = asyncio.Event()
         fleet.on_link_state.append(self._on_link_state)
 
     @property
+    def targets(self) -> dict[int, np.ndarray]:
+        """sysid -> local target (x, y, z) not reached yet."""
+        return self.core.targets
+
+    @property
     def lost(self) -> frozenset[int]:
         """Vehicles out of the survey (lost link, failed take-off, left GUIDED...)."""
-        return frozenset(self._lost)
+        return frozenset(self.core.lost)
 
     @property
     def paused(self) -> bool:
@@ -313,7 +317,7 @@ class MissionRunner:
         the strategy's phase (``"-"`` when it has none)."""
         if self._killed:
             return "killed"
-        return getattr(getattr(self.strategy, "phase", None), "value", "-")
+        return self.strategy.status().phase or "-"
 
     # ------------------------------------------------------------------ time
     def t(self) -> float:
@@ -325,38 +329,30 @@ class MissionRunner:
             return
         if state is LinkState.LOST:
             self._link_lost.add(v.sysid)
-            if v.sysid not in self._lost:
-                self._lost.add(v.sysid)
-                self._new_losses.append(v.sysid)
+            if self.core.mark_lost(v.sysid):
                 self._wake.set()
         elif state is LinkState.CONNECTED and v.sysid in self._link_lost:
             # Only a vehicle that went LOST comes back: a STALE -> CONNECTED flap of one we
             # left out ourselves (refused GUIDED, left GUIDED) changes nothing.
             self._link_lost.discard(v.sysid)
-            if v.sysid in self._lost and v.sysid not in self._sent_home and not self._ended:
-                self._new_returns.append(v.sysid)
+            if not self._ended and self.core.mark_back(v.sysid):
                 self._wake.set()
 
     def _report_out(self, sysid: int, state: str, text: str) -> None:
-        """One event per change of a vehicle's out-of-survey state, however often it is seen."""
-        if self._out_state.get(sysid) != state:
-            self._out_state[sysid] = state
-            self.on_event(text)
+        self._run(self.core.report_out(sysid, state, text))
 
     # ------------------------------------------------------------------ control
     def pause(self) -> None:
         """Hold every vehicle where it is; no new observations reach the strategy."""
         if not self._paused:
             self._paused = True
-            for s in self._live():
-                self._hold(s)
+            self._run(self.core.hold(self._live()))
             self.on_event("paused: all holding")
 
     def resume(self) -> None:
         if self._paused:
             self._paused = False
-            for s, target in self.targets.items():
-                self._send_target(s, target)
+            self._run(self.core.resend_targets())
             self.on_event("resumed")
 
     def abort(self, reason: str = "aborted") -> None:
@@ -364,7 +360,7 @@ class MissionRunner:
         if self._killed:
             self.on_event(f"{reason} ignored: the vehicles were killed")
             return
-        if self._aborted is None and self._done is None:
+        if self._aborted is None and self.core.done is None:
             self._aborted = reason
         self._wake.set()
 
@@ -374,12 +370,12 @@ class MissionRunner:
         if self._killed:
             self.on_event(f"{reason} ignored: the vehicles were killed")
             return {}
-        if self._aborted is None and self._done is None:
+        if self._aborted is None and self.core.done is None:
             self._aborted = reason
         self._wake.set()
-        live = [s for s in self._live() if s not in self._sent_home]
-        self._guided_seen.difference_update(live)
-        self._sent_home.update(live)
+        live = [s for s in self._live() if s not in self.core.sent_home]
+        self.core.forget_guided(live)
+        self.core.sent_home.update(live)
         return await self.fleet.each(live, lambda s: self._set_mode(s, CopterMode.RTL))
 
     async def kill(self) -> dict[int, CommandResult]:
@@ -417,14 +413,28 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ flying
     async def fly(self) -> FlightRecord:
-        """Fly the survey to its end and bring the swarm down; returns the record."""
+        """Fly the survey to its end and bring the swarm down; returns the record.
+
+        Everything the flight starts runs in one task group: a task that crashes cancels
+        the flight and its exception comes out of here (in an ExceptionGroup)."""
+        async with asyncio.TaskGroup() as group:
+            self._group = group
+            try:
+                return await self._fly()
+            finally:
+                for t in list(self._tasks):
+                    t.cancel()
+                self._group = None
+
+    async def _fly(self) -> FlightRecord:
         rec = self.record
         rec.sysids = list(self.sysids)
         rec.started_unix_s = self.clock.unix_s()
         self.t0 = self.clock.now()
-        self._execute(self.strategy.start(0.0))
+        self.core._vehicles = self._snapshot(0.0).vehicles
+        self._run(self.core.start(0.0))
         s = self.settings
-        while self._done is None and self._aborted is None:
+        while self.core.done is None and self._aborted is None:
             try:
                 await asyncio.wait_for(self._wake.wait(), s.poll_s / self.clock.speedup)
             except asyncio.TimeoutError:
@@ -435,20 +445,23 @@ class MissionRunner:
             if self.t() > s.max_duration_s:
                 self._aborted = "time limit"
                 break
-            self._track()
+            t = self.t()
+            snapshot = self._snapshot(t)
+            self.core._vehicles = snapshot.vehicles
+            self.core.track(t)
             if self._paused:
                 continue
-            if self._sample_overdue():
+            if self.core.sample_overdue(t):
                 await self.fleet.catch_up()  # the reading may be waiting in a socket
-            self._step()
-            if all(x in self._lost for x in self.sysids) and self._done is None:
+                t = self.t()
+                snapshot = self._snapshot(t)
+            self._run(self.core.step(snapshot))
+            if all(x in self.core.lost for x in self.sysids) and self.core.done is None:
                 self._aborted = "all lost"
         self._ended = True
-        for sid in self._new_losses:  # lost just before the end: recorded, nothing to heal now
-            self.record.losses.append((self.t(), sid))
-        self._new_losses = []
+        self.core.end(self.t())
         # A strategy's MissionDone wins unless the operator stopped the survey first.
-        rec.end_reason = self._aborted if self._aborted is not None else self._done.reason
+        rec.end_reason = self._aborted if self._aborted is not None else self.core.done.reason
         rec.live_at_end = self._live()
         self.on_event(f"survey ended: {rec.end_reason}")
         self._finish_estimate()
@@ -457,221 +470,65 @@ class MissionRunner:
         if self._killed:
             await self._kill_done.wait()
         rec.duration_s = self.t()
-        for t in list(self._tasks):
-            t.cancel()
         rec.outcome, rec.outcome_reason = judge(rec)
         self.on_event(f"outcome: {rec.outcome} ({rec.outcome_reason})")
         return rec
 
-    def _sample_overdue(self) -> bool:
-        t = self.t()
-        return any(t - t_req > self.settings.sample_timeout_s for _, t_req in self._awaiting_sample.values())
-
-    def _step(self) -> None:
-        t = self.t()
-        self._check_modes(t)
-        if self._new_losses:
-            lost, self._new_losses = self._new_losses, []
-            for sid in lost:
-                self.targets.pop(sid, None)
-                self._awaiting_sample.pop(sid, None)
-                self.record.losses.append((t, sid))
-            self.on_event(f"lost: {', '.join(map(str, lost))}")
-            self._observe(Losses(t, ids(lost)))
-        if self._new_returns:
-            back, self._new_returns = self._new_returns, []
-            for sid in back:
-                self._spawn(self._take_back(sid))
-        # arrivals
-        arrived_now = []
-        resend: list[tuple[int, np.ndarray]] = []
-        for sid, target in list(self.targets.items()):
-            if sid in self._arrived or sid in self._lost:
+    def _snapshot(self, t: float) -> FleetSnapshot:
+        """What the fleet knows now, for the core: one local conversion for every vehicle."""
+        vs = [(sid, self.fleet.vehicles.get(sid)) for sid in self.sysids]
+        have = [(sid, v) for sid, v in vs if v is not None and math.isfinite(v.lat_deg)]
+        xyz: dict[int, np.ndarray] = {}
+        if have:
+            lat = np.array([v.lat_deg for _, v in have])
+            lon = np.array([v.lon_deg for _, v in have])
+            x, y, _ = self.frame.to_local(lat, lon, np.full(len(have), self.frame.origin.alt_amsl_m))
+            x, y = np.atleast_1d(x), np.atleast_1d(y)
+            for k, (sid, v) in enumerate(have):
+                xyz[sid] = np.array([float(x[k]), float(y[k]), v.alt_rel_m])
+        awaiting = self.core.awaiting_sample
+        out = {}
+        for sid, v in vs:
+            if v is None:
                 continue
-            xyz = self.position(sid)
-            if xyz is not None and np.linalg.norm(xyz - target) <= self.settings.acceptance_m:
-                self._arrived.add(sid)
-                arrived_now.append(sid)
-            elif t - self._sent_at.get(sid, -math.inf) >= self.settings.retarget_s:
-                resend.append((sid, target))
-        self._send_targets(resend)
-        ready: list[int] = [s for s in arrived_now if not any(s in g for g in self._formation_groups)]
-        for group in list(self._formation_groups):
-            live = {s for s in group if s not in self._lost}
-            if live <= self._arrived:
-                self._formation_groups.remove(group)
-                ready.extend(sorted(live))
-        if ready:
-            for sid in ready:
-                self.targets.pop(sid, None)
-                self._arrived.discard(sid)
-            xyz = np.array([self.position(s) for s in ready])
-            self._observe(Arrivals(t, ids(ready), xyz))
-        # samples
-        if self._awaiting_sample:
-            got, timed_out = [], []
-            for sid, (after_ms, t_req) in list(self._awaiting_sample.items()):
-                v = self.fleet.vehicles.get(sid)
-                if v is not None and v.co2_boot_ms > after_ms and math.isfinite(v.co2_ppm):
-                    got.append(sid)
-                elif t - t_req > self.settings.sample_timeout_s:
-                    timed_out.append(sid)
-            if got:
-                self._readings(got, t)
-            for sid in timed_out:
-                del self._awaiting_sample[sid]
-                self._report_out(sid, "no reading", f"vehicle {sid}: no CO2 reading in "
-                                 f"{self.settings.sample_timeout_s:g} s; sent home")
-                self._send_home(sid)
-                self._lost.add(sid)
-                self.record.losses.append((t, sid))
-                self._observe(Losses(t, ids([sid])))
+            out[sid] = VehicleSnapshot(
+                sid, xyz.get(sid), connected=v.link_state is LinkState.CONNECTED,
+                guided_armed=v.mode == CopterMode.GUIDED and v.armed, armed=v.armed,
+                mode_name=v.mode_name, co2_boot_ms=v.co2_boot_ms, position_boot_ms=v.position_boot_ms,
+                co2_ppm=v.co2_ppm, co2_fix=v.position_at(v.co2_boot_ms) if sid in awaiting else None,
+                lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m)
+        return FleetSnapshot(t, out, frozenset(s for s, n in self._commanding.items() if n))
 
-    def _check_modes(self, t: float) -> None:
-        """A vehicle that leaves GUIDED on its own (its failsafe, a pilot's switch) or
-        disarms is out of the survey: reported lost and left alone, never fought over."""
-        for sid in self.sysids:
-            if sid in self._lost:
-                continue
-            v = self.fleet.vehicles.get(sid)
-            if v is None or v.link_state is not LinkState.CONNECTED:
-                continue
-            if v.mode == CopterMode.GUIDED and v.armed:
-                self._guided_seen.add(sid)
-                continue
-            if sid in self._guided_seen and not self._commanding.get(sid):
-                why = "disarmed" if not v.armed else f"switched to {v.mode_name}"
-                self._report_out(sid, "left guided", f"vehicle {sid} {why} on its own: out of the survey")
-                self._guided_seen.discard(sid)
-                self._lost.add(sid)
-                self._sent_home.add(sid)
-                self.targets.pop(sid, None)
-                self._awaiting_sample.pop(sid, None)
-                self.record.losses.append((t, sid))
-                self._observe(Losses(t, ids([sid])))
-
-    def _readings(self, sysids: list[int], t: float) -> None:
-        xy, values = [], []
-        for sid in sysids:
-            v = self.fleet.vehicles[sid]
-            self._awaiting_sample.pop(sid, None)
-            at = v.position_at(v.co2_boot_ms)
-            if at is None:
-                lat, lon, rel = v.lat_deg, v.lon_deg, v.alt_rel_m
-            else:
-                lat, lon, rel = at
-            x, y, _ = self.frame.to_local(lat, lon, self.frame.origin.alt_amsl_m)
-            xy.append((float(x), float(y)))
-            values.append(v.co2_ppm)
-            self.record.samples.append(Co2Sample(t, sid, lat, lon, rel, float(x), float(y), v.co2_ppm,
-                                                 v.co2_boot_ms, self._waypoint))
-            if self.record.first_contact_s is None and v.co2_ppm >= self.settings.contact_ppm:
-                self.record.first_contact_s = t
-                self.on_event(f"plume contact: {v.co2_ppm:.1f} ppm at vehicle {sid}")
-        self._observe(Readings(t, ids(sysids), np.array(xy), np.array(values)))
-
-    def _observe(self, obs) -> None:
-        before = getattr(self.strategy, "phase", None)
-        commands = self.strategy.handle(obs)
-        after = getattr(self.strategy, "phase", None)
-        self._phase_change(before, after)
-        self._move_event()
-        self._execute(commands)
-
-    def _move_event(self) -> None:
-        """A LoCUS slot change has started: heir dispatched, rebalance or re-insertion."""
-        move = getattr(self.strategy, "last_move", None)
-        if move is None or move is self._last_move:
-            return
-        self._last_move = move
-        sid = int(self.strategy.vehicle_ids[move.drone])
-        reason = getattr(move.reason, "value", str(move.reason))
-        if reason == "heir":
-            self.on_event(f"heir {sid} dispatched to slot {move.to_slot}", kind="heir", sysids=[sid])
-        elif reason == "rebalance":
-            self.on_event(f"rebalance: vehicle {sid} to slot {move.to_slot}", kind="rebalance",
-                          sysids=[sid])
-        else:
-            self.on_event(f"re-insertion: vehicle {sid} joins slot {move.to_slot}", kind="reinsert",
-                          sysids=[sid])
-
-    def _phase_change(self, before, after) -> None:
-        if before == after:
-            return
-        name = getattr(after, "value", str(after))
-        if name == "healing" and self._heal is None:
-            last_end = max((h.end_s or 0.0 for h in self.record.heals), default=-math.inf)
-            self._heal = HealEpisode(self.t(), lost=tuple(s for t, s in self.record.losses if t >= last_end))
-            self.record.heals.append(self._heal)
-            self.on_event("healing: the swarm holds while heirs fly to the failed slots")
-        elif self._heal is not None and name != "healing":
-            self._heal.end_s = self.t()
-            self.on_event(f"healed in {self._heal.duration_s:.1f} s")
-            self._heal = None
-
-    def _execute(self, commands) -> None:
-        for cmd in commands:
-            if isinstance(cmd, GoTo):
-                self._go_to(cmd)
-            elif isinstance(cmd, TakeOff):
-                self.on_event(f"take-off: {len(cmd.drones)} vehicle(s) to {cmd.alt_m:g} m", kind="takeoff",
-                              sysids=[int(s) for s in cmd.drones.tolist()])
-                for sid in cmd.drones.tolist():
-                    self._spawn(self._take_off(int(sid), cmd.alt_m))
-            elif isinstance(cmd, Sample):
-                self._waypoint += 1
-                self._snapshot(cmd.drones.tolist())
-                for sid in cmd.drones.tolist():
-                    sid = int(sid)
-                    v = self.fleet.vehicles.get(sid)
-                    if v is None or sid in self._lost:
-                        continue
-                    self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), self.t())
-            elif isinstance(cmd, Hold):
-                for sid in cmd.drones.tolist():
-                    self.targets.pop(int(sid), None)
-                    self._hold(int(sid))
-            elif isinstance(cmd, Land):
-                for sid in cmd.drones.tolist():
-                    self.targets.pop(int(sid), None)
-                    if cmd.home:
-                        self._send_home(int(sid))
-                    else:
-                        self._spawn(self._set_mode(int(sid), CopterMode.LAND))
-            elif isinstance(cmd, MissionDone):
-                self._done = cmd
-
-    def _go_to(self, cmd: GoTo) -> None:
-        group = set()
-        sends = []
-        for sid, xyz in zip(cmd.drones.tolist(), np.asarray(cmd.xyz_m, dtype=float)):
-            sid = int(sid)
-            if sid in self._lost:
-                continue
-            self.targets[sid] = xyz.copy()
-            self._arrived.discard(sid)
-            sends.append((sid, xyz))
-            group.add(sid)
-        self._send_targets(sends)
-        if cmd.formation and group:
-            self._formation_groups = [g - group for g in self._formation_groups]
-            self._formation_groups = [g for g in self._formation_groups if g]
-            self._formation_groups.append(group)
-
-    def _snapshot(self, drones: list[int]) -> None:
-        xy = []
-        for sid in drones:
-            p = self.position(int(sid))
-            xy.append((float(p[0]), float(p[1])) if p is not None else (math.nan, math.nan))
-        phase = getattr(getattr(self.strategy, "phase", None), "value", "")
-        self.record.snapshots.append(FormationSnapshot(self.t(), self._waypoint, phase,
-                                                       tuple(int(s) for s in drones), tuple(xy)))
+    def _run(self, actions: list[Action]) -> None:
+        """Carry out the core's actions, in order."""
+        for a in actions:
+            if isinstance(a, SendTargets):
+                for sysid, lat, lon, alt in a.targets:
+                    self.fleet.goto_global(sysid, lat, lon, alt)
+            elif isinstance(a, Event):
+                if a.kind is None:
+                    self.on_event(a.text)
+                else:
+                    self.on_event(a.text, kind=a.kind, sysids=list(a.sysids))
+            elif isinstance(a, SetMode):
+                self._spawn(self._set_mode(a.sysid, CopterMode[a.mode]))
+            elif isinstance(a, StartTakeOff):
+                self._spawn(self._take_off(a.sysid, a.alt_m))
+            elif isinstance(a, TakeBack):
+                self._spawn(self._take_back(a.sysid))
 
     # ------------------------------------------------------------------ vehicle actions
-    def _spawn(self, coro) -> None:
-        task = asyncio.ensure_future(coro)
+    def _spawn(self, coro) -> asyncio.Task:
+        """A task of the flight's task group (a crash ends the flight, never unseen); after
+        the flight, a task whose failure is logged."""
+        if self._group is not None:
+            task = self._group.create_task(coro)
+        else:
+            task = asyncio.ensure_future(coro)
+            task.add_done_callback(_log_failure)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return task
 
     def position(self, sysid: int) -> np.ndarray | None:
         """Vehicle ``sysid``'s local ENU position (z above its home), or None."""
@@ -681,29 +538,8 @@ class MissionRunner:
         x, y, _ = self.frame.to_local(v.lat_deg, v.lon_deg, self.frame.origin.alt_amsl_m)
         return np.array([float(x), float(y), v.alt_rel_m])
 
-    def _send_target(self, sysid: int, xyz: np.ndarray) -> None:
-        self._send_targets([(sysid, xyz)])
-
-    def _send_targets(self, sends: list[tuple[int, np.ndarray]]) -> None:
-        """Guided targets for several vehicles, converted to global in one pymap3d call
-        (a call costs ~0.1 ms whatever its size)."""
-        if not sends:
-            return
-        xyz = np.array([x for _, x in sends], dtype=float).reshape(-1, 3)
-        lat, lon, _ = self.frame.to_global(xyz[:, 0], xyz[:, 1], np.zeros(len(xyz)))
-        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
-        t = self.t()
-        for k, (sysid, _) in enumerate(sends):
-            self.fleet.goto_global(sysid, float(lat[k]), float(lon[k]), float(xyz[k, 2]))
-            self._sent_at[sysid] = t
-
-    def _hold(self, sysid: int) -> None:
-        p = self.position(sysid)
-        if p is not None:
-            self._send_target(sysid, p)
-
     def _send_home(self, sysid: int) -> None:
-        self._sent_home.add(sysid)
+        self.core.sent_home.add(sysid)
         self._spawn(self._set_mode(sysid, CopterMode.RTL))
 
     def _retry(self, sysid: int, op: Callable[[], Awaitable[CommandResult]]) -> Awaitable[CommandResult]:
@@ -713,7 +549,7 @@ class MissionRunner:
     async def _set_mode(self, sysid: int, mode: CopterMode) -> CommandResult:
         """A mode change of ours (not to be mistaken for the vehicle leaving on its own),
         retried while the vehicle's heartbeat lives."""
-        self._guided_seen.discard(sysid)
+        self.core.forget_guided([sysid])
         self._commanding[sysid] = self._commanding.get(sysid, 0) + 1
         try:
             return await self._retry(sysid, lambda: self.fleet.set_mode(sysid, mode))
@@ -745,18 +581,10 @@ class MissionRunner:
                 return
             self._report_out(sysid, "take-off failed",
                              f"vehicle {sysid}: take-off failed ({name} {res.value}); out of the survey")
-            if sysid not in self._lost:
-                self._lost.add(sysid)
-                self._new_losses.append(sysid)
+            if self.core.mark_lost(sysid):
                 self._wake.set()
             return
-        p = self.position(sysid)
-        x, y = (float(p[0]), float(p[1])) if p is not None else (0.0, 0.0)
-        target = np.array([x, y, alt_m])
-        self.targets[sysid] = target
-        self._arrived.discard(sysid)
-        self._sent_at[sysid] = self.t()  # NAV_TAKEOFF is the target: do not re-send as guided
-        self._sent_at[sysid] += self.settings.retarget_s * 10
+        self.core.took_off(sysid, self.position(sysid), self.t())
 
     async def _take_back(self, sysid: int) -> None:
         v = self.fleet.vehicles.get(sysid)
@@ -785,38 +613,22 @@ class MissionRunner:
             self._report_out(sysid, "refused guided",
                              f"vehicle {sysid} is back but refused GUIDED ({res.value}); left out")
             return
-        self._hold(sysid)
         p = self.position(sysid)
-        if p is None or sysid not in self._lost or self._ended:
+        if p is not None:
+            self._run(self.core._send_now([(sysid, p)], self.t()))
+        if p is None or sysid not in self.core.lost or self._ended:
             return
-        self._out_state.pop(sysid, None)
-        self._lost.discard(sysid)
-        t = self.t()
-        self.record.returns.append((t, sysid))
-        self.on_event(f"vehicle {sysid} is back: rejoining")
-        self._observe(Returns(t, ids([sysid]), p[None, :]))
-
-    def _track(self) -> None:
-        t = self.t()
-        if t - self._last_track < self.settings.track_every_s:
-            return
-        self._last_track = t
-        for sid in self.sysids:
-            if sid in self._lost:
-                continue
-            p = self.position(sid)
-            if p is not None:
-                self.record.tracks.append(TrackPoint(t, sid, float(p[0]), float(p[1]), float(p[2])))
+        self._run(self.core.rejoined(sysid, p, self.t()))
 
     def _live(self) -> list[int]:
-        return [s for s in self.sysids if s not in self._lost]
+        return self.core.live()
 
     def _finish_estimate(self) -> None:
         rec = self.record
         if not rec.samples:
             return
         best = max(rec.samples, key=lambda s: s.co2_ppm)
-        done = self._done
+        done = self.core.done
         if done is not None and done.best_xy_m is not None:
             x, y = done.best_xy_m
             ppm = float(done.best_value)
@@ -829,25 +641,26 @@ class MissionRunner:
     async def _bring_down(self, *, home: bool) -> None:
         """RTL (or LAND) every live vehicle and wait until they have disarmed. The mode
         changes run as tasks of ours, so a kill cancels them (nothing is switched after)."""
-        self._guided_seen.clear()  # from here on modes change by our own hand
-        live = [s for s in self._live() if s not in self._sent_home]
+        self.core.forget_guided()  # from here on modes change by our own hand
+        sent_home = self.core.sent_home
+        live = [s for s in self._live() if s not in sent_home]
         mode = CopterMode.RTL if home else CopterMode.LAND
-        tasks = []
-        for sid in live:
-            task = asyncio.ensure_future(self._set_mode(sid, mode))
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
-            tasks.append(task)
+        tasks = [self._spawn(self._set_mode(sid, mode)) for sid in live]
         results = await asyncio.gather(*tasks, return_exceptions=True)
         if self._killed:
             return
         for sid, res in zip(live, results):
             if isinstance(res, CommandResult) and not res.ok:
                 self.on_event(f"vehicle {sid}: {'RTL' if home else 'LAND'} {res.value}")
-        flying = [s for s in self.sysids if s not in self._lost or s in self._sent_home]
+        flying = [s for s in self.sysids if s not in self.core.lost or s in sent_home]
         self.on_event("bringing the swarm " + ("home" if home else "down"))
         await self.fleet.wait_for(
             lambda: self._killed or all(
                 not self.fleet.vehicles[s].armed for s in flying if s in self.fleet.vehicles
                 and self.fleet.vehicles[s].link_state is not LinkState.LOST),
             self.settings.land_timeout_s, poll_s=0.5)
+
+
+def _log_failure(task: asyncio.Task) -> None:
+    if not task.cancelled() and task.exception() is not None:
+        log.error("task %s failed", task.get_name(), exc_info=task.exception())

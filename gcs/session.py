@@ -165,33 +165,26 @@ class _View:
         self.fleet, self.sysids, self.strategy, self.runner = fleet, sysids, strategy, runner
 
     def headline(self) -> dict:
-        s = self.strategy
+        st = self.strategy.status()
         return {
             "t_s": self.runner.t(),
             "phase": self.runner.phase,
-            "waypoints": getattr(s, "waypoints", 0),
-            "best_ppm": getattr(s, "best_value", None),
+            "waypoints": st.waypoints,
+            "best_ppm": st.best_value,
             "losses": len(self.runner.record.losses),
-            "heals": getattr(s, "heals", 0),
+            "heals": st.heals,
         }
 
     def vehicle_rows(self) -> list[dict]:
         now = self.fleet.clock.now()
-        s = self.strategy
-        f = getattr(s, "formation", None)
-        index = {int(v): i for i, v in enumerate(getattr(s, "_vehicle", []))}
-        vehicle_of = {i: v for v, i in index.items()}
+        tree = {n.drone: n for n in self.strategy.status().tree}
         rows = []
         for sid in self.sysids:
             v = self.fleet.vehicles.get(sid)
             row: dict = {"sysid": sid}
-            i = index.get(sid)
-            if f is not None and i is not None and i in f:
-                row["slot"] = f.slot_of(i)
-                row["level"] = f.level_of(i)
-                p, h = f.parent(i), f.heir(i)
-                row["parent"] = vehicle_of.get(p) if p is not None else None
-                row["heir"] = vehicle_of.get(h) if h is not None else None
+            node = tree.get(sid)
+            if node is not None:
+                row.update(slot=node.slot, level=node.level, parent=node.parent, heir=node.heir)
             if v is not None:
                 row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
                            link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm)
@@ -595,9 +588,10 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
         await runner.fly()
     finally:
         refresher.cancel()
-    record.extra["tree_at_end"] = sorted(int(x) for x in getattr(strategy, "tree_drones", []))
-    record.extra["heals_done"] = int(getattr(strategy, "heals", 0))
-    record.extra["waypoints"] = int(getattr(strategy, "waypoints", 0))
+    st = strategy.status()
+    record.extra["tree_at_end"] = sorted(st.tree_drones)
+    record.extra["heals_done"] = st.heals
+    record.extra["waypoints"] = st.waypoints
     return record
 
 

@@ -75,6 +75,7 @@ from missions.protocol import (
     MissionDone,
     Readings,
     Sample,
+    StrategyStatus,
     TakeOff,
 )
 from missions.streams import DroneStreams
@@ -135,7 +136,7 @@ class _Group:
     clock: int = 0
 
     def __post_init__(self) -> None:
-        self.independent = bool(getattr(self.strategy, "independent_drones", False))
+        self.independent = bool(self.strategy.independent_drones)
 
 
 class BatchSim:
@@ -933,16 +934,18 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
             sim.run()
-            records[k] = _record(sim, trial)
+            records[k] = _record(sim, trial, trial.strategy.status())
         elif spec.algorithm != "mobs":
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
         sim = BatchSim(config, per_tick=per_tick)
         trials = _add_trials(sim, [specs[k] for k in mobs], config)
-        sim.attach(_mobs_strategy(config, trials), trials)
+        strategy = _mobs_strategy(config, trials)
+        sim.attach(strategy, trials)
         sim.run()
+        status = strategy.status()  # one strategy flew them all: read it once
         for k, trial in zip(mobs, trials):
-            records[k] = _record(sim, trial)
+            records[k] = _record(sim, trial, status)
     return records  # type: ignore[return-value]
 
 
@@ -980,9 +983,8 @@ def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> MobsSurvey:
     return MobsSurvey(MobsConfig(altitude_m=config.altitude_m), streams, np.arange(n))
 
 
-def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
+def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus) -> TrialRecord:
     spec = trial.spec
-    strategy = trial.strategy
     lanes = trial.lanes
     return TrialRecord(
         **{name: getattr(spec, name) for name in _SPEC_FIELDS},
@@ -990,8 +992,8 @@ def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
         t_contact_s=trial.contact_tick * TICK_S if trial.contact_tick >= 0 else math.nan,
         t_max_flux_s=trial.end_tick * TICK_S if trial.found else math.nan,
         drones_lost=int((~sim.alive[lanes]).sum()),
-        heals=int(getattr(strategy, "heals", 0)),
-        healing_s=float(getattr(strategy, "healing_s", 0.0)),
+        heals=status.heals,
+        healing_s=status.healing_s,
         distance_m=float(sim.distance_m[lanes].sum()),
         end_reason=trial.end_reason,
         source_x_m=float(trial.plume.source_xy_m[0]),

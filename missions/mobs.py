@@ -86,6 +86,7 @@ from missions.protocol import (
     Readings,
     Returns,
     Sample,
+    StrategyStatus,
     TakeOff,
     ids,
 )
@@ -304,6 +305,18 @@ class MobsSurvey:
                 repeated = self._sorted_ids[np.flatnonzero(counts > 1)]
                 raise ValueError(f"drone ids repeated: {repeated.tolist()}")
         return self._sorted_rows[found]
+
+    def status(self) -> StrategyStatus:
+        """What a driver or a display may read now: no phases, no formation; the best
+        reading is the swarm's (see :class:`StrategyStatus`)."""
+        best = self._best_value
+        has = best.size and bool(np.isfinite(best).any())
+        k = int(np.argmax(np.where(np.isfinite(best), best, -np.inf))) if has else -1
+        return StrategyStatus(
+            phase="", independent_drones=True,
+            best_value=float(best[k]) if has else None,
+            best_xy_m=(float(self._best_xy_m[k, 0]), float(self._best_xy_m[k, 1])) if has else None,
+            plume_contact=bool(has and best[k] >= self._config.contact_threshold))
 
     # -------------------------------------------------------------- protocol
 

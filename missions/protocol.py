@@ -32,18 +32,49 @@ The contract, in order of a waypoint cycle:
 4. :class:`Hold` stops drones where they are; :class:`Land` lands them;
    :class:`MissionDone` ends the mission with a reason and the best estimate of the
    maximum.
+
+The same semantics in every driver
+----------------------------------
+The live flight core (``gcs.core``), replay and the batch simulator
+(``mavlink_sim.batch``) carry the commands out alike; ``tests/test_strategy_contract.py``
+flies the same scenarios through two of them and compares what the strategy saw and did.
+
+* **Land** takes drones out of the survey: they land where they are (``home``: return to
+  launch first, at staggered altitudes, then land). The driver reports nothing more about
+  them (no Arrivals, Readings, Losses or Returns). The live core switches them to RTL
+  (``home``) or LAND; the batch simulator, which has no ground, stops them where they are
+  and takes them out of its event queue (their failures no longer count).
+* **Sample** is answered after every command of the batch it came in has been carried out:
+  the driver first executes the whole list the strategy returned, then reports the
+  :class:`Readings` (in virtual time at the same ``t_s``; live, with the next CO2 reading
+  after the request). A strategy never sees a Readings while its previous ``handle`` call
+  is still being carried out.
+* **Formation arrivals** (``GoTo(formation=True)``): every drone holds at its target as
+  soon as it gets there; the driver reports the formation's :class:`Arrivals` in one batch
+  when its last member *still live* has arrived. A member lost on the way is left out (its
+  loss is reported first). A new GoTo that includes a member takes it out of its old
+  group. :class:`FormationArrivals` is that rule, shared by the drivers.
+
+Every driver reads a strategy only through :class:`Strategy`: ``start``, ``handle`` and
+``status()``, which returns a :class:`StrategyStatus` (frozen: phase, waypoint, spiral, best
+reading, plume contact, last slot change, heals, the formation tree, ...).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Union
+from typing import Any, Protocol, Union, runtime_checkable
 
 import numpy as np
 
 __all__ = [
     "Arrivals",
     "Command",
+    "FormationArrivals",
+    "SlotChange",
+    "Strategy",
+    "StrategyStatus",
+    "TreeNode",
     "GoTo",
     "Hold",
     "Land",
@@ -198,3 +229,170 @@ class MissionDone:
 
 
 Command = Union[TakeOff, GoTo, Sample, Hold, Land, MissionDone]
+
+
+# --------------------------------------------------------------------- the contract
+
+
+@dataclass(frozen=True, slots=True)
+class TreeNode:
+    """One drone of a formation tree, as a display shows it.
+
+    Attributes:
+        drone: its id.
+        slot: the slot it holds; ``level``: that slot's level (0 = the root).
+        parent: the id of the drone in the parent slot (``None`` for the root or an
+            empty parent slot).
+        heir: the id of the drone that would take its slot if it were lost (``None``:
+            nobody, e.g. a leaf).
+    """
+
+    drone: int
+    slot: int
+    level: int
+    parent: int | None
+    heir: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class SlotChange:
+    """The slot change flown last: an heir dispatched, a rebalance or a (re-)insertion.
+
+    Attributes:
+        drone: its id.
+        from_slot: the slot it leaves (``None`` when it joins from outside).
+        to_slot: the slot it takes.
+        reason: ``"heir"``, ``"rebalance"`` or ``"insert"``.
+    """
+
+    drone: int
+    from_slot: int | None
+    to_slot: int
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class StrategyStatus:
+    """Everything a driver or a display may read of a strategy, at one moment.
+
+    Attributes:
+        phase: the mission phase (LoCUS: ``"takeoff"``, ``"moving"``, ``"sampling"``,
+            ``"healing"``, ``"frozen"``, ``"done"``; ``""`` for a strategy without phases).
+        independent_drones: the drones never interact (MoBS): a driver may batch their
+            observations across times (see the module docstring).
+        waypoints: waypoints sampled so far.
+        waypoint_m: the current waypoint (x, y), local metres, or ``None``.
+        spiral: the search spiral (``None`` when the strategy has none); ``spiral_index``
+            its current waypoint. A display draws the spiral ahead until ``plume_contact``.
+        plume_contact: a reading reached the contact threshold.
+        best_value: the highest reading so far and ``best_xy_m`` where it was taken
+            (``None`` before the first).
+        last_move: the slot change flown last; ``moves`` counts them (a driver sees a new
+            one when ``moves`` grows).
+        heals: heir replacements flown; ``heal_episodes`` the healings finished;
+            ``healing_s`` their total duration, seconds.
+        tree: the live drones of the formation in slot order (empty without one).
+        done: the :class:`MissionDone` once the strategy ended the mission.
+    """
+
+    phase: str = ""
+    independent_drones: bool = False
+    waypoints: int = 0
+    waypoint_m: tuple[float, float] | None = None
+    spiral: Any = None
+    spiral_index: int = 0
+    plume_contact: bool = False
+    best_value: float | None = None
+    best_xy_m: tuple[float, float] | None = None
+    last_move: SlotChange | None = None
+    moves: int = 0
+    heals: int = 0
+    heal_episodes: int = 0
+    healing_s: float = 0.0
+    tree: tuple[TreeNode, ...] = ()
+    done: MissionDone | None = None
+
+    @property
+    def tree_drones(self) -> tuple[int, ...]:
+        """Ids of the drones in the formation tree, slot order."""
+        return tuple(n.drone for n in self.tree)
+
+
+@runtime_checkable
+class Strategy(Protocol):
+    """A mission strategy as every driver drives it (see the module docstring).
+
+    A driver calls :meth:`start` once, then :meth:`handle` with each observation, and
+    carries out the commands returned; it reads the strategy only through :meth:`status`.
+    """
+
+    @property
+    def independent_drones(self) -> bool:
+        """The drones never interact (a driver may batch their observations)."""
+        ...
+
+    def start(self, t_s: float) -> list[Command]:
+        """Begin the mission at ``t_s``; returns the first commands (the take-off)."""
+        ...
+
+    def handle(self, obs: Observation) -> list[Command]:
+        """Take in one observation; returns the commands it leads to."""
+        ...
+
+    def status(self) -> StrategyStatus:
+        """What a driver or a display may read now."""
+        ...
+
+
+class FormationArrivals:
+    """The formation-arrival rule of every driver: a formation's drones are reported in
+    one :class:`Arrivals` batch once its last live member has arrived.
+
+    Pure bookkeeping on drone ids: :meth:`sent` after each GoTo, :meth:`arrived` with the
+    drones that reached their targets, :meth:`released` with the drones still live to get
+    the drones to report now (in report order: lone drones first as they arrived, then
+    each complete formation, sorted).
+    """
+
+    __slots__ = ("_groups", "_arrived")
+
+    def __init__(self) -> None:
+        self._groups: list[set[int]] = []
+        self._arrived: set[int] = set()
+
+    def sent(self, drones, *, formation: bool) -> None:
+        """``drones`` were given new targets (a formation when ``formation``)."""
+        group = {int(d) for d in drones}
+        if not group:
+            return
+        self._arrived -= group
+        if formation:
+            self._groups = [g - group for g in self._groups]
+            self._groups = [g for g in self._groups if g]
+            self._groups.append(group)
+
+    def forget(self, drones) -> None:
+        """``drones`` have no target any more (held, landed, lost)."""
+        for d in drones:
+            self._arrived.discard(int(d))
+
+    def has_arrived(self, drone: int) -> bool:
+        """``drone`` arrived and waits for the rest of its formation."""
+        return drone in self._arrived
+
+    def in_group(self, drone: int) -> bool:
+        return any(drone in g for g in self._groups)
+
+    def arrived(self, drones, live) -> list[int]:
+        """Note ``drones`` as arrived (in that order); returns those to report now, given
+        the set of ``live`` drones."""
+        self._arrived.update(int(d) for d in drones)
+        ready = [int(d) for d in drones if not self.in_group(int(d))]
+        for group in list(self._groups):
+            members = {s for s in group if s in live}
+            if members <= self._arrived:
+                self._groups.remove(group)
+                ready.extend(sorted(members))
+        for d in ready:
+            self._arrived.discard(d)
+        return ready

@@ -28,6 +28,7 @@ from missions.protocol import (
     Readings,
     Returns,
     Sample,
+    StrategyStatus,
     TakeOff,
     ids,
 )
@@ -37,6 +38,8 @@ from tests.runner_fakes import ORIGIN, FakeFleet, run_virtual
 class Walk:
     """A stand-in strategy: every drone takes off, then flies ``waypoints`` hops east,
     sampling after each; "converged" once every live drone has done them (or never)."""
+
+    independent_drones = True
 
     def __init__(self, drones, *, waypoints: int = 4, converge: bool = True, alt_m: float = 10.0):
         self.drones = [int(d) for d in drones]
@@ -48,6 +51,12 @@ class Walk:
 
     def start(self, t_s):
         return [TakeOff(ids(self.drones), self.alt_m)]
+
+    def status(self):
+        value, xy = self.best
+        return StrategyStatus(phase="done" if self.finished else "walking", independent_drones=True,
+                              best_value=value if xy is not None else None, best_xy_m=xy,
+                              waypoints=sum(self.done_wp.values()))
 
     def handle(self, obs):
         if self.finished:

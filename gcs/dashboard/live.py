@@ -202,20 +202,18 @@ class LiveSource:
             self._xy[sid] = (float(x[k]), float(y[k]))
 
     def _mission_geometry(self, s) -> dict:
-        """The current waypoint, the spiral ahead, and the best reading so far."""
+        """The current waypoint, the spiral ahead, and the best reading so far (all from
+        the strategy's :meth:`~missions.protocol.Strategy.status`)."""
         out: dict = {"waypoint": None, "spiral": [], "estimate": None}
-        wp = getattr(s, "waypoint_m", None)
-        if wp is not None:
-            out["waypoint"] = [round(float(wp[0]), 2), round(float(wp[1]), 2)]
-        spiral = getattr(s, "spiral", None)
-        if spiral is not None and not getattr(s, "plume_contact", False):
-            k = int(getattr(s, "spiral_index", 0))
-            out["spiral"] = [[round(c, 2) for c in spiral.point(i)] for i in range(k, k + SPIRAL_AHEAD)]
-        best_xy = getattr(s, "best_xy_m", None)
-        best = getattr(s, "best_value", None)
-        if best_xy is not None and best is not None and math.isfinite(best):
-            out["estimate"] = {"x": best_xy[0], "y": best_xy[1], "ppm": best}
-        elif self._samples:  # MoBS: the best reading of the swarm
+        st = s.status()
+        if st.waypoint_m is not None:
+            out["waypoint"] = [round(st.waypoint_m[0], 2), round(st.waypoint_m[1], 2)]
+        if st.spiral is not None and not st.plume_contact:
+            k = st.spiral_index
+            out["spiral"] = [[round(c, 2) for c in st.spiral.point(i)] for i in range(k, k + SPIRAL_AHEAD)]
+        if st.best_xy_m is not None and st.best_value is not None:
+            out["estimate"] = {"x": st.best_xy_m[0], "y": st.best_xy_m[1], "ppm": st.best_value}
+        elif self._samples:  # no best from the strategy yet: the best reading recorded
             b = max(self._samples, key=lambda r: r[4])
             out["estimate"] = {"x": b[2], "y": b[3], "ppm": b[4]}
         return out

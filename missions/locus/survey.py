@@ -63,7 +63,10 @@ from missions.protocol import (
     Readings,
     Returns,
     Sample,
+    SlotChange,
+    StrategyStatus,
     TakeOff,
+    TreeNode,
     ids,
 )
 from missions.search import ArchimedeanSpiral
@@ -224,6 +227,10 @@ class LocusSurvey:
         self.heal_episodes = 0
         self.healing_s = 0.0
         self.waypoints = 0
+        self.moves = 0  # slot changes flown (last_move is the latest)
+
+    independent_drones = False
+    """Its drones fly as one formation: every observation batch is of one time."""
 
     # ------------------------------------------------------------------ queries
 
@@ -246,6 +253,29 @@ class LocusSurvey:
     def alive_drones(self) -> np.ndarray:
         """Vehicle ids of the drones not reported lost."""
         return self._vehicle[self._alive]
+
+    def status(self) -> StrategyStatus:
+        """What a driver or a display may read now (see :class:`StrategyStatus`)."""
+        vehicle = self._vehicle.tolist()
+        f = self.formation
+        tree = []
+        for i in self._tree():
+            p, h = f.parent(i), f.heir(i)
+            tree.append(TreeNode(vehicle[i], f.slot_of(i), f.level_of(i),
+                                 None if p is None else vehicle[p], None if h is None else vehicle[h]))
+        move = self.last_move
+        last = None if move is None else SlotChange(
+            vehicle[move.drone], move.from_slot, move.to_slot, move.reason.value)
+        has_best = self.best_xy_m is not None and math.isfinite(self.best_value)
+        return StrategyStatus(
+            phase=self.phase.value, independent_drones=False, waypoints=self.waypoints,
+            waypoint_m=(float(self.waypoint_m[0]), float(self.waypoint_m[1])),
+            spiral=self.spiral, spiral_index=self.spiral_index, plume_contact=self._contact,
+            best_value=float(self.best_value) if has_best else None,
+            best_xy_m=self.best_xy_m if has_best else None,
+            last_move=last, moves=self.moves, heals=self.heals,
+            heal_episodes=self.heal_episodes, healing_s=float(self.healing_s),
+            tree=tuple(tree), done=self.done)
 
     # ------------------------------------------------------------------ driving
 
@@ -533,6 +563,7 @@ class LocusSurvey:
         self._legs = deque([np.array([target[0], target[1], low]), target])
         self._mover = i
         self.last_move = move
+        self.moves += 1
         self._pending = {i}
         return [GoTo(self._vehicle[[i]], np.array([[x, y, low]]))]
 
