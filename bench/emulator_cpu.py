@@ -170,7 +170,7 @@ def gcs_child(vehicles: int, profile: str, first_sysid: int, seed: int) -> None:
 def run_once(vehicles: int, speedup: float, seconds: float, profile: str, *,
              warmup_s: float = 12.0, seed: int = 1, profile_out: str | None = None) -> dict:
     """One measured run; returns its figures."""
-    from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
+    from mavlink_sim.swarm import EmulatorClock, Swarm, SwarmConfig
 
     gcs = subprocess.Popen(
         [sys.executable, os.path.abspath(__file__), "--gcs-child", "--vehicles", str(vehicles),
@@ -182,12 +182,12 @@ def run_once(vehicles: int, speedup: float, seconds: float, profile: str, *,
         swarm = Swarm(SwarmConfig(vehicles=vehicles, seed=seed))
         ep = swarm.add_udp_gcs("127.0.0.1", port)
         # warm-up: GPS lock, streams requested, every vehicle armed and climbing
-        swarm.clock = ScaledClock(max(speedup, 10.0))
+        swarm.clock = EmulatorClock(max(speedup, 10.0))
         swarm.run(duration_s=warmup_s)
         airborne0 = sum(1 for v in swarm.vehicles if v.armed and not v.landed)
 
         # measurement window: fixed wall time at the requested speed-up
-        swarm.clock = ScaledClock(speedup)
+        swarm.clock = EmulatorClock(speedup)
         stop = threading.Event()
         timer = threading.Timer(seconds, stop.set)
         frames0 = ep.stats.frames_out

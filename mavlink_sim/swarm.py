@@ -9,7 +9,7 @@ faults that are due, moves every vehicle, runs each vehicle's procedures and str
 sends what they produced. Between ticks the loop waits on its sockets; a message that
 arrives is handled at once, at the current simulated time, so acknowledgements are prompt.
 
-Time comes from a :class:`ScaledClock`: simulated seconds = wall seconds x speed-up since
+Time comes from a :class:`EmulatorClock`: simulated seconds = wall seconds x speed-up since
 start. Every rate and timeout (heartbeats, failsafes, streams, faults) is in simulated
 seconds. When the process cannot keep up, the loop does not run an ever-growing backlog: it
 lets simulated time slip behind the requested rate and counts the slip (``stats()``), which
@@ -45,7 +45,7 @@ from mavlink_sim.plume import Co2Sensor
 from mavlink_sim.world import SwarmWorld
 from missions.geo import GlobalPoint, LocalFrame
 
-__all__ = ["Fault", "ScaledClock", "Swarm", "SwarmConfig"]
+__all__ = ["Fault", "EmulatorClock", "Swarm", "SwarmConfig"]
 
 log = logging.getLogger("mavlink_sim.swarm")
 
@@ -53,8 +53,10 @@ _MAX_CATCH_UP_S = 0.25  # simulated seconds of backlog before time is allowed to
 _MAX_CATCH_UP_WALL_S = 0.05  # ...or this much wall time, whichever is longer (at speed-up)
 
 
-class ScaledClock:
-    """Simulated seconds since start: wall time x ``speedup``.
+class EmulatorClock:
+    """The emulator's simulated seconds since start: wall time x ``speedup``, less the time
+    it let slip when this machine could not keep up (:meth:`slip`). (The ground station's
+    own clocks are in :mod:`gcs.clock`.)
 
     Args:
         speedup: simulated seconds per wall second (> 0).
@@ -175,7 +177,7 @@ class SwarmConfig:
 class Swarm:
     """N emulated vehicles, their links and faults, on one clock."""
 
-    def __init__(self, config: SwarmConfig, *, clock: ScaledClock | None = None,
+    def __init__(self, config: SwarmConfig, *, clock: EmulatorClock | None = None,
                  boot_unix_s: float | None = None):
         self.config = config
         self.clock = clock
@@ -373,7 +375,7 @@ class Swarm:
         time reached and the ``time.monotonic()`` it was reached at (see
         :mod:`mavlink_sim.clockshare`)."""
         if self.clock is None:
-            self.clock = ScaledClock()
+            self.clock = EmulatorClock()
         stop = stop or self._stop
         sel = selectors.DefaultSelector()
         self._selector = sel

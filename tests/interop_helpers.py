@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
+from mavlink_sim.swarm import EmulatorClock, Swarm, SwarmConfig
 
 __all__ = ["fly_short_survey", "free_tcp_port_base", "free_udp_port", "running_swarm", "stop_process",
            "wait_for"]
@@ -74,9 +74,9 @@ def running_swarm(
     tcp_port_base: int | None = None,
     **config,
 ) -> Iterator[Swarm]:
-    """A swarm running in a background thread on a :class:`ScaledClock` for the duration
+    """A swarm running in a background thread on a :class:`EmulatorClock` for the duration
     (``config``: any further :class:`SwarmConfig` field, e.g. ``params`` or ``gps_lock_s``)."""
-    swarm = Swarm(SwarmConfig(vehicles=vehicles, **config), clock=ScaledClock(speedup))
+    swarm = Swarm(SwarmConfig(vehicles=vehicles, **config), clock=EmulatorClock(speedup))
     try:
         if udp_gcs_port is not None:
             swarm.add_udp_gcs("127.0.0.1", udp_gcs_port)

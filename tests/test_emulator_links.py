@@ -13,7 +13,7 @@ from pymavlink import mavutil
 
 from mavlink_sim import wire
 from mavlink_sim.links import LinkStats, _new_parser, parse_frames
-from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
+from mavlink_sim.swarm import EmulatorClock, Swarm, SwarmConfig
 from tests.interop_helpers import free_tcp_port_base as free_tcp_base
 from tests.interop_helpers import free_udp_port
 from tests.vgcs import VirtualGcs
@@ -43,7 +43,7 @@ def udp_swarm():
         port = free_udp_port()
         gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                          source_component=190)
-        swarm = Swarm(SwarmConfig(vehicles=n, **kw), clock=ScaledClock(speedup))
+        swarm = Swarm(SwarmConfig(vehicles=n, **kw), clock=EmulatorClock(speedup))
         swarm.add_udp_gcs("127.0.0.1", port)
         swarm.start()
         made.append((swarm, gcs))
@@ -77,7 +77,7 @@ def test_shared_udp_port_carries_every_vehicle_and_commands_reach_only_their_tar
 
 def test_tcp_server_per_vehicle_like_sitl():
     base = free_tcp_base(2)
-    swarm = Swarm(SwarmConfig(vehicles=2), clock=ScaledClock(5.0))
+    swarm = Swarm(SwarmConfig(vehicles=2), clock=EmulatorClock(5.0))
     swarm.add_tcp_servers(base)
     swarm.start()
     try:

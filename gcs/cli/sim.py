@@ -17,7 +17,7 @@ import threading
 from gcs.cli.common import UsageError
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
-from mavlink_sim.swarm import Fault, ScaledClock, Swarm, SwarmConfig
+from mavlink_sim.swarm import Fault, EmulatorClock, Swarm, SwarmConfig
 from missions.geo import GlobalPoint
 
 __all__ = ["add_parser", "parse_fault", "run", "wind_towards_rad"]
@@ -357,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
               for text in getattr(args, opt.replace("-", "_"))]
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0, got {args.duration:g}")
-    swarm = Swarm(config, clock=ScaledClock(args.speedup))
+    swarm = Swarm(config, clock=EmulatorClock(args.speedup))
     try:
         for f in faults:
             swarm.schedule(f)
