@@ -50,10 +50,12 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from gcs.runner import PreflightSettings, RunnerSettings
 from mavlink_sim.wire import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.slots import Packing
 from missions.locus.survey import Healing, LocusConfig
 from missions.mobs import MobsConfig
+from missions.strategies import StrategyConfig
 
 __all__ = [
     "OVERRIDE_SOURCE",
@@ -241,6 +243,12 @@ def _key(default: object, check: Callable[[object], Any], doc: str, *,
 
 # -- the sections -------------------------------------------------------------------
 
+# The defaults of the domain dataclasses: each section key that is also a domain
+# parameter takes its default from there, so that each default is written once.
+_LOCUS = LocusConfig()
+_RUN = RunnerSettings()
+_PRE = PreflightSettings()
+
 
 class _Section:
     """Shared checks of the section dataclasses; subclasses set ``NAME``."""
@@ -290,10 +298,10 @@ class MissionSection(_Section):
         "Start point of the survey [lat_deg, lon_deg, alt_amsl_m] (the first waypoint and "
         "the centre of the search spiral); default: the home of the first vehicle.",
         example=[37.751, 14.9934, 2900.0])
-    end: str = _key("home", _choice("home", "land"),
+    end: str = _key(_RUN.end, _choice("home", "land"),
                     'How the flight ends: "home" = return to launch at staggered altitudes '
                     '(see [preflight]), "land" = land where each vehicle is.')
-    max_duration_s: float = _key(3000.0, _number(gt=0),
+    max_duration_s: float = _key(_RUN.max_duration_s, _number(gt=0),
                                  "The survey ends after this long, seconds (keep it under "
                                  "the battery's endurance, about an hour).")
     seed: int = _key(0, _integer(ge=0),
@@ -315,40 +323,40 @@ class SurveySection(_Section):
     NAME = "survey"
     DOC = "Survey parameters (LoCUS; MoBS uses altitude_m and the contact threshold)."
 
-    r_min_m: float = _key(3.0, _number(gt=0), "Safety spacing between drones, metres.")
-    r_max_m: float = _key(3.0, _number(gt=0),
+    r_min_m: float = _key(_LOCUS.r_min_m, _number(gt=0), "Safety spacing between drones, metres.")
+    r_max_m: float = _key(_LOCUS.r_max_m, _number(gt=0),
                           "Spacing of the formation's shells, metres (>= r_min_m).")
-    packing: str = _key(Packing.PAPER.value, _choice(*(p.value for p in Packing)),
+    packing: str = _key(_LOCUS.packing, _choice(*(p.value for p in Packing)),
                         'Slots per shell: "paper" (as published) or "tight".')
-    altitude_m: float = _key(10.0, _number(gt=0), "Survey altitude above take-off, metres.")
-    healing: str = _key(Healing.HEAL.value, _choice(*(h.value for h in Healing)),
+    altitude_m: float = _key(_LOCUS.altitude_m, _number(gt=0), "Survey altitude above take-off, metres.")
+    healing: str = _key(_LOCUS.healing, _choice(*(h.value for h in Healing)),
                         'After a loss: "heal" (heirs take the empty slots), "none" (nobody '
                         'replaces a lost drone) or "freeze" (the swarm stops at the first '
                         "loss).")
-    step_m: float = _key(2.0, _number(gt=0), "Gradient step of the swarm, metres.")
-    jitter_m: float = _key(0.1, _number(ge=0),
+    step_m: float = _key(_LOCUS.step_m, _number(gt=0), "Gradient step of the swarm, metres.")
+    jitter_m: float = _key(_LOCUS.jitter_m, _number(ge=0),
                            "Radius of the random offset added to each gradient step, metres.")
-    max_rotation_deg: float = _key(45.0, _number(ge=0, le=360),
+    max_rotation_deg: float = _key(_LOCUS.max_rotation_deg, _number(ge=0, le=360),
                                    "Each gradient step turns the formation by a uniform "
                                    "angle in [0, this), degrees.")
-    descent_m: float | None = _key(None, _optional(_number(ge=0)),
+    descent_m: float | None = _key(_LOCUS.descent_m, _optional(_number(ge=0)),
                                    "How far below the swarm moving drones fly, metres "
                                    "(< altitude_m); default: r_min_m.", example=3.0)
     stall_waypoints: int = _key(150, _integer(ge=0),
                                 "End the survey (converged) when no reading has beaten the "
                                 "best by stall_margin_ppm for this many waypoints after "
                                 "plume contact; 0 = never.")
-    stall_margin_ppm: float = _key(1.0, _number(ge=0), "See stall_waypoints, ppm.")
-    returning: str = _key("rejoin", _choice("rejoin", "home"),
+    stall_margin_ppm: float = _key(_LOCUS.stall_margin, _number(ge=0), "See stall_waypoints, ppm.")
+    returning: str = _key(_LOCUS.returning, _choice("rejoin", "home"),
                           'A lost drone whose link comes back: "rejoin" (at the first empty '
                           'slot) or "home" (sent to launch).')
     background_ppm: float = _key(420.0, _number(ge=0), "CO2 background, ppm.")
     contact_ppm: float = _key(1.0, _number(gt=0),
                               "Plume contact: a reading >= background_ppm + this, ppm.")
-    acceptance_m: float = _key(0.3, _number(gt=0),
+    acceptance_m: float = _key(_RUN.acceptance_m, _number(gt=0),
                                "A drone has arrived within this distance of its target, "
                                "metres.")
-    sample_timeout_s: float = _key(5.0, _number(gt=0),
+    sample_timeout_s: float = _key(_RUN.sample_timeout_s, _number(gt=0),
                                    "How long to wait for a CO2 reading at a waypoint, "
                                    "seconds.")
 
@@ -410,25 +418,25 @@ class PreflightSection(_Section):
     NAME = "preflight"
     DOC = "Preflight checks and the failsafe parameters written to every vehicle."
 
-    min_battery_pct: float = _key(60.0, _number(ge=0, le=100),
+    min_battery_pct: float = _key(_PRE.min_battery_pct, _number(ge=0, le=100),
                                   "Refuse to take off below this battery charge, percent.")
-    fs_gcs_enable: int = _key(1, _integer(ge=0, le=7),
+    fs_gcs_enable: int = _key(_PRE.fs_gcs_enable, _integer(ge=0, le=7),
                               "FS_GCS_ENABLE: what a vehicle does when it stops hearing the "
                               "ground station (0 = nothing, 1 = RTL, 5 = land; see ArduCopter).")
-    fs_gcs_timeout_s: float = _key(5.0, _number(ge=2, le=120),
+    fs_gcs_timeout_s: float = _key(_PRE.fs_gcs_timeout_s, _number(ge=2, le=120),
                                    "FS_GCS_TIMEOUT: after this long without the ground "
                                    "station, seconds; raised to links.lost_s + 2 s when shorter, "
                                    "so a vehicle's own failsafe never fires before the ground "
                                    "station would declare it LOST.")
-    fence_enable: bool = _key(True, _boolean, "FENCE_ENABLE: a circular and altitude fence.")
-    fence_radius_m: float = _key(300.0, _number(ge=30, le=10000),
+    fence_enable: bool = _key(_PRE.fence_enable, _boolean, "FENCE_ENABLE: a circular and altitude fence.")
+    fence_radius_m: float = _key(_PRE.fence_radius_m, _number(ge=30, le=10000),
                                  "FENCE_RADIUS: around home, metres.")
-    fence_alt_max_m: float = _key(100.0, _number(ge=10, le=1000),
+    fence_alt_max_m: float = _key(_PRE.fence_alt_max_m, _number(ge=10, le=1000),
                                   "FENCE_ALT_MAX: above home, metres.")
-    rtl_alt_base_m: float = _key(15.0, _number(ge=2, le=3000),
+    rtl_alt_base_m: float = _key(_PRE.rtl_alt_base_m, _number(ge=2, le=3000),
                                  "RTL_ALT of the first vehicle, metres (above the survey "
                                  "altitude, so every return climbs to its own altitude).")
-    rtl_alt_step_m: float = _key(2.0, _number(ge=1, le=100),
+    rtl_alt_step_m: float = _key(_PRE.rtl_alt_step_m, _number(ge=1, le=100),
                                  "Vehicle k returns at rtl_alt_base_m + k * this, metres, so "
                                  "that a mass RTL cannot collide.")
 
@@ -483,29 +491,34 @@ class FlyConfig:
                     f"must be above {what}, got {_bound(pre.fence_alt_max_m)}")
 
     def locus_config(self) -> LocusConfig:
-        """The survey parameters as the LoCUS strategy takes them (readings in ppm)."""
+        """The survey parameters as the LoCUS strategy takes them (readings in ppm): every
+        ``[survey]`` key named as a :class:`LocusConfig` field, and the ppm keys."""
         s = self.survey
-        return LocusConfig(
-            r_min_m=s.r_min_m,
-            r_max_m=s.r_max_m,
-            packing=s.packing,
-            altitude_m=s.altitude_m,
-            healing=s.healing,
-            step_m=s.step_m,
-            jitter_m=s.jitter_m,
-            max_rotation_deg=s.max_rotation_deg,
-            contact_threshold=s.contact_threshold_ppm,
-            descent_m=s.descent_m,
-            stall_waypoints=s.stall_waypoints or None,
-            stall_margin=s.stall_margin_ppm,
-            returning=s.returning,
-        )
+        return LocusConfig(**{**_same(LocusConfig, s), "contact_threshold": s.contact_threshold_ppm,
+                              "stall_waypoints": s.stall_waypoints or None,
+                              "stall_margin": s.stall_margin_ppm})
 
     def mobs_config(self) -> MobsConfig:
         """The MoBS parameters: altitude and contact threshold from ``[survey]``, the rest
         MoBS's defaults."""
         return MobsConfig(altitude_m=self.survey.altitude_m,
                           contact_threshold=self.survey.contact_threshold_ppm)
+
+    def strategy_config(self, algorithm: str | None = None) -> StrategyConfig:
+        """What :func:`missions.strategies.build_strategy` takes: ``algorithm`` (default
+        ``[mission] algorithm``) and both strategies' parameters."""
+        return StrategyConfig(algorithm or self.mission.algorithm, self.locus_config(), self.mobs_config())
+
+    def runner_settings(self) -> RunnerSettings:
+        """How the runner flies: ``[survey]`` acceptance and sampling, ``[mission]`` end and
+        duration, the contact threshold in ppm; the rest the runner's defaults."""
+        s, m = self.survey, self.mission
+        return RunnerSettings(**_same(RunnerSettings, s, m), contact_ppm=s.contact_threshold_ppm)
+
+    def preflight_settings(self) -> PreflightSettings:
+        """What pre-flight checks and sets: every ``[preflight]`` key, and LOST after
+        ``[links] lost_s`` (FS_GCS_TIMEOUT must not be shorter)."""
+        return PreflightSettings(**_same(PreflightSettings, self.preflight), gcs_lost_s=self.links.lost_s)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """``{section: {key: value}}``, JSON-able (tuples as lists, unset options as None);
@@ -524,6 +537,18 @@ class FlyConfig:
         layers = _Layers()
         layers.add_document(data, source, rank=1)
         return layers.build()
+
+
+def _same(cls, *sections: _Section) -> dict[str, Any]:
+    """The fields of dataclass ``cls`` that ``sections`` have under the same name (the
+    ``contact_*`` keys are in ppm in the sections, in reading units in the domain: named
+    apart, converted by the caller)."""
+    out: dict[str, Any] = {}
+    for section in sections:
+        names = {f.name for f in fields(section)}  # type: ignore[arg-type]
+        out.update({f.name: getattr(section, f.name) for f in fields(cls)
+                    if f.name in names and not f.name.startswith("contact_")})
+    return out
 
 
 def _jsonable(value: object) -> object:

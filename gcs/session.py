@@ -29,12 +29,11 @@ from gcs.display import Display
 from gcs.fleet import Fleet
 from gcs.link import Link, LinkError
 from gcs.record import FlightRecord
-from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight, preflight_params
+from gcs.runner import MissionRunner, preflight, preflight_params
 from gcs.tlog import TlogWriter
 from mavlink_sim import wire
 from missions.geo import GlobalPoint, LocalFrame
-from missions.locus.survey import LocusSurvey
-from missions.mobs import MobsSurvey
+from missions.strategies import build_strategy
 
 __all__ = ["FlightError", "SimSetup", "run_flight", "stop_emulator"]
 
@@ -526,7 +525,7 @@ async def wait_real(predicate, timeout_s: float, poll_s: float = 0.1) -> bool:
 
 async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: Display, event, algorithm,
                on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = ""):
-    m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
+    m, pf = cfg.mission, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
     def ready() -> bool:
@@ -546,11 +545,7 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
     if not ok:
         event(f"only {len(sysids)} vehicle(s) ready of {expect}; flying those with a position")
         sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]
-    pre = PreflightSettings(
-        min_battery_pct=pf.min_battery_pct, fs_gcs_enable=pf.fs_gcs_enable, fs_gcs_timeout_s=pf.fs_gcs_timeout_s,
-        gcs_lost_s=cfg.links.lost_s,  # FS_GCS_TIMEOUT >= LOST + margin (runner.fs_gcs_timeout)
-        fence_enable=pf.fence_enable, fence_radius_m=pf.fence_radius_m, fence_alt_max_m=pf.fence_alt_max_m,
-        rtl_alt_base_m=pf.rtl_alt_base_m, rtl_alt_step_m=pf.rtl_alt_step_m)
+    pre = cfg.preflight_settings()  # FS_GCS_TIMEOUT >= links.lost_s + margin (runner.fs_gcs_timeout)
     pre_params = preflight_params(pre)
     event("pre-flight: " + pre_params["FS_GCS_TIMEOUT"]["why"])
     report = await preflight(fleet, sysids, pre)
@@ -568,10 +563,8 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
     if sim is not None:
         record.true_max_xy_m = _sim_truth(sim, truth, frame)
     rng = np.random.default_rng(m.seed)
-    strategy = _strategy(cfg, record.algorithm, rng, passed)
-    settings = RunnerSettings(acceptance_m=sv.acceptance_m, sample_timeout_s=sv.sample_timeout_s,
-                              end=m.end, max_duration_s=m.max_duration_s,
-                              contact_ppm=sv.background_ppm + sv.contact_ppm)
+    strategy = build_strategy(cfg.strategy_config(record.algorithm), rng, passed)
+    settings = cfg.runner_settings()
     runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event)
     record.extra["config"] = cfg.to_dict()
     if on_runner is not None:
@@ -621,8 +614,3 @@ async def _refresh(display: Display) -> None:
         display.refresh()
         await asyncio.sleep(0.5)
 
-
-def _strategy(cfg, algorithm: str, rng: np.random.Generator, sysids: list[int]):
-    if algorithm == "mobs":
-        return MobsSurvey(cfg.mobs_config(), rng, sysids)
-    return LocusSurvey(cfg.locus_config(), rng, sysids)

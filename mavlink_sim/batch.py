@@ -64,8 +64,8 @@ from mavlink_sim.plume import (
     normalised_value_at,
 )
 from missions._numpy import count_nonzero
-from missions.locus.survey import LocusConfig, LocusSurvey
-from missions.mobs import MobsConfig, MobsSurvey
+from missions.locus.survey import LocusConfig
+from missions.mobs import MobsConfig
 from missions.protocol import (
     Arrivals,
     GoTo,
@@ -75,9 +75,11 @@ from missions.protocol import (
     MissionDone,
     Readings,
     Sample,
+    Strategy,
     StrategyStatus,
     TakeOff,
 )
+from missions.strategies import StrategyConfig, build_strategy
 from missions.streams import DroneStreams
 
 __all__ = ["BatchSim", "run_trials"]
@@ -965,22 +967,26 @@ def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> lis
     return trials
 
 
-def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> LocusSurvey:
-    return LocusSurvey(_locus_config(config, spec.healing),
-                       np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
+def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> Strategy:
+    return build_strategy(strategy_config(config, "locus", spec.healing),
+                          np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
 
 
 @functools.lru_cache(maxsize=16)
-def _locus_config(config: SimConfig, healing: str) -> LocusConfig:
-    """The survey parameters of ``config`` (immutable: one serves every trial)."""
-    return LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
-                       altitude_m=config.altitude_m, healing=healing)
+def strategy_config(config: SimConfig, algorithm: str, healing: str = "heal") -> StrategyConfig:
+    """The strategy configuration of the experiments' ``config`` (immutable: one serves
+    every trial); everything not in ``SimConfig`` at the domain defaults."""
+    return StrategyConfig(
+        algorithm,
+        locus=LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
+                          altitude_m=config.altitude_m, healing=healing if algorithm == "locus" else "heal"),
+        mobs=MobsConfig(altitude_m=config.altitude_m))
 
 
-def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> MobsSurvey:
+def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> Strategy:
     streams = DroneStreams([s for t in trials for s in t.mission_seed.spawn(t.spec.n_drones)])
     n = sum(t.spec.n_drones for t in trials)
-    return MobsSurvey(MobsConfig(altitude_m=config.altitude_m), streams, np.arange(n))
+    return build_strategy(strategy_config(config, "mobs"), streams, np.arange(n))
 
 
 def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus) -> TrialRecord:

@@ -15,7 +15,11 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from missions.locus.survey import LocusConfig
+
 __all__ = ["SimConfig", "TrialRecord", "TrialSpec", "plume_seed", "trial_seed", "trial_seeds"]
+
+_LOCUS = LocusConfig()
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,9 +36,9 @@ class SimConfig:
             the trial as found.
     """
 
-    r_min_m: float = 3.0
-    r_max_m: float = 3.0
-    altitude_m: float = 10.0
+    r_min_m: float = _LOCUS.r_min_m  # the LoCUS defaults, written once there
+    r_max_m: float = _LOCUS.r_max_m
+    altitude_m: float = _LOCUS.altitude_m
     max_speed_m_s: float = 5.0
     max_accel_m_s2: float = 2.5
     max_ticks: int = 1_000_000
