@@ -67,7 +67,8 @@ from missions.protocol import (
 )
 
 __all__ = ["Action", "CoreSettings", "Event", "FleetSnapshot", "FlightCore", "NullRecorder",
-           "Recorder", "SetMode", "SendTargets", "StartTakeOff", "TakeBack", "VehicleSnapshot"]
+           "Recorder", "SendTargets", "SetMode", "StartTakeOff", "TakeBack", "VehicleSnapshot",
+           "rebuild"]
 
 
 # ------------------------------------------------------------------ what the core reads

@@ -84,7 +84,7 @@ from missions.streams import DroneStreams
 
 __all__ = ["BatchSim", "run_trials"]
 
-_FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
+_LOSS, _FAIL, _SUCCESS, _ARRIVE = -1, 0, 1, 2  # _LOSS: a scripted loss (schedule_loss)
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
@@ -189,6 +189,13 @@ class BatchSim:
         for t in trials:
             t.strategy = strategy
         self._groups.append(group)
+
+    def schedule_loss(self, trial: _Trial, drones, tick: int) -> None:
+        """Scripted faults (tests): ``trial``'s vehicles ``drones`` fail at ``tick`` (at
+        most one batch of losses per call, before anything else of that tick); call after
+        :meth:`run` has started (from a strategy's ``handle``) or before it."""
+        lanes = trial.lanes[np.asarray(drones, dtype=np.int64)]
+        self._push(int(tick), _LOSS, lanes, np.zeros(len(lanes), dtype=np.int64))
 
     # --------------------------------------------------------------- running
 
@@ -319,8 +326,13 @@ class BatchSim:
             if not events or self._running == 0:
                 return
             tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
-            if kind == _FAIL:
-                self._failure_event(tick, lanes, versions)
+            if kind <= _FAIL:
+                if kind == _FAIL:
+                    self._failure_event(tick, lanes, versions)
+                else:
+                    live = lanes[self.alive[lanes] & self.active[lanes]]
+                    if len(live):
+                        self._fail(live, tick)
                 continue
             if stamp == self._invalidations:  # nothing invalidated since it was queued
                 ok, n_ok = None, len(lanes)
@@ -473,8 +485,8 @@ class BatchSim:
     # ------------------------------------------------------------- commands
 
     def _execute(self, g: _Group, commands: list) -> None:
-        """Carry out a strategy's commands, each drone at its own clock (readings are
-        answered at once)."""
+        """Carry out a strategy's commands, each drone at its own clock (a Sample is
+        answered at the same tick, after the rest of the batch: see missions.protocol)."""
         todo = list(commands)
         while todo:
             cmd = todo.pop(0)
@@ -499,7 +511,7 @@ class BatchSim:
                     self._note_contact(lanes, values, tick)
                 t_s = (_max(tick) if g.independent else tick) * TICK_S
                 obs = Readings(t_s, self._vehicles(g, lanes), xy, values)
-                todo[:0] = g.strategy.handle(obs)
+                todo.extend(g.strategy.handle(obs))  # after the rest of this batch
             elif isinstance(cmd, TakeOff):
                 lanes, ok = self._commanded(g, cmd.drones)
                 if ok is not None:
@@ -507,9 +519,17 @@ class BatchSim:
                 target = self.pos.take(lanes, axis=0)
                 target[:, 2] = cmd.alt_m
                 self._fly(g, lanes, target, together=False)
-            elif isinstance(cmd, (Hold, Land)):
+            elif isinstance(cmd, Hold):
                 lanes = g.lanes[cmd.drones]
                 self._hold(lanes[self.alive[lanes] & self.active[lanes]])
+            elif isinstance(cmd, Land):  # out of the survey: no more events of theirs
+                lanes = g.lanes[cmd.drones]
+                lanes = lanes[self.alive[lanes] & self.active[lanes]]
+                self._hold(lanes)
+                if len(lanes):
+                    self.active[lanes] = False
+                    self._invalidations += 1
+                    self._all_live = False
             elif isinstance(cmd, MissionDone):
                 for trial in g.trials:
                     if trial.running:

@@ -257,3 +257,109 @@ class FakeFleet:
             if self.clock.now() >= end:
                 return False
             await asyncio.sleep(poll_s)
+
+
+# --- the flight core without its shell: a synchronous fleet in virtual time ----------------
+
+
+class ScriptedFleet:
+    """Vehicles for :class:`gcs.core.FlightCore` alone: no asyncio, no sockets, no clock.
+
+    :meth:`run` steps the core every ``dt_s`` of virtual time: it builds a
+    :class:`~gcs.core.FleetSnapshot`, calls ``core.step`` and carries the actions out at
+    once (a take-off goes through, a mode change lands or brings home a vehicle). Hops are
+    rest-to-rest point-mass flights (:class:`mavlink_sim.dynamics.PointMass`, the batch
+    simulator's physics); a CO2 reading comes every step, ``field(x, y)`` at the position.
+    :meth:`lose` makes a vehicle fail now: it stops, and the core is told it is LOST.
+
+    Args:
+        core: the core to drive (its ``frame`` converts the targets back to local).
+        field: the reading at local ``(x, y)``.
+        speed_m_s, accel_m_s2: the point-mass limits.
+    """
+
+    def __init__(self, core, field, *, speed_m_s: float = 5.0, accel_m_s2: float = 2.5, dt_s: float = 1 / 16):
+        from mavlink_sim.dynamics import PointMass
+
+        self.core, self.field, self.dt_s = core, field, dt_s
+        self.body = PointMass(speed_m_s, accel_m_s2)
+        self.t_s = 0.0
+        self.pos = {s: np.zeros(3) for s in core.sysids}
+        self.hop: dict[int, tuple[np.ndarray, np.ndarray, float, float]] = {}  # from, to, t0, d
+        self.out: set[int] = set()  # failed, landed or sent home: no more telemetry used
+        self.actions: list = []
+        self.started = False
+
+    def _target(self, lat: float, lon: float, alt: float) -> np.ndarray:
+        x, y, _ = self.core.frame.to_local(lat, lon, self.core.frame.origin.alt_amsl_m)
+        return np.array([float(x), float(y), alt])
+
+    def _fly(self, sid: int, to: np.ndarray) -> None:
+        if sid in self.out:
+            return
+        hop = self.hop.get(sid)
+        if hop is not None and np.allclose(hop[1], to, atol=1e-6):
+            return  # a re-send of the same target
+        frm = self.where(sid)
+        self.pos[sid] = frm
+        self.hop[sid] = (frm, to, self.t_s, float(np.linalg.norm(to - frm)))
+
+    def where(self, sid: int) -> np.ndarray:
+        hop = self.hop.get(sid)
+        if hop is None or sid in self.out:
+            return self.pos[sid].copy()
+        frm, to, t0, d = hop
+        if d == 0:
+            return to.copy()
+        s = float(self.body.travelled_m(d, self.t_s - t0))
+        return frm + (to - frm) * min(1.0, s / d)
+
+    def carry_out(self, actions) -> None:
+        from gcs.core import Event, SendTargets, SetMode, StartTakeOff, TakeBack
+
+        for a in actions:
+            self.actions.append(a)
+            if isinstance(a, SendTargets):
+                for sid, lat, lon, alt in a.targets:
+                    self._fly(sid, self._target(lat, lon, alt))
+            elif isinstance(a, StartTakeOff):
+                self._fly(a.sysid, np.array([*self.where(a.sysid)[:2], a.alt_m]))
+                self.core.took_off(a.sysid, self.where(a.sysid), self.t_s)
+            elif isinstance(a, SetMode):
+                self.pos[a.sysid] = self.where(a.sysid)
+                self.out.add(a.sysid)
+            elif isinstance(a, TakeBack):
+                self.carry_out(self.core.rejoined(a.sysid, self.where(a.sysid), self.t_s))
+            else:
+                assert isinstance(a, Event)
+
+    def lose(self, sid: int) -> None:
+        """``sid`` fails now (it stops where it is) and its link is LOST."""
+        self.pos[sid] = self.where(sid)
+        self.out.add(sid)
+        self.core.mark_lost(sid)
+
+    def snapshot(self):
+        from gcs.core import FleetSnapshot, VehicleSnapshot
+
+        frame = self.core.frame
+        out = {}
+        boot_ms = int(round(self.t_s * 1000)) + 1
+        for sid in self.core.sysids:
+            p = self.where(sid)
+            lat, lon, _ = frame.to_global(p[0], p[1], 0.0)
+            out[sid] = VehicleSnapshot(
+                sid, p, connected=sid not in self.out, co2_boot_ms=boot_ms, position_boot_ms=boot_ms,
+                co2_ppm=float(self.field(p[0], p[1])), co2_fix=(float(lat), float(lon), float(p[2])),
+                lat_deg=float(lat), lon_deg=float(lon), alt_rel_m=float(p[2]))
+        return FleetSnapshot(self.t_s, out)
+
+    def run(self, until=lambda: False, limit_s: float = 3000.0) -> None:
+        """Start the mission (the first time) and step it until ``until()``, the
+        strategy's end or ``limit_s`` virtual seconds."""
+        if not self.started:
+            self.started = True
+            self.carry_out(self.core.start(0.0))
+        while self.core.done is None and not until() and self.t_s < limit_s:
+            self.t_s += self.dt_s
+            self.carry_out(self.core.step(self.snapshot()))
