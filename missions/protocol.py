@@ -52,8 +52,10 @@ flies the same scenarios through two of them and compares what the strategy saw 
 * **Formation arrivals** (``GoTo(formation=True)``): every drone holds at its target as
   soon as it gets there; the driver reports the formation's :class:`Arrivals` in one batch
   when its last member *still live* has arrived. A member lost on the way is left out (its
-  loss is reported first). A new GoTo that includes a member takes it out of its old
-  group. :class:`FormationArrivals` is that rule, shared by the drivers.
+  loss is reported first), the others are listed in the order of the GoTo. A new GoTo
+  that includes a member takes it out of its old group. :class:`FormationArrivals` is
+  that rule (the live core uses it; the batch simulator gets the same from one event per
+  formation hop at its longest member's arrival, its lanes in the GoTo's order).
 
 Every driver reads a strategy only through :class:`Strategy`: ``start``, ``handle`` and
 ``status()``, which returns a :class:`StrategyStatus` (frozen: phase, waypoint, spiral, best
@@ -349,25 +351,27 @@ class FormationArrivals:
     one :class:`Arrivals` batch once its last live member has arrived.
 
     Pure bookkeeping on drone ids: :meth:`sent` after each GoTo, :meth:`arrived` with the
-    drones that reached their targets, :meth:`released` with the drones still live to get
-    the drones to report now (in report order: lone drones first as they arrived, then
-    each complete formation, sorted).
+    drones that reached their targets and the drones still live, to get the drones to
+    report now: lone drones first, as they arrived, then each complete formation in the
+    order of its GoTo.
     """
 
     __slots__ = ("_groups", "_arrived")
 
     def __init__(self) -> None:
-        self._groups: list[set[int]] = []
+        self._groups: list[list[int]] = []
         self._arrived: set[int] = set()
 
     def sent(self, drones, *, formation: bool) -> None:
-        """``drones`` were given new targets (a formation when ``formation``)."""
-        group = {int(d) for d in drones}
+        """``drones`` were given new targets (a formation when ``formation``): a drone in
+        an older formation leaves it."""
+        group = [int(d) for d in drones]
         if not group:
             return
-        self._arrived -= group
+        members = set(group)
+        self._arrived -= members
         if formation:
-            self._groups = [g - group for g in self._groups]
+            self._groups = [[d for d in g if d not in members] for g in self._groups]
             self._groups = [g for g in self._groups if g]
             self._groups.append(group)
 
@@ -389,10 +393,10 @@ class FormationArrivals:
         self._arrived.update(int(d) for d in drones)
         ready = [int(d) for d in drones if not self.in_group(int(d))]
         for group in list(self._groups):
-            members = {s for s in group if s in live}
-            if members <= self._arrived:
+            members = [d for d in group if d in live]
+            if all(d in self._arrived for d in members):
                 self._groups.remove(group)
-                ready.extend(sorted(members))
+                ready.extend(members)
         for d in ready:
             self._arrived.discard(d)
         return ready

@@ -1,0 +1,222 @@
+"""The strategy contract (missions/protocol.py): both strategies declare it, their status()
+says what they are, and two drivers, the batch simulator (mavlink_sim/batch.py) and the live
+flight core (gcs/core.py, stepped by a virtual-time scripted fleet), make a strategy see and
+do the same in the same scripted scenarios."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.core import CoreSettings, FlightCore
+from gcs.record import FlightRecord
+from mavlink_sim.batch import BatchSim
+from mavlink_sim.experiments.trials import SimConfig
+from mavlink_sim.failures import TICK_S, FailureModel
+from mavlink_sim.plume import NormalisedPlume
+from missions.geo import GlobalPoint, LocalFrame
+from missions.locus.survey import LocusConfig, LocusSurvey
+from missions.mobs import MobsConfig, MobsSurvey
+from missions.protocol import (
+    Arrivals,
+    Losses,
+    MissionDone,
+    Readings,
+    Strategy,
+    StrategyStatus,
+)
+from missions.strategies import StrategyConfig, build_strategy
+from tests.runner_fakes import ORIGIN, ScriptedFleet
+
+N = 5
+SOURCE = (14.0, 9.0)
+LIMIT_S = 400.0
+
+
+class Recording:
+    """A strategy seen from outside: every observation and command, as (kind, drone ids)
+    and, for arrivals, positions; ``after(obs)`` runs once each observation is handled."""
+
+    def __init__(self, strategy, after=None):
+        self.strategy, self.after = strategy, after
+        self.log: list[tuple] = []
+        self.arrivals: list[np.ndarray] = []
+        self.contact_at: int | None = None  # log length at the first plume contact
+
+    @property
+    def independent_drones(self) -> bool:
+        return self.strategy.independent_drones
+
+    def status(self) -> StrategyStatus:
+        return self.strategy.status()
+
+    def _commands(self, commands):
+        for c in commands:
+            drones = () if isinstance(c, MissionDone) else tuple(c.drones.tolist())
+            self.log.append(("do", type(c).__name__, drones))
+        return commands
+
+    def start(self, t_s):
+        return self._commands(self.strategy.start(t_s))
+
+    def handle(self, obs):
+        self.log.append(("saw", type(obs).__name__, tuple(obs.drones.tolist())))
+        if isinstance(obs, Arrivals):
+            self.arrivals.append(np.asarray(obs.xyz_m, float).copy())
+        commands = self._commands(self.strategy.handle(obs))
+        if self.contact_at is None and self.strategy.status().plume_contact:
+            self.contact_at = len(self.log)
+        if self.after is not None:
+            self.after(obs)
+        return commands
+
+
+def scenario_losses(kind: str):
+    """When to lose whom: ``(predicate(rec, obs, readings_seen), drone)`` rules."""
+    if kind == "none":
+        return []
+    if kind == "search":  # the root, at the third waypoint: its heir takes its slot
+        return [(lambda rec, obs, k: isinstance(obs, Readings) and k == 3, 0)]
+    if kind == "gradient":  # two waypoints after plume contact
+        return [(lambda rec, obs, k: isinstance(obs, Readings) and rec.contact_at is not None
+                 and k == rec.readings_at_contact + 2, 3)]
+    raise ValueError(kind)
+
+
+class Script:
+    """Counts readings and fires the scenario's losses through ``lose(drone, obs)``."""
+
+    def __init__(self, kind, lose):
+        self.rules = scenario_losses(kind)
+        self.lose = lose
+        self.readings = 0
+        self.rec: Recording | None = None
+
+    def __call__(self, obs):
+        rec = self.rec
+        if isinstance(obs, Readings):
+            self.readings += 1
+        if rec.contact_at is not None and not hasattr(rec, "readings_at_contact"):
+            rec.readings_at_contact = self.readings
+        for rule in list(self.rules):
+            when, drone = rule
+            if when(rec, obs, self.readings):
+                self.rules.remove(rule)
+                self.lose(drone, obs)
+
+
+def locus(seed):
+    return build_strategy(StrategyConfig("locus", locus=LocusConfig()), np.random.default_rng(seed),
+                          np.arange(N))
+
+
+def fly_batch(kind: str, seed: int) -> Recording:
+    sim = BatchSim(SimConfig(success_radius_m=0.0, max_ticks=int(LIMIT_S / TICK_S)))
+    trial = sim.add_trial(NormalisedPlume(SOURCE), N, FailureModel(0.0, 0.0), np.random.default_rng(0))
+    script = Script(kind, lambda d, obs: sim.schedule_loss(trial, [d], round(obs.t_s / TICK_S) + 1))
+    rec = script.rec = Recording(locus(seed), script)
+    sim.attach(rec, [trial])
+    sim.run()
+    return rec
+
+
+def fly_core(kind: str, seed: int) -> Recording:
+    plume = NormalisedPlume(SOURCE)
+    frame = LocalFrame(GlobalPoint(*ORIGIN))
+    holder = {}
+    script = Script(kind, lambda d, obs: holder["fleet"].lose(d))
+    rec = script.rec = Recording(locus(seed), script)
+    core = FlightCore(rec, list(range(N)), frame, CoreSettings(acceptance_m=1e-3),
+                      FlightRecord(origin=ORIGIN))
+    fleet = holder["fleet"] = ScriptedFleet(core, lambda x, y: float(plume.value(np.array([x]), np.array([y]))[0]))
+    fleet.run(limit_s=LIMIT_S)
+    return rec
+
+
+# --- the contract ---------------------------------------------------------------------------
+
+
+def test_both_strategies_declare_the_protocol():
+    assert isinstance(LocusSurvey(LocusConfig(), np.random.default_rng(0), np.arange(3)), Strategy)
+    assert isinstance(MobsSurvey(MobsConfig(), np.random.default_rng(0), np.arange(3)), Strategy)
+
+    class NoStatus:
+        independent_drones = False
+
+        def start(self, t_s):
+            return []
+
+        def handle(self, obs):
+            return []
+
+    assert not isinstance(NoStatus(), Strategy)
+
+
+@pytest.mark.parametrize("kind", ["search", "gradient"])
+def test_locus_status_is_what_the_survey_is(kind):
+    rec = fly_batch(kind, seed=5)
+    s = rec.strategy
+    st = s.status()
+    assert st.phase == s.phase.value and not st.independent_drones
+    assert st.waypoints == s.waypoints and st.heals == s.heals and st.healing_s == s.healing_s
+    assert st.spiral is s.spiral and st.spiral_index == s.spiral_index
+    assert st.plume_contact == s.plume_contact
+    assert st.best_value == s.best_value and st.best_xy_m == s.best_xy_m
+    assert st.tree_drones == tuple(s.tree_drones.tolist())
+    assert st.waypoint_m == tuple(float(v) for v in s.waypoint_m)
+    if kind == "search":  # the root was lost: its heir moved
+        assert st.moves >= 1 and st.last_move is not None and st.last_move.reason == "heir"
+        assert st.last_move.to_slot == 0 and st.heals >= 1
+    else:  # a leaf: nobody replaces it
+        assert st.moves == 0 and st.last_move is None
+    f, index = s.formation, {v: i for i, v in enumerate(s.vehicle_ids.tolist())}
+    for node in st.tree:
+        i = index[node.drone]
+        assert (node.slot, node.level) == (f.slot_of(i), f.level_of(i))
+        p, h = f.parent(i), f.heir(i)
+        assert node.parent == (None if p is None else int(s.vehicle_ids[p]))
+        assert node.heir == (None if h is None else int(s.vehicle_ids[h]))
+    assert 0 not in st.tree_drones if kind == "search" else 3 not in st.tree_drones
+    with pytest.raises(AttributeError):
+        st.phase = "x"  # frozen
+
+
+def test_mobs_status_is_the_swarm_s_best():
+    from mavlink_sim.batch import run_trials
+    from mavlink_sim.experiments.trials import TrialSpec
+
+    survey = MobsSurvey(MobsConfig(), np.random.default_rng(2), np.arange(4))
+    sim = BatchSim(SimConfig(max_ticks=4000))
+    trial = sim.add_trial(NormalisedPlume((10.0, 5.0)), 4, FailureModel(0.0, 0.0), np.random.default_rng(0))
+    sim.attach(survey, [trial])
+    sim.run()
+    st = survey.status()
+    assert st.independent_drones and st.phase == "" and st.tree == ()
+    k = int(np.argmax(survey.best_values))
+    assert st.best_value == survey.best_values[k]
+    assert st.best_xy_m == tuple(survey.best_xy_m[k])
+    assert st.plume_contact == (st.best_value >= MobsConfig().contact_threshold)
+    del run_trials, TrialSpec
+
+
+# --- two drivers, one behaviour ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["none", "search", "gradient"])
+def test_the_batch_simulator_and_the_live_core_make_the_strategy_see_and_do_the_same(kind):
+    batch, core = fly_batch(kind, seed=7), fly_core(kind, seed=7)
+    n = min(len(batch.log), len(core.log))
+    assert n >= 150, (len(batch.log), len(core.log))
+    assert core.log[:n] == batch.log[:n]
+    losses = [e for e in batch.log[:n] if e[1] == "Losses"]
+    assert losses == ([] if kind == "none" else [("saw", "Losses", (0,) if kind == "search" else (3,))])
+    if kind != "none":
+        survivors = sorted(d for d in range(N) if d != losses[0][2][0])
+        assert any(e[:2] == ("saw", "Readings") and sorted(e[2]) == survivors for e in batch.log[:n])
+    # Positions where both model the same physics: the arrivals before plume contact (the
+    # batch simulator reads an exact zero far from the plume, the scripted fleet the field).
+    upto = min(x for x in (batch.contact_at, core.contact_at, n) if x is not None)
+    k = sum(1 for e in batch.log[:upto] if e[1] == "Arrivals")
+    assert k >= 5
+    for a, b in zip(batch.arrivals[:k], core.arrivals[:k]):  # within the acceptance radius
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
