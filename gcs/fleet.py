@@ -249,6 +249,7 @@ class Fleet:
         self._acks: dict[tuple[int, int], asyncio.Future] = {}
         self._param_waiters: dict[tuple[int, str], asyncio.Future] = {}
         self._stream_tasks: dict[int, asyncio.Task] = {}
+        self._group: asyncio.TaskGroup | None = None  # run()'s, while it runs
 
     def add_link(self, link: Link) -> None:
         self.links.append(link)
@@ -275,9 +276,7 @@ class Fleet:
                 for cb in self.on_discovered:
                     cb(v)
                 if not self.passive:
-                    task = asyncio.ensure_future(self.request_streams(src))
-                    task.add_done_callback(_report_crash)
-                    self._stream_tasks[src] = task
+                    self._stream_tasks[src] = self._start(self.request_streams(src))
             elif (v.link is not link or v.peer != peer) and v.link_state is not LinkState.LOST:
                 self.duplicates += 1
                 if self.duplicates == 1 or self.duplicates % 100 == 0:
@@ -360,13 +359,29 @@ class Fleet:
                 self._state_changed(v, change)
 
     # ------------------------------------------------------------------ tasks
+    def _start(self, coro) -> asyncio.Task:
+        """A background task: in :meth:`run`'s task group while it runs (a crash ends the
+        run with its exception), else on its own with its crash logged."""
+        if self._group is not None:
+            try:
+                return self._group.create_task(coro)
+            except RuntimeError:  # the group is shutting down
+                pass
+        task = asyncio.ensure_future(coro)
+        task.add_done_callback(_report_crash)
+        return task
+
     async def run(self, extra: list[Callable[[], Awaitable[None]]] | None = None) -> None:
         """Heartbeat, link watchdog and ``extra`` tasks in one task group (until cancelled)."""
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._heartbeat_loop())
-            tg.create_task(self._watchdog_loop())
-            for make in extra or []:
-                tg.create_task(make())
+        try:
+            async with asyncio.TaskGroup() as tg:
+                self._group = tg  # the stream requests of vehicles discovered run here too
+                tg.create_task(self._heartbeat_loop())
+                tg.create_task(self._watchdog_loop())
+                for make in extra or []:
+                    tg.create_task(make())
+        finally:
+            self._group = None
 
     async def _heartbeat_loop(self) -> None:
         while True:

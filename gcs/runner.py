@@ -416,15 +416,18 @@ class MissionRunner:
         """Fly the survey to its end and bring the swarm down; returns the record.
 
         Everything the flight starts runs in one task group: a task that crashes cancels
-        the flight and its exception comes out of here (in an ExceptionGroup)."""
-        async with asyncio.TaskGroup() as group:
-            self._group = group
-            try:
-                return await self._fly()
-            finally:
-                for t in list(self._tasks):
-                    t.cancel()
-                self._group = None
+        the flight and its exception comes out of here (several at once: an ExceptionGroup)."""
+        try:
+            async with asyncio.TaskGroup() as group:
+                self._group = group
+                try:
+                    return await self._fly()
+                finally:
+                    for t in list(self._tasks):
+                        t.cancel()
+                    self._group = None
+        except ExceptionGroup as eg:  # one failure (the usual case) comes out as itself
+            raise eg.exceptions[0] if len(eg.exceptions) == 1 else eg
 
     async def _fly(self) -> FlightRecord:
         rec = self.record

@@ -575,12 +575,16 @@ async def _fly(cfg, fleet: Fleet, clock, sim: SimSetup | None, truth, display: D
         live.attach(view, frame, algorithm=record.algorithm, fence=(
             {"radius_m": pf.fence_radius_m, "alt_max_m": pf.fence_alt_max_m} if pf.fence_enable else None),
             truth=_dashboard_truth(sim, record, outline))
-    refresher = asyncio.ensure_future(_refresh(display))
     on_mission_start()  # event times from here on match the summary's
     try:
-        await runner.fly()
-    finally:
-        refresher.cancel()
+        async with asyncio.TaskGroup() as group:  # a crash of the display's refresh is seen
+            refresher = group.create_task(_refresh(display))
+            try:
+                await runner.fly()
+            finally:
+                refresher.cancel()
+    except ExceptionGroup as eg:
+        raise eg.exceptions[0] if len(eg.exceptions) == 1 else eg
     st = strategy.status()
     record.extra["tree_at_end"] = sorted(st.tree_drones)
     record.extra["heals_done"] = st.heals

@@ -362,3 +362,23 @@ def test_exit_status_of_a_flown_survey(end_reason, kill, live, status):
     assert exit_status(record) == status
     record.outcome, record.outcome_reason = judge(record)
     assert exit_status(record) == status
+
+
+def test_a_crashing_task_ends_the_flight_with_its_exception():
+    """Take-offs run in the flight's task group: a bug in one is not swallowed (it was,
+    by the fire-and-forget tasks before)."""
+    fleet, runner = make(3)
+    takeoff = fleet.takeoff
+
+    async def broken(sysid, alt_m):
+        if sysid == 2:
+            raise RuntimeError(f"bug in the take-off of {sysid}")
+        return await takeoff(sysid, alt_m)
+
+    fleet.takeoff = broken
+
+    async def main():
+        with pytest.raises(RuntimeError, match="bug in the take-off"):
+            await fly(fleet, runner)
+
+    run_virtual(main())

@@ -178,6 +178,7 @@ class DashboardServer:
         if self.port == 0:
             self.port = site._server.sockets[0].getsockname()[1]  # aiohttp has no API for it
         self._pusher = asyncio.ensure_future(self._push_loop())
+        self._pusher.add_done_callback(_report_crash)  # the server outlives no task group of ours
         return self.operator_url
 
     async def close(self, reason: str = "the ground station has stopped") -> None:
@@ -350,3 +351,9 @@ class DashboardServer:
             await page.ws.send_str(text)
         except (ConnectionError, RuntimeError):
             self._pages.discard(page)
+
+
+def _report_crash(task: asyncio.Task) -> None:
+    """The push loop died of a bug: say so at once (close() re-raises it too)."""
+    if not task.cancelled() and task.exception() is not None:
+        log.error("dashboard push loop failed", exc_info=task.exception())
