@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, Union
+from typing import Protocol
 
 import numpy as np
 
@@ -162,7 +162,7 @@ class Event:
     sysids: tuple[int, ...] = ()
 
 
-Action = Union[SendTargets, SetMode, StartTakeOff, TakeBack, Event]
+Action = SendTargets | SetMode | StartTakeOff | TakeBack | Event
 
 
 class Recorder(Protocol):

@@ -440,7 +440,7 @@ class MissionRunner:
         while self.core.done is None and self._aborted is None:
             try:
                 await asyncio.wait_for(self._wake.wait(), s.poll_s / self.clock.speedup)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             self._wake.clear()
             if self._aborted is not None:

@@ -73,10 +73,6 @@ __all__ = [
     "Arrivals",
     "Command",
     "FormationArrivals",
-    "SlotChange",
-    "Strategy",
-    "StrategyStatus",
-    "TreeNode",
     "GoTo",
     "Hold",
     "Land",
@@ -86,7 +82,11 @@ __all__ = [
     "Readings",
     "Returns",
     "Sample",
+    "SlotChange",
+    "Strategy",
+    "StrategyStatus",
     "TakeOff",
+    "TreeNode",
     "ids",
 ]
 
@@ -356,7 +356,7 @@ class FormationArrivals:
     order of its GoTo.
     """
 
-    __slots__ = ("_groups", "_arrived")
+    __slots__ = ("_arrived", "_groups")
 
     def __init__(self) -> None:
         self._groups: list[list[int]] = []

@@ -344,7 +344,7 @@ class ScriptedFleet:
 
         frame = self.core.frame
         out = {}
-        boot_ms = int(round(self.t_s * 1000)) + 1
+        boot_ms = round(self.t_s * 1000) + 1
         for sid in self.core.sysids:
             p = self.where(sid)
             lat, lon, _ = frame.to_global(p[0], p[1], 0.0)

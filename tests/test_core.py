@@ -166,7 +166,7 @@ def test_a_missing_reading_sends_the_vehicle_home_and_reports_it_lost():
 def test_land_takes_the_vehicles_out_and_mission_done_ends_the_core():
     class Once:
         independent_drones = True
-        sysids = [1, 2]
+        sysids = (1, 2)
 
         def start(self, t_s):
             return [TakeOff(ids([1, 2]), 5.0)]
@@ -206,7 +206,7 @@ def test_formation_arrivals_wait_for_the_last_live_member():
 def test_the_core_reports_an_arrival_within_acceptance_only(lost):
     class Hop:
         independent_drones = False
-        sysids = [1, 2]
+        sysids = (1, 2)
 
         def __init__(self):
             self.seen = []

@@ -19,7 +19,6 @@ from missions.locus.survey import LocusConfig, LocusSurvey
 from missions.mobs import MobsConfig, MobsSurvey
 from missions.protocol import (
     Arrivals,
-    Losses,
     MissionDone,
     Readings,
     Strategy,
