@@ -219,3 +219,64 @@ def test_the_batch_simulator_and_the_live_core_make_the_strategy_see_and_do_the_
     assert k >= 5
     for a, b in zip(batch.arrivals[:k], core.arrivals[:k]):  # within the acceptance radius
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+
+
+# --- independent drones: each drone's own story is the same ------------------------------------
+
+
+def mobs(seed):
+    from missions.streams import DroneStreams
+
+    streams = DroneStreams(np.random.SeedSequence(seed).spawn(N))  # per drone: batching-proof
+    return build_strategy(StrategyConfig("mobs"), streams, np.arange(N))
+
+
+def per_drone(rec: Recording) -> dict[int, list[tuple[str, str]]]:
+    """Each drone's sequence of (saw / do, kind): independent drones may be batched
+    differently by different drivers (missions.protocol), never reordered."""
+    out: dict[int, list] = {d: [] for d in range(N)}
+    for way, kind, drones in rec.log:
+        for d in drones:
+            out[d].append((way, kind))
+    return out
+
+
+def fly_mobs(driver: str, kind: str, seed: int) -> Recording:
+    lose_after = {"none": None, "search": 3}[kind]
+    counts = dict.fromkeys(range(N), 0)
+    plume = NormalisedPlume(SOURCE)
+    holder: dict = {}
+
+    def after(obs):
+        if isinstance(obs, Readings) and lose_after is not None:
+            for d in obs.drones.tolist():
+                counts[d] += 1
+                if d == 2 and counts[d] == lose_after:
+                    holder["lose"](d, obs)
+
+    rec = Recording(mobs(seed), after)
+    if driver == "batch":
+        sim = BatchSim(SimConfig(success_radius_m=0.0, max_ticks=int(LIMIT_S / TICK_S)))
+        trial = sim.add_trial(plume, N, FailureModel(0.0, 0.0), np.random.default_rng(0))
+        holder["lose"] = lambda d, obs: sim.schedule_loss(trial, [d], round(obs.t_s / TICK_S) + 1)
+        sim.attach(rec, [trial])
+        sim.run()
+    else:
+        core = FlightCore(rec, list(range(N)), LocalFrame(GlobalPoint(*ORIGIN)), CoreSettings(acceptance_m=1e-3),
+                          FlightRecord(origin=ORIGIN))
+        fleet = ScriptedFleet(core, lambda x, y: float(plume.value(np.array([x]), np.array([y]))[0]))
+        holder["lose"] = lambda d, obs: fleet.lose(d)
+        fleet.run(limit_s=LIMIT_S)
+    return rec
+
+
+@pytest.mark.parametrize("kind", ["none", "search"])
+def test_mobs_drones_see_and_do_the_same_in_both_drivers(kind):
+    batch, core = per_drone(fly_mobs("batch", kind, 4)), per_drone(fly_mobs("core", kind, 4))
+    for d in range(N):
+        n = min(len(batch[d]), len(core[d]))
+        lost = kind == "search" and d == 2
+        assert n >= (10 if lost else 40), (d, len(batch[d]), len(core[d]))
+        assert core[d][:n] == batch[d][:n], d
+        if lost:  # its story ends with its loss, in both
+            assert batch[d] == core[d] and batch[d][-1] == ("saw", "Losses")
