@@ -274,7 +274,7 @@ class ScriptedFleet:
 
     Args:
         core: the core to drive (its ``frame`` converts the targets back to local).
-        field: the reading at local ``(x, y)``.
+        field: the readings at local ``(x, y)`` (arrays, one per vehicle, or a scalar).
         speed_m_s, accel_m_s2: the point-mass limits.
     """
 
@@ -298,7 +298,7 @@ class ScriptedFleet:
         if sid in self.out:
             return
         hop = self.hop.get(sid)
-        if hop is not None and np.allclose(hop[1], to, atol=1e-6):
+        if hop is not None and float(np.abs(hop[1] - to).max()) <= 1e-6:
             return  # a re-send of the same target
         frm = self.where(sid)
         self.pos[sid] = frm
@@ -345,13 +345,22 @@ class ScriptedFleet:
         frame = self.core.frame
         out = {}
         boot_ms = round(self.t_s * 1000) + 1
-        for sid in self.core.sysids:
-            p = self.where(sid)
-            lat, lon, _ = frame.to_global(p[0], p[1], 0.0)
+        sids = list(self.core.sysids)
+        xyz = np.array([self.where(sid) for sid in sids])
+        values = np.broadcast_to(np.asarray(self.field(xyz[:, 0], xyz[:, 1]), dtype=float), len(sids))
+        fixes: dict[int, tuple[float, float, float]] = {}
+        awaiting = [k for k, sid in enumerate(sids) if sid in self.core.awaiting_sample]
+        if awaiting:  # where the reading was taken: only the core's readings need it
+            a = xyz[awaiting]
+            lat, lon, _ = frame.to_global(a[:, 0], a[:, 1], np.zeros(len(a)))
+            for j, k in enumerate(awaiting):
+                fixes[sids[k]] = (float(np.atleast_1d(lat)[j]), float(np.atleast_1d(lon)[j]), float(a[j, 2]))
+        for k, sid in enumerate(sids):
+            p = xyz[k]
+            fix = fixes.get(sid)
             out[sid] = VehicleSnapshot(
                 sid, p, connected=sid not in self.out, co2_boot_ms=boot_ms, position_boot_ms=boot_ms,
-                co2_ppm=float(self.field(p[0], p[1])), co2_fix=(float(lat), float(lon), float(p[2])),
-                lat_deg=float(lat), lon_deg=float(lon), alt_rel_m=float(p[2]))
+                co2_ppm=float(values[k]), co2_fix=fix, alt_rel_m=float(p[2]))
         return FleetSnapshot(self.t_s, out)
 
     def run(self, until=lambda: False, limit_s: float = 3000.0) -> None:

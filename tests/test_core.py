@@ -66,8 +66,7 @@ def locus(seed=3, **kw):
 PLUME = NormalisedPlume((14.0, 9.0))
 
 
-def field(x, y):
-    return float(PLUME.value(np.array([x]), np.array([y]))[0])
+field = PLUME.value
 
 
 def same(a, b) -> bool:

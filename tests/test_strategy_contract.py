@@ -127,7 +127,7 @@ def fly_core(kind: str, seed: int) -> Recording:
     rec = script.rec = Recording(locus(seed), script)
     core = FlightCore(rec, list(range(N)), frame, CoreSettings(acceptance_m=1e-3),
                       FlightRecord(origin=ORIGIN))
-    fleet = holder["fleet"] = ScriptedFleet(core, lambda x, y: float(plume.value(np.array([x]), np.array([y]))[0]))
+    fleet = holder["fleet"] = ScriptedFleet(core, plume.value)
     fleet.run(limit_s=LIMIT_S)
     return rec
 
@@ -264,7 +264,7 @@ def fly_mobs(driver: str, kind: str, seed: int) -> Recording:
     else:
         core = FlightCore(rec, list(range(N)), LocalFrame(GlobalPoint(*ORIGIN)), CoreSettings(acceptance_m=1e-3),
                           FlightRecord(origin=ORIGIN))
-        fleet = ScriptedFleet(core, lambda x, y: float(plume.value(np.array([x]), np.array([y]))[0]))
+        fleet = ScriptedFleet(core, plume.value)
         holder["lose"] = lambda d, obs: fleet.lose(d)
         fleet.run(limit_s=LIMIT_S)
     return rec
