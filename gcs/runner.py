@@ -2,7 +2,12 @@
 
 Theory of operation
 -------------------
-The runner is the live driver of a mission strategy (LoCUS or MoBS). It turns telemetry
+The runner is the live driver of a mission strategy (LoCUS or MoBS), in two parts: the
+decisions are :class:`gcs.core.FlightCore`'s, a synchronous ``step(snapshot) -> actions``
+with no I/O; :class:`MissionRunner` is its async shell, which builds the snapshots from the
+:class:`~gcs.fleet.Fleet`, carries the actions out as MAVLink, and runs everything it starts
+(take-offs, mode changes and their retries, take-backs, the bring-down) in one
+:class:`asyncio.TaskGroup`, so no task's crash goes unseen. Together they turn telemetry
 into the strategy's observations and its commands into MAVLink, on the fleet's clock:
 
 * ``TakeOff``: GUIDED, arm, NAV_TAKEOFF for each drone (concurrently); a drone that
