@@ -329,10 +329,18 @@ class FlightCore:
         self._hold(sysids)
         return self._take_actions()
 
-    def _send_now(self, sends: list[tuple[int, np.ndarray]], t_s: float) -> list[Action]:
+    def send(self, sends: list[tuple[int, np.ndarray]], t_s: float) -> list[Action]:
+        """Guided targets now (local ``(sysid, xyz)``), outside the strategy's (a take-back
+        holds the vehicle where it is)."""
         self._t = t_s
         self._send(sends)
         return self._take_actions()
+
+    def see(self, snapshot: FleetSnapshot) -> None:
+        """Take in the fleet's state without a step (while paused: positions for holds and
+        tracks)."""
+        self._t = snapshot.t_s
+        self._vehicles = snapshot.vehicles
 
     def resend_targets(self) -> list[Action]:
         self._send(list(self.targets.items()))

@@ -439,7 +439,7 @@ class MissionRunner:
         rec.sysids = list(self.sysids)
         rec.started_unix_s = self.clock.unix_s()
         self.t0 = self.clock.now()
-        self.core._vehicles = self._snapshot(0.0).vehicles
+        self.core.see(self._snapshot(0.0))
         self._run(self.core.start(0.0))
         s = self.settings
         while self.core.done is None and self._aborted is None:
@@ -455,7 +455,7 @@ class MissionRunner:
                 break
             t = self.t()
             snapshot = self._snapshot(t)
-            self.core._vehicles = snapshot.vehicles
+            self.core.see(snapshot)
             self.core.track(t)
             if self._paused:
                 continue
@@ -623,7 +623,7 @@ class MissionRunner:
             return
         p = self.position(sysid)
         if p is not None:
-            self._run(self.core._send_now([(sysid, p)], self.t()))
+            self._run(self.core.send([(sysid, p)], self.t()))
         if p is None or sysid not in self.core.lost or self._ended:
             return
         self._run(self.core.rejoined(sysid, p, self.t()))
