@@ -25,11 +25,10 @@ from gcs.fleet import Fleet
 from gcs.keys import load_signing_key
 from gcs.link import Link, LinkError
 from gcs.record import FlightRecord
-from gcs.runner import MissionRunner, PreflightSettings, RunnerSettings, preflight, preflight_params
+from gcs.runner import MissionRunner, preflight, preflight_params
 from gcs.tlog import TlogWriter
 from missions.geo import GlobalPoint, LocalFrame
-from missions.locus.survey import LocusSurvey
-from missions.mobs import MobsSurvey
+from missions.strategies import build_strategy
 
 __all__ = ["FlightError", "run_flight"]
 
@@ -49,33 +48,26 @@ class _View:
         self.fleet, self.sysids, self.strategy, self.runner = fleet, sysids, strategy, runner
 
     def headline(self) -> dict:
-        s = self.strategy
+        st = self.strategy.status()
         return {
             "t_s": self.runner.t(),
             "phase": self.runner.phase,
-            "waypoints": getattr(s, "waypoints", 0),
-            "best_ppm": getattr(s, "best_value", None),
+            "waypoints": st.waypoints,
+            "best_ppm": st.best_value,
             "losses": len(self.runner.record.losses),
-            "heals": getattr(s, "heals", 0),
+            "heals": st.heals,
         }
 
     def vehicle_rows(self) -> list[dict]:
         now = self.fleet.clock.now()
-        s = self.strategy
-        f = getattr(s, "formation", None)
-        index = {int(v): i for i, v in enumerate(getattr(s, "_vehicle", []))}
-        vehicle_of = {i: v for v, i in index.items()}
+        tree = {n.drone: n for n in self.strategy.status().tree}
         rows = []
         for sid in self.sysids:
             v = self.fleet.vehicles.get(sid)
             row: dict = {"sysid": sid}
-            i = index.get(sid)
-            if f is not None and i is not None and i in f:
-                row["slot"] = f.slot_of(i)
-                row["level"] = f.level_of(i)
-                p, h = f.parent(i), f.heir(i)
-                row["parent"] = vehicle_of.get(p) if p is not None else None
-                row["heir"] = vehicle_of.get(h) if h is not None else None
+            node = tree.get(sid)
+            if node is not None:
+                row.update(slot=node.slot, level=node.level, parent=node.parent, heir=node.heir)
             if v is not None:
                 row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
                            link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm)
@@ -269,7 +261,7 @@ async def wait_real(predicate, timeout_s: float, poll_s: float = 0.1) -> bool:
 
 async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, algorithm,
                on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = ""):
-    m, sv, pf = cfg.mission, cfg.survey, cfg.preflight
+    m, pf = cfg.mission, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
     def ready() -> bool:
@@ -289,11 +281,7 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
     if not ok:
         event(f"only {len(sysids)} vehicle(s) ready of {expect}; flying those with a position")
         sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]
-    pre = PreflightSettings(
-        min_battery_pct=pf.min_battery_pct, fs_gcs_enable=pf.fs_gcs_enable, fs_gcs_timeout_s=pf.fs_gcs_timeout_s,
-        gcs_lost_s=cfg.links.lost_s,  # FS_GCS_TIMEOUT >= LOST + margin (runner.fs_gcs_timeout)
-        fence_enable=pf.fence_enable, fence_radius_m=pf.fence_radius_m, fence_alt_max_m=pf.fence_alt_max_m,
-        rtl_alt_base_m=pf.rtl_alt_base_m, rtl_alt_step_m=pf.rtl_alt_step_m)
+    pre = cfg.preflight_settings()  # FS_GCS_TIMEOUT >= links.lost_s + margin (runner.fs_gcs_timeout)
     pre_params = preflight_params(pre)
     event("pre-flight: " + pre_params["FS_GCS_TIMEOUT"]["why"])
     report = await preflight(fleet, sysids, pre)
@@ -311,10 +299,8 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
     if sim is not None:
         record.true_max_xy_m = _sim_truth(sim, truth, frame)
     rng = np.random.default_rng(m.seed)
-    strategy = _strategy(cfg, record.algorithm, rng, passed)
-    settings = RunnerSettings(acceptance_m=sv.acceptance_m, sample_timeout_s=sv.sample_timeout_s,
-                              end=m.end, max_duration_s=m.max_duration_s,
-                              contact_ppm=sv.background_ppm + sv.contact_ppm)
+    strategy = build_strategy(cfg.strategy_config(record.algorithm), rng, passed)
+    settings = cfg.runner_settings()
     runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event)
     record.extra["config"] = cfg.to_dict()
     if on_runner is not None:
@@ -325,15 +311,22 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
         live.attach(view, frame, algorithm=record.algorithm, fence=(
             {"radius_m": pf.fence_radius_m, "alt_max_m": pf.fence_alt_max_m} if pf.fence_enable else None),
             truth=_dashboard_truth(sim, record, outline))
-    refresher = asyncio.ensure_future(_refresh(display))
     on_mission_start()  # event times from here on match the summary's
     try:
-        await runner.fly()
-    finally:
-        refresher.cancel()
-    record.extra["tree_at_end"] = sorted(int(x) for x in getattr(strategy, "tree_drones", []))
-    record.extra["heals_done"] = int(getattr(strategy, "heals", 0))
-    record.extra["waypoints"] = int(getattr(strategy, "waypoints", 0))
+        async with asyncio.TaskGroup() as group:  # a crash of the display's refresh is seen
+            refresher = group.create_task(_refresh(display))
+            try:
+                await runner.fly()
+            finally:
+                refresher.cancel()
+    except ExceptionGroup as eg:
+        if len(eg.exceptions) == 1:
+            raise eg.exceptions[0] from None
+        raise
+    st = strategy.status()
+    record.extra["tree_at_end"] = sorted(st.tree_drones)
+    record.extra["heals_done"] = st.heals
+    record.extra["waypoints"] = st.waypoints
     return record
 
 
@@ -363,8 +356,3 @@ async def _refresh(display: Display) -> None:
         display.refresh()
         await asyncio.sleep(0.5)
 
-
-def _strategy(cfg, algorithm: str, rng: np.random.Generator, sysids: list[int]):
-    if algorithm == "mobs":
-        return MobsSurvey(cfg.mobs_config(), rng, sysids)
-    return LocusSurvey(cfg.locus_config(), rng, sysids)

@@ -64,8 +64,8 @@ from mavlink_sim.plume import (
 )
 from missions._numpy import count_nonzero
 from missions.dynamics import PointMass
-from missions.locus.survey import LocusConfig, LocusSurvey
-from missions.mobs import MobsConfig, MobsSurvey
+from missions.locus.survey import LocusConfig
+from missions.mobs import MobsConfig
 from missions.protocol import (
     Arrivals,
     GoTo,
@@ -75,13 +75,16 @@ from missions.protocol import (
     MissionDone,
     Readings,
     Sample,
+    Strategy,
+    StrategyStatus,
     TakeOff,
 )
+from missions.strategies import StrategyConfig, build_strategy
 from missions.streams import DroneStreams
 
 __all__ = ["BatchSim", "run_trials"]
 
-_FAIL, _SUCCESS, _ARRIVE = 0, 1, 2
+_LOSS, _FAIL, _SUCCESS, _ARRIVE = -1, 0, 1, 2  # _LOSS: a scripted loss (schedule_loss)
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
@@ -135,7 +138,7 @@ class _Group:
     clock: int = 0
 
     def __post_init__(self) -> None:
-        self.independent = bool(getattr(self.strategy, "independent_drones", False))
+        self.independent = bool(self.strategy.independent_drones)
 
 
 class BatchSim:
@@ -186,6 +189,13 @@ class BatchSim:
         for t in trials:
             t.strategy = strategy
         self._groups.append(group)
+
+    def schedule_loss(self, trial: _Trial, drones, tick: int) -> None:
+        """Scripted faults (tests): ``trial``'s vehicles ``drones`` fail at ``tick`` (at
+        most one batch of losses per call, before anything else of that tick); call after
+        :meth:`run` has started (from a strategy's ``handle``) or before it."""
+        lanes = trial.lanes[np.asarray(drones, dtype=np.int64)]
+        self._push(int(tick), _LOSS, lanes, np.zeros(len(lanes), dtype=np.int64))
 
     # --------------------------------------------------------------- running
 
@@ -316,8 +326,13 @@ class BatchSim:
             if not events or self._running == 0:
                 return
             tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
-            if kind == _FAIL:
-                self._failure_event(tick, lanes, versions)
+            if kind <= _FAIL:
+                if kind == _FAIL:
+                    self._failure_event(tick, lanes, versions)
+                else:
+                    live = lanes[self.alive[lanes] & self.active[lanes]]
+                    if len(live):
+                        self._fail(live, tick)
                 continue
             if stamp == self._invalidations:  # nothing invalidated since it was queued
                 ok, n_ok = None, len(lanes)
@@ -470,8 +485,8 @@ class BatchSim:
     # ------------------------------------------------------------- commands
 
     def _execute(self, g: _Group, commands: list) -> None:
-        """Carry out a strategy's commands, each drone at its own clock (readings are
-        answered at once)."""
+        """Carry out a strategy's commands, each drone at its own clock (a Sample is
+        answered at the same tick, after the rest of the batch: see missions.protocol)."""
         todo = list(commands)
         while todo:
             cmd = todo.pop(0)
@@ -496,7 +511,7 @@ class BatchSim:
                     self._note_contact(lanes, values, tick)
                 t_s = (_max(tick) if g.independent else tick) * TICK_S
                 obs = Readings(t_s, self._vehicles(g, lanes), xy, values)
-                todo[:0] = g.strategy.handle(obs)
+                todo.extend(g.strategy.handle(obs))  # after the rest of this batch
             elif isinstance(cmd, TakeOff):
                 lanes, ok = self._commanded(g, cmd.drones)
                 if ok is not None:
@@ -504,9 +519,17 @@ class BatchSim:
                 target = self.pos.take(lanes, axis=0)
                 target[:, 2] = cmd.alt_m
                 self._fly(g, lanes, target, together=False)
-            elif isinstance(cmd, (Hold, Land)):
+            elif isinstance(cmd, Hold):
                 lanes = g.lanes[cmd.drones]
                 self._hold(lanes[self.alive[lanes] & self.active[lanes]])
+            elif isinstance(cmd, Land):  # out of the survey: no more events of theirs
+                lanes = g.lanes[cmd.drones]
+                lanes = lanes[self.alive[lanes] & self.active[lanes]]
+                self._hold(lanes)
+                if len(lanes):
+                    self.active[lanes] = False
+                    self._invalidations += 1
+                    self._all_live = False
             elif isinstance(cmd, MissionDone):
                 for trial in g.trials:
                     if trial.running:
@@ -933,16 +956,18 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
             sim.run()
-            records[k] = _record(sim, trial)
+            records[k] = _record(sim, trial, trial.strategy.status())
         elif spec.algorithm != "mobs":
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
         sim = BatchSim(config, per_tick=per_tick)
         trials = _add_trials(sim, [specs[k] for k in mobs], config)
-        sim.attach(_mobs_strategy(config, trials), trials)
+        strategy = _mobs_strategy(config, trials)
+        sim.attach(strategy, trials)
         sim.run()
+        status = strategy.status()  # one strategy flew them all: read it once
         for k, trial in zip(mobs, trials):
-            records[k] = _record(sim, trial)
+            records[k] = _record(sim, trial, status)
     return records  # type: ignore[return-value]
 
 
@@ -962,27 +987,30 @@ def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> lis
     return trials
 
 
-def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> LocusSurvey:
-    return LocusSurvey(_locus_config(config, spec.healing),
-                       np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
+def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> Strategy:
+    return build_strategy(strategy_config(config, "locus", spec.healing),
+                          np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
 
 
 @functools.lru_cache(maxsize=16)
-def _locus_config(config: SimConfig, healing: str) -> LocusConfig:
-    """The survey parameters of ``config`` (immutable: one serves every trial)."""
-    return LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
-                       altitude_m=config.altitude_m, healing=healing)
+def strategy_config(config: SimConfig, algorithm: str, healing: str = "heal") -> StrategyConfig:
+    """The strategy configuration of the experiments' ``config`` (immutable: one serves
+    every trial); everything not in ``SimConfig`` at the domain defaults."""
+    return StrategyConfig(
+        algorithm,
+        locus=LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
+                          altitude_m=config.altitude_m, healing=healing if algorithm == "locus" else "heal"),
+        mobs=MobsConfig(altitude_m=config.altitude_m))
 
 
-def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> MobsSurvey:
+def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> Strategy:
     streams = DroneStreams([s for t in trials for s in t.mission_seed.spawn(t.spec.n_drones)])
     n = sum(t.spec.n_drones for t in trials)
-    return MobsSurvey(MobsConfig(altitude_m=config.altitude_m), streams, np.arange(n))
+    return build_strategy(strategy_config(config, "mobs"), streams, np.arange(n))
 
 
-def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
+def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus) -> TrialRecord:
     spec = trial.spec
-    strategy = trial.strategy
     lanes = trial.lanes
     return TrialRecord(
         **{name: getattr(spec, name) for name in _SPEC_FIELDS},
@@ -990,8 +1018,8 @@ def _record(sim: BatchSim, trial: _Trial) -> TrialRecord:
         t_contact_s=trial.contact_tick * TICK_S if trial.contact_tick >= 0 else math.nan,
         t_max_flux_s=trial.end_tick * TICK_S if trial.found else math.nan,
         drones_lost=int((~sim.alive[lanes]).sum()),
-        heals=int(getattr(strategy, "heals", 0)),
-        healing_s=float(getattr(strategy, "healing_s", 0.0)),
+        heals=status.heals,
+        healing_s=status.healing_s,
         distance_m=float(sim.distance_m[lanes].sum()),
         end_reason=trial.end_reason,
         source_x_m=float(trial.plume.source_xy_m[0]),
