@@ -1,5 +1,5 @@
-"""File formats of ``locus plan``: QGC WPL 110, QGroundControl ``.plan``, fleet manifest,
-GeoJSON and KML out; WPL 110 and ``.plan`` in (fences, fixed waypoints, rally points).
+"""File formats of ``locus plan``: QGC WPL 110, QGroundControl ``.plan`` and the fleet
+manifest out; WPL 110 and ``.plan`` in (fences, fixed waypoints, rally points).
 
 Writers turn a :class:`~gcs.plan.Plan` into text or JSON-able documents; readers turn text
 into items and fence zones, raising :class:`PlanFileError` with one line that names the
@@ -25,29 +25,24 @@ Conventions followed (ArduPilot, QGroundControl):
   (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION, ``p1`` the vertex count), frame 0;
   the circle about home (``FENCE_RADIUS``) is written as an inclusion circle, as in the
   ``.plan``. Rally: one MAV_CMD_NAV_RALLY_POINT per point, frame 3 (altitude above home).
-* GeoJSON (RFC 7946): ``[lon, lat, alt]`` positions, altitude metres AMSL, polygon rings
-  closed and counter-clockwise. KML 2.2: ``lon,lat,alt`` with ``altitudeMode absolute``.
+* GeoJSON (RFC 7946) and KML 2.2 of a plan are written by the one output package, as a
+  flight's are (:func:`gcs.outputs.geojson.plan_geojson`, :func:`gcs.outputs.kml.plan_kml`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from gcs.plan import FenceZone, Plan, VehiclePlan, circle_vertices_deg
+from gcs.plan import FenceZone, Plan, VehiclePlan
 
 __all__ = [
     "MANIFEST_SCHEMA_VERSION",
     "PlanFileError",
     "WplItem",
     "fence_items",
-    "geojson_doc",
-    "kml_text",
     "manifest_doc",
     "mission_items",
     "parse_fence",
@@ -355,148 +350,6 @@ def manifest_doc(plan: Plan, files: dict[int, dict[str, str]] | None = None) -> 
         "vehicles": vehicles,
         "warnings": [{"kind": w.kind, "message": w.message} for w in plan.warnings],
     }
-
-
-def _fence_rings(plan: Plan) -> list[tuple[str, bool, list[tuple[float, float]]]]:
-    """Every fence zone as a ring of ``(lat, lon)`` (circles as 72-gons): name, inclusion."""
-    fence, home = plan.request.fence, plan.request.home
-    rings = []
-    if fence.radius_m is not None:
-        rings.append((f"fence circle {fence.radius_m:g} m", True,
-                      circle_vertices_deg(plan.frame, (home.lat_deg, home.lon_deg),
-                                          fence.radius_m)))
-    for n, z in enumerate(fence.zones, start=1):
-        ring = (circle_vertices_deg(plan.frame, z.vertices_deg[0], z.radius_m)
-                if z.kind == "circle" else list(z.vertices_deg))
-        rings.append((f"fence zone {n} ({'inclusion' if z.inclusion else 'exclusion'} {z.kind})",
-                      z.inclusion, ring))
-    return rings
-
-
-def _ccw(ring: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """The ring counter-clockwise in (lon, lat), as RFC 7946 asks of exterior rings."""
-    lon = np.array([p[1] for p in ring])
-    lat = np.array([p[0] for p in ring])
-    area2 = float(np.sum(lon * np.roll(lat, -1) - np.roll(lon, -1) * lat))
-    return ring if area2 > 0 else ring[::-1]
-
-
-def _vehicle_track(plan: Plan, v: VehiclePlan) -> list[tuple[float, float, float]]:
-    """Home, the waypoints and home again as (lon, lat, alt AMSL)."""
-    home = plan.request.home
-    alt = home.alt_amsl_m + plan.request.altitude_m
-    pts = [(home.lon_deg, home.lat_deg, home.alt_amsl_m)]
-    pts += [(lon, lat, alt) for lat, lon in zip(v.lat_deg.tolist(), v.lon_deg.tolist())]
-    pts.append((home.lon_deg, home.lat_deg, home.alt_amsl_m))
-    return pts
-
-
-def _centre_route(plan: Plan) -> list[tuple[float, float, float]]:
-    alt = plan.request.home.alt_amsl_m + plan.request.altitude_m
-    lat, lon, _ = plan.frame.to_global(plan.centre_xy_m[:, 0], plan.centre_xy_m[:, 1], 0.0)
-    return [(lo, la, alt) for la, lo in zip(np.atleast_1d(lat).tolist(),
-                                            np.atleast_1d(lon).tolist())]
-
-
-def geojson_doc(plan: Plan) -> dict[str, Any]:
-    """The plan as an RFC 7946 FeatureCollection: home, the swarm centre's route, every
-    vehicle's track and waypoints, the fence zones."""
-    home = plan.request.home
-    features: list[dict[str, Any]] = [{
-        "type": "Feature",
-        "geometry": {"type": "Point", "coordinates": [home.lon_deg, home.lat_deg, home.alt_amsl_m]},
-        "properties": {"name": "home", "role": "home"},
-    }, {
-        "type": "Feature",
-        "geometry": {"type": "LineString", "coordinates": [list(p) for p in _centre_route(plan)]},
-        "properties": {"name": "swarm centre", "role": "centre", "waypoints": len(plan.centre_xy_m)},
-    }]
-    for v in plan.vehicles:
-        track = _vehicle_track(plan, v)
-        props = {"sysid": v.sysid, "slot": v.slot, "level": v.level,
-                 "rtl_alt_m": v.rtl_alt_m, "flight_s": round(v.flight_s, 1)}
-        features.append({"type": "Feature",
-                         "geometry": {"type": "LineString", "coordinates": [list(p) for p in track]},
-                         "properties": {"name": f"vehicle {v.sysid} track", "role": "track", **props}})
-        features.append({"type": "Feature",
-                         "geometry": {"type": "MultiPoint",
-                                      "coordinates": [list(p) for p in track[1:-1]]},
-                         "properties": {"name": f"vehicle {v.sysid} waypoints", "role": "waypoints",
-                                        **props}})
-    for k, (lat, lon, alt) in enumerate(plan.request.rally_points_deg, start=1):
-        features.append({"type": "Feature",
-                         "geometry": {"type": "Point", "coordinates": [lon, lat, home.alt_amsl_m + alt]},
-                         "properties": {"name": f"rally point {k}", "role": "rally", "alt_m": alt}})
-    for name, inclusion, ring in _fence_rings(plan):
-        ring = _ccw(ring)
-        coords = [[lon, lat] for lat, lon in ring] + [[ring[0][1], ring[0][0]]]
-        features.append({"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [coords]},
-                         "properties": {"name": name, "role": "fence", "inclusion": inclusion}})
-    return {"type": "FeatureCollection", "features": features}
-
-
-_KML_NS = "http://www.opengis.net/kml/2.2"
-
-
-def kml_text(plan: Plan) -> str:
-    """The plan as KML 2.2 (home, centre route, vehicle tracks, fence), UTF-8 text."""
-    ET.register_namespace("", _KML_NS)
-
-    def sub(parent: ET.Element, tag: str, text: str | None = None, **attrib: str) -> ET.Element:
-        el = ET.SubElement(parent, f"{{{_KML_NS}}}{tag}", attrib)
-        if text is not None:
-            el.text = text
-        return el
-
-    def coords(points) -> str:
-        return " ".join(",".join(f"{c:.8f}" if i < 2 else f"{c:.2f}" for i, c in enumerate(p))
-                        for p in points)
-
-    root = ET.Element(f"{{{_KML_NS}}}kml")
-    doc = sub(root, "Document")
-    sub(doc, "name", f"LoCUS plan: {plan.request.drones} vehicles")
-    for style, colour in (("track", "ff0000ff"), ("centre", "ff00ffff"), ("fence", "ff00aa00")):
-        st = sub(doc, "Style", id=style)
-        ls = sub(st, "LineStyle")
-        sub(ls, "color", colour)
-        sub(ls, "width", "2")
-        ps = sub(st, "PolyStyle")
-        sub(ps, "fill", "0")
-    home = plan.request.home
-    pm = sub(doc, "Placemark")
-    sub(pm, "name", "home")
-    pt = sub(pm, "Point")
-    sub(pt, "altitudeMode", "absolute")
-    sub(pt, "coordinates", coords([(home.lon_deg, home.lat_deg, home.alt_amsl_m)]))
-
-    def line(name: str, style: str, points) -> None:
-        pm = sub(doc, "Placemark")
-        sub(pm, "name", name)
-        sub(pm, "styleUrl", f"#{style}")
-        ls = sub(pm, "LineString")
-        sub(ls, "altitudeMode", "absolute")
-        sub(ls, "coordinates", coords(points))
-
-    line("swarm centre", "centre", _centre_route(plan))
-    for v in plan.vehicles:
-        line(f"vehicle {v.sysid}", "track", _vehicle_track(plan, v))
-    for k, (lat, lon, alt) in enumerate(plan.request.rally_points_deg, start=1):
-        pm = sub(doc, "Placemark")
-        sub(pm, "name", f"rally point {k}")
-        pt = sub(pm, "Point")
-        sub(pt, "altitudeMode", "absolute")
-        sub(pt, "coordinates", coords([(lon, lat, home.alt_amsl_m + alt)]))
-    for name, _inclusion, ring in _fence_rings(plan):
-        pm = sub(doc, "Placemark")
-        sub(pm, "name", name)
-        sub(pm, "styleUrl", "#fence")
-        poly = sub(pm, "Polygon")
-        sub(poly, "altitudeMode", "clampToGround")
-        lr = sub(sub(poly, "outerBoundaryIs"), "LinearRing")
-        ring = _ccw(ring)
-        sub(lr, "coordinates", coords([(lon, lat) for lat, lon in ring + ring[:1]]))
-    ET.indent(root)
-    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
 # ------------------------------------------------------------------------ readers

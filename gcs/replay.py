@@ -45,7 +45,7 @@ guided targets, the commands sent and their acknowledgements are numpy blocks of
 bytes a row (:class:`Table`, :class:`RowLog`), and memory stays flat however long the log:
 beyond :data:`MEMORY_BUDGET_BYTES` (64 MB for all tables together) the largest tables spill
 their rows to unnamed temporary files, and everything that reads them (the outputs of
-:mod:`gcs.replay_outputs`, :func:`heir_moves`, the plume fit) reads a chunk at a time. What
+:mod:`gcs.outputs`, :func:`heir_moves`, the plume fit) reads a chunk at a time. What
 stays in memory grows only with the events (modes, arming, link gaps, losses, moves), which
 the summary lists one by one.
 """
@@ -370,7 +370,7 @@ class Table:
         self._mem_bytes = 0
         self._file = None  # the spilled rows, or None
         self._disk_rows = 0
-        #: whether the first column never decreases (the merge of :mod:`gcs.replay_outputs`)
+        #: whether the first column never decreases (the merge of :class:`gcs.flightdata.LogRows`)
         self.sorted = True
         self._last_key = -math.inf
         _LIVE_TABLES[id(self)] = self

@@ -394,7 +394,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     assert record is not None
     record.extra.setdefault("links", {l.url: vars(l.stats).copy() for l in links})
     record.extra["tlog"] = TLOG_NAME
-    write_run_folder(record, out_dir)
+    write_run_folder(record, out_dir, tlog=out_dir / TLOG_NAME)
     return record
 
 

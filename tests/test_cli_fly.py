@@ -83,7 +83,8 @@ def test_json_events_and_outputs_of_a_short_flight(tmp_path):
     assert (events[-1]["outcome"], events[-1]["exit_status"]) == ("not found", 3)
     assert "Plume maximum not found: time limit" in events[-1]["text"]
     assert any(n.startswith("pre-flight: FS_GCS_TIMEOUT 7 s: >= LOST after 5 s + 2 s margin") for n in names)
-    for name in ("flight.tlog", "co2.csv", "co2.geojson", "summary.json", "map.png"):
+    for name in ("flight.tlog", "summary.json", "samples.csv", "tracks.csv", "flight.geojson",
+                 "flight.kml", "map.png", "timeseries.png"):
         assert (out / name).stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["end_reason"] == "time limit"

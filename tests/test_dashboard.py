@@ -21,7 +21,7 @@ from gcs.dashboard.live import LiveSource, event_kind
 from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
 from gcs.dashboard.server import DashboardError, DashboardServer, is_loopback, parse_bind
 from gcs.replay import heir_moves, replay_file
-from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
+from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from missions.geo import GlobalPoint, LocalFrame
 
 

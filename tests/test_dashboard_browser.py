@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from gcs.replay import fast_messages, replay_file
-from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
+from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from missions.geo import GlobalPoint, LocalFrame
 
 ROOT = Path(__file__).resolve().parents[1]

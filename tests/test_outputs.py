@@ -1,4 +1,5 @@
-"""Tests for gcs.outputs: the run folder (CSV, GeoJSON, summary JSON, PNG map) and summary text."""
+"""Tests for gcs.outputs of a record without a log: the run folder (CSV, GeoJSON, KML, summary
+JSON, PNG map and time series) and summary text."""
 
 from __future__ import annotations
 
@@ -63,6 +64,10 @@ def _record() -> FlightRecord:
     )
 
 
+def _by_time(samples: list[Co2Sample]) -> list[Co2Sample]:
+    return sorted(samples, key=lambda s: (s.t_s, s.sysid))
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
@@ -71,11 +76,12 @@ def run(tmp_path_factory):
     return record, out, paths
 
 
-def test_returns_the_four_files(run):
+def test_returns_the_files(run):
     _, out, paths = run
-    assert set(paths) == {"csv", "geojson", "summary", "map"}
-    assert {p.name for p in paths.values()} == {"co2.csv", "co2.geojson", "summary.json",
-                                               "map.png"}
+    assert set(paths) == {"summary", "samples", "tracks", "geojson", "kml", "map", "timeseries"}
+    assert {p.name for p in paths.values()} == {"summary.json", "samples.csv", "tracks.csv",
+                                               "flight.geojson", "flight.kml", "map.png",
+                                               "timeseries.png"}
     assert all(p.parent == out and p.is_file() for p in paths.values())
     assert sorted(q.name for q in out.iterdir()) == sorted(FILE_NAMES.values())
 
@@ -85,14 +91,14 @@ def test_returns_the_four_files(run):
 
 def test_csv_reads_back(run):
     record, _, paths = run
-    with open(paths["csv"], newline="") as f:
+    with open(paths["samples"], newline="") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
     assert tuple(reader.fieldnames) == CSV_FIELDS
     assert reader.fieldnames == ["t_s", "sysid", "lat_deg", "lon_deg", "alt_rel_m", "x_m",
                                  "y_m", "co2_ppm", "time_boot_ms", "waypoint"]
     assert len(rows) == len(record.samples) == 15
-    for row, s in zip(rows, record.samples):
+    for row, s in zip(rows, _by_time(record.samples), strict=True):  # rows by time, then sysid
         assert int(row["sysid"]) == s.sysid
         assert int(row["time_boot_ms"]) == s.time_boot_ms
         assert int(row["waypoint"]) == s.waypoint
@@ -115,7 +121,7 @@ def test_csv_nan_is_an_empty_cell(tmp_path):
                                 s.y_m, float("nan"), s.time_boot_ms, s.waypoint)]
     record.tracks, record.snapshots = [], []
     paths = write_run_folder(record, tmp_path)
-    rows = list(csv.DictReader(paths["csv"].read_text().splitlines()))
+    rows = list(csv.DictReader(paths["samples"].read_text().splitlines()))
     assert rows[0]["co2_ppm"] == ""
     gj = json.loads(paths["geojson"].read_text())
     sample = next(f for f in gj["features"] if f["properties"]["kind"] == "sample")
@@ -150,7 +156,7 @@ def test_geojson_is_a_feature_collection_with_the_right_counts(run):
 def test_geojson_samples_are_lon_lat_alt(run):
     record, _, paths = run
     samples = _features(paths, "sample")
-    for f, s in zip(samples, record.samples):
+    for f, s in zip(samples, _by_time(record.samples), strict=True):
         assert f["geometry"]["type"] == "Point"
         lon, lat, alt = f["geometry"]["coordinates"]
         assert lon == pytest.approx(s.lon_deg, abs=1e-8)
@@ -262,8 +268,8 @@ def test_empty_record(tmp_path):
     assert s["end_reason"] == "aborted"
     assert s["started"] is None  # started_unix_s left at 0: unknown, not 1970
     assert s["extra"] == {}
-    rows = list(csv.DictReader(paths["csv"].read_text().splitlines()))
-    assert rows == [] and paths["csv"].read_text().startswith("t_s,sysid,lat_deg,")
+    rows = list(csv.DictReader(paths["samples"].read_text().splitlines()))
+    assert rows == [] and paths["samples"].read_text().startswith("t_s,sysid,lat_deg,")
     gj = json.loads(paths["geojson"].read_text())
     assert gj == {"type": "FeatureCollection", "features": []}
     assert paths["map"].read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
@@ -345,7 +351,7 @@ def test_only_convergence_is_found(tmp_path, end_reason):
     top = max(record.samples, key=lambda c: c.co2_ppm)
     assert (best["co2_ppm"], best["sysid"], best["x_m"], best["y_m"]) == (top.co2_ppm, top.sysid, top.x_m, top.y_m)
     assert best["lat_deg"] == pytest.approx(top.lat_deg) and best["lon_deg"] == pytest.approx(top.lon_deg)
-    kinds = [f["properties"]["kind"] for f in json.loads((tmp_path / "co2.geojson").read_text())["features"]]
+    kinds = [f["properties"]["kind"] for f in json.loads((tmp_path / "flight.geojson").read_text())["features"]]
     assert "estimate" not in kinds and kinds.count("best_reading") == 1
     text = summary_text(record)
     assert "Plume maximum found" not in text

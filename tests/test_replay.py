@@ -480,10 +480,11 @@ def test_table_spills_to_disk_and_reads_the_same(monkeypatch):
 def test_spilled_replay_gives_the_same_outputs(own_flight, monkeypatch):
     """Tables spilled to disk, read a few rows at a time and merged in small chunks: the
     same reconstruction, rows, summary and heir moves as all in memory."""
+    import gcs.flightdata as outputs_mod
     import gcs.replay as replay_mod
-    import gcs.replay_outputs as outputs_mod
+    from gcs.flightdata import choose_origin, local_tables, read_run_truth
+    from gcs.outputs.summary import log_summary as build_summary
     from gcs.replay import heir_moves
-    from gcs.replay_outputs import build_summary, choose_origin, local_tables, read_run_truth
     from missions.geo import GlobalPoint, LocalFrame
 
     rec, stats = replay_file(own_flight)
@@ -568,22 +569,23 @@ def test_memory_is_flat_for_the_whole_analysis(tmp_path, monkeypatch, capsys):
     that a small log shows it (kept in memory, the rows alone cost 28 bytes each). The two
     PNGs are drawn from at most PLOT_POINTS rows each (checked here; drawing them is left to
     test_json_summary_schema_and_files, as matplotlib under tracemalloc is slow)."""
+    import gcs.flightdata as flightdata_mod
+    import gcs.outputs.maps as maps_mod
     import gcs.replay as replay_mod
-    import gcs.replay_outputs as outputs_mod
 
     monkeypatch.setattr(replay_mod, "CHUNK_BYTES", 1 << 15)  # read the log 32 kB at a time
     monkeypatch.setattr(replay_mod, "MEMORY_BUDGET_BYTES", 32_768)
     monkeypatch.setattr(replay_mod, "CHUNK_ROWS", 128)
-    monkeypatch.setattr(outputs_mod, "MERGE_ROWS", 256)
-    monkeypatch.setattr(outputs_mod, "PLOT_POINTS", 500)
+    monkeypatch.setattr(flightdata_mod, "MERGE_ROWS", 256)
+    monkeypatch.setattr(flightdata_mod, "PLOT_POINTS", 500)
     drawn: list[int] = []
 
     def draw(f, samples, tracks, *_):
         drawn.extend((len(samples), len(tracks)))
         f.write(b"\x89PNG")
 
-    monkeypatch.setattr(outputs_mod, "_write_map", draw)
-    monkeypatch.setattr(outputs_mod, "_write_timeseries", draw)
+    monkeypatch.setattr(maps_mod, "write_map", draw)
+    monkeypatch.setattr(maps_mod, "write_timeseries", draw)
     # each fills every buffer, and both have more samples than the fit keeps (MAX_FIT_SAMPLES)
     small = _steady_flight(tmp_path / "small.tlog", 150, copies=3)
     big = _steady_flight(tmp_path / "big.tlog", 150, copies=12)
@@ -716,15 +718,15 @@ def test_json_summary_schema_and_files(own_flight, tmp_path, capsys):
         assert s["truth"]["fit_max_to_true_m"] is not None
     assert s["truth"]["true_max_xy_m"]
     names = {p.name for p in out.iterdir()}
-    assert names == {"summary.json", "samples.csv", "tracks.csv", "replay.geojson", "replay.kml",
+    assert names == {"summary.json", "samples.csv", "tracks.csv", "flight.geojson", "flight.kml",
                      "map.png", "timeseries.png"}
-    gj = json.loads((out / "replay.geojson").read_text())
+    gj = json.loads((out / "flight.geojson").read_text())
     assert gj["type"] == "FeatureCollection"
     pt = next(f for f in gj["features"] if f["properties"]["kind"] == "sample" and f["geometry"])
     lon, lat = pt["geometry"]["coordinates"][:2]
     assert -107 < lon < -106 and 35 < lat < 36  # [lon, lat], RFC 7946 order
     assert sum(f["properties"]["kind"] == "track" for f in gj["features"]) == 3
-    root = ET.parse(out / "replay.kml").getroot()
+    root = ET.parse(out / "flight.kml").getroot()
     ns = {"k": "http://www.opengis.net/kml/2.2"}
     assert len(root.findall(".//k:LineString", ns)) == 3
     rows = (out / "samples.csv").read_text().splitlines()

@@ -38,8 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Fly a CO2 plume survey: pre-flight checks, take-off, Archimedean spiral search, "
             "gradient following to the maximum, heir recovery when a vehicle's heartbeat is "
-            "lost, and home. Writes flight.tlog, co2.csv, co2.geojson, summary.json and map.png "
-            "into the run folder."
+            "lost, and home. Writes flight.tlog, summary.json, samples.csv, tracks.csv, "
+            "flight.geojson, flight.kml, map.png and timeseries.png into the run folder (the "
+            "same files `locus replay` writes of the tlog)."
         ),
     )
     where = p.add_mutually_exclusive_group()

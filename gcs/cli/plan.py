@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gcs.cli.common import UsageError, check_formation, input_file, new_output_dir
+from gcs.outputs.geojson import plan_geojson
+from gcs.outputs.kml import plan_kml
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
     fence_items,
-    geojson_doc,
-    kml_text,
     manifest_doc,
     mission_items,
     parse_fence,
@@ -285,8 +285,8 @@ def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False) -> dict[str,
         if items:  # for MAVProxy's `fence load` / `rally load`
             _write(out / name, wpl_text(items))
             fleet_files[key] = name
-    _write(out / GEOJSON, strict_json.dumps(geojson_doc(plan)) + "\n")
-    _write(out / KML, kml_text(plan))
+    _write(out / GEOJSON, strict_json.dumps(plan_geojson(plan)) + "\n")
+    _write(out / KML, plan_kml(plan))
     manifest = manifest_doc(plan, files)
     manifest["files"] = fleet_files
     if draw_map:

@@ -128,17 +128,9 @@ def run(args: argparse.Namespace) -> int:
     if logging.getLogger().level >= logging.WARNING:  # link changes are the replay's output
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
 
-    from gcs.plumefit import fit_plume_chunks
-    from gcs.replay import heir_moves, replay_segments
-    from gcs.replay_outputs import (
-        ReplayRows,
-        build_summary,
-        choose_origin,
-        read_run_truth,
-        summary_text,
-        write_replay_folder,
-    )
-    from missions.geo import GlobalPoint, LocalFrame
+    from gcs.flightdata import from_log, read_run_truth
+    from gcs.outputs import log_summary_text, write_outputs
+    from gcs.replay import replay_segments
 
     try:
         segments, stats = replay_segments(path, from_s=args.from_s, to_s=args.to_s,
@@ -157,34 +149,22 @@ def run(args: argparse.Namespace) -> int:
     warning = stats.warning()
     if warning:
         print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
-    done = []  # (segment, summary, frame, moves, heals, fit) of each one replayed
+    done = []  # (segment, flight data) of each one replayed
     try:
         if out is not None:
             out.mkdir(exist_ok=True)
         for seg in chosen:
-            rec = seg.rec
-            origin = choose_origin(rec, truth)
-            frame = None
-            if origin is not None:
-                try:
-                    frame = LocalFrame(GlobalPoint(*origin))
-                except ValueError:
-                    frame = None
             # samples and tracks are read from the reconstruction a chunk at a time: memory
             # stays flat however long the log (the tables spill to temporary files)
-            rows = ReplayRows(rec, frame)
-            fit = None
-            if not args.no_fit and frame is not None:
-                fit = fit_plume_chunks(lambda rows=rows: ((c[:, 5], c[:, 6], c[:, 7]) for c in rows.samples()),
-                                       bootstrap=args.bootstrap)
-            moves, heals = heir_moves(rec) if rec.targets else ([], [])
-            summary = build_summary(rec, stats, path=path, frame=frame, moves=moves, heals=heals,
-                                    fit=fit, truth=truth, segment=seg.as_dict(len(segments)))
+            data = from_log(seg.rec, stats, path=path, run=truth, fit=not args.no_fit,
+                            bootstrap=args.bootstrap, segment=seg.as_dict(len(segments)),
+                            formation_at=formation_at)
+            data.title = f"replay of {path.name}"
             if out is not None:
                 folder = out if len(chosen) == 1 else out / f"segment-{seg.index}"
                 folder.mkdir(exist_ok=True)
-                write_replay_folder(folder, summary, rows, None, fit, formation_at)
-            done.append((seg, summary, frame, moves, heals, fit))
+                write_outputs(data, folder)
+            done.append((seg, data))
         if out is not None and len(chosen) > 1:
             index = {"file": str(path), "segments": [
                 {**seg.as_dict(len(segments)), "folder": f"segment-{seg.index}"} for seg, *_ in done]}
@@ -196,17 +176,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"locus replay: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_UNREADABLE
     if args.json:
-        doc = done[0][1] if len(done) == 1 else {"file": str(path), "segments": [d[1] for d in done]}
+        doc = (done[0][1].summary if len(done) == 1
+               else {"file": str(path), "segments": [d[1].summary for d in done]})
         sys.stdout.write(strict_json.dumps(doc) + "\n")
     else:
-        print("\n".join(summary_text(d[1]) for d in done))
+        print("\n".join(log_summary_text(d[1].summary) for d in done))
         if out is not None:
             print(f"outputs: {out}" + (f" (one folder per segment, {len(done)})" if len(done) > 1 else ""))
     if args.dashboard is not None:
         from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
-        from gcs.replay_outputs import local_tables
+        from gcs.flightdata import local_tables
 
-        seg, _summary, frame, moves, heals, fit = done[0]
+        seg, data = done[0]
+        frame, moves, heals, fit = data.frame, data.heir_moves, data.heals, data.fit
         if len(segments) > 1:
             print(f"locus replay: the dashboard shows segment {seg.index} of {len(segments)} "
                   "(--segment K for another)", file=sys.stderr)

@@ -2,7 +2,7 @@
 
 :class:`ReplaySource` is the dashboard server's source during ``locus replay --dashboard``.
 It holds what the replay reconstructed (:class:`gcs.replay.Reconstruction`, with local
-positions from :func:`gcs.replay_outputs.local_tables` and the heir moves from
+positions from :func:`gcs.flightdata.local_tables` and the heir moves from
 :func:`gcs.replay.heir_moves`) and answers "what did the ground station know at time t":
 each vehicle's position (the 1 Hz track, interpolated), heading, mode, arming, link state
 (by the replay's link gaps, the live STALE/LOST thresholds), last CO2 reading; the samples
@@ -21,6 +21,8 @@ import time
 
 import numpy as np
 
+from gcs.flightdata import SAMPLE_FIELDS
+
 __all__ = ["ReplaySource", "contact_threshold_ppm", "run_config"]
 
 TRAIL_S = 120.0
@@ -33,7 +35,7 @@ class _Track:
     """One vehicle's local track as arrays (t, x, y, z), interpolated at any time.
 
     Args:
-        rows: its rows of :func:`gcs.replay_outputs.local_tables`'s tracks (t, sysid, lat,
+        rows: its rows of :func:`gcs.flightdata.local_tables`'s tracks (t, sysid, lat,
             lon, alt AMSL, alt rel, x, y, time_boot_ms).
     """
 
@@ -79,7 +81,7 @@ class ReplaySource:
     Args:
         rec: the reconstruction.
         frame: the local frame (origin) of the map, or None when the log has no position.
-        samples, tracks: :func:`gcs.replay_outputs.local_tables` of ``rec`` (arrays, one
+        samples, tracks: :func:`gcs.flightdata.local_tables` of ``rec`` (arrays, one
             row per sample / track point, by time).
         moves, heals: :func:`gcs.replay.heir_moves` of ``rec``.
         truth: the run's ``summary.json`` for a flight of ours (true maximum), or None.
@@ -102,7 +104,7 @@ class ReplaySource:
         self._truth = truth
         self._fit = fit
         tracks = np.asarray(tracks, dtype=float).reshape(-1, 9)
-        samples = np.asarray(samples, dtype=float).reshape(-1, 9)
+        samples = np.asarray(samples, dtype=float).reshape(-1, len(SAMPLE_FIELDS))
         self._tracks = {sid: _Track(tracks[tracks[:, 1] == sid]) for sid in rec.vehicles}
         self._modes = {sid: _Steps(v.modes, "-") for sid, v in rec.vehicles.items()}
         self._armed = {sid: _Steps(v.arming, False) for sid, v in rec.vehicles.items()}
