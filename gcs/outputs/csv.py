@@ -32,10 +32,9 @@ def _lines(fields: tuple[str, ...], chunks: Iterable[np.ndarray]) -> Iterable[st
     for rows in chunks:
         if not len(rows):
             continue
-        finite = np.isfinite(rows).all(axis=1).tolist()
-        for i in range(0, len(rows), 8192):  # bounded: a block of Python numbers at a time
-            block = rows[i:i + 8192].tolist()
-            for ok, r in zip(finite[i:i + 8192], block, strict=True):
+        for i in range(0, len(rows), 1024):  # bounded: a block of Python numbers at a time
+            part = rows[i:i + 1024]
+            for ok, r in zip(np.isfinite(part).all(axis=1).tolist(), part.tolist(), strict=True):
                 if ok:
                     yield row_fmt % tuple(r)
                 else:
@@ -48,7 +47,7 @@ def write_csv(f, fields: tuple[str, ...], chunks: Iterable[np.ndarray]) -> None:
     buf: list[str] = []
     for line in _lines(fields, chunks):
         buf.append(line)
-        if len(buf) >= 8192:
+        if len(buf) >= 256:  # a few lines per write: memory does not grow with the rows
             f.write("".join(buf))
             buf = []
     f.write("".join(buf))
