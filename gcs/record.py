@@ -1,9 +1,12 @@
 """What a flight leaves behind, in memory: samples, tracks, formation snapshots, events.
 
-The mission runner fills a :class:`FlightRecord` as it flies; :mod:`gcs.outputs` writes it
-to the run folder (CSV, GeoJSON, summary JSON, PNG map). Units are in the names; local
-positions are ENU metres around the survey's start point; ``t_s`` is clock seconds since
-the mission started.
+The mission runner fills a :class:`FlightRecord` as it flies. It is what only the live
+ground station knows: the readings the survey took (with their waypoint), the formation it
+commanded, its losses, heals, estimate and outcome. The run folder's tables are read from
+the flight's tlog, as a replay reads them, with the record joined on
+(:func:`gcs.flightdata.from_log`, :func:`gcs.outputs.write_run_folder`). Units are in the
+names; local positions are ENU metres around the survey's start point; ``t_s`` is clock
+seconds since the mission started.
 """
 
 from __future__ import annotations

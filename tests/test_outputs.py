@@ -397,3 +397,31 @@ def test_the_runner_s_judgement_is_what_is_written(tmp_path):
     record.outcome, record.outcome_reason = "not found", "time limit: because the test says so"
     s = json.loads(write_run_folder(record, tmp_path)["summary"].read_text())
     assert (s["found"], s["outcome_reason"]) == (False, "time limit: because the test says so")
+
+
+# --- flight.kml, and a log that cannot be read ----------------------------------------------
+
+
+def test_kml_parses_with_tracks_samples_and_points(run):
+    import xml.etree.ElementTree as ET
+
+    _, _, paths = run
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ET.parse(paths["kml"]).getroot()
+    assert len(root.findall(".//k:LineString", ns)) == 3
+    names = [e.text for e in root.iterfind(".//k:Placemark/k:name", ns)]
+    assert sum(n.endswith(" ppm") for n in names) == 15
+    assert "estimated plume maximum" in names and "true maximum" in names
+    lon, lat, _ = (float(v) for v in root.find(".//k:Point/k:coordinates", ns).text.split(","))
+    assert 14.9 < lon < 15.1 and 37.7 < lat < 37.8  # lon,lat,alt
+
+
+def test_an_unreadable_tlog_falls_back_to_the_record(tmp_path):
+    tlog = tmp_path / "flight.tlog"
+    tlog.write_bytes(b"not a telemetry log" * 10)
+    out = tmp_path / "out"
+    out.mkdir()
+    paths = write_run_folder(_record(), out, tlog=tlog)
+    rows = list(csv.DictReader(paths["samples"].read_text().splitlines()))
+    assert len(rows) == 15 and all(r["waypoint"] != "" for r in rows)
+    assert "log" not in json.loads(paths["summary"].read_text())

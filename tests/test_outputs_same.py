@@ -18,10 +18,10 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from interop_helpers import fly_short_survey
 
 from gcs.cli import main
 from gcs.outputs import FILE_NAMES
-from interop_helpers import fly_short_survey
 
 KML = {"k": "http://www.opengis.net/kml/2.2"}
 # what a run folder holds beside the outputs: the log itself and the emulator's output

@@ -145,18 +145,17 @@ def run_flight_data(record, tlog: Path | None = None, *, fit: bool = True,
             rec = None
         finally:
             fleet_log.removeFilter(quiet)
-        if rec is not None:
-            if stats.frames:
-                survey = {(int(s.sysid), int(s.time_boot_ms)): int(s.waypoint) for s in record.samples}
-                data = from_log(rec, stats, path=Path(tlog), run=run, fit=fit, bootstrap=bootstrap,
-                                survey=survey)
-                if rec.start_unix_s and record.started_unix_s:
-                    run["mission_start_in_log_s"] = record.started_unix_s - rec.start_unix_s
-                run["log"] = data.summary
-                data.summary = run
-                data.title = f"{record.algorithm} survey ({Path(tlog).name})"
-                data.subtitle = _subtitle(record)
-                return data
+        if rec is not None and stats.frames:
+            survey = {(int(s.sysid), int(s.time_boot_ms)): int(s.waypoint) for s in record.samples}
+            data = from_log(rec, stats, path=Path(tlog), run=run, fit=fit, bootstrap=bootstrap,
+                            survey=survey)
+            if rec.start_unix_s and record.started_unix_s:
+                run["mission_start_in_log_s"] = record.started_unix_s - rec.start_unix_s
+            run["log"] = data.summary
+            data.summary = run
+            data.title = f"{record.algorithm} survey ({Path(tlog).name})"
+            data.subtitle = _subtitle(record)
+            return data
     data = from_record(record, run)
     data.subtitle = _subtitle(record)
     return data
