@@ -20,8 +20,8 @@ from gcs.cli import main
 from gcs.dashboard.live import LiveSource, event_kind
 from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
 from gcs.dashboard.server import DashboardError, DashboardServer, is_loopback, parse_bind
+from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from gcs.replay import heir_moves, replay_file
-from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
 from missions.geo import GlobalPoint, LocalFrame
 
 
