@@ -9,7 +9,9 @@ import pytest
 
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, NormalisedPlume
-from tests.vgcs import VirtualGcs
+from support.vgcs import VirtualGcs
+
+pytestmark = pytest.mark.unit
 
 M = wire.mavlink
 Mode = wire.CopterMode

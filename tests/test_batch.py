@@ -44,6 +44,7 @@ def sample(n_trials, source_xy, p_f, p_p, *, per_tick, healing="heal"):
     return out[:, 0], out[:, 1]
 
 
+@pytest.mark.statistical
 def test_generic_failures_match_the_per_tick_reference():
     far = (5000.0, 0.0)  # no plume anywhere near: pure generic failures
     first_e, end_e = sample(150, far, 4e-3, 0.0, per_tick=False)
@@ -56,6 +57,7 @@ def test_generic_failures_match_the_per_tick_reference():
     assert stats.ks_2samp(end_2, end_t).pvalue < 1e-4
 
 
+@pytest.mark.statistical
 def test_in_plume_failures_match_the_per_tick_reference():
     # The source lies 6 m upwind of the take-off point: the swarm assembles inside the
     # plume and climbs its gradient, so readings change from tick to tick while it flies.
@@ -70,6 +72,7 @@ def test_in_plume_failures_match_the_per_tick_reference():
     assert stats.ks_2samp(end_2, end_t).pvalue < 1e-4
 
 
+@pytest.mark.statistical
 def test_a_hovering_frozen_swarm_matches_the_reference():
     near = (-6.0, 0.0)
     _, end_e = sample(120, near, 0.0, 0.01, per_tick=False, healing="freeze")
@@ -84,6 +87,7 @@ def locus(trial, **kw):
     return TrialSpec(**base)
 
 
+@pytest.mark.unit
 def test_trials_are_reproducible_and_independent_of_their_chunk():
     cfg = SimConfig()
     specs = [locus(0), locus(1, p_f=1e-4), locus(2, plume="perturbed")]
@@ -93,6 +97,7 @@ def test_trials_are_reproducible_and_independent_of_their_chunk():
     assert run_trials(specs[::-1], cfg) == together[::-1]
 
 
+@pytest.mark.unit
 def test_the_same_trial_index_meets_the_same_plume_at_every_point():
     cfg = SimConfig()
     a = run_trials([locus(3, point=0)], cfg)[0]
@@ -103,6 +108,7 @@ def test_the_same_trial_index_meets_the_same_plume_at_every_point():
     assert math.hypot(a.source_x_m, a.source_y_m) <= 100.0
 
 
+@pytest.mark.unit
 def test_a_locus_swarm_finds_the_maximum_of_the_smooth_plume():
     cfg = SimConfig()
     records = run_trials([locus(k, n_drones=20) for k in range(5)], cfg)
@@ -115,6 +121,7 @@ def test_a_locus_swarm_finds_the_maximum_of_the_smooth_plume():
         assert r.t_max_flux_s % TICK_S == 0
 
 
+@pytest.mark.unit
 def test_losses_end_a_trial_and_are_counted():
     cfg = SimConfig(max_ticks=200_000)
     (r,) = run_trials([locus(0, p_f=5e-2)], cfg)
@@ -123,12 +130,14 @@ def test_losses_end_a_trial_and_are_counted():
     assert r.heals >= 1 and r.healing_s > 0
 
 
+@pytest.mark.unit
 def test_time_limit():
     cfg = SimConfig(max_ticks=160)  # 10 s: not even the assembly finishes
     (r,) = run_trials([locus(0)], cfg)
     assert r.end_reason == "time limit" and not r.found and math.isnan(r.t_max_flux_s)
 
 
+@pytest.mark.unit
 def test_unknown_algorithm_is_refused():
     with pytest.raises(ValueError, match="algorithm"):
         run_trials([locus(0, algorithm="ants")], SimConfig())
@@ -138,6 +147,7 @@ def mobs(trial, **kw):
     return locus(trial, algorithm="mobs", healing="-", **kw)
 
 
+@pytest.mark.statistical
 def test_mobs_trials_do_not_depend_on_the_trials_sharing_their_simulator():
     cfg = SimConfig()
     specs = [mobs(k, n_drones=5, plume="perturbed") for k in range(6)]
@@ -164,6 +174,7 @@ def fly_mobs(p_f, seed, *, per_tick, n=5):
     return trial.end_tick
 
 
+@pytest.mark.statistical
 def test_mobs_generic_failures_match_the_per_tick_reference():
     events = [fly_mobs(3e-3, 100 * k + 1, per_tick=False) for k in range(150)]
     ticks = [fly_mobs(3e-3, 100 * k + 1, per_tick=True) for k in range(150)]

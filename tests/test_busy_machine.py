@@ -26,8 +26,9 @@ from gcs.link import Link
 from gcs.session import FlightError, SimSetup, run_flight
 from mavlink_sim import wire
 from mavlink_sim.clockshare import ClockPublisher, ClockReader, new_clock_file
-from tests.gcs_fakes import free_udp_port, run, until
-from tests.test_cli_sim import LOCUS, run_locus
+from support.fakes import run, until
+from support.loopback import free_udp_port
+from support.processes import LOCUS, run_locus
 
 M = wire.mavlink
 
@@ -43,6 +44,7 @@ class Source:
         return self.sample
 
 
+@pytest.mark.unit
 def test_following_clock_stops_when_its_emulator_stops():
     src = Source()
     clock = FollowingClock(10.0, src, max_lead_s=0.5)
@@ -52,6 +54,7 @@ def test_following_clock_stops_when_its_emulator_stops():
     assert clock.now() == pytest.approx(100.5)
 
 
+@pytest.mark.unit
 def test_following_clock_runs_on_between_samples_and_never_goes_back():
     src = Source()
     clock = FollowingClock(10.0, src, max_lead_s=0.5)
@@ -62,6 +65,7 @@ def test_following_clock_runs_on_between_samples_and_never_goes_back():
     assert clock.now() >= t1
 
 
+@pytest.mark.unit
 def test_a_released_following_clock_runs_freely():
     src = Source()
     clock = FollowingClock(100.0, src, max_lead_s=0.5)
@@ -72,6 +76,7 @@ def test_a_released_following_clock_runs_freely():
     assert clock.now() >= 10.5 + 0.05 * 100.0 * 0.9
 
 
+@pytest.mark.unit
 def test_wait_future_counts_clock_seconds_not_wall_seconds():
     src = Source()
     clock = FollowingClock(10.0, src, max_lead_s=0.5)
@@ -88,6 +93,7 @@ def test_wait_future_counts_clock_seconds_not_wall_seconds():
     assert run(main()) is False
 
 
+@pytest.mark.unit
 def test_clock_file_round_trip_between_writer_and_reader():
     fd = new_clock_file()
     try:
@@ -124,6 +130,7 @@ def _burst_sender(port: int, stop: threading.Event, sysids=(1, 2, 3)) -> None:
         sock.close()
 
 
+@pytest.mark.integration
 def test_a_stalled_ground_station_does_not_declare_live_vehicles_lost():
     """The ground station's loop is blocked for longer than the LOST threshold while the
     vehicles keep sending: when it runs again, the heartbeats are in its socket, and it
@@ -163,6 +170,7 @@ def _cfg(**over):
     return load_config(None, {"mission.max_duration_s": 60, **over})
 
 
+@pytest.mark.integration
 def test_an_emulator_that_rejects_its_arguments_stops_the_flight_at_once_with_its_own_words(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
@@ -179,6 +187,7 @@ def test_an_emulator_that_rejects_its_arguments_stops_the_flight_at_once_with_it
     assert "unknown parameter NO_SUCH_PARAM" in text
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, message", [
     (["--source", "nan,0"], "--source"),
     (["--source", "inf,0"], "--source"),
@@ -195,6 +204,7 @@ def test_fly_validates_what_it_passes_to_the_emulator(args, message, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.integration
 def test_a_bad_link_url_leaves_no_run_folder(tmp_path):
     res = subprocess.run([LOCUS, "fly", "--connect", "bogus:1"], capture_output=True, text=True,
                          timeout=60, cwd=tmp_path)
@@ -203,12 +213,14 @@ def test_a_bad_link_url_leaves_no_run_folder(tmp_path):
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
+@pytest.mark.integration
 def test_an_unreachable_link_leaves_no_empty_run_folder(tmp_path):
     res = run_locus("fly", "--connect", "tcp:127.0.0.1:1", "--out", str(tmp_path / "run"))
     assert res.returncode == 1
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.integration
 def test_discovery_waits_real_seconds_and_says_so(tmp_path):
     """At speed-up 10 a 3 s discovery timeout is still 3 s of real time."""
     port = free_udp_port()
@@ -243,6 +255,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"  # a zombie has exited; only its parent's reaping is pending
 
 
+@pytest.mark.integration
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the child")
 def test_kill_9_of_fly_takes_its_emulator_with_it(tmp_path):
     proc = subprocess.Popen([LOCUS, "fly", "--sim", "2", "--quiet", "--out", str(tmp_path / "run")],
@@ -266,6 +279,7 @@ def test_kill_9_of_fly_takes_its_emulator_with_it(tmp_path):
             proc.kill()
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("make, message", [
     (lambda d: str(d), "is a directory"),
     (lambda d: str(d / "no" / "such" / "stats.json"), "does not exist"),
@@ -299,6 +313,7 @@ def _frame(codec, msg):
     return parser.parse_buffer(wire.pack(msg, codec))[0]
 
 
+@pytest.mark.unit
 def test_any_frame_from_the_autopilot_keeps_a_vehicle_connected_but_a_companion_s_do_not():
     clock = ManualClock()
     fleet = Fleet(clock, streams={}, passive=True)

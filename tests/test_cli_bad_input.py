@@ -52,6 +52,7 @@ GEOMETRY = [
 ]
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, fragment", GEOMETRY + [
     (["--drones", "5", "--r-min", "inf", "--r-max", "inf"],
      "--r-min must be a positive number of metres, got inf"),
@@ -60,6 +61,7 @@ def test_formation_refuses_a_layout_it_cannot_build(args, fragment):
     assert_refused(run_locus("formation", *args), "formation", fragment)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, fragment", GEOMETRY + [
     (["--drones", "5", "--r-min", "inf", "--r-max", "inf"], "r_min_m must be a finite number"),
 ])
@@ -70,6 +72,7 @@ def test_plan_refuses_the_same_layouts(tmp_path, args, fragment):
     assert not out.exists()
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, fragment", [
     (["exp1", "--r-min", "1e-10", "--r-max", "1e10"],
      "r_max / r_min = 1e+20 would need about 6.3e+20 slots for 2 drones"),
@@ -89,6 +92,7 @@ def test_experiment_refuses_the_same_layouts_before_any_trial(tmp_path, args, fr
 PLAN = ["plan", *HOME, "--drones", "3"]
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, fragment", [
     (["--search-radius", "1e7"], "search radius 1e+07 m is beyond one battery's out-and-back "
                                  "range: 5 m/s x 3600 s / 2 = 9000 m"),
@@ -106,6 +110,7 @@ def test_plan_refuses_what_no_vehicle_can_fly(tmp_path, args, fragment):
     assert not out.exists()
 
 
+@pytest.mark.integration
 def test_plan_outputs_are_strict_json(tmp_path):
     """The longest sampling the battery allows still writes strict JSON and GeoJSON."""
     out = tmp_path / "plan"
@@ -121,6 +126,7 @@ def test_plan_outputs_are_strict_json(tmp_path):
         json.loads(f.read_text(), parse_constant=refuse)
 
 
+@pytest.mark.unit
 def test_strict_json_names_the_non_finite_value():
     from mavlink_sim import strict_json
 
@@ -131,6 +137,7 @@ def test_strict_json_names_the_non_finite_value():
 
 # ---------------------------------------------------------------------- replay input
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name, fragment", [
     (".", "is a directory, not a telemetry log"),
     ("/dev/null", "/dev/null is not a regular file"),
@@ -145,6 +152,7 @@ def test_replay_says_what_is_wrong_with_its_input(tmp_path, name, fragment):
 
 # ------------------------------------------------------------------------ link URLs
 
+@pytest.mark.integration
 @pytest.mark.parametrize("url, fragment", [
     ("udpout:999.0.0.1:14550", "'999.0.0.1' is not a host (expected udpout:HOST:PORT"),
     ("udpout:127.0.0.1:99999", "port 99999 out of range (1..65535)"),
@@ -158,6 +166,7 @@ def test_link_urls_are_checked_before_any_socket(tmp_path, url, fragment):
     assert_refused(run_locus("replay", str(log), "--play", url), "replay", fragment)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("url, expected", [
     ("udpin://0.0.0.0:14550", ("udpin", "0.0.0.0", 14550)),
     ("udpout://10.0.0.2:14550", ("udpout", "10.0.0.2", 14550)),
@@ -170,6 +179,7 @@ def test_mavsdk_style_urls_mean_the_same(url, expected):
     assert parse_link_url(url) == expected
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("url, fragment", [
     ("serial:ttyUSB0:57600", "device 'ttyUSB0' is not a device path"),
     ("serial:/dev/ttyUSB0:-5", "baud rate must be > 0"),
@@ -184,6 +194,7 @@ def test_bad_devices_and_hosts_are_refused(url, fragment):
 
 # ------------------------------------------------------------------ experiment --out
 
+@pytest.mark.integration
 def test_experiment_checks_its_output_folder_before_any_work(tmp_path):
     missing = tmp_path / "no" / "such" / "results"
     assert_refused(run_locus("experiment", "exp1", "--out", str(missing)), "experiment",
@@ -198,6 +209,7 @@ def test_experiment_checks_its_output_folder_before_any_work(tmp_path):
     assert (mine / "notes.txt").read_text() == "field notes"
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("args, fragment", [
     (["--trials", "1000000000000"], "--trials 1000000000000: at most 100000 per point"),
     (["--max-ticks", "100000000000000000000"], "--max-ticks must be in 1..10000000"),

@@ -17,7 +17,7 @@ from mavlink_sim.experiments.store import read_records
 
 LOCUS = Path(sys.executable).with_name("locus")
 TESTS = Path(__file__).resolve().parent
-FAKE = ["--trial-fn", "test_experiment_runner:fake_trials"]
+FAKE = ["--trial-fn", "support.trials:fake_trials"]
 SMALL = ["exp1", "exp3", "--trials", "3", "--sizes", "5,10", "--p", "1e-2,1e-3"]
 
 
@@ -47,6 +47,7 @@ def keys(folder: Path) -> list[tuple[str, int, int]]:
     return [(r.experiment, r.point, r.trial) for r in read_records(folder)]
 
 
+@pytest.mark.unit
 def test_end_to_end_writes_results_figures_and_report(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["experiment", *SMALL, "--workers", "1", "--out", str(out), *FAKE]) == 0
@@ -65,6 +66,7 @@ def test_end_to_end_writes_results_figures_and_report(tmp_path, capsys):
     assert "0 trials run now, 36 already there" in capsys.readouterr().out
 
 
+@pytest.mark.integration
 def test_the_installed_command_runs_on_a_process_pool(tmp_path):
     out = tmp_path / "run"
     done = run_locus(*SMALL, "--workers", "2", "--out", str(out), *FAKE)
@@ -88,10 +90,11 @@ def wait_for_rows(path: Path, rows: int, proc: subprocess.Popen, timeout_s: floa
     raise AssertionError(f"fewer than {rows} rows after {timeout_s} s")
 
 
-GATED = ["--trial-fn", "test_experiment_runner:gated_fake_trials"]
+GATED = ["--trial-fn", "support.trials:gated_fake_trials"]
 KILL_RUN = ["exp1", "--sizes", "2-4", "--trials", "20", "--workers", "2", *GATED]  # 120 trials
 
 
+@pytest.mark.integration
 def test_kill_9_loses_no_finished_trial_and_the_rerun_completes(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(locus_cmd(*KILL_RUN, "--out", str(out)), env=run_env(tmp_path / "gate"),
@@ -117,6 +120,7 @@ def test_kill_9_loses_no_finished_trial_and_the_rerun_completes(tmp_path):
     assert sorted(map(repr, read_records(out))) == sorted(map(repr, read_records(uninterrupted)))
 
 
+@pytest.mark.integration
 def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
     # A shell without job control starts background jobs with SIGINT ignored, and a child
@@ -144,6 +148,7 @@ def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
     assert done.returncode == 0 and len(set(keys(out))) == len(keys(out)) == 120
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("args, message", [
     (["exp5"], "unknown experiment 'exp5'"),
     (["exp1", "--sizes", "0-5"], "--sizes '0-5': swarm size 0 is below 1"),
@@ -175,6 +180,7 @@ def _exit_status(argv: list[str]) -> int:
         return exc.code
 
 
+@pytest.mark.unit
 def test_other_configuration_in_the_folder_is_refused_and_untouched(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["experiment", *SMALL, "--workers", "1", "--out", str(out), *FAKE]) == 0
@@ -188,6 +194,7 @@ def test_other_configuration_in_the_folder_is_refused_and_untouched(tmp_path, ca
     assert snapshot(out) == before
 
 
+@pytest.mark.integration
 def test_foreign_folder_is_refused_in_a_subprocess(tmp_path):
     (tmp_path / "notes.md").write_text("mine")
     done = run_locus("exp1", "--out", str(tmp_path), *FAKE)
@@ -197,12 +204,14 @@ def test_foreign_folder_is_refused_in_a_subprocess(tmp_path):
     assert snapshot(tmp_path) == {"notes.md": b"mine"}
 
 
+@pytest.mark.integration
 def test_the_test_hook_is_not_advertised():
     done = run_locus("--help")
     assert done.returncode == 0 and "--trial-fn" not in done.stdout
     assert "--scheduler" in done.stdout and "--workers" in done.stdout
 
 
+@pytest.mark.integration
 def test_scheduler_option_runs_on_a_dask_cluster(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -216,6 +225,7 @@ def test_scheduler_option_runs_on_a_dask_cluster(tmp_path, capsys):
         map(repr, read_records(tmp_path / "local")))
 
 
+@pytest.mark.integration
 def test_a_small_real_experiment_end_to_end(tmp_path):
     """The real simulator through the installed command: every experiment, a few trials."""
     out = tmp_path / "real"

@@ -10,7 +10,9 @@ import tomllib
 
 import pytest
 
-from tests.test_cli_sim import LOCUS, run_locus
+from support.processes import LOCUS, run_locus
+
+pytestmark = pytest.mark.integration
 
 
 @pytest.mark.parametrize(

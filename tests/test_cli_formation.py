@@ -24,6 +24,7 @@ def run_json(capsys, *args: str) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.unit
 def test_json_document_has_slots_drones_and_failure_groups(capsys):
     doc = run_json(capsys, "--drones", "20", "--r-min", "3", "--r-max", "3",
                    "--fail", "0", "--fail", "3,7")
@@ -46,6 +47,7 @@ def test_json_document_has_slots_drones_and_failure_groups(capsys):
     assert {d["id"]: d["slot"] for d in second["drones"]}[19] == 0  # the root's new heir
 
 
+@pytest.mark.unit
 def test_longest_link_and_communication_range_warning(capsys):
     doc = run_json(capsys, "--drones", "20", "--r-min", "3", "--r-max", "3",
                    "--comm-range", "3.5")
@@ -61,6 +63,7 @@ def test_longest_link_and_communication_range_warning(capsys):
     assert "WARNING" not in capsys.readouterr().out
 
 
+@pytest.mark.unit
 def test_rotation_changes_positions_not_the_tree(capsys):
     base = run_json(capsys, "--drones", "12", "--r-min", "2", "--r-max", "3")
     turned = run_json(capsys, "--drones", "12", "--r-min", "2", "--r-max", "3",
@@ -70,6 +73,7 @@ def test_rotation_changes_positions_not_the_tree(capsys):
     assert turned["slots"][1]["y_m"] == pytest.approx(3.0)
 
 
+@pytest.mark.unit
 def test_text_output_lists_slots_moves_and_the_recovered_formation(capsys):
     assert main(["formation", "--drones", "10", "--r-min", "3", "--r-max", "3",
                  "--packing", "tight", "--fail", "0,1"]) == 0
@@ -80,6 +84,7 @@ def test_text_output_lists_slots_moves_and_the_recovered_formation(capsys):
     assert "heir" in out and "formation after recovery" in out
 
 
+@pytest.mark.unit
 def test_plot_is_written_and_never_overwritten_without_force(tmp_path, capsys):
     plot = tmp_path / "f.png"
     args = ["formation", "--drones", "20", "--r-min", "3", "--r-max", "3", "--fail", "0",
@@ -95,6 +100,7 @@ def test_plot_is_written_and_never_overwritten_without_force(tmp_path, capsys):
     assert plot.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -129,6 +135,7 @@ def test_bad_input_gets_one_line_and_a_nonzero_exit(args, message):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.integration
 def test_installed_console_script_prints_json():
     proc = run_locus("formation", "--drones", "7", "--r-min", "3", "--r-max", "3", "--json")
     assert proc.returncode == 0, proc.stderr

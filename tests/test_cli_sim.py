@@ -3,24 +3,18 @@
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
-from tests.interop_helpers import free_tcp_port_base as free_tcp_base
-from tests.interop_helpers import free_udp_port
+from support.loopback import free_tcp_port_base as free_tcp_base
+from support.loopback import free_udp_port
+from support.processes import LOCUS, run_locus
 
-LOCUS = shutil.which("locus") or str(Path(sys.executable).with_name("locus"))
-
-
-def run_locus(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([LOCUS, *args], capture_output=True, text=True, timeout=timeout)
+pytestmark = pytest.mark.integration
 
 
 @pytest.mark.parametrize(

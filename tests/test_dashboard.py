@@ -14,7 +14,7 @@ from pathlib import Path
 import aiohttp
 import numpy as np
 import pytest
-from interop_helpers import fly_short_survey
+from support.processes import fly_short_survey
 
 from gcs.cli import main
 from gcs.dashboard.live import LiveSource, event_kind
@@ -53,6 +53,7 @@ def replay_source(tlog: Path, clock=None) -> tuple[ReplaySource, object, list, l
 # --------------------------------------------------------------------------- addresses
 
 
+@pytest.mark.unit
 def test_bind_addresses():
     assert parse_bind(None) == ("127.0.0.1", 8765)
     assert parse_bind("0.0.0.0:9000") == ("0.0.0.0", 9000)
@@ -65,6 +66,7 @@ def test_bind_addresses():
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.10")
 
 
+@pytest.mark.integration
 def test_bad_dashboard_address_is_one_line_and_exit_2(capsys):
     assert main(["fly", "--sim", "2", "--dashboard", "nowhere:port"]) == 2
     err = capsys.readouterr().err
@@ -72,6 +74,7 @@ def test_bad_dashboard_address_is_one_line_and_exit_2(capsys):
     assert main(["replay", "missing.tlog", "--dashboard"]) == 2
 
 
+@pytest.mark.unit
 def test_event_kinds_of_the_flight_log():
     assert event_kind("lost: 3, 4") == "loss"
     assert event_kind("healed in 12.3 s") == "healed"
@@ -85,6 +88,7 @@ def test_event_kinds_of_the_flight_log():
 # --------------------------------------------------------------------------- replay source
 
 
+@pytest.mark.integration
 def test_replay_source_follows_the_reconstruction(flight):
     clock = FakeWallClock()
     src, rec, samples, tracks = replay_source(flight, clock)
@@ -159,6 +163,7 @@ async def _recv(ws, type_: str) -> dict:
     raise AssertionError("unreachable")
 
 
+@pytest.mark.integration
 def test_loopback_page_acts_and_gets_increments(flight):
     src, _rec, samples, _ = replay_source(flight)
 
@@ -201,6 +206,7 @@ def test_loopback_page_acts_and_gets_increments(flight):
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_other_address_needs_the_token_and_viewers_are_read_only(flight):
     src, *_ = replay_source(flight)
 
@@ -233,6 +239,7 @@ def test_other_address_needs_the_token_and_viewers_are_read_only(flight):
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_abort_and_kill_must_be_confirmed():
     async def go():
         server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20)
@@ -254,6 +261,7 @@ def test_abort_and_kill_must_be_confirmed():
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_port_in_use_is_one_clear_error():
     async def go():
         first = DashboardServer(LiveSource(), "127.0.0.1", 0)
@@ -272,6 +280,7 @@ def test_port_in_use_is_one_clear_error():
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_a_huge_log_shows_every_kth_reading_but_estimates_from_all(flight, monkeypatch):
     import gcs.dashboard.replay_source as rs
 
@@ -326,6 +335,7 @@ async def _try_pause(port: int, headers: dict, query: str = "") -> tuple[dict, d
         await session.close()
 
 
+@pytest.mark.integration
 def test_dns_rebinding_host_gets_no_actions_on_loopback():
     """A page of evil.example re-pointed at 127.0.0.1 sends its own name as Host and Origin."""
 
@@ -362,6 +372,7 @@ def test_dns_rebinding_host_gets_no_actions_on_loopback():
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_origin_must_match_host_on_the_websocket():
     async def go():
         src = RecordingLiveSource()
@@ -386,6 +397,7 @@ def test_origin_must_match_host_on_the_websocket():
     asyncio.run(go())
 
 
+@pytest.mark.integration
 def test_a_specific_bound_address_is_a_known_name_but_needs_the_token():
     server = DashboardServer(LiveSource(), "192.168.1.10", 8000)
     assert server.known_host("192.168.1.10:8000") and server.known_host("localhost:8000")

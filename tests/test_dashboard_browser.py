@@ -30,6 +30,8 @@ from gcs.replay import fast_messages, replay_file
 from gcs.replay_outputs import choose_origin, local_tables, read_run_truth
 from missions.geo import GlobalPoint, LocalFrame
 
+pytestmark = pytest.mark.interop
+
 ROOT = Path(__file__).resolve().parents[1]
 LOCUS = [sys.executable, "-m", "gcs.cli"]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -46,7 +48,7 @@ if sync_playwright is None or CHROMIUM is None:
     reason = "Playwright and Debian's chromium are needed (apt-get install chromium)"
     if REQUIRED:
         raise RuntimeError(f"LOCUS_REQUIRE_BROWSER=1 but {reason}")
-    pytestmark = pytest.mark.skip(reason=reason)
+    pytestmark = [pytestmark, pytest.mark.skip(reason=reason)]
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,8 @@ import pytest
 
 from gcs.display import Display
 
+pytestmark = pytest.mark.unit
+
 
 class Source:
     def headline(self):

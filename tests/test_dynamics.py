@@ -7,6 +7,8 @@ from hypothesis import strategies as st
 
 from mavlink_sim.dynamics import PointMass
 
+pytestmark = pytest.mark.unit
+
 body = PointMass(5.0, 2.5)
 
 

@@ -14,9 +14,9 @@ from pymavlink import mavutil
 from mavlink_sim import wire
 from mavlink_sim.links import LinkStats, _new_parser, parse_frames
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
-from tests.interop_helpers import free_tcp_port_base as free_tcp_base
-from tests.interop_helpers import free_udp_port
-from tests.vgcs import VirtualGcs
+from support.loopback import free_tcp_port_base as free_tcp_base
+from support.loopback import free_udp_port
+from support.vgcs import VirtualGcs
 
 M = wire.mavlink
 
@@ -55,6 +55,7 @@ def udp_swarm():
         gcs.close()
 
 
+@pytest.mark.integration
 def test_shared_udp_port_carries_every_vehicle_and_commands_reach_only_their_target(udp_swarm):
     swarm, gcs = udp_swarm(3)
     seen = set()
@@ -75,6 +76,7 @@ def test_shared_udp_port_carries_every_vehicle_and_commands_reach_only_their_tar
     assert swarm.vehicles[2].counters["received"] == 0
 
 
+@pytest.mark.integration
 def test_tcp_server_per_vehicle_like_sitl():
     base = free_tcp_base(2)
     swarm = Swarm(SwarmConfig(vehicles=2), clock=ScaledClock(5.0))
@@ -97,6 +99,7 @@ def test_tcp_server_per_vehicle_like_sitl():
         swarm.close()
 
 
+@pytest.mark.unit
 def test_signing_rejects_unsigned_and_wrongly_signed_frames_and_signs_its_own():
     key = bytes(range(32))
     wrong = bytes(reversed(range(32)))
@@ -124,6 +127,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_frames_and_signs_its_own():
     assert parse_frames(check, raw, LinkStats()) == []  # nothing verifies with another key
 
 
+@pytest.mark.unit
 def test_signing_counts_unsigned_and_bad_signatures_apart_over_every_tcp_client():
     """Real frames: unsigned, signed with another key, signed with ours, from two clients
     whose parsers feed one LinkStats (each client has its own codec)."""
@@ -150,6 +154,7 @@ def test_signing_counts_unsigned_and_bad_signatures_apart_over_every_tcp_client(
     assert (again.rejected_unsigned, again.rejected_bad_signature, again.bad_data) == (1, 1, 0)
 
 
+@pytest.mark.integration
 def test_signing_over_udp_counts_rejected_frames(udp_swarm):
     key = bytes(range(1, 33))
     swarm, gcs = udp_swarm(1, signing_key=key)
@@ -232,6 +237,7 @@ _FUZZ_TYPES = [
 ]
 
 
+@pytest.mark.statistical
 def test_fuzz_hundred_thousand_random_and_mutated_frames_never_stop_the_vehicle():
     rng = np.random.default_rng(2026)
     g = VirtualGcs(1, heartbeat=False)
@@ -280,6 +286,7 @@ def test_fuzz_hundred_thousand_random_and_mutated_frames_never_stop_the_vehicle(
     assert v.counters["received"] > 10_000
 
 
+@pytest.mark.integration
 def test_fuzz_over_the_real_udp_socket(udp_swarm):
     swarm, gcs = udp_swarm(1, speedup=2.0, gps_lock_s=0.0)
     assert wait_for(gcs, "HEARTBEAT") is not None

@@ -14,6 +14,8 @@ from mavlink_sim.experiments.grid import (
     plan_specs,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def test_probability_range_has_nine_values_per_decade():
     values = parse_probabilities("1e-1..1e-6")

@@ -19,7 +19,9 @@ from mavlink_sim.experiments.report import (
     success_onset,
 )
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
-from test_experiment_runner import fake_trials
+from support.trials import fake_trials
+
+pytestmark = pytest.mark.unit
 
 LABELS = {"LoCUS-heal": ("locus", "heal"), "LoCUS-none": ("locus", "none"),
           "LoCUS-freeze": ("locus", "freeze"), "MoBS": ("mobs", "-")}

@@ -1,18 +1,13 @@
 """Experiment runner: chunks, resume, worker independence, the process pool and Dask.
 
-The trial functions here are fakes (deterministic functions of the trial's seed): the
-orchestration is what is tested. They live at module level so worker processes can import
-them as ``test_experiment_runner:fake_trials``; other test modules use them too.
+The trial functions are fakes (deterministic functions of the trial's seed, in
+``support.trials``): the orchestration is what is tested.
 """
 
 from __future__ import annotations
 
-import math
-import os
 import time
-from dataclasses import fields
 
-import numpy as np
 import pytest
 
 from mavlink_sim.experiments.grid import define_experiments, plan_specs
@@ -25,55 +20,8 @@ from mavlink_sim.experiments.runner import (
     run_chunks,
 )
 from mavlink_sim.experiments.store import read_records
-from mavlink_sim.experiments.trials import SimConfig, TrialRecord, TrialSpec, trial_seed
-
-FAKE = "test_experiment_runner:fake_trials"
-SPEC_FIELDS = [f.name for f in fields(TrialSpec)]
-
-
-def fake_record(spec: TrialSpec, config: SimConfig) -> TrialRecord:
-    """A plausible, deterministic outcome drawn from the trial's own seed."""
-    rng = np.random.default_rng(trial_seed(spec))
-    p_loss = min(1.0, 3000 * spec.p_f + 30 * spec.p_p)
-    found = bool(rng.random() >= p_loss)
-    scale_s = 300.0 if spec.algorithm == "locus" else 200.0 + 40.0 * spec.n_drones
-    t_contact_s = float(rng.exponential(scale_s))
-    t_max_flux_s = t_contact_s + float(rng.exponential(scale_s / 2)) if found else math.nan
-    return TrialRecord(
-        **{name: getattr(spec, name) for name in SPEC_FIELDS},
-        found=found,
-        t_contact_s=t_contact_s,
-        t_max_flux_s=t_max_flux_s,
-        drones_lost=int(rng.integers(0, spec.n_drones + 1)),
-        heals=int(rng.integers(0, 5)),
-        healing_s=float(rng.random() * 60),
-        distance_m=float(rng.random() * 1000 * config.r_max_m),
-        end_reason="found" if found else "all lost",
-        source_x_m=float(rng.uniform(-100, 100)),
-        source_y_m=float(rng.uniform(-100, 100)),
-    )
-
-
-def fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
-    """Trial function with the signature of ``mavlink_sim.batch.run_trials``."""
-    return [fake_record(spec, config) for spec in specs]
-
-
-def slow_fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
-    """``fake_trials`` taking 50 ms per trial, so a run can be interrupted midway."""
-    time.sleep(0.05 * len(specs))
-    return fake_trials(specs, config)
-
-
-def gated_fake_trials(specs: list[TrialSpec], config: SimConfig) -> list[TrialRecord]:
-    """``fake_trials``, but the chunks of every point except point 0 wait until the file
-    named by ``$LOCUS_TEST_GATE`` exists (when it is set): a run that a test can interrupt
-    at a known place, however fast or slow the machine is."""
-    gate = os.environ.get("LOCUS_TEST_GATE")
-    if gate and any(s.point != 0 for s in specs):
-        while not os.path.exists(gate):
-            time.sleep(0.01)
-    return fake_trials(specs, config)
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord, TrialSpec
+from support.trials import FAKE, fake_trials
 
 
 class CountingTrials:
@@ -101,6 +49,7 @@ def sorted_rows(folder) -> list[str]:
     return sorted(repr(r) for r in read_records(folder))  # repr: nan compares equal
 
 
+@pytest.mark.unit
 def test_chunks_group_by_point_and_split_evenly():
     exp = define_experiments(["exp1"], trials=30, sizes=(2, 3))
     specs = plan_specs(exp, seed=0)
@@ -115,6 +64,7 @@ def test_chunks_group_by_point_and_split_evenly():
         make_chunks(specs, 0)
 
 
+@pytest.mark.unit
 def test_chunks_of_a_resumed_point_hold_only_its_missing_trials():
     specs = plan_specs(define_experiments(["exp1"], trials=100, sizes=(5,)), seed=0)
     missing = [s for s in specs if s.point == 1 and s.trial >= 40]
@@ -123,6 +73,7 @@ def test_chunks_of_a_resumed_point_hold_only_its_missing_trials():
     assert [c[0].trial for c in chunks] == [40, 60, 80]
 
 
+@pytest.mark.unit
 def test_resume_computes_only_the_missing_trials(tmp_path):
     exps, config = small_experiments(), SimConfig()
     interrupted = CountingTrials(interrupt_after_chunks=3)
@@ -149,6 +100,7 @@ def test_resume_computes_only_the_missing_trials(tmp_path):
     assert nothing.chunks == 0
 
 
+@pytest.mark.integration
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     exps, config = small_experiments(trials=6), SimConfig()
     for workers in (1, 2):
@@ -160,6 +112,7 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
         tmp_path / "w2" / "config.json").read_text()
 
 
+@pytest.mark.integration
 def test_pool_reports_every_chunk_once():
     specs = plan_specs(small_experiments(trials=3), seed=4)
     chunks = make_chunks(specs, 2)
@@ -168,6 +121,7 @@ def test_pool_reports_every_chunk_once():
     assert sorted(repr(r) for r in seen) == sorted(repr(r) for r in fake_trials(specs, SimConfig()))
 
 
+@pytest.mark.integration
 def test_dask_local_cluster_gives_the_same_results(tmp_path):
     distributed = pytest.importorskip("distributed")
     exps, config = small_experiments(trials=4), SimConfig()
@@ -183,6 +137,7 @@ def test_dask_local_cluster_gives_the_same_results(tmp_path):
     assert sorted_rows(tmp_path / "dask") == sorted_rows(tmp_path / "local")
 
 
+@pytest.mark.integration
 def test_unreachable_scheduler_is_one_clear_error():
     dask = pytest.importorskip("dask")
     chunks = make_chunks(plan_specs(small_experiments(trials=1), seed=0))
@@ -192,6 +147,7 @@ def test_unreachable_scheduler_is_one_clear_error():
                        on_chunk=lambda records: None)
 
 
+@pytest.mark.unit
 def test_trial_function_by_import_path():
     assert load_trial_fn(FAKE) is fake_trials
     for bad, message in (("no_colon", "module:function"), ("no_such_module_xyz:f", "cannot load"),
@@ -201,6 +157,7 @@ def test_trial_function_by_import_path():
             load_trial_fn(bad)
 
 
+@pytest.mark.unit
 def test_records_that_do_not_match_their_chunk_are_refused():
     specs = plan_specs(small_experiments(trials=2), seed=0)[:2]
     assert [r.trial for r in run_chunk(FAKE, specs, SimConfig())] == [0, 1]
@@ -210,12 +167,14 @@ def test_records_that_do_not_match_their_chunk_are_refused():
         run_chunk(lambda s, c: fake_trials(s[:1], c), specs, SimConfig())
 
 
+@pytest.mark.unit
 def test_bad_trial_function_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(RunnerError):
         ExperimentRun(tmp_path / "out", small_experiments(), SimConfig(), trial_fn="nope:f")
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.unit
 def test_config_records_the_effective_configuration(tmp_path):
     import json
 
@@ -267,6 +226,7 @@ def _kill_leftovers(processes) -> None:
             pass
 
 
+@pytest.mark.integration
 def test_sigkilled_locus_experiment_leaves_no_process_behind(tmp_path):
     """The real command, two workers busy with real trials; kill -9; every child exits."""
     import subprocess
@@ -324,6 +284,7 @@ time.sleep(600)
 """
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("how", ["prctl", "fallback"])
 def test_die_with_parent_ends_a_process_whose_parent_is_killed(how):
     import subprocess

@@ -9,7 +9,9 @@ import pytest
 from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
 from mavlink_sim.experiments.store import ResultStore, StoreError, read_records
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
-from test_experiment_runner import fake_trials
+from support.trials import fake_trials
+
+pytestmark = pytest.mark.unit
 
 CONFIG = {"seed": 0, "experiments": ["exp3"], "sim": {"r_min_m": 3.0}}
 

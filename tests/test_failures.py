@@ -16,6 +16,8 @@ from mavlink_sim.failures import (
     sample_failure_tick,
 )
 
+pytestmark = pytest.mark.unit
+
 probabilities = st.floats(0.0, 1.0)
 readings = st.floats(0.0, 1.0)
 

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 
 from gcs.config import load_config
@@ -25,6 +26,8 @@ from gcs.display import Display
 from gcs.session import SimSetup, run_flight
 from mavlink_sim import wire
 from missions.locus.survey import Phase
+
+pytestmark = pytest.mark.integration
 
 M = wire.mavlink
 SPEEDUP = 10.0
@@ -222,7 +225,7 @@ def test_unsigned_frames_are_rejected_and_a_forged_heartbeat_cannot_keep_a_lost_
 
 
 def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tlog_replays(tmp_path):
-    from tests.interop_helpers import free_udp_port
+    from support.loopback import free_udp_port
 
     gcs_port, watch_port = free_udp_port(), free_udp_port()
     watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)

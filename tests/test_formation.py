@@ -6,6 +6,8 @@ import pytest
 
 from missions.locus import Formation, FormationError, MoveReason, SlotLayout
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture
 def argos2020():

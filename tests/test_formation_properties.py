@@ -4,11 +4,14 @@ sequences of single and simultaneous failures, insertions and rebalances."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist
 
 from missions.locus import Formation, Move, Packing, SlotLayout
+
+pytestmark = pytest.mark.unit
 
 PROFILE = settings(
     max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow]

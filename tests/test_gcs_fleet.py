@@ -19,7 +19,8 @@ from gcs.link import Link
 from gcs.tlog import TlogWriter
 from mavlink_sim.wire import CopterMode
 from missions.geo import GlobalPoint
-from tests.gcs_fakes import FakeVehicle, M, emulator, fleet_on, free_udp_port, run, until
+from support.fakes import FakeVehicle, M, emulator, fleet_on, run, until
+from support.loopback import free_udp_port
 
 # isort: split
 from pymavlink import mavutil  # after mavlink_sim.wire: it selects MAVLink 2 at import
@@ -28,6 +29,7 @@ UNKNOWN_CMD = 31999  # not a command ArduCopter (or the emulator) knows
 
 
 # ---------------------------------------------------------------------------- LinkMonitor
+@pytest.mark.unit
 def test_link_monitor_goes_stale_then_lost_and_back():
     mon = LinkMonitor(10.0, stale_s=2.5, lost_s=5.0)
     assert mon.state is LinkState.CONNECTED
@@ -44,12 +46,14 @@ def test_link_monitor_goes_stale_then_lost_and_back():
     assert mon.heartbeat(103.6) is LinkState.CONNECTED
 
 
+@pytest.mark.unit
 def test_link_monitor_can_skip_straight_to_lost_and_never_revives_without_a_heartbeat():
     mon = LinkMonitor(0.0, stale_s=1.0, lost_s=2.0)
     assert mon.update(7.0) is LinkState.LOST
     assert mon.update(0.5) is None and mon.state is LinkState.LOST  # time alone never reconnects
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("stale, lost", [(0.0, 5.0), (-1.0, 5.0), (5.0, 5.0), (6.0, 5.0)])
 def test_link_monitor_and_fleet_refuse_bad_thresholds(stale, lost):
     with pytest.raises(ValueError):
@@ -59,6 +63,7 @@ def test_link_monitor_and_fleet_refuse_bad_thresholds(stale, lost):
 
 
 # ---------------------------------------------------------------------------- discovery
+@pytest.mark.integration
 def test_discovery_ignores_gcs_heartbeats_and_other_components():
     async def main():
         port = free_udp_port()
@@ -89,6 +94,7 @@ def test_discovery_ignores_gcs_heartbeats_and_other_components():
     run(main())
 
 
+@pytest.mark.integration
 def test_duplicate_system_id_from_a_second_emulator_is_refused(caplog):
     far = GlobalPoint(-33.8688, 151.2093, 50.0)  # the impostor stands on another continent
 
@@ -119,6 +125,7 @@ def test_duplicate_system_id_from_a_second_emulator_is_refused(caplog):
     assert errors and "duplicate system id 1" in errors[0]
 
 
+@pytest.mark.integration
 def test_duplicate_fake_vehicle_cannot_change_the_first_vehicles_state(caplog):
     async def main():
         port = free_udp_port()
@@ -154,6 +161,7 @@ def test_duplicate_fake_vehicle_cannot_change_the_first_vehicles_state(caplog):
 
 
 # ---------------------------------------------------------------------------- link states
+@pytest.mark.integration
 def test_link_states_follow_the_injected_clock():
     """Speed-up 10: STALE 2.5 and LOST 5 *simulated* seconds after the last heartbeat."""
 
@@ -205,6 +213,7 @@ def test_link_states_follow_the_injected_clock():
 
 
 # ---------------------------------------------------------------------------- commands
+@pytest.mark.integration
 def test_commands_against_the_emulator():
     async def main():
         port = free_udp_port()
@@ -244,6 +253,7 @@ def test_commands_against_the_emulator():
     run(main())
 
 
+@pytest.mark.integration
 def test_command_times_out_after_every_retry():
     async def main():
         port = free_udp_port()
@@ -267,6 +277,7 @@ def test_command_times_out_after_every_retry():
     assert took >= sum(0.5 * RETRY_BACKOFF ** k for k in range(4)) - 1e-6
 
 
+@pytest.mark.integration
 def test_command_retried_after_a_lost_first_try_is_accepted():
     def second_time_lucky(fake, msg):
         if msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_DO_SET_HOME and msg.confirmation >= 1:
@@ -287,6 +298,7 @@ def test_command_retried_after_a_lost_first_try_is_accepted():
     assert tries == [0, 1]
 
 
+@pytest.mark.integration
 def test_an_acknowledged_mode_change_that_never_shows_is_not_verified():
     def yes_but_no(fake, msg):
         if msg.get_type() == "COMMAND_LONG":
@@ -315,6 +327,7 @@ def test_an_acknowledged_mode_change_that_never_shows_is_not_verified():
 
 
 # ---------------------------------------------------------------------------- forwarding
+@pytest.mark.integration
 def test_forwarding_to_another_gcs_and_relaying_its_commands(tmp_path):
     """The wiring of ``run_flight(forward=...)``: vehicle traffic goes raw to the forward
     link, and what the forwarded GCS sends goes back to the vehicle links."""
@@ -381,6 +394,7 @@ def test_forwarding_to_another_gcs_and_relaying_its_commands(tmp_path):
     assert [m.command for m in relayed] == [M.MAV_CMD_REQUEST_MESSAGE]  # the relayed command is on record
 
 
+@pytest.mark.integration
 def test_forwarding_to_a_gcs_that_connects_to_us_with_the_same_sysid():
     """``--forward udpin:...``: QGroundControl (sysid 255, like us) connects and is served."""
     from gcs.session import _relay_back
@@ -411,6 +425,7 @@ def test_forwarding_to_a_gcs_that_connects_to_us_with_the_same_sysid():
     run(main())
 
 
+@pytest.mark.integration
 def test_stream_requests_lost_on_a_lossy_radio_are_asked_again_until_acknowledged():
     gps = M.MAVLINK_MSG_ID_GPS_RAW_INT
 

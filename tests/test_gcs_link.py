@@ -20,16 +20,8 @@ from gcs.link import Link, LinkError, parse_link_url
 from gcs.tlog import TlogWriter
 from mavlink_sim import wire
 from mavlink_sim.wire import CopterMode
-from tests.gcs_fakes import (
-    FakeVehicle,
-    M,
-    emulator,
-    fleet_on,
-    free_tcp_port_base,
-    free_udp_port,
-    run,
-    until,
-)
+from support.fakes import FakeVehicle, M, emulator, fleet_on, run, until
+from support.loopback import free_tcp_port_base, free_udp_port
 
 # isort: split
 from pymavlink import mavutil  # after mavlink_sim.wire: it selects MAVLink 2 at import
@@ -61,6 +53,7 @@ def param_request(target: int, name: str = "SYSID_THISMAV"):
 
 
 # ---------------------------------------------------------------------------- URLs
+@pytest.mark.unit
 @pytest.mark.parametrize("url, expected", [
     ("udpin:0.0.0.0:14550", ("udpin", "0.0.0.0", 14550)),
     ("udpin::14550", ("udpin", "0.0.0.0", 14550)),
@@ -78,6 +71,7 @@ def test_parse_link_url_accepts_the_pymavlink_forms(url, expected):
     assert parse_link_url(url) == expected
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("url, says", [
     ("", "expected one of"),
     ("14550", "expected one of"),
@@ -102,6 +96,7 @@ def test_parse_link_url_rejects_bad_forms_in_one_line(url, says):
         Link(url, ScaledClock(), lambda *_: None)
 
 
+@pytest.mark.integration
 def test_a_port_in_use_is_a_link_error():
     async def main():
         port = free_udp_port()
@@ -119,6 +114,7 @@ def test_a_port_in_use_is_a_link_error():
 
 
 # ---------------------------------------------------------------------------- UDP
+@pytest.mark.integration
 def test_udpin_hears_several_emulated_vehicles_on_one_socket():
     async def main():
         port = free_udp_port()
@@ -143,6 +139,7 @@ def test_udpin_hears_several_emulated_vehicles_on_one_socket():
     run(main())
 
 
+@pytest.mark.integration
 def test_udpin_sends_a_targeted_message_only_to_that_peer():
     async def main():
         port = free_udp_port()
@@ -179,6 +176,7 @@ def test_udpin_sends_a_targeted_message_only_to_that_peer():
     run(main())
 
 
+@pytest.mark.integration
 def test_udpout_talks_to_its_fixed_address():
     async def main():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as far:
@@ -202,6 +200,7 @@ def test_udpout_talks_to_its_fixed_address():
 
 
 # ---------------------------------------------------------------------------- TCP
+@pytest.mark.integration
 def test_tcp_one_link_per_emulated_vehicle_like_sitl():
     async def main():
         base = free_tcp_port_base(2)
@@ -225,6 +224,7 @@ def test_tcp_one_link_per_emulated_vehicle_like_sitl():
     run(main())
 
 
+@pytest.mark.integration
 def test_tcpin_accepts_a_pymavlink_client():
     async def main():
         port = free_tcp_port_base()
@@ -258,6 +258,7 @@ def test_tcpin_accepts_a_pymavlink_client():
 
 
 # ---------------------------------------------------------------------------- serial
+@pytest.mark.integration
 def test_serial_over_a_pseudo_terminal(caplog):
     async def main():
         master, slave = os.openpty()
@@ -292,6 +293,7 @@ def test_serial_over_a_pseudo_terminal(caplog):
     assert not caplog.records  # a normal close is not a "serial read failed"
 
 
+@pytest.mark.integration
 def test_serial_bad_device_is_a_link_error():
     async def main():
         link = Link("serial:/dev/no-such-radio:57600", ScaledClock(), lambda *_: None)
@@ -303,6 +305,7 @@ def test_serial_bad_device_is_a_link_error():
 
 
 # ---------------------------------------------------------------------------- signing
+@pytest.mark.integration
 def test_signing_accepts_signed_frames_and_counts_the_rest(tmp_path):
     async def main():
         port = free_udp_port()
@@ -340,6 +343,7 @@ def test_signing_accepts_signed_frames_and_counts_the_rest(tmp_path):
     run(main())
 
 
+@pytest.mark.integration
 def test_signing_on_tcpin_counts_rejections_of_every_client():
     async def main():
         port = free_tcp_port_base()
@@ -371,6 +375,7 @@ def test_signing_on_tcpin_counts_rejections_of_every_client():
 
 
 # ---------------------------------------------------------------------------- tlog
+@pytest.mark.integration
 def test_tlog_records_every_frame_in_and_out(tmp_path):
     path = tmp_path / "flight.tlog"
     start = 1_700_000_000.0
@@ -408,6 +413,7 @@ def test_tlog_records_every_frame_in_and_out(tmp_path):
     assert stamps == sorted(stamps) and start <= stamps[0] and stamps[-1] < start + 10
 
 
+@pytest.mark.unit
 def test_tlog_refuses_an_existing_file(tmp_path):
     path = tmp_path / "old.tlog"
     path.write_bytes(b"precious")
@@ -416,6 +422,7 @@ def test_tlog_refuses_an_existing_file(tmp_path):
     assert path.read_bytes() == b"precious"
 
 
+@pytest.mark.integration
 def test_tlog_flushes_within_a_second(tmp_path):
     path = tmp_path / "live.tlog"
     frame = wire.pack(heartbeat(), wire.new_codec(1, 1))

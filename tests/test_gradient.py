@@ -13,6 +13,8 @@ from scipy import stats
 
 from missions.gradient import FitIssue, PlaneFit, ReadingWindow, fit_plane, gradient_step
 
+pytestmark = pytest.mark.unit
+
 coefficients = st.floats(-100.0, 100.0, allow_nan=False)
 
 

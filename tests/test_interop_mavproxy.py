@@ -18,33 +18,25 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, stop_process, wait_for
+from support.loopback import free_tcp_port_base, free_udp_port, running_swarm, wait_for
+from support.processes import mavproxy_script as _mavproxy
+from support.processes import stop_process
 from pymavlink import mavutil
 
 from mavlink_sim.autopilot import DEFAULT_PARAMS
 from mavlink_sim.wire import CopterMode
 
+pytestmark = pytest.mark.interop
+
 M = mavutil.mavlink
 SPEEDUP = 5.0
-
-
-def _mavproxy() -> str:
-    exe = Path(sys.executable).with_name("mavproxy.py")
-    if exe.exists():
-        return str(exe)
-    found = shutil.which("mavproxy.py")
-    if found is None:
-        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
-    return found
 
 
 def _printed_rel_alts_mm(text: str) -> list[int]:

@@ -22,9 +22,11 @@ import threading
 
 import pytest
 
+pytestmark = pytest.mark.interop
+
 mavsdk = pytest.importorskip("mavsdk")
 
-from interop_helpers import free_udp_port, running_swarm, wait_for
+from support.loopback import free_udp_port, running_swarm, wait_for
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
 from mavsdk.plugins.action.action import Action
 from mavsdk.plugins.mission.mission import Mission, MissionPlan

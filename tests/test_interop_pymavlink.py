@@ -13,11 +13,13 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_udp_port, running_swarm, wait_for
+from support.loopback import free_udp_port, running_swarm, wait_for
 from pymavlink import mavutil
 
 from mavlink_sim.autopilot import DEFAULT_PARAMS
 from mavlink_sim.wire import CopterMode
+
+pytestmark = pytest.mark.interop
 
 M = mavutil.mavlink
 SPEEDUP = 10.0

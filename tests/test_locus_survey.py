@@ -22,6 +22,8 @@ from missions.protocol import (
     TakeOff,
 )
 
+pytestmark = pytest.mark.unit
+
 
 class Driver:
     """Answers commands at once: drones teleport to targets, readings come from ``field``."""

@@ -25,6 +25,8 @@ from gcs.config import (
 from mavlink_sim.wire import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.survey import LocusConfig
 
+pytestmark = pytest.mark.unit
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "examples" / "mission.toml"
 
 

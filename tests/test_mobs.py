@@ -112,6 +112,7 @@ def mode(survey: MobsSurvey) -> Mode:
 # --- spokes ------------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_start_takes_off_every_drone() -> None:
     survey = MobsSurvey(MobsConfig(altitude_m=12.0), np.random.default_rng(0), [4, 2, 9])
     (takeoff,) = survey.start(0.0)
@@ -121,6 +122,7 @@ def test_start_takes_off_every_drone() -> None:
         survey.start(1.0)
 
 
+@pytest.mark.unit
 def test_arrivals_are_answered_with_sample() -> None:
     survey = MobsSurvey(MobsConfig(), np.random.default_rng(0), [4, 2, 9])
     survey.start(0.0)
@@ -128,6 +130,7 @@ def test_arrivals_are_answered_with_sample() -> None:
     assert isinstance(sample, Sample) and sample.drones.tolist() == [9, 4]
 
 
+@pytest.mark.unit
 def test_spokes_are_1_m_hops_at_golden_headings() -> None:
     headings_rad = np.array([0.0, 1.0, 4.0])
     survey = MobsSurvey(
@@ -148,6 +151,7 @@ def test_spokes_are_1_m_hops_at_golden_headings() -> None:
     np.testing.assert_array_equal(survey.spoke_positions, 30)
 
 
+@pytest.mark.unit
 def test_default_headings_are_seeded_and_uniform() -> None:
     a = MobsSurvey(MobsConfig(), np.random.default_rng(3), np.arange(2000))
     b = MobsSurvey(MobsConfig(), np.random.default_rng(3), np.arange(2000))
@@ -161,6 +165,7 @@ def test_default_headings_are_seeded_and_uniform() -> None:
 # --- moth mode ---------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_contact_switches_to_moth_and_climbs_a_monotone_field_straight() -> None:
     heading_rad = math.atan2(4.0, 3.0)
     unit = np.array([0.6, 0.8])
@@ -179,6 +184,7 @@ def test_contact_switches_to_moth_and_climbs_a_monotone_field_straight() -> None
     assert rng.random() == np.random.default_rng(11).random()  # not a single draw
 
 
+@pytest.mark.unit
 def test_equal_reading_draws_a_new_direction() -> None:
     survey = one_drone(seed=5)
     for value in (0.0, 0.0):
@@ -190,6 +196,7 @@ def test_equal_reading_draws_a_new_direction() -> None:
     np.testing.assert_allclose(target_m - (here_m + (1.0, 0.0)), expected)
 
 
+@pytest.mark.unit
 def test_contact_at_the_centre_draws_a_direction() -> None:
     survey = one_drone(seed=8, moth_step_m=2.0)
     target_m = cycle(survey, 7, 0.5)  # the take-off reading, at the centre
@@ -197,6 +204,7 @@ def test_contact_at_the_centre_draws_a_direction() -> None:
     np.testing.assert_allclose(target_m, 2.0 * random_directions(SharedStream(np.random.default_rng(8)), [0])[0])
 
 
+@pytest.mark.unit
 def test_five_consecutive_zeros_revert_to_the_centre_then_the_next_spoke() -> None:
     survey = one_drone(heading_rad=0.5, spoke_points=10)
     spokes = GoldenSpokes((0.0, 0.0), 0.5, n_points=10)
@@ -215,6 +223,7 @@ def test_five_consecutive_zeros_revert_to_the_centre_then_the_next_spoke() -> No
     np.testing.assert_allclose(cycle(survey, 7, 0.0), spokes.spoke_waypoints(1)[1])
 
 
+@pytest.mark.unit
 def test_a_later_contact_enters_moth_mode_again() -> None:
     survey = one_drone(heading_rad=0.0, spoke_points=10)
     cycle(survey, 7, 0.0)
@@ -229,6 +238,7 @@ def test_a_later_contact_enters_moth_mode_again() -> None:
     np.testing.assert_allclose(target_m, 2 * here_m)  # outward again: 1 m on from 1 m out
 
 
+@pytest.mark.unit
 def test_non_zero_reading_resets_the_zero_count() -> None:
     survey = one_drone()
     cycle(survey, 7, 0.4)
@@ -241,6 +251,7 @@ def test_non_zero_reading_resets_the_zero_count() -> None:
     assert mode(survey) is Mode.SPOKE
 
 
+@pytest.mark.unit
 def test_threshold_in_ppm() -> None:
     survey = one_drone(contact_threshold=425.0)
     for value in (421.0, 424.9):  # background: spoke search goes on
@@ -254,6 +265,7 @@ def test_threshold_in_ppm() -> None:
     assert mode(survey) is Mode.SPOKE
 
 
+@pytest.mark.unit
 @given(
     values=st.lists(st.sampled_from([0.0, 0.001, 0.005, 0.01, 0.2, 0.2, 0.5]), max_size=60),
     seed=st.integers(0, 2**32),
@@ -289,6 +301,7 @@ def test_modes_follow_the_rules(values: list[float], seed: int) -> None:
 # --- losses, returns, bad input ----------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_lost_drones_get_no_further_commands() -> None:
     survey = MobsSurvey(MobsConfig(), np.random.default_rng(1), np.arange(6))
     trace = run(survey, ring_field, cycles=30, lose_at={10: [1, 4]})
@@ -300,6 +313,7 @@ def test_lost_drones_get_no_further_commands() -> None:
     assert survey.handle(Readings(31.0, np.array([4]), np.zeros((1, 2)), np.ones(1))) == []
 
 
+@pytest.mark.unit
 def test_returns_resume_where_the_drone_left_off() -> None:
     survey = MobsSurvey(MobsConfig(), np.random.default_rng(1), [1, 2, 3])
     survey.handle(Losses(0.0, np.array([3])))  # lost before take-off
@@ -314,6 +328,7 @@ def test_returns_resume_where_the_drone_left_off() -> None:
     assert survey.alive.all()
 
 
+@pytest.mark.unit
 def test_out_of_turn_observations_are_ignored() -> None:
     survey = MobsSurvey(MobsConfig(), np.random.default_rng(1), [1, 2])
     assert survey.handle(Arrivals(0.0, np.array([1]), np.zeros((1, 3)))) == []  # not started
@@ -326,6 +341,7 @@ def test_out_of_turn_observations_are_ignored() -> None:
     assert survey.handle(Readings(2.0, np.array([2]), np.zeros((1, 2)), np.zeros(1))) == []
 
 
+@pytest.mark.unit
 def test_unknown_or_repeated_ids_raise() -> None:
     survey = MobsSurvey(MobsConfig(), np.random.default_rng(1), [10, 20, 30])
     survey.start(0.0)
@@ -345,6 +361,7 @@ def test_unknown_or_repeated_ids_raise() -> None:
 # --- determinism and batching ------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_runs_are_reproducible_by_seed() -> None:
     def trace(seed: int) -> np.ndarray:
         survey = MobsSurvey(MobsConfig(), np.random.default_rng(seed), np.arange(50))
@@ -354,6 +371,7 @@ def test_runs_are_reproducible_by_seed() -> None:
     assert not np.array_equal(trace(11), trace(12), equal_nan=True)
 
 
+@pytest.mark.statistical
 def test_a_batch_of_2000_decides_as_batches_of_one() -> None:
     def survey() -> MobsSurvey:
         return MobsSurvey(MobsConfig(spoke_points=8), np.random.default_rng(2020), np.arange(2000))

@@ -13,6 +13,8 @@ from gcs.outputs import CSV_FIELDS, FILE_NAMES, summary_text, write_run_folder
 from gcs.record import Co2Sample, FlightRecord, FormationSnapshot, HealEpisode, TrackPoint
 from missions.geo import GlobalPoint, LocalFrame
 
+pytestmark = pytest.mark.unit
+
 ORIGIN = (37.7510, 14.9934, 2900.0)  # Etna-ish
 SYSIDS = [1, 2, 3]
 STARTED = 1_718_000_000.25

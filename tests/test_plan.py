@@ -33,6 +33,8 @@ from gcs.plan_formats import (
 )
 from missions.geo import GlobalPoint
 
+pytestmark = pytest.mark.unit
+
 M = mavutil.mavlink
 HOME = GlobalPoint(37.7510, 14.9934, 2900.0)
 BASE = ["plan", "--home", "37.7510,14.9934,2900", "--drones", "10", "--r-min", "3",

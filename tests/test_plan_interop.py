@@ -21,13 +21,17 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import free_tcp_port_base, free_udp_port, running_swarm, stop_process, wait_for
+from support.loopback import free_tcp_port_base, free_udp_port, running_swarm, wait_for
+from support.processes import mavproxy_script as _mavproxy
+from support.processes import stop_process
 
 from gcs.cli.plan import write_outputs
 from gcs.plan import Fence, FenceZone, PlanRequest, build_plan
 from gcs.plan_formats import fence_items, mission_items, rally_items
 from mavlink_sim.wire import mavlink as M
 from missions.geo import GlobalPoint
+
+pytestmark = pytest.mark.interop
 
 
 def _plan(tmp_path: Path, home: GlobalPoint, zones: tuple[FenceZone, ...] = ()):
@@ -64,12 +68,6 @@ def _run_mavproxy(tmp_path: Path, base: int, script: str, done, what: str) -> st
     finally:
         stop_process(proc)
     return out_txt.read_text()
-
-
-def _mavproxy() -> str:
-    from test_interop_mavproxy import _mavproxy as find
-
-    return find()
 
 
 def test_mavproxy_loads_and_uploads_a_waypoint_file(tmp_path):

@@ -10,6 +10,8 @@ from scipy import stats
 
 from mavlink_sim.plume import THRESHOLD, Co2Sensor, GaussianPlume, NormalisedPlume
 
+pytestmark = pytest.mark.unit
+
 SMOOTH = NormalisedPlume()
 PERTURBED = NormalisedPlume(perturbed=True)
 

@@ -31,13 +31,8 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from interop_helpers import (
-    fly_short_survey,
-    free_tcp_port_base,
-    running_swarm,
-    stop_process,
-    wait_for,
-)
+from support.loopback import free_tcp_port_base, running_swarm, wait_for
+from support.processes import fly_short_survey, stop_process
 from pymavlink import mavutil
 
 from gcs.cli import main
@@ -165,6 +160,7 @@ def _check_against_pymavlink(path: Path) -> dict:
     return want
 
 
+@pytest.mark.integration
 def test_own_flight_matches_pymavlink_count_and_finds_the_heir(own_flight):
     want = _check_against_pymavlink(own_flight)
     assert sorted(want) == [1, 2, 3]
@@ -186,6 +182,7 @@ def test_own_flight_matches_pymavlink_count_and_finds_the_heir(own_flight):
     assert heals[0]["recovery_s"] is not None and 0 < heals[0]["recovery_s"] < 60
 
 
+@pytest.mark.interop
 def test_mavproxy_log_matches_pymavlink_count(mavproxy_flight):
     want = _check_against_pymavlink(mavproxy_flight)
     assert list(want) == [1]
@@ -197,6 +194,7 @@ def test_mavproxy_log_matches_pymavlink_count(mavproxy_flight):
     assert "MAV_CMD_NAV_TAKEOFF" in {c[4] for c in rec.commands}
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("path", _third_party(), ids=lambda p: p.name)
 def test_third_party_logs_match_pymavlink_count(path):
     _check_against_pymavlink(path)
@@ -236,6 +234,7 @@ def _same_reconstruction(path: Path, **window) -> list:
     return fast
 
 
+@pytest.mark.interop
 def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
     for path in [own_flight, mavproxy_flight, *_third_party()]:
         assert _same_messages(path) > 0
@@ -258,6 +257,7 @@ def _same_flight(seg_rec, one) -> None:
     assert [t for t, _ in seg_rec.losses] == pytest.approx([t for t, _ in one.losses], abs=1e-5)
 
 
+@pytest.mark.integration
 def test_restamped_copies_are_one_segment_each_on_both_paths(own_flight, tmp_path):
     """Copies end to end, time running on: each vehicle's time_boot_ms restarts (it
     "reboots"), so each copy is its own segment, the same flight again, on both paths."""
@@ -283,6 +283,7 @@ def _records(path: Path) -> list[bytes]:
     return [struct.pack(">Q", s) + bytes(f) for s, _, f in scan_tlog(path)]
 
 
+@pytest.mark.integration
 def test_a_log_concatenated_with_itself_is_two_segments_never_merged(own_flight, tmp_path, capsys):
     """`cat a.tlog a.tlog`: time goes back at the join. Two segments, each the flight."""
     twice = tmp_path / "twice.tlog"
@@ -324,6 +325,7 @@ def test_a_log_concatenated_with_itself_is_two_segments_never_merged(own_flight,
     assert "has 2 segments" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_copies_after_a_long_silence_are_separate_segments(own_flight, tmp_path):
     """Time runs on but the recorder was silent for longer than the gap: a new session."""
     records = [(s, f) for s, _, f in scan_tlog(own_flight)]
@@ -340,6 +342,7 @@ def test_copies_after_a_long_silence_are_separate_segments(own_flight, tmp_path)
         _same_flight(seg.rec, one)
 
 
+@pytest.mark.integration
 def test_a_time_reversed_log_is_never_merged(own_flight, tmp_path, capsys):
     """Records in reverse order, and the flight's two halves swapped."""
     records = _records(own_flight)
@@ -366,6 +369,7 @@ def test_a_time_reversed_log_is_never_merged(own_flight, tmp_path, capsys):
     assert sum(kept) <= total and min(kept) > 0
 
 
+@pytest.mark.interop
 @pytest.mark.parametrize("msgid", [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                    M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_HEARTBEAT])
 def test_vectorised_payloads_equal_pymavlink(own_flight, mavproxy_flight, msgid):
@@ -389,6 +393,7 @@ def test_vectorised_payloads_equal_pymavlink(own_flight, mavproxy_flight, msgid)
                 assert repr(value) == repr(theirs), (path.name, name, field)
 
 
+@pytest.mark.integration
 def test_reconstruction_does_not_depend_on_how_the_log_is_cut(own_flight):
     """Small chunks (samples in many blocks), and pymavlink messages fed one by one through
     the same Replay, leave the same reconstruction and the same fleet state."""
@@ -411,6 +416,7 @@ def test_reconstruction_does_not_depend_on_how_the_log_is_cut(own_flight):
         assert list(v.positions) == list(w.positions) and len(v.positions) > 100
 
 
+@pytest.mark.unit
 def test_nearest_position_is_the_fleets():
     """The vectorised pairing picks what VehicleState.position_at would (the oldest of
     equally near positions among the last 200), sorted or not."""
@@ -428,6 +434,7 @@ def test_nearest_position_is_the_fleets():
             assert v.position_at(w)[0] == g  # the index, carried as "lat"
 
 
+@pytest.mark.unit
 def test_table_reads_like_a_list_of_tuples():
     t = Table(SAMPLE_COLUMNS)
     assert len(t) == 0 and not t and list(t) == [] and t.array().shape == (0, 6)
@@ -448,6 +455,7 @@ def test_table_reads_like_a_list_of_tuples():
     assert other == t and t.array()[0, 1] == pytest.approx(35.195006)
 
 
+@pytest.mark.unit
 def test_table_spills_to_disk_and_reads_the_same(monkeypatch):
     import gcs.replay as replay_mod
 
@@ -477,6 +485,7 @@ def test_table_spills_to_disk_and_reads_the_same(monkeypatch):
     assert len(t) == 0 and t._file is None
 
 
+@pytest.mark.integration
 def test_spilled_replay_gives_the_same_outputs(own_flight, monkeypatch):
     """Tables spilled to disk, read a few rows at a time and merged in small chunks: the
     same reconstruction, rows, summary and heir moves as all in memory."""
@@ -513,6 +522,7 @@ def _kept_rows(rec) -> int:
     return len(rec.targets) + sum(len(v.samples) + len(v.track) for v in rec.vehicles.values())
 
 
+@pytest.mark.integration
 def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
     """Four times the log (read in the same small chunks) costs less than 80 bytes per extra
     row kept (28 per sample, 1 Hz track point or guided target, and the commands sent): no
@@ -561,6 +571,7 @@ def _steady_flight(path: Path, seconds: int, copies: int = 1) -> Path:
     return path
 
 
+@pytest.mark.unit
 def test_memory_is_flat_for_the_whole_analysis(tmp_path, monkeypatch, capsys):
     """`locus replay --json --out DIR` with the plume fit: the tables spill beyond their
     budget and every output reads them a chunk at a time, so four times the log (four times
@@ -618,6 +629,7 @@ def _replay_cli(path: Path, capsys, *extra) -> tuple[int, dict | None, str]:
     return code, (json.loads(out) if out.strip() else None), err
 
 
+@pytest.mark.integration
 def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     data = own_flight.read_bytes()
     clean = ScanStats()
@@ -666,6 +678,7 @@ def test_damaged_copies_replay_and_report(own_flight, tmp_path, capsys):
     assert code == 0 and s["damage"]["skipped_bytes"] >= 4000 and s["frames"] == n
 
 
+@pytest.mark.integration
 def test_a_cut_inside_the_last_header_is_a_truncated_tail(own_flight, tmp_path):
     data = own_flight.read_bytes()
     frames = list(scan_tlog(own_flight))
@@ -679,6 +692,7 @@ def test_a_cut_inside_the_last_header_is_a_truncated_tail(own_flight, tmp_path):
         assert st.truncated_tail_bytes == keep and st.damage[0][2] == "truncated record at the end"
 
 
+@pytest.mark.unit
 def test_unreadable_and_missing_files(tmp_path, capsys):
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
@@ -696,6 +710,7 @@ def test_unreadable_and_missing_files(tmp_path, capsys):
 # --------------------------------------------------------------------------- outputs
 
 
+@pytest.mark.integration
 def test_json_summary_schema_and_files(own_flight, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["replay", str(own_flight), "--json", "--out", str(out), "--bootstrap", "10"]) == 0
@@ -735,6 +750,7 @@ def test_json_summary_schema_and_files(own_flight, tmp_path, capsys):
     assert "not empty" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_window(own_flight, capsys):
     code, s, _ = _replay_cli(own_flight, capsys, "--from", "20", "--to", "30")
     assert code == 0
@@ -745,6 +761,7 @@ def test_window(own_flight, capsys):
 # --------------------------------------------------------------------------- play
 
 
+@pytest.mark.integration
 def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -785,6 +802,7 @@ def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
     assert any(m is not None and m.get_type() == "HEARTBEAT" for m in msgs)
 
 
+@pytest.mark.integration
 def test_play_paces_each_segment_of_a_joined_log(own_flight, tmp_path):
     """`cat a.tlog a.tlog` re-sent: the second copy at its own pace after the first, not in
     a burst where time goes back (a virtual clock: nothing waits)."""
@@ -812,6 +830,7 @@ def test_play_paces_each_segment_of_a_joined_log(own_flight, tmp_path):
 # --------------------------------------------------------------------------- plume fit
 
 
+@pytest.mark.unit
 def test_plume_fit_recovers_the_emulator_plume(monkeypatch):
     import numpy as np
 

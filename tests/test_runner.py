@@ -31,7 +31,9 @@ from missions.protocol import (
     TakeOff,
     ids,
 )
-from tests.runner_fakes import ORIGIN, FakeFleet, run_virtual
+from support.vtime import ORIGIN, FakeFleet, run_virtual
+
+pytestmark = pytest.mark.unit
 
 
 class Walk:

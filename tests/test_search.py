@@ -23,6 +23,8 @@ from missions.search import (
     spoke_waypoints_m,
 )
 
+pytestmark = pytest.mark.unit
+
 coordinates = st.floats(-1e4, 1e4, allow_nan=False)
 centres = st.tuples(coordinates, coordinates)
 

@@ -12,6 +12,8 @@ from gcs.segments import BACK_TOLERANCE_S, BOOT_BACK_TOLERANCE_MS, GAP_S, Segmen
 from gcs.tlog import scan_batches, scan_tlog
 from mavlink_sim.wire import mavlink as M
 
+pytestmark = pytest.mark.unit
+
 T0_US = 1_700_000_000_000_000
 
 

@@ -7,6 +7,8 @@ import pytest
 
 from missions.locus import FormationError, Packing, SlotLayout, level_size
 
+pytestmark = pytest.mark.unit
+
 
 def test_paper_packing_for_the_papers_setting():
     # The authors' code produced 11 at level 2 through rounding; the exact rule gives 12.

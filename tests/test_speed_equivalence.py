@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict
 
 import numpy as np
+import pytest
 
 from mavlink_sim import batch
 from mavlink_sim.batch import _NEVER, BatchSim, run_trials
@@ -74,6 +75,7 @@ def reference_fit(xy_m, values, collinear_rtol=1e-6, zero_rtol=1e-9):
                     (float(slope[0]), float(slope[1])), n, issue)
 
 
+@pytest.mark.unit
 def test_fit_plane_is_bit_identical_to_the_reference():
     rng = np.random.default_rng(5)
     for t in range(3000):
@@ -89,6 +91,7 @@ def test_fit_plane_is_bit_identical_to_the_reference():
         assert repr(fit_plane(xy, v)) == repr(reference_fit(xy, v))
 
 
+@pytest.mark.unit
 def test_reading_window_keeps_the_newest_readings_in_order():
     rng = np.random.default_rng(2)
     cap = 7
@@ -106,6 +109,7 @@ def test_reading_window_keeps_the_newest_readings_in_order():
             kept = kept[-cap:]
 
 
+@pytest.mark.unit
 def test_fit_of_a_window_is_bit_identical_to_the_reference():
     """The survey's fit of its window (three columns centred at once, bounds instead of
     exact maxima where they decide nothing) against the reference."""
@@ -129,6 +133,7 @@ def test_fit_of_a_window_is_bit_identical_to_the_reference():
         assert repr(_fit(xy, v)) == expected
 
 
+@pytest.mark.unit
 def test_reading_window_view_is_its_ordered_copy():
     rng = np.random.default_rng(4)
     window = ReadingWindow(6)
@@ -151,6 +156,7 @@ def reference_normalised(d_m, c_m, perturbed):
     return out
 
 
+@pytest.mark.unit
 def test_plume_readings_are_bit_identical_to_the_reference():
     rng = np.random.default_rng(6)
     edges = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-200, PLUME_LENGTH_M,
@@ -171,6 +177,7 @@ def test_plume_readings_are_bit_identical_to_the_reference():
             assert normalised_value_at(rel, perturbed).tobytes() == expected.tobytes()
 
 
+@pytest.mark.unit
 def test_hop_durations_are_bit_identical_to_the_formula():
     body = PointMass(5.0, 2.5)  # full speed after 10 m
     rng = np.random.default_rng(2)
@@ -191,6 +198,7 @@ def reference_spoke_waypoints(centre_m, heading_rad, position, n_points, spacing
         (r_m * np.cos(heading), r_m * np.sin(heading)), axis=-1)
 
 
+@pytest.mark.unit
 def test_spoke_waypoints_are_bit_identical_to_the_reference():
     rng = np.random.default_rng(3)
     for _ in range(300):
@@ -229,6 +237,7 @@ class _PlainSim(BatchSim):
         self._draw_candidates(lanes, np.full(len(lanes), tick))  # one-drone draws as arrays
 
 
+@pytest.mark.statistical
 def test_simulator_shortcuts_do_not_change_any_record(monkeypatch):
     specs = [TrialSpec("eq", point, k, 4, algorithm, healing, n, plume, p_f, p_p)
              for point, (n, plume, p_f, p_p) in enumerate(
@@ -245,6 +254,7 @@ def test_simulator_shortcuts_do_not_change_any_record(monkeypatch):
     assert sum(r["found"] for r in fast) >= len(specs) // 2  # the trials do find maxima
 
 
+@pytest.mark.unit
 def test_trial_seeds_are_the_children_of_the_trial_seed():
     for spec in (TrialSpec("exp3", 4, 7, 11, "locus", "heal", 20, "smooth"),
                  TrialSpec("x", 0, 0, 0, "mobs", "-", 1, "perturbed")):
@@ -253,6 +263,7 @@ def test_trial_seeds_are_the_children_of_the_trial_seed():
             assert made.generate_state(8).tolist() == spawned.generate_state(8).tolist()
 
 
+@pytest.mark.unit
 def test_one_drone_failure_draws_match_the_array_ones():
     class Idle:
         def start(self, t_s):

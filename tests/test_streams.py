@@ -1,8 +1,11 @@
 """Per-drone random streams: a drone's numbers do not depend on who else draws."""
 
 import numpy as np
+import pytest
 
 from missions.streams import DroneStreams, SharedStream, as_random_source
+
+pytestmark = pytest.mark.unit
 
 
 def test_each_row_reads_its_own_generator_whatever_the_batching():

@@ -16,12 +16,11 @@ from gcs.clock import ScaledClock
 from gcs.fleet import Fleet
 from gcs.link import Link
 from mavlink_sim import wire
-from tests.interop_helpers import free_tcp_port_base, free_udp_port, running_swarm
+from support.loopback import running_swarm
 
 M = wire.mavlink
 
-__all__ = ["FakeVehicle", "M", "emulator", "fleet_on", "free_tcp_port_base", "free_udp_port", "run",
-           "until"]
+__all__ = ["FakeVehicle", "M", "emulator", "fleet_on", "run", "until"]
 
 
 def run(coro, timeout_s: float = 30.0):

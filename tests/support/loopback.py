@@ -1,40 +1,21 @@
-"""Shared plumbing for the interoperability tests: free ports, a running swarm, waiting,
-and a short recorded flight of our own ground station.
+"""Real sockets on 127.0.0.1: free ports, the emulator serving them from a thread, polling.
 
-The interop tests drive the emulator (:mod:`mavlink_sim`) with real third-party clients
-(MAVSDK, MAVProxy, pymavlink) over real sockets on 127.0.0.1. Nothing here is a mock: it
-only finds free ports, starts and stops the swarm in a background thread, and polls.
+The integration and interop tests drive the emulator (:mod:`mavlink_sim`) with our ground
+station or with real third-party clients (MAVSDK, MAVProxy, pymavlink) over real sockets on
+127.0.0.1. Nothing here is a mock: it only finds free ports, starts and stops the swarm in a
+background thread, and polls.
 """
 
 from __future__ import annotations
 
 import contextlib
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 from mavlink_sim.swarm import ScaledClock, Swarm, SwarmConfig
 
-__all__ = ["fly_short_survey", "free_tcp_port_base", "free_udp_port", "running_swarm", "stop_process",
-           "wait_for"]
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def fly_short_survey(out: Path) -> Path:
-    """``locus fly`` a 3-vehicle emulated survey into ``out`` (about 10 s); vehicle 1, the
-    formation's root, fails at 40 s so a heir flies. It ends by its time limit (80 s), so
-    ``locus fly`` exits 3 (flown, maximum not found). Returns its tlog."""
-    res = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "3", "--speedup", "20", "--quiet",
-                          "--out", str(out), "--fail", "1@40", "--set", "mission.max_duration_s=80"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
-    if res.returncode != 3 or not (out / "summary.json").exists():
-        raise AssertionError(f"the short survey did not fly to its time limit (exit {res.returncode}): "
-                             f"{res.stderr.strip()[-500:]}")
-    return out / "flight.tlog"
+__all__ = ["free_tcp_port_base", "free_udp_port", "running_swarm", "wait_for"]
 
 
 def free_udp_port() -> int:
@@ -99,12 +80,3 @@ def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, poll_
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(poll_s)
 
-
-def stop_process(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
-    """SIGTERM, then SIGKILL if it has not exited within ``timeout_s``."""
-    proc.terminate()
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
