@@ -3,7 +3,7 @@
 * ``unit``: unit and contract tests in virtual time; no sockets, no child processes.
 * ``integration``: real sockets on 127.0.0.1 and real processes, emulated flights.
 * ``interop``: third-party clients against the emulator (MAVProxy, MAVSDK, Chromium).
-* ``statistical``: seeded statistical and experiment-scale checks (many trials).
+* ``statistical``: seeded statistical and scale checks (many trials, large logs, fuzz corpora).
 
 A module says ``pytestmark = pytest.mark.<tier>``; a module that mixes tiers marks its
 tests one by one. Collection fails, naming the file, when a test has no tier or several,

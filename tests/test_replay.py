@@ -571,7 +571,7 @@ def _steady_flight(path: Path, seconds: int, copies: int = 1) -> Path:
     return path
 
 
-@pytest.mark.unit
+@pytest.mark.statistical
 def test_memory_is_flat_for_the_whole_analysis(tmp_path, monkeypatch, capsys):
     """`locus replay --json --out DIR` with the plume fit: the tables spill beyond their
     budget and every output reads them a chunk at a time, so four times the log (four times
@@ -830,7 +830,7 @@ def test_play_paces_each_segment_of_a_joined_log(own_flight, tmp_path):
 # --------------------------------------------------------------------------- plume fit
 
 
-@pytest.mark.unit
+@pytest.mark.statistical
 def test_plume_fit_recovers_the_emulator_plume(monkeypatch):
     import numpy as np
 
