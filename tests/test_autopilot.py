@@ -6,10 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from support.vgcs import VirtualGcs
 
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, NormalisedPlume
-from tests.vgcs import VirtualGcs
+
+pytestmark = pytest.mark.unit
 
 M = wire.mavlink
 Mode = wire.CopterMode

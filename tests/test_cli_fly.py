@@ -9,8 +9,9 @@ import time
 import tomllib
 
 import pytest
+from support.processes import LOCUS, run_locus
 
-from tests.test_cli_sim import LOCUS, run_locus
+pytestmark = pytest.mark.integration
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,6 @@
 """The flight core (gcs/core.py) alone, in virtual time: no sockets, no asyncio, no clock.
 
-A :class:`tests.runner_fakes.ScriptedFleet` steps it; every observation and command passes
+A :class:`support.vtime.ScriptedFleet` steps it; every observation and command passes
 its recorder; a fresh strategy fed the recorded observations says the same."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from support.vtime import ORIGIN, ScriptedFleet
 
 from gcs.core import CoreSettings, Event, FlightCore, SetMode, rebuild
 from gcs.record import FlightRecord
@@ -29,7 +30,8 @@ from missions.protocol import (
     ids,
 )
 from missions.strategies import StrategyConfig, build_strategy
-from tests.runner_fakes import ORIGIN, ScriptedFleet
+
+pytestmark = pytest.mark.unit
 
 SYSIDS = [1, 2, 3, 4, 5]
 

@@ -22,9 +22,10 @@ import threading
 
 import pytest
 
+pytestmark = pytest.mark.interop
+
 mavsdk = pytest.importorskip("mavsdk")
 
-from interop_helpers import free_udp_port, running_swarm, wait_for
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
 from mavsdk.plugins.action.action import Action
 from mavsdk.plugins.mission.mission import Mission, MissionPlan
@@ -33,6 +34,7 @@ from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem
 from mavsdk.plugins.mission_raw.mission_raw import MissionRaw
 from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
+from support.loopback import free_udp_port, running_swarm, wait_for
 
 from mavlink_sim.wire import CopterMode
 from mavlink_sim.wire import mavlink as M

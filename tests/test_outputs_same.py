@@ -1,7 +1,7 @@
 """A live flight and the replay of its tlog write the same files, with the same rows.
 
 One short emulated survey is flown with ``locus fly`` (3 vehicles, the root lost at 40 s;
-:func:`interop_helpers.fly_short_survey`), then its ``flight.tlog`` is replayed with
+:func:`support.processes.fly_short_survey`), then its ``flight.tlog`` is replayed with
 ``locus replay --out``. The two folders are compared as a user of other tools would read
 them: the file set, the CSV headers and rows (``csv`` module), the GeoJSON features
 (``json``; RFC 7946 [lon, lat] order), the KML placemarks (``xml.etree``), the summary.
@@ -18,10 +18,12 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from interop_helpers import fly_short_survey
+from support.processes import fly_short_survey
 
 from gcs.cli import main
 from gcs.outputs import FILE_NAMES
+
+pytestmark = pytest.mark.integration
 
 KML = {"k": "http://www.opengis.net/kml/2.2"}
 # what a run folder holds beside the outputs: the log itself and the emulator's output

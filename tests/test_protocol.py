@@ -17,6 +17,8 @@ from locus_mavlink.parser import FrameParser, LinkStats, ParseCounts
 from locus_mavlink.payloads import FastDecoder, decode_payloads, payload_dtype
 from locus_mavlink.tlog import ScanStats, record, split_records
 
+pytestmark = pytest.mark.unit
+
 KEY = bytes(range(32))
 OTHER_KEY = bytes(reversed(range(32)))
 

@@ -1,5 +1,5 @@
 """The mission runner in virtual time: what it says at the end, kill, retries on a lossy radio,
-the GCS failsafe it sets. A fake fleet (tests/runner_fakes.py), no sockets, no wall clock."""
+the GCS failsafe it sets. A fake fleet (tests/support/vtime.py), no sockets, no wall clock."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import asyncio
 
 import numpy as np
 import pytest
+from support.vtime import ORIGIN, FakeFleet, run_virtual
 
 from gcs.fleet import CommandResult
 from gcs.record import FlightRecord
@@ -32,7 +33,8 @@ from missions.protocol import (
     TakeOff,
     ids,
 )
-from tests.runner_fakes import ORIGIN, FakeFleet, run_virtual
+
+pytestmark = pytest.mark.unit
 
 
 class Walk:

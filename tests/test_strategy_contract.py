@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.vtime import ORIGIN, ScriptedFleet
 
 from gcs.core import CoreSettings, FlightCore
 from gcs.record import FlightRecord
@@ -25,7 +26,8 @@ from missions.protocol import (
     StrategyStatus,
 )
 from missions.strategies import StrategyConfig, build_strategy
-from tests.runner_fakes import ORIGIN, ScriptedFleet
+
+pytestmark = pytest.mark.unit
 
 N = 5
 SOURCE = (14.0, 9.0)
