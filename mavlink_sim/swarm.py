@@ -150,9 +150,9 @@ class SwarmConfig:
     signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
-        if not self.vehicles >= 1:
+        if not 1 <= self.vehicles:
             raise ValueError(f"need at least one vehicle, got {self.vehicles}")
-        if not self.first_sysid >= 1 or self.first_sysid + self.vehicles - 1 > 254:
+        if not 1 <= self.first_sysid or self.first_sysid + self.vehicles - 1 > 254:
             raise ValueError(
                 f"system ids {self.first_sysid}..{self.first_sysid + self.vehicles - 1} "
                 "must lie within 1..254"

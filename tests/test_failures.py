@@ -180,7 +180,7 @@ def test_in_plume_failure_ticks_match_the_reference():
     doubled = sample_failure_tick(doubled_model.p_per_tick(READINGS), np.random.default_rng(4))
     for group, r in enumerate([0.1, 0.5, 1.0]):
         p = float(MODEL.p_per_tick(r))
-        mine = group == GROUPS
+        mine = GROUPS == group
         assert np.isfinite(reference[mine]).all()
         assert_means_agree(reference[mine], sampled[mine], p)
         assert same_distribution_p_value(reference[mine], sampled[mine], p) > 0.001
@@ -196,7 +196,7 @@ def test_fails_within_matches_the_reference_over_a_hover(n_ticks):
     sampled = fails_within(p, n_ticks, np.random.default_rng(6))
     assert grouped_p_value(reference, sampled, GROUPS) > 0.001
     for group in range(3):
-        mine = group == GROUPS
+        mine = GROUPS == group
         expected = fails_within_probability(p[mine][0], n_ticks)
         standard_error = math.sqrt(expected * (1 - expected) / mine.sum())
         for sample in (reference, sampled):

@@ -739,7 +739,7 @@ def test_window(own_flight, capsys):
     code, s, _ = _replay_cli(own_flight, capsys, "--from", "20", "--to", "30")
     assert code == 0
     assert s["duration_s"] == pytest.approx(10, abs=0.5)
-    assert all(v["first_s"] >= 20 - 1e-6 and v["last_s"] <= 30 + 1e-6 for v in s["vehicles"])
+    assert all(20 - 1e-6 <= v["first_s"] and v["last_s"] <= 30 + 1e-6 for v in s["vehicles"])
 
 
 # --------------------------------------------------------------------------- play
