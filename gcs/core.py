@@ -233,6 +233,10 @@ class FlightCore:
         self._vehicles: dict[int, VehicleSnapshot] = {}
         self._actions: list[Action] = []
         self._takeoff_alt_m = 0.0
+        # After a resume: drones flown back to their last target without telling the
+        # strategy (it believes them there), and those whose reading is taken once there.
+        self._reposition: set[int] = set()
+        self._resample: set[int] = set()
 
     # ------------------------------------------------------------------ queries
     @property
@@ -278,6 +282,52 @@ class FlightCore:
             self._move_event(after.last_move)
         self._execute(commands)
         return commands
+
+    def resume(self, t_s: float, *, lost, outstanding: list[Command], last_targets: dict[int, np.ndarray],
+               takeoff_alt_m: float) -> list[Action]:
+        """Carry on a mission whose strategy was rebuilt from its journal (``locus fly
+        --resume``), instead of :meth:`start`.
+
+        Args:
+            t_s: the mission time now.
+            lost: drones the strategy already knows are lost.
+            outstanding: the commands the strategy still waits on (each drone's latest
+                ``GoTo``/``TakeOff`` not arrived, readings not given;
+                :func:`gcs.journal.resume_point`): carried out again, as if just given.
+            last_targets: each drone's latest target (local metres), arrived or not.
+            takeoff_alt_m: the survey's take-off altitude.
+
+        Every other live drone is flown back to its latest target (the strategy believes it
+        there: its own failsafe may have taken it away), and a reading the strategy waits
+        for is taken once the drone is back there, never on the way.
+        """
+        self._t = t_s
+        self.lost |= {int(d) for d in lost}
+        self._takeoff_alt_m = takeoff_alt_m
+        st = self.strategy.status()
+        self._waypoint = st.waypoints
+        self._moves = st.moves
+        if st.phase == "healing":  # the episode the journal left open goes on
+            open_ = [h for h in self.record.heals if h.end_s is None]
+            self._heal = open_[-1] if open_ else HealEpisode(t_s)
+            if not open_:
+                self.record.heals.append(self._heal)
+        samples = [c for c in outstanding if isinstance(c, Sample)]
+        self._execute([c for c in outstanding if not isinstance(c, Sample)])
+        started = {int(a.sysid) for a in self._actions if isinstance(a, StartTakeOff)}
+        back = []
+        for sid in self.live():
+            if sid in self.targets or sid in started or sid not in last_targets:
+                continue
+            self.targets[sid] = np.asarray(last_targets[sid], dtype=float).copy()
+            self._reposition.add(sid)
+            back.append((sid, self.targets[sid]))
+        self._send(back)
+        for cmd in samples:
+            for sid in cmd.drones.tolist():
+                if int(sid) not in self.lost:  # read once back (or at the next step: no target)
+                    self._resample.add(int(sid))
+        return self._take_actions()
 
     # ------------------------------------------------------------------ between steps
     def mark_lost(self, sysid: int) -> bool:
@@ -376,6 +426,8 @@ class FlightCore:
             for sid in lost:
                 self.targets.pop(sid, None)
                 self._awaiting_sample.pop(sid, None)
+                self._reposition.discard(sid)
+                self._resample.discard(sid)
                 self.record.losses.append((t, sid))
             self._actions.append(Event(f"lost: {', '.join(map(str, lost))}"))
             self._feed(Losses(t, ids(lost)))
@@ -390,6 +442,10 @@ class FlightCore:
                 continue
             xyz = self.position(sid)
             if xyz is not None and np.linalg.norm(xyz - target) <= self.settings.acceptance_m:
+                if sid in self._reposition:  # back where the strategy believes it: not news
+                    self._reposition.discard(sid)
+                    del self.targets[sid]
+                    continue
                 arrived_now.append(sid)
             elif t - self._sent_at.get(sid, -math.inf) >= self.settings.retarget_s:
                 resend.append((sid, target))
@@ -400,6 +456,12 @@ class FlightCore:
                 self.targets.pop(sid, None)
             xyz = np.array([self.position(s) for s in ready])
             self._feed(Arrivals(t, ids(ready), xyz))
+        # readings the strategy waited for when the ground station stopped: once back there
+        for sid in [d for d in self._resample if d not in self._reposition]:
+            self._resample.discard(sid)
+            v = self._vehicles.get(sid)
+            if v is not None and sid not in self.lost:
+                self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), t)
         # samples
         if self._awaiting_sample:
             got, timed_out = [], []

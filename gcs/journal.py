@@ -19,7 +19,9 @@ Format (JSON lines, one object per line, UTF-8; the first line is the header):
   strategy and reconnect to the vehicles. Extra keys are kept and ignored.
 * ``{"k": "start", "n": 0, "t_s": t, "cmds": [...], "unix_s": u}``: ``strategy.start(t)``;
   ``unix_s`` is the flight clock's Unix time at mission time 0 (the tlog's timestamps are on
-  the same clock, so a replay can put the journal's times on the log's).
+  the same clock, so a replay can put the journal's times on the log's), ``clock_s`` its
+  reading then (with an emulator's shared clock, a restarted ground station reads the same
+  clock and knows the mission time exactly).
 * ``{"k": "obs", "n": i, "obs": {...}, "cmds": [...]}``: ``strategy.handle(obs)`` and
   the commands it returned (see :func:`encode_observation`, :func:`encode_command`).
 * ``{"k": "note", "t_s": t, "what": ..., ...}``: what the driver did that the strategy did
@@ -74,6 +76,7 @@ __all__ = [
     "JournalData",
     "JournalError",
     "JournalWriter",
+    "JournalRecorder",
     "JournalledStrategy",
     "ResumePoint",
     "decisions",
@@ -317,6 +320,8 @@ class JournalEntry:
     t_s: float
     obs: Observation | None
     commands: list[dict]  # as recorded (encoded), for comparison
+    unix_s: float | None = None  # the start's: the flight clock's Unix time at mission time 0
+    clock_s: float | None = None  # the start's: the flight clock's reading at mission time 0
 
 
 @dataclass
@@ -388,7 +393,9 @@ def read_journal(path: str | Path) -> JournalData:
         try:
             if kind == "start":
                 data.entries.append(JournalEntry(int(rec["n"]), "start", float(rec["t_s"]),
-                                                 None, list(rec["cmds"])))
+                                                 None, list(rec["cmds"]),
+                                                 float(rec["unix_s"]) if "unix_s" in rec else None,
+                                                 float(rec["clock_s"]) if "clock_s" in rec else None))
             elif kind == "obs":
                 obs = decode_observation(rec["obs"])
                 data.entries.append(JournalEntry(int(rec["n"]), "obs", float(obs.t_s), obs,
@@ -432,6 +439,30 @@ def replay_into(strategy: Any, data: JournalData, *, verify: bool = True) -> int
 
 def _kinds(cmds: list[dict]) -> str:
     return "[" + ", ".join(c.get("type", "?") for c in cmds) + "]" if cmds else "nothing"
+
+
+class JournalRecorder:
+    """The flight core's recorder (:class:`gcs.core.Recorder`) writing to a journal: the
+    observation the core gives the strategy, then the commands it got back, as one record;
+    commands with no observation before them are the start (at ``start_t_s``, with
+    ``start_fields`` such as the clock's ``unix_s``)."""
+
+    def __init__(self, writer: JournalWriter, *, start_t_s: float = 0.0, **start_fields: Any) -> None:
+        self.writer = writer
+        self.start_t_s = start_t_s
+        self.start_fields = start_fields
+        self._obs: Observation | None = None
+
+    def observed(self, obs: Observation) -> None:
+        self._obs = obs
+
+    def commanded(self, commands: list[Command]) -> None:
+        obs, self._obs = self._obs, None
+        if obs is None:
+            fields = {k: (v() if callable(v) else v) for k, v in self.start_fields.items()}
+            self.writer.started(self.start_t_s, commands, **fields)
+        else:
+            self.writer.observed(obs, commands)
 
 
 class JournalledStrategy:
@@ -489,6 +520,8 @@ class ResumePoint:
     outstanding: list[Command]
     done: MissionDone | None
     ended: bool
+    last_targets: dict[int, np.ndarray] = field(default_factory=dict)
+    """Each drone's latest ``GoTo`` target, arrived or not (local metres)."""
 
 
 def resume_point(data: JournalData) -> ResumePoint:
@@ -498,6 +531,7 @@ def resume_point(data: JournalData) -> ResumePoint:
     target: dict[int, tuple[int, Command]] = {}
     sample: dict[int, int] = {}
     done: MissionDone | None = None
+    last_targets: dict[int, np.ndarray] = {}
     seq = 0
     for e in data.entries:
         obs = e.obs
@@ -518,8 +552,10 @@ def resume_point(data: JournalData) -> ResumePoint:
             cmd = decode_command(raw)
             seq += 1
             if isinstance(cmd, (GoTo, TakeOff)):
-                for d in cmd.drones.tolist():
+                for i, d in enumerate(cmd.drones.tolist()):
                     target[d] = (seq, cmd)
+                    if isinstance(cmd, GoTo):
+                        last_targets[d] = np.asarray(cmd.xyz_m[i], dtype=float)
             elif isinstance(cmd, Sample):
                 for d in cmd.drones.tolist():
                     sample[d] = seq
@@ -545,15 +581,11 @@ def resume_point(data: JournalData) -> ResumePoint:
     for k, drones in by_sample.items():
         outstanding.append((k, Sample(np.asarray(sorted(drones), dtype=np.int64))))
     outstanding.sort(key=lambda kc: kc[0])
-    return ResumePoint(data.last_t_s, lost, [c for _, c in outstanding], done, data.end is not None)
+    return ResumePoint(data.last_t_s, lost, [c for _, c in outstanding], done, data.end is not None,
+                       last_targets)
 
 
 # ------------------------------------------------------------------ what was decided
-
-
-def _phase_name(strategy: Any) -> str:
-    phase = getattr(strategy, "phase", None)
-    return str(getattr(phase, "value", phase or ""))
 
 
 def decisions(strategy: Any, data: JournalData) -> dict:
@@ -563,17 +595,16 @@ def decisions(strategy: Any, data: JournalData) -> dict:
 
     Returns:
         ``{"losses": [{"t_s", "sysid"}], "moves": [{"t_s", "sysid", "reason", "from_slot",
-        "to_slot", "path_m", "loss", "arrived_s"}], "heals": [{"start_s", "end_s",
+        "to_slot", "loss", "arrived_s"}], "heals": [{"start_s", "end_s",
         "duration_s", "lost", "moves"}]}`` (times in mission seconds; ``loss`` is the latest
         loss before the move, ``arrived_s`` the last arrival of the mover before its move
         was over).
     """
-    vehicle_ids = getattr(strategy, "vehicle_ids", None)
     losses: list[dict] = []
     moves: list[dict] = []
     heals: list[dict] = []
     heal: dict | None = None
-    last_move = None
+    seen_moves = 0
     current: dict | None = None
 
     def close_move() -> None:
@@ -583,29 +614,27 @@ def decisions(strategy: Any, data: JournalData) -> dict:
             current = None
 
     for e in data.entries:
-        before = _phase_name(strategy)
+        before = strategy.status().phase
         got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
         if [encode_command(c) for c in got] != e.commands:
             raise JournalError(f"{data.path}: entry {e.n} does not replay; the strategy is not "
                                f"the one that flew")
-        after = _phase_name(strategy)
+        status = strategy.status()
+        after = status.phase
         obs = e.obs
         if isinstance(obs, Losses):
             losses.extend({"t_s": obs.t_s, "sysid": int(d)} for d in obs.drones.tolist())
         if isinstance(obs, Arrivals) and current is not None and current["sysid"] in obs.drones.tolist():
             current["arrived_s"] = obs.t_s
-        move = getattr(strategy, "last_move", None)
-        if move is not None and move is not last_move:
-            last_move = move
+        move = status.last_move
+        if status.moves != seen_moves and move is not None:
+            seen_moves = status.moves
             close_move()
-            sysid = int(vehicle_ids[move.drone]) if vehicle_ids is not None else int(move.drone)
-            current = {"t_s": e.t_s, "sysid": sysid,
-                       "reason": str(getattr(move.reason, "value", move.reason)),
+            current = {"t_s": e.t_s, "sysid": int(move.drone), "reason": move.reason,
                        "from_slot": move.from_slot, "to_slot": move.to_slot,
-                       "path_m": move.path_m,
                        "loss": dict(losses[-1]) if losses else None, "arrived_s": None}
             if heal is not None:
-                heal["moves"].append(sysid)
+                heal["moves"].append(int(move.drone))
         if before != after:
             if after == "healing" and heal is None:
                 last_end = max((h["end_s"] or 0.0 for h in heals), default=-math.inf)

@@ -72,7 +72,7 @@ from locus_mavlink.codec import mavlink as M
 from missions.geo import LocalFrame
 from missions.protocol import Strategy
 
-__all__ = ["FS_GCS_TIMEOUT_MAX_S", "FS_GCS_TIMEOUT_MIN_S", "RETRYABLE", "MissionRunner",
+__all__ = ["FS_GCS_TIMEOUT_MAX_S", "FS_GCS_TIMEOUT_MIN_S", "RETRYABLE", "MissionRunner", "Resumption",
            "PreflightSettings", "RetryPolicy", "RunnerSettings", "fs_gcs_timeout", "preflight",
            "preflight_params", "retry"]
 
@@ -243,6 +243,29 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
 
     results = await asyncio.gather(*(one(k, s) for k, s in enumerate(sysids)))
     return dict(zip(sysids, results))
+
+
+@dataclass
+class Resumption:
+    """How a restarted ground station carries on a journalled mission (``fly --resume``).
+
+    Attributes:
+        t0_clock: the flight clock's reading at mission time 0 (the mission time carries
+            on: the journal's last time plus the time the ground station was away).
+        lost: drones the strategy already knows are lost.
+        outstanding: the commands the strategy still waits on (:func:`gcs.journal.resume_point`).
+        last_targets: each drone's latest target, local metres.
+        takeoff_alt_m: the survey's take-off altitude.
+        missing: vehicles of the survey found out of it at the restart (not heard, landed),
+            with the reason: reported to the strategy as lost, so the swarm heals around them.
+    """
+
+    t0_clock: float
+    lost: set[int]
+    outstanding: list
+    last_targets: dict[int, np.ndarray]
+    takeoff_alt_m: float
+    missing: dict[int, str]
 
 
 class MissionRunner:
@@ -417,8 +440,9 @@ class MissionRunner:
             self._kill_done.set()
 
     # ------------------------------------------------------------------ flying
-    async def fly(self) -> FlightRecord:
-        """Fly the survey to its end and bring the swarm down; returns the record.
+    async def fly(self, resume: Resumption | None = None) -> FlightRecord:
+        """Fly the survey to its end and bring the swarm down; returns the record. With
+        ``resume``, carry on a mission rebuilt from its journal instead of starting one.
 
         Everything the flight starts runs in one task group: a task that crashes cancels
         the flight and its exception comes out of here (several at once: an ExceptionGroup)."""
@@ -426,7 +450,7 @@ class MissionRunner:
             async with asyncio.TaskGroup() as group:
                 self._group = group
                 try:
-                    return await self._fly()
+                    return await self._fly(resume)
                 finally:
                     for t in list(self._tasks):
                         t.cancel()
@@ -436,13 +460,16 @@ class MissionRunner:
                 raise eg.exceptions[0] from None
             raise
 
-    async def _fly(self) -> FlightRecord:
+    async def _fly(self, resume: Resumption | None) -> FlightRecord:
         rec = self.record
         rec.sysids = list(self.sysids)
-        rec.started_unix_s = self.clock.unix_s()
-        self.t0 = self.clock.now()
-        self.core.see(self._snapshot(0.0))
-        self._run(self.core.start(0.0))
+        if resume is None:
+            rec.started_unix_s = self.clock.unix_s()
+            self.t0 = self.clock.now()
+            self.core.see(self._snapshot(0.0))
+            self._run(self.core.start(0.0))
+        else:
+            self._take_over(resume)
         s = self.settings
         while self.core.done is None and self._aborted is None:
             try:
@@ -483,6 +510,40 @@ class MissionRunner:
         rec.outcome, rec.outcome_reason = judge(rec)
         self.on_event(f"outcome: {rec.outcome} ({rec.outcome_reason})")
         return rec
+
+    def _take_over(self, r: Resumption) -> None:
+        """The restart: the mission clock carries on from ``r.t0_clock``; the vehicles found out
+        are reported lost; every other live one is put back in GUIDED and flown to where
+        the strategy believes it (see :meth:`FlightCore.resume`)."""
+        self.t0 = r.t0_clock
+        t = self.t()
+        self.record.started_unix_s = self.clock.unix_s() - t
+        self._takeoff_alt_m = r.takeoff_alt_m
+        self.core.see(self._snapshot(t))
+        self._run(self.core.resume(t, lost=r.lost, outstanding=r.outstanding,
+                                   last_targets=r.last_targets, takeoff_alt_m=r.takeoff_alt_m))
+        for sid, why in sorted(r.missing.items()):
+            self._report_out(sid, "out at resume", f"vehicle {sid}: {why}; the swarm heals around it")
+            self.core.mark_lost(sid)
+        for sid in self._live():
+            self._spawn(self._reclaim(sid))
+        self._wake.set()
+
+    async def _reclaim(self, sysid: int) -> None:
+        """GUIDED again after a restart (from RTL or LOITER if its failsafe fired; a vehicle
+        still in GUIDED gets the same command, harmlessly)."""
+        v = self.fleet.vehicles.get(sysid)
+        was = v.mode_name if v is not None else "?"
+        res = await self._set_mode(sysid, CopterMode.GUIDED)
+        if self._ended or sysid in self.core.lost:
+            return
+        if not res.ok:
+            self._report_out(sysid, "refused guided", f"vehicle {sysid} refused GUIDED at the restart "
+                             f"({res.value}); out of the survey")
+            if self.core.mark_lost(sysid):
+                self._wake.set()
+            return
+        self.on_event(f"vehicle {sysid} taken back ({was} -> GUIDED)")
 
     def _snapshot(self, t: float) -> FleetSnapshot:
         """What the fleet knows now, for the core: one local conversion for every vehicle."""

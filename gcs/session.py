@@ -21,13 +21,24 @@ import numpy as np
 
 from gcs.clock import ScaledClock
 from gcs.display import Display
-from gcs.fleet import Fleet
+from gcs.fleet import Fleet, LinkState
+from gcs.journal import (
+    JOURNAL_NAME,
+    JournalData,
+    JournalError,
+    JournalRecorder,
+    JournalWriter,
+    replay_into,
+    resume_point,
+)
 from gcs.keys import load_signing_key
 from gcs.link import Link, LinkError
-from gcs.record import FlightRecord
-from gcs.runner import MissionRunner, preflight, preflight_params
+from gcs.record import Co2Sample, FlightRecord, HealEpisode
+from gcs.runner import MissionRunner, Resumption, preflight, preflight_params
 from gcs.tlog import TlogWriter
+from locus_mavlink.codec import mavlink as M
 from missions.geo import GlobalPoint, LocalFrame
+from missions.protocol import Readings, Returns
 from missions.strategies import build_strategy
 
 __all__ = ["FlightError", "run_flight"]
@@ -79,7 +90,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
                      display: Display | None = None, signing_key_file: str | None = None,
                      forward: list[str] | None = None, algorithm: str | None = None,
                      on_runner=None, speedup: float | None = None, dashboard: str | None = None,
-                     on_dashboard=None) -> FlightRecord:
+                     on_dashboard=None, resume_from: JournalData | None = None,
+                     clock_factory=None, sim_clock: str | None = None) -> FlightRecord:
     """Fly one survey; returns its record (outputs already written to ``out_dir``).
 
     Args:
@@ -94,6 +106,12 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
             starts (tests time their faults with it).
         dashboard: serve the web dashboard on this ``HOST:PORT`` (see :mod:`gcs.dashboard`).
         on_dashboard: called with the dashboard server once it listens (to print its URL).
+        resume_from: carry on the mission of this journal (``locus fly --resume``): the
+            run folder is the journal's, the vehicles are found where they are and taken
+            back; a new tlog segment (``flight.2.tlog``, ...) is written beside the old.
+        clock_factory: with ``connect``: makes the flight's clock, given the Unix time at
+            its zero (or None): an emulator's shared clock (``--sim-clock``) instead of the
+            wall clock at ``speedup``; ``sim_clock`` names that clock's file (journalled).
 
     Raises:
         FlightError: nothing to fly (no vehicle, all failed pre-flight, links that
@@ -116,10 +134,32 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     outline = sim.plume_outline_m() if sim is not None and dashboard is not None else None
     speedup = sim.speedup if sim is not None else (speedup or 1.0)
     emulator = sim.emulator() if sim is not None else None  # not started yet
-    clock = emulator.clock if emulator is not None else ScaledClock(speedup)
+    tlog_name = TLOG_NAME
+    t_resume = 0.0
+    if resume_from is not None:
+        # The mission clock carries on where the journal stopped plus the time away, and
+        # the tlog's Unix stamps continue the first segment's, so the logs read as one.
+        # With an emulator's shared clock the time away is read off that clock exactly;
+        # otherwise it is the wall time since the journal's last write, at the speed-up.
+        start = resume_from.entries[0] if resume_from.entries else None
+        unix0 = start.unix_s if start is not None else None
+        if clock_factory is not None and start is not None and start.clock_s is not None:
+            clock = clock_factory(None if unix0 is None else unix0 - start.clock_s)
+            if await wait_real(lambda: clock.now() > 0.0, 10.0):
+                t_resume = max(resume_point(resume_from).t_s, clock.now() - start.clock_s)
+        if t_resume == 0.0:
+            away_s = max(0.0, time.time() - resume_from.path.stat().st_mtime) * speedup
+            t_resume = resume_point(resume_from).t_s + away_s
+            clock = ScaledClock(speedup, start_unix_s=None if unix0 is None else unix0 + t_resume)
+        tlog_name = _next_segment_name(out_dir)
+    elif clock_factory is not None:
+        clock = clock_factory(None)
+    else:
+        clock = emulator.clock if emulator is not None else ScaledClock(speedup)
     fleet = Fleet(clock, stale_s=ln.stale_s, lost_s=ln.lost_s)
-    tlog = TlogWriter(out_dir / TLOG_NAME)
+    tlog = TlogWriter(out_dir / tlog_name)
     urls = [emulator.gcs_url] if emulator is not None else list(connect or [])
+    t0_mission = clock.now() - t_resume  # the clock's reading at mission time 0 (resumed: long ago)
     t_start = [clock.now()]  # event times: from the session start, then from the mission's
 
     live = None
@@ -179,8 +219,17 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         nonlocal record, failure
         try:
             hook = (lambda runner: on_runner(runner, control)) if on_runner is not None else None
-            record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
-                                on_start, live, outline, where=", ".join(urls))
+            if resume_from is not None:
+                record = await _resume(cfg, fleet, resume_from, t0_mission, display, event, hook,
+                                       on_start, live, where=", ".join(urls))
+            else:
+                header = {"links": urls, "speedup": speedup, "emulated": sim is not None,
+                          "sim_clock": sim_clock,
+                          "signing_key_file": key_file, "forward": list(forward or ln.forward or []),
+                          "tlogs": [TLOG_NAME]}
+                record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
+                                    on_start, live, outline, where=", ".join(urls), out_dir=out_dir,
+                                    header=header)
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -211,7 +260,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
 
     def on_start() -> None:
         started["mission"] = True
-        t_start.__setitem__(0, clock.now())
+        t_start.__setitem__(0, clock.now() if resume_from is None else t0_mission)
 
     try:
         try:
@@ -232,9 +281,47 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         raise failure
     assert record is not None
     record.extra.setdefault("links", {l.url: vars(l.stats).copy() for l in links})
-    record.extra["tlog"] = TLOG_NAME
-    write_run_folder(record, out_dir, tlog=out_dir / TLOG_NAME)
+    record.extra["tlog"] = tlog_name
+    if resume_from is None:
+        write_run_folder(record, out_dir, tlog=out_dir / TLOG_NAME)
+    else:
+        _write_resumed_outputs(record, out_dir, write_run_folder)
     return record
+
+
+def _next_segment_name(out_dir: Path) -> str:
+    """``flight.2.tlog``, ``flight.3.tlog``, ...: the first name not taken."""
+    k = 2
+    while (out_dir / f"flight.{k}.tlog").exists():
+        k += 1
+    return f"flight.{k}.tlog"
+
+
+def _segments(out_dir: Path) -> list[Path]:
+    """The run's tlog segments in the order they were written."""
+    more = sorted(out_dir.glob("flight.*.tlog"), key=lambda p: int(p.name.split(".")[1])
+                  if p.name.split(".")[1].isdigit() else 0)
+    return [p for p in [out_dir / TLOG_NAME, *more] if p.is_file()]
+
+
+def _write_resumed_outputs(record: FlightRecord, out_dir: Path, write_run_folder) -> None:
+    """The outputs of a resumed mission cover all of it: the tables are read from every tlog
+    segment in order (as one log: the stamps continue), and outputs of an earlier ground
+    station of this run (one that ended before its survey did) make way for these."""
+    import shutil
+    import tempfile
+
+    from gcs.outputs import FILE_NAMES
+
+    for name in FILE_NAMES.values():  # only files this product writes under its own names
+        (out_dir / name).unlink(missing_ok=True)
+    with tempfile.TemporaryDirectory(prefix="locus-resume-") as tmp:
+        joined = Path(tmp) / TLOG_NAME
+        with open(joined, "wb") as dst:
+            for part in _segments(out_dir):
+                with open(part, "rb") as src:
+                    shutil.copyfileobj(src, dst)
+        write_run_folder(record, out_dir, tlog=joined)
 
 
 class _Stop(Exception):
@@ -260,7 +347,8 @@ async def wait_real(predicate, timeout_s: float, poll_s: float = 0.1) -> bool:
 
 
 async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, algorithm,
-               on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = ""):
+               on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = "",
+               out_dir: Path | None = None, header: dict | None = None):
     m, pf = cfg.mission, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
 
@@ -301,7 +389,17 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
     rng = np.random.default_rng(m.seed)
     strategy = build_strategy(cfg.strategy_config(record.algorithm), rng, passed)
     settings = cfg.runner_settings()
-    runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event)
+    journal = recorder = None
+    if out_dir is not None:  # the mission journal: what a restarted ground station resumes from
+        try:
+            journal = JournalWriter(out_dir / JOURNAL_NAME, {
+                "strategy": record.algorithm, "seed": m.seed, "roster": passed,
+                "origin": list(record.origin), "config": cfg.to_dict(), **(header or {})})
+        except JournalError as exc:
+            raise FlightError(str(exc)) from None
+        recorder = JournalRecorder(journal, start_t_s=0.0, unix_s=clock.unix_s, clock_s=clock.now)
+    runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event,
+                           recorder=recorder)
     record.extra["config"] = cfg.to_dict()
     if on_runner is not None:
         on_runner(runner)
@@ -312,22 +410,150 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
             {"radius_m": pf.fence_radius_m, "alt_max_m": pf.fence_alt_max_m} if pf.fence_enable else None),
             truth=_dashboard_truth(sim, record, outline))
     on_mission_start()  # event times from here on match the summary's
-    try:
-        async with asyncio.TaskGroup() as group:  # a crash of the display's refresh is seen
-            refresher = group.create_task(_refresh(display))
-            try:
-                await runner.fly()
-            finally:
-                refresher.cancel()
-    except ExceptionGroup as eg:
-        if len(eg.exceptions) == 1:
-            raise eg.exceptions[0] from None
-        raise
+    await _run_mission(runner, display, journal)
     st = strategy.status()
     record.extra["tree_at_end"] = sorted(st.tree_drones)
     record.extra["heals_done"] = st.heals
     record.extra["waypoints"] = st.waypoints
     return record
+
+
+async def _run_mission(runner: MissionRunner, display: Display, journal: JournalWriter | None,
+                       resume: Resumption | None = None) -> None:
+    """The runner's flight beside the display's refresh; the journal ends when the survey
+    does (a crash leaves it open: that flight can be resumed)."""
+    try:
+        try:
+            async with asyncio.TaskGroup() as group:  # a crash of the display's refresh is seen
+                refresher = group.create_task(_refresh(display))
+                try:
+                    await runner.fly(resume)
+                finally:
+                    refresher.cancel()
+        except ExceptionGroup as eg:
+            if len(eg.exceptions) == 1:
+                raise eg.exceptions[0] from None
+            raise
+        if journal is not None:
+            journal.ended(runner.t(), runner.record.end_reason or "ended")
+    finally:
+        if journal is not None:
+            journal.close()
+
+
+async def _resume(cfg, fleet: Fleet, data: JournalData, t0_mission: float, display: Display, event,
+                  on_runner, on_mission_start=lambda: None, live=None, where: str = ""):
+    """Carry on the journalled mission ``data`` (``locus fly --resume``; see
+    docs/field-guide.md, "If the ground station dies")."""
+    h = data.header
+    roster = [int(s) for s in h["roster"]]
+    algorithm = str(h["strategy"])
+    point = resume_point(data)
+    event(f"resuming {data.path.parent}: {len(data.entries)} journal entries, mission time "
+          f"{point.t_s:.1f} s, {len(roster)} vehicles")
+    m = cfg.mission
+    # Machine time: the vehicles are already up; give each a few heartbeats to be heard.
+    first_heard: list[float] = []
+
+    def all_heard() -> bool:
+        heard = [s for s in roster if s in fleet.vehicles and fleet.vehicles[s].has_position]
+        if heard and not first_heard:
+            first_heard.append(time.monotonic())
+        return len(heard) == len(roster) or bool(first_heard and time.monotonic() - first_heard[0] > 5.0)
+
+    await wait_real(all_heard, m.discover_timeout_s)
+    if not any(s in fleet.vehicles for s in roster):
+        raise FlightError(f"no vehicle of the survey ({', '.join(map(str, roster))}) heard in "
+                          f"{m.discover_timeout_s:g} s of real time on {where}")
+    strategy = build_strategy(cfg.strategy_config(algorithm), np.random.default_rng(int(h["seed"])), roster)
+    try:
+        replay_into(strategy, data)
+    except JournalError as exc:
+        raise FlightError(str(exc)) from None
+    origin = tuple(float(x) for x in h["origin"])
+    frame = LocalFrame(GlobalPoint(*origin))
+    record = FlightRecord(origin=origin, preflight={}, preflight_params={})
+    record.algorithm = algorithm
+    _history(record, data, frame, cfg)
+    missing: dict[int, str] = {}
+    for sid in roster:
+        if sid in point.lost:
+            continue
+        v = fleet.vehicles.get(sid)
+        if v is None or not v.has_position or v.link_state is LinkState.LOST:
+            missing[sid] = "not heard since the restart"
+        elif not v.armed or v.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+            missing[sid] = f"on the ground ({v.mode_name}, {'armed' if v.armed else 'disarmed'})"
+    settings = cfg.runner_settings()
+    try:
+        journal = JournalWriter(data.path)
+    except JournalError as exc:
+        raise FlightError(str(exc)) from None
+    t_resume = fleet.clock.now() - t0_mission
+    journal.note(t_resume, "resumed", lost=sorted(point.lost), missing=missing,
+                 modes={str(s): fleet.vehicles[s].mode_name for s in roster if s in fleet.vehicles})
+    runner = MissionRunner(fleet, strategy, roster, frame, settings, record, on_event=event,
+                           recorder=JournalRecorder(journal))
+    record.extra["config"] = cfg.to_dict()
+    record.extra["resumed"] = {"t_s": t_resume, "journal_t_s": point.t_s, "missing": missing,
+                               "segments": [str(x) for x in h.get("tlogs", [TLOG_NAME])]}
+    if on_runner is not None:
+        on_runner(runner)
+    view = _View(fleet, roster, strategy, runner)
+    display.start(view)
+    if live is not None:
+        pf = cfg.preflight
+        live.attach(view, frame, algorithm=algorithm, fence=(
+            {"radius_m": pf.fence_radius_m, "alt_max_m": pf.fence_alt_max_m} if pf.fence_enable else None),
+            truth=None)
+    on_mission_start()
+    event(f"resumed at mission time {fleet.clock.now() - t0_mission:.1f} s"
+          + (f"; out: {', '.join(map(str, sorted(missing)))}" if missing else ""))
+    resume = Resumption(t0_clock=t0_mission, lost=set(point.lost), outstanding=point.outstanding,
+                        last_targets=point.last_targets,
+                        takeoff_alt_m=_altitude(cfg.strategy_config(algorithm)), missing=missing)
+    await _run_mission(runner, display, journal, resume)
+    st = strategy.status()
+    record.extra["tree_at_end"] = sorted(st.tree_drones)
+    record.extra["heals_done"] = st.heals
+    record.extra["waypoints"] = st.waypoints
+    return record
+
+
+def _altitude(sc) -> float:
+    """The survey altitude of a strategy configuration (its take-off altitude)."""
+    return float((sc.mobs if sc.algorithm == "mobs" else sc.locus).altitude_m)
+
+
+def _history(record: FlightRecord, data: JournalData, frame: LocalFrame, cfg) -> None:
+    """What the journal says of the mission before the restart, into the record (so the
+    summary covers the whole mission): the survey's readings, losses, returns, first
+    contact, and the healing episodes."""
+    from gcs.journal import decisions
+
+    contact = cfg.survey.background_ppm + cfg.survey.contact_ppm
+    waypoint = 0
+    for e in data.entries:
+        for c in e.commands:
+            if c.get("type") == "Sample":
+                waypoint += 1
+        obs = e.obs
+        if isinstance(obs, Readings):
+            for sid, (x, y), value in zip(obs.drones.tolist(), obs.xy_m.tolist(), obs.values.tolist()):
+                lat, lon, _ = frame.to_global(x, y, 0.0)
+                record.samples.append(Co2Sample(obs.t_s, int(sid), float(lat), float(lon), math.nan,
+                                                float(x), float(y), float(value), 0, waypoint))
+                if record.first_contact_s is None and value >= contact:
+                    record.first_contact_s = obs.t_s
+        elif isinstance(obs, Returns):
+            record.returns.extend((obs.t_s, int(s)) for s in obs.drones.tolist())
+    h = data.header
+    rebuilt = build_strategy(cfg.strategy_config(str(h["strategy"])), np.random.default_rng(int(h["seed"])),
+                             [int(s) for s in h["roster"]])
+    story = decisions(rebuilt, data)
+    record.losses.extend((x["t_s"], x["sysid"]) for x in story["losses"])
+    for heal in story["heals"]:
+        record.heals.append(HealEpisode(heal["start_s"], heal["end_s"], tuple(heal["lost"])))
 
 
 def _dashboard_truth(sim, record: FlightRecord, outline) -> dict | None:

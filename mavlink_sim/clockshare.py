@@ -18,7 +18,7 @@ import os
 import struct
 import tempfile
 
-__all__ = ["ClockPublisher", "ClockReader", "SIZE", "new_clock_file"]
+__all__ = ["ClockFileError", "ClockPublisher", "ClockReader", "SIZE", "new_clock_file", "open_clock_file"]
 
 _LAYOUT = struct.Struct("<Qdd")
 SIZE = _LAYOUT.size
@@ -32,6 +32,37 @@ def new_clock_file() -> int:
     fd = os.dup(fh.fileno())
     fh.close()
     os.ftruncate(fd, SIZE)
+    return fd
+
+
+class ClockFileError(Exception):
+    """A named clock file that cannot be used; the message says why."""
+
+
+def open_clock_file(path: str, *, create: bool) -> int:
+    """A named clock file, for an emulator started on its own (``locus sim --clock-file``)
+    and the ground station that follows it (``locus fly --connect ... --sim-clock``).
+
+    ``create``: the emulator's side: a new file, or one that is already a clock file (a
+    previous run's); any other file is refused, never overwritten. Otherwise the ground
+    station's side: the file must exist and be a clock file. Returns a file descriptor.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise ClockFileError(f"{path}: {exc.strerror or exc}") from None
+    if st is not None and (not os.path.isfile(path) or st.st_size != SIZE):
+        raise ClockFileError(f"{path} exists and is not a clock file ({SIZE} bytes); not touching it")
+    if st is None and not create:
+        raise ClockFileError(f"{path}: no such clock file (start `locus sim --clock-file {path}` first)")
+    try:
+        fd = os.open(path, (os.O_RDWR | os.O_CREAT) if create else os.O_RDONLY, 0o644)
+    except OSError as exc:
+        raise ClockFileError(f"{path}: {exc.strerror or exc}") from None
+    if create and st is None:
+        os.ftruncate(fd, SIZE)
     return fd
 
 

@@ -332,9 +332,9 @@ def test_the_decisions_are_the_strategys_own_even_for_simultaneous_losses(tmp_pa
 
         def spy(obs):
             cmds = real(obs)
-            m = flown.last_move
-            if m is not None and (not reported or reported[-1] is not m):
-                reported.append(m)
+            st = flown.status()
+            if st.moves > len(reported):
+                reported.append(st.last_move)
             return cmds
 
         js.__dict__["handle"] = spy  # the driver's view: each move as it starts
@@ -347,9 +347,9 @@ def test_the_decisions_are_the_strategys_own_even_for_simultaneous_losses(tmp_pa
         d.steps(200)
     got = decisions(_locus(), read_journal(path))
     assert [(m["sysid"], m["reason"], m["to_slot"]) for m in got["moves"]] == \
-        [(int(flown.vehicle_ids[m.drone]), m.reason.value, m.to_slot) for m in reported]
+        [(m.drone, m.reason, m.to_slot) for m in reported]
     assert got["moves"] and all(m["loss"] is not None for m in got["moves"])
     assert {x["sysid"] for x in got["losses"]} == {2, 8}
     assert got["heals"] and got["heals"][0]["lost"] == [2, 8]
     assert got["heals"][0]["end_s"] is not None and got["heals"][0]["moves"]
-    assert flown.heals == sum(1 for m in got["moves"] if m["reason"] == "heir")
+    assert flown.status().heals == sum(1 for m in got["moves"] if m["reason"] == "heir")

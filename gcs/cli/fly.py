@@ -48,6 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     where.add_argument("--connect", action="append", metavar="URL",
                        help="vehicle link: udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial:DEV:BAUD "
                             "(may repeat: one per vehicle, or one shared radio)")
+    where.add_argument("--resume", metavar="RUN_DIR",
+                       help="carry on the survey of a ground station that died (its run folder: "
+                            "links, configuration and mission state come from its journal)")
     p.add_argument("--config", metavar="FILE", help="mission.toml (see docs/examples/mission.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one configuration key, e.g. survey.healing=none (may repeat)")
@@ -65,6 +68,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the web dashboard (default 127.0.0.1:8765; on another address "
                         "actions need the token printed at start)")
+    p.add_argument("--sim-clock", metavar="PATH",
+                   help="with --connect to an emulator started on its own with `locus sim "
+                        "--clock-file PATH`: follow its simulated time (at --speedup), so a busy "
+                        "machine slowing the emulator does not make its vehicles look lost")
     sim = p.add_argument_group("emulated flights (--sim)")
     sim.add_argument("--speedup", type=float, default=None, metavar="S",
                      help="simulated seconds per wall second (default 10); with --connect, the "
@@ -228,8 +235,11 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         sys.stdout.write(default_toml())
         return 0
-    if args.sim is None and not args.connect:
-        raise UsageError("one of --sim N or --connect URL is required")
+    resume = None
+    if args.resume is not None:
+        resume, cfg = _resumable(args)
+    elif args.sim is None and not args.connect:
+        raise UsageError("one of --sim N, --connect URL or --resume RUN_DIR is required")
     if args.dashboard is not None:
         from gcs.dashboard.server import DashboardError, parse_bind
 
@@ -237,10 +247,18 @@ def run(args: argparse.Namespace) -> int:
             parse_bind(args.dashboard)
         except DashboardError as exc:
             raise UsageError(str(exc)) from None
-    try:
-        cfg = load_config(args.config, _overrides(args))
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from None
+    if resume is None:
+        try:
+            cfg = load_config(args.config, _overrides(args))
+        except ConfigError as exc:
+            raise UsageError(str(exc)) from None
+    else:
+        h = resume.header
+        args.connect = [str(u) for u in h.get("links", [])]
+        args.speedup = float(h.get("speedup", 1.0))
+        args.signing_key = h.get("signing_key_file")
+        args.forward = [str(u) for u in h.get("forward", [])] or None
+        args.sim_clock = h.get("sim_clock")
     sim = None
     if args.speedup is None:
         args.speedup = 10.0 if args.sim is not None else 1.0
@@ -264,6 +282,11 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     elif args.fail or args.cut or args.loss:
         raise UsageError("--fail, --cut and --loss schedule faults in the emulator: use them with --sim")
+    clock_factory = None
+    if args.sim_clock is not None:
+        if not args.connect:
+            raise UsageError("--sim-clock follows an emulator started on its own: use it with --connect")
+        clock_factory = _following_clock(args.sim_clock, args.speedup)
     for url in [*(args.connect or []), *(args.forward or list(cfg.links.forward or []))]:
         try:
             parse_link_url(url)
@@ -271,8 +294,11 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
-    existed = args.out is not None and Path(args.out).exists()
-    out = _out_dir(args.out)
+    if resume is not None:
+        existed, out = True, resume.path.parent
+    else:
+        existed = args.out is not None and Path(args.out).exists()
+        out = _out_dir(args.out)
     style = "quiet" if args.quiet else args.log_style or ("table" if sys.stdout.isatty() else "plain")
     display = Display(style)
     holder: dict = {}
@@ -300,7 +326,9 @@ def run(args: argparse.Namespace) -> int:
                                 signing_key_file=args.signing_key, forward=args.forward,
                                 on_runner=lambda r, _control: holder.__setitem__("runner", r),
                                 speedup=args.speedup if args.connect else None,
-                                dashboard=args.dashboard, on_dashboard=announce_dashboard)
+                                dashboard=args.dashboard, on_dashboard=announce_dashboard,
+                                resume_from=resume, clock_factory=clock_factory,
+                                sim_clock=str(Path(args.sim_clock).resolve()) if args.sim_clock else None)
 
     try:
         record = asyncio.run(main())
@@ -319,6 +347,84 @@ def run(args: argparse.Namespace) -> int:
         print(text)
         print(f"run folder: {out}")
     return status
+
+
+#: Real seconds without a tick of a separately started emulator before its clock is
+#: taken for gone (then the ground station's clock runs on, and its vehicles go LOST).
+SIM_CLOCK_GONE_S = 10.0
+
+
+def _following_clock(path: str, speedup: float):
+    """A factory of clocks that follow the emulator publishing its time into ``path``."""
+    from gcs.cli.emulator import EMULATOR_CLOCK_LEAD_S
+    from gcs.clock import FollowingClock
+    from mavlink_sim.clockshare import ClockFileError, ClockReader, open_clock_file
+
+    try:
+        fd = open_clock_file(path, create=False)
+    except ClockFileError as exc:
+        raise UsageError(f"--sim-clock {exc}") from None
+    reader = ClockReader(fd)
+    os.close(fd)  # the mapping stays
+
+    def make(start_unix_s: float | None):
+        holder: list = []
+
+        def read():
+            sample = reader()
+            if sample is not None and holder and time.monotonic() - sample[1] > SIM_CLOCK_GONE_S:
+                holder[0].release()  # the emulator stopped: vehicle time runs on freely
+            return sample
+
+        clock = FollowingClock(speedup, read, max_lead_s=EMULATOR_CLOCK_LEAD_S, start_unix_s=start_unix_s)
+        holder.append(clock)
+        return clock
+
+    return make
+
+
+#: What ``--resume`` takes from the journal, so may not be given again.
+_FROM_THE_JOURNAL = ("config", "set", "algorithm", "healing", "end", "out", "signing_key", "forward",
+                     "speedup", "fail", "cut", "loss", "source", "sim_clock")
+
+
+def _resumable(args):
+    """The journal of ``--resume RUN_DIR`` and the flight's configuration, or a UsageError
+    saying why that folder cannot be resumed."""
+    from gcs.config import ConfigError, FlyConfig
+    from gcs.journal import JOURNAL_NAME, JournalError, read_journal
+
+    defaults = {"set": [], "fail": [], "cut": [], "loss": 0.0, "source": "40,30"}
+    given = [name for name in _FROM_THE_JOURNAL
+             if getattr(args, name, None) not in (None, defaults.get(name))]
+    if given:
+        flags = ", ".join("--" + n.replace("_", "-") for n in given)
+        raise UsageError(f"--resume takes the flight's links and configuration from its journal; "
+                         f"drop {flags}")
+    run_dir = Path(args.resume)
+    if not run_dir.is_dir():
+        raise UsageError(f"--resume {args.resume}: not a run folder")
+    path = run_dir / JOURNAL_NAME
+    if not path.exists():
+        raise UsageError(f"--resume {args.resume}: no {JOURNAL_NAME} in it (a flight of this "
+                         f"version writes one; nothing to resume from)")
+    try:
+        data = read_journal(path)
+    except JournalError as exc:
+        raise UsageError(f"--resume: {exc}") from None
+    if data.end is not None:
+        raise UsageError(f"--resume {args.resume}: its survey already ended ({data.end.get('reason')} "
+                         f"at t = {float(data.end.get('t_s', 0)):.1f} s); nothing to resume")
+    if data.header.get("emulated"):
+        raise UsageError(f"--resume {args.resume}: it was flown with --sim, whose emulated vehicles "
+                         f"ended with that ground station; nothing to resume")
+    if not data.header.get("links"):
+        raise UsageError(f"--resume {args.resume}: the journal names no vehicle link")
+    try:
+        cfg = FlyConfig.from_dict(data.header.get("config", {}), source=str(path))
+    except ConfigError as exc:
+        raise UsageError(f"--resume: {exc}") from None
+    return data, cfg
 
 
 def exit_status(record) -> int:

@@ -87,6 +87,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--stats-json", metavar="FILE",
                    help="write link and vehicle counters here on exit")
+    p.add_argument("--clock-file", metavar="PATH",
+                   help="publish the simulated time into this small file after every tick, for "
+                        "`locus fly --connect ... --sim-clock PATH` (its clock then keeps the "
+                        "emulator's pace on a busy machine)")
     parent = p.add_argument_group(
         "for a parent process (locus fly --sim starts the emulator with these)")
     parent.add_argument("--ready-fd", type=int, metavar="FD",
@@ -353,6 +357,15 @@ def run(args: argparse.Namespace) -> int:
         _check_output_file(args.stats_json, "--stats-json")
     ready_fd = _inherited_fd(args.ready_fd, "--ready-fd")
     clock_fd = _inherited_fd(args.clock_fd, "--clock-fd")
+    if args.clock_file is not None:
+        if clock_fd is not None:
+            raise UsageError("--clock-file and --clock-fd: give one")
+        from mavlink_sim.clockshare import ClockFileError, open_clock_file
+
+        try:
+            clock_fd = open_clock_file(args.clock_file, create=True)
+        except ClockFileError as exc:
+            raise UsageError(f"--clock-file {exc}") from None
     faults = [parse_fault(opt, text)
               for opt in ("kill", "cut", "impair", "sensor-fail", "drain")
               for text in getattr(args, opt.replace("-", "_"))]
