@@ -255,6 +255,8 @@ def test_trial_seeds_are_the_children_of_the_trial_seed():
 
 def test_one_drone_failure_draws_match_the_array_ones():
     class Idle:
+        independent_drones = False  # the Strategy contract: drivers read it, never probe it
+
         def start(self, t_s):
             return []
 
