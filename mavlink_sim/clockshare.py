@@ -53,7 +53,7 @@ def open_clock_file(path: str, *, create: bool) -> int:
         st = None
     except OSError as exc:
         raise ClockFileError(f"{path}: {exc.strerror or exc}") from None
-    if st is not None and (not os.path.isfile(path) or st.st_size != SIZE):
+    if st is not None and not (os.path.isfile(path) and st.st_size == SIZE and _looks_like_clock(path)):
         raise ClockFileError(f"{path} exists and is not a clock file ({SIZE} bytes); not touching it")
     if st is None and not create:
         raise ClockFileError(f"{path}: no such clock file (start `locus sim --clock-file {path}` first)")
@@ -64,6 +64,19 @@ def open_clock_file(path: str, *, create: bool) -> int:
     if create and st is None:
         os.ftruncate(fd, SIZE)
     return fd
+
+
+def _looks_like_clock(path: str) -> bool:
+    """What a clock file can hold: all zeros (new), or a sequence number a run could reach
+    with times that are finite and not negative."""
+    import math
+
+    try:
+        with open(path, "rb") as fh:
+            seq, sim_s, mono_s = _LAYOUT.unpack(fh.read(SIZE))
+    except (OSError, struct.error):
+        return False
+    return seq < 2**48 and all(math.isfinite(x) and x >= 0.0 for x in (sim_s, mono_s))
 
 
 class ClockPublisher:
