@@ -100,56 +100,84 @@ def starts(text: str):
     return lambda rec: str(rec.get("event", "")).startswith(text)
 
 
+def journal_time(path: Path) -> float:
+    """The mission time of a journal's latest record (0 before any)."""
+    from gcs.journal import JournalError, read_journal
+
+    try:
+        return read_journal(path).last_t_s
+    except JournalError:
+        return 0.0
+
+
+def wait_journal(path: Path, until, proc: subprocess.Popen, timeout_s: float) -> bool:
+    """Until the journal's latest mission time satisfies ``until`` (polled: the journal is
+    a file another process appends to), while ``proc`` runs."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        if path.exists() and until(journal_time(path)):
+            return True
+        time.sleep(0.2)
+    return False
+
+
 def trial(k: int, kind: str, rng: np.random.Generator, args, work: Path) -> dict:
     port = free_udp_port()
     run = work / f"trial{k:02d}"
     crash = None
+    clock = work / f"trial{k:02d}.clock"
     sim_cmd = LOCUS + ["sim", "--vehicles", str(args.vehicles), "--speedup", str(args.speedup),
-                       "--gcs", f"udpout:127.0.0.1:{port}", "--seed", str(args.seed + k), "--quiet"]
+                       "--gcs", f"udpout:127.0.0.1:{port}", "--seed", str(args.seed + k), "--quiet",
+                       "--clock-file", str(clock)]
     if kind == "heal":
         crash = int(rng.integers(1, args.vehicles + 1))
         sim_cmd += ["--kill", f"{crash}@{float(rng.uniform(140, 260)):.0f}"]
     fly_cmd = LOCUS + ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--speedup", str(args.speedup),
+                       "--sim-clock", str(clock),
                        "--seed", str(args.seed + k), "--log-style", "json", "--out", str(run),
                        "--set", f"preflight.fs_gcs_timeout_s={args.fs_gcs_timeout:g}"]
     row: dict = {"trial": k, "kind": kind, "crashed": crash}
     sim = subprocess.Popen(sim_cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                            stderr=open(work / f"trial{k:02d}-sim.log", "w"))  # noqa: SIM115
     try:
+        deadline = time.monotonic() + 60
+        while not clock.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
         fly = subprocess.Popen(fly_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ev = Events(fly, work / f"trial{k:02d}-fly1.jsonl")
-        if kind == "search":
-            if ev.wait(starts("take-off"), 120) is None:
-                raise RuntimeError("the first ground station never took off")
-            # a moment of the spiral: contact comes at about 270 s at these settings
+        journal = run / "journal.jsonl"
+        if kind == "search":  # a moment of the spiral, before contact
             moment = float(rng.uniform(30, 200))
-            ev.wait(lambda r: r.get("t_s", 0) >= moment and "event" in r, 600)
+            reached = wait_journal(journal, lambda t: t >= moment, fly, 900)
+            if any(starts("plume contact")(r) for r in ev.lines):
+                row["note"] = "contact came first"
         elif kind == "gradient":
-            if ev.wait(starts("plume contact"), 900) is None:
+            contact = ev.wait(starts("plume contact"), 900)
+            if contact is None:
                 raise RuntimeError("no plume contact before the end")
-            wait_more = float(rng.uniform(5, 120))
-            t_contact = next(r["t_s"] for r in ev.lines if str(r.get("event", "")).startswith("plume contact"))
-            ev.wait(lambda r: r.get("t_s", 0) >= t_contact + wait_more, 600)
+            moment = contact["t_s"] + float(rng.uniform(5, 120))
+            reached = wait_journal(journal, lambda t: t >= moment, fly, 900)
         else:
-            lost = ev.wait(starts("lost:"), 900)
-            if lost is None:
+            if ev.wait(starts("lost:"), 900) is None:
                 raise RuntimeError("the crashed vehicle was never declared lost")
+            moment = None
+            reached = wait_journal(journal, lambda t: True, fly, 60)
             time.sleep(float(rng.uniform(0.5, 3.0)) / args.speedup)
+        if not reached:
+            raise RuntimeError(f"the first ground station never reached the moment ({moment})")
         if fly.poll() is not None:
             raise RuntimeError(f"the first ground station ended by itself (exit {fly.returncode})")
-        t_last = max((r.get("t_s", 0.0) for r in ev.lines if "t_s" in r), default=0.0)
         fly.send_signal(signal.SIGKILL)
         killed_at = time.time()
         fly.wait()
-        journal = run / "journal.jsonl"
-        row["killed_at_s"] = round(t_last, 1)
+        row["killed_at_s"] = round(journal_time(journal), 1)
         row["journal_age_s"] = round(killed_at - journal.stat().st_mtime, 2) if journal.exists() else None
         if args.late:  # until every vehicle's own failsafe has fired: they are flying home
             time.sleep((args.fs_gcs_timeout + 5.0) / args.speedup)
         resumed = subprocess.Popen(LOCUS + ["fly", "--resume", str(run), "--log-style", "json"],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ev2 = Events(resumed, work / f"trial{k:02d}-fly2.jsonl")
-        back = ev2.wait(starts("resumed"), 120)
+        back = ev2.wait(starts("resumed at"), 120)
         row["restart_s"] = round(time.time() - killed_at, 1)  # from the kill to flying again
         row["resumed"] = back is not None
         try:
@@ -158,6 +186,8 @@ def trial(k: int, kind: str, rng: np.random.Generator, args, work: Path) -> dict
             resumed.kill()
             resumed.wait()
         row["exit"] = resumed.returncode
+        row["taken_back"] = ", ".join(sorted({str(r["event"]).split("(")[1].split(" ")[0]
+                                              for r in ev2.lines if "taken back" in str(r.get("event", ""))}))
         summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
         row["end"] = summary.get("end_reason")
         row["live_at_end"] = len(summary.get("live_at_end", []))
@@ -183,10 +213,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--vehicles", type=int, default=10)
-    p.add_argument("--speedup", type=float, default=5.0)
+    p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--fs-gcs-timeout", type=float, default=30.0,
-                   help="FS_GCS_TIMEOUT set on the vehicles, vehicle seconds (default 30)")
+    p.add_argument("--fs-gcs-timeout", type=float, default=60.0,
+                   help="FS_GCS_TIMEOUT set on the vehicles, vehicle seconds (default 60: 6 s of "
+                        "real time at speed-up 10, for the restart)")
     p.add_argument("--late", action="store_true", help="resume after the vehicles' failsafe fired")
     p.add_argument("--keep", help="keep the run folders here (default: a temporary folder)")
     args = p.parse_args(argv)
@@ -199,8 +230,8 @@ def main(argv: list[str] | None = None) -> int:
         row = trial(k, kind, rng, args, work)
         rows.append(row)
         print(json.dumps(row), flush=True)
-    cols = ["trial", "kind", "killed_at_s", "crashed", "journal_age_s", "restart_s", "exit", "end",
-            "live_at_end", "lost_to_restart", "distance_m", "error"]
+    cols = ["trial", "kind", "killed_at_s", "crashed", "journal_age_s", "restart_s", "taken_back", "exit",
+            "end", "live_at_end", "lost_to_restart", "error"]
     print("\n| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
     for r in rows:
         print("| " + " | ".join(str(r.get(c, "")) for c in cols) + " |")

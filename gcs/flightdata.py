@@ -306,8 +306,10 @@ class FlightData:
         losses, returns: (t_s, sysid), on the tables' clock.
         heals: {"start_s", "end_s", "lost": [sysids]} (the survey's own, on its clock) or
             the replay's heal records (``loss``, ``moves``, ``recovery_s``).
-        heir_moves: {"sysid", "from": {lat_deg, lon_deg}, "to": {...}, ...} found among the
-            guided targets (:func:`gcs.replay.heir_moves`).
+        heir_moves: {"sysid", "from": {lat_deg, lon_deg}, "to": {...}, ...}: from the flight's
+            journal when it has one (:func:`gcs.journal.moves_from_journal`: what its strategy
+            decided, with ``reason`` heir/rebalance/insert), else found among the guided
+            targets (:func:`gcs.replay.heir_moves`).
         snapshots: the formation the survey commanded (:class:`gcs.record.FormationSnapshot`;
             only a live flight has them).
         points: marked points, each {"kind", "lat_deg", "lon_deg", "properties"}: kinds
@@ -444,7 +446,12 @@ def from_log(rec, stats, *, path: Path, run: dict | None = None, fit: bool = Tru
     if fit and frame is not None:
         data.fit = fit_plume_chunks(lambda: ((c[:, 5], c[:, 6], c[:, 7]) for c in data.samples.chunks()),
                                     bootstrap=bootstrap)
-    moves, heals = heir_moves(rec) if rec.targets else ([], [])
+    from gcs.journal import JOURNAL_NAME, moves_from_journal
+
+    # a flight of ours: what its strategy decided (journal); any other log: the heuristic
+    story = moves_from_journal(Path(path).parent / JOURNAL_NAME, rec.start_unix_s, rec.end_s, frame) \
+        if frame is not None else None
+    moves, heals = story if story is not None else (heir_moves(rec) if rec.targets else ([], []))
     data.vehicles = list(rec.vehicles)
     data.losses, data.returns = list(rec.losses), list(rec.returns)
     data.heals, data.heir_moves = heals, moves
@@ -452,6 +459,7 @@ def from_log(rec, stats, *, path: Path, run: dict | None = None, fit: bool = Tru
     data.formation_at = formation_at
     data.summary = log_summary(rec, stats, path=path, frame=frame, moves=moves, heals=heals,
                                fit=data.fit, truth=run, segment=segment)
+    data.summary["heals_from"] = "journal" if story is not None else "guided targets"
     n = len(data.summary["vehicles"])
     data.subtitle = f"{n} vehicle{'s' if n != 1 else ''}, {data.summary['samples_count']} samples"
     return data

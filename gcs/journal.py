@@ -80,6 +80,7 @@ __all__ = [
     "JournalledStrategy",
     "ResumePoint",
     "decisions",
+    "moves_from_journal",
     "decode_command",
     "decode_observation",
     "encode_command",
@@ -595,10 +596,11 @@ def decisions(strategy: Any, data: JournalData) -> dict:
 
     Returns:
         ``{"losses": [{"t_s", "sysid"}], "moves": [{"t_s", "sysid", "reason", "from_slot",
-        "to_slot", "loss", "arrived_s"}], "heals": [{"start_s", "end_s",
-        "duration_s", "lost", "moves"}]}`` (times in mission seconds; ``loss`` is the latest
-        loss before the move, ``arrived_s`` the last arrival of the mover before its move
-        was over).
+        "to_slot", "loss", "arrived_s", "from_xyz_m", "to_xyz_m"}], "heals": [{"start_s", "end_s",
+        "duration_s", "lost", "moves"}]}`` (times in mission seconds; ``loss`` is the loss
+        whose slot the move fills, directly (a heir) or down the chain of vacancies the heal
+        leaves (a rebalance), else the latest loss; ``arrived_s`` the last arrival of the
+        mover before its move was over).
     """
     losses: list[dict] = []
     moves: list[dict] = []
@@ -613,8 +615,16 @@ def decisions(strategy: Any, data: JournalData) -> dict:
             moves.append(current)
             current = None
 
+    target: dict[int, list[float]] = {}  # each drone's latest GoTo target (local metres)
+    vacancy: dict[int, dict] = {}  # slot -> the loss whose healing fills it
     for e in data.entries:
-        before = strategy.status().phase
+        st_before = strategy.status()
+        before = st_before.phase
+        if isinstance(e.obs, Losses):  # the slots these drones leave: filled for their loss
+            slot_of = {n.drone: n.slot for n in st_before.tree}
+            for d in e.obs.drones.tolist():
+                if int(d) in slot_of:
+                    vacancy[slot_of[int(d)]] = {"t_s": e.obs.t_s, "sysid": int(d)}
         got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
         if [encode_command(c) for c in got] != e.commands:
             raise JournalError(f"{data.path}: entry {e.n} does not replay; the strategy is not "
@@ -630,9 +640,21 @@ def decisions(strategy: Any, data: JournalData) -> dict:
         if status.moves != seen_moves and move is not None:
             seen_moves = status.moves
             close_move()
+            # the loss it answers: the one whose slot it fills (a heir), or whose chain of
+            # vacancies it follows (a rebalance fills the slot a heir left); else the latest
+            loss = vacancy.pop(move.to_slot, None) or (dict(losses[-1]) if losses else None)
+            if move.from_slot is not None and loss is not None:
+                vacancy[move.from_slot] = loss
             current = {"t_s": e.t_s, "sysid": int(move.drone), "reason": move.reason,
                        "from_slot": move.from_slot, "to_slot": move.to_slot,
-                       "loss": dict(losses[-1]) if losses else None, "arrived_s": None}
+                       "loss": dict(loss) if loss is not None else None, "arrived_s": None,
+                       "from_xyz_m": target.get(int(move.drone)), "to_xyz_m": None}
+        for c in got:
+            if isinstance(c, GoTo):
+                for d, xyz in zip(c.drones.tolist(), c.xyz_m.tolist()):
+                    target[int(d)] = xyz
+                    if current is not None and int(d) == current["sysid"]:
+                        current["to_xyz_m"] = xyz
             if heal is not None:
                 heal["moves"].append(int(move.drone))
         if before != after:
@@ -650,3 +672,69 @@ def decisions(strategy: Any, data: JournalData) -> dict:
                 close_move()
     close_move()
     return {"losses": losses, "moves": moves, "heals": heals}
+
+
+def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end_s: float,
+                       frame: Any) -> tuple[list[dict], list[dict]] | None:
+    """The heir, rebalance and insert moves and the heals of a flight of ours, from its
+    journal, in the shape of :func:`gcs.replay.heir_moves` (times on the log's clock, from
+    ``log_start_unix_s``; only the moves inside the log, up to ``log_end_s``).
+
+    Returns None when there is no journal, it has no start time, or it does not replay (then
+    the caller falls back on the guided-target heuristic, which works for any log).
+    """
+    path = Path(path)
+    if not path.is_file() or log_start_unix_s is None:
+        return None
+    from gcs.config import ConfigError, FlyConfig
+    from missions.strategies import build_strategy
+
+    try:
+        data = read_journal(path)
+        h = data.header
+        start = data.entries[0] if data.entries else None
+        if start is None or start.unix_s is None:
+            return None
+        cfg = FlyConfig.from_dict(h.get("config", {}), source=str(path))
+        strategy = build_strategy(cfg.strategy_config(str(h["strategy"])),
+                                  np.random.default_rng(int(h["seed"])), [int(x) for x in h["roster"]])
+        story = decisions(strategy, data)
+    except (JournalError, ConfigError, KeyError, TypeError, ValueError):
+        return None
+    off = start.unix_s - log_start_unix_s  # mission time + off = time in the log
+
+    def where(xyz) -> dict | None:
+        if xyz is None:
+            return None
+        lat, lon, _ = frame.to_global(float(xyz[0]), float(xyz[1]), 0.0)
+        return {"lat_deg": float(lat), "lon_deg": float(lon)}
+
+    moves = []
+    for m in story["moves"]:
+        t = m["t_s"] + off
+        if not -1.0 <= t <= log_end_s + 1.0:
+            continue
+        a, b = m["from_xyz_m"], m["to_xyz_m"]
+        moves.append({"sysid": m["sysid"], "reason": m["reason"], "source": "journal",
+                      "from_slot": m["from_slot"], "to_slot": m["to_slot"],
+                      "loss": None if m["loss"] is None else {"t_s": m["loss"]["t_s"] + off,
+                                                               "sysid": m["loss"]["sysid"]},
+                      "descend_s": t, "transit_s": None, "climb_s": None,
+                      "arrived_s": None if m["arrived_s"] is None else m["arrived_s"] + off,
+                      "low_alt_m": None, "alt_m": None if b is None else b[2],
+                      "from": where(a) or where(b), "to": where(b) or where(a),
+                      "path_m": None if a is None or b is None else float(math.dist(a[:2], b[:2]))})
+    heals = []
+    for x in story["losses"]:
+        t = x["t_s"] + off
+        if not -1.0 <= t <= log_end_s + 1.0:
+            continue
+        mine = [m for m in moves if m["loss"] is not None and m["loss"]["t_s"] == t
+                and m["loss"]["sysid"] == x["sysid"]]
+        ends = [m["arrived_s"] for m in mine if m["arrived_s"] is not None]
+        done = bool(ends) and len(ends) == len(mine)
+        heals.append({"loss": {"t_s": t, "sysid": x["sysid"]},
+                      "moves": [{"sysid": m["sysid"], "descend_s": m["descend_s"], "arrived_s": m["arrived_s"],
+                                 "reason": m["reason"]} for m in mine],
+                      "end_s": max(ends) if done else None, "recovery_s": (max(ends) - t) if done else None})
+    return [m for m in moves if m["from"] is not None], heals

@@ -461,9 +461,14 @@ def log_summary_text(s: dict) -> str:
     if s["losses"]:
         lines.append("  losses: " + ", ".join(f"{x['sysid']} at {x['t_s']:.1f} s" for x in s["losses"]))
     for h in s["heals"]:
-        movers = ", ".join(str(m["sysid"]) for m in h["moves"]) or "none (nothing to heal)"
+        movers = ", ".join(str(m["sysid"]) + (f" ({m['reason']})" if m.get("reason") else "")
+                           for m in h["moves"]) or "none (nothing to heal)"
         rec = "n/a" if h["recovery_s"] is None else f"{h['recovery_s']:.1f} s"
         lines.append(f"  heal after loss of {h['loss']['sysid']}: heir moves by {movers}; recovery {rec}")
+    if s.get("heals") and s.get("heals_from"):
+        source = ("the flight journal: what the strategy decided" if s["heals_from"] == "journal"
+                  else "the shape of the guided targets")
+        lines.append(f"  (heals from {source})")
     mx = s["max_co2"]
     if mx:
         lines.append(f"  max CO2 {mx['ppm']:.1f} ppm by {mx['sysid']} at {mx['lat_deg']:.7f}, "
