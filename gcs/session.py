@@ -280,7 +280,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     if failure is not None:
         raise failure
     assert record is not None
-    record.extra.setdefault("links", {l.url: vars(l.stats).copy() for l in links})
+    record.extra.setdefault("links", {link.url: vars(link.stats).copy() for link in links})
     record.extra["tlog"] = tlog_name
     if resume_from is None:
         write_run_folder(record, out_dir, tlog=out_dir / TLOG_NAME)

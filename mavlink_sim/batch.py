@@ -28,8 +28,9 @@ success, then arrival within a tick.
   hop the bound is ``p_f`` when the hop stays out of the plume's box, else
   ``1 - (1 - p_f)(1 - p_p)``; hovering, the reading is constant and the rate is ``p``
   itself. The rate is chosen anew, and the pending candidate redrawn from that tick on
-  (geometric gaps forget the past), whenever a plan changes or a hop ends. Each drone draws from its own stream, so a trial's failures do not depend on
-  the trials sharing its simulator. ``per_tick=True`` instead draws
+  (geometric gaps forget the past), whenever a plan changes or a hop ends. Each drone
+  draws from its own stream, so a trial's failures do not depend on the trials sharing
+  its simulator. ``per_tick=True`` instead draws
   :meth:`FailureModel.step` every tick and checks success on every tick: the slow
   reference the tests compare against.
 

@@ -65,7 +65,7 @@ reading, plume contact, last slot change, heals, the formation tree, ...).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Union, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -161,7 +161,7 @@ class Returns:
     xyz_m: np.ndarray
 
 
-Observation = Union[Arrivals, Readings, Losses, Returns]
+Observation = Arrivals | Readings | Losses | Returns
 
 # --------------------------------------------------------------------- commands
 
@@ -230,7 +230,7 @@ class MissionDone:
     extra: dict = field(default_factory=dict)
 
 
-Command = Union[TakeOff, GoTo, Sample, Hold, Land, MissionDone]
+Command = TakeOff | GoTo | Sample | Hold | Land | MissionDone
 
 
 # --------------------------------------------------------------------- the contract
