@@ -455,11 +455,13 @@ async def _resume(cfg, fleet: Fleet, data: JournalData, t0_mission: float, displ
     # Machine time: the vehicles are already up; give each a few heartbeats to be heard.
     first_heard: list[float] = []
 
+    expected = [s for s in roster if s not in point.lost]  # the journal's lost are not waited for
+
     def all_heard() -> bool:
-        heard = [s for s in roster if s in fleet.vehicles and fleet.vehicles[s].has_position]
+        heard = [s for s in expected if s in fleet.vehicles and fleet.vehicles[s].has_position]
         if heard and not first_heard:
             first_heard.append(time.monotonic())
-        return len(heard) == len(roster) or bool(first_heard and time.monotonic() - first_heard[0] > 5.0)
+        return len(heard) == len(expected) or bool(first_heard and time.monotonic() - first_heard[0] > 5.0)
 
     await wait_real(all_heard, m.discover_timeout_s)
     if not any(s in fleet.vehicles for s in roster):

@@ -29,7 +29,7 @@ pytestmark = pytest.mark.integration
         (["--sim", "3", "--set", "survey.healing=heel"], "healing"),
         (["--sim", "3", "--set", "nodot=1"], "SECTION.KEY=VALUE"),
         (["--sim", "3", "--config", "/nonexistent/mission.toml"], "mission.toml"),
-        ([], "one of --sim N or --connect URL is required"),
+        ([], "one of --sim N, --connect URL or --resume RUN_DIR is required"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
