@@ -406,3 +406,22 @@ def test_a_specific_bound_address_is_a_known_name_but_needs_the_token():
     assert server.requires_token
     wildcard = DashboardServer(LiveSource(), "0.0.0.0", 8000)
     assert not wildcard.known_host("0.0.0.0:8000") and wildcard.known_host("[::1]:8000")
+
+
+@pytest.mark.unit
+def test_a_reading_just_before_the_end_is_shown_at_the_end():
+    """Times are compared unrounded: a reading 4 ms before the end of the log (or before a
+    seek) is on the page then (a rounded 10.00 > 9.996 once hid it, and a page waiting for
+    every reading waited forever)."""
+    from types import SimpleNamespace
+
+    vehicle = SimpleNamespace(sysid=1, modes=[], arming=[], first_s=0.0, gaps=[], statustexts=[])
+    rec = SimpleNamespace(end_s=9.996, vehicles={1: vehicle}, losses=[], returns=[])
+    rows = [[t, 1, 0.0, 0.0, 10.0, 1.0, 2.0, 430.0, int(t * 1000), 1] for t in (1.0, 5.0045, 9.996)]
+    src = ReplaySource(rec, None, rows, np.zeros((0, 9)), [], [], clock=FakeWallClock())
+    asyncio.run(src.act("seek", {"t_s": 5.0045}))
+    src.snapshot()
+    assert len(src.samples()) == 2
+    asyncio.run(src.act("seek", {"t_s": src.duration_s}))
+    src.snapshot()
+    assert len(src.samples()) == 3

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.integration
 
 KML = {"k": "http://www.opengis.net/kml/2.2"}
 # what a run folder holds beside the outputs: the log itself and the emulator's output
-NOT_OUTPUTS = {"flight.tlog", "emulator.log"}
+NOT_OUTPUTS = {"flight.tlog", "emulator.log", "journal.jsonl"}
 
 
 @pytest.fixture(scope="module")

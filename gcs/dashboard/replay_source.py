@@ -117,13 +117,14 @@ class ReplaySource:
         better = ppm > np.concatenate(([-np.inf], best[:-1]))  # the first reading of each new best
         self._best_row = np.maximum.accumulate(np.where(better, np.arange(len(ppm)), 0))
         self._best_ppm = ppm
-        self._all_t = cols[:, 0]
+        # times unrounded: a reading 4 ms before the end (or before a seek) is shown by then
+        self._all_t = samples[:, 0].copy()
         self._all = cols
         # the map draws at most MAX_SAMPLES_SHOWN readings: every k-th one of a huge log
         stride = max(1, math.ceil(len(cols) / MAX_SAMPLES_SHOWN))
         self.samples_stride = stride
         self._sample_rows = [[t, int(s), x, y, v] for t, s, x, y, v in cols[::stride].tolist()]
-        self._sample_t = cols[::stride, 0].tolist()
+        self._sample_t = samples[::stride, 0].tolist()
         self._moves = moves
         self._events = self._build_events(heals, contact_ppm)
         self._event_t = [e["t_s"] for e in self._events]
@@ -157,6 +158,8 @@ class ReplaySource:
         return doc
 
     def samples(self) -> list[list]:
+        if self._shown_t >= self.duration_s:  # the end of the log shows every reading
+            return self._sample_rows
         return self._sample_rows[:bisect.bisect_right(self._sample_t, self._shown_t)]
 
     def events(self) -> list[dict]:
@@ -279,10 +282,14 @@ class ReplaySource:
         for t, sid in self.rec.returns:
             ev.append((t, "reinsert", f"vehicle {sid} is back", [sid]))
         for m in self._moves:
-            # a log does not say whether a move replaced the lost vehicle or rebalanced the tree
-            text = (f"heir or rebalance: vehicle {m['sysid']} moves to a new slot "
-                    f"(after the loss of {m['loss']['sysid']})")
-            ev.append((m["descend_s"], "heir", text, [m["sysid"]]))
+            loss = m["loss"]["sysid"] if m.get("loss") else "?"
+            if m.get("reason"):  # from the flight's journal: what the strategy decided
+                text = f"{m['reason']}: vehicle {m['sysid']} to slot {m['to_slot']} (loss of {loss})"
+                kind = {"heir": "heir", "rebalance": "rebalance"}.get(m["reason"], "reinsert")
+            else:  # other software's log: the shape of its guided targets cannot tell
+                text = f"heir or rebalance: vehicle {m['sysid']} moves to a new slot (after the loss of {loss})"
+                kind = "heir"
+            ev.append((m["descend_s"], kind, text, [m["sysid"]]))
         for h in heals:
             if h.get("end_s") is not None:
                 text = f"healed in {h['recovery_s']:.1f} s (loss of {h['loss']['sysid']})"
