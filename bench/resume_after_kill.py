@@ -158,7 +158,8 @@ def trial(k: int, kind: str, rng: np.random.Generator, args, work: Path) -> dict
             moment = contact["t_s"] + float(rng.uniform(5, 120))
             reached = wait_journal(journal, lambda t: t >= moment, fly, 900)
         else:
-            if ev.wait(starts("lost:"), 900) is None:
+            # the crash shows as a LOST heartbeat, or first as a reading that never came
+            if ev.wait(lambda r: starts("lost:")(r) or "no CO2 reading" in str(r.get("event", "")), 900) is None:
                 raise RuntimeError("the crashed vehicle was never declared lost")
             moment = None
             reached = wait_journal(journal, lambda t: True, fly, 60)
@@ -220,13 +221,18 @@ def main(argv: list[str] | None = None) -> int:
                         "real time at speed-up 10, for the restart)")
     p.add_argument("--late", action="store_true", help="resume after the vehicles' failsafe fired")
     p.add_argument("--keep", help="keep the run folders here (default: a temporary folder)")
+    p.add_argument("--kinds", default=",".join(KINDS),
+                   help=f"the kinds of moment, in turn (default {','.join(KINDS)})")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="resume-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     rows = []
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    if not kinds or any(k not in KINDS for k in kinds):
+        p.error(f"--kinds: choose from {', '.join(KINDS)}")
     for k in range(args.trials):
-        kind = KINDS[k % len(KINDS)]
+        kind = kinds[k % len(kinds)]
         row = trial(k, kind, rng, args, work)
         rows.append(row)
         print(json.dumps(row), flush=True)
