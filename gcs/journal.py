@@ -77,7 +77,6 @@ __all__ = [
     "JournalError",
     "JournalWriter",
     "JournalRecorder",
-    "JournalledStrategy",
     "ResumePoint",
     "decisions",
     "moves_from_journal",
@@ -421,14 +420,21 @@ def read_journal(path: str | Path) -> JournalData:
 
 def replay_into(strategy: Any, data: JournalData, *, verify: bool = True) -> int:
     """Feed the journal's calls into a fresh ``strategy`` (built from the header's
-    configuration and seed); return the number of entries replayed.
+    configuration and seed; :func:`gcs.core.rebuild`); return the number of entries replayed.
 
     With ``verify``, each answer must equal the recorded one; a difference raises
-    :class:`JournalError` naming the entry (the strategy is not the one that flew).
+    :class:`JournalError` naming the first entry that differs (the strategy is not the one
+    that flew).
     """
-    for e in data.entries:
-        got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
-        if verify:
+    from gcs.core import rebuild
+
+    if not data.entries:
+        return 0
+    if data.entries[0].kind != "start" or any(e.kind != "obs" for e in data.entries[1:]):
+        raise JournalError(f"{data.path}: the journal does not begin with the mission's start")
+    _, answers = rebuild(lambda: strategy, data.entries[0].t_s, [e.obs for e in data.entries[1:]])
+    if verify:
+        for e, got in zip(data.entries, answers):
             mine = [encode_command(c) for c in got]
             if mine != e.commands:
                 raise JournalError(
@@ -464,38 +470,6 @@ class JournalRecorder:
             self.writer.started(self.start_t_s, commands, **fields)
         else:
             self.writer.observed(obs, commands)
-
-
-class JournalledStrategy:
-    """A strategy whose every ``start`` and ``handle`` call is appended to a journal.
-
-    Everything else (``status()``, attributes) is the wrapped strategy's own, so a driver
-    uses it exactly as the strategy itself.
-    """
-
-    def __init__(self, strategy: Any, writer: JournalWriter) -> None:
-        self.__dict__["_strategy"] = strategy
-        self.__dict__["_journal"] = writer
-
-    @property
-    def wrapped(self) -> Any:
-        return self._strategy
-
-    def start(self, t_s: float) -> list[Command]:
-        commands = self._strategy.start(t_s)
-        self._journal.started(t_s, commands)
-        return commands
-
-    def handle(self, obs: Observation) -> list[Command]:
-        commands = self._strategy.handle(obs)
-        self._journal.observed(obs, commands)
-        return commands
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._strategy, name)
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        setattr(self._strategy, name, value)
 
 
 # --------------------------------------------------------------------- resuming

@@ -12,7 +12,7 @@ import pytest
 
 from gcs.journal import (
     JournalError,
-    JournalledStrategy,
+    JournalRecorder,
     JournalWriter,
     decisions,
     decode_command,
@@ -39,6 +39,30 @@ from missions.protocol import (
 )
 
 pytestmark = pytest.mark.unit
+
+
+class JournalledStrategy:
+    """A strategy driven through the flight core's journal recorder (as the core does:
+    ``observed`` before ``handle``, ``commanded`` after)."""
+
+    def __init__(self, strategy, writer):
+        self._strategy = strategy
+        self._recorder = JournalRecorder(writer)
+
+    def start(self, t_s):
+        self._recorder.start_t_s = t_s
+        commands = self._strategy.start(t_s)
+        self._recorder.commanded(commands)
+        return commands
+
+    def handle(self, obs):
+        self._recorder.observed(obs)
+        commands = self._strategy.handle(obs)
+        self._recorder.commanded(commands)
+        return commands
+
+    def __getattr__(self, name):
+        return getattr(self._strategy, name)
 
 RNG = np.random.default_rng(7)
 
@@ -337,7 +361,7 @@ def test_the_decisions_are_the_strategys_own_even_for_simultaneous_losses(tmp_pa
                 reported.append(st.last_move)
             return cmds
 
-        js.__dict__["handle"] = spy  # the driver's view: each move as it starts
+        js.handle = spy  # the driver's view: each move as it starts
         _Driver(js).steps(30)
         spy(Losses(31.0, np.array([2, 8])))  # the root and another, in one batch
         d = _Driver.__new__(_Driver)
