@@ -12,9 +12,16 @@ so a new test cannot slip out of ``make test-fast`` (``pytest -m unit``) unnotic
 
 from __future__ import annotations
 
+import os
 from collections import defaultdict
 
 import pytest
+
+# pymavlink's mavutil and mavwp (the third-party clients several tests drive) choose MAVLink
+# 1 or 2 from this variable when they first load a dialect; our code never needs it
+# (locus_mavlink imports the MAVLink 2 dialect itself). Set once, before any test imports
+# mavutil, so no test's outcome depends on which test ran first.
+os.environ.setdefault("MAVLINK20", "1")
 
 TIERS = ("unit", "integration", "interop", "statistical")
 
