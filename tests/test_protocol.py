@@ -213,3 +213,18 @@ def test_co2_carrier_round_trip():
     assert co2_ppm(m) == pytest.approx(431.5) and m.name == CO2_NAME
     other = M.MAVLink_named_value_float_message(1, b"TEMP", 20.0)
     assert co2_ppm(other) is None and co2_ppm(_heartbeat()) is None
+
+
+@pytest.mark.unit
+def test_co2_sensor_state_round_trips_through_real_frames():
+    from locus_mavlink.co2 import SensorState, co2_state, co2_state_message
+    from locus_mavlink.codec import mavlink
+    from locus_mavlink.parser import FrameParser
+    out = mavlink.MAVLink(None, srcSystem=3, srcComponent=191)
+    out.robust_parsing = True
+    frames = b"".join(co2_state_message(1000 * k, s).pack(out) for k, s in enumerate(SensorState))
+    parser = FrameParser()
+    msgs, _ = parser.feed(frames)
+    assert [co2_state(m) for m in msgs] == list(SensorState)
+    assert co2_state(mavlink.MAVLink_named_value_int_message(0, b"CO2_STATE", 9)) is None
+    assert co2_state(mavlink.MAVLink_named_value_int_message(0, b"OTHER", 0)) is None
