@@ -11,6 +11,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from gcs.cli import co2bridge as co2bridge_cmd
 from gcs.cli import experiment as experiment_cmd
 from gcs.cli import fly as fly_cmd
 from gcs.cli import formation as formation_cmd
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_cmd.add_parser(sub)
     fly_cmd.add_parser(sub)
     replay_cmd.add_parser(sub)
+    co2bridge_cmd.add_parser(sub)
     return parser
 
 
