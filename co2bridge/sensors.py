@@ -152,7 +152,7 @@ class PlumeSpec:
     background_ppm: float = 420.0
 
 
-EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius, as ArduPilot's Location uses
+EARTH_RADIUS_M = 6_378_100.0  # the radius of ArduPilot's flat-earth Location arithmetic (AP_Math)
 
 
 def offset_en_m(origin_latlon: tuple[float, float], lat_deg: float, lon_deg: float) -> tuple[float, float]:

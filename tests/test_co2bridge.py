@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support.loopback import free_udp_port
+from support.processes import LOCUS, ROOT, stop_process
 
 from co2bridge.clock import AutopilotClock
 from co2bridge.core import COMPONENT, BridgeCore, state_text
@@ -36,8 +38,6 @@ from gcs.cli import main as locus_main
 from locus_mavlink.co2 import SensorState, co2_ppm, co2_state
 from locus_mavlink.codec import mavlink, new_codec, pack
 from locus_mavlink.parser import FrameParser
-from support.loopback import free_udp_port
-from support.processes import LOCUS, ROOT, stop_process
 
 M_LINE = "M 50885 48094 500.96 55.0 0.0 0.0 829 55.0 55.0 00"
 
