@@ -60,7 +60,9 @@ class BridgeCore:
         sysid: the vehicle's system id, or None to learn it from the autopilot's heartbeat.
         on_position: called with (lat deg, lon deg) for each GLOBAL_POSITION_INT of the
             autopilot (the virtual sensor's input).
-        send: False for ``--status``: the core listens but :meth:`outbox` stays empty.
+        send: False for ``--status``: the core listens and sends nothing of its own (no
+            heartbeat, reading or state); only its requests for the streams it needs
+            (SET_MESSAGE_INTERVAL) still go to the autopilot.
 
     Attributes:
         outbox: frames to send, packed; the caller drains it.
@@ -179,7 +181,7 @@ class BridgeCore:
             log.info("asking the autopilot for message %d at %g Hz", msg_id, hz)
             self._send(mavlink.MAVLink_command_long_message(
                 self.sysid, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                msg_id, 1e6 / hz, 0, 0, 0, 0, 0))
+                msg_id, 1e6 / hz, 0, 0, 0, 0, 0), request=True)
 
     def _announce(self, now_s: float, words: bool = True) -> None:
         boot_ms = self.clock.boot_ms(now_s)
@@ -192,6 +194,6 @@ class BridgeCore:
             self._send(mavlink.MAVLink_statustext_message(severity, state_text(self.state, self.detail)[:50].encode()))
         self._announced = self.state
 
-    def _send(self, msg: mavlink.MAVLink_message) -> None:
-        if self.sending and self._codec is not None:
+    def _send(self, msg: mavlink.MAVLink_message, *, request: bool = False) -> None:
+        if (self.sending or request) and self._codec is not None:
             self.outbox.append(pack(msg, self._codec))

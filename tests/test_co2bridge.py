@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import logging
 import math
 import os
@@ -13,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+import tty
 from pathlib import Path
 
 import pytest
@@ -223,6 +225,12 @@ def test_core_with_a_given_sysid_ignores_other_vehicles_and_status_mode_sends_no
     assert core.reading(420.0, 0.5) == 1_500
     core.tick(1.0)
     assert core.outbox == []
+    core.on_position = lambda lat, lon: None  # a virtual sensor: the position is asked for, nothing else
+    core.handle(_from_autopilot(mavlink.MAVLink_system_time_message(0, 5_900), sysid=4), 4.9)
+    core.tick(5.0)
+    (ask,) = _decode(core.outbox)
+    assert ask.get_type() == "COMMAND_LONG" and ask.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert (ask.target_system, ask.target_component, ask.param1, ask.param2) == (4, 1, 33, 200_000)
 
 
 @pytest.mark.unit
@@ -306,6 +314,7 @@ class FakeSba5:
     def plug(self) -> None:
         master, slave = os.openpty()
         path = os.ttyname(slave)
+        tty.setraw(slave)  # no echo before the bridge opens it: a real serial line does not echo
         os.close(slave)  # only the bridge holds the device open, as with a real one
         os.set_blocking(master, False)
         tmp = self.link.with_suffix(".new")
@@ -510,3 +519,105 @@ def test_bridge_against_the_emulator_speaks_as_its_sysid_191_with_the_autopilots
     err = bridge.stderr.read().decode()
     assert "speaking as system 3 component 191" in err, err[-2000:]
 
+
+
+@pytest.mark.integration
+def test_the_drones_wiring_sba5_and_autopilot_both_on_serial_ports(tmp_path):
+    """The real configuration: the SBA-5 on one pty, the autopilot's TELEM port on another
+    (``--connect serial:...``). The fake autopilot (sysid 9) sends heartbeats and ATTITUDE
+    with its clock; the bridge's readings come back on its serial port as 9/191 with that
+    clock, after the sensor's warm-up and zeroing, and the state changes in words."""
+    from co2bridge.app import run_bridge
+
+    async def scenario() -> list:
+        link = tmp_path / "ttysba5"
+        fake = None
+        master, slave = os.openpty()
+        fc_path = os.ttyname(slave)
+        tty.setraw(slave)  # the autopilot talks before the bridge opens the port: no echo
+        os.close(slave)
+        os.set_blocking(master, False)
+        loop = asyncio.get_running_loop()
+        fc = new_codec(9, 1)
+        parser = FrameParser()
+        heard: list = []
+        boot0 = time.monotonic()
+
+        def readable() -> None:
+            try:
+                data = os.read(master, 4096)
+            except OSError:
+                return
+            heard.extend(parser.feed(data)[0])
+
+        loop.add_reader(master, readable)
+
+        async def autopilot() -> None:
+            while True:
+                boot_ms = int((time.monotonic() - boot0) * 1000) + 50_000
+                os.write(master, pack(_heartbeat(), fc) + pack(
+                    mavlink.MAVLink_attitude_message(boot_ms, 0, 0, 0, 0, 0, 0), fc))
+                await asyncio.sleep(0.1)
+
+        def readings() -> list:
+            return [m for m in heard if co2_ppm(m) is not None]
+
+        fc_task = asyncio.create_task(autopilot())
+        bridge = asyncio.create_task(run_bridge(Sba5Reader(str(link)), f"serial:{fc_path}:921600",
+                                                out=io.StringIO()))
+        try:
+            # the sensor is plugged in once the bridge speaks on the autopilot's port, so
+            # every state change it goes through is on the wire
+            await _until(lambda: any(m.get_type() == "NAMED_VALUE_INT" for m in heard), "the bridge's state", 30)
+            fake = FakeSba5(link, warm_records=2, zero_steps=2)
+            await _until(lambda: len(readings()) >= 3, "readings on the autopilot's port", 30)
+        finally:
+            bridge.cancel()
+            fc_task.cancel()
+            for t in (bridge, fc_task):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            loop.remove_reader(master)
+            os.close(master)
+            if fake is not None:
+                fake.unplug()
+        now_ms = int((time.monotonic() - boot0) * 1000) + 50_000
+        for m in readings():
+            assert 50_000 <= m.time_boot_ms <= now_ms
+        return heard
+
+    heard = asyncio.run(scenario())
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in heard} == {(9, 191)}
+    texts = [m.text for m in heard if m.get_type() == "STATUSTEXT"]
+    assert texts[0].startswith("CO2 sensor: no sensor")
+    assert texts[1:] == ["CO2 sensor: warming up (40.0 C)", "CO2 sensor: zeroing (step 1 of 2)", "CO2 sensor: ready"]
+    assert co2_ppm([m for m in heard if co2_ppm(m) is not None][0]) == pytest.approx(500.96)
+
+
+@pytest.mark.integration
+def test_status_with_the_virtual_sensor_over_tcp_prints_readings_with_the_autopilots_clock():
+    """``--status`` against the emulator's SITL-style TCP port: the bridge asks for the
+    position (its one request) and prints readings stamped with the autopilot's time."""
+    from support.loopback import free_tcp_port_base
+
+    port = free_tcp_port_base(1)
+    sim = subprocess.Popen([LOCUS, "sim", "--vehicles", "1", "--first-sysid", "6", "--quiet", "--port-base", str(port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    bridge = subprocess.Popen([LOCUS, "co2-bridge", "--sensor", "virtual", "--connect", f"tcp:127.0.0.1:{port}",
+                               "--status", "--plume-offset=-20,0"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        while sum("ppm" in ln for ln in lines) < 3:
+            assert time.monotonic() < deadline and bridge.poll() is None, "".join(lines) + bridge.stderr.read()
+            line = bridge.stdout.readline()  # the bridge prints at 2 Hz once it has a position
+            if line:
+                lines.append(line)
+    finally:
+        stop_process(bridge)
+        stop_process(sim)
+    out = "".join(lines)
+    assert "autopilot: system 6" in out
+    assert "CO2 sensor: ready (virtual plume)" in out
+    assert "CO2   439.40 ppm  (autopilot " in out, out  # 420 + 5000/(80 pi) exp(-1/40)
