@@ -117,6 +117,8 @@ def parse_line(line: str) -> Record | None:
     if not text:
         return None
     fields = text.replace(",", " ").split()
+    if not fields:  # commas alone
+        return Garbage(text[:80])
     try:
         if fields[0] == "M" and len(fields) in (9, 11):
             status = int(fields[-1])
