@@ -69,8 +69,10 @@ class AutopilotClock:
         return (b1 - b0) / ((t1 - t0) * 1000.0)
 
     def boot_ms(self, t_s: float) -> int | None:
-        """The autopilot's ``time_boot_ms`` at local time ``t_s``, or None before any sample."""
-        if not self._samples:
+        """The autopilot's ``time_boot_ms`` at local time ``t_s``, or None before any sample
+        and when the last one is older than the window (the autopilot is not heard: it may
+        be rebooting, and a guess would pair readings with the wrong positions)."""
+        if not self._samples or t_s - self._samples[-1][0] > self.window_s:
             return None
         rate = self.rate()
         offset = max(b - rate * t * 1000.0 for t, b in self._samples)

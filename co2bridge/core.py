@@ -126,9 +126,12 @@ class BridgeCore:
         boot_ms = self.clock.boot_ms(now_s)
         if boot_ms is None or self._codec is None:
             if not self._warned_no_clock:
-                log.warning("no autopilot heard yet: CO2 readings are not sent until its clock is known")
+                log.warning("the autopilot's clock is not heard: CO2 readings are held until it is")
                 self._warned_no_clock = True
             return None
+        if self._warned_no_clock:
+            log.warning("the autopilot's clock is heard: CO2 readings go out again")
+            self._warned_no_clock = False
         self._send(co2_message(boot_ms, ppm))
         self.sent_readings += 1
         return boot_ms

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from co2bridge.sba5 import BAUD, RecordParser, Sba5Machine
+from co2bridge.sba5 import BAUD, Garbage, RecordParser, Sba5Machine
 from locus_mavlink.co2 import SensorState
 
 __all__ = ["PlumeSpec", "Sba5Reader", "VirtualSensor"]
@@ -84,6 +84,9 @@ class Sba5Reader:
                     return
                 now = self.clock()
                 for rec in self.parser.feed(data):
+                    if isinstance(rec, Garbage) and (self.parser.garbage == 1 or self.parser.garbage % 100 == 0):
+                        log.warning("CO2 sensor %s: %d line(s) that are no SBA-5 record so far, e.g. %r",
+                                    self.device, self.parser.garbage, rec.line)
                     ppm, out = m.record(rec, now)
                     if out:
                         _write(port, out, gone)

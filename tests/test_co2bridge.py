@@ -159,6 +159,7 @@ def test_clock_learns_a_sped_up_autopilot_and_starts_over_after_a_reboot():
     assert abs(c.boot_ms(3.9 + 0.5) - (1000 + 300 * 39 + 1500)) <= 2
     c.sample(5.0, 200)  # rebooted
     assert c.reboots == 1 and c.boot_ms(5.0) == 200
+    assert c.boot_ms(15.5) is None  # not heard for longer than the window: no guess
 
 
 # --- the MAVLink side ------------------------------------------------------------------------
