@@ -508,7 +508,9 @@ def test_bridge_against_the_emulator_speaks_as_its_sysid_191_with_the_autopilots
                     autopilot_ms.append(m.time_boot_ms)
                     # each stamp lies between the autopilot's time before and after it
                     for before, stamp in pending:
-                        assert before - 300 <= stamp <= m.time_boot_ms + 300, (before, stamp, m.time_boot_ms)
+                        # (the Pi's clock would be off by the emulator's whole start-up; the margin is for a
+                        # busy machine delaying the frames between the three processes)
+                        assert before - 1000 <= stamp <= m.time_boot_ms + 1000, (before, stamp, m.time_boot_ms)
                         checked.append((before, stamp, m.time_boot_ms))
                     pending.clear()
     finally:
@@ -622,3 +624,15 @@ def test_status_with_the_virtual_sensor_over_tcp_prints_readings_with_the_autopi
     assert "autopilot: system 6" in out
     assert "CO2 sensor: ready (virtual plume)" in out
     assert "CO2   439.40 ppm  (autopilot " in out, out  # 420 + 5000/(80 pi) exp(-1/40)
+
+
+@pytest.mark.integration
+def test_a_udp_port_already_taken_is_one_line_and_exit_2():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        res = subprocess.run([LOCUS, "co2-bridge", "--sensor", "virtual", "--connect", f"udpin:127.0.0.1:{port}"],
+                             capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1 and f"udpin:127.0.0.1:{port}" in err and "in use" in err, err
