@@ -54,7 +54,8 @@ def test_parse_line_reads_the_three_records_and_calls_the_rest_garbage():
     assert parse_line("Z,22 of 25") == Zeroing(22, 25)
     assert parse_line("W,43.1") == Warming(43.1)
     assert parse_line("") is None
-    for junk in [",", " , ,", "M 1 2 nan 55 0 0 829 55 55 00", "M 1 2 3", "Z,30 of 25", "W,", "hello", "M 1 2 x 4 5 6 7 8 9 00"]:
+    for junk in [",", " , ,", "M 1 2 nan 55 0 0 829 55 55 00", "M 1 2 3", "Z,30 of 25", "W,", "hello",
+                 "M 1 2 x 4 5 6 7 8 9 00"]:
         assert isinstance(parse_line(junk), Garbage), junk
 
 
