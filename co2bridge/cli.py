@@ -35,12 +35,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sysid", type=int, metavar="N",
                    help="the vehicle's system id (default: learned from the autopilot's heartbeat)")
     p.add_argument("--status", action="store_true",
-                   help="print what the sensor reads (and the autopilot's clock, with --connect); send nothing")
+                   help="print what the sensor reads (and the autopilot's clock, with --connect); send no "
+                        "heartbeat, reading or state (only requests for the streams it needs)")
     v = p.add_argument_group("virtual sensor (Dragonfly's Gaussian plume, ppm above background)")
     v.add_argument("--plume-source", metavar="LAT,LON",
                    help="source position, degrees (default: --plume-offset from the first position heard)")
     v.add_argument("--plume-offset", default="40,30", metavar="E,N",
-                   help="source east,north of the first position heard, m (default 40,30)")
+                   help="source east,north of the first position heard, m (default 40,30; "
+                        "a negative east is written --plume-offset=-20,0)")
     v.add_argument("--wind-from", type=float, default=270.0, metavar="DEG",
                    help="direction the wind blows from, degrees clockwise from north (default 270)")
     v.add_argument("--wind-speed", type=float, default=1.0, metavar="M/S", help="wind speed u (default 1)")
