@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or virtual (a plume model at the autopilot's position, for rehearsals)")
     p.add_argument("--connect", metavar="URL",
                    help="the autopilot: serial:DEVICE:BAUD (its TELEM port), udpin:HOST:PORT, "
-                        "udpout:HOST:PORT, tcp:HOST:PORT (mavlink-router, MAVProxy, SITL) or tcpin:HOST:PORT")
+                        "udpout:HOST:PORT (with --sysid), tcp:HOST:PORT (mavlink-router, MAVProxy, SITL) "
+                        "or tcpin:HOST:PORT")
     p.add_argument("--sysid", type=int, metavar="N",
                    help="the vehicle's system id (default: learned from the autopilot's heartbeat)")
     p.add_argument("--status", action="store_true",
@@ -79,6 +80,11 @@ def build(args: argparse.Namespace):
             raise BridgeUsageError(f"--connect {exc}") from None
     if args.sysid is not None and not 1 <= args.sysid <= 254:
         raise BridgeUsageError(f"--sysid {args.sysid}: expected 1..254 (a vehicle's MAVLink system id)")
+    if args.connect is not None and args.connect.startswith("udpout:") and args.sysid is None:
+        # the other end (mavlink-router's UDP server endpoint, MAVProxy's udpin) sends nothing
+        # to an address it has not heard from, and the bridge speaks only as a known system id
+        raise BridgeUsageError("--connect udpout: needs --sysid N (on udpout the bridge must speak first, "
+                               "as the vehicle's system id)")
     for name in ("wind_from", "wind_speed", "plume_q", "plume_k", "background_ppm", "rate"):
         value = getattr(args, name)
         if not math.isfinite(value):

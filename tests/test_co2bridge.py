@@ -283,6 +283,7 @@ def test_virtual_sensor_reads_the_emulators_plume_at_the_autopilots_position():
     (["--sensor", "virtual", "--connect", "udpin:0.0.0.0:14560", "--rate", "0"], "must be > 0"),
     (["--sensor", "virtual", "--connect", "udpin:0.0.0.0:14560", "--plume-source", "35.1"], "LAT,LON"),
     (["--connect", "udpin:0.0.0.0:14560"], "--sensor"),
+    (["--sensor", "virtual", "--connect", "udpout:127.0.0.1:14560"], "needs --sysid"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, says, capsys):
     with pytest.raises(SystemExit) if "--sensor" not in argv else contextlib.nullcontext() as raised:
@@ -637,3 +638,43 @@ def test_a_udp_port_already_taken_is_one_line_and_exit_2():
     assert res.returncode == 2
     err = res.stderr.strip()
     assert len(err.splitlines()) == 1 and f"udpin:127.0.0.1:{port}" in err and "in use" in err, err
+
+
+@pytest.mark.integration
+def test_udpout_with_sysid_speaks_first_so_a_router_server_endpoint_learns_it():
+    """``--connect udpout:...`` to a UDP server endpoint (mavlink-router ``Mode = Server``),
+    played here by a socket that answers only an address it has heard from: the bridge's
+    heartbeat comes first, then the autopilot's position and clock, then CO2 readings."""
+    from co2bridge.app import run_bridge
+
+    async def scenario() -> list:
+        loop = asyncio.get_running_loop()
+        server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        server.bind(("127.0.0.1", 0))
+        server.setblocking(False)
+        fc, parser = new_codec(4, 1), FrameParser(datagrams=True)
+        heard: list = []
+        sensor = VirtualSensor(PlumeSpec(source_en_m=(-20.0, 0.0)), rate_hz=10)
+        bridge = asyncio.create_task(run_bridge(sensor, f"udpout:127.0.0.1:{server.getsockname()[1]}", sysid=4))
+        t0 = time.monotonic()
+        try:
+            async with asyncio.timeout(30):
+                while sum(co2_ppm(m) is not None for m in heard) < 3:
+                    data, addr = await loop.sock_recvfrom(server, 65535)
+                    heard += parser.feed(data)[0]
+                    boot_ms = int((time.monotonic() - t0) * 1000) + 7_000
+                    reply = pack(_heartbeat(), fc) + pack(mavlink.MAVLink_global_position_int_message(
+                        boot_ms, 351950060, -1065961330, 1528000, 0, 0, 0, 0, 0), fc)
+                    await loop.sock_sendto(server, reply, addr)
+        finally:
+            bridge.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await bridge
+            server.close()
+        return heard
+
+    heard = asyncio.run(scenario())
+    assert heard[0].get_type() == "HEARTBEAT" and (heard[0].get_srcSystem(), heard[0].get_srcComponent()) == (4, 191)
+    readings = [m for m in heard if co2_ppm(m) is not None]
+    assert all(m.time_boot_ms >= 7_000 for m in readings)
+    assert co2_ppm(readings[-1]) == pytest.approx(420 + 5000 / (80 * math.pi) * math.exp(-1 / 40), rel=1e-4)
