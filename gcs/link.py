@@ -1,8 +1,10 @@
-"""MAVLink links chosen by URL, as pymavlink and MAVProxy users type them.
+"""MAVLink links chosen by connection string, as pymavlink, MAVProxy and MAVSDK users type
+them (every form of :mod:`locus_mavlink.urls`; these are the canonical ones):
 
 ``udpin:HOST:PORT``  listen; many vehicles on one socket, told apart by sysid (replies go to
                      the address each vehicle last sent from)
 ``udpout:HOST:PORT`` send to a fixed address (and hear what comes back)
+``udpbcast:HOST:PORT`` send to a broadcast address until a vehicle answers, then to it
 ``tcp:HOST:PORT``    connect to a TCP server (ArduPilot SITL: 5760 + 10 k)
 ``tcpin:HOST:PORT``  accept TCP clients
 ``serial:DEVICE:BAUD`` a telemetry radio or USB autopilot (pyserial, in a reader thread)
@@ -36,6 +38,7 @@ __all__ = ["Link", "LinkError", "LinkStats", "parse_link_url"]
 log = logging.getLogger("gcs.link")
 
 KINDS = LINK_KINDS
+_UDP = ("udpin", "udpout", "udpbcast")
 UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max
 
 
@@ -43,15 +46,16 @@ class LinkError(ValueError):
     """A link URL that cannot be used (bad form, or the port/device cannot be opened)."""
 
 
-def parse_link_url(url: str) -> tuple[str, str, int]:
-    """``kind:HOST:PORT`` or ``serial:DEVICE:BAUD`` to (kind, host or device, port or baud)
-    (:func:`locus_mavlink.urls.parse_link_url`).
+def parse_link_url(url: str, *, baud: int | None = None, outbound: bool = False) -> tuple[str, str, int]:
+    """A connection string to (canonical kind, host or device, port or baud)
+    (:func:`locus_mavlink.urls.parse_link_url`; ``outbound`` for outputs such as ``--forward``,
+    where ``udp:HOST:PORT`` sends as MAVProxy's ``--out`` does).
 
     Raises:
-        LinkError: not one of those forms.
+        LinkError: not one of the accepted forms (one line that lists them).
     """
     try:
-        return _parse_link_url(url)
+        return _parse_link_url(url, baud=baud, outbound=outbound)
     except ValueError as exc:
         raise LinkError(str(exc)) from None
 
@@ -69,13 +73,14 @@ class Link:
         tlog: recorder shared by all links, or None.
         key: MAVLink 2 signing key, or None.
         sysid, component: the ground station's identity (255, 190).
+        outbound: an output link (``--forward``): ``udp:HOST:PORT`` and ``HOST:PORT`` send.
     """
 
     def __init__(self, url: str, clock: Clock, on_message: MessageHandler, *,
                  tlog: TlogWriter | None = None, key: bytes | None = None,
-                 sysid: int = GCS_SYSID, component: int = GCS_COMPONENT):
+                 sysid: int = GCS_SYSID, component: int = GCS_COMPONENT, outbound: bool = False):
         self.url = url
-        self.kind, self.where, self.number = parse_link_url(url)
+        self.kind, self.where, self.number = parse_link_url(url, outbound=outbound)
         self.clock = clock
         self.on_message = on_message
         self.tlog = tlog
@@ -98,9 +103,11 @@ class Link:
         """Open the transport. Raises LinkError when it cannot be opened."""
         loop = asyncio.get_running_loop()
         try:
-            if self.kind in ("udpin", "udpout"):
+            if self.kind in _UDP:
                 local = (self.where, self.number) if self.kind == "udpin" else ("0.0.0.0", 0)
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                if self.kind == "udpbcast":
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
                 # A whole swarm's streams can arrive in one burst (hundreds of datagrams);
                 # the default buffer (~200 KB) drops its tail whenever the loop is busy.
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
@@ -110,7 +117,7 @@ class Link:
                     sock.close()
                     raise
                 self._udp, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), sock=sock)
-                if self.kind == "udpout":
+                if self.kind in ("udpout", "udpbcast"):
                     self._udp_target = (self.where, self.number)
             elif self.kind == "tcp":
                 reader, writer = await asyncio.wait_for(
@@ -169,7 +176,7 @@ class Link:
     # ------------------------------------------------------------------ receiving
     def _parser_for(self, peer) -> FrameParser:
         # Streams (TCP, serial) keep partial frames between reads; datagrams do not.
-        key = "datagrams" if self.kind in ("udpin", "udpout") else peer
+        key = "datagrams" if self.kind in _UDP else peer
         p = self._parsers.get(key)
         if p is None:
             p = self._parsers[key] = FrameParser(self.key, datagrams=key == "datagrams")
@@ -178,6 +185,9 @@ class Link:
     def _on_bytes(self, data: bytes, peer) -> None:
         parser = self._parser_for(peer)
         msgs, counts = parser.feed(data)
+        if self.kind == "udpbcast" and msgs and self._udp_target == (self.where, self.number):
+            # As mavutil's udpbcast: once a vehicle answers, talk to it rather than to everyone.
+            self._udp_target = peer
         self.stats.add(counts)
         if self.key is not None and msgs:
             # As one pymavlink codec that sends and receives does: our signing timestamp
@@ -238,7 +248,7 @@ class Link:
         if self.tlog is not None:
             self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
         self.stats.frames_out += 1
-        if self.kind in ("udpin", "udpout"):
+        if self.kind in _UDP:
             if self._udp is None:
                 return
             if self._udp_target is not None:

@@ -30,7 +30,7 @@ class FormationState:
     moves: list[Move] = field(default_factory=list)
 
 
-def _draw(ax, state: FormationState, pos: np.ndarray, r_max_m: float) -> None:
+def _draw(ax, state: FormationState, pos: np.ndarray, r_max_m: float, first_id: int = 0) -> None:
     f = state.formation
     lay = f.layout
     # Slots down to the deepest occupied level, or the deepest level a move came from.
@@ -69,13 +69,13 @@ def _draw(ax, state: FormationState, pos: np.ndarray, r_max_m: float) -> None:
                edgecolors="black", linewidths=0.5)
     if len(occupied) <= 120:
         for s in occupied:
-            ax.text(pos[s, 0], pos[s, 1], str(f.drone_at(s)), ha="center", va="center",
+            ax.text(pos[s, 0], pos[s, 1], str(f.drone_at(s) + first_id), ha="center", va="center",
                     fontsize=6, zorder=6)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     title = f"launch: {len(f)} drones" if not state.failed else (
-        f"after failure of {', '.join(map(str, state.failed))}: {len(f)} drones")
+        f"after failure of {', '.join(str(d + first_id) for d in state.failed)}: {len(f)} drones")
     ax.set_title(title, fontsize=9)
 
 
@@ -86,12 +86,14 @@ def _cmap():
 
 
 def plot_formations(
-    states: list[FormationState], path: Path | str, *, rotation_rad: float = 0.0
+    states: list[FormationState], path: Path | str, *, rotation_rad: float = 0.0,
+    first_id: int = 0,
 ) -> None:
     """Draw each formation state in its own panel and save the figure to ``path``.
 
     Parent links are grey lines, heir links dashed orange arrows, heir moves red arrows and
-    rebalance moves purple arrows; drones are coloured by level and labelled by id.
+    rebalance moves purple arrows; drones are coloured by level and labelled by id plus
+    ``first_id`` (1: by MAVLink system id, as ``locus formation`` draws them).
     """
     import matplotlib
 
@@ -105,7 +107,7 @@ def plot_formations(
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5.2 * rows), squeeze=False)
     for ax, state in zip(axes.flat, states):
         pos = state.formation.layout.positions(rotation_rad)
-        _draw(ax, state, pos, state.formation.layout.r_max_m)
+        _draw(ax, state, pos, state.formation.layout.r_max_m, first_id)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     handles = [

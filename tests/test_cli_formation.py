@@ -27,24 +27,25 @@ def run_json(capsys, *args: str) -> dict:
 @pytest.mark.unit
 def test_json_document_has_slots_drones_and_failure_groups(capsys):
     doc = run_json(capsys, "--drones", "20", "--r-min", "3", "--r-max", "3",
-                   "--fail", "0", "--fail", "3,7")
+                   "--fail", "1", "--fail", "4,8")
     assert [lv["slots"] for lv in doc["levels"]] == [1, 4, 12, 18]
     assert len(doc["slots"]) == 35
     assert doc["slots"][1] == {"slot": 1, "level": 1, "x_m": 3.0, "y_m": 0.0, "parent_slot": 0}
-    drones = {d["id"]: d for d in doc["drones"]}
-    assert len(drones) == 20
-    assert drones[0] == {"id": 0, "slot": 0, "level": 0, "parent": None,
-                         "children": [1, 2, 3, 4], "heir": 7}
+    drones = {d["sysid"]: d for d in doc["drones"]}  # named by MAVLink system id, 1..N
+    assert sorted(drones) == list(range(1, 21))
+    assert drones[1] == {"sysid": 1, "slot": 0, "level": 0, "parent": None,
+                         "children": [2, 3, 4, 5], "heir": 8}
     first, second = doc["failures"]
-    assert first["failed"] == [0]
-    assert [(m["drone"], m["from_slot"], m["to_slot"], m["reason"]) for m in first["moves"]] == [
-        (7, 7, 0, "heir"), (19, 19, 7, "rebalance")]
+    assert first["failed"] == [1]
+    assert [(m["sysid"], m["from_slot"], m["to_slot"], m["reason"]) for m in first["moves"]] == [
+        (8, 7, 0, "heir"), (20, 19, 7, "rebalance")]
     assert first["moves"][0]["path_m"] == pytest.approx(6.0 + 2 * 3.0)
-    assert {d["id"] for d in first["drones"]} == set(range(20)) - {0}
-    assert second["failed"] == [3, 7]
-    assert {d["id"] for d in second["drones"]} == set(range(20)) - {0, 3, 7}
+    assert {d["sysid"] for d in first["drones"]} == set(range(1, 21)) - {1}
+    assert second["failed"] == [4, 8]
+    assert {d["sysid"] for d in second["drones"]} == set(range(1, 21)) - {1, 4, 8}
     assert second["balanced"] is True
-    assert {d["id"]: d["slot"] for d in second["drones"]}[19] == 0  # the root's new heir
+    assert {d["sysid"]: d["slot"] for d in second["drones"]}[20] == 0  # the root's new heir
+    assert doc["longest_link"]["parent"] in drones and doc["longest_link"]["child"] in drones
 
 
 @pytest.mark.unit
@@ -76,18 +77,19 @@ def test_rotation_changes_positions_not_the_tree(capsys):
 @pytest.mark.unit
 def test_text_output_lists_slots_moves_and_the_recovered_formation(capsys):
     assert main(["formation", "--drones", "10", "--r-min", "3", "--r-max", "3",
-                 "--packing", "tight", "--fail", "0,1"]) == 0
+                 "--packing", "tight", "--fail", "1,2"]) == 0
     out = capsys.readouterr().out
     assert "tight packing" in out
     assert "slots per level: 0:1  1:6  2:12" in out
-    assert "failure of drone(s) 0,1" in out
+    assert "failure of sysid(s) 1,2" in out
+    assert "sysid parent" in out.replace("  ", " ").replace("  ", " ")
     assert "heir" in out and "formation after recovery" in out
 
 
 @pytest.mark.unit
 def test_plot_is_written_and_never_overwritten_without_force(tmp_path, capsys):
     plot = tmp_path / "f.png"
-    args = ["formation", "--drones", "20", "--r-min", "3", "--r-max", "3", "--fail", "0",
+    args = ["formation", "--drones", "20", "--r-min", "3", "--r-max", "3", "--fail", "1",
             "--plot", str(plot)]
     assert main(args) == 0
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -110,12 +112,14 @@ def test_plot_is_written_and_never_overwritten_without_force(tmp_path, capsys):
         (["--drones", "5", "--r-min", "x", "--r-max", "3"], "invalid float value"),
         (["--drones", "5", "--r-min", "nan", "--r-max", "3"], "positive number"),
         (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "9"],
-         "drone 9 is not in the formation"),
+         "sysid 9 is not in the formation (sysids 1..5)"),
+        (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "0"],
+         "drones are named by system id, 1..N"),
         (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "1,1"], "listed twice"),
         (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "1", "--fail", "1"],
-         "drone 1 has already failed"),
-        (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "1,a"], "not a drone id"),
-        (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "-1"], "not a drone id"),
+         "sysid 1 has already failed"),
+        (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "1,a"], "not a system id"),
+        (["--drones", "5", "--r-min", "3", "--r-max", "3", "--fail", "-1"], "not a system id"),
         (["--drones", "5", "--r-min", "3", "--r-max", "3", "--packing", "hex"],
          "invalid choice"),
         (["--drones", "5", "--r-min", "3", "--r-max", "3", "--comm-range", "-2"],
@@ -140,4 +144,22 @@ def test_installed_console_script_prints_json():
     proc = run_locus("formation", "--drones", "7", "--r-min", "3", "--r-max", "3", "--json")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
-    assert [d["id"] for d in doc["drones"]] == list(range(7))
+    assert [d["sysid"] for d in doc["drones"]] == list(range(1, 8))
+
+
+@pytest.mark.unit
+def test_bare_formation_prints_the_default_formation(capsys):
+    assert main(["formation"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("LoCUS formation: 10 drones (sysids 1..10), r_min 3 m, r_max 3 m")
+    assert "(empty)" in out or " 10 " in out
+
+
+@pytest.mark.unit
+def test_fail_names_the_same_vehicle_as_locus_fly(capsys):
+    """`locus fly --fail 3@T` crashes sysid 3; `locus formation --fail 3` fails the same drone,
+    the one launched in slot 2 (and takes the fly spelling with its time as well)."""
+    doc = run_json(capsys, "--drones", "10", "--fail", "3@120")
+    assert doc["failures"][0]["failed"] == [3]
+    assert {d["sysid"]: d["slot"] for d in doc["drones"]}[3] == 2
+    assert 3 not in {d["sysid"] for d in doc["failures"][0]["drones"]}

@@ -26,13 +26,15 @@ pytestmark = pytest.mark.integration
         (["--speedup", "0"], "--speedup"),
         (["--param", "NOPE=1"], "unknown parameter NOPE"),
         (["--param", "FS_GCS_TIMEOUT=1"], "FS_GCS_TIMEOUT must lie within"),
-        (["--kill", "x@3"], "--kill"),
-        (["--kill", "1@-3"], "time must be >= 0"),
+        (["--fail", "x@3"], "--fail"),
+        (["--fail", "1@-3"], "time must be >= 0"),
+        (["--fail", "1,2"], "expected SYSID[,SYSID]@T"),
         (["--cut", "1@5"], "SYSID@T+D"),
         (["--impair", "1:foo=3"], "unknown setting"),
         (["--impair", "1:drop=300"], "drop_pct must be within 0..100"),
         (["--drain", "1@5"], "SYSID@T=PCT"),
-        (["--kill", "9@1"], "no vehicle with system id 9"),
+        (["--fail", "9@1"], "no vehicle with system id 9"),
+        (["--fail", "1,9@1"], "no vehicle with system id 9"),
         (["--signing-key", "/nonexistent/key"], "--signing-key"),
         (["--gcs", "tcp:1.2.3.4:5"], "only udpout"),
         (["--gcs", "udpout:host:notaport"], "not a number"),
@@ -45,6 +47,30 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
     assert message in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
     assert "Traceback" not in res.stderr
+
+
+def test_the_old_kill_spelling_still_works_with_one_deprecation_line():
+    res = run_locus("sim", "--kill", "9@1", "--duration", "1")
+    assert res.returncode == 2
+    warning, error = res.stderr.strip().splitlines()
+    assert warning == "locus sim: warning: --kill is deprecated; use --fail (same meaning)"
+    assert "no vehicle with system id 9" in error  # the same check as --fail's
+
+
+@pytest.mark.parametrize("url", ["udp:127.0.0.1:{p}", "127.0.0.1:{p}", "udpout://127.0.0.1:{p}"])
+def test_gcs_takes_the_mavproxy_and_mavsdk_output_forms(url):
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    proc = subprocess.Popen([LOCUS, "sim", "--speedup", "10", "--duration", "30", "--quiet",
+                             "--gcs", url.format(p=port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
+        assert hb is not None and hb.get_srcSystem() == 1
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+        gcs.close()
 
 
 def test_busy_port_base_is_reported():
@@ -63,7 +89,7 @@ def test_sim_runs_flies_and_applies_a_scheduled_kill(tmp_path):
     stats_file = tmp_path / "stats.json"
     proc = subprocess.Popen(
         [LOCUS, "sim", "--vehicles", "2", "--speedup", "10", "--duration", "20", "--quiet",
-         "--gcs", f"udpout:127.0.0.1:{port}", "--kill", "2@5", "--stats-json", str(stats_file)],
+         "--gcs", f"udpout:127.0.0.1:{port}", "--fail", "2@5", "--stats-json", str(stats_file)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     last_boot_ms = {1: 0, 2: 0}

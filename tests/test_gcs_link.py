@@ -73,12 +73,11 @@ def test_parse_link_url_accepts_the_pymavlink_forms(url, expected):
 
 @pytest.mark.unit
 @pytest.mark.parametrize("url, says", [
-    ("", "expected one of"),
-    ("14550", "expected one of"),
-    ("udp:127.0.0.1:14550", "expected one of"),
-    ("UDPIN:127.0.0.1:14550", "expected one of"),
+    ("", "not a connection string"),
+    ("14550", "not a connection string"),
+    ("UDPIN:127.0.0.1:14550", "lower case"),
     ("udpin:14550", "expected udpin:HOST:PORT"),
-    ("serial:/dev/ttyUSB0", "expected serial:DEVICE:BAUD"),
+    ("serial:/dev/ttyUSB0:fast", "is not a number"),
     ("tcp:127.0.0.1:port", "is not a number"),
     ("udpout:127.0.0.1:", "is not a number"),
     ("udpin:127.0.0.1:0", "out of range"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import NoReturn
@@ -17,6 +18,7 @@ __all__ = [
     "OneLineParser",
     "UsageError",
     "check_formation",
+    "deprecated",
     "input_file",
     "new_output_dir",
     "new_output_file",
@@ -34,6 +36,12 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def deprecated(command: str, old: str, new: str) -> None:
+    """One line on stderr: ``old`` still works but is spelt ``new`` now."""
+    print(f"locus {command}: warning: {old} is deprecated; use {new} (same meaning)",
+          file=sys.stderr, flush=True)
 
 
 def new_output_file(path: str, *, force: bool, suffixes: tuple[str, ...]) -> Path:

@@ -58,7 +58,7 @@ class SimSetup:
         speedup: simulated seconds per wall second (the ground station runs on the same
             scale).
         seed: emulator seed (sensor noise, link impairments).
-        faults: ``locus sim`` fault options, e.g. ``["--kill", "3@120"]``.
+        faults: ``locus sim`` fault options, e.g. ``["--fail", "3@120"]``.
         source_m: plume source east, north of the home, metres.
         wind_from_deg: meteorological wind direction.
         peak_ppm, background_ppm: the plume's scale.

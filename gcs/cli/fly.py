@@ -46,11 +46,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--sim", type=int, metavar="N", help="start N emulated vehicles and fly them")
     where.add_argument("--connect", action="append", metavar="URL",
-                       help="vehicle link: udpin:HOST:PORT, udpout:, tcp:, tcpin:, serial:DEV:BAUD "
-                            "(may repeat: one per vehicle, or one shared radio)")
+                       help="vehicle link as pymavlink, MAVProxy or MAVSDK spell it: udp:HOST:PORT "
+                            "or HOST:PORT (listen), udpin:, udpout:, udpbcast:, tcp:, tcpin:, "
+                            "/dev/ttyUSB0[,BAUD], COM3, udp://:14540, udpin://, udpout://, tcp://, "
+                            "tcpin://, serial:///dev/ttyUSB0:BAUD (docs/user-guide.md, \"Connection "
+                            "strings\"; may repeat: one per vehicle, or one shared radio)")
     where.add_argument("--resume", metavar="RUN_DIR",
                        help="carry on the survey of a ground station that died (its run folder: "
                             "links, configuration and mission state come from its journal)")
+    p.add_argument("--baud", type=int, metavar="BAUD",
+                   help="baud rate of a serial --connect given without one (default 57600)")
     p.add_argument("--config", metavar="FILE", help="mission.toml (see docs/examples/mission.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one configuration key, e.g. survey.healing=none (may repeat)")
@@ -105,7 +110,7 @@ def _faults(args) -> list[str]:
                     raise ValueError
             except ValueError:
                 raise UsageError(f"--fail {text!r}: {t!r} is not a time >= 0") from None
-            out += ["--kill", f"{int(sid)}@{t}"]
+            out += ["--fail", f"{int(sid)}@{t}"]
     for text in args.cut:
         from gcs.cli.sim import parse_fault
 
@@ -228,9 +233,9 @@ def run(args: argparse.Namespace) -> int:
     from gcs.cli.emulator import SimSetup
     from gcs.config import ConfigError, default_toml, load_config
     from gcs.display import Display
-    from gcs.link import LinkError, parse_link_url
     from gcs.outputs import summary_text
     from gcs.session import FlightError, run_flight
+    from locus_mavlink.urls import canonical_url
 
     if args.print_config:
         sys.stdout.write(default_toml())
@@ -287,11 +292,15 @@ def run(args: argparse.Namespace) -> int:
         if not args.connect:
             raise UsageError("--sim-clock follows an emulator started on its own: use it with --connect")
         clock_factory = _following_clock(args.sim_clock, args.speedup)
-    for url in [*(args.connect or []), *(args.forward or list(cfg.links.forward or []))]:
-        try:
-            parse_link_url(url)
-        except LinkError as exc:
-            raise UsageError(str(exc)) from None
+    if args.baud is not None and args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: a baud rate must be > 0")
+    try:  # one parser of connection strings (locus_mavlink.urls); the links get its canonical form
+        args.connect = [canonical_url(u, baud=args.baud) for u in args.connect or []] or None
+        args.forward = [canonical_url(u, outbound=True)
+                        for u in args.forward or list(cfg.links.forward or [])] or None
+    except ValueError as exc:
+        flag = "--connect" if any(str(exc).startswith(repr(u)) for u in args.connect or []) else "--forward"
+        raise UsageError(f"{flag} {exc}") from None
     if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
     if resume is not None:

@@ -1,5 +1,7 @@
 """``locus formation``: print (and plot) a LoCUS formation and its recovery from failures.
 
+Drones are named by MAVLink system id, as in every sub-command: the drone launched in slot
+``k`` is sysid ``k + 1`` (the formation's own 0-based drone index is internal).
 The report is built once as a plain document (:func:`build_report`); the text table and
 ``--json`` are two renderings of it, and ``--plot`` draws the same states.
 """
@@ -15,10 +17,15 @@ from gcs.cli.common import UsageError, check_formation, new_output_file
 from gcs.plots import FormationState
 from missions import strict_json
 from missions.locus import Formation, FormationError, Move, Packing, SlotLayout
+from missions.locus.survey import LocusConfig
 
 __all__ = ["add_parser", "build_report", "parse_fail_group", "run"]
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+#: Bare ``locus formation``: the demo flight's swarm and the survey's default spacings.
+DEFAULT_DRONES = 10
+FIRST_SYSID = 1  # the sysid of the drone launched in slot 0 (as `locus sim` and `locus fly --sim`)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,20 +34,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="print and plot a LoCUS formation and its recovery from failures",
         description=(
             "Print the LoCUS formation (slots, levels, positions, each drone's slot, parent, "
-            "children and heir), then for each --fail group the recovery moves (Outer-Level "
-            "First, then rebalance) and the formation after them."
+            "children and heir, drones named by MAVLink system id 1..N), then for each --fail "
+            "group the recovery moves (Outer-Level First, then rebalance) and the formation "
+            "after them. Without options: 10 drones, r_min = r_max = 3 m."
         ),
     )
-    p.add_argument("--drones", type=int, required=True, metavar="N", help="number of drones")
-    p.add_argument("--r-min", type=float, required=True, metavar="M", help="safety spacing, m")
-    p.add_argument("--r-max", type=float, required=True, metavar="M", help="shell spacing, m")
+    defaults = LocusConfig()
+    p.add_argument("--drones", type=int, default=DEFAULT_DRONES, metavar="N",
+                   help=f"number of drones, sysids 1..N (default {DEFAULT_DRONES})")
+    p.add_argument("--r-min", type=float, default=defaults.r_min_m, metavar="M",
+                   help=f"safety spacing, m (default {defaults.r_min_m:g})")
+    p.add_argument("--r-max", type=float, default=defaults.r_max_m, metavar="M",
+                   help=f"shell spacing, m (default {defaults.r_max_m:g})")
     p.add_argument(
         "--packing", choices=[k.value for k in Packing], default=Packing.PAPER.value,
         help="slots per shell: the paper's rule or the tightest packing (default: paper)",
     )
     p.add_argument(
-        "--fail", action="append", default=[], metavar="IDS",
-        help="comma-separated drone ids that fail at the same time; repeat for later groups",
+        "--fail", action="append", default=[], metavar="SYSID[,SYSID]",
+        help="comma-separated system ids of drones that fail at the same time (as `locus fly "
+             "--fail`); repeat for later groups",
     )
     p.add_argument(
         "--comm-range", type=float, metavar="M",
@@ -57,29 +70,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_fail_group(text: str) -> list[int]:
-    """Parse ``"3,7"`` into ``[3, 7]``; one clear error for anything else."""
+    """Parse ``"3,7"`` into the system ids ``[3, 7]``; one clear error for anything else.
+    (``SYSID@T`` as ``locus fly --fail`` takes it is accepted too; the time is ignored.)"""
     ids = []
     for part in text.split(","):
-        part = part.strip()
+        part = part.strip().partition("@")[0]
         if not part.isdigit():
-            raise UsageError(f"--fail {text!r}: {part!r} is not a drone id (a whole number >= 0)")
+            raise UsageError(f"--fail {text!r}: {part!r} is not a system id (a whole number >= 1)")
+        if int(part) < FIRST_SYSID:
+            raise UsageError(f"--fail {text!r}: drones are named by system id, 1..N (the drone in "
+                             f"slot 0 is sysid 1); there is no sysid {part}")
         ids.append(int(part))
     repeated = sorted({d for d in ids if ids.count(d) > 1})
     if repeated:
-        raise UsageError(f"--fail {text!r}: drone {repeated[0]} is listed twice")
+        raise UsageError(f"--fail {text!r}: sysid {repeated[0]} is listed twice")
     return ids
+
+
+def _sid(d: int | None) -> int | None:
+    """The formation's 0-based drone index to the drone's system id."""
+    return None if d is None else d + FIRST_SYSID
 
 
 def _drones_doc(f: Formation) -> list[dict[str, Any]]:
     heirs = f.heirs()
     return [
         {
-            "id": d,
+            "sysid": _sid(d),
             "slot": f.slot_of(d),
             "level": f.level_of(d),
-            "parent": f.parent(d),
-            "children": f.children(d),
-            "heir": heirs[d],
+            "parent": _sid(f.parent(d)),
+            "children": [_sid(c) for c in f.children(d)],
+            "heir": _sid(heirs[d]),
         }
         for d in f.drones
     ]
@@ -93,11 +115,11 @@ def _state_doc(f: Formation, comm_range_m: float | None) -> dict[str, Any]:
         "balanced": f.is_balanced(),
         "longest_link": None
         if longest is None
-        else {"parent": longest.parent, "child": longest.child, "length_m": longest.length_m},
+        else {"parent": _sid(longest.parent), "child": _sid(longest.child), "length_m": longest.length_m},
     }
     if comm_range_m is not None:
         doc["links_over_range"] = [
-            {"parent": link.parent, "child": link.child, "length_m": link.length_m}
+            {"parent": _sid(link.parent), "child": _sid(link.child), "length_m": link.length_m}
             for link in f.links()
             if link.length_m > comm_range_m
         ]
@@ -120,7 +142,7 @@ def _slots_doc(layout: SlotLayout, rotation_rad: float) -> list[dict[str, Any]]:
 
 def _move_doc(m: Move) -> dict[str, Any]:
     return {
-        "drone": m.drone,
+        "sysid": _sid(m.drone),
         "from_slot": m.from_slot,
         "to_slot": m.to_slot,
         "path_m": m.path_m,
@@ -140,8 +162,12 @@ def build_report(
 ) -> tuple[dict[str, Any], list[FormationState]]:
     """The formation, then the recovery from each failure group.
 
+    Args:
+        fail_groups: system ids (1..n_drones) failing together, group after group.
+
     Returns:
-        The report document and the formation states (initial, then after each group).
+        The report document (drones named by system id) and the formation states (initial,
+        then after each group; their formations use 0-based drone indices).
 
     Raises:
         UsageError: for impossible geometry or ids that are not (or no longer) in the
@@ -177,12 +203,14 @@ def build_report(
         "failures": [],
     }
     for group_no, group in enumerate(fail_groups, start=1):
-        missing = [d for d in group if d not in formation]
+        index = [s - FIRST_SYSID for s in group]
+        missing = [s for s, d in zip(group, index) if d not in formation]
         if missing:
-            gone = "has already failed" if missing[0] < n_drones else "is not in the formation"
-            raise UsageError(f"--fail group {group_no}: drone {missing[0]} {gone}")
-        moves = formation.fail(group) + formation.rebalance()
-        states.append(FormationState(formation.copy(), group, moves))
+            gone = ("has already failed" if missing[0] - FIRST_SYSID < n_drones
+                    else f"is not in the formation (sysids 1..{n_drones})")
+            raise UsageError(f"--fail group {group_no}: sysid {missing[0]} {gone}")
+        moves = formation.fail(index) + formation.rebalance()
+        states.append(FormationState(formation.copy(), index, moves))
         report["failures"].append(
             {"failed": group, "moves": [_move_doc(m) for m in moves], **_state_doc(formation, comm_range_m)}
         )
@@ -196,7 +224,7 @@ def _ids(values: list[int]) -> str:
 def _print_table(report: dict[str, Any], state: dict[str, Any], out: TextIO) -> None:
     by_slot = {d["slot"]: d for d in state["drones"]}
     deepest = state["height"]
-    print(f"{'slot':>5} {'level':>5} {'x_m':>8} {'y_m':>8} {'drone':>6} {'parent':>6} "
+    print(f"{'slot':>5} {'level':>5} {'x_m':>8} {'y_m':>8} {'sysid':>6} {'parent':>6} "
           f"{'heir':>5}  children", file=out)
     for slot in report["slots"]:
         if slot["level"] > deepest:
@@ -206,7 +234,7 @@ def _print_table(report: dict[str, Any], state: dict[str, Any], out: TextIO) -> 
             ("-", "", "", "(empty)")
             if d is None
             else (
-                d["id"],
+                d["sysid"],
                 "-" if d["parent"] is None else d["parent"],
                 "-" if d["heir"] is None else d["heir"],
                 _ids(d["children"]),
@@ -217,19 +245,19 @@ def _print_table(report: dict[str, Any], state: dict[str, Any], out: TextIO) -> 
     link = state["longest_link"]
     if link is not None:
         print(f"longest parent-child link: {link['length_m']:.2f} m "
-              f"(drone {link['parent']} -> drone {link['child']})", file=out)
+              f"(sysid {link['parent']} -> sysid {link['child']})", file=out)
     over = state.get("links_over_range")
     if over:
         worst = max(over, key=lambda x: x["length_m"])
         print(f"WARNING: {len(over)} parent-child link(s) exceed the communication range of "
               f"{report['parameters']['comm_range_m']:g} m (longest {worst['length_m']:.2f} m, "
-              f"drone {worst['parent']} -> drone {worst['child']})", file=out)
+              f"sysid {worst['parent']} -> sysid {worst['child']})", file=out)
 
 
 def print_report(report: dict[str, Any], out: TextIO) -> None:
     """Render the report as text tables."""
     prm = report["parameters"]
-    print(f"LoCUS formation: {prm['drones']} drones, r_min {prm['r_min_m']:g} m, "
+    print(f"LoCUS formation: {prm['drones']} drones (sysids 1..{prm['drones']}), r_min {prm['r_min_m']:g} m, "
           f"r_max {prm['r_max_m']:g} m, {prm['packing']} packing, "
           f"rotation {prm['rotation_deg']:g} deg", file=out)
     print("slots per level: " + "  ".join(f"{lv['level']}:{lv['slots']}" for lv in report["levels"])
@@ -238,13 +266,13 @@ def print_report(report: dict[str, Any], out: TextIO) -> None:
     _print_table(report, report, out)
     for group in report["failures"]:
         print(file=out)
-        print(f"failure of drone(s) {_ids(group['failed'])}: "
+        print(f"failure of sysid(s) {_ids(group['failed'])}: "
               "recovery (Outer-Level First), then rebalance", file=out)
         if not group["moves"]:
             print("  no moves (only leaves failed)", file=out)
         for m in group["moves"]:
             src = "outside" if m["from_slot"] is None else f"slot {m['from_slot']}"
-            print(f"  {m['reason']:<9} drone {m['drone']:>4}  {src:>9} -> slot {m['to_slot']:<5} "
+            print(f"  {m['reason']:<9} sysid {m['sysid']:>4}  {src:>9} -> slot {m['to_slot']:<5} "
                   f"route {m['path_m']:.2f} m", file=out)
         print(f"formation after recovery (height {group['height']}, "
               f"{'balanced' if group['balanced'] else 'NOT balanced'}):", file=out)
@@ -272,7 +300,8 @@ def run(args: argparse.Namespace) -> int:
     if plot_path is not None:
         from gcs.plots import plot_formations
 
-        plot_formations(states, plot_path, rotation_rad=math.radians(args.rotation_deg))
+        plot_formations(states, plot_path, rotation_rad=math.radians(args.rotation_deg),
+                        first_id=FIRST_SYSID)
         if not args.json:
             print(f"\nplot written to {plot_path}")
     return 0

@@ -39,7 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="stop at T seconds from the log's start (of each segment; default: the end)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     p.add_argument("--out", metavar="DIR", help="write the outputs into DIR (new or empty)")
-    p.add_argument("--play", metavar="URL", help="re-send the frames instead, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--play", metavar="URL", help="re-send the frames instead, e.g. udpout:127.0.0.1:14550 (or "
+                        "udp:HOST:PORT, HOST:PORT, udpout://HOST:PORT)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="with --play: X times the recorded pace (default 1)")
     p.add_argument("--formation-at", metavar="T[,T...]",
@@ -98,11 +99,12 @@ def _play(args, path: Path) -> int:
     from gcs.replay import ScanStats, play
 
     try:
-        kind, host, port = parse_link_url(args.play)
+        kind, host, port = parse_link_url(args.play, outbound=True)
     except LinkError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"--play {exc}") from None
     if kind != "udpout":
-        raise UsageError(f"--play {args.play}: only udpout:HOST:PORT is supported")
+        raise UsageError(f"--play {args.play}: only udpout:HOST:PORT (or udp:HOST:PORT, "
+                         "HOST:PORT, udpout://HOST:PORT) is supported")
     stats = ScanStats()
     try:
         sent = play(path, host, port, speed=args.speed, from_s=args.from_s, to_s=args.to_s, stats=stats)

@@ -14,14 +14,14 @@ import signal
 import sys
 import threading
 
-from gcs.cli.common import UsageError
+from gcs.cli.common import UsageError, deprecated
 from gcs.keys import load_signing_key
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
 from mavlink_sim.swarm import EmulatorClock, Fault, Swarm, SwarmConfig
 from missions.geo import GlobalPoint
 
-__all__ = ["add_parser", "parse_fault", "run", "wind_towards_rad"]
+__all__ = ["add_parser", "parse_fail", "parse_fault", "run", "wind_towards_rad"]
 
 PLUME_CHOICES = ("smooth", "perturbed", "dragonfly", "none")
 
@@ -46,8 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--first-sysid", type=int, default=1, metavar="ID", help="sysid of vehicle 0 (default 1)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--gcs", action="append", metavar="URL",
-                       help="send every vehicle to this GCS port, udpout:HOST:PORT "
-                            "(default udpout:127.0.0.1:14550; may repeat)")
+                       help="send every vehicle to this GCS port, udpout:HOST:PORT, udp:HOST:PORT, "
+                            "HOST:PORT or udpout://HOST:PORT (default udpout:127.0.0.1:14550; may repeat)")
     where.add_argument("--port-base", type=int, metavar="P",
                        help="one TCP server per vehicle on P + 10 k (SITL style, e.g. 5760)")
     p.add_argument("--plume", choices=PLUME_CHOICES, default="smooth",
@@ -70,8 +70,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (64 hex digits, 32 bytes, or a passphrase)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--fail", action="append", default=[], metavar="SYSID[,SYSID]@T",
+                   help="vehicles go silent and stop at T s, as a crash (as `locus fly --fail`; "
+                        "may repeat)")
     p.add_argument("--kill", action="append", default=[], metavar="SYSID@T",
-                   help="vehicle goes silent and stops at T s, as a crash")
+                   help=argparse.SUPPRESS)  # the old name of --fail
     p.add_argument("--cut", action="append", default=[], metavar="SYSID@T+D",
                    help="link down from T for D s (the vehicle keeps flying)")
     p.add_argument("--impair", action="append", default=[], metavar="SYSID[@T]:drop=P,delay=S,dup=P,reorder=P",
@@ -82,7 +85,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="battery drops to PCT percent at T")
     p.add_argument("--faults-from-stdin", action="store_true",
                    help="read faults to apply now from standard input, one per line: "
-                        "'kill 3', 'kill 5,6' (same tick), 'cut 2 30', 'sensor-fail 4', "
+                        "'fail 3', 'fail 5,6' (same tick), 'cut 2 30', 'sensor-fail 4', "
                         "'drain 1 15', 'impair 2 drop=10,delay=0.1'")
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--stats-json", metavar="FILE",
@@ -182,8 +185,16 @@ def parse_fault(option: str, text: str) -> Fault:
         except ValueError:
             raise UsageError(f"--drain {text!r}: {pct!r} is not a percentage") from None
         return _fault("battery", sysid, _time(t_s, option, text), option, text, remaining_pct=remaining)
-    kind = {"kill": "kill", "sensor-fail": "sensor"}[option]
+    kind = {"kill": "kill", "fail": "kill", "sensor-fail": "sensor"}[option]
     return _fault(kind, sysid, _time(rest, option, text), option, text)
+
+
+def parse_fail(text: str, option: str = "fail") -> list[Fault]:
+    """``--fail SYSID[,SYSID]@T`` (``--kill``, its old name): the crashes, all at T."""
+    head, sep, t = text.partition("@")
+    if not sep or not head:
+        raise UsageError(f"--{option} {text!r}: expected SYSID[,SYSID]@T")
+    return [parse_fault(option, f"{sid.strip()}@{t}") for sid in head.split(",")]
 
 
 def _fault(kind: str, sysid: int, at: float | None, option: str, text: str, **kw) -> Fault:
@@ -228,7 +239,7 @@ def parse_fault_line(line: str) -> list[Fault]:
             raise UsageError(f"{line.strip()!r}: {text!r} is not a list of system ids") from None
 
     try:
-        if verb == "kill" and len(rest) == 1:
+        if verb in ("fail", "kill") and len(rest) == 1:
             return [Fault("kill", s) for s in sysids(rest[0])]
         if verb == "sensor-fail" and len(rest) == 1:
             return [Fault("sensor", s) for s in sysids(rest[0])]
@@ -240,7 +251,7 @@ def parse_fault_line(line: str) -> list[Fault]:
             return [parse_fault("impair", f"{s}:{rest[1]}") for s in sysids(rest[0])]
     except ValueError as exc:
         raise UsageError(f"{line.strip()!r}: {exc}") from None
-    raise UsageError(f"{line.strip()!r}: expected kill IDS | cut IDS SECONDS | sensor-fail IDS | "
+    raise UsageError(f"{line.strip()!r}: expected fail IDS | cut IDS SECONDS | sensor-fail IDS | "
                      "drain IDS PCT | impair IDS SETTINGS")
 
 
@@ -366,9 +377,12 @@ def run(args: argparse.Namespace) -> int:
             clock_fd = open_clock_file(args.clock_file, create=True)
         except ClockFileError as exc:
             raise UsageError(f"--clock-file {exc}") from None
-    faults = [parse_fault(opt, text)
-              for opt in ("kill", "cut", "impair", "sensor-fail", "drain")
-              for text in getattr(args, opt.replace("-", "_"))]
+    if args.kill:
+        deprecated("sim", "--kill", "--fail")
+    faults = [f for opt in ("fail", "kill") for text in getattr(args, opt) for f in parse_fail(text, opt)]
+    faults += [parse_fault(opt, text)
+               for opt in ("cut", "impair", "sensor-fail", "drain")
+               for text in getattr(args, opt.replace("-", "_"))]
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0, got {args.duration:g}")
     swarm = Swarm(config, clock=EmulatorClock(args.speedup))
@@ -386,11 +400,12 @@ def run(args: argparse.Namespace) -> int:
         else:
             for url in args.gcs or ["udpout:127.0.0.1:14550"]:
                 try:
-                    kind, host, port = wire.parse_link_url(url)
+                    kind, host, port = wire.parse_link_url(url, outbound=True)
                 except ValueError as exc:
                     raise UsageError(f"--gcs {exc}") from None
-                if kind not in ("udpout", "udp"):
-                    raise UsageError(f"--gcs {url!r}: only udpout:HOST:PORT is supported")
+                if kind != "udpout":
+                    raise UsageError(f"--gcs {url!r}: only udpout:HOST:PORT (or udp:HOST:PORT, "
+                                     "HOST:PORT, udpout://HOST:PORT) is supported")
                 swarm.add_udp_gcs(host, port)
             where = ", ".join(ep.name for ep in swarm.endpoints)
     except OSError as exc:
