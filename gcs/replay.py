@@ -1147,10 +1147,15 @@ def _piece(batch: FrameBatch, lo: int, hi: int) -> FrameBatch:
                       batch.starts[lo:hi], batch.ends[lo:hi])
 
 
+_MEAN_RECORD_BYTES = 40  # a tlog record (8-byte stamp + a frame), for full_decode's progress
+
+
 def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
                     full_decode: bool = False, stale_s: float = STALE_AFTER_S,
                     lost_s: float = LOST_AFTER_S,
-                    chunk_bytes: int | None = None) -> tuple[list[Segment], ScanStats]:
+                    chunk_bytes: int | None = None,
+                    on_progress: Callable[[int, int], None] | None = None,
+                    ) -> tuple[list[Segment], ScanStats]:
     """Replay a whole tlog, each of its segments on its own; returns them and the scan.
 
     A tlog made of several recordings (``cat a.tlog b.tlog``, time going back, a long
@@ -1166,11 +1171,15 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
         stale_s, lost_s: link thresholds.
         chunk_bytes: read size (default :data:`gcs.tlog.CHUNK_BYTES`, 4 MB; the fast path's
             working set is a few times this).
+        on_progress: called with (bytes replayed, bytes in the file) after every chunk (the
+            command line's progress bar); every few thousand frames with ``full_decode``.
 
     Raises:
         OSError: the file cannot be read.
     """
     from gcs.segments import CLOCKED, Segmenter
+
+    size = os.path.getsize(path)
 
     cutter = Segmenter()
     stats = ScanStats()
@@ -1205,7 +1214,9 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
                 r = start(cut.frame if cut else 0, cut.reason if cut else None)
             r.feed_frame_time(stamp_us, sysid)
             r.feed(t, m)
-        stats.bytes_total = os.path.getsize(path)
+            if on_progress is not None and cutter.frames % 4096 == 0:
+                on_progress(min(size, cutter.frames * _MEAN_RECORD_BYTES), size)
+        stats.bytes_total = size
         stats.frames = cutter.frames
     else:
         for batch in scan_batches(path, stats, chunk_bytes=chunk_bytes or CHUNK_BYTES):
@@ -1213,6 +1224,10 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
                 if r is None or cut is not None:
                     r = start(cut.frame if cut else 0, cut.reason if cut else None)
                 r.feed_batch(_piece(batch, lo, hi))
+            if on_progress is not None:
+                on_progress(min(stats.bytes_total, size), size)
+    if on_progress is not None:
+        on_progress(size, size)
     if r is None:
         start(0, None)
     del r

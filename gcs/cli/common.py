@@ -1,12 +1,15 @@
-"""Pieces every ``locus`` sub-command shares: one-line errors, safe output files and the
-formation check of ``formation``, ``plan`` and ``experiment``."""
+"""Pieces every ``locus`` sub-command shares: one-line errors, safe output files, the
+formation check of ``formation``, ``plan`` and ``experiment``, and the progress bar of long
+work (``replay``, ``--out`` exports, ``plan``)."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import NoReturn
 
@@ -22,6 +25,7 @@ __all__ = [
     "input_file",
     "new_output_dir",
     "new_output_file",
+    "progress",
 ]
 
 EXIT_USAGE = 2
@@ -137,3 +141,68 @@ def input_file(path: str, *, flag: str = "", what: str = "file",
     if st.st_size == 0:
         raise UsageError(f"{name} {empty}")
     return p
+
+
+#: What :func:`progress` yields: ``update(completed, total=None, what=None)``.
+ProgressUpdate = Callable[..., None]
+
+
+@contextmanager
+def progress(what: str, total: float | None = None, *, quiet: bool = False, after_s: float = 0.0,
+             clock: Callable[[], float] = time.monotonic, stream=None) -> Iterator[ProgressUpdate]:
+    """A progress bar on stderr for long work, in the style of ``locus experiment``'s (rich).
+
+    Nothing is drawn with ``quiet`` or when stderr is not a terminal (a pipe, a file, CI), so
+    scripted output stays as it was; with ``after_s`` the bar appears only once the work has
+    taken that long (short work stays silent).
+
+    Args:
+        what: the description, e.g. ``"reading flight.tlog"``.
+        total: the amount of work (bytes, files...), or None until an update gives it.
+        quiet: never draw.
+        after_s: seconds before the bar appears.
+        clock: for ``after_s`` (tests give their own).
+        stream: the terminal (default ``sys.stderr``).
+
+    Yields:
+        ``update(completed, total=None, what=None)``: the work done so far (and, if given,
+        a new total or description).
+    """
+    from rich.console import Console
+
+    console = Console(file=stream or sys.stderr)
+    if quiet or not console.is_terminal:
+        yield lambda *_a, **_k: None
+        return
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                   TimeElapsedColumn(), console=console)
+    task = bar.add_task(what, total=total)
+    started_s = clock()
+    shown = False
+
+    def update(completed: float, total: float | None = None, what: str | None = None) -> None:
+        nonlocal shown
+        kw: dict = {"completed": completed}
+        if total is not None:
+            kw["total"] = total
+        if what is not None:
+            kw["description"] = what
+        bar.update(task, **kw)
+        if not shown and clock() - started_s >= after_s:
+            bar.start()
+            shown = True
+
+    try:
+        if after_s <= 0:
+            bar.start()
+            shown = True
+        yield update
+        if shown:
+            t = bar.tasks[0]
+            if t.total is not None:
+                bar.update(task, completed=t.total)  # the finished bar stays on screen
+    finally:
+        if shown:
+            bar.stop()

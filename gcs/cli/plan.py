@@ -12,10 +12,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.cli.common import UsageError, check_formation, input_file, new_output_dir
+from gcs.cli.common import UsageError, check_formation, input_file, new_output_dir, progress
 from gcs.outputs.geojson import plan_geojson
 from gcs.outputs.kml import plan_kml
 from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
@@ -104,6 +105,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder, new or empty")
     p.add_argument("--map", action="store_true", help=f"also draw the plan to DIR/{MAP}")
     p.add_argument("--json", action="store_true", help="print the fleet manifest as JSON")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (one appears on a terminal when the export takes over a second)")
     p.set_defaults(run=run)
 
 
@@ -267,33 +270,53 @@ def _write(path: Path, text: str) -> None:
         f.write(text)
 
 
-def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False) -> dict[str, Any]:
+def write_outputs(plan: Plan, out: Path, *, draw_map: bool = False,
+                  on_file: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
     """Write every export of ``plan`` into the new or empty folder ``out``.
+
+    Args:
+        on_file: called with (file name, files written so far, files in all) before each
+            file (the command line's progress bar).
 
     Returns:
         The fleet manifest (as written to ``manifest.json``).
     """
     out.mkdir(exist_ok=True)
     files: dict[int, dict[str, str]] = {}
+    count = 2 * len(plan.vehicles) + 5 + (1 if draw_map else 0)  # an upper bound for the bar
+    written = [0]
+
+    def starting(name: str) -> None:
+        if on_file is not None:
+            on_file(name, written[0], count)
+        written[0] += 1
+
     for v in plan.vehicles:
         stem = vehicle_file_stem(v)
+        starting(f"{stem}.waypoints")
         _write(out / f"{stem}.waypoints", wpl_text(mission_items(plan, v)))
+        starting(f"{stem}.plan")
         _write(out / f"{stem}.plan", strict_json.dumps(qgc_plan_doc(plan, v), indent=2) + "\n")
         files[v.sysid] = {"waypoints": f"{stem}.waypoints", "plan": f"{stem}.plan"}
     fleet_files = {"manifest": MANIFEST, "geojson": GEOJSON, "kml": KML}
     for key, name, items in (("fence", FENCE, fence_items(plan)), ("rally", RALLY, rally_items(plan))):
         if items:  # for MAVProxy's `fence load` / `rally load`
+            starting(name)
             _write(out / name, wpl_text(items))
             fleet_files[key] = name
+    starting(GEOJSON)
     _write(out / GEOJSON, strict_json.dumps(plan_geojson(plan)) + "\n")
+    starting(KML)
     _write(out / KML, plan_kml(plan))
     manifest = manifest_doc(plan, files)
     manifest["files"] = fleet_files
     if draw_map:
         from gcs.plan_map import plot_plan
 
+        starting(MAP)
         plot_plan(plan, out / MAP)
         manifest["files"]["map"] = MAP
+    starting(MANIFEST)
     _write(out / MANIFEST, strict_json.dumps(manifest, indent=2) + "\n")
     return manifest
 
@@ -369,7 +392,9 @@ def run(args: argparse.Namespace) -> int:
         plan = build_plan(request)
     except PlanError as exc:
         raise UsageError(str(exc)) from None
-    manifest = write_outputs(plan, out_dir, draw_map=args.map)
+    with progress("writing the plan", quiet=args.quiet, after_s=1.0) as update:
+        manifest = write_outputs(plan, out_dir, draw_map=args.map, on_file=lambda name, k, n: update(
+            k, n, what=f"writing {name}"))
     if args.json:
         sys.stdout.write(strict_json.dumps({**manifest, "out_dir": str(out_dir)}, indent=2) + "\n")
     else:

@@ -13,7 +13,7 @@ import math
 import sys
 from pathlib import Path
 
-from gcs.cli.common import UsageError, input_file, new_output_dir
+from gcs.cli.common import UsageError, input_file, new_output_dir, progress
 from missions import strict_json
 
 __all__ = ["add_parser", "run"]
@@ -38,6 +38,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--to", dest="to_s", type=float, default=None, metavar="T",
                    help="stop at T seconds from the log's start (of each segment; default: the end)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON document")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (there is none either when stderr is not a terminal)")
     p.add_argument("--out", metavar="DIR", help="write the outputs into DIR (new or empty)")
     p.add_argument("--play", metavar="URL", help="re-send the frames instead, e.g. udpout:127.0.0.1:14550 (or "
                         "udp:HOST:PORT, HOST:PORT, udpout://HOST:PORT)")
@@ -131,12 +133,14 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
 
     from gcs.flightdata import from_log, read_run_truth
-    from gcs.outputs import log_summary_text, write_outputs
+    from gcs.outputs import FILE_NAMES, log_summary_text, write_outputs
     from gcs.replay import replay_segments
 
     try:
-        segments, stats = replay_segments(path, from_s=args.from_s, to_s=args.to_s,
-                                          full_decode=args.full_decode)
+        with progress(f"reading {path.name}", quiet=args.quiet) as update:
+            segments, stats = replay_segments(path, from_s=args.from_s, to_s=args.to_s,
+                                              full_decode=args.full_decode,
+                                              on_progress=lambda done, total: update(done, total))
     except OSError as exc:
         print(f"locus replay: {path}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_UNREADABLE
@@ -152,21 +156,26 @@ def run(args: argparse.Namespace) -> int:
     if warning:
         print(f"locus replay: warning: {path}: {warning}", file=sys.stderr)
     done = []  # (segment, flight data) of each one replayed
+    steps = 1 + (len(FILE_NAMES) if out is not None else 0)  # the analysis, then each file
     try:
         if out is not None:
             out.mkdir(exist_ok=True)
-        for seg in chosen:
-            # samples and tracks are read from the reconstruction a chunk at a time: memory
-            # stays flat however long the log (the tables spill to temporary files)
-            data = from_log(seg.rec, stats, path=path, run=truth, fit=not args.no_fit,
-                            bootstrap=args.bootstrap, segment=seg.as_dict(len(segments)),
-                            formation_at=formation_at)
-            data.title = f"replay of {path.name}"
-            if out is not None:
-                folder = out if len(chosen) == 1 else out / f"segment-{seg.index}"
-                folder.mkdir(exist_ok=True)
-                write_outputs(data, folder)
-            done.append((seg, data))
+        with progress("analysing", total=steps * len(chosen), quiet=args.quiet) as update:
+            for k, seg in enumerate(chosen):
+                # samples and tracks are read from the reconstruction a chunk at a time: memory
+                # stays flat however long the log (the tables spill to temporary files)
+                where = f"segment {seg.index}: " if len(chosen) > 1 else ""
+                update(k * steps, what=f"{where}analysing" + ("" if args.no_fit else ", fitting the plume"))
+                data = from_log(seg.rec, stats, path=path, run=truth, fit=not args.no_fit,
+                                bootstrap=args.bootstrap, segment=seg.as_dict(len(segments)),
+                                formation_at=formation_at)
+                data.title = f"replay of {path.name}"
+                if out is not None:
+                    folder = out if len(chosen) == 1 else out / f"segment-{seg.index}"
+                    folder.mkdir(exist_ok=True)
+                    write_outputs(data, folder, on_file=lambda name, i, _n, k=k, where=where: update(
+                        k * steps + 1 + i, what=f"{where}writing {name}"))
+                done.append((seg, data))
         if out is not None and len(chosen) > 1:
             index = {"file": str(path), "segments": [
                 {**seg.as_dict(len(segments)), "folder": f"segment-{seg.index}"} for seg, *_ in done]}

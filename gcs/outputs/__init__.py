@@ -26,6 +26,7 @@ Modules: :mod:`~gcs.outputs.csv`, :mod:`~gcs.outputs.geojson`, :mod:`~gcs.output
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 
 from gcs.flightdata import SAMPLE_FIELDS, TRACK_FIELDS, FlightData, from_log, from_record
@@ -82,12 +83,17 @@ def _refuse_existing(out_dir: Path) -> dict[str, Path]:
     return paths
 
 
-def write_outputs(data: FlightData, out_dir: Path) -> dict[str, Path]:
+def write_outputs(data: FlightData, out_dir: Path, *,
+                  on_file: Callable[[str, int, int], None] | None = None) -> dict[str, Path]:
     """Write the flight's files into the existing folder ``out_dir``; never overwrite.
 
     The tables are read a chunk at a time (memory stays flat however long the flight); the
     two PNGs draw at most :data:`gcs.flightdata.PLOT_POINTS` samples and track points
     (every k-th beyond).
+
+    Args:
+        on_file: called with (file name, files written so far, files in all) before each file
+            (the command line's progress bar).
 
     Returns:
         the written files by key (:data:`FILE_NAMES`).
@@ -105,11 +111,20 @@ def write_outputs(data: FlightData, out_dir: Path) -> dict[str, Path]:
         "geojson": lambda f: _geojson.write_flight_geojson(f, data),
         "kml": lambda f: _kml.write_flight_kml(f, data),
     }
-    for key, write in writers.items():
+    drawings = (("map", maps.write_map), ("timeseries", maps.write_timeseries))
+    count = len(writers) + len(drawings)
+
+    def starting(key: str, k: int) -> None:
+        if on_file is not None:
+            on_file(paths[key].name, k, count)
+
+    for k, (key, write) in enumerate(writers.items()):
+        starting(key, k)
         with open(paths[key], "x", encoding="utf-8", newline="") as f:
             write(f)
     shown_samples, shown_tracks = data.samples.plot_array(), data.tracks.plot_array()
-    for key, draw in (("map", maps.write_map), ("timeseries", maps.write_timeseries)):
+    for k, (key, draw) in enumerate(drawings, start=len(writers)):
+        starting(key, k)
         f = open(paths[key], "xb")  # noqa: SIM115 - closed below; removed if drawing fails
         try:
             with f:
