@@ -185,6 +185,10 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         log.info(text)
 
     fleet.on_link_state.append(lambda v, state: event(f"vehicle {v.sysid} link {state.value}"))
+    from gcs.outputs.summary import clock_origin  # (gcs.outputs draws: imported when flying)
+
+    event(f"pre-flight: {clock_origin(clock.unix_s(), 'the ground station started')}; "
+          "the mission clock starts with the mission")
 
     links: list[Link] = []
     forwards: list[Link] = []
@@ -261,6 +265,9 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     def on_start() -> None:
         started["mission"] = True
         t_start.__setitem__(0, clock.now() if resume_from is None else t0_mission)
+        if control is not None and resume_from is None:  # --fail/--cut count from here too
+            control.send(f"origin {clock.now()!r}")
+        event(f"mission start: {clock_origin(clock.unix_s() - (clock.now() - t_start[0]))}")
 
     try:
         try:

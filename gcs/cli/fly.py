@@ -122,7 +122,9 @@ def _faults(args) -> list[str]:
         sid = int(out[i + 1].split("@")[0])
         if not 1 <= sid <= args.sim:
             raise UsageError(f"--fail: no vehicle {sid} (there are {args.sim})")
-    return out
+    # the times are mission times: the emulator holds the faults until the session tells it
+    # when the mission started (gcs.session, "origin T" on the emulator's standard input)
+    return ["--faults-at-origin", *out] if out else out
 
 
 def _overrides(args) -> dict[str, object]:

@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+from dataclasses import replace
 
 from gcs.cli.common import UsageError, deprecated
 from gcs.keys import load_signing_key
@@ -104,6 +105,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                              "after every tick (mavlink_sim.clockshare)")
     parent.add_argument("--parent-pid", type=int, metavar="PID",
                         help="stop when process PID (the parent) is gone")
+    parent.add_argument("--faults-at-origin", action="store_true",
+                        help="with --faults-from-stdin: hold the scheduled faults until a line "
+                             "'origin T' arrives; their times then count from simulated time T "
+                             "(locus fly --sim sends its mission start, so --fail and --cut "
+                             "times are mission times)")
     p.set_defaults(run=run)
 
 
@@ -255,10 +261,28 @@ def parse_fault_line(line: str) -> list[Fault]:
                      "drain IDS PCT | impair IDS SETTINGS")
 
 
-def _read_fault_lines(swarm: Swarm, stream, stop: threading.Event) -> None:
+def shifted(faults: list[Fault], origin_s: float) -> list[Fault]:
+    """Faults whose times counted from ``origin_s`` (a fault "now" happens at the origin)."""
+    return [replace(f, at_s=origin_s + (f.at_s or 0.0)) for f in faults]
+
+
+def _read_fault_lines(swarm: Swarm, stream, stop: threading.Event,
+                      held: list[Fault] | None = None) -> None:
     for line in stream:
         if stop.is_set():
             return
+        words = line.split()
+        if words[:1] == ["origin"] and held is not None:
+            try:
+                origin_s = float(words[1]) if len(words) == 2 else math.nan
+            except ValueError:
+                origin_s = math.nan
+            if not (math.isfinite(origin_s) and origin_s >= 0):
+                print(f"locus sim: {line.strip()!r}: expected origin SECONDS", file=sys.stderr, flush=True)
+                continue
+            swarm.schedule_many(shifted(held, origin_s))
+            held.clear()
+            continue
         try:
             swarm.schedule_many(parse_fault_line(line))
         except (UsageError, ValueError) as exc:
@@ -385,10 +409,19 @@ def run(args: argparse.Namespace) -> int:
                for text in getattr(args, opt.replace("-", "_"))]
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0, got {args.duration:g}")
+    if args.faults_at_origin and not args.faults_from_stdin:
+        raise UsageError("--faults-at-origin waits for 'origin T' on standard input: add --faults-from-stdin")
     swarm = Swarm(config, clock=EmulatorClock(args.speedup))
+    held: list[Fault] | None = None
     try:
         for f in faults:
-            swarm.schedule(f)
+            if f.sysid not in swarm.by_sysid:
+                raise ValueError(f"no vehicle with system id {f.sysid}")
+        if args.faults_at_origin:
+            held = list(faults)  # scheduled when the parent says when its mission started
+        else:
+            for f in faults:
+                swarm.schedule(f)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     try:
@@ -430,7 +463,7 @@ def run(args: argparse.Namespace) -> int:
         except OSError:
             pass  # the parent is gone; the parent watch stops us
     if args.faults_from_stdin:
-        threading.Thread(target=_read_fault_lines, args=(swarm, sys.stdin, stop), daemon=True,
+        threading.Thread(target=_read_fault_lines, args=(swarm, sys.stdin, stop, held), daemon=True,
                          name="fault lines").start()
     try:
         swarm.run(duration_s=args.duration, stop=stop, on_time=on_time)

@@ -32,7 +32,24 @@ from locus_mavlink.codec import mavlink as M
 from missions import strict_json
 from missions.geo import GlobalPoint, LocalFrame
 
-__all__ = ["build_summary", "log_summary", "log_summary_text", "outcome_of", "summary_text"]
+__all__ = ["build_summary", "clock_origin", "log_summary", "log_summary_text", "outcome_of",
+           "summary_text"]
+
+#: The one origin of the times of a flight: events, ``--fail``/``--cut``, the summary.
+MISSION_START = "mission start"
+
+
+def clock_origin(unix_s: float | None, origin: str = MISSION_START) -> str:
+    """The line that says what ``t`` counts from: ``t = seconds since mission start (UTC
+    2026-12-18 02:13:05)``; without a known time, just the origin."""
+    when = _utc_text(unix_s)
+    return f"t = seconds since {origin}" + (f" (UTC {when})" if when else "")
+
+
+def _utc_text(unix_s: float | None) -> str | None:
+    if unix_s is None or not _finite(unix_s) or unix_s <= 0:
+        return None
+    return datetime.fromtimestamp(float(unix_s), tz=UTC).strftime("%Y-%m-%d %H:%M:%S")
 
 # --- helpers ------------------------------------------------------------------------------
 
@@ -229,6 +246,7 @@ def build_summary(record: FlightRecord) -> dict:
         "preflight": {"vehicles": record.preflight, "params": record.preflight_params},
         "started": _started_iso(record.started_unix_s),
         "started_unix_s": record.started_unix_s,
+        "time_origin": MISSION_START,  # every t_s above and in the event log counts from it
         "extra": record.extra,
     }
     return _jsonable(summary)
@@ -239,8 +257,9 @@ def _fmt(v, spec: str = ".1f", unit: str = " s") -> str:
 
 
 def summary_text(record: FlightRecord) -> str:
-    """A few human lines about the flight's outcome, for the command line."""
-    lines: list[str] = []
+    """A few human lines about the flight's outcome, for the command line; the first says
+    what the times count from (the mission start, in UTC)."""
+    lines: list[str] = [clock_origin(record.started_unix_s or None)]
     est = record.estimate
     outcome, why = outcome_of(record)
     found = outcome == Outcome.FOUND
