@@ -425,6 +425,8 @@ def log_summary(rec, stats, *, path: Path, frame: LocalFrame | None,
         "samples_count": sum(v["samples"] for v in vehicles) if streamed else len(samples),
         "max_co2": (_first_of_highest(maxima) if streamed else _max_co2(samples)),
         "source_estimate": None, "truth": None,
+        "time_origin": "log start",  # the first record of this segment: every log has one
+        "mission_start_s": _mission_start_in_log(truth, start),
     }
     if fit is not None:
         est = {k: v for k, v in fit.items() if k != "bootstrap_max_xy_m"}
@@ -456,9 +458,28 @@ def _first_of_highest(maxima: list[dict]) -> dict | None:
     return min((m for m in maxima if m["ppm"] == top), key=lambda m: (m["t_s"], m["sysid"]))
 
 
+def _mission_start_in_log(truth: dict | None, start_unix_s: float | None) -> float | None:
+    """Where our flight's mission started, in seconds of the log (None for other logs)."""
+    try:
+        started = float((truth or {}).get("started_unix_s") or 0.0)
+    except (TypeError, ValueError):
+        return None
+    if not start_unix_s or not _finite(started) or started <= 0:
+        return None
+    return started - float(start_unix_s)
+
+
 def log_summary_text(s: dict) -> str:
-    """A few human lines about a replay summary (:func:`log_summary`)."""
+    """A few human lines about a replay summary (:func:`log_summary`); the second says what
+    its times count from (the log's first record, in UTC) and, for a flight of ours, where
+    the mission clock of its summary and events started."""
     lines = [f"{s['file']}: {s['frames']} frames, {s['duration_s']:.1f} s from {s['start'] or '?'}"]
+    origin = "  " + clock_origin(s.get("start_unix_s"), "the log's first record")
+    m0 = s.get("mission_start_s")
+    if m0 is not None:
+        origin += (f"; the mission started at t = {m0:.1f} s (the flight's own summary and "
+                   f"events count from there: mission time = t - {m0:.1f})")
+    lines.append(origin)
     seg = s.get("segment")
     if seg and seg["of"] > 1:
         lines[0] = (f"segment {seg['index']} of {seg['of']} (frames {seg['first_frame']}-"
@@ -478,7 +499,9 @@ def log_summary_text(s: dict) -> str:
     lines.append(f"  commands sent: {c['count']} ({', '.join(f'{k} {n}' for k, n in c['by_command'].items()) or '-'})"
                  f", {c['guided_targets']} guided targets")
     if s["losses"]:
-        lines.append("  losses: " + ", ".join(f"{x['sysid']} at {x['t_s']:.1f} s" for x in s["losses"]))
+        lines.append("  losses: " + ", ".join(
+            f"{x['sysid']} at {x['t_s']:.1f} s"
+            + ("" if m0 is None else f" (mission {x['t_s'] - m0:.1f} s)") for x in s["losses"]))
     for h in s["heals"]:
         movers = ", ".join(str(m["sysid"]) + (f" ({m['reason']})" if m.get("reason") else "")
                            for m in h["moves"]) or "none (nothing to heal)"
