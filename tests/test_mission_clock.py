@@ -40,3 +40,69 @@ def test_fail_times_events_and_summary_count_from_the_mission_start(tmp_path):
     assert [(round(x["t_s"]), x["sysid"]) for x in summary["losses"]] == [(round(lost[0]), 3)]
     text = events[-1]["text"]
     assert text.splitlines()[0].startswith("t = seconds since mission start (UTC ")
+    # the replay counts from the log's first record, and says where the mission started
+    rep = subprocess.run([str(LOCUS), "replay", str(out / "flight.tlog"), "--no-fit"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert rep.returncode == 0, rep.stderr
+    second = rep.stdout.splitlines()[1]
+    m = re.fullmatch(r"  t = seconds since the log's first record \(UTC [0-9: -]+\); the mission "
+                     r"started at t = ([0-9.]+) s .*mission time = t - \1\)", second)
+    assert m, second
+    loss = re.search(r"losses: 3 at ([0-9.]+) s \(mission ([0-9.]+) s\)", rep.stdout)
+    assert loss, rep.stdout
+    assert float(loss[2]) == pytest.approx(float(loss[1]) - float(m[1]), abs=0.11)
+    assert float(loss[2]) == pytest.approx(lost[0], abs=1.5)  # the same moment as the flight's
+
+
+@pytest.mark.unit
+def test_held_faults_count_from_the_origin():
+    from gcs.cli.sim import shifted
+    from mavlink_sim.swarm import Fault
+
+    faults = shifted([Fault("kill", 3, 12.0), Fault("impair", 2, None, drop_pct=5.0)], 37.5)
+    assert [(f.kind, f.sysid, f.at_s) for f in faults] == [("kill", 3, 49.5), ("impair", 2, 37.5)]
+    assert faults[1].drop_pct == 5.0
+
+
+@pytest.mark.integration
+def test_sim_holds_its_faults_until_the_origin_line():
+    import time
+
+    from pymavlink import mavutil
+    from support.loopback import free_udp_port
+
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    proc = subprocess.Popen([str(LOCUS), "sim", "--vehicles", "2", "--speedup", "5", "--duration", "20",
+                             "--quiet", "--gcs", f"udpout:127.0.0.1:{port}", "--faults-from-stdin",
+                             "--faults-at-origin", "--fail", "2@3"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    last_boot_ms = {1: 0, 2: 0}
+    sent = False
+    try:
+        end = time.monotonic() + 40
+        while proc.poll() is None and time.monotonic() < end:
+            n = gcs.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.2)
+            if n is not None:
+                last_boot_ms[n.get_srcSystem()] = max(last_boot_ms[n.get_srcSystem()], n.time_boot_ms)
+            if not sent and last_boot_ms[1] >= 1000:  # the swarm runs: the mission "starts" at 6 s
+                proc.stdin.write("origin 6\n")
+                proc.stdin.flush()
+                sent = True
+        proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    assert sent and proc.returncode == 0
+    assert last_boot_ms[1] >= 15_000
+    assert 8_000 <= last_boot_ms[2] < 9_000  # 6 + 3 s, not 3 s
+
+
+@pytest.mark.integration
+def test_faults_at_origin_needs_the_fault_pipe():
+    res = subprocess.run([str(LOCUS), "sim", "--faults-at-origin", "--fail", "1@3", "--duration", "1"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "locus sim: error: --faults-at-origin waits for 'origin T' on standard input: add --faults-from-stdin"]
