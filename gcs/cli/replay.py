@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     from gcs.replay import replay_segments
 
     try:
-        with progress(f"reading {path.name}", quiet=args.quiet) as update:
+        with progress(f"reading {path.name}", total=path.stat().st_size, quiet=args.quiet) as update:
             segments, stats = replay_segments(path, from_s=args.from_s, to_s=args.to_s,
                                               full_decode=args.full_decode,
                                               on_progress=lambda done, total: update(done, total))
