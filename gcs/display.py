@@ -5,6 +5,11 @@ link age, last CO2) under a line with the mission phase, waypoint count, best re
 far, losses and heals. Events (contact, losses, heals, the end) scroll above it. With
 ``--log-style json`` every event is one JSON object per line on stdout instead, and
 ``--quiet`` shows nothing but the final summary.
+
+Alarms (a lost vehicle, a vehicle's own failsafe, a low battery, a GCS link in trouble:
+:class:`gcs.alarms.AlarmWatch`, looked for at each refresh) and the kill are one line each
+that starts with the terminal bell (``\a``) and ``ALARM``, as MAVProxy rings it; in JSON
+they are ``{"t_s", "alarm", "kind", "sysid"}`` objects.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import sys
 import time
 from typing import TextIO
 
+from gcs.alarms import AlarmWatch
 from missions import strict_json
 
 __all__ = ["Display"]
@@ -39,6 +45,7 @@ class Display:
         self._console = None
         self._source = None
         self._last_refresh = 0.0
+        self._watch = AlarmWatch()
 
     def start(self, source) -> None:
         """Begin showing ``source`` (the session: fleet, runner, strategy)."""
@@ -53,6 +60,9 @@ class Display:
             self._live.start()
 
     def event(self, t_s: float, text: str, **fields) -> None:
+        if fields.get("kind") == "kill" and text.startswith("killed") and self.style != "json":
+            self.alarm(t_s, "swarm disarmed by the operator (kill): " + text.partition(": ")[2])
+            return
         if self.style == "json":
             doc = {"t_s": round(t_s, 3), "event": text, **fields}
             # a missing reading (NaN) is null: every line stays strict JSON for the reader
@@ -64,7 +74,34 @@ class Display:
             self.stream.write(f"{t_s:8.1f} s  {text}\n")
             self.stream.flush()
 
+    def alarm(self, t_s: float, text: str, **fields) -> None:
+        """One alarm line, with the terminal bell."""
+        if self.style == "json":
+            doc = {"t_s": round(t_s, 3), "alarm": text, **fields}
+            self.stream.write(strict_json.dumps(doc, nonfinite="null", default=str) + "\n")
+            self.stream.flush()
+        elif self.style == "table" and self._console is not None:
+            self.stream.write("\a")
+            self._console.print(f"[dim]{t_s:8.1f} s[/dim]  [bold red]ALARM[/bold red]  {text}")
+        elif self.style == "plain":
+            self.stream.write(f"\a{t_s:8.1f} s  ALARM  {text}\n")
+            self.stream.flush()
+
+    def look_for_alarms(self) -> None:
+        """Ring for every alarm raised since the last look (see :mod:`gcs.alarms`)."""
+        src = self._source
+        if self.style == "quiet" or src is None or not hasattr(src, "vehicle_rows"):
+            return
+        runner = getattr(src, "runner", None)
+        fleet = getattr(src, "fleet", None)
+        t = runner.t() if runner is not None else 0.0
+        self._watch.commanded = set(getattr(getattr(runner, "core", None), "sent_home", ()))
+        texts = ({s: v.statustexts for s, v in fleet.vehicles.items()} if fleet is not None else None)
+        for a in self._watch.look(t, src.vehicle_rows(), texts):
+            self.alarm(t, a["text"], kind=a["kind"], sysid=a["sysid"])
+
     def refresh(self) -> None:
+        self.look_for_alarms()
         if self._live is not None and time.monotonic() - self._last_refresh > 0.4:
             self._last_refresh = time.monotonic()
             self._live.update(self._table())
@@ -80,7 +117,7 @@ class Display:
 
         src = self._source
         table = Table(expand=False, title=self._headline())
-        for col in ("sysid", "slot", "level", "parent", "heir", "mode", "armed", "batt %",
+        for col in ("sysid", "slot", "level", "parent", "heir", "mode", "armed", "alt m", "batt %",
                     "link", "age s", "CO2 ppm"):
             table.add_column(col, justify="right" if col not in ("mode", "link") else "left",
                              no_wrap=True)
@@ -89,7 +126,7 @@ class Display:
         rows = src.vehicle_rows()
         for r in rows:
             table.add_row(*[_cell(r.get(k)) for k in ("sysid", "slot", "level", "parent", "heir", "mode",
-                                                      "armed", "battery", "link", "age", "co2")])
+                                                      "armed", "alt_m", "battery", "link", "age", "co2")])
         return table
 
     def _headline(self) -> str:

@@ -81,7 +81,9 @@ class _View:
                 row.update(slot=node.slot, level=node.level, parent=node.parent, heir=node.heir)
             if v is not None:
                 row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
-                           link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm)
+                           link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm,
+                           alt_m=v.alt_rel_m, speed_m_s=round(math.hypot(*v.vel_ned_m_s[:2]), 2),
+                           gps_fix=v.gps_fix, sats=v.satellites, battery_v=v.battery_v)
             rows.append(row)
         return rows
 
@@ -91,7 +93,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
                      forward: list[str] | None = None, algorithm: str | None = None,
                      on_runner=None, speedup: float | None = None, dashboard: str | None = None,
                      on_dashboard=None, resume_from: JournalData | None = None,
-                     clock_factory=None, sim_clock: str | None = None) -> FlightRecord:
+                     clock_factory=None, sim_clock: str | None = None,
+                     dashboard_tiles=None) -> FlightRecord:
     """Fly one survey; returns its record (outputs already written to ``out_dir``).
 
     Args:
@@ -105,6 +108,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         on_runner: hook called with (runner, emulator control or None) once the mission
             starts (tests time their faults with it).
         dashboard: serve the web dashboard on this ``HOST:PORT`` (see :mod:`gcs.dashboard`).
+        dashboard_tiles: its basemap (:class:`gcs.dashboard.tiles.TileSet`), or None.
         on_dashboard: called with the dashboard server once it listens (to print its URL).
         resume_from: carry on the mission of this journal (``locus fly --resume``): the
             run folder is the journal's, the vehicles are found where they are and taken
@@ -170,7 +174,7 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
 
         live = LiveSource()
         try:
-            server = DashboardServer(live, *parse_bind(dashboard))
+            server = DashboardServer(live, *parse_bind(dashboard), tiles=dashboard_tiles)
             await server.start()
         except DashboardError as exc:
             raise FlightError(str(exc)) from None

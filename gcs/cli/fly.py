@@ -68,6 +68,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the web dashboard (default 127.0.0.1:8765; on another address "
                         "actions need the token printed at start)")
+    p.add_argument("--tiles", metavar="PATH",
+                   help="with --dashboard: an offline basemap (an MBTiles or PMTiles file, or a "
+                        "z/x/y folder of PNG/JPEG tiles), served by the ground station itself")
     p.add_argument("--sim-clock", metavar="PATH",
                    help="with --connect to an emulator started on its own with `locus sim "
                         "--clock-file PATH`: follow its simulated time (at --speedup), so a busy "
@@ -216,6 +219,20 @@ class OperatorControls:
         self.armed_kill = False
 
 
+def open_tileset(args):
+    """``--tiles PATH`` opened (None without it); a bad one is a usage error (exit 2)."""
+    if getattr(args, "tiles", None) is None:
+        return None
+    if args.dashboard is None:
+        raise UsageError("--tiles is the dashboard's basemap: it needs --dashboard")
+    from gcs.dashboard.tiles import TilesError, open_tiles
+
+    try:
+        return open_tiles(args.tiles)
+    except TilesError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def announce_dashboard(server) -> None:
     """Print where the dashboard is (and its token) on stderr, before anything else."""
     print(f"dashboard: {server.operator_url}", file=sys.stderr, flush=True)
@@ -247,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
             parse_bind(args.dashboard)
         except DashboardError as exc:
             raise UsageError(str(exc)) from None
+    tileset = open_tileset(args)
     if resume is None:
         try:
             cfg = load_config(args.config, _overrides(args))
@@ -327,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
                                 on_runner=lambda r, _control: holder.__setitem__("runner", r),
                                 speedup=args.speedup if args.connect else None,
                                 dashboard=args.dashboard, on_dashboard=announce_dashboard,
+                                dashboard_tiles=tileset,
                                 resume_from=resume, clock_factory=clock_factory,
                                 sim_clock=str(Path(args.sim_clock).resolve()) if args.sim_clock else None)
 

@@ -50,6 +50,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="show the flight in the web dashboard with play/pause, speed and a time "
                         "scrubber (default 127.0.0.1:8765), until Ctrl-C")
+    p.add_argument("--tiles", metavar="PATH",
+                   help="with --dashboard: an offline basemap (an MBTiles or PMTiles file, or a "
+                        "z/x/y folder of PNG/JPEG tiles)")
     p.add_argument("--full-decode", action="store_true",
                    help="read with pymavlink's own reader, decoding every message (slower; a check)")
     p.add_argument("--segment", type=int, metavar="K",
@@ -90,6 +93,10 @@ def _check(args) -> Path:
             parse_bind(args.dashboard)
         except DashboardError as exc:
             raise UsageError(str(exc)) from None
+    if args.tiles is not None:
+        from gcs.cli.fly import open_tileset
+
+        open_tileset(args).close()  # a bad tile set is a usage error before the log is read
     return path
 
 
@@ -195,11 +202,13 @@ def run(args: argparse.Namespace) -> int:
         samples, tracks = local_tables(seg.rec, frame)  # the dashboard holds them in memory
         source = ReplaySource(seg.rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
                               contact_ppm=contact_threshold_ppm(truth))
-        return _serve(source, args.dashboard)
+        from gcs.cli.fly import open_tileset
+
+        return _serve(source, args.dashboard, open_tileset(args))
     return 0
 
 
-def _serve(source, bind: str) -> int:
+def _serve(source, bind: str, tiles=None) -> int:
     """Serve the replay dashboard until Ctrl-C or SIGTERM."""
     import asyncio
     import signal
@@ -208,7 +217,7 @@ def _serve(source, bind: str) -> int:
     from gcs.dashboard.server import DashboardError, DashboardServer, parse_bind
 
     async def main() -> int:
-        server = DashboardServer(source, *parse_bind(bind))
+        server = DashboardServer(source, *parse_bind(bind), tiles=tiles)
         try:
             await server.start()
         except DashboardError as exc:

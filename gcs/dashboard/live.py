@@ -10,6 +10,11 @@ station does not already know; the page only draws.
 Its actions are the operator's: ``pause`` and ``resume`` (the swarm holds; no new
 waypoints), ``abort`` (every vehicle returns home) and ``kill`` (disarm every vehicle),
 each answered with a result per vehicle.
+
+Each snapshot also carries the operator's alarms (:class:`gcs.alarms.AlarmWatch`: a lost
+vehicle, a vehicle's own failsafe, a low battery, a GCS link in trouble), every one raised
+so far with an id, so a page keeps each banner until its operator acknowledges it; and,
+after a kill, ``kill``: who acknowledged the disarm and who did not.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import re
 from collections import deque
 
 import numpy as np
+
+from gcs.alarms import AlarmWatch
 
 __all__ = ["LiveSource", "event_kind"]
 
@@ -36,6 +43,8 @@ _KINDS = (  # (kind, pattern) for events logged as text only; the first match wi
     ("rebalance", r"^rebalance"),
     ("reinsert", r"^re-insertion|is back"),
     ("done", r"^survey ended"),
+    ("kill", r"^KILL|^killed"),
+    ("failsafe", r"on its own: out of the survey|[Ff]ailsafe"),
     ("rtl", r"^bringing the swarm"),
     ("operator", r"^operator|^paused|^resumed"),
     ("link", r"^vehicle \d+ link "),
@@ -72,6 +81,7 @@ class LiveSource:
         self._last_trail = -math.inf
         self._heading: dict[int, float] = {}
         self._xy: dict[int, tuple[float, float]] = {}
+        self.alarms = AlarmWatch()
 
     def attach(self, view, frame, *, fence: dict | None = None, truth: dict | None = None,
                algorithm: str = "locus") -> None:
@@ -150,9 +160,13 @@ class LiveSource:
         s = view.strategy
         head = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in view.headline().items()}
+        self._look_for_alarms(t, rows)
+        if runner.killed:
+            head["phase"] = "killed: swarm disarmed"
         doc = {"t_s": round(t, 2), "unix_s": round(runner.clock.unix_s(), 3), "headline": head,
                "paused": runner.paused, "vehicles": rows,
-               "trails": {str(k): list(v) for k, v in self._trails.items()}}
+               "trails": {str(k): list(v) for k, v in self._trails.items()},
+               "alarms": self.alarms.public(), "kill": _kill_doc(runner)}
         doc.update(self._mission_geometry(s))
         return doc
 
@@ -182,6 +196,13 @@ class LiveSource:
         raise ValueError(f"unknown action {name!r}")
 
     # ------------------------------------------------------------------ helpers
+    def _look_for_alarms(self, t: float, rows: list[dict]) -> None:
+        core = getattr(self.runner, "core", None)
+        self.alarms.commanded = set(getattr(core, "sent_home", ()))  # RTL by our hand: no failsafe
+        fleet = self.view.fleet
+        texts = {s: fleet.vehicles[s].statustexts for s in self.view.sysids if s in fleet.vehicles}
+        self.alarms.look(t, rows, texts)
+
     def _positions(self, rows: list[dict]) -> None:
         fleet = self.view.fleet
         have = [(row, fleet.vehicles[row["sysid"]]) for row in rows
@@ -217,3 +238,13 @@ class LiveSource:
             b = max(self._samples, key=lambda r: r[4])
             out["estimate"] = {"x": b[2], "y": b[3], "ppm": b[4]}
         return out
+
+
+def _kill_doc(runner) -> dict | None:
+    """After a kill: ``{"t_s", "vehicles": {sysid: "disarmed" | why not}}`` (None before)."""
+    kill = getattr(runner.record, "kill", None)
+    if not kill:
+        return None
+    per = {str(s): "disarmed" for s in kill.get("disarmed", [])}
+    per.update({str(s): f"no acknowledgement ({r})" for s, r in kill.get("not_acknowledged", {}).items()})
+    return {"t_s": kill.get("t_s"), "vehicles": per}

@@ -4,8 +4,9 @@ Theory of operation
 -------------------
 The server runs in the ground station's own asyncio loop (``locus fly --dashboard``, or
 ``locus replay --dashboard``), next to the fleet, on aiohttp. It serves one page and its
-assets, all shipped in the package (``gcs/dashboard/static``: no CDN, no map tiles, no
-build step), and one WebSocket, ``/ws``.
+assets, all shipped in the package (``gcs/dashboard/static``, Leaflet vendored under
+``static/vendor``: no CDN, no build step), the operator's offline map tiles when given
+(``/tiles/{z}/{x}/{y}``, from :mod:`gcs.dashboard.tiles`), and one WebSocket, ``/ws``.
 
 Every ``1 / rate_hz`` seconds it asks its *source* (:class:`~gcs.dashboard.live.LiveSource`
 during a flight, :class:`~gcs.dashboard.replay_source.ReplaySource` in replay) for a
@@ -128,11 +129,13 @@ class DashboardServer:
         host, port: where to listen (port 0: a free one).
         rate_hz: snapshots pushed per second.
         token: the operator token (default: a fresh random one).
+        tiles: the basemap (:class:`~gcs.dashboard.tiles.TileSet`), or None for the grid.
     """
 
     def __init__(self, source, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
-                 rate_hz: float = 4.0, token: str | None = None):
+                 rate_hz: float = 4.0, token: str | None = None, tiles=None):
         self.source = source
+        self.tiles = tiles
         self.host = host
         self.port = port
         self.rate_hz = rate_hz
@@ -165,6 +168,7 @@ class DashboardServer:
         app.router.add_get("/", self._index)
         app.router.add_get("/ws", self._websocket)
         app.router.add_get("/favicon.ico", self._no_content)
+        app.router.add_get(r"/tiles/{z:\d+}/{x:\d+}/{y:\d+}", self._tile)
         app.router.add_static("/static/", STATIC, show_index=False)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await self._runner.setup()
@@ -195,6 +199,8 @@ class DashboardServer:
                 await page.ws.close()
         if self._runner is not None:
             await self._runner.cleanup()
+        if self.tiles is not None:
+            self.tiles.close()
 
     async def push_now(self) -> None:
         """Send a snapshot to every page now (after an action, a seek)."""
@@ -207,6 +213,17 @@ class DashboardServer:
 
     async def _no_content(self, request: web.Request) -> web.StreamResponse:
         return web.Response(status=204)
+
+    async def _tile(self, request: web.Request) -> web.StreamResponse:
+        """One basemap tile (XYZ numbering); 404 when there is no tile set or no such tile."""
+        if self.tiles is None:
+            raise web.HTTPNotFound(text="no tile set: start with --tiles PATH")
+        m = request.match_info
+        data = self.tiles.get(int(m["z"]), int(m["x"]), int(m["y"]))
+        if data is None:
+            raise web.HTTPNotFound()
+        return web.Response(body=data, content_type=self.tiles.mime,
+                            headers={"Cache-Control": "max-age=3600"})
 
     def _known_names(self) -> set[str]:
         """The host names (lower case, IPv6 without brackets) this server answers to."""
@@ -273,7 +290,8 @@ class DashboardServer:
         await ws.prepare(request)
         page = _Page(ws, can_act)
         hello = {"type": "hello", "can_act": can_act, "token_required": self.requires_token,
-                 "actions": sorted(self.source.actions)}
+                 "actions": sorted(self.source.actions),
+                 "tiles": self.tiles.info() if self.tiles is not None else None}
         if warning:
             hello["warning"] = warning
         await ws.send_str(_dumps(hello))

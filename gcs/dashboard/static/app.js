@@ -1,5 +1,6 @@
 // LoCUS dashboard page. It draws what the ground station pushes over /ws and sends the
-// operator's actions back; it computes no mission state of its own. No libraries.
+// operator's actions back; it computes no mission state of its own. One library, Leaflet
+// (vendored in static/vendor/leaflet, served by the ground station: no CDN), for the map.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -42,6 +43,7 @@ function onMessage(msg) {
   if (msg.type === "hello") {
     store.hello = msg;
     $("readonly-note").hidden = msg.can_act;
+    setBasemap(msg.tiles);
     if (msg.warning) showResult(msg.warning, true);
     setControls();
   } else if (msg.type === "state") {
@@ -63,7 +65,7 @@ function onMessage(msg) {
     store.ended = true;
     $("ended-note").textContent = `${msg.text}: the page shows the last state`;
     $("ended-note").hidden = false;
-    for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber"]) $(id).disabled = true;
+    for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber", "go"]) $(id).disabled = true;
   }
 }
 
@@ -78,6 +80,21 @@ const CONFIRM = {
   abort: "Abort the survey? Every vehicle returns home (RTL).",
   kill: "KILL: disarm every vehicle now? Vehicles in the air will fall.",
 };
+// Go: the operator's take-off decision (pre-flight). With fewer vehicles ready than
+// expected it asks a second time, and says so to the ground station ("fewer": true).
+function goAction() {
+  const pf = (store.state && store.state.preflight) || {};
+  const ready = (pf.vehicles || []).filter((v) => v.ready).length;
+  if (pf.fewer_than_expected) {
+    pendingConfirm = () => send("go", { fewer: true });
+    $("confirm-text").textContent = `Only ${ready} of ${pf.expected} expected vehicles are ready. ` +
+      `Take off with ${ready}?`;
+    $("confirm").hidden = false;
+    return;
+  }
+  send("go", { fewer: false });
+}
+$("go").addEventListener("click", goAction);
 let pendingConfirm = null;
 
 function setControls() {
@@ -85,7 +102,7 @@ function setControls() {
   document.querySelectorAll(".live-only").forEach((el) => (el.hidden = replay));
   $("replay-bar").hidden = !replay;
   const can = store.hello ? store.hello.can_act : false;
-  for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber"]) $(id).disabled = !can;
+  for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber", "go"]) $(id).disabled = !can;
   $("mode-badge").textContent = replay ? "replay" : store.static.mode === "live" ? "live flight" : "connecting…";
 }
 
@@ -134,7 +151,8 @@ function applyStatic() {
 function renderState() {
   const s = store.state;
   const h = s.headline || {};
-  $("clock").textContent = s.t_s === null || s.t_s === undefined ? "–" : `${s.t_s.toFixed(1)} s`;
+  $("clock").textContent = s.t_s === null || s.t_s === undefined ? "not started" : `${s.t_s.toFixed(1)} s`;
+  $("utc").textContent = Number.isFinite(s.unix_s) ? new Date(s.unix_s * 1000).toISOString().slice(11, 19) + " UTC" : "–";
   $("phase").textContent = (h.phase || "–") + (s.paused ? " (paused)" : "");
   const vs = s.vehicles || [];
   $("vehicle-count").textContent = String(vs.length);
@@ -155,7 +173,84 @@ function renderState() {
     }
   }
   renderTable(vs);
+  renderAlarms(s.alarms || []);
+  renderKill(s.kill);
+  renderPreflight(s);
   markDirty();
+}
+
+// ------------------------------------------------------------------ alarms
+// Each alarm (lost vehicle, its own failsafe, low battery, GCS link in trouble) has an id
+// from the ground station; its banner stays until this page's operator acknowledges it, and
+// a new one sounds a tone (Web Audio: no sound file).
+const acked = new Set();
+const shownAlarms = new Set();
+store.beeps = 0;
+let audio = null;
+function beep() {
+  store.beeps++;
+  try {
+    audio = audio || new (window.AudioContext || window.webkitAudioContext)();
+    if (audio.state === "suspended") audio.resume();
+    const t = audio.currentTime;
+    for (const [k, f] of [[0, 880], [1, 660], [2, 880]]) {
+      const o = audio.createOscillator(), g = audio.createGain();
+      o.type = "square"; o.frequency.value = f;
+      g.gain.setValueAtTime(0.0001, t + k * 0.22); g.gain.exponentialRampToValueAtTime(0.2, t + k * 0.22 + 0.02);
+      g.gain.exponentialRampToValueAtTime(0.0001, t + k * 0.22 + 0.2);
+      o.connect(g).connect(audio.destination); o.start(t + k * 0.22); o.stop(t + k * 0.22 + 0.21);
+    }
+  } catch (err) { /* no audio device: the banner still shows */ }
+}
+function renderAlarms(alarms) {
+  const open = alarms.filter((a) => !acked.has(a.id));
+  let fresh = false;
+  for (const a of open) if (!shownAlarms.has(a.id)) { shownAlarms.add(a.id); fresh = true; }
+  if (fresh) beep();
+  const box = $("alarms");
+  const html = open.map((a) => `<div class="alarm" data-id="${a.id}" data-kind="${a.kind}">` +
+    `<strong>ALARM</strong> <span class="t">${a.t_s === null ? "" : "T+" + a.t_s.toFixed(1) + " s"}</span> ` +
+    `<span class="text"></span><button type="button" class="ack">Acknowledge</button></div>`).join("");
+  if (box.dataset.html === html) return;
+  box.dataset.html = html; box.innerHTML = html;
+  box.querySelectorAll(".alarm").forEach((el, k) => {
+    el.querySelector(".text").textContent = open[k].text;
+    el.querySelector(".ack").addEventListener("click", () => { acked.add(el.dataset.id); renderAlarms(alarms); });
+  });
+}
+function renderKill(kill) {
+  const el = $("kill-banner");
+  if (!kill) { el.hidden = true; return; }
+  const per = Object.entries(kill.vehicles || {}).map(([s, r]) => `${s}: ${r}`).join(", ");
+  el.textContent = `Swarm disarmed by the operator (kill) at T+${fmt(kill.t_s, 1)} s. ${per}`;
+  el.hidden = false;
+}
+
+// ------------------------------------------------------------------ pre-flight
+function renderPreflight(s) {
+  const pf = s.preflight;
+  const box = $("preflight");
+  const live = store.static.mode !== "replay";
+  $("go-controls").hidden = !(live && pf && pf.awaiting_go);
+  if (!pf) { box.hidden = true; return; }
+  box.hidden = false;
+  const vs = pf.vehicles || [];
+  const ready = vs.filter((v) => v.ready).length;
+  $("preflight-summary").textContent = `: ${ready} of ${pf.expected === null || pf.expected === undefined ? vs.length : pf.expected} ready` +
+    (pf.fewer_than_expected ? " (fewer than expected)" : "") + (pf.awaiting_go ? ": waiting for the operator's go" : "");
+  $("go").textContent = pf.fewer_than_expected ? `Go with ${ready} of ${pf.expected}…` : "Go: take off";
+  $("preflight-failure").hidden = !pf.failure;
+  $("preflight-failure").textContent = pf.failure ? `pre-flight failed: ${pf.failure}` : "";
+  const esc = (t) => String(t).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
+  const html = vs.map((v) => {
+    const checks = Object.entries(v.checks || {}).map(([k, r]) =>
+      `<span class="check ${r === "ok" ? "ok" : "bad"}">${esc(k)}${r === "ok" ? " ✓" : ": " + esc(r)}</span>`).join(" ");
+    return `<tr data-sysid="${v.sysid}" class="${v.ready ? "ready" : "not-ready"}"><td>${v.sysid}</td>` +
+      `<td>${v.ready ? "ready" : "not ready"}</td><td>${fmt(v.waiting_s, 0)}</td><td class="left">${checks}</td>` +
+      `<td class="left">${(v.autopilot_says || []).map(esc).join("<br>")}</td></tr>`;
+  }).join("");
+  const body = document.querySelector("#preflight-table tbody");
+  if (body.dataset.html !== html) { body.innerHTML = html; body.dataset.html = html; }
 }
 
 let sortKey = "sysid";
@@ -165,6 +260,12 @@ document.querySelectorAll("#vehicles th").forEach((th) => th.addEventListener("c
   if (sortKey === k) sortAsc = !sortAsc; else { sortKey = k; sortAsc = true; }
   renderTable((store.state && store.state.vehicles) || []);
 }));
+
+const FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
+function gps(v) {
+  if (v.gps_fix === undefined || v.gps_fix === null) return "–";
+  return `${FIX[v.gps_fix] || v.gps_fix}` + (v.sats === undefined || v.sats === null ? "" : ` · ${v.sats} sat`);
+}
 
 function renderTable(vs) {
   document.querySelectorAll("#vehicles th").forEach((th) => {
@@ -182,7 +283,8 @@ function renderTable(vs) {
   const html = rows.map((v) => {
     const cls = v.lost ? "lost" : v.link === "STALE" ? "stale" : "";
     const cells = [v.sysid, fmt(v.slot, 0), fmt(v.level, 0), fmt(v.parent, 0), fmt(v.heir, 0), v.mode || "–",
-      v.armed === undefined ? "–" : v.armed ? "yes" : "no", fmt(v.battery, 0), fmt(v.age, 1), fmt(v.co2, 1)];
+      v.armed === undefined || v.armed === null ? "–" : v.armed ? "yes" : "no", fmt(v.alt_m ?? v.z, 1),
+      fmt(v.speed_m_s, 1), gps(v), fmt(v.battery_v, 1), fmt(v.battery, 0), fmt(v.age, 1), fmt(v.co2, 1)];
     return `<tr data-sysid="${v.sysid}" data-link="${v.link || ""}" class="${cls}">` +
       cells.map((c) => `<td>${c}</td>`).join("") + "</tr>";
   }).join("");
@@ -197,7 +299,7 @@ function addEvent(e) {
   li.innerHTML = `<span class="t">${e.t_s.toFixed(1)} s</span><span class="text"></span>`;
   li.querySelector(".text").textContent = e.text;
   li.addEventListener("click", () => {
-    if (e.x !== null && e.x !== undefined) { view.cx = e.x; view.cy = e.y; view.auto = false; view.touched = true; markDirty(); }
+    if (e.x !== null && e.x !== undefined) centreOn(e.x, e.y);
     if (store.static.mode === "replay" && store.hello && store.hello.can_act) send("seek", { t_s: e.t_s });
   });
   const list = $("events");
@@ -207,12 +309,41 @@ function addEvent(e) {
 }
 
 // ------------------------------------------------------------------ map
-const map = $("map");
-const ctx = map.getContext("2d");
-const view = { cx: 0, cy: 0, scale: 2, auto: true, touched: false }; // scale: px per metre
+// Leaflet (vendored, static/vendor/leaflet) owns the view: pan, zoom, the basemap tiles the
+// ground station serves (--tiles) and the scale. Everything of the flight is drawn on one
+// canvas over it, in the survey's local east/north metres, through an affine transform
+// taken from Leaflet once per frame (around the view's centre: Web Mercator is linear to
+// centimetres over a survey's extent).
+const overlay = $("overlay");
+const ctx = overlay.getContext("2d");
+const view = { cx: 0, cy: 0, scale: 2, auto: true, touched: false }; // scale: canvas px per metre
 window.dashboardView = view;
 let dirty = true;
 const markDirty = () => { dirty = true; };
+const perf = { draws: 0, total_ms: 0, max_ms: 0, last_ms: 0 }; // the page's own cost (bench, tests)
+window.dashboardPerf = perf;
+
+const lmap = L.map("map", {
+  zoomSnap: 0, zoomDelta: 0.5, wheelPxPerZoomLevel: 90, zoomAnimation: false, fadeAnimation: false,
+  markerZoomAnimation: false, inertia: false, maxZoom: 24, minZoom: 2, attributionControl: true,
+}).setView([0, 0], 17);
+lmap.attributionControl.setPrefix("Leaflet");
+L.control.scale({ imperial: false, position: "bottomright" }).addTo(lmap);
+window.dashboardMap = lmap;
+let basemap = null;
+let programmatic = false; // a move of ours (fit, centring), not the operator's
+function moveMap(fn) { programmatic = true; try { fn(); } finally { programmatic = false; } markDirty(); }
+
+function setBasemap(tiles) {
+  if (basemap || !tiles) return;
+  basemap = L.tileLayer(tiles.url, {
+    minNativeZoom: tiles.min_zoom, maxNativeZoom: tiles.max_zoom, maxZoom: 24,
+    attribution: tiles.attribution || tiles.name, keepBuffer: 2, updateWhenZooming: false,
+  }).addTo(lmap);
+  basemap.on("tileload", () => { store.tilesLoaded = (store.tilesLoaded || 0) + 1; });
+  document.body.classList.add("has-basemap");
+  markDirty();
+}
 
 const VIRIDIS = [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
   [31, 158, 137], [53, 183, 121], [110, 206, 88], [181, 222, 43], [253, 231, 37]];
@@ -228,12 +359,47 @@ const PALETTE = ["#4aa3ff", "#ff9f43", "#3ecf6e", "#e5484d", "#b48cff", "#ffd84a
   "#e57373", "#64b5f6", "#81c784"];
 const vehicleColour = (sid) => PALETTE[(sid - 1) % PALETTE.length];
 
-function toPx(x, y) { return [map.width / 2 + (x - view.cx) * view.scale, map.height / 2 - (y - view.cy) * view.scale]; }
-function toM(px, py) { return [view.cx + (px - map.width / 2) / view.scale, view.cy - (py - map.height / 2) / view.scale]; }
+// the local frame's origin (the static doc's), or the equator until the survey has one
+const origin = () => store.static.origin || { lat_deg: 0, lon_deg: 0 };
+function radii() {
+  const o = origin(), a = 6378137.0, e2 = 6.69437999014e-3, phi = o.lat_deg * Math.PI / 180;
+  const w = 1 - e2 * Math.sin(phi) ** 2;
+  return [a * (1 - e2) / w ** 1.5, (a / Math.sqrt(w)) * Math.cos(phi)]; // metres per radian north, east
+}
+// Local east/north metres to WGS-84 latitude/longitude around the survey's origin
+// (the ellipsoid's radii of curvature at the origin: centimetres over a survey's extent).
+function toLatLon(x, y) {
+  const o = origin(), [m, n] = radii();
+  return [o.lat_deg + (y / m) * 180 / Math.PI, o.lon_deg + (x / n) * 180 / Math.PI];
+}
+function toLocal(lat, lon) {
+  const o = origin(), [m, n] = radii();
+  return [(lon - o.lon_deg) * Math.PI / 180 * n, (lat - o.lat_deg) * Math.PI / 180 * m];
+}
+
+let P = { cx: 0, cy: 0, x0: 0, y0: 0, ex: 1, ey: 0, nx: 0, ny: -1 }; // metres -> canvas px
+function project() {
+  const dpr = window.devicePixelRatio || 1;
+  const c = lmap.getCenter(), [cx, cy] = toLocal(c.lat, c.lng);
+  const p0 = lmap.latLngToContainerPoint(toLatLon(cx, cy));
+  const pe = lmap.latLngToContainerPoint(toLatLon(cx + 100, cy));
+  const pn = lmap.latLngToContainerPoint(toLatLon(cx, cy + 100));
+  P = { cx, cy, x0: p0.x * dpr, y0: p0.y * dpr, ex: (pe.x - p0.x) * dpr / 100, ey: (pe.y - p0.y) * dpr / 100,
+    nx: (pn.x - p0.x) * dpr / 100, ny: (pn.y - p0.y) * dpr / 100 };
+  view.scale = Math.hypot(P.ex, P.ey);
+}
+function toPx(x, y) { const dx = x - P.cx, dy = y - P.cy; return [P.x0 + dx * P.ex + dy * P.nx, P.y0 + dx * P.ey + dy * P.ny]; }
+function toM(px, py) {
+  const det = P.ex * P.ny - P.nx * P.ey, u = px - P.x0, v = py - P.y0;
+  return [P.cx + (u * P.ny - v * P.nx) / det, P.cy + (v * P.ex - u * P.ey) / det];
+}
 
 function contentBounds() {
-  const xs = [], ys = [];
-  const add = (x, y) => { if (x !== null && y !== null && Number.isFinite(x) && Number.isFinite(y)) { xs.push(x); ys.push(y); } };
+  let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+  const add = (x, y) => {
+    if (x === null || y === null || !Number.isFinite(x) || !Number.isFinite(y)) return;
+    if (x < x0) x0 = x; if (x > x1) x1 = x; if (y < y0) y0 = y; if (y > y1) y1 = y;
+  };
   const s = store.state;
   if (s) {
     for (const v of s.vehicles || []) add(v.x, v.y);
@@ -243,65 +409,50 @@ function contentBounds() {
   for (const r of store.samples) add(r[2], r[3]);
   const truth = store.static.truth;
   if (truth && truth.max_xy_m) add(truth.max_xy_m[0], truth.max_xy_m[1]);
-  if (!xs.length) return null;
-  return [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
+  if (truth && truth.source_xy_m) add(truth.source_xy_m[0], truth.source_xy_m[1]);
+  if (x0 === Infinity) return null;
+  return [x0, x1, y0, y1];
 }
 
-function fitView() {
+let fitted = "";
+function fitView(force = false) {
   const b = contentBounds();
   if (!b) return;
-  const [x0, x1, y0, y1] = b;
-  view.cx = (x0 + x1) / 2; view.cy = (y0 + y1) / 2;
-  const w = Math.max(x1 - x0, 20), hgt = Math.max(y1 - y0, 20);
-  view.scale = Math.min(map.width / (w * 1.25), map.height / (hgt * 1.25));
+  let [x0, x1, y0, y1] = b;
+  const mx = (x0 + x1) / 2, my = (y0 + y1) / 2, w = Math.max(x1 - x0, 20) * 0.625, h = Math.max(y1 - y0, 20) * 0.625;
+  [x0, x1, y0, y1] = [mx - w, mx + w, my - h, my + h];
+  const key = [x0, x1, y0, y1].map((v) => Math.round(v / 2)).join(",");
+  if (!force && key === fitted) return;
+  fitted = key;
+  moveMap(() => lmap.fitBounds([toLatLon(x0, y0), toLatLon(x1, y1)], { animate: false, padding: [0, 0] }));
+  [view.cx, view.cy] = [mx, my];
+}
+
+function centreOn(x, y) {
+  view.cx = x; view.cy = y; view.auto = false; view.touched = true;
+  moveMap(() => lmap.setView(toLatLon(x, y), lmap.getZoom(), { animate: false }));
 }
 
 function resize() {
-  const r = map.getBoundingClientRect();
+  const r = overlay.getBoundingClientRect();
   const dpr = window.devicePixelRatio || 1;
-  map.width = Math.max(1, Math.round(r.width * dpr)); map.height = Math.max(1, Math.round(r.height * dpr));
+  overlay.width = Math.max(1, Math.round(r.width * dpr)); overlay.height = Math.max(1, Math.round(r.height * dpr));
   const sr = $("series").getBoundingClientRect();
   $("series").width = Math.max(1, Math.round(sr.width * dpr)); $("series").height = Math.max(1, Math.round(sr.height * dpr));
+  lmap.invalidateSize({ animate: false });
+  fitted = "";
   markDirty();
 }
 window.addEventListener("resize", resize);
-
-let drag = null;
-map.addEventListener("mousedown", (e) => { drag = [e.offsetX, e.offsetY, view.cx, view.cy]; map.style.cursor = "grabbing"; });
-window.addEventListener("mouseup", () => { drag = null; map.style.cursor = "grab"; });
-map.addEventListener("mousemove", (e) => {
-  const dpr = window.devicePixelRatio || 1;
-  if (drag) {
-    view.cx = drag[2] - (e.offsetX - drag[0]) * dpr / view.scale;
-    view.cy = drag[3] + (e.offsetY - drag[1]) * dpr / view.scale;
-    view.auto = false; view.touched = true; markDirty();
-  }
-  const [x, y] = toM(e.offsetX * dpr, e.offsetY * dpr);
-  const ll = toLatLon(x, y);
-  $("cursor").textContent = `E ${x.toFixed(1)} m  N ${y.toFixed(1)} m` + (ll ? `   ${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°` : "");
+lmap.on("movestart zoomstart", () => { if (!programmatic) { view.auto = false; view.touched = true; } });
+lmap.on("move zoom resize viewreset", markDirty);
+lmap.on("moveend", () => { if (!programmatic) { const c = lmap.getCenter(); [view.cx, view.cy] = toLocal(c.lat, c.lng); } });
+lmap.on("mousemove", (e) => {
+  const [x, y] = toLocal(e.latlng.lat, e.latlng.lng);
+  $("cursor").textContent = `E ${x.toFixed(1)} m  N ${y.toFixed(1)} m` +
+    (store.static.origin ? `   ${e.latlng.lat.toFixed(6)}°, ${e.latlng.lng.toFixed(6)}°` : "");
 });
-map.addEventListener("wheel", (e) => {
-  e.preventDefault();
-  const dpr = window.devicePixelRatio || 1;
-  const [mx, my] = toM(e.offsetX * dpr, e.offsetY * dpr);
-  view.scale *= Math.exp(-e.deltaY * 0.0015);
-  view.scale = Math.max(0.02, Math.min(view.scale, 200));
-  const [nx, ny] = toM(e.offsetX * dpr, e.offsetY * dpr);
-  view.cx += mx - nx; view.cy += my - ny;
-  view.auto = false; view.touched = true; markDirty();
-}, { passive: false });
-$("fit").addEventListener("click", () => { view.auto = true; view.touched = false; markDirty(); });
-
-// Local east/north metres to WGS-84 latitude/longitude around the survey's origin
-// (the ellipsoid's radii of curvature at the origin: centimetres over a survey's extent).
-function toLatLon(x, y) {
-  const o = store.static.origin;
-  if (!o) return null;
-  const a = 6378137.0, e2 = 6.69437999014e-3, phi = o.lat_deg * Math.PI / 180;
-  const w = 1 - e2 * Math.sin(phi) ** 2;
-  const m = a * (1 - e2) / w ** 1.5, n = a / Math.sqrt(w);
-  return [o.lat_deg + (y / m) * 180 / Math.PI, o.lon_deg + (x / (n * Math.cos(phi))) * 180 / Math.PI];
-}
+$("fit").addEventListener("click", () => { view.auto = true; view.touched = false; fitView(true); markDirty(); });
 
 function niceLength(m) {
   const p = 10 ** Math.floor(Math.log10(m));
@@ -310,10 +461,12 @@ function niceLength(m) {
 }
 
 function drawMap() {
-  const W = map.width, H = map.height, dpr = window.devicePixelRatio || 1;
+  const t0 = performance.now();
+  const W = overlay.width, H = overlay.height, dpr = window.devicePixelRatio || 1;
   if (view.auto) fitView();
-  ctx.fillStyle = "#0d1114"; ctx.fillRect(0, 0, W, H);
-  drawGrid(W, H, dpr);
+  project();
+  ctx.clearRect(0, 0, W, H);
+  if (!basemap) drawGrid(W, H, dpr);
   const s = store.state || {};
   const st = store.static;
   // fence
@@ -384,8 +537,8 @@ function drawMap() {
   }
   // the running estimate of the maximum
   if (s.estimate) marker(...toPx(s.estimate.x, s.estimate.y), "★", "#ffd84a", 18 * dpr);
-  drawScaleBar(W, H, dpr);
-  drawNorth(W, H, dpr);
+  const ms = performance.now() - t0;
+  perf.draws++; perf.total_ms += ms; perf.last_ms = ms; perf.max_ms = Math.max(perf.max_ms, ms);
 }
 
 function drawGrid(W, H, dpr) {
@@ -431,23 +584,6 @@ function drawVehicle(px, py, v, dpr) {
   ctx.restore();
   ctx.font = `${11 * dpr}px sans-serif`; ctx.textAlign = "left"; ctx.textBaseline = "middle";
   ctx.fillStyle = "#dde3ea"; ctx.fillText(String(v.sysid), px + 9 * dpr, py - 9 * dpr);
-}
-
-function drawScaleBar(W, H, dpr) {
-  const m = niceLength(140 * dpr / view.scale), px = m * view.scale;
-  const x0 = W - px - 20 * dpr, y0 = H - 24 * dpr;
-  ctx.strokeStyle = "#dde3ea"; ctx.lineWidth = 2 * dpr;
-  ctx.beginPath(); ctx.moveTo(x0, y0 - 5 * dpr); ctx.lineTo(x0, y0); ctx.lineTo(x0 + px, y0); ctx.lineTo(x0 + px, y0 - 5 * dpr); ctx.stroke();
-  ctx.fillStyle = "#dde3ea"; ctx.font = `${11 * dpr}px sans-serif`; ctx.textAlign = "center"; ctx.textBaseline = "bottom";
-  ctx.fillText(m >= 1000 ? `${m / 1000} km` : `${m} m`, x0 + px / 2, y0 - 6 * dpr);
-}
-
-function drawNorth(W, H, dpr) {
-  const x = W - 30 * dpr, y = H - 90 * dpr;
-  ctx.fillStyle = "#dde3ea";
-  ctx.beginPath(); ctx.moveTo(x, y - 18 * dpr); ctx.lineTo(x + 7 * dpr, y + 6 * dpr); ctx.lineTo(x, y); ctx.lineTo(x - 7 * dpr, y + 6 * dpr); ctx.closePath(); ctx.fill();
-  ctx.font = `bold ${12 * dpr}px sans-serif`; ctx.textAlign = "center"; ctx.textBaseline = "bottom";
-  ctx.fillText("N", x, y - 19 * dpr);
 }
 
 function drawLegend(lo, hi, have) {
