@@ -64,6 +64,7 @@ def write_tilesets(folder: Path, lat: float, lon: float, zooms=range(14, 18),
         (xyz / str(z) / str(x)).mkdir(parents=True, exist_ok=True)
         (xyz / str(z) / str(x) / f"{y}.png").write_bytes(png(tile_colour(z, x, y)))
     mb = folder / "area.mbtiles"
+    mb.unlink(missing_ok=True)
     db = sqlite3.connect(mb)
     db.execute("CREATE TABLE metadata (name TEXT, value TEXT)")
     db.execute("CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB)")

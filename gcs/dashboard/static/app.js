@@ -146,6 +146,8 @@ const fmt = (v, d = 1) => (v === null || v === undefined || Number.isNaN(v) ? "�
 
 function applyStatic() {
   setControls();
+  fitted = "";
+  setBasemap(null);
 }
 
 function renderState() {
@@ -202,8 +204,10 @@ function beep() {
     }
   } catch (err) { /* no audio device: the banner still shows */ }
 }
+const seenAlarms = new Map(); // id -> alarm: kept until acknowledged, even once the condition clears
 function renderAlarms(alarms) {
-  const open = alarms.filter((a) => !acked.has(a.id));
+  for (const a of alarms) seenAlarms.set(a.id, a);
+  const open = [...seenAlarms.values()].filter((a) => !acked.has(a.id));
   let fresh = false;
   for (const a of open) if (!shownAlarms.has(a.id)) { shownAlarms.add(a.id); fresh = true; }
   if (fresh) beep();
@@ -215,7 +219,7 @@ function renderAlarms(alarms) {
   box.dataset.html = html; box.innerHTML = html;
   box.querySelectorAll(".alarm").forEach((el, k) => {
     el.querySelector(".text").textContent = open[k].text;
-    el.querySelector(".ack").addEventListener("click", () => { acked.add(el.dataset.id); renderAlarms(alarms); });
+    el.querySelector(".ack").addEventListener("click", () => { acked.add(el.dataset.id); renderAlarms([]); });
   });
 }
 function renderKill(kill) {
@@ -261,10 +265,11 @@ document.querySelectorAll("#vehicles th").forEach((th) => th.addEventListener("c
   renderTable((store.state && store.state.vehicles) || []);
 }));
 
+// GPS_FIX_TYPE names, then "/" and the satellites in view
 const FIX = ["no GPS", "no fix", "2D", "3D", "DGPS", "RTK float", "RTK fixed", "static", "PPP"];
 function gps(v) {
   if (v.gps_fix === undefined || v.gps_fix === null) return "–";
-  return `${FIX[v.gps_fix] || v.gps_fix}` + (v.sats === undefined || v.sats === null ? "" : ` · ${v.sats} sat`);
+  return `${FIX[v.gps_fix] || v.gps_fix}` + (v.sats === undefined || v.sats === null ? "" : `/${v.sats}`);
 }
 
 function renderTable(vs) {
@@ -334,8 +339,20 @@ let basemap = null;
 let programmatic = false; // a move of ours (fit, centring), not the operator's
 function moveMap(fn) { programmatic = true; try { fn(); } finally { programmatic = false; } markDirty(); }
 
+let wantedTiles = null;
+// The tile layer is added once the map knows where it is (the survey's origin, or the
+// tile set's bounds): not before, or it would ask for tiles at 0°, 0°.
 function setBasemap(tiles) {
+  if (tiles) wantedTiles = tiles;
+  tiles = wantedTiles;
   if (basemap || !tiles) return;
+  const b = tiles.bounds;
+  if (!store.static.origin) {
+    if (!b) return;
+    moveMap(() => lmap.setView([(b[1] + b[3]) / 2, (b[0] + b[2]) / 2], tiles.max_zoom, { animate: false }));
+  } else if (!fitted) {
+    moveMap(() => lmap.setView(toLatLon(0, 0), lmap.getZoom(), { animate: false }));
+  }
   basemap = L.tileLayer(tiles.url, {
     minNativeZoom: tiles.min_zoom, maxNativeZoom: tiles.max_zoom, maxZoom: 24,
     attribution: tiles.attribution || tiles.name, keepBuffer: 2, updateWhenZooming: false,
@@ -389,6 +406,8 @@ function project() {
   view.scale = Math.hypot(P.ex, P.ey);
 }
 function toPx(x, y) { const dx = x - P.cx, dy = y - P.cy; return [P.x0 + dx * P.ex + dy * P.nx, P.y0 + dx * P.ey + dy * P.ny]; }
+// the page point (CSS px in the map's box) where local (x, y) is drawn: for the tests
+window.dashboardPoint = (x, y) => { const d = window.devicePixelRatio || 1, [a, b] = toPx(x, y); return [a / d, b / d]; };
 function toM(px, py) {
   const det = P.ex * P.ny - P.nx * P.ey, u = px - P.x0, v = py - P.y0;
   return [P.cx + (u * P.ny - v * P.nx) / det, P.cy + (v * P.ex - u * P.ey) / det];
