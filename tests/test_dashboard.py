@@ -425,3 +425,216 @@ def test_a_reading_just_before_the_end_is_shown_at_the_end():
     asyncio.run(src.act("seek", {"t_s": src.duration_s}))
     src.snapshot()
     assert len(src.samples()) == 3
+
+
+# ---------------------------------------------------------------------- basemap tiles
+@pytest.fixture(scope="module")
+def tilesets(tmp_path_factory):
+    from support.dashfake import ORIGIN
+    from support.tilesets import write_tilesets
+
+    return write_tilesets(tmp_path_factory.mktemp("tiles"), ORIGIN["lat_deg"], ORIGIN["lon_deg"], zooms=(15, 16))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("kind", ["folder", "mbtiles", "pmtiles"])
+def test_each_tile_container_answers_xyz_addresses(tilesets, kind):
+    from support.dashfake import ORIGIN
+    from support.tilesets import lonlat_to_tile, png, tile_colour
+
+    from gcs.dashboard.tiles import open_tiles
+
+    ts = open_tiles(tilesets[kind])
+    try:
+        assert (ts.kind, ts.format, ts.min_zoom, ts.max_zoom) == (kind, "png", 15, 16)
+        x, y = lonlat_to_tile(ORIGIN["lon_deg"], ORIGIN["lat_deg"], 16)
+        assert ts.get(16, x, y) == png(tile_colour(16, x, y))  # XYZ row: MBTiles' TMS row flipped
+        assert ts.get(16, x, y + 50) is None and ts.get(3, 9, 0) is None and ts.get(2, 4, 0) is None
+        assert ts.info()["url"] == "/tiles/{z}/{x}/{y}" and ts.mime == "image/png"
+    finally:
+        ts.close()
+
+
+@pytest.mark.unit
+def test_unusable_tile_sets_are_one_line(tmp_path):
+    from gcs.dashboard.tiles import TilesError, open_tiles
+
+    (tmp_path / "notes.txt").write_text("hello")
+    vec = tmp_path / "vector.mbtiles"
+    import sqlite3
+
+    db = sqlite3.connect(vec)
+    db.execute("CREATE TABLE metadata (name TEXT, value TEXT)")
+    db.execute("CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB)")
+    db.execute("INSERT INTO metadata VALUES ('format', 'pbf')")
+    db.execute("INSERT INTO tiles VALUES (1, 0, 0, x'1f8b')")
+    db.commit()
+    db.close()
+    (tmp_path / "empty").mkdir()
+    for path, words in [(tmp_path / "missing.mbtiles", "no such file"), (tmp_path / "notes.txt", "not an MBTiles"),
+                        (vec, "vector tiles"), (tmp_path / "empty", "no z/x/y")]:
+        with pytest.raises(TilesError, match=words) as err:
+            open_tiles(path)
+        assert "\n" not in str(err.value)
+
+
+@pytest.mark.unit
+def test_a_bad_tiles_option_is_exit_2_and_makes_no_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["fly", "--sim", "2", "--dashboard", "127.0.0.1:0", "--tiles", str(tmp_path / "nope.pmtiles"),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--tiles" in err and "no such file" in err and "Traceback" not in err and not out.exists()
+    assert main(["fly", "--sim", "2", "--tiles", str(tmp_path), "--out", str(out)]) == 2
+    assert "needs --dashboard" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("kind", ["folder", "mbtiles", "pmtiles"])
+def test_the_server_serves_the_tiles_and_names_them_in_its_hello(tilesets, kind):
+    from support.dashfake import ORIGIN
+    from support.tilesets import lonlat_to_tile, png, tile_colour
+
+    from gcs.dashboard.tiles import open_tiles
+
+    x, y = lonlat_to_tile(ORIGIN["lon_deg"], ORIGIN["lat_deg"], 15)
+
+    async def go():
+        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20, tiles=open_tiles(tilesets[kind]))
+        await server.start()
+        base = f"http://127.0.0.1:{server.port}"
+        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws", origin=base)
+        try:
+            hello = await _recv(ws, "hello")
+            assert hello["tiles"]["url"] == "/tiles/{z}/{x}/{y}" and hello["tiles"]["max_zoom"] == 16
+            async with session.get(f"{base}/tiles/15/{x}/{y}") as r:
+                assert r.status == 200 and r.content_type == "image/png"
+                assert await r.read() == png(tile_colour(15, x, y))
+            async with session.get(f"{base}/tiles/15/{x}/{y + 40}") as r:
+                assert r.status == 404
+            async with session.get(f"{base}/tiles/15/{x}/..%2F..%2Fetc") as r:
+                assert r.status == 404
+        finally:
+            await ws.close()
+            await session.close()
+            await server.close()
+
+    asyncio.run(go())
+
+
+@pytest.mark.integration
+def test_without_tiles_there_is_no_basemap():
+    async def go():
+        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20)
+        await server.start()
+        base = f"http://127.0.0.1:{server.port}"
+        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws", origin=base)
+        try:
+            assert (await _recv(ws, "hello"))["tiles"] is None
+            async with session.get(f"{base}/tiles/1/0/0") as r:
+                assert r.status == 404
+        finally:
+            await ws.close()
+            await session.close()
+            await server.close()
+
+    asyncio.run(go())
+
+
+@pytest.mark.unit
+def test_the_page_and_its_vendored_leaflet_are_package_data_and_load_nothing_external():
+    import re as _re
+    import tomllib
+
+    from gcs.dashboard.server import STATIC
+
+    html = (STATIC / "index.html").read_text()
+    assert (STATIC / "vendor/leaflet/leaflet.js").stat().st_size > 100_000
+    assert "BSD" in (STATIC / "vendor/leaflet/LICENSE").read_text()
+    assets = _re.findall(r'(?:src|href)="([^"]+)"', html)
+    assert assets and all(a.startswith("/static/") for a in assets), assets
+    for a in assets:
+        assert (STATIC / a.removeprefix("/static/")).exists()
+    data = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    globs = data["tool"]["setuptools"]["package-data"]["gcs.dashboard"]
+    assert "static/vendor/leaflet/*" in globs and "static/vendor/leaflet/images/*" in globs
+
+
+# ---------------------------------------------------------------------- alarms
+@pytest.mark.unit
+def test_alarms_are_raised_once_per_condition_and_again_when_it_comes_back():
+    from gcs.alarms import AlarmWatch
+
+    w = AlarmWatch()
+    ok = {"sysid": 1, "link": "CONNECTED", "battery": 80.0, "armed": True, "mode": "GUIDED", "age": 0.1}
+    assert w.look(1.0, [ok]) == []
+    stale = dict(ok, link="STALE", age=3.0)
+    new = w.look(2.0, [stale])
+    assert [a["kind"] for a in new] == ["link"] and "GCS link in trouble" in new[0]["text"]
+    assert w.look(2.5, [stale]) == []  # still the same alarm
+    lost = dict(ok, link="LOST", age=6.0)
+    assert [a["kind"] for a in w.look(3.0, [lost])] == ["lost"]
+    assert w.look(4.0, [ok]) == []
+    assert [a["kind"] for a in w.look(5.0, [stale])] == ["link"]  # back: a new alarm, a new id
+    assert len({a["id"] for a in w.public()}) == 3
+    low = dict(ok, battery=20.0, battery_v=14.2)
+    (a,) = w.look(6.0, [low])
+    assert a["kind"] == "battery" and "20 %" in a["text"] and "14.2 V" in a["text"]
+    assert w.look(7.0, [dict(low, armed=False, sysid=2)]) == []  # on the ground: no alarm
+
+
+@pytest.mark.unit
+def test_a_failsafe_is_an_alarm_and_our_own_rtl_is_not():
+    from gcs.alarms import AlarmWatch
+
+    w = AlarmWatch()
+    rows = [{"sysid": s, "link": "CONNECTED", "battery": 80.0, "armed": True, "mode": "GUIDED"} for s in (1, 2)]
+    w.look(1.0, rows)
+    w.commanded = {2}  # the ground station sent 2 home
+    rtl = [dict(r, mode="RTL") for r in rows]
+    new = w.look(2.0, rtl)
+    assert [(a["kind"], a["sysid"]) for a in new] == [("failsafe", 1)] and "switched to RTL" in new[0]["text"]
+    texts = {2: [(0.5, "EKF3 IMU0 is using GPS"), (2.5, "Battery Failsafe")]}
+    new = w.look(3.0, rtl, texts)
+    assert [(a["kind"], a["sysid"]) for a in new] == [("failsafe", 2)] and "Battery Failsafe" in new[0]["text"]
+    assert w.look(4.0, rtl, texts) == []  # each text once
+
+
+@pytest.mark.unit
+def test_the_terminal_rings_the_bell_for_an_alarm_and_says_the_swarm_was_disarmed():
+    import io
+
+    from gcs.display import Display
+
+    class Runner:
+        core = None
+
+        def t(self):
+            return 12.0
+
+    class Source:
+        runner, fleet = Runner(), None
+        rows = [{"sysid": 3, "link": "LOST", "age": 5.2}]
+
+        def vehicle_rows(self):
+            return self.rows
+
+        def headline(self):
+            return {}
+
+    out = io.StringIO()
+    d = Display("plain", out)
+    d.start(Source())
+    d.refresh()
+    d.refresh()
+    d.event(13.0, "killed: disarmed 1, 2; no acknowledgement from 3 (TIMEOUT)", kind="kill", sysids=[1, 2])
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "\a    12.0 s  ALARM  vehicle 3 lost: no heartbeat for 5.2 s"
+    assert len(lines) == 2 and lines[1].startswith("\a") and "swarm disarmed by the operator" in lines[1]
+    assert "1, 2; no acknowledgement from 3 (TIMEOUT)" in lines[1] and "home" not in lines[1]
+    out = io.StringIO()
+    d = Display("json", out)
+    d.start(Source())
+    d.refresh()
+    doc = json.loads(out.getvalue())
+    assert doc["alarm"].startswith("vehicle 3 lost") and doc["kind"] == "lost" and doc["sysid"] == 3

@@ -142,6 +142,9 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator('#events li[data-kind="heir"]').first).to_be_visible(timeout=30_000)
         expect(page.locator('#events li[data-kind="healed"]').first).to_be_visible(timeout=90_000)
         seen["lost_class"] = page.locator('#vehicles tr[data-sysid="1"]').get_attribute("class")
+        # the loss is an alarm banner that stays until acknowledged, with a sound
+        expect(page.locator('#alarms .alarm[data-kind="lost"]').first).to_contain_text("vehicle 1 lost")
+        seen["beeps"] = page.evaluate("window.dashboard.beeps")
         # clicking an event centres the map where it happened
         loss = page.locator('#events li[data-kind="loss"]').first
         loss.click()
@@ -180,6 +183,9 @@ def live_flight(browser, tmp_path_factory):
         page.click("#confirm-yes")
         expect(page.locator("#action-result")).to_contain_text("disarmed", timeout=20_000)
         seen["kill_text"] = page.locator("#action-result").inner_text()
+        expect(page.locator("#kill-banner")).to_contain_text("Swarm disarmed", timeout=20_000)
+        seen["kill_banner"] = page.locator("#kill-banner").inner_text()
+        seen["phase_after_kill"] = page.locator("#phase").inner_text()
         # the flight ends: the page keeps its last state and says so
         expect(page.locator("#link-status")).to_have_text("ended", timeout=240_000)
         expect(page.locator("#ended-note")).to_contain_text("the flight has ended")
@@ -218,6 +224,13 @@ def test_abort_and_kill_report_each_vehicle(live_flight):
     assert "survey ended: aborted by operator" in live_flight["log"]
     assert len(re.findall(r"\b[1-6]: [A-Z_]+", live_flight["kill_text"])) == 6
     assert len(re.findall(r"\b[2-6]: ACCEPTED", live_flight["kill_text"])) == 5
+    assert len(re.findall(r"\b[2-6]: disarmed", live_flight["kill_banner"])) == 5
+    assert "disarmed" in live_flight["phase_after_kill"] and "home" not in live_flight["phase_after_kill"]
+    assert re.search(r"\aALARM|ALARM  swarm disarmed by the operator", live_flight["log"])
+
+
+def test_a_lost_vehicle_raises_an_alarm_on_the_page(live_flight):
+    assert live_flight["beeps"] >= 1
 
 
 def test_clicking_an_event_centres_the_map_there(live_flight):
