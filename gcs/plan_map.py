@@ -63,7 +63,8 @@ def plot_plan(plan: Plan, path: str | Path, *, dpi: int = 90) -> Path:
     worst = plan.worst
     ax.set_title(f"{req.drones} vehicles, spiral to {reach:.0f} m, "
                  f"{worst.flight_s / 60:.0f} of {req.battery_s / 60:.0f} min", fontsize=9)
-    ax.legend(fontsize=7, loc="upper right")
+    # below the axes, never over the paths, the fence or home
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, frameon=False)
 
     # the formation at the first spiral waypoint, with its tree
     f = plan.formation

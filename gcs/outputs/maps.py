@@ -280,5 +280,8 @@ def write_timeseries(f, samples: np.ndarray, tracks: np.ndarray, data: FlightDat
     for ax in (ax1, ax2):
         ax.grid(True, color="0.92")
     if vehicles and by_t:
-        ax1.legend(title="sysid", fontsize=7, ncol=min(10, len(vehicles)), loc="best")
+        # outside the axes ("best" still lands on the curves when they fill the plot)
+        handles, labels = ax1.get_legend_handles_labels()
+        fig.legend(handles, labels, title="sysid", fontsize=7, loc="outside right upper",
+                   ncol=1 if len(vehicles) <= 20 else 2, frameon=False)
     fig.savefig(f, format="png", dpi=90)
