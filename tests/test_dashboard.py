@@ -638,3 +638,46 @@ def test_the_terminal_rings_the_bell_for_an_alarm_and_says_the_swarm_was_disarme
     d.refresh()
     doc = json.loads(out.getvalue())
     assert doc["alarm"].startswith("vehicle 3 lost") and doc["kind"] == "lost" and doc["sysid"] == 3
+
+
+# ---------------------------------------------------------------------- replay: the table as live
+@pytest.mark.integration
+def test_replay_table_fills_role_battery_and_link_from_the_journal_and_the_log(flight):
+    from gcs.dashboard.replay_source import battery_series, journal_roles
+    from gcs.journal import JOURNAL_NAME
+
+    rec, _stats = replay_file(flight)
+    truth = read_run_truth(flight)
+    frame = LocalFrame(GlobalPoint(*choose_origin(rec, truth)))
+    samples, tracks = local_tables(rec, frame)
+    moves, heals = heir_moves(rec)
+    roles = journal_roles(flight.parent / JOURNAL_NAME, rec.start_unix_s)
+    battery = battery_series(flight, rec.start_unix_s)
+    assert roles and len(roles) >= 2  # the start's tree, and the tree after the heal
+    assert sorted(battery) == [1, 2, 3] and all(b[1] is not None for rows in battery.values() for b in rows)
+    src = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth, roles=roles, battery=battery,
+                       clock=FakeWallClock())
+    loss_t = next(t for t, s in rec.losses if s == 1)
+    for t, slots in ((loss_t - 5.0, {1, 2, 3}), (rec.end_s - 1.0, {2, 3})):
+        src._set_time(t)
+        rows = {r["sysid"]: r for r in src.snapshot()["vehicles"]}
+        with_slot = {s for s, r in rows.items() if r["slot"] is not None}
+        assert with_slot == slots, (t, rows)
+        root = next(r for r in rows.values() if r["slot"] == 0)
+        assert root["level"] == 0 and root["parent"] is None and root["heir"] in rows
+        assert all(r["battery"] is not None and r["battery_v"] > 5.0 for r in rows.values())
+        assert all(r["link"] in ("CONNECTED", "STALE", "LOST") for r in rows.values())
+    assert root["sysid"] != 1  # the root was lost: its heir holds slot 0
+
+
+@pytest.mark.integration
+def test_replay_without_a_journal_has_no_roles_but_its_battery(flight, tmp_path):
+    import shutil
+
+    from gcs.dashboard.replay_source import battery_series, journal_roles
+
+    lone = tmp_path / "flight.tlog"
+    shutil.copy(flight, lone)
+    rec, _ = replay_file(lone)
+    assert journal_roles(tmp_path / "journal.jsonl", rec.start_unix_s) is None
+    assert battery_series(lone, rec.start_unix_s)

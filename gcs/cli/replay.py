@@ -200,8 +200,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"locus replay: the dashboard shows segment {seg.index} of {len(segments)} "
                   "(--segment K for another)", file=sys.stderr)
         samples, tracks = local_tables(seg.rec, frame)  # the dashboard holds them in memory
+        from gcs.dashboard.replay_source import battery_series, journal_roles
+        from gcs.journal import JOURNAL_NAME
+
         source = ReplaySource(seg.rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
-                              contact_ppm=contact_threshold_ppm(truth))
+                              contact_ppm=contact_threshold_ppm(truth),
+                              roles=journal_roles(path.parent / JOURNAL_NAME, seg.rec.start_unix_s),
+                              battery=battery_series(path, seg.rec.start_unix_s))
         from gcs.cli.fly import open_tileset
 
         return _serve(source, args.dashboard, open_tileset(args))

@@ -6,7 +6,11 @@ positions from :func:`gcs.flightdata.local_tables` and the heir moves from
 :func:`gcs.replay.heir_moves`) and answers "what did the ground station know at time t":
 each vehicle's position (the 1 Hz track, interpolated), heading, mode, arming, link state
 (by the replay's link gaps, the live STALE/LOST thresholds), last CO2 reading; the samples
-and events up to t; the heir moves under way, drawn as arrows to their slots.
+and events up to t; the heir moves under way, drawn as arrows to their slots. For a flight
+of ours the table also shows, as the live one does, each vehicle's LoCUS role (slot, level,
+parent, heir) from the journal beside the tlog (:func:`journal_roles`: the strategy rebuilt
+and fed what it was fed in flight), and every log's battery from its SYS_STATUS frames
+(:func:`battery_series`).
 
 Its actions are the replay's controls: ``play``, ``pause``, ``speed`` and ``seek``. The
 replay clock runs on wall time scaled by the speed; seeking backwards starts a new
@@ -23,7 +27,7 @@ import numpy as np
 
 from gcs.flightdata import SAMPLE_FIELDS
 
-__all__ = ["ReplaySource", "contact_threshold_ppm", "run_config"]
+__all__ = ["ReplaySource", "battery_series", "contact_threshold_ppm", "journal_roles", "run_config"]
 
 TRAIL_S = 120.0
 MAX_SAMPLES_SHOWN = 20_000
@@ -87,14 +91,21 @@ class ReplaySource:
         truth: the run's ``summary.json`` for a flight of ours (true maximum), or None.
         fit: the plume fit (the estimate drawn at the end), or None.
         clock: wall clock (seconds), for the tests.
+        roles: :func:`journal_roles` (the formation over time), or None.
+        battery: :func:`battery_series`, or None.
     """
 
     actions = frozenset({"play", "pause", "speed", "seek"})
 
     def __init__(self, rec, frame, samples, tracks, moves: list[dict],
                  heals: list[dict], *, truth: dict | None = None, fit: dict | None = None,
-                 contact_ppm: float | None = None, clock=time.monotonic):
+                 contact_ppm: float | None = None, clock=time.monotonic,
+                 roles: list[tuple[float, dict]] | None = None,
+                 battery: dict[int, list[tuple[float, float, float]]] | None = None):
         self.rec, self.frame = rec, frame
+        self._roles = _Steps(roles or [], {})
+        self._battery = {sid: _Steps([(t, (pct, v)) for t, pct, v in rows], (None, None))
+                         for sid, rows in (battery or {}).items()}
         self.duration_s = float(rec.end_s)
         self.generation = 0
         self.playing = False
@@ -223,6 +234,11 @@ class ReplaySource:
         row: dict = {"sysid": sid, "slot": None, "level": None, "parent": None, "heir": None,
                      "mode": self._modes[sid].at(t), "armed": self._armed[sid].at(t), "battery": None,
                      "link": "CONNECTED", "age": None, "co2": self._co2[sid].at(t), "lost": False}
+        role = self._roles.at(t).get(sid)
+        if role is not None:
+            row.update(slot=role[0], level=role[1], parent=role[2], heir=role[3])
+        if sid in self._battery:
+            row["battery"], row["battery_v"] = self._battery[sid].at(t)
         if t < v.first_s:
             row["link"] = "-"
         for g in v.gaps:
@@ -332,3 +348,66 @@ def _number(msg: dict, key: str) -> float:
     if not math.isfinite(value):
         raise ValueError(f"{key} must be finite")
     return value
+
+
+def journal_roles(path, log_start_unix_s: float | None) -> list[tuple[float, dict]] | None:
+    """Each vehicle's role in the formation over a flight of ours, from its journal.
+
+    The strategy is rebuilt from the journal's header and fed the journal's calls (as
+    :func:`gcs.journal.moves_from_journal` does); after each call its tree is read.
+
+    Returns:
+        ``[(t_s, {sysid: (slot, level, parent, heir)}), ...]`` at every change, times on the
+        log's clock (seconds from ``log_start_unix_s``); None when there is no journal, it
+        has no start time or does not replay.
+    """
+    from pathlib import Path
+
+    from gcs.config import ConfigError, FlyConfig
+    from gcs.journal import JournalError, encode_command, read_journal
+    from missions.strategies import build_strategy
+
+    path = Path(path)
+    if not path.is_file() or log_start_unix_s is None:
+        return None
+    try:
+        data = read_journal(path)
+        h = data.header
+        start = data.entries[0] if data.entries else None
+        if start is None or start.unix_s is None or start.kind != "start":
+            return None
+        cfg = FlyConfig.from_dict(h.get("config", {}), source=str(path))
+        strategy = build_strategy(cfg.strategy_config(str(h["strategy"])),
+                                  np.random.default_rng(int(h["seed"])), [int(x) for x in h["roster"]])
+        off = start.unix_s - log_start_unix_s
+        out: list[tuple[float, dict]] = []
+        last = None
+        for e in data.entries:
+            got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
+            if [encode_command(c) for c in got] != e.commands:
+                return None  # not the strategy that flew: no roles rather than wrong ones
+            tree = {int(n.drone): (n.slot, n.level, n.parent, n.heir) for n in strategy.status().tree}
+            if tree != last:
+                out.append((e.t_s + off, tree))
+                last = tree
+        return out
+    except (JournalError, ConfigError, KeyError, TypeError, ValueError):
+        return None
+
+
+def battery_series(tlog, log_start_unix_s: float | None) -> dict[int, list[tuple[float, float, float]]]:
+    """Each vehicle's battery (percentage, volts) over the log, at every change, from its
+    SYS_STATUS frames: ``{sysid: [(t_s, pct, volts), ...]}`` (None where not reported)."""
+    from gcs.replay import fast_messages
+
+    out: dict[int, list[tuple[float, float, float]]] = {}
+    if log_start_unix_s is None:
+        return out
+    for t, m in fast_messages(tlog, types=("SYS_STATUS",)):
+        sid = m.get_srcSystem()
+        pct = None if m.battery_remaining < 0 else float(m.battery_remaining)
+        volts = None if m.voltage_battery in (0, 65535) else round(m.voltage_battery / 1000.0, 2)
+        rows = out.setdefault(sid, [])
+        if not rows or rows[-1][1:] != (pct, volts):
+            rows.append((round(t - log_start_unix_s, 2), pct, volts))
+    return out
