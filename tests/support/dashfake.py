@@ -17,8 +17,10 @@ ORIGIN = {"lat_deg": 11.984, "lon_deg": -86.161, "alt_amsl_m": 600.0}
 
 
 class FakeConsole:
-    def __init__(self, vehicles: int = 6, *, preflight: bool = False, expected: int | None = None):
+    def __init__(self, vehicles: int = 6, *, preflight: bool = False, expected: int | None = None,
+                 sample_hz: float = 2.0):
         self.n = vehicles
+        self.sample_hz = sample_hz
         self.t_s = 30.0
         self.unix0 = 1_797_500_000.0
         self.generation = 1
@@ -48,9 +50,9 @@ class FakeConsole:
                 "sysids": list(range(1, self.n + 1)), "origin": dict(ORIGIN)}
 
     def samples(self) -> list[list]:
-        while len(self._samples) < int(self.t_s * 2):
+        while len(self._samples) < int(self.t_s * self.sample_hz):
             k = len(self._samples)
-            t = k / 2.0
+            t = k / self.sample_hz
             sid = k % self.n + 1
             x, y = self.position(sid, t)
             ppm = 420 + 300 * math.exp(-((x - 70) ** 2 + (y - 45) ** 2) / 800)

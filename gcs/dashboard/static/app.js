@@ -440,11 +440,19 @@ function fitView(force = false) {
   let [x0, x1, y0, y1] = b;
   const mx = (x0 + x1) / 2, my = (y0 + y1) / 2, w = Math.max(x1 - x0, 20) * 0.625, h = Math.max(y1 - y0, 20) * 0.625;
   [x0, x1, y0, y1] = [mx - w, mx + w, my - h, my + h];
-  const key = [x0, x1, y0, y1].map((v) => Math.round(v / 2)).join(",");
-  if (!force && key === fitted) return;
-  fitted = key;
+  if (!force && fitted && fitsNow(b)) return; // refit only when the swarm leaves the view or shrinks in it:
+  fitted = "yes";                               // each refit makes Leaflet move its tiles
+  perf.fits = (perf.fits || 0) + 1;
   moveMap(() => lmap.fitBounds([toLatLon(x0, y0), toLatLon(x1, y1)], { animate: false, padding: [0, 0] }));
   [view.cx, view.cy] = [mx, my];
+}
+
+function fitsNow([x0, x1, y0, y1]) {
+  project();
+  const W = overlay.width, H = overlay.height;
+  const [ax, ay] = toPx(x0, y1), [bx, by] = toPx(x1, y0);
+  const inside = ax >= 0.04 * W && bx <= 0.96 * W && ay >= 0.04 * H && by <= 0.96 * H;
+  return inside && (bx - ax > 0.45 * W || by - ay > 0.45 * H);
 }
 
 function centreOn(x, y) {
