@@ -660,7 +660,9 @@ def test_replay_table_fills_role_battery_and_link_from_the_journal_and_the_log(f
     loss_t = next(t for t, s in rec.losses if s == 1)
     for t, slots in ((loss_t - 5.0, {1, 2, 3}), (rec.end_s - 1.0, {2, 3})):
         src._set_time(t)
-        rows = {r["sysid"]: r for r in src.snapshot()["vehicles"]}
+        snap = src.snapshot()
+        assert snap["unix_s"] == pytest.approx(rec.start_unix_s + t, abs=0.01)  # UTC on the page
+        rows = {r["sysid"]: r for r in snap["vehicles"]}
         with_slot = {s for s, r in rows.items() if r["slot"] is not None}
         assert with_slot == slots, (t, rows)
         root = next(r for r in rows.values() if r["slot"] == 0)

@@ -1,6 +1,7 @@
 """The dashboard in a real headless browser (Debian's Chromium driven by Playwright).
 
-One emulated survey is flown with ``locus fly --dashboard``: the page must show every
+One emulated survey is flown with ``locus fly --dashboard --tiles`` (a PMTiles basemap the
+test writes): the page must show the basemap and every
 vehicle in its table; the root vehicle is killed and must be marked lost, with the heir's
 dispatch and the heal in the timeline; Pause must stop the waypoints (checked in the
 flight's own tlog: no guided target leaves the ground station while paused) and Resume
@@ -121,10 +122,13 @@ def _targets_sent(tlog: Path, t0_unix: float, t1_unix: float) -> int:
 def live_flight(browser, tmp_path_factory):
     """Fly the survey with the dashboard open and drive it from the page; returns the run folder
     and what the page showed."""
+    from support.tilesets import write_tilesets
+
     tmp = tmp_path_factory.mktemp("dashboard")
     out = tmp / "run"
+    tiles = write_tilesets(tmp / "tiles", 35.195006, -106.596133, zooms=range(15, 19), half_deg=0.004)  # the sim's home
     fly = Process(["fly", "--sim", "6", "--speedup", "8", "--fail", "1@60", "--dashboard", "127.0.0.1:0",
-                   "--out", str(out), "--log-style", "plain"], tmp / "fly.log")
+                   "--tiles", str(tiles["pmtiles"]), "--out", str(out), "--log-style", "plain"], tmp / "fly.log")
     seen: dict = {"tmp": tmp}
     try:
         url = fly.url()
@@ -136,6 +140,7 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator("#vehicle-count")).to_have_text("6", timeout=60_000)
         expect(page.locator("#vehicles tbody tr")).to_have_count(6)
         seen["rows"] = page.locator("#vehicles tbody tr").evaluate_all("rs => rs.map(r => +r.dataset.sysid)")
+        page.wait_for_function("(window.dashboard.tilesLoaded || 0) >= 1", timeout=30_000)  # the basemap
         # vehicle 1 (the formation's root) is killed at 60 s: lost, a heir flies, healed
         expect(page.locator('#vehicles tr[data-sysid="1"]')).to_have_class(re.compile(r"\blost\b"),
                                                                           timeout=90_000)

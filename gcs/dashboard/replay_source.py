@@ -194,7 +194,9 @@ class ReplaySource:
                 estimate = {"x": x, "y": y, "ppm": v}
         lost = sum(1 for r in rows if r["lost"])
         heals = sum(1 for e in self.events() if e["kind"] == "healed")
+        start = getattr(self.rec, "start_unix_s", None)
         return {"t_s": round(t, 2), "paused": False,
+                "unix_s": None if start is None else round(start + t, 3),  # the log's own stamps
                 "headline": {"phase": "replay" + (" (playing)" if self.playing else ""),
                              "waypoints": None, "losses": lost, "heals": heals},
                 "vehicles": rows,

@@ -18,7 +18,7 @@ __all__ = ["lonlat_to_tile", "png", "tile_colour", "write_tilesets"]
 
 
 def tile_colour(z: int, x: int, y: int) -> tuple[int, int, int]:
-    return (20 + (x * 67) % 200, 20 + (y * 41) % 200, 40 + z * 10)
+    return (50 + (x * 37) % 60, 70 + (y * 23) % 60, 40 + z * 4)  # muted, distinct neighbours
 
 
 def png(rgb: tuple[int, int, int], size: int = 256) -> bytes:

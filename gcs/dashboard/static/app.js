@@ -103,6 +103,8 @@ function setControls() {
   $("replay-bar").hidden = !replay;
   const can = store.hello ? store.hello.can_act : false;
   for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber", "go"]) $(id).disabled = !can;
+  // live: mission time; replay: the log's time (its first frame), which is what the scrubber moves
+  $("clock-label").textContent = replay ? "T+ (from the log's start)" : "T+ (from mission start)";
   $("mode-badge").textContent = replay ? "replay" : store.static.mode === "live" ? "live flight" : "connecting…";
 }
 
