@@ -29,8 +29,10 @@ same WebSocket and are answered there with a per-vehicle result. Security:
 * A WebSocket whose ``Origin`` is not the page's own host is refused, so another web site
   open in the operator's browser cannot drive the swarm through the loopback port. Both
   rules live in one function (:meth:`DashboardServer._access`) that any route carrying
-  actions must ask; today only ``/ws`` does (the HTTP routes serve the page and its
-  assets, which are the same for everyone).
+  actions must ask; today only ``/ws`` does (the HTTP routes serve the page, its
+  assets and the basemap tiles, which are the same for everyone). A tile is read from the
+  tile set in the event loop: one SQLite row, a memory-mapped PMTiles range or a small
+  file, well under a millisecond.
 * Abort and kill must carry ``confirm: true`` (the page asks the operator first).
 """
 
