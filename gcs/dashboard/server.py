@@ -31,8 +31,8 @@ same WebSocket and are answered there with a per-vehicle result. Security:
   rules live in one function (:meth:`DashboardServer._access`) that any route carrying
   actions must ask; today only ``/ws`` does (the HTTP routes serve the page, its
   assets and the basemap tiles, which are the same for everyone). A tile is read from the
-  tile set in the event loop: one SQLite row, a memory-mapped PMTiles range or a small
-  file, well under a millisecond.
+  tile set in the event loop: one SQLite row or a small file (about 0.05 ms), or a
+  memory-mapped PMTiles range (about 0.5 ms: the reader decodes its directory each time).
 * Abort and kill must carry ``confirm: true`` (the page asks the operator first).
 """
 
