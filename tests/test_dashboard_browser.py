@@ -1,6 +1,7 @@
 """The dashboard in a real headless browser (Debian's Chromium driven by Playwright).
 
-One emulated survey is flown with ``locus fly --dashboard``: the page must show every
+One emulated survey is flown with ``locus fly --dashboard --tiles`` (a PMTiles basemap the
+test writes): the page must show the basemap and every
 vehicle in its table; the root vehicle is killed and must be marked lost, with the heir's
 dispatch and the heal in the timeline; Pause must stop the waypoints (checked in the
 flight's own tlog: no guided target leaves the ground station while paused) and Resume
@@ -121,10 +122,13 @@ def _targets_sent(tlog: Path, t0_unix: float, t1_unix: float) -> int:
 def live_flight(browser, tmp_path_factory):
     """Fly the survey with the dashboard open and drive it from the page; returns the run folder
     and what the page showed."""
+    from support.tilesets import write_tilesets
+
     tmp = tmp_path_factory.mktemp("dashboard")
     out = tmp / "run"
+    tiles = write_tilesets(tmp / "tiles", 35.195006, -106.596133, zooms=range(15, 19), half_deg=0.004)  # the sim's home
     fly = Process(["fly", "--sim", "6", "--speedup", "8", "--fail", "1@60", "--dashboard", "127.0.0.1:0",
-                   "--out", str(out), "--log-style", "plain"], tmp / "fly.log")
+                   "--tiles", str(tiles["pmtiles"]), "--out", str(out), "--log-style", "plain"], tmp / "fly.log")
     seen: dict = {"tmp": tmp}
     try:
         url = fly.url()
@@ -136,12 +140,16 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator("#vehicle-count")).to_have_text("6", timeout=60_000)
         expect(page.locator("#vehicles tbody tr")).to_have_count(6)
         seen["rows"] = page.locator("#vehicles tbody tr").evaluate_all("rs => rs.map(r => +r.dataset.sysid)")
+        page.wait_for_function("(window.dashboard.tilesLoaded || 0) >= 1", timeout=30_000)  # the basemap
         # vehicle 1 (the formation's root) is killed at 60 s: lost, a heir flies, healed
         expect(page.locator('#vehicles tr[data-sysid="1"]')).to_have_class(re.compile(r"\blost\b"),
                                                                           timeout=90_000)
         expect(page.locator('#events li[data-kind="heir"]').first).to_be_visible(timeout=30_000)
         expect(page.locator('#events li[data-kind="healed"]').first).to_be_visible(timeout=90_000)
         seen["lost_class"] = page.locator('#vehicles tr[data-sysid="1"]').get_attribute("class")
+        # the loss is an alarm banner that stays until acknowledged, with a sound
+        expect(page.locator('#alarms .alarm[data-kind="lost"]').first).to_contain_text("vehicle 1 lost")
+        seen["beeps"] = page.evaluate("window.dashboard.beeps")
         # clicking an event centres the map where it happened
         loss = page.locator('#events li[data-kind="loss"]').first
         loss.click()
@@ -180,6 +188,9 @@ def live_flight(browser, tmp_path_factory):
         page.click("#confirm-yes")
         expect(page.locator("#action-result")).to_contain_text("disarmed", timeout=20_000)
         seen["kill_text"] = page.locator("#action-result").inner_text()
+        expect(page.locator("#kill-banner")).to_contain_text("Swarm disarmed", timeout=20_000)
+        seen["kill_banner"] = page.locator("#kill-banner").inner_text()
+        seen["phase_after_kill"] = page.locator("#phase").inner_text()
         # the flight ends: the page keeps its last state and says so
         expect(page.locator("#link-status")).to_have_text("ended", timeout=240_000)
         expect(page.locator("#ended-note")).to_contain_text("the flight has ended")
@@ -218,6 +229,13 @@ def test_abort_and_kill_report_each_vehicle(live_flight):
     assert "survey ended: aborted by operator" in live_flight["log"]
     assert len(re.findall(r"\b[1-6]: [A-Z_]+", live_flight["kill_text"])) == 6
     assert len(re.findall(r"\b[2-6]: ACCEPTED", live_flight["kill_text"])) == 5
+    assert len(re.findall(r"\b[2-6]: disarmed", live_flight["kill_banner"])) == 5
+    assert "disarmed" in live_flight["phase_after_kill"] and "home" not in live_flight["phase_after_kill"]
+    assert re.search(r"\aALARM|ALARM  swarm disarmed by the operator", live_flight["log"])
+
+
+def test_a_lost_vehicle_raises_an_alarm_on_the_page(live_flight):
+    assert live_flight["beeps"] >= 1
 
 
 def test_clicking_an_event_centres_the_map_there(live_flight):
