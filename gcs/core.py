@@ -106,6 +106,16 @@ class VehicleSnapshot:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     alt_rel_m: float = math.nan
+    co2_sensor: str = ""  # its CO2 sensor's state by name (SensorState), "" when never told
+
+
+SENSOR_WAIT_STATES = frozenset({"WARMING", "ZEROING"})
+"""CO2 sensor states that give no reading for a while and then do (issue 15): a sample
+waits for them instead of timing out."""
+SENSOR_WAIT_MAX_S = 600.0
+"""Longest a sample waits for a warming or zeroing sensor before its time-out counts again."""
+_SENSOR_WORDS = {"WARMING": "warming up: the survey waits for it",
+                 "ZEROING": "zeroing: the survey waits for it"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,6 +231,8 @@ class FlightCore:
         self._sent_at: dict[int, float] = {}
         self._arrivals = FormationArrivals()
         self._awaiting_sample: dict[int, tuple[int, float]] = {}  # sysid -> (boot ms after, t)
+        self._sensor_seen: dict[int, str] = {}  # sysid -> its CO2 sensor state, as last reported
+        self._sensor_wait: dict[int, float] = {}  # sysid -> when its sample began waiting for it
         self._new_losses: list[int] = []
         self._new_returns: list[int] = []
         self._guided_seen: set[int] = set()  # flying in GUIDED under our control
@@ -462,6 +474,7 @@ class FlightCore:
             v = self._vehicles.get(sid)
             if v is not None and sid not in self.lost:
                 self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), t)
+        self._sensor_events(snapshot)
         # samples
         if self._awaiting_sample:
             got, timed_out = [], []
@@ -469,14 +482,23 @@ class FlightCore:
                 v = snapshot.vehicles.get(sid)
                 if v is not None and v.co2_boot_ms > after_ms and math.isfinite(v.co2_ppm):
                     got.append(sid)
+                    self._sensor_wait.pop(sid, None)
+                elif v is not None and v.co2_sensor in SENSOR_WAIT_STATES and (
+                        t - self._sensor_wait.setdefault(sid, t) <= SENSOR_WAIT_MAX_S):
+                    # issue 15: a warming or zeroing sensor sends nothing for a while; the
+                    # sample waits (its time-out counts from when the sensor is back)
+                    self._awaiting_sample[sid] = (after_ms, t)
                 elif t - t_req > self.settings.sample_timeout_s:
                     timed_out.append(sid)
             if got:
                 self._readings(got, snapshot, t)
             for sid in timed_out:
                 del self._awaiting_sample[sid]
+                self._sensor_wait.pop(sid, None)
+                v = snapshot.vehicles.get(sid)
+                why = f" (CO2 sensor {v.co2_sensor})" if v is not None and v.co2_sensor not in ("", "READY") else ""
                 self._actions += self.report_out(sid, "no reading", f"vehicle {sid}: no CO2 reading in "
-                                                 f"{self.settings.sample_timeout_s:g} s; sent home")
+                                                 f"{self.settings.sample_timeout_s:g} s{why}; sent home")
                 self._send_home(sid)
                 self.lost.add(sid)
                 self.record.losses.append((t, sid))
@@ -523,6 +545,18 @@ class FlightCore:
                 self._awaiting_sample.pop(sid, None)
                 self.record.losses.append((t, sid))
                 self._feed(Losses(t, ids([sid])))
+
+    def _sensor_events(self, snapshot: FleetSnapshot) -> None:
+        """One event per change of a vehicle's CO2 sensor state, by name (issue 15); the
+        first READY is not news."""
+        for sid, v in snapshot.vehicles.items():
+            was = self._sensor_seen.get(sid, "")
+            if v.co2_sensor == was or not v.co2_sensor:
+                continue
+            self._sensor_seen[sid] = v.co2_sensor
+            if v.co2_sensor != "READY" or was:
+                words = _SENSOR_WORDS.get(v.co2_sensor, v.co2_sensor)
+                self._actions.append(Event(f"vehicle {sid}: CO2 sensor {words}"))
 
     def _readings(self, sysids: list[int], snapshot: FleetSnapshot, t: float) -> None:
         xy, values = [], []

@@ -46,12 +46,12 @@ from gcs.clock import Clock, wait_future
 from gcs.link import Link
 from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from locus_mavlink.ardupilot import ARDUCOPTER, FORCE_DISARM_MAGIC, CopterMode
-from locus_mavlink.co2 import co2_ppm
+from locus_mavlink.co2 import SensorState, co2_ppm, co2_state
 from locus_mavlink.codec import COMPONENT_AUTOPILOT
 from locus_mavlink.codec import mavlink as M
 from locus_mavlink.units import deg_e7, from_deg_e7
 
-__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState"]
+__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState", "co2_not_ready"]
 
 log = logging.getLogger("gcs.fleet")
 
@@ -166,6 +166,9 @@ class VehicleState:
     satellites: int = 0
     co2_ppm: float = math.nan
     co2_boot_ms: int = -1
+    co2_component: int = 0  # the component the latest reading came from (191: a companion)
+    co2_sensor: SensorState | None = None  # its latest CO2_STATE (None: never told, as an ideal sensor)
+    co2_sensor_s: float = math.nan  # clock time that state was last heard
     landed_state: int = 0
     params: dict[str, float] = field(default_factory=dict)
     positions: deque = field(default_factory=lambda: deque(maxlen=200))  # (boot_ms, lat, lon, rel)
@@ -184,11 +187,76 @@ class VehicleState:
         return math.isfinite(self.lat_deg) and self.gps_fix >= M.GPS_FIX_TYPE_3D_FIX
 
     def position_at(self, boot_ms: int) -> tuple[float, float, float] | None:
-        """The reported position nearest in time to ``boot_ms`` (lat, lon, rel alt)."""
+        """Where the vehicle was at ``boot_ms`` on its autopilot's clock (lat, lon, rel alt).
+
+        Linear in time between the two reported positions (GLOBAL_POSITION_INT) that
+        bracket ``boot_ms``. At the edges: after the newest position by at most
+        ``EXTRAPOLATE_MS``, the newest position moved on by its reported velocity; later
+        than that, the newest position as it is (no extrapolation further); before the
+        oldest one kept, the oldest. Two bracketing positions more than ``INTERPOLATE_GAP_MS``
+        apart (lost telemetry) give the nearer of the two. A clock that went back (the
+        autopilot rebooted) never brackets. None when no position is known."""
         if not self.positions:
             return None
-        best = min(self.positions, key=lambda p: abs(p[0] - boot_ms))
+        ps = self.positions
+        newest = ps[-1]
+        if boot_ms >= newest[0]:
+            dt_s = (boot_ms - newest[0]) / 1000.0
+            if 0 < dt_s <= EXTRAPOLATE_MS / 1000.0 and self.position_boot_ms == newest[0]:
+                vn, ve, vd = self.vel_ned_m_s
+                lat = newest[1] + math.degrees(vn * dt_s / EARTH_RADIUS_M)
+                lon = newest[2] + math.degrees(ve * dt_s / (EARTH_RADIUS_M * max(
+                    math.cos(math.radians(newest[1])), 1e-6)))
+                return lat, lon, newest[3] - vd * dt_s
+            return newest[1], newest[2], newest[3]
+        for k in range(len(ps) - 1, 0, -1):  # newest first: a reading is nearly always recent
+            p0, p1 = ps[k - 1], ps[k]
+            if p0[0] <= boot_ms <= p1[0]:
+                gap = p1[0] - p0[0]
+                if gap == 0:
+                    return p1[1], p1[2], p1[3]
+                if gap > INTERPOLATE_GAP_MS:
+                    near = p0 if boot_ms - p0[0] <= p1[0] - boot_ms else p1
+                    return near[1], near[2], near[3]
+                f = (boot_ms - p0[0]) / gap
+                return tuple(a + f * (b - a) for a, b in zip(p0[1:4], p1[1:4]))
+        best = min(ps, key=lambda p: abs(p[0] - boot_ms))  # before the oldest, or across a reboot
         return best[1], best[2], best[3]
+
+
+EXTRAPOLATE_MS = 250
+"""A CO2 reading newer than the newest position by up to this much (a bit more than one
+5 Hz period: its bracketing position has not arrived yet) is placed by the newest
+position's reported velocity; never further."""
+INTERPOLATE_GAP_MS = 1000
+"""Bracketing positions further apart than this (telemetry lost) are not interpolated."""
+EARTH_RADIUS_M = 6_371_000.0
+
+CO2_STATE_STALE_S = 5.0
+"""A sensor state not heard again for this many clock seconds (the reader sends it at least
+once a second) no longer counts as the sensor's state."""
+
+_CO2_NOT_READY = {
+    SensorState.WARMING: "CO2 sensor warming up",
+    SensorState.ZEROING: "CO2 sensor zeroing",
+    SensorState.FAULT: "CO2 sensor FAULT",
+    SensorState.NO_SENSOR: "CO2 sensor NO_SENSOR (unplugged or not answering)",
+}
+
+
+def co2_not_ready(v: VehicleState, now_s: float | None = None) -> str | None:
+    """Why ``v``'s CO2 sensor keeps it from surveying, or None when nothing does.
+
+    From the sensor state its CO2 reader sends (CO2_STATE): WARMING, ZEROING, FAULT and
+    NO_SENSOR each give a reason naming the state ("CO2 sensor warming up"); READY, or no
+    state ever heard (an ideal sensor, a Lua script that sends readings only), gives None.
+    With ``now_s`` (the fleet's clock), a state last heard ``CO2_STATE_STALE_S`` or more
+    ago is a reason too: the reader itself has gone quiet."""
+    if v.co2_sensor is None:
+        return None
+    if now_s is not None and now_s - v.co2_sensor_s >= CO2_STATE_STALE_S:
+        return f"CO2 sensor state not heard for {now_s - v.co2_sensor_s:.0f} s"
+    return _CO2_NOT_READY.get(v.co2_sensor)
 
 
 # Telemetry the ground station asks every vehicle for (message id -> Hz).
@@ -202,6 +270,9 @@ DEFAULT_STREAMS = {
 }
 
 Listener = Callable[[VehicleState, object], None]
+
+_SENSOR_TYPES = frozenset({"NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"})
+_SENSOR_TYPES_ELSEWHERE = _SENSOR_TYPES | {"STATUSTEXT"}  # from a companion on its own route
 
 PENDING_INPUT_WALL_S = 0.5
 """Longest wall time the link watchdog lets the links read input already waiting in their
@@ -295,6 +366,15 @@ class Fleet:
             change = v.monitor.heartbeat(now)
             if change is not None:
                 self._state_changed(v, change)
+        elif v is not None and (mtype in _SENSOR_TYPES and v.link is link and v.peer == peer or (
+                mtype in _SENSOR_TYPES_ELSEWHERE and msg.get_srcComponent() != COMPONENT_AUTOPILOT
+                and (v.link is not link or v.peer != peer))):
+            # CO2 comes from whatever reads the sensor: the autopilot (a Lua script) or a
+            # companion computer (component 191), which may reach us over its own radio or
+            # Wi-Fi, on another link or address. Any component of the vehicle's system id is
+            # taken, except an autopilot on another route (a refused duplicate). None of it
+            # counts as hearing the autopilot (below: only component 1 on its route does).
+            self._on_sensor(v, msg, route=v.link is link and v.peer == peer)
         elif v is None or (v.link is not link or v.peer != peer):
             return  # not from a known vehicle (or from a refused duplicate)
         elif mtype == "GLOBAL_POSITION_INT":
@@ -303,10 +383,6 @@ class Fleet:
             v.vel_ned_m_s = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
             v.position_boot_ms = msg.time_boot_ms
             v.positions.append((msg.time_boot_ms, v.lat_deg, v.lon_deg, v.alt_rel_m))
-        elif mtype == "NAMED_VALUE_FLOAT":
-            ppm = co2_ppm(msg)
-            if ppm is not None:
-                v.co2_ppm, v.co2_boot_ms = ppm, msg.time_boot_ms
         elif mtype == "COMMAND_ACK":
             # An ACK for another GCS (one we forward to) settles nothing here, but the
             # listeners still get it: a forwarded GCS must hear its answers.
@@ -338,7 +414,8 @@ class Fleet:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             v.statustexts.append((self.clock.now(), text))
             log.info("vehicle %d: %s", src, text)
-        if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == COMPONENT_AUTOPILOT:
+        if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == COMPONENT_AUTOPILOT and (
+                v.link is link and v.peer == peer):
             # any frame from its autopilot shows the vehicle is there, as QGroundControl and
             # MAVProxy judge a link: on a lossy radio five heartbeats in a row go missing
             # far more often than every frame of five seconds of telemetry
@@ -347,6 +424,27 @@ class Fleet:
                 self._state_changed(v, change)
         for cb in self.listeners:
             cb(v, msg)
+
+    def _on_sensor(self, v: VehicleState, msg, *, route: bool) -> None:
+        """A CO2 reading, a CO2 sensor state or a text from whatever reads the sensor."""
+        mtype = msg.get_type()
+        if mtype == "NAMED_VALUE_FLOAT":
+            ppm = co2_ppm(msg)
+            if ppm is not None:
+                # time_boot_ms is the autopilot's (the companion stamps it so): it pairs the
+                # reading with the autopilot's positions (position_at)
+                v.co2_ppm, v.co2_boot_ms = ppm, msg.time_boot_ms
+                v.co2_component = msg.get_srcComponent()
+        elif mtype == "NAMED_VALUE_INT":
+            state = co2_state(msg)
+            if state is not None:
+                if state is not v.co2_sensor:
+                    log.info("vehicle %d: CO2 sensor %s", v.sysid, state.name)
+                v.co2_sensor, v.co2_sensor_s = state, self.clock.now()
+        elif not route:  # STATUSTEXT of a companion on its own route ("CO2 sensor: zeroing")
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            v.statustexts.append((self.clock.now(), text))
+            log.info("vehicle %d (component %d): %s", v.sysid, msg.get_srcComponent(), text)
 
     def _state_changed(self, v: VehicleState, state: LinkState) -> None:
         log.warning("vehicle %d link %s", v.sysid, state.value) if state is not LinkState.CONNECTED else (

@@ -567,7 +567,8 @@ class MissionRunner:
                 guided_armed=v.mode == CopterMode.GUIDED and v.armed, armed=v.armed,
                 mode_name=v.mode_name, co2_boot_ms=v.co2_boot_ms, position_boot_ms=v.position_boot_ms,
                 co2_ppm=v.co2_ppm, co2_fix=v.position_at(v.co2_boot_ms) if sid in awaiting else None,
-                lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m)
+                lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m,
+                co2_sensor=v.co2_sensor.name if v.co2_sensor is not None else "")  # issue 15
         return FleetSnapshot(t, out, frozenset(s for s, n in self._commanding.items() if n))
 
     def _run(self, actions: list[Action]) -> None:

@@ -1259,7 +1259,16 @@ class Vehicle:
             self.system_status(), 3,
         )
 
+    co2_sensor = None
+    """A :class:`mavlink_sim.sensor.Sba5Sensor` (issue 15: warm-up, zeroing, lag, noise, and
+    the CO2_STATE it sends), or None: the ideal sensor."""
+
     def _msg_co2(self):
+        if self.co2_sensor is not None:  # the SBA-5 model sends its state, texts and reading
+            self.co2_sensor.failed = self.co2_failed or not self.params["SIM_CO2_ENABLE"]
+            self.outbox.extend(self.co2_sensor.messages(self.now_s, self.time_boot_ms,
+                                                        self.world.co2_ppm(self.index, None)))
+            return None
         if self.co2_failed or not self.params["SIM_CO2_ENABLE"]:
             return None
         noise = self.params["SIM_CO2_NOISE"]
