@@ -14,10 +14,13 @@ import signal
 import sys
 import threading
 
+import numpy as np
+
 from gcs.cli.common import UsageError
 from gcs.keys import load_signing_key
 from mavlink_sim import wire
 from mavlink_sim.plume import Co2Sensor, GaussianPlume, NormalisedPlume
+from mavlink_sim.sensor import Sba5Sensor, parse_sensor_option
 from mavlink_sim.swarm import EmulatorClock, Fault, Swarm, SwarmConfig
 from missions.geo import GlobalPoint
 
@@ -64,6 +67,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--co2-noise", type=float, default=0.0, metavar="PPM",
                    help="sensor noise standard deviation, ppm (default 0)")
     p.add_argument("--co2-hz", type=float, default=2.0, metavar="HZ", help="CO2 report rate (default 2)")
+    p.add_argument("--co2-sensor", default="ideal", metavar="MODEL",
+                   help="CO2 sensor behaviour: ideal (default: the plume at once, always) or sba5 "
+                        "(an SBA-5: warm-up, auto-zero, response lag, noise; sends CO2_STATE), "
+                        "optionally sba5:warmup_s=S,zero_s=S,zero_every_s=S,tau_s=S,noise_ppm=P")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of noise and link faults")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter for every vehicle, e.g. FS_GCS_ENABLE=1 (may repeat)")
@@ -353,6 +360,10 @@ def _inherited_fd(fd: int | None, option: str) -> int | None:
 
 def run(args: argparse.Namespace) -> int:
     config = build_config(args)
+    try:
+        sba5 = parse_sensor_option(args.co2_sensor)
+    except ValueError as exc:
+        raise UsageError(f"--co2-sensor {exc}") from None
     if args.stats_json:
         _check_output_file(args.stats_json, "--stats-json")
     ready_fd = _inherited_fd(args.ready_fd, "--ready-fd")
@@ -372,6 +383,10 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0, got {args.duration:g}")
     swarm = Swarm(config, clock=EmulatorClock(args.speedup))
+    if sba5 is not None:  # issue 15: each vehicle's own SBA-5 model, seeded from --seed
+        seeds = np.random.SeedSequence([args.seed, 15]).spawn(len(swarm.vehicles))
+        for v, seed in zip(swarm.vehicles, seeds):
+            v.co2_sensor = Sba5Sensor(sba5, np.random.default_rng(seed))
     try:
         for f in faults:
             swarm.schedule(f)
