@@ -89,7 +89,8 @@ class Display:
         rows = src.vehicle_rows()
         for r in rows:
             table.add_row(*[_cell(r.get(k)) for k in ("sysid", "slot", "level", "parent", "heir", "mode",
-                                                      "armed", "battery", "link", "age", "co2")])
+                                                      "armed", "battery", "link", "age")],
+                          _cell(r.get("co2_sensor") or r.get("co2")))  # a sensor not ready: why
         return table
 
     def _headline(self) -> str:

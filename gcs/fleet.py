@@ -18,6 +18,16 @@ waiting in their sockets (:meth:`Fleet.catch_up`), so a ground station that was 
 stalled by a busy machine judges its vehicles on what they sent, not on what it had not
 yet read.
 
+CO2 comes from whatever reads the sensor: the autopilot (an ArduPilot Lua script) or a
+companion computer (component 191, ``locus co2-bridge``), which often reaches the ground
+station over its own radio or Wi-Fi. A reading (``NAMED_VALUE_FLOAT "CO2"``), a sensor
+state (``NAMED_VALUE_INT "CO2_STATE"``) and, from another route, a STATUSTEXT are taken
+from any component of a known vehicle's system id on any link or address, except from
+component 1 on a route that is not the vehicle's (a refused duplicate autopilot). Only the
+vehicle's link and address is ever replied to. A reading is placed by its ``time_boot_ms``,
+the autopilot's clock, among the autopilot's positions (:meth:`VehicleState.position_at`);
+:func:`co2_not_ready` says why a vehicle's sensor keeps it from surveying.
+
 Thresholds (2.5 s and 5 s by default) are measured on the injected clock, so they are
 simulated seconds when the swarm is emulated at speed-up. A second autopilot claiming a
 system id that is already live is refused loudly: it is logged as an error, counted in

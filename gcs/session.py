@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs.clock import ScaledClock
 from gcs.display import Display
-from gcs.fleet import Fleet, LinkState
+from gcs.fleet import Fleet, LinkState, co2_not_ready
 from gcs.journal import (
     JOURNAL_NAME,
     JournalData,
@@ -81,7 +81,8 @@ class _View:
                 row.update(slot=node.slot, level=node.level, parent=node.parent, heir=node.heir)
             if v is not None:
                 row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
-                           link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm)
+                           link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm,
+                           co2_sensor=co2_not_ready(v, now))  # issue 15: "CO2 sensor zeroing", or None
             rows.append(row)
         return rows
 

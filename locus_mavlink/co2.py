@@ -1,8 +1,8 @@
 """The CO2 reading's carrier, in one adapter so it can change.
 
 No standard MAVLink gas message exists. A reading goes as ``NAMED_VALUE_FLOAT`` named
-``"CO2"``, value in ppm, ``time_boot_ms`` the autopilot's (paired with the position of
-nearest ``time_boot_ms``). A real vehicle sends it from an ArduPilot Lua script
+``"CO2"``, value in ppm, ``time_boot_ms`` the autopilot's (the ground station places it
+between the autopilot's positions by that clock). A real vehicle sends it from an ArduPilot Lua script
 (``gcs:send_named_float('CO2', ppm)``) or from the companion computer that reads the sensor;
 the emulator sends the same.
 """

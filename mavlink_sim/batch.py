@@ -63,6 +63,7 @@ from mavlink_sim.plume import (
     NormalisedPlume,
     normalised_value_at,
 )
+from mavlink_sim.sensor import Sba5Config, lagged_after_hop
 from missions._numpy import count_nonzero
 from missions.dynamics import PointMass
 from missions.locus.survey import LocusConfig
@@ -95,6 +96,7 @@ _min = np.minimum.reduce
 _add = np.add.reduce
 _CLEARANCE_SLACK_M = 1e-6  # taken off clearances: far more than their rounding errors
 _RECHECK_M = 20.0  # flown before clearances found at the plume are worked out again
+SENSOR_PPM_PER_UNIT = 200.0  # ppm of a normalised reading of 1 (locus sim --peak-ppm's default): noise
 
 
 @dataclass(eq=False)
@@ -151,9 +153,19 @@ class BatchSim:
             reference model; slow).
     """
 
-    def __init__(self, config: SimConfig, *, per_tick: bool = False) -> None:
+    def __init__(self, config: SimConfig, *, per_tick: bool = False, settle_s: float = 0.0,
+                 sensor: Sba5Config | None = None, sensor_rng: np.random.Generator | None = None) -> None:
         self.config = config
         self.per_tick = per_tick
+        # Issue 15, off by default (every result unchanged): a hover of settle_s after each
+        # arrival before the reading, and the sensor's response lag (and noise) on readings.
+        if (settle_s or sensor is not None) and per_tick:
+            raise ValueError("settle_s and a sensor model need the event engine (per_tick=False)")
+        if not (math.isfinite(settle_s) and settle_s >= 0):
+            raise ValueError(f"settle_s must be >= 0, got {settle_s!r}")
+        self.settle_ticks = round(settle_s / TICK_S)
+        self.sensor = sensor
+        self.sensor_rng = sensor_rng if sensor_rng is not None else np.random.default_rng(0)
         self.body = PointMass(config.max_speed_m_s, config.max_accel_m_s2)
         self._trials: list[_Trial] = []
         self._groups: list[_Group] = []
@@ -248,6 +260,9 @@ class BatchSim:
         self.switching = np.zeros(n, dtype=bool)  # the queued tick ends the rate's span
         self.fail_ver = np.zeros(n, dtype=np.int64)
         self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # next failure candidate
+        if self.sensor is not None:  # the sensor model: the air and its reading at the last one
+            self.sense_x, self.sense_y = np.zeros(n), np.zeros(n)  # take-off: the background
+            self.sense_tick = np.zeros(n, dtype=np.int64)
         for k, trial in enumerate(self._trials):
             lanes = trial.lanes
             self.trial_of[lanes] = k
@@ -275,6 +290,8 @@ class BatchSim:
         if self._solo is not None:
             self._work_out_clearances(self._solo)
         self._can_fail = self._any_p_p or any(t.p_f > 0 for t in trials)
+        if self._can_fail and self.settle_ticks:
+            raise ValueError("settle_s needs p_f = p_p = 0 (failures while settling are not modelled)")
         if not self._can_fail:
             self._all_drawn = True  # no lane can fail: no candidates, no streams
         elif not self.per_tick:
@@ -504,8 +521,15 @@ class BatchSim:
                 if len(lanes) == 0:
                     continue
                 tick = self._clock(g, lanes)
+                arrived = tick
+                if self.settle_ticks:  # hover settle_s where it arrived, then read
+                    tick = tick + self.settle_ticks
+                    self._set_clock(g, lanes, tick)
                 xy = self._position_at(lanes, tick)[:, :2]
-                if self._solo is not None and self._solo.box_clear_m > 0:
+                if self.sensor is not None:
+                    values = self._sensed(lanes, self._reading(lanes, xy), arrived, tick)
+                    self._note_contact(lanes, values, tick)
+                elif self._solo is not None and self._solo.box_clear_m > 0:
                     values = np.zeros(len(lanes))  # every drone is clear of the plume's box
                 else:
                     values = self._reading(lanes, xy)
@@ -535,6 +559,21 @@ class BatchSim:
                 for trial in g.trials:
                     if trial.running:
                         self._end(trial, int(self.now[trial.lanes].max()), cmd.reason)
+
+    def _sensed(self, lanes: np.ndarray, air: np.ndarray, arrived, tick) -> np.ndarray:
+        """The sensor model's readings (issue 15): the lag over the hop since the lane's
+        last reading and the settle (:func:`mavlink_sim.sensor.lagged_after_hop`), plus
+        noise (``noise_ppm`` over ``SENSOR_PPM_PER_UNIT``)."""
+        cfg = self.sensor
+        last = self.sense_tick[lanes]
+        hop_s = (np.broadcast_to(arrived, lanes.shape) - last) * TICK_S
+        settle_s = self.settle_ticks * TICK_S
+        y = lagged_after_hop(self.sense_y[lanes], self.sense_x[lanes], air, hop_s, settle_s, cfg.tau_s)
+        self.sense_x[lanes], self.sense_y[lanes] = air, y
+        self.sense_tick[lanes] = tick
+        if cfg.noise_ppm > 0:
+            y = y + self.sensor_rng.normal(0.0, cfg.noise_ppm / SENSOR_PPM_PER_UNIT, len(lanes))
+        return y
 
     def _commanded(self, g: _Group, drones: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The lanes of a command's ``drones`` and which of them are live and active
@@ -941,19 +980,22 @@ _PLUMES = {False: NormalisedPlume((0.0, 0.0), 0.0, False), True: NormalisedPlume
 # ------------------------------------------------------------------ trials
 
 
-def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = False
-               ) -> list[TrialRecord]:
+def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = False,
+               settle_s: float = 0.0, sensor: Sba5Config | None = None) -> list[TrialRecord]:
     """Run a chunk of trials; records in the order of ``specs``.
 
     LoCUS trials run one simulator each; the MoBS trials of a chunk share one simulator
     and one vectorised strategy (their drones never interact). Every trial's randomness
     comes from its own seeds, so its record does not depend on the chunk it ran in.
+    ``settle_s`` and ``sensor`` (issue 15, off by default): see :class:`BatchSim`; the
+    sensor's noise comes from each trial's plume seed.
     """
     records: list[TrialRecord | None] = [None] * len(specs)
     mobs = [k for k, spec in enumerate(specs) if spec.algorithm == "mobs"]
     for k, spec in enumerate(specs):
         if spec.algorithm == "locus":
-            sim = BatchSim(config, per_tick=per_tick)
+            sim = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
+                           sensor_rng=np.random.default_rng(plume_seed(spec).spawn(1)[0]))
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
             sim.run()
@@ -961,7 +1003,8 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         elif spec.algorithm != "mobs":
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
-        sim = BatchSim(config, per_tick=per_tick)
+        sim = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
+                       sensor_rng=np.random.default_rng(plume_seed(specs[mobs[0]]).spawn(1)[0]))
         trials = _add_trials(sim, [specs[k] for k in mobs], config)
         strategy = _mobs_strategy(config, trials)
         sim.attach(strategy, trials)

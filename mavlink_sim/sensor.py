@@ -38,7 +38,7 @@ import numpy as np
 from locus_mavlink.co2 import SensorState, co2_message, co2_state_message
 from locus_mavlink.codec import mavlink as M
 
-__all__ = ["SENSOR_MODELS", "Sba5Config", "Sba5Sensor", "parse_sensor_option"]
+__all__ = ["SENSOR_MODELS", "Sba5Config", "Sba5Sensor", "lagged_after_hop", "parse_sensor_option"]
 
 SENSOR_MODELS = ("ideal", "sba5")
 """Values of ``locus sim --co2-sensor`` (``sba5`` may carry ``:key=value,...`` overrides)."""
@@ -170,3 +170,22 @@ class Sba5Sensor:
         if ppm is not None:
             out.append(co2_message(time_boot_ms, ppm))
         return out
+
+
+def lagged_after_hop(y0: np.ndarray, x0: np.ndarray, x1: np.ndarray, hop_s: np.ndarray,
+                     settle_s: float, tau_s: float) -> np.ndarray:
+    """What a first-order sensor reads after a hop and a settle, vectorised (the batch
+    simulator's sensor, which sees the air only at the waypoints).
+
+    The sensor read ``y0`` when the air was ``x0`` (the last waypoint); during the hop of
+    ``hop_s`` the air is taken to change linearly in time to ``x1`` (the air at the new
+    waypoint), then to stay at ``x1`` for ``settle_s`` of hover. An approximation: a hop
+    that crosses a plume's core sees more than the straight line between its ends."""
+    if tau_s <= 0:
+        return np.array(x1, dtype=float, copy=True)
+    hop_s = np.maximum(np.asarray(hop_s, dtype=float), 0.0)
+    a = np.exp(-hop_s / tau_s)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(hop_s > 0, (x1 - x0) / np.where(hop_s > 0, hop_s, 1.0), 0.0)
+    y = np.where(hop_s > 0, x1 - m * tau_s + (y0 - x0 + m * tau_s) * a, y0)
+    return x1 + (y - x1) * math.exp(-max(settle_s, 0.0) / tau_s)

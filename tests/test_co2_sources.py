@@ -21,7 +21,6 @@ from support.loopback import free_udp_port
 from support.vtime import ORIGIN, ScriptedFleet
 
 from gcs.core import SENSOR_WAIT_MAX_S, CoreSettings, Event, FlightCore, SetMode
-
 from gcs.fleet import (
     CO2_STATE_STALE_S,
     EXTRAPOLATE_MS,

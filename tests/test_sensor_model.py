@@ -131,3 +131,52 @@ def test_locus_sim_refuses_a_bad_sensor_before_it_starts(capsys):
     assert main(["sim", "--co2-sensor", "sba5:tau=1", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--co2-sensor" in err[0]
+
+
+# ---------------------------------------------------------------------------- the batch simulator
+def _specs(n=6, drones=5):
+    from mavlink_sim.experiments.trials import TrialSpec
+
+    return [TrialSpec("lag", 0, k, 2026, "locus", "heal", drones, "smooth") for k in range(n)]
+
+
+def test_lagged_after_hop_matches_the_sensor_it_approximates():
+    from mavlink_sim.sensor import lagged_after_hop
+
+    s = Sba5Sensor(Sba5Config(warmup_s=0, zero_s=0, tau_s=2.0, noise_ppm=0), np.random.default_rng(0))
+    s.update(0.0, 0.1)
+    for t in np.arange(0.25, 3.0 + 1e-9, 0.25):  # the air linear from 0.1 to 0.7 over the 3 s hop
+        s.update(float(t), 0.1 + 0.2 * float(t))
+    y = s.update(4.5, 0.7)  # 1.5 s of hover
+    got = lagged_after_hop(np.array([0.1]), np.array([0.1]), np.array([0.7]), np.array([3.0]), 1.5, 2.0)
+    assert got[0] == pytest.approx(y, abs=1e-9)
+    assert lagged_after_hop(np.array([0.0]), np.array([0.0]), np.array([0.4]), np.array([1.0]), 0.0, 0.0)[0] == 0.4
+
+
+def test_the_batch_sensor_and_settle_are_off_by_default_and_change_results_when_on():
+    from mavlink_sim.batch import run_trials
+    from mavlink_sim.experiments.trials import SimConfig
+
+    cfg = SimConfig(max_ticks=40_000)
+    base = run_trials(_specs(), cfg)
+    assert run_trials(_specs(), cfg, settle_s=0.0, sensor=None) == base
+    settled = run_trials(_specs(), cfg, settle_s=2.0)
+    lagged = run_trials(_specs(), cfg, sensor=Sba5Config(tau_s=4.0, noise_ppm=0.0))
+    found = [(a, b) for a, b in zip(base, settled) if a.found and b.found]
+    assert found and all(b.t_max_flux_s > a.t_max_flux_s for a, b in found)  # every hover costs time
+    assert [r.t_max_flux_s for r in lagged] != [r.t_max_flux_s for r in base]
+    assert run_trials(_specs(), cfg, sensor=Sba5Config(tau_s=4.0, noise_ppm=2.0)) == run_trials(
+        _specs(), cfg, sensor=Sba5Config(tau_s=4.0, noise_ppm=2.0))  # seeded
+
+
+def test_the_batch_settle_refuses_what_it_does_not_model():
+    from mavlink_sim.batch import BatchSim, run_trials
+    from mavlink_sim.experiments.trials import SimConfig, TrialSpec
+
+    with pytest.raises(ValueError, match="event engine"):
+        BatchSim(SimConfig(), per_tick=True, settle_s=1.0)
+    with pytest.raises(ValueError, match="settle_s must be >= 0"):
+        BatchSim(SimConfig(), settle_s=-1.0)
+    failing = [TrialSpec("lag", 0, 0, 1, "locus", "heal", 5, "smooth", p_f=1e-4)]
+    with pytest.raises(ValueError, match="p_f = p_p = 0"):
+        run_trials(failing, SimConfig(max_ticks=1000), settle_s=1.0)
