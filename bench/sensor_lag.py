@@ -9,7 +9,7 @@ found within the time limit, the median time to the maximum and its paired chang
 the ideal sensor without settle (median of per-trial differences over trials found in
 both), and the CPU time.
 
-Run: ``python bench/sensor_lag.py [--trials 40] [--drones 5]``; the write-up is
+Run: ``python bench/sensor_lag.py [--trials 60] [--drones 5]``; the write-up is
 docs/experiments/sensor-lag.md.
 """
 
@@ -30,7 +30,7 @@ SETTLES_S = (0.0, 1.0, 3.0)
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=40, help="trials per condition (default 40)")
+    ap.add_argument("--trials", type=int, default=60, help="trials per condition (default 60)")
     ap.add_argument("--drones", type=int, default=5, help="swarm size (default 5)")
     ap.add_argument("--seed", type=int, default=2026, help="base seed (default 2026)")
     ap.add_argument("--limit-s", type=float, default=3600.0, help="trial time limit, s (default 3600)")
