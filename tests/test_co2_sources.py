@@ -4,8 +4,10 @@ Over real UDP sockets: the autopilot (component 1) on one address, a companion c
 (component 191, the ``locus co2-bridge``) of the same system id on another address or
 another link. Its readings are taken for the vehicle and paired with the autopilot's
 positions by time_boot_ms; its heartbeat never keeps a silent autopilot alive.
-Unit tests: :meth:`VehicleState.position_at` (interpolation and its edges) and
-:func:`gcs.fleet.co2_not_ready`.
+Unit tests: :meth:`VehicleState.position_at` (interpolation and its edges),
+:func:`gcs.fleet.co2_not_ready`, and the survey waiting for a warming or zeroing sensor
+(the flight core and the runner in virtual time). Over UDP too: the emulator's SBA-5
+model (``locus sim --co2-sensor sba5``) followed by the fleet.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from support.fakes import FakeVehicle, M, fleet_on, run, until
+from support.fakes import FakeVehicle, M, emulator, fleet_on, run, until
 from support.loopback import free_udp_port
 from support.vtime import ORIGIN, ScriptedFleet
 
@@ -319,3 +321,93 @@ def test_a_sensor_stuck_zeroing_is_waited_for_only_so_long():
     assert 2 in core.lost
     assert "vehicle 2: no CO2 reading in 5 s (CO2 sensor ZEROING); sent home" in _texts(fleet)
     assert fleet.t_s - t0 >= SENSOR_WAIT_MAX_S
+
+
+# ---------------------------------------------------------------------------- the runner
+def _runner_with_zeroing(state_told: bool):
+    """A FakeFleet survey in virtual time whose every CO2 sensor zeroes for 30 s mid-survey
+    (as `locus sim --co2-sensor sba5` vehicles do, all booted together): no readings then,
+    and CO2_STATE ZEROING told (or not)."""
+    from support.vtime import FakeFleet, run_virtual
+    from test_runner import Walk
+
+    from gcs.runner import MissionRunner, RunnerSettings
+
+    quiet = {"on": False}
+    field = FakeFleet(3).field
+    fleet = FakeFleet(3, field=lambda x, y: math.nan if quiet["on"] else field(x, y))
+    sysids = list(fleet.vehicles)
+    events: list[tuple[float, str]] = []
+    runner = MissionRunner(fleet, Walk(sysids, waypoints=8), sysids, fleet.frame,
+                           RunnerSettings(max_duration_s=900.0), FlightRecord(origin=ORIGIN),
+                           on_event=lambda text, **kw: events.append((fleet.clock.now(), text)))
+
+    async def scenario():
+        assert await fleet.wait_for(lambda: len(runner.record.samples) >= 6, 300.0)
+        quiet["on"] = True
+        for v in fleet.vehicles.values():
+            if state_told:
+                v.co2_sensor, v.co2_sensor_s = SensorState.ZEROING, fleet.clock.now()
+        await asyncio.sleep(30.0)
+        quiet["on"] = False
+        for v in fleet.vehicles.values():
+            if state_told:
+                v.co2_sensor, v.co2_sensor_s = SensorState.READY, fleet.clock.now()
+
+    async def main():
+        fleet.start()
+        side = asyncio.ensure_future(scenario())
+        try:
+            record = await runner.fly()
+        finally:
+            fleet.stop()
+        await side
+        return record
+
+    return run_virtual(main()), [t for _, t in events]
+
+
+@pytest.mark.unit
+def test_the_runner_waits_out_a_zeroing_sensor_and_the_survey_goes_on():
+    record, events = _runner_with_zeroing(state_told=True)
+    assert not [e for e in events if "no CO2 reading" in e]
+    assert [e for e in events if e.endswith("CO2 sensor zeroing: the survey waits for it")]
+    assert [e for e in events if e.endswith("CO2 sensor READY")]
+    assert record.end_reason == "converged" and record.live_at_end == [1, 2, 3]
+
+
+@pytest.mark.unit
+def test_without_the_sensor_state_the_same_silence_sends_the_vehicles_home():
+    record, events = _runner_with_zeroing(state_told=False)
+    assert [e for e in events if "no CO2 reading in 5 s; sent home" in e]
+    assert record.live_at_end != [1, 2, 3]
+
+
+@pytest.mark.integration
+def test_the_ground_station_follows_an_emulated_sba5_over_udp():
+    """The emulator's SBA-5 model against gcs.fleet over real sockets: the state and its
+    texts arrive, co2_not_ready follows them, readings come only once READY."""
+    from mavlink_sim.sensor import Sba5Config, Sba5Sensor
+
+    async def main():
+        port = free_udp_port()
+        async with fleet_on([f"udpin:127.0.0.1:{port}"], speedup=10.0) as fleet:
+            with emulator(2, udp_port=port, speedup=10.0) as swarm:
+                await until(lambda: set(fleet.vehicles) == {1, 2}, 10, "two vehicles")
+                for k, v in enumerate(swarm.vehicles):
+                    v.co2_sensor = Sba5Sensor(Sba5Config(warmup_s=4.0, zero_s=3.0, noise_ppm=0.5),
+                                              np.random.default_rng(k), start_s=swarm.t)
+                v1 = fleet.vehicles[1]
+                await until(lambda: co2_not_ready(v1) == "CO2 sensor warming up", 10, "WARMING")
+                before = v1.co2_boot_ms
+                await until(lambda: co2_not_ready(v1) == "CO2 sensor zeroing", 10, "ZEROING")
+                assert v1.co2_boot_ms == before  # no reading while warming
+                await until(lambda: v1.co2_sensor is SensorState.READY, 10, "READY")
+                await until(lambda: v1.co2_boot_ms > before, 10, "readings again")
+                assert co2_not_ready(v1, fleet.clock.now()) is None
+                assert v1.co2_ppm == pytest.approx(420.0, abs=3.0)
+                texts = [t for _, t in v1.statustexts]
+                assert "CO2 sensor: zeroing" in texts and "CO2 sensor: ready" in texts
+                await asyncio.sleep(0)
+
+    run(main())

@@ -180,3 +180,4 @@ def test_the_batch_settle_refuses_what_it_does_not_model():
     failing = [TrialSpec("lag", 0, 0, 1, "locus", "heal", 5, "smooth", p_f=1e-4)]
     with pytest.raises(ValueError, match="p_f = p_p = 0"):
         run_trials(failing, SimConfig(max_ticks=1000), settle_s=1.0)
+
