@@ -230,7 +230,14 @@ class VehicleState:
                     return near[1], near[2], near[3]
                 f = (boot_ms - p0[0]) / gap
                 return tuple(a + f * (b - a) for a, b in zip(p0[1:4], p1[1:4]))
-        best = min(ps, key=lambda p: abs(p[0] - boot_ms))  # before the oldest, or across a reboot
+        return self.nearest_position_at(boot_ms)  # before the oldest, or across a reboot
+
+    def nearest_position_at(self, boot_ms: int) -> tuple[float, float, float] | None:
+        """The reported position nearest in time to ``boot_ms`` (the oldest of equally near
+        ones): how the log replay pairs a reading (gcs.replay), and position_at's fallback."""
+        if not self.positions:
+            return None
+        best = min(self.positions, key=lambda p: abs(p[0] - boot_ms))
         return best[1], best[2], best[3]
 
 

@@ -460,7 +460,7 @@ _RECENT = np.dtype([("boot", "<i8"), ("lat", "<i4"), ("lon", "<i4"), ("rel", "<i
 def _nearest_in_window(boot: np.ndarray, count: np.ndarray, want: np.ndarray) -> np.ndarray:
     """For each reading, the index of the position of nearest ``time_boot_ms`` among the
     (up to) :data:`POSITIONS_KEPT` positions before it, the oldest of equally near ones
-    (:meth:`gcs.fleet.VehicleState.position_at`).
+    (:meth:`gcs.fleet.VehicleState.nearest_position_at`).
 
     Args:
         boot: the positions' time_boot_ms, in log order (int64).

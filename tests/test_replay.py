@@ -418,7 +418,7 @@ def test_reconstruction_does_not_depend_on_how_the_log_is_cut(own_flight):
 
 @pytest.mark.unit
 def test_nearest_position_is_the_fleets():
-    """The vectorised pairing picks what VehicleState.position_at would (the oldest of
+    """The vectorised pairing picks what VehicleState.nearest_position_at would (the oldest of
     equally near positions among the last 200), sorted or not."""
     rng = np.random.default_rng(42)  # seeded: the same cases every run
     for case in range(40):
@@ -431,7 +431,7 @@ def test_nearest_position_is_the_fleets():
             v = VehicleState(1, None, None, None)
             for k in range(c):
                 v.positions.append((int(boot[k]), float(k), 0.0, 0.0))
-            assert v.position_at(w)[0] == g  # the index, carried as "lat"
+            assert v.nearest_position_at(w)[0] == g  # the index, carried as "lat"
 
 
 @pytest.mark.unit
