@@ -352,9 +352,11 @@ class Fleet:
         mtype = msg.get_type()
         v = self.vehicles.get(src)
         peer = link.peers.get(src)
-        if v is not None and v.link is link and v.peer != peer and v.link_state is not LinkState.LOST:
+        if v is not None and v.link is link and v.peer != peer and (
+                v.link_state is not LinkState.LOST or msg.get_srcComponent() != COMPONENT_AUTOPILOT):
             # The link has just re-pointed this sysid at whoever sent this (a duplicate, or a
-            # live vehicle's new address): keep sending to the vehicle we know until it is LOST.
+            # live vehicle's new address): keep sending to the vehicle we know until it is
+            # LOST, and never to another component (a companion on its own address).
             link.peers[src] = v.peer
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() != COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (

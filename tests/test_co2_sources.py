@@ -139,6 +139,7 @@ def test_the_autopilots_loss_is_seen_while_its_companion_keeps_talking():
             before = v.co2_boot_ms
             await until(lambda: v.co2_boot_ms > before, 5, "readings still coming")
             assert v.link_state is LinkState.LOST  # they never revive it
+            assert fleet.links[0].peers[7] == ("127.0.0.1", autopilot.port)  # nor take its address
             talk.cancel()
             companion.close()
 
