@@ -61,7 +61,8 @@ from locus_mavlink.codec import COMPONENT_AUTOPILOT
 from locus_mavlink.codec import mavlink as M
 from locus_mavlink.units import deg_e7, from_deg_e7
 
-__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState", "co2_not_ready"]
+__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState", "co2_not_ready",
+           "co2_sensor_name"]
 
 log = logging.getLogger("gcs.fleet")
 
@@ -259,6 +260,14 @@ _CO2_NOT_READY = {
     SensorState.FAULT: "CO2 sensor FAULT",
     SensorState.NO_SENSOR: "CO2 sensor NO_SENSOR (unplugged or not answering)",
 }
+
+
+def co2_sensor_name(v: VehicleState, now_s: float) -> str:
+    """``v``'s CO2 sensor state by name ("ZEROING"), or "" when none was told or the last
+    one is ``CO2_STATE_STALE_S`` old (the reader went quiet: nothing to wait for)."""
+    if v.co2_sensor is None or now_s - v.co2_sensor_s >= CO2_STATE_STALE_S:
+        return ""
+    return v.co2_sensor.name
 
 
 def co2_not_ready(v: VehicleState, now_s: float | None = None) -> str | None:

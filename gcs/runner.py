@@ -65,7 +65,7 @@ from gcs.core import (
     TakeBack,
     VehicleSnapshot,
 )
-from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
+from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState, co2_sensor_name
 from gcs.record import FlightRecord, judge
 from locus_mavlink.ardupilot import CopterMode
 from locus_mavlink.codec import mavlink as M
@@ -568,7 +568,7 @@ class MissionRunner:
                 mode_name=v.mode_name, co2_boot_ms=v.co2_boot_ms, position_boot_ms=v.position_boot_ms,
                 co2_ppm=v.co2_ppm, co2_fix=v.position_at(v.co2_boot_ms) if sid in awaiting else None,
                 lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m,
-                co2_sensor=v.co2_sensor.name if v.co2_sensor is not None else "")  # issue 15
+                co2_sensor=co2_sensor_name(v, self.fleet.clock.now()))  # issue 15
         return FleetSnapshot(t, out, frozenset(s for s, n in self._commanding.items() if n))
 
     def _run(self, actions: list[Action]) -> None:

@@ -31,6 +31,7 @@ from gcs.fleet import (
     LinkState,
     VehicleState,
     co2_not_ready,
+    co2_sensor_name,
 )
 from gcs.record import FlightRecord
 from locus_mavlink.co2 import SensorState, co2_message, co2_state_message
@@ -243,6 +244,16 @@ def test_co2_not_ready_when_the_sensor_state_is_no_longer_heard():
     assert co2_not_ready(v, now_s=10.0 + CO2_STATE_STALE_S + 2) == "CO2 sensor state not heard for 7 s"
 
 
+@pytest.mark.unit
+def test_the_survey_is_told_a_sensor_state_only_while_it_is_heard():
+    """A reader that went quiet while ZEROING is not waited for (the time-out counts)."""
+    v = _vehicle()
+    assert co2_sensor_name(v, 0.0) == ""
+    v.co2_sensor, v.co2_sensor_s = SensorState.ZEROING, 10.0
+    assert co2_sensor_name(v, 12.0) == "ZEROING"
+    assert co2_sensor_name(v, 10.0 + CO2_STATE_STALE_S) == ""
+
+
 # ---------------------------------------------------------------------------- the survey waits
 class _SensorFleet(ScriptedFleet):
     """ScriptedFleet whose vehicles' CO2 sensors can be put in a state: while not READY a
@@ -346,10 +357,11 @@ def _runner_with_zeroing(state_told: bool):
     async def scenario():
         assert await fleet.wait_for(lambda: len(runner.record.samples) >= 6, 300.0)
         quiet["on"] = True
-        for v in fleet.vehicles.values():
-            if state_told:
-                v.co2_sensor, v.co2_sensor_s = SensorState.ZEROING, fleet.clock.now()
-        await asyncio.sleep(30.0)
+        for _ in range(30):  # the reader tells the state once a second
+            for v in fleet.vehicles.values():
+                if state_told:
+                    v.co2_sensor, v.co2_sensor_s = SensorState.ZEROING, fleet.clock.now()
+            await asyncio.sleep(1.0)
         quiet["on"] = False
         for v in fleet.vehicles.values():
             if state_told:
