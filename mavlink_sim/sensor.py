@@ -21,7 +21,7 @@ Dragonfly reads (issue 15); ``zero_every_s`` from its ``A120`` command. ``tau_s`
 (warm-up time, response time) but we could not consult it when this was written, so check
 them against the manual of your unit and pass your own (``--co2-sensor
 sba5:tau_s=...,warmup_s=...``). The emulator's default warm-up (60 s) is kept short on
-purpose, so that a rehearsal does not wait minutes; a real cold SBA-5 takes longer.
+purpose, so that a rehearsal does not wait long; a real cold SBA-5 may well take longer.
 Not modelled: the cell's recovery after a zero (the reading resumes at the lagged value of
 the air), drift, pressure and temperature effects.
 
