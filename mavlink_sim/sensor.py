@@ -16,7 +16,8 @@ computer (``locus co2-bridge``), does not:
 * **noise**: Gaussian, ``noise_ppm`` standard deviation, from a seeded generator.
 
 Figures, and where they come from: ``zero_s`` = 25 s from the ``Z,22 of 25`` records the
-Dragonfly reads (issue 15); ``zero_every_s`` from its ``A120`` command. ``tau_s`` = 2 s and
+Dragonfly reads (issue 15; the count taken as seconds); ``zero_every_s`` = 7200 s from its
+``A120`` command (read as minutes, as ``A2`` is 2 minutes). ``tau_s`` = 2 s and
 ``warmup_s`` are **assumptions**: PP Systems' SBA-5 operation manual has the specification
 (warm-up time, response time) but we could not consult it when this was written, so check
 them against the manual of your unit and pass your own (``--co2-sensor
