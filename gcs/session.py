@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs.clock import ScaledClock
 from gcs.display import Display
-from gcs.fleet import Fleet, LinkState
+from gcs.fleet import Fleet, LinkState, co2_not_ready
 from gcs.journal import (
     JOURNAL_NAME,
     JournalData,
@@ -83,7 +83,8 @@ class _View:
                 row.update(mode=v.mode_name, armed=v.armed, battery=v.battery_pct,
                            link=v.link_state.value, age=round(v.monitor.age_s(now), 1), co2=v.co2_ppm,
                            alt_m=v.alt_rel_m, speed_m_s=round(math.hypot(*v.vel_ned_m_s[:2]), 2),
-                           gps_fix=v.gps_fix, sats=v.satellites, battery_v=v.battery_v)
+                           gps_fix=v.gps_fix, sats=v.satellites, battery_v=v.battery_v,
+                           co2_sensor=co2_not_ready(v, now))  # issue 15: "CO2 sensor zeroing", or None
             rows.append(row)
         return rows
 
