@@ -13,7 +13,7 @@ import logging
 import math
 import sys
 
-from locus_mavlink.urls import parse_link_url
+from locus_mavlink.urls import canonical_url, parse_connection
 
 __all__ = ["BridgeUsageError", "add_arguments", "run"]
 
@@ -73,11 +73,15 @@ def build(args: argparse.Namespace):
     """
     from co2bridge.sensors import PlumeSpec, Sba5Reader, VirtualSensor
 
-    if args.connect is not None:
+    if args.connect is not None:  # every form `locus fly --connect` takes, in one spelling
         try:
-            parse_link_url(args.connect)
+            kind = parse_connection(args.connect).kind
+            args.connect = canonical_url(args.connect)
         except ValueError as exc:
             raise BridgeUsageError(f"--connect {exc}") from None
+        if kind == "udpbcast":
+            raise BridgeUsageError("--connect udpbcast: the bridge talks to one autopilot: give its "
+                                   "address (udpout:HOST:PORT) or listen (udpin:HOST:PORT)")
     if args.sysid is not None and not 1 <= args.sysid <= 254:
         raise BridgeUsageError(f"--sysid {args.sysid}: expected 1..254 (a vehicle's MAVLink system id)")
     if args.connect is not None and args.connect.startswith("udpout:") and args.sysid is None:
