@@ -12,7 +12,10 @@ Runs a fixed set of trials (about 430) covering every code path of the simulator
 For every trial it keeps the :class:`~mavlink_sim.experiments.trials.TrialRecord` and a
 SHA-256 digest of the final simulator state of its lanes (positions, distances flown, live
 flags, clocks) and of the strategy (waypoints, spiral index, heal episodes, last waypoint).
-Floats are compared exactly (NaN equals NaN, the sign of zero counts): a difference in the
+These runs end every trial at its pass (``until_reading=False``: the simulator as the
+committed records were made). The main set is then run again as the experiments run it,
+flying each trial on to a reading, and every "pass" column of every record must be the
+same as in the first run. Floats are compared exactly (NaN equals NaN, the sign of zero counts): a difference in the
 last bit is a difference.
 
 Usage::
@@ -49,10 +52,12 @@ import numpy as np
 from mavlink_sim import batch
 from mavlink_sim.experiments.grid import define_experiments
 from mavlink_sim.experiments.runner import make_chunks
-from mavlink_sim.experiments.trials import SimConfig, TrialSpec
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord, TrialSpec
 
 DEFAULT_PATH = Path("/tmp/speed_baseline/records.pkl")
 COMMITTED = Path(__file__).resolve().parent.parent / "docs" / "experiments"
+_PASS_COLUMNS = [name for name in TrialRecord.field_names()
+                 if name not in ("found_reading", "t_reading_s", "t_contact_reading_s")]
 CHUNK = 25  # trials per chunk, as the experiment runner hands them out
 PARTS = ("main", "tick", "ev", "solo")
 
@@ -60,9 +65,9 @@ _digests: list[tuple[tuple, str]] = []
 _plain_record = batch._record
 
 
-def _recording(sim, trial, status):
+def _recording(sim, trial, status, *args, **kwargs):
     """batch._record, also digesting the trial's final state."""
-    record = _plain_record(sim, trial, status)
+    record = _plain_record(sim, trial, status, *args, **kwargs)
     lanes = trial.lanes
     h = hashlib.sha256()
     for array in (sim.pos[lanes], sim.distance_m[lanes], sim.alive[lanes], sim.now[lanes]):
@@ -123,20 +128,35 @@ def collect() -> dict:
         for _, group in groupby(main_specs(), key=lambda s: (s.experiment, s.point)):
             group = list(group)
             for i in range(0, len(group), CHUNK):
-                main += batch.run_trials(group[i:i + CHUNK], SimConfig())
+                main += batch.run_trials(group[i:i + CHUNK], SimConfig(), until_reading=False)
         t1 = time.process_time()
         near = SimConfig(max_ticks=3000, source_radius_m=15.0)
-        tick = batch.run_trials(tick_specs(), near, per_tick=True)
-        event = batch.run_trials(tick_specs(), near)
-        solo = [r for spec in solo_specs() for r in batch.run_trials([spec], SimConfig())]
+        tick = batch.run_trials(tick_specs(), near, per_tick=True, until_reading=False)
+        event = batch.run_trials(tick_specs(), near, until_reading=False)
+        solo = [r for spec in solo_specs()
+                for r in batch.run_trials([spec], SimConfig(), until_reading=False)]
         t2 = time.process_time()
     finally:
         batch._record = _plain_record
+    # The default (flying on to a reading) must leave every "pass" column as it was.
+    flown_on = []
+    for _, group in groupby(main_specs(), key=lambda s: (s.experiment, s.point)):
+        group = list(group)
+        for i in range(0, len(group), CHUNK):
+            flown_on += batch.run_trials(group[i:i + CHUNK], SimConfig())
+    t3 = time.process_time()
+    moved = [(a.key, name) for a, b in zip(main, flown_on) for name in _PASS_COLUMNS
+             if not same(getattr(a, name), getattr(b, name))]
+    for key, name in moved[:20]:
+        print(f"DIFF flying on to a reading changed {key} {name}")
+    print(f"flown on to a reading: {len(flown_on)} trials in {t3 - t2:.1f} CPU-s, "
+          f"{len(moved)} pass columns changed; {sum(bool(r.found_reading) for r in flown_on)} "
+          f"found by a reading, {sum(r.found for r in flown_on)} by a pass", file=sys.stderr)
     print(f"ran {len(main)} trials in {t1 - t0:.1f} CPU-s, {2 * len(tick) + len(solo)} "
           f"others in {t2 - t1:.1f} CPU-s", file=sys.stderr)
     return {"main": [asdict(r) for r in main], "tick": [asdict(r) for r in tick],
             "ev": [asdict(r) for r in event], "solo": [asdict(r) for r in solo],
-            "extra": list(_digests)}
+            "extra": list(_digests), "moved": len(moved)}
 
 
 def same(a, b) -> bool:
@@ -173,6 +193,9 @@ def compare(base: dict, data: dict) -> int:
         diff += [a[0] for a in base["extra"][len(data["extra"]):]]
         print(f"state digests differ for {len(diff)} trials, e.g. {diff[:5]}")
         bad += 1
+    if data.get("moved"):
+        print(f"{data['moved']} pass columns changed by flying on to a reading")
+        bad += data["moved"]
     return bad
 
 

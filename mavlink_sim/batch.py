@@ -111,6 +111,12 @@ class _Trial:
     end_tick: int = -1
     end_reason: str = ""
     found: bool = False
+    # Both success definitions (see BatchSim): the tick a live drone first passed within
+    # the success radius, and what the trial looked like then (its record's columns of
+    # the "pass" definition); the tick a live drone first took a reading there.
+    pass_tick: int = -1
+    at_pass: dict | None = None
+    reading_tick: int = -1
     # Clearances (a trial alone in its simulator, event mode): lower bounds on the
     # horizontal distance from any point of any lane's plan (its hop, or where it
     # hovers) to the plume's maximum and to the plume's box, less the longest hops
@@ -149,11 +155,18 @@ class BatchSim:
         config: physics, limits and success radius.
         per_tick: step every tick with per-tick failure draws and success checks (the
             reference model; slow).
+        until_reading: keep flying a trial after a live drone has passed within the
+            success radius (the "pass" success: its state then is kept in
+            ``trial.at_pass``) until a live drone *takes a reading* within it (the
+            "reading" success, the paper's text), or the trial ends otherwise. False:
+            end at the pass, as the committed records were made.
     """
 
-    def __init__(self, config: SimConfig, *, per_tick: bool = False) -> None:
+    def __init__(self, config: SimConfig, *, per_tick: bool = False,
+                 until_reading: bool = False) -> None:
         self.config = config
         self.per_tick = per_tick
+        self.until_reading = until_reading
         self.body = PointMass(config.max_speed_m_s, config.max_accel_m_s2)
         self._trials: list[_Trial] = []
         self._groups: list[_Group] = []
@@ -248,6 +261,8 @@ class BatchSim:
         self.switching = np.zeros(n, dtype=bool)  # the queued tick ends the rate's span
         self.fail_ver = np.zeros(n, dtype=np.int64)
         self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # next failure candidate
+        self.passed = np.zeros(n, dtype=bool)  # the lane's trial has passed (until_reading)
+        self._any_passed = False
         for k, trial in enumerate(self._trials):
             lanes = trial.lanes
             self.trial_of[lanes] = k
@@ -346,8 +361,8 @@ class BatchSim:
                 lanes = lanes[ok]
             if kind == _SUCCESS:
                 trial = self._trials[self.trial_of[lanes[0]]]
-                if trial.running:
-                    self._end(trial, tick, "found")
+                if trial.running and trial.pass_tick < 0:
+                    self._pass(trial, tick)
             elif independent[0 if one_group else self.group_of[lanes[0]]]:
                 # Independent drones: gather the arrivals of the next few ticks and handle
                 # them in one call, each drone at its own tick. A success, or a failure of
@@ -386,8 +401,8 @@ class BatchSim:
                 if failed.any():
                     self._fail(lanes[failed], tick)
                 near = np.hypot(*(here[:, :2] - self.peak[lanes]).T) <= radius
-                if trial.running and (near & self.alive[lanes]).any():
-                    self._end(trial, tick, "found")
+                if trial.running and trial.pass_tick < 0 and (near & self.alive[lanes]).any():
+                    self._pass(trial, tick)
             while events and events[0][0] <= tick:
                 _, kind, _, lanes, versions, _ = heapq.heappop(events)
                 if kind != _ARRIVE:
@@ -467,6 +482,49 @@ class BatchSim:
         obs = Arrivals(t_s, self._vehicles(g, lanes), self.pos.take(lanes, axis=0))
         self._execute(g, g.strategy.handle(obs))
 
+    def _pass(self, trial: _Trial, tick: int) -> None:
+        """A live drone of ``trial`` lies within the success radius at ``tick``: keep what
+        the trial's record says under the "pass" definition, and end it there unless it
+        flies on to a reading (``until_reading``)."""
+        trial.pass_tick = tick
+        if not self.until_reading:
+            self._end(trial, tick, "found")
+            return
+        # What _end would leave: the hops in flight cut short at tick (their distance so
+        # far counted, in the same operations), a contact read after tick dropped.
+        lanes = trial.lanes
+        distance = self.distance_m[lanes].copy()
+        moving = self.moving[lanes] & self.alive[lanes]
+        if _count(moving):
+            lm = lanes[moving]
+            distance[moving] += self._along_hops(lm, np.full(len(lm), tick))[0]
+        trial.at_pass = dict(
+            contact_tick=trial.contact_tick if trial.contact_tick <= tick else -1,
+            drones_lost=int((~self.alive[lanes]).sum()),
+            distance_m=float(distance.sum()),
+            status=trial.strategy.status() if trial.strategy is not None else None,
+        )
+        self.passed[lanes] = True
+        self._any_passed = True
+
+    def _note_reading_success(self, lanes: np.ndarray, xy: np.ndarray,
+                              ticks: int | np.ndarray) -> None:
+        """End the trials (already passed) of which a live drone of ``lanes`` read within
+        the success radius of the maximum, at the tick of that reading."""
+        mine = self.passed[lanes]
+        if not _count(mine):
+            return
+        off = xy[mine] - self.peak.take(lanes[mine], axis=0)
+        near = np.hypot(off[:, 0], off[:, 1]) <= self.config.success_radius_m
+        if not _count(near):
+            return
+        t = np.broadcast_to(np.asarray(ticks), lanes.shape)[mine][near]
+        for lane, tick in zip(lanes[mine][near].tolist(), t.tolist()):
+            trial = self._trials[self.trial_of[lane]]
+            if trial.running:
+                trial.reading_tick = int(tick)
+                self._end(trial, int(tick), "found")
+
     def _end(self, trial: _Trial, tick: int, reason: str) -> None:
         self._running -= 1
         self._invalidations += 1
@@ -505,6 +563,8 @@ class BatchSim:
                     continue
                 tick = self._clock(g, lanes)
                 xy = self._position_at(lanes, tick)[:, :2]
+                if self._any_passed:
+                    self._note_reading_success(lanes, xy, tick)
                 if self._solo is not None and self._solo.box_clear_m > 0:
                     values = np.zeros(len(lanes))  # every drone is clear of the plume's box
                 else:
@@ -941,9 +1001,14 @@ _PLUMES = {False: NormalisedPlume((0.0, 0.0), 0.0, False), True: NormalisedPlume
 # ------------------------------------------------------------------ trials
 
 
-def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = False
-               ) -> list[TrialRecord]:
+def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = False,
+               until_reading: bool = True) -> list[TrialRecord]:
     """Run a chunk of trials; records in the order of ``specs``.
+
+    Every record has both success definitions (see :class:`TrialRecord`);
+    ``until_reading=False`` ends every trial at its pass, as the committed records were
+    made, and leaves the "reading" columns unknown (``found_reading = None``): the
+    reference that shows the "pass" columns do not depend on flying on.
 
     LoCUS trials run one simulator each; the MoBS trials of a chunk share one simulator
     and one vectorised strategy (their drones never interact). Every trial's randomness
@@ -953,11 +1018,13 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
     mobs = [k for k, spec in enumerate(specs) if spec.algorithm == "mobs"]
     for k, spec in enumerate(specs):
         if spec.algorithm == "locus":
-            sim = BatchSim(config, per_tick=per_tick)
+            # Alone in its simulator: flying on after the pass changes nothing before it.
+            sim = BatchSim(config, per_tick=per_tick, until_reading=until_reading)
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
             sim.run()
-            records[k] = _record(sim, trial, trial.strategy.status())
+            records[k] = (_record_at_pass(sim, trial) if until_reading
+                          else _record(sim, trial, trial.strategy.status(), unknown=True))
         elif spec.algorithm != "mobs":
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
@@ -967,8 +1034,19 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         sim.attach(strategy, trials)
         sim.run()
         status = strategy.status()  # one strategy flew them all: read it once
-        for k, trial in zip(mobs, trials):
-            records[k] = _record(sim, trial, status)
+        # MoBS trials share a simulator, where a trial flying on would change how the
+        # others' arrivals are batched (and so their distances): the trials that passed
+        # are flown again, together, on to a reading; the "pass" columns stay this run's.
+        passed = [j for j, t in enumerate(trials) if t.found and until_reading]
+        again: dict[int, _Trial] = {}
+        if passed:
+            sim2 = BatchSim(config, per_tick=per_tick, until_reading=True)
+            trials2 = _add_trials(sim2, [specs[mobs[j]] for j in passed], config)
+            sim2.attach(_mobs_strategy(config, trials2), trials2)
+            sim2.run()
+            again = dict(zip(passed, trials2))
+        for j, (k, trial) in enumerate(zip(mobs, trials)):
+            records[k] = _record(sim, trial, status, again.get(j), unknown=not until_reading)
     return records  # type: ignore[return-value]
 
 
@@ -1000,7 +1078,8 @@ def strategy_config(config: SimConfig, algorithm: str, healing: str = "heal") ->
     return StrategyConfig(
         algorithm,
         locus=LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
-                          altitude_m=config.altitude_m, healing=healing if algorithm == "locus" else "heal"),
+                          altitude_m=config.altitude_m, healing=healing if algorithm == "locus" else "heal",
+                          spiral=config.spiral),
         mobs=MobsConfig(altitude_m=config.altitude_m))
 
 
@@ -1010,7 +1089,12 @@ def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> Strategy:
     return build_strategy(strategy_config(config, "mobs"), streams, np.arange(n))
 
 
-def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus) -> TrialRecord:
+def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus,
+            reading: _Trial | None = None, *, unknown: bool = False) -> TrialRecord:
+    """The record of ``trial`` flown to its end under the "pass" definition (``status``:
+    its strategy's then), with the "reading" columns from ``reading``: the same trial
+    flown on to a reading (``until_reading``), or ``None`` when it never passed
+    (``unknown``: not flown on, the "reading" columns left unknown)."""
     spec = trial.spec
     lanes = trial.lanes
     return TrialRecord(
@@ -1025,4 +1109,41 @@ def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus) -> TrialRecord
         end_reason=trial.end_reason,
         source_x_m=float(trial.plume.source_xy_m[0]),
         source_y_m=float(trial.plume.source_xy_m[1]),
+        **({} if unknown else _reading_columns(trial if reading is None else reading)),
+    )
+
+
+def _reading_columns(trial: _Trial) -> dict:
+    """The "reading" columns of a trial flown with ``until_reading`` (or of one that
+    never passed, in either mode: then it never read within the radius either)."""
+    found = trial.reading_tick >= 0
+    contact = trial.contact_tick
+    return dict(
+        found_reading=found,
+        t_reading_s=trial.reading_tick * TICK_S if found else math.nan,
+        t_contact_reading_s=contact * TICK_S if contact >= 0 else math.nan,
+    )
+
+
+def _record_at_pass(sim: BatchSim, trial: _Trial) -> TrialRecord:
+    """The record of a trial flown with ``until_reading``: the "pass" columns from what
+    it was when it passed (as a run ending there writes them), the rest from its end."""
+    at = trial.at_pass
+    if at is None:  # never passed: both definitions end together
+        return _record(sim, trial, trial.strategy.status())
+    spec = trial.spec
+    status = at["status"]
+    return TrialRecord(
+        **{name: getattr(spec, name) for name in _SPEC_FIELDS},
+        found=True,
+        t_contact_s=at["contact_tick"] * TICK_S if at["contact_tick"] >= 0 else math.nan,
+        t_max_flux_s=trial.pass_tick * TICK_S,
+        drones_lost=at["drones_lost"],
+        heals=status.heals,
+        healing_s=status.healing_s,
+        distance_m=at["distance_m"],
+        end_reason="found",
+        source_x_m=float(trial.plume.source_xy_m[0]),
+        source_y_m=float(trial.plume.source_xy_m[1]),
+        **_reading_columns(trial),
     )

@@ -13,6 +13,18 @@ make a turn, successive arms are ``2 * pi * b = 2 * R_s`` apart and waypoint ``i
 ``i * R_s / 15`` from the centre. The spiral is a plain value; the caller keeps the index
 (LoCUS freezes it while following a gradient and resumes where it left off).
 
+*Blind spots and the golden shift.* 12 deg divides 360 deg, so every waypoint of the
+paper's spiral lies on one of 30 fixed rays from the centre: a narrow plume between two
+rays is never sampled, however far the spiral goes. :data:`SPIRAL_ANGLES` ``"golden"``
+turns each revolution ``k`` by a further ``k * 12 deg / phi`` (``phi`` the golden
+ratio): waypoint ``i`` lies at ``i * 12 deg + (i // 30) * 12 deg / phi`` and still at
+``i * R_s / 15`` from the centre, so the hops, the arm spacing and the number of
+waypoints to any radius are the paper's (one hop a turn, the first of a revolution, is
+turned a further 7.4 deg). The offsets ``k / phi mod 1`` of the revolutions are the
+golden-ratio Weyl sequence: every direction is approached ever closer, the widest gap
+between the rays of the first ``K`` revolutions shrinking like ``12 deg / K``. The default
+stays the paper's ``"12deg"``.
+
 **Golden spokes (MoBS).** Spoke ``k = 0, 1, ...`` leaves the centre at heading
 ``heading + k * 2 * pi / phi`` (``phi`` the golden ratio, a turn of about 222.5 deg, the
 same directions as the 137.5 deg golden angle walked the other way round). A spoke is
@@ -56,6 +68,7 @@ from missions.streams import RandomSource
 __all__ = [
     "AT_CENTRE_M",
     "GOLDEN_RATIO",
+    "SPIRAL_ANGLES",
     "SPIRAL_STEP_RAD",
     "SPOKE_TURN_RAD",
     "ArchimedeanSpiral",
@@ -65,6 +78,7 @@ __all__ = [
     "outward_directions",
     "random_directions",
     "spiral_radius_for",
+    "spiral_shift_rad",
     "spoke_headings_rad",
     "spoke_radii_m",
     "spoke_waypoints_m",
@@ -75,6 +89,9 @@ SPOKE_TURN_RAD = 2.0 * math.pi / GOLDEN_RATIO
 """Heading change from one MoBS spoke to the next, radians (about 222.5 deg)."""
 SPIRAL_STEP_RAD = 2.0 * math.pi / 30.0
 """Spiral angle between successive LoCUS waypoints, radians (12 deg)."""
+SPIRAL_ANGLES = ("12deg", "golden")
+"""The spiral's angle schedules: the paper's (every waypoint on one of 30 rays), or each
+revolution turned a further ``step / phi`` (no blind direction)."""
 AT_CENTRE_M = 1e-9
 """Positions this close to the centre have no outward direction, metres."""
 
@@ -109,29 +126,47 @@ def spiral_radius_for(full_levels: int, r_max_m: float) -> float:
 class ArchimedeanSpiral:
     """The LoCUS search spiral ``r = (R_s / pi) * phi`` about ``centre_m``.
 
-    Waypoint ``i`` (``i >= 1``; ``i = 0`` is the centre) lies at angle ``i * step_rad``.
+    Waypoint ``i`` (``i >= 1``; ``i = 0`` is the centre) lies ``b * i * step_rad`` from
+    the centre at angle ``i * step_rad + (i // per_turn) * shift_rad``, ``per_turn`` the
+    waypoints of a turn (``2 pi / step_rad``).
 
     Attributes:
         centre_m: spiral centre (the start point), local metres.
         r_s_m: spiral parameter ``R_s``, metres (> 0); arms are ``2 * R_s`` apart.
         step_rad: angle between successive waypoints, radians (> 0; default 12 deg).
+        shift_rad: further turn of each revolution, radians (default 0: the paper's
+            spiral); non-zero needs a ``step_rad`` that divides a turn.
     """
 
     centre_m: tuple[float, float]
     r_s_m: float
     step_rad: float = SPIRAL_STEP_RAD
+    shift_rad: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive("r_s_m", self.r_s_m)
         _check_positive("step_rad", self.step_rad)
+        if not math.isfinite(self.shift_rad):
+            raise ValueError(f"shift_rad must be finite, got {self.shift_rad!r}")
+        if self.shift_rad and abs(self.per_turn * self.step_rad - 2 * math.pi) > 1e-9:
+            raise ValueError("a per-revolution shift needs a step that divides a turn, got "
+                             f"{math.degrees(self.step_rad):g} deg")
 
     @classmethod
     def for_formation(
-        cls, centre_m: tuple[float, float], full_levels: int, r_max_m: float
+        cls, centre_m: tuple[float, float], full_levels: int, r_max_m: float,
+        angles: str = "12deg",
     ) -> ArchimedeanSpiral:
         """The spiral of a formation with ``full_levels`` filled levels and shell spacing
-        ``r_max_m`` (see :func:`spiral_radius_for`)."""
-        return cls(centre_m=centre_m, r_s_m=spiral_radius_for(full_levels, r_max_m))
+        ``r_max_m`` (see :func:`spiral_radius_for`); ``angles`` one of
+        :data:`SPIRAL_ANGLES`."""
+        return cls(centre_m=centre_m, r_s_m=spiral_radius_for(full_levels, r_max_m),
+                   shift_rad=spiral_shift_rad(angles))
+
+    @property
+    def per_turn(self) -> int:
+        """Waypoints of one turn, ``round(2 pi / step_rad)`` (30)."""
+        return max(1, round(2 * math.pi / self.step_rad))
 
     @property
     def b_m_per_rad(self) -> float:
@@ -145,18 +180,22 @@ class ArchimedeanSpiral:
 
     def angle_rad(self, i: int) -> float:
         """Spiral angle of waypoint ``i`` (not wrapped), radians."""
+        if self.shift_rad:
+            return i * self.step_rad + (i // self.per_turn) * self.shift_rad
         return i * self.step_rad
 
     def radius_m(self, i: int) -> float:
         """Distance of waypoint ``i`` from the centre, metres."""
-        return self.b_m_per_rad * self.angle_rad(i)
+        return self.b_m_per_rad * (i * self.step_rad)
 
     def point(self, i: int) -> tuple[float, float]:
         """Waypoint ``i >= 0``, local metres."""
         if i < 0:
             raise ValueError(f"spiral index must be >= 0, got {i}")
-        phi_rad = self.angle_rad(i)
+        phi_rad = i * self.step_rad
         r_m = self.b_m_per_rad * phi_rad
+        if self.shift_rad:
+            phi_rad += (i // self.per_turn) * self.shift_rad
         return (
             self.centre_m[0] + r_m * math.cos(phi_rad),
             self.centre_m[1] + r_m * math.sin(phi_rad),
@@ -166,8 +205,11 @@ class ArchimedeanSpiral:
         """Waypoints ``i_start .. i_start + count - 1``, shape ``(count, 2)``, local metres."""
         if i_start < 0 or count < 0:
             raise ValueError(f"need i_start >= 0 and count >= 0, got {i_start}, {count}")
-        phi_rad = np.arange(i_start, i_start + count) * self.step_rad
+        index = np.arange(i_start, i_start + count)
+        phi_rad = index * self.step_rad
         r_m = self.b_m_per_rad * phi_rad
+        if self.shift_rad:
+            phi_rad = phi_rad + (index // self.per_turn) * self.shift_rad
         return np.column_stack(
             (self.centre_m[0] + r_m * np.cos(phi_rad), self.centre_m[1] + r_m * np.sin(phi_rad))
         )
@@ -183,6 +225,20 @@ class ArchimedeanSpiral:
             return 0
         per_waypoint_m = self.b_m_per_rad * self.step_rad
         return math.ceil(radius_m / per_waypoint_m * (1.0 - _COUNT_EPSILON))
+
+
+def spiral_shift_rad(angles: str, step_rad: float = SPIRAL_STEP_RAD) -> float:
+    """The per-revolution shift of an angle schedule of :data:`SPIRAL_ANGLES`, radians:
+    0 for ``"12deg"``, ``step_rad / phi`` for ``"golden"``.
+
+    Raises:
+        ValueError: for another name.
+    """
+    if angles == "12deg":
+        return 0.0
+    if angles == "golden":
+        return step_rad / GOLDEN_RATIO
+    raise ValueError(f"spiral angles must be one of {', '.join(SPIRAL_ANGLES)}, got {angles!r}")
 
 
 # ----------------------------------------------------------------- golden spokes

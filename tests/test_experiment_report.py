@@ -3,18 +3,26 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import numpy as np
 import pytest
 from support.trials import fake_trials
 
 from mavlink_sim.experiments.figures import FIGURE_FILES, write_figures
 from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
 from mavlink_sim.experiments.report import (
+    CUTOFFS,
+    DEPENDS_ON_COUNTING,
+    DEPENDS_ON_CUTOFF,
+    NO_READING,
     NOT_ENOUGH,
     NOT_SUPPORTED,
     SUPPORTED,
     PointSummary,
     TimeStats,
+    as_reading,
+    bootstrap_difference,
     check_claims,
     render_report,
     success_onset,
@@ -111,13 +119,19 @@ def test_c4_needs_lower_sd_everywhere():
     assert sum("(fails)" in e for e in c4.evidence) == 1
 
 
-def failure_records(experiment: str, onsets: dict[str, float], field: str = "p_f"):
-    """20 trials per point; each variant succeeds 20/20 below its onset, 10/20 from it."""
+def failure_records(experiment: str, onsets: dict[str, float], field: str = "p_f",
+                    soft: dict[str, float] | None = None):
+    """20 trials per point; each variant succeeds 20/20 below its onset, 5/20 from it
+    (below every cut-off). ``soft``: variants that from that p on succeed 14/20 (70 %:
+    failing at the 75 and 90 % cut-offs but not at 50 %)."""
     records = []
+    soft = soft or {}
     for p in parse_probabilities("1e-1..1e-6"):
         for label, onset in onsets.items():
             for k in range(20):
-                ok = p < onset or k % 2 == 0
+                ok = p < onset or k % 4 == 0
+                if label in soft and soft[label] <= p < onset:
+                    ok = k < 14
                 records.append(rec(experiment, label, 20, found=ok, trial=k, **{field: p}))
     return records
 
@@ -133,7 +147,8 @@ def test_c5_onsets_in_the_paper_bands():
     paper_like = {"LoCUS-heal": 5e-4, "MoBS": 2e-4, "LoCUS-freeze": 1e-5, "LoCUS-none": 1e-2}
     c5 = claim(failure_records("exp3", paper_like), "C5")
     assert c5.verdict == SUPPORTED  # LoCUS-none is reported, not judged
-    assert any(e.startswith("LoCUS-none: onset 0.01") and "not judged" in e for e in c5.evidence)
+    assert any(e.startswith("cut-off 90%, LoCUS-none: onset 0.01") and "not judged" in e
+               for e in c5.evidence)
     late_freeze = {**paper_like, "LoCUS-freeze": 1e-3}
     assert claim(failure_records("exp3", late_freeze), "C5").verdict == NOT_SUPPORTED
     never = {**paper_like, "MoBS": 2.0}
@@ -141,6 +156,24 @@ def test_c5_onsets_in_the_paper_bands():
     narrow = [r for r in failure_records("exp3", paper_like) if r.p_f >= 1e-2]
     assert claim(narrow, "C5").verdict == NOT_ENOUGH  # fails at the smallest p tested
     assert claim(failure_records("exp3", {"MoBS": 2e-4}), "C5").verdict == NOT_ENOUGH
+
+
+def test_an_onset_verdict_that_changes_with_the_cut_off_says_so():
+    paper_like = {"LoCUS-heal": 5e-4, "MoBS": 2e-4, "LoCUS-freeze": 1e-5, "LoCUS-none": 1e-2}
+    # From 2e-6 LoCUS-freeze succeeds 70 %: at 90 % and 75 % it fails from 2e-6 (outside
+    # "about 1e-5"), at 50 % from 1e-5 (inside).
+    records = failure_records("exp3", paper_like, soft={"LoCUS-freeze": 2e-6})
+    c5 = claim(records, "C5")
+    assert c5.verdict == DEPENDS_ON_CUTOFF
+    assert "cut-off 50%: supported" in c5.evidence
+    assert "cut-off 75%: not supported" in c5.evidence
+    assert "cut-off 90%: not supported" in c5.evidence
+    assert any(e.startswith("cut-off 50%, LoCUS-freeze: onset 1e-05") for e in c5.evidence)
+    assert any(e.startswith("cut-off 90%, LoCUS-freeze: onset 2e-06") for e in c5.evidence)
+    for cutoff in CUTOFFS:  # every onset at every cut-off
+        assert sum(e.startswith(f"cut-off {cutoff:.0%}, ") for e in c5.evidence) == 4
+    text = render_report(define_experiments(["exp3"]), records)
+    assert f"| C5 | {DEPENDS_ON_CUTOFF} |" in text
 
 
 def test_c6_uses_in_plume_failures():
@@ -169,11 +202,82 @@ def test_report_has_tables_definitions_and_verdicts():
     assert text.count("Check: ") == 6 and "found trials only" in text
     for exp in exps:
         assert f"### {exp.title}" in text
-    rows = [line for line in text.splitlines() if line.startswith("| ") and "LoCUS-freeze" in line]
+    rows = [line for line in text.splitlines()
+            if line.startswith("| ") and "LoCUS-freeze" in line and "| 20 |" in line]
     assert len(rows) == 2 * 28  # exp3 and exp4: 28 probabilities each
     verdicts = {line.split(" | ")[1] for line in text.splitlines() if line.startswith("| C")}
     assert len([line for line in text.splitlines() if line.startswith("| C")]) == 6
-    assert verdicts <= {SUPPORTED, NOT_SUPPORTED, NOT_ENOUGH}
+    assert verdicts <= {SUPPORTED, NOT_SUPPORTED, NOT_ENOUGH, DEPENDS_ON_CUTOFF,
+                        DEPENDS_ON_COUNTING}
+    # The fake records have no reading columns: the report says so, plainly.
+    assert "lack the reading columns" in text
+    assert text.count(f"Under the reading definition: {NO_READING}.") == 6
+    assert "contact median (fly-throughs left out)" in text
+    assert text.count("Success definition: pass") == 6
+
+
+def reading(r: TrialRecord, *, found: bool, t_s: float, contact_s: float) -> TrialRecord:
+    return replace(r, found_reading=found, t_reading_s=t_s if found else math.nan,
+                   t_contact_reading_s=contact_s)
+
+
+def test_fly_throughs_are_counted_in_the_tables_and_both_ways_in_c2():
+    records = []
+    for n in (10, 20):
+        # MoBS's contacts are faster with LoCUS's fly-through (a pass at 0.5 min before
+        # any contact) left out, slower with it counted at its pass time.
+        records += times("exp1", "MoBS", n, "smooth", [20, 20], [5, 6])
+        records += times("exp1", "LoCUS-heal", n, "smooth", [20, 20, 20], [7, 8, 0])
+    flown = [replace(r, t_contact_s=math.nan, t_max_flux_s=30.0)
+             if r.algorithm == "locus" and r.trial == 2 else r for r in records]
+    c2 = claim(flown, "C2")
+    assert c2.verdict == DEPENDS_ON_COUNTING
+    assert any(e.startswith("fly-throughs left out, N = 10: mean contact MoBS 5.50 min "
+                            "(n = 2), LoCUS 7.50 min (n = 2)") for e in c2.evidence)
+    assert any(e.startswith("fly-throughs counted at their pass time, N = 10: mean contact "
+                            "MoBS 5.50 min (n = 2), LoCUS 5.17 min (n = 3)")
+               for e in c2.evidence)
+    summary = PointSummary.of([r for r in flown if r.algorithm == "locus" and r.n_drones == 10])
+    assert (summary.found, summary.fly_through, summary.contact.n) == (3, 1, 2)
+    exps = define_experiments(["exp1"], sizes=(10, 20), trials=3)
+    rows = [line for line in render_report(exps, flown).splitlines()
+            if line.startswith("| exp1 | LoCUS-heal |")]
+    assert rows == ["| exp1 | LoCUS-heal | 6 | 6 | 2 | n/a |"]  # trials, found, fly-throughs
+
+
+def test_claims_under_the_reading_definition():
+    locus = times("exp1", "LoCUS-heal", 5, "smooth", [10, 11, 12])
+    mobs = times("exp1", "MoBS", 5, "smooth", [5, 20, 35])
+    # Under the reading definition LoCUS reads within 1 m only much later.
+    records = ([reading(r, found=True, t_s=r.t_max_flux_s + 3600, contact_s=r.t_contact_s)
+                for r in locus]
+               + [reading(r, found=True, t_s=r.t_max_flux_s, contact_s=r.t_contact_s)
+                  for r in mobs])
+    c1 = claim(records, "C1")
+    assert c1.verdict == SUPPORTED and c1.reading_verdict == NOT_SUPPORTED
+    assert any("mean: LoCUS 71.00 min, MoBS 20.00 min" in e for e in c1.reading_evidence)
+    view = as_reading(records)
+    assert [r.t_max_flux_s for r in view[:3]] == [4200.0, 4260.0, 4320.0]
+    text = render_report(define_experiments(["exp1"], sizes=(5,), trials=3), records)
+    assert "All 6 records have the reading columns." in text
+    assert f"| C1 | {SUPPORTED} | {NOT_SUPPORTED} |" in text
+
+
+def test_bootstrap_interval_is_seeded_and_covers_the_difference():
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(10.0, 2.0, 200), rng.normal(12.0, 2.0, 150)
+    diff, low, high = bootstrap_difference(a, b)
+    assert diff == pytest.approx(a.mean() - b.mean())
+    assert low < diff < high < 0  # two clearly different means: 0 is outside
+    assert bootstrap_difference(a, b) == (diff, low, high)  # the same numbers every time
+    assert high - low == pytest.approx(2 * 1.96 * math.sqrt(4 / 200 + 4 / 150), rel=0.15)
+    d_sd, lo_sd, hi_sd = bootstrap_difference(a, a + 0.0, "sd")
+    assert d_sd == 0.0 and lo_sd < 0 < hi_sd
+    assert all(math.isnan(x) for x in bootstrap_difference([1.0], b))
+    c1 = claim(times("exp1", "LoCUS-heal", 5, "smooth", [10, 11, 12])
+               + times("exp1", "MoBS", 5, "smooth", [5, 20, 35]), "C1")
+    assert any(e.startswith("mean difference LoCUS - MoBS: -9.00 min, 95 % bootstrap "
+                            "interval") and "includes 0" in e for e in c1.evidence)
 
 
 def test_report_of_nothing_does_not_crash():

@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from missions.search import (
+    GOLDEN_RATIO,
+    SPIRAL_STEP_RAD,
     ArchimedeanSpiral,
     GoldenSpokes,
     end_of_spoke,
@@ -18,6 +20,7 @@ from missions.search import (
     outward_directions,
     random_directions,
     spiral_radius_for,
+    spiral_shift_rad,
     spoke_headings_rad,
     spoke_waypoints_m,
 )
@@ -305,3 +308,86 @@ def test_outward_directions() -> None:
     np.testing.assert_allclose(direction[0], (0.6, 0.8))
     assert np.isnan(direction[1]).all()  # at the centre: none
     np.testing.assert_allclose(direction[2], (-1.0, 0.0))
+
+
+# --- the golden-shifted spiral: no blind direction -----------------------------------------
+
+
+def _max_gap_deg(spiral: ArchimedeanSpiral, n_waypoints: int) -> float:
+    """The widest angular gap, degrees, between the directions of waypoints 1..n."""
+    angles = np.sort(np.degrees(np.mod([spiral.angle_rad(i) for i in range(1, n_waypoints + 1)],
+                                       2 * math.pi)))
+    gaps = np.diff(np.concatenate((angles, [angles[0] + 360.0])))
+    return float(gaps.max())
+
+
+def test_the_paper_spiral_has_30_rays_whatever_its_length() -> None:
+    paper = ArchimedeanSpiral((0.0, 0.0), 15.0)
+    assert _max_gap_deg(paper, 30) == pytest.approx(12.0)
+    assert _max_gap_deg(paper, 3000) == pytest.approx(12.0)  # the blind spots stay
+
+
+def test_golden_spiral_gaps_shrink_with_waypoints() -> None:
+    golden = ArchimedeanSpiral.for_formation((0.0, 0.0), 3, 3.0, "golden")
+    paper = ArchimedeanSpiral.for_formation((0.0, 0.0), 3, 3.0)
+    assert np.array_equal(golden.points(0, 30), paper.points(0, 30))  # the first turn's
+    gaps = [_max_gap_deg(golden, 30 * k) for k in (2, 3, 5, 10, 30, 100)]
+    assert all(b <= a + 1e-9 for a, b in zip(gaps, gaps[1:]))  # never wider
+    assert gaps[2] < 12.0 / 2  # 5 turns: below half a ray gap
+    assert gaps[3] < 12.0 / 4  # 10 turns: below a quarter
+    assert gaps[-1] < 12.0 / 30  # 100 turns: every direction within 0.2 deg of a waypoint
+
+
+@given(direction_deg=st.floats(0.0, 360.0, exclude_max=True))
+def test_golden_spiral_comes_near_every_direction(direction_deg: float) -> None:
+    golden = ArchimedeanSpiral((0.0, 0.0), 15.0, shift_rad=spiral_shift_rad("golden"))
+    xy = golden.points(1, 3000)
+    heading = np.degrees(np.arctan2(xy[:, 1], xy[:, 0]))
+    off = np.abs(_wrapped(heading - direction_deg))
+    assert off.min() < 0.25  # the paper's spiral misses by up to 6 deg
+
+
+def _wrapped(angle_deg: np.ndarray) -> np.ndarray:
+    return (angle_deg + 180) % 360 - 180
+
+
+@given(i=st.integers(1, 10_000), r_s_m=st.floats(1.0, 100.0))
+def test_golden_spiral_keeps_the_papers_radii_and_hops(i: int, r_s_m: float) -> None:
+    paper = ArchimedeanSpiral((0.0, 0.0), r_s_m)
+    golden = ArchimedeanSpiral((0.0, 0.0), r_s_m, shift_rad=spiral_shift_rad("golden"))
+    assert math.hypot(*golden.point(i)) == pytest.approx(paper.radius_m(i), rel=1e-9)
+    assert golden.radius_m(i) == paper.radius_m(i)
+    assert golden.waypoints_to_radius(paper.radius_m(i)) == paper.waypoints_to_radius(
+        paper.radius_m(i))
+    # The angle from one waypoint to the next is 12 deg, and 12 deg * (1 + 1/phi) where a
+    # revolution starts.
+    step = golden.angle_rad(i) - golden.angle_rad(i - 1)
+    expected = SPIRAL_STEP_RAD * (1 + 1 / GOLDEN_RATIO) if i % 30 == 0 else SPIRAL_STEP_RAD
+    assert step == pytest.approx(expected)
+
+
+def test_golden_points_equal_scalar_points() -> None:
+    golden = ArchimedeanSpiral((3.0, -2.0), 9.0, shift_rad=spiral_shift_rad("golden"))
+    xy = golden.points(0, 200)
+    assert np.allclose(xy, [golden.point(i) for i in range(200)], rtol=0, atol=1e-9)
+
+
+def test_the_default_spiral_is_the_papers_bit_for_bit() -> None:
+    plain = ArchimedeanSpiral((1.0, 2.0), 15.0)
+    named = ArchimedeanSpiral.for_formation((1.0, 2.0), 3, 3.0, "12deg")
+    assert named == ArchimedeanSpiral((1.0, 2.0), 15.0, shift_rad=0.0)
+    for i in (0, 1, 29, 30, 31, 777):
+        phi = i * SPIRAL_STEP_RAD
+        r = (15.0 / math.pi) * phi
+        assert plain.point(i) == named.point(i) == (1.0 + r * math.cos(phi), 2.0 + r * math.sin(phi))
+
+
+def test_unknown_spiral_angles_and_bad_shifts_are_refused() -> None:
+    with pytest.raises(ValueError, match="12deg, golden"):
+        spiral_shift_rad("fibonacci")
+    with pytest.raises(ValueError, match="divides a turn"):
+        ArchimedeanSpiral((0.0, 0.0), 15.0, step_rad=math.radians(7.0), shift_rad=0.1)
+    from missions.locus.survey import LocusConfig
+
+    with pytest.raises(ValueError, match="spiral angles"):
+        LocusConfig(spiral="spokes")

@@ -28,6 +28,7 @@ from mavlink_sim.experiments.grid import (
 from mavlink_sim.experiments.runner import DEFAULT_TRIAL_FN, ExperimentRun, RunnerError
 from mavlink_sim.experiments.store import StoreError, read_records
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
+from missions.search import SPIRAL_ANGLES
 
 __all__ = ["add_parser", "run"]
 
@@ -75,6 +76,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"LoCUS shell spacing, m (default {defaults.r_max_m:g})")
     p.add_argument("--max-ticks", type=int, default=defaults.max_ticks, metavar="T",
                    help=f"trial time limit in ticks of 1/16 s (default {defaults.max_ticks})")
+    p.add_argument("--spiral", choices=SPIRAL_ANGLES, default=defaults.spiral,
+                   help="LoCUS search spiral: 12deg, the paper's (every waypoint on one of 30 "
+                        "rays), or golden (each revolution turned a further 12/phi deg: no "
+                        f"blind direction, same hops) (default {defaults.spiral})")
     # Test hook: another trial function, "module:function" (not part of the interface).
     p.add_argument("--trial-fn", default=DEFAULT_TRIAL_FN, help=argparse.SUPPRESS)
     p.set_defaults(run=run)
@@ -94,7 +99,8 @@ def _sim_config(args: argparse.Namespace, sizes: list[int]) -> SimConfig:
     if not 1 <= args.max_ticks <= MAX_TICKS:
         raise UsageError(f"--max-ticks must be in 1..{MAX_TICKS} (10^7 ticks of 1/16 s are "
                          f"7.2 simulated days, ten times the paper's limit), got {args.max_ticks}")
-    return SimConfig(r_min_m=args.r_min, r_max_m=args.r_max, max_ticks=args.max_ticks)
+    return SimConfig(r_min_m=args.r_min, r_max_m=args.r_max, max_ticks=args.max_ticks,
+                     spiral=args.spiral)
 
 
 def _check_out(path: str) -> None:
@@ -127,6 +133,8 @@ def _command(args: argparse.Namespace, names: list[str]) -> str:
                           ("--r-max", f"{args.r_max:g}"), ("--max-ticks", args.max_ticks)):
         if value is not None:
             words += [option, str(value)]
+    if args.spiral != SimConfig().spiral:
+        words += ["--spiral", args.spiral]
     if args.trial_fn != DEFAULT_TRIAL_FN:
         words += ["--trial-fn", args.trial_fn]
     return shlex.join([*words, "--out", args.out])

@@ -5,6 +5,21 @@ deviation with n - 1, longest) use found trials only, since a trial that never f
 maximum has no time to max flux; success counts use every trial. Absolute times depend on
 the speed model (see ``LOCUS_SPEC.md``), so the claims are checked as orderings and bands,
 never against the paper's minutes.
+
+Two success definitions (see :class:`~mavlink_sim.experiments.trials.TrialRecord`):
+*pass*, a live drone came within the success radius (checked continuously: the committed
+records' definition), and *reading*, a live drone took a reading there (the paper's
+text). Every claim is checked under *pass*, and under *reading* as well where the records
+have its columns (:func:`as_reading` turns records into their *reading* view). A pass
+before any plume contact is a *fly-through*: its time to contact is NaN, and contact
+statistics leave it out (the tables say so, and count them).
+
+Robustness: the onset claims (C5, C6) are checked at the cut-offs 50, 75 and 90 % of
+successes; a verdict that changes with the cut-off is reported as
+:data:`DEPENDS_ON_CUTOFF`. The timing claims give a bootstrap interval of each difference
+(:func:`bootstrap_difference`, a seeded ``numpy`` Generator, so the report is
+reproducible); C2 is checked with the fly-throughs left out and counted at their pass
+time, and a verdict that changes with that is :data:`DEPENDS_ON_COUNTING`.
 """
 
 from __future__ import annotations
@@ -12,15 +27,23 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mavlink_sim.experiments.grid import Experiment, label_of
 from mavlink_sim.experiments.trials import TrialRecord
 
 __all__ = [
+    "CUTOFFS",
+    "DEPENDS_ON_COUNTING",
+    "DEPENDS_ON_CUTOFF",
     "Claim",
+    "as_reading",
+    "bootstrap_difference",
+    "has_reading",
     "PointSummary",
     "TimeStats",
     "check_claims",
@@ -33,7 +56,17 @@ __all__ = [
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
 NOT_ENOUGH = "not enough data"
+DEPENDS_ON_CUTOFF = "depends on the cut-off"
+DEPENDS_ON_COUNTING = "depends on how fly-throughs are counted"
+NO_READING = "no data: these records lack the reading columns"
 SUCCESS_FRACTION = 0.9  # C5/C6: a variant "fails" at p when fewer than 90 % of trials succeed
+CUTOFFS = (0.5, 0.75, 0.9)  # C5/C6: the cut-offs every onset verdict is checked at
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 2024  # every interval draws from a fresh Generator of this seed
+PASS_TEXT = ("pass: a live drone came within the success radius of the maximum (checked "
+             "continuously, mid-hop included)")
+READING_TEXT = ("reading: a live drone took a reading within the success radius of the "
+                "maximum (the paper's text)")
 PAPER_MOBS_LONGEST_MIN = {5: 344, 10: 124, 20: 31}  # C3: the paper's MoBS outliers, perturbed
 HALF_DECADE = 10 ** 0.5
 
@@ -66,16 +99,87 @@ class PointSummary:
     found: int
     contact: TimeStats
     max_flux: TimeStats
+    fly_through: int = 0
+    """Found trials (pass) without a contact before the pass: left out of ``contact``."""
+    found_reading: int | None = None
+    """Trials found under the reading definition (None: the records lack the column)."""
+    reading: TimeStats = TimeStats(0, math.nan, math.nan, math.nan, math.nan)
+    """Time to the reading within the success radius, trials found by reading."""
 
     @classmethod
     def of(cls, records: Sequence[TrialRecord]) -> PointSummary:
         found = [r for r in records if r.found]
+        known = has_reading(records)
         return cls(
             trials=len(records),
             found=len(found),
             contact=TimeStats.of(r.t_contact_s for r in found),
             max_flux=TimeStats.of(r.t_max_flux_s for r in found),
+            fly_through=sum(math.isnan(r.t_contact_s) for r in found),
+            found_reading=sum(bool(r.found_reading) for r in records) if known else None,
+            reading=TimeStats.of(r.t_reading_s for r in records if r.found_reading),
         )
+
+
+def has_reading(records: Sequence[TrialRecord]) -> bool:
+    """Every record has the reading columns (there is at least one record)."""
+    return bool(records) and all(r.found_reading is not None for r in records)
+
+
+def as_reading(records: Iterable[TrialRecord]) -> list[TrialRecord]:
+    """The records as the reading definition sees them: found, time to max flux and time
+    to contact are ``found_reading``, ``t_reading_s`` and ``t_contact_reading_s``."""
+    return [replace(r, found=bool(r.found_reading), t_max_flux_s=r.t_reading_s,
+                    t_contact_s=r.t_contact_reading_s) for r in records]
+
+
+def flythroughs_at_pass(records: Iterable[TrialRecord]) -> list[TrialRecord]:
+    """The records with each fly-through's time to contact set to its pass time (it was
+    in the plume then, at the latest)."""
+    return [replace(r, t_contact_s=r.t_max_flux_s)
+            if r.found and math.isnan(r.t_contact_s) else r for r in records]
+
+
+def bootstrap_difference(a: Sequence[float], b: Sequence[float],
+                         statistic: Callable[[np.ndarray], np.ndarray] | str = "mean",
+                         *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+                         level: float = 0.95) -> tuple[float, float, float]:
+    """``statistic(a) - statistic(b)`` and its percentile bootstrap interval.
+
+    Each sample is resampled with replacement on its own (``resamples`` times, from
+    ``numpy.random.default_rng(seed)``: the same numbers give the same interval).
+    ``statistic`` is ``"mean"``, ``"sd"`` (n - 1) or a function of a 2-D array's rows.
+
+    Returns:
+        ``(difference, low, high)``; NaN when a sample has fewer than 2 values.
+    """
+    a = np.asarray([x for x in a if not math.isnan(x)], dtype=float)
+    b = np.asarray([x for x in b if not math.isnan(x)], dtype=float)
+    if len(a) < 2 or len(b) < 2:
+        return math.nan, math.nan, math.nan
+    if statistic == "mean":
+        def stat(x): return x.mean(axis=-1)
+    elif statistic == "sd":
+        def stat(x): return x.std(axis=-1, ddof=1)
+    else:
+        stat = statistic  # type: ignore[assignment]
+    rng = np.random.default_rng(seed)
+    ra = a[rng.integers(0, len(a), size=(resamples, len(a)))]
+    rb = b[rng.integers(0, len(b), size=(resamples, len(b)))]
+    diffs = stat(ra) - stat(rb)
+    tail = (1.0 - level) / 2 * 100
+    low, high = np.percentile(diffs, [tail, 100 - tail])
+    return float(stat(a[None])[0] - stat(b[None])[0]), float(low), float(high)
+
+
+def _interval(what: str, a: Sequence[float], b: Sequence[float], statistic: str) -> str:
+    diff, low, high = bootstrap_difference(a, b, statistic)
+    if math.isnan(diff):
+        return f"{what}: too few found trials for a bootstrap interval"
+    side = ("includes 0" if low <= 0 <= high else "excludes 0")
+    return (f"{what}: {diff / 60:+.2f} min, 95 % bootstrap interval {low / 60:+.2f} .. "
+            f"{high / 60:+.2f} min ({side}; {BOOTSTRAP_RESAMPLES} resamples, seed "
+            f"{BOOTSTRAP_SEED})")
 
 
 def _label(record: TrialRecord) -> str:
@@ -109,6 +213,11 @@ class Claim:
     definition: str
     verdict: str = NOT_ENOUGH
     evidence: list[str] = field(default_factory=list)
+    success: str = PASS_TEXT
+    """The success definition ``verdict`` and ``evidence`` use."""
+    reading_verdict: str = NO_READING
+    """The verdict under the reading definition (where the records have its columns)."""
+    reading_evidence: list[str] = field(default_factory=list)
 
 
 def _min(seconds: float) -> str:
@@ -135,6 +244,17 @@ def _pair(records: list[TrialRecord], plume: str, n: int) -> tuple[PointSummary,
     return locus, mobs
 
 
+def _pair_times(records: list[TrialRecord], plume: str, n: int, what: str
+                ) -> tuple[list[float], list[float]]:
+    """The times ``what`` of the found LoCUS-heal and MoBS trials of :func:`_pair`."""
+    out = []
+    for label in ("LoCUS-heal", "MoBS"):
+        group = select(records, ("exp1", "exp2"), plume=plume, n_drones=n, label=label,
+                       p_f=0.0, p_p=0.0)
+        out.append([getattr(r, what) for r in group if r.found])
+    return out[0], out[1]
+
+
 def _less(a: float, b: float) -> bool | None:
     return None if math.isnan(a) or math.isnan(b) else a < b
 
@@ -155,10 +275,13 @@ def _check_c1(records: list[TrialRecord]) -> Claim:
     if locus.found < 2 or mobs.found < 2:
         claim.evidence.append(f"found trials: LoCUS {locus.found}, MoBS {mobs.found}")
         return _conclude(claim, [None])
+    a, b = _pair_times(records, "smooth", 5, "t_max_flux_s")
     claim.evidence += [
         f"mean: LoCUS {_min(locus.max_flux.mean_s)}, MoBS {_min(mobs.max_flux.mean_s)}",
         f"sd: LoCUS {_min(locus.max_flux.sd_s)}, MoBS {_min(mobs.max_flux.sd_s)}",
         f"found: LoCUS {locus.found}/{locus.trials}, MoBS {mobs.found}/{mobs.trials}",
+        _interval("mean difference LoCUS - MoBS", a, b, "mean"),
+        _interval("sd difference LoCUS - MoBS", a, b, "sd"),
     ]
     return _conclude(claim, [_less(locus.max_flux.mean_s, mobs.max_flux.mean_s),
                              _less(locus.max_flux.sd_s, mobs.max_flux.sd_s)])
@@ -169,18 +292,31 @@ def _check_c2(records: list[TrialRecord]) -> Claim:
         "C2", "Smooth plume, N = 10 and 20: MoBS reaches first plume contact faster on average.",
         "On the smooth plume without failures, MoBS's mean time to first contact is below "
         "LoCUS-heal's at each of N = 10 and N = 20 that has found trials of both (at least "
-        "one of the two sizes is needed).",
+        "one of the two sizes is needed). Checked twice: with the fly-throughs (found "
+        "trials without a contact before the pass) left out, and with each counted at its "
+        "pass time; a verdict that differs between the two is reported as "
+        f"\"{DEPENDS_ON_COUNTING}\".",
     )
-    outcomes: list[bool | None] = []
-    for n in (10, 20):
-        locus, mobs = _pair(records, "smooth", n)
-        if not (locus.found and mobs.found):
-            claim.evidence.append(f"N = {n}: no data")
-            continue
-        claim.evidence.append(f"N = {n}: mean contact MoBS {_min(mobs.contact.mean_s)}, "
-                              f"LoCUS {_min(locus.contact.mean_s)}")
-        outcomes.append(_less(mobs.contact.mean_s, locus.contact.mean_s))
-    return _conclude(claim, outcomes)
+    verdicts = []
+    for counting, group in (("fly-throughs left out", records),
+                            ("fly-throughs counted at their pass time",
+                             flythroughs_at_pass(records))):
+        outcomes: list[bool | None] = []
+        for n in (10, 20):
+            locus, mobs = _pair(group, "smooth", n)
+            if not (locus.contact.n and mobs.contact.n):
+                claim.evidence.append(f"{counting}, N = {n}: no data")
+                continue
+            a, b = _pair_times(group, "smooth", n, "t_contact_s")
+            claim.evidence.append(
+                f"{counting}, N = {n}: mean contact MoBS {_min(mobs.contact.mean_s)} "
+                f"(n = {mobs.contact.n}), LoCUS {_min(locus.contact.mean_s)} "
+                f"(n = {locus.contact.n}); "
+                + _interval("difference MoBS - LoCUS", b, a, "mean"))
+            outcomes.append(_less(mobs.contact.mean_s, locus.contact.mean_s))
+        verdicts.append(_conclude(Claim("", "", ""), outcomes).verdict)
+    claim.verdict = verdicts[0] if verdicts[0] == verdicts[1] else DEPENDS_ON_COUNTING
+    return claim
 
 
 def _check_c3(records: list[TrialRecord]) -> Claim:
@@ -200,7 +336,9 @@ def _check_c3(records: list[TrialRecord]) -> Claim:
             f"N = {n}: mean LoCUS {_min(locus.max_flux.mean_s)}, MoBS "
             f"{_min(mobs.max_flux.mean_s)}; longest LoCUS {_min(locus.max_flux.max_s)}, MoBS "
             f"{_min(mobs.max_flux.max_s)}" + (f" (paper's MoBS: {paper} min)" if paper else "")
-            + f"; found LoCUS {locus.found}/{locus.trials}, MoBS {mobs.found}/{mobs.trials}"
+            + f"; found LoCUS {locus.found}/{locus.trials}, MoBS {mobs.found}/{mobs.trials}; "
+            + _interval("mean difference LoCUS - MoBS",
+                        *_pair_times(records, "perturbed", n, "t_max_flux_s"), "mean")
         )
         outcomes.append(_less(locus.max_flux.mean_s, mobs.max_flux.mean_s))
     return _conclude(claim, outcomes)
@@ -211,7 +349,8 @@ def _check_c4(records: list[TrialRecord]) -> Claim:
         "C4", "LoCUS has less variance than MoBS in time to contact and to max flux.",
         "At each of N = 5, 10, 20 run, on each plume run without failures, LoCUS-heal's sample "
         "standard deviation of the time to first contact and of the time to max flux are both "
-        "below MoBS's. Supported when every comparison holds.",
+        "below MoBS's (contact: fly-throughs left out). Supported when every comparison "
+        "holds.",
     )
     outcomes: list[bool | None] = []
     for plume in ("smooth", "perturbed"):
@@ -219,12 +358,16 @@ def _check_c4(records: list[TrialRecord]) -> Claim:
             locus, mobs = _pair(records, plume, n)
             if locus.found < 2 or mobs.found < 2:
                 continue
-            for what, a, b in (("contact", locus.contact, mobs.contact),
-                               ("max flux", locus.max_flux, mobs.max_flux)):
+            for what, a, b, column in (("contact", locus.contact, mobs.contact, "t_contact_s"),
+                                       ("max flux", locus.max_flux, mobs.max_flux,
+                                        "t_max_flux_s")):
                 holds = _less(a.sd_s, b.sd_s)
                 outcomes.append(holds)
-                claim.evidence.append(f"{plume}, N = {n}, {what}: sd LoCUS {_min(a.sd_s)}, "
-                                      f"MoBS {_min(b.sd_s)}{'' if holds else '  (fails)'}")
+                claim.evidence.append(
+                    f"{plume}, N = {n}, {what}: sd LoCUS {_min(a.sd_s)}, MoBS {_min(b.sd_s)}"
+                    f"{'' if holds else '  (fails)'}; "
+                    + _interval("sd difference LoCUS - MoBS",
+                                *_pair_times(records, plume, n, column), "sd"))
     return _conclude(claim, outcomes)
 
 
@@ -272,32 +415,39 @@ def _fmt_p(p: float | None) -> str:
 def _check_onsets(name: str, statement: str, experiment: str, field_name: str,
                   bands: dict[str, tuple[float, float]], band_text: str,
                   records: list[TrialRecord]) -> Claim:
+    cutoffs = ", ".join(f"{c:.0%}" for c in CUTOFFS)
     claim = Claim(
         name, statement,
         f"For each variant of {experiment} (N = 20), the onset is the smallest tested {field_name}"
-        f" at which fewer than {SUCCESS_FRACTION:.0%} of the trials find the maximum. "
+        " at which fewer than a cut-off fraction of the trials find the maximum; the claim "
+        f"is checked at the cut-offs {cutoffs}, and a verdict that is not the same at all "
+        f"three is reported as \"{DEPENDS_ON_CUTOFF}\". "
         f"{band_text} \"About x\" means within half a decade: x / 10^0.5 .. x * 10^0.5. "
         "The paper's \"healing disabled\" runs stopped the swarm at the first failure, so "
         "LoCUS-freeze is judged as LoCUS without healing; LoCUS-none (the subtree drops "
         "out) is reported beside it, not judged. Not enough data when a variant is missing or "
         "the tested range cannot place its onset relative to the band.",
     )
-    outcomes: list[bool | None] = []
-    for label, band in [*bands.items(), ("LoCUS-none", bands["LoCUS-freeze"])]:
-        onset, tested = success_onset(select(records, (experiment,), label=label),
-                                      lambda r: getattr(r, field_name))
-        outcome = _band_outcome(onset, tested, band)
-        if label in bands:
-            outcomes.append(outcome)
-        if not tested:
-            claim.evidence.append(f"{label}: no data")
-            continue
-        verdict = {True: "in band", False: "outside band", None: "cannot tell"}[outcome]
-        claim.evidence.append(
-            f"{label}: onset {_fmt_p(onset)}; band {band[0]:.2g} .. {band[1]:.2g}: {verdict}"
-            + ("" if label in bands else " (not judged)")
-        )
-    return _conclude(claim, outcomes)
+    verdicts = []
+    for cutoff in CUTOFFS:
+        outcomes: list[bool | None] = []
+        for label, band in [*bands.items(), ("LoCUS-none", bands["LoCUS-freeze"])]:
+            onset, tested = success_onset(select(records, (experiment,), label=label),
+                                          lambda r: getattr(r, field_name), cutoff)
+            outcome = _band_outcome(onset, tested, band)
+            if label in bands:
+                outcomes.append(outcome)
+            if not tested:
+                claim.evidence.append(f"cut-off {cutoff:.0%}, {label}: no data")
+                continue
+            verdict = {True: "in band", False: "outside band", None: "cannot tell"}[outcome]
+            claim.evidence.append(
+                f"cut-off {cutoff:.0%}, {label}: onset {_fmt_p(onset)}; band {band[0]:.2g} .. "
+                f"{band[1]:.2g}: {verdict}" + ("" if label in bands else " (not judged)"))
+        verdicts.append(_conclude(Claim("", "", ""), outcomes).verdict)
+        claim.evidence.append(f"cut-off {cutoff:.0%}: {verdicts[-1]}")
+    claim.verdict = verdicts[0] if len(set(verdicts)) == 1 else DEPENDS_ON_CUTOFF
+    return claim
 
 
 def _about(x: float) -> tuple[float, float]:
@@ -305,8 +455,19 @@ def _about(x: float) -> tuple[float, float]:
 
 
 def check_claims(records: Sequence[TrialRecord]) -> list[Claim]:
-    """Check the paper's claims C1-C6 against the records (see each claim's definition)."""
+    """Check the paper's claims C1-C6 against the records (see each claim's definition),
+    under the pass definition, and under the reading definition where every record has
+    its columns (``reading_verdict``, ``reading_evidence``)."""
     records = list(records)
+    claims = _check_all(records)
+    if has_reading(records):
+        for claim, other in zip(claims, _check_all(as_reading(records))):
+            claim.reading_verdict = other.verdict
+            claim.reading_evidence = other.evidence
+    return claims
+
+
+def _check_all(records: list[TrialRecord]) -> list[Claim]:
     return [
         _check_c1(records),
         _check_c2(records),
@@ -332,9 +493,11 @@ def _cell_min(seconds: float) -> str:
 def _points_table(experiment: Experiment, summaries: dict[tuple[str, int], PointSummary]
                   ) -> list[str]:
     lines = [
-        "| point | variant | N | p_f | p_p | trials | found | contact median | mean | sd "
-        "| max flux median | mean | sd | longest |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| point | variant | N | p_f | p_p | trials | found (pass) | fly-throughs "
+        "(found, no contact before the pass) | contact median (fly-throughs left out) | mean "
+        "| sd | max flux (pass) median | mean | sd | longest | found (reading) "
+        "| reading mean |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for pt in experiment.points():
         s = summaries.get((experiment.name, pt.index))
@@ -343,11 +506,50 @@ def _points_table(experiment: Experiment, summaries: dict[tuple[str, int], Point
         c, m = s.contact, s.max_flux
         lines.append(
             f"| {pt.index} | {pt.label} | {pt.n_drones} | {pt.p_f:g} | {pt.p_p:g} | {s.trials} "
-            f"| {s.found} | {_cell_min(c.median_s)} | {_cell_min(c.mean_s)} | {_cell_min(c.sd_s)} "
+            f"| {s.found} | {s.fly_through} "
+            f"| {_cell_min(c.median_s)} | {_cell_min(c.mean_s)} | {_cell_min(c.sd_s)} "
             f"| {_cell_min(m.median_s)} | {_cell_min(m.mean_s)} | {_cell_min(m.sd_s)} "
-            f"| {_cell_min(m.max_s)} |"
+            f"| {_cell_min(m.max_s)} | {'n/a' if s.found_reading is None else s.found_reading} "
+            f"| {_cell_min(s.reading.mean_s)} |"
         )
     return lines
+
+
+def _definitions(records: Sequence[TrialRecord]) -> list[str]:
+    known = sum(r.found_reading is not None for r in records)
+    out = ["## Success definitions", "",
+           f"* **{PASS_TEXT}**. The trial's other columns (contact, losses, distance) are "
+           "as they stood then. Every verdict column \"pass\" below uses it.",
+           f"* **{READING_TEXT}**. The trial flies on after a pass until then (or until it "
+           "ends otherwise). The verdict column \"reading\" uses it: found, time to max "
+           "flux and time to contact are those of that longer flight.",
+           "",
+           "A *fly-through* is a pass before any plume contact (a drone crossed the maximum "
+           "between two readings): its time to contact is undefined. Contact statistics "
+           "leave fly-throughs out and the tables count them; C2 is also checked with each "
+           "counted at its pass time.", ""]
+    if not records:
+        return out
+    if known == len(records):
+        out.append(f"All {len(records)} records have the reading columns.")
+    elif known == 0:
+        out.append(f"**These {len(records)} records lack the reading columns** (they were "
+                   "written before the columns existed): every verdict and table here uses "
+                   "the pass definition only, and the reading verdicts need a re-run into a "
+                   "new output folder.")
+    else:
+        out.append(f"Only {known} of {len(records)} records have the reading columns: the "
+                   "reading verdicts are left out (a mixed set would compare unlike trials).")
+    out += ["", "| experiment | variant | trials | found (pass) | fly-throughs | found "
+            "(reading) |", "|---|---|---:|---:|---:|---:|"]
+    groups: dict[tuple[str, str], list[TrialRecord]] = {}
+    for r in records:
+        groups.setdefault((r.experiment, _label(r)), []).append(r)
+    for (experiment, label), group in sorted(groups.items()):
+        s = PointSummary.of(group)
+        out.append(f"| {experiment} | {label} | {s.trials} | {s.found} | {s.fly_through} | "
+                   f"{'n/a' if s.found_reading is None else s.found_reading} |")
+    return [*out, ""]
 
 
 def render_report(experiments: Sequence[Experiment], records: Sequence[TrialRecord], *,
@@ -364,16 +566,24 @@ def render_report(experiments: Sequence[Experiment], records: Sequence[TrialReco
         "success counts (found) count every trial. Absolute times depend on our explicit "
         "speed model, so the claims are checked as orderings and bands, not minutes.",
         "",
+        "",
+        *_definitions(records),
         "## The paper's claims",
         "",
-        "| claim | verdict | the paper says |",
-        "|---|---|---|",
-        *(f"| {c.name} | {c.verdict} | {c.statement} |" for c in claims),
+        "| claim | verdict | verdict (reading) | the paper says |",
+        "|---|---|---|---|",
+        *(f"| {c.name} | {c.verdict} | {c.reading_verdict} | {c.statement} |" for c in claims),
+        "",
+        "(\"verdict\" uses the pass definition, \"verdict (reading)\" the reading one.)",
         "",
     ]
     for c in claims:
         out += [f"### {c.name}: {c.verdict}", "", f"Claim: {c.statement}", "",
-                f"Check: {c.definition}", "", *(f"- {e}" for e in c.evidence or ["no data"]), ""]
+                f"Check: {c.definition}", "", f"Success definition: {c.success}.", "",
+                *(f"- {e}" for e in c.evidence or ["no data"]), "",
+                f"Under the reading definition: {c.reading_verdict}.", ""]
+        if c.reading_evidence:
+            out += [*(f"- {e}" for e in c.reading_evidence), ""]
     if figures:
         out += ["## Figures", "", *(f"![{name}]({name})" for name in figures), ""]
     out += ["## Results per point", ""]

@@ -132,8 +132,17 @@ def run_config(
         "seed": seed,
         "trial_fn": _name_of(trial_fn),
         "experiments": [exp.as_config() for exp in experiments],
-        "sim": asdict(sim_config),
+        "sim": _sim_settings(sim_config),
     }
+
+
+def _sim_settings(sim_config: SimConfig) -> dict[str, Any]:
+    """``SimConfig`` as written to ``config.json``: settings added after the committed
+    runs are left out at their defaults, so those runs' folders resume."""
+    settings = asdict(sim_config)
+    if settings["spiral"] == SimConfig().spiral:
+        del settings["spiral"]
+    return settings
 
 
 def make_chunks(specs: Sequence[TrialSpec],
@@ -381,13 +390,20 @@ class ExperimentRun:
             when a :class:`KeyboardInterrupt` ends the run early).
         """
 
+        missing = self.missing()
+        if missing and self.store.legacy:
+            raise RunnerError(
+                f"{self.store.trials_path} was written by an earlier version, without the "
+                "\"reading\" success columns, and lacks "
+                f"{len(missing)} trials; it cannot be extended: run into a new output folder")
+
         def store(records: list[TrialRecord]) -> None:
             self.store.append(records)
             self.ran_now += len(records)
             if on_chunk is not None:
                 on_chunk(records)
 
-        run_chunks(make_chunks(self.missing(), chunk_trials), self.sim_config,
+        run_chunks(make_chunks(missing, chunk_trials), self.sim_config,
                    trial_fn=self.trial_fn, workers=workers, scheduler=scheduler, on_chunk=store)
         return self.ran_now
 

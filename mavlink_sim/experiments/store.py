@@ -48,13 +48,24 @@ def _parse_bool(text: str) -> bool:
     return text == "True"
 
 
+def _parse_optional_bool(text: str) -> bool | None:
+    return None if text == "" else _parse_bool(text)
+
+
 # TrialRecord's annotations are strings (postponed evaluation); map them to parsers.
-_PARSERS = {"bool": _parse_bool, "int": int, "float": float, "str": str}
+_PARSERS = {"bool": _parse_bool, "bool | None": _parse_optional_bool, "int": int,
+            "float": float, "str": str}
 _FIELD_PARSERS = [(f.name, _PARSERS[str(f.type)]) for f in fields(TrialRecord)]
+READING_COLUMNS = ("found_reading", "t_reading_s", "t_contact_reading_s")
+"""Columns added with the "reading" success definition (see :class:`TrialRecord`)."""
+_LEGACY_PARSERS = [(name, parse) for name, parse in _FIELD_PARSERS
+                   if name not in READING_COLUMNS]
 
 
 def _format(value: Any) -> str:
     # repr() of a float is the shortest string that reads back to the same float.
+    if value is None:
+        return ""
     return repr(value) if isinstance(value, float) else str(value)
 
 
@@ -62,18 +73,25 @@ def _row(record: TrialRecord) -> list[str]:
     return [_format(getattr(record, name)) for name, _ in _FIELD_PARSERS]
 
 
-def _record(row: list[str]) -> TrialRecord:
-    if len(row) != len(_FIELD_PARSERS):
-        raise ValueError(f"{len(row)} fields, expected {len(_FIELD_PARSERS)}")
-    return TrialRecord(**{name: parse(text) for (name, parse), text in zip(_FIELD_PARSERS, row)})
+def _record(row: list[str], parsers: list = _FIELD_PARSERS) -> TrialRecord:
+    if len(row) != len(parsers):
+        raise ValueError(f"{len(row)} fields, expected {len(parsers)}")
+    return TrialRecord(**{name: parse(text) for (name, parse), text in zip(parsers, row)})
 
 
-def _split_rows(data: bytes, path: Path) -> tuple[list[TrialRecord], int]:
+def is_legacy_header(header: list[str]) -> bool:
+    """The columns of records written before the "reading" columns existed."""
+    return header == [name for name, _ in _LEGACY_PARSERS]
+
+
+def _split_rows(data: bytes, path: Path) -> tuple[list[TrialRecord], int, bool]:
     """Parse a ``trials.csv`` image.
 
     Returns:
-        The records (first occurrence of each key) and the byte length of the whole lines:
-        everything after it is a torn last line.
+        The records (first occurrence of each key), the byte length of the whole lines
+        (everything after it is a torn last line), and whether the file has the columns of
+        an earlier version without the "reading" columns (its records read with
+        ``found_reading = None``).
     """
     good_len = data.rfind(b"\n") + 1
     try:
@@ -81,22 +99,26 @@ def _split_rows(data: bytes, path: Path) -> tuple[list[TrialRecord], int]:
     except UnicodeDecodeError as exc:
         raise StoreError(f"{path} is damaged: {exc}") from None
     if not lines:
-        return [], 0
+        return [], 0, False
     header = next(csv.reader([lines[0]]))
-    if header != TrialRecord.field_names():
+    legacy = is_legacy_header(header)
+    if header != TrialRecord.field_names() and not legacy:
         raise StoreError(f"{path}: columns differ from this version's trial record")
+    parsers = _LEGACY_PARSERS if legacy else _FIELD_PARSERS
     records: dict[tuple, TrialRecord] = {}
     for line_no, row in enumerate(csv.reader(lines[1:]), start=2):
         try:
-            record = _record(row)
+            record = _record(row, parsers)
         except (TypeError, ValueError) as exc:
             raise StoreError(f"{path} line {line_no} is damaged: {exc}") from None
         records.setdefault((record.experiment, record.point, record.trial), record)
-    return list(records.values()), good_len
+    return list(records.values()), good_len, legacy
 
 
 def read_records(folder: str | Path) -> list[TrialRecord]:
-    """Read the records of a results folder (read only; a torn last line is ignored)."""
+    """Read the records of a results folder (read only; a torn last line is ignored).
+    Records of an earlier version, without the "reading" columns, read with
+    ``found_reading = None`` and NaN times there."""
     path = Path(folder) / TRIALS_FILE
     return _split_rows(path.read_bytes(), path)[0] if path.exists() else []
 
@@ -138,6 +160,9 @@ class ResultStore:
         self.config = json.loads(strict_json.dumps(config))  # as it reads back from the file
         self._file: io.BufferedWriter | None = None
         self.records: list[TrialRecord] = []
+        self.legacy = False
+        """``trials.csv`` lacks the "reading" columns (an earlier version's): its records
+        can be read (and reported on), but no new record may be appended to it."""
         self._open()
 
     @property
@@ -188,7 +213,7 @@ class ResultStore:
             raise StoreError(f"{self.folder} is in use by another run") from None
         try:
             f.seek(0)
-            self.records, good_len = _split_rows(f.read(), self.trials_path)
+            self.records, good_len, self.legacy = _split_rows(f.read(), self.trials_path)
             if good_len == 0:  # new file, or killed while writing the header
                 f.truncate(0)
                 f.write(self._encode([TrialRecord.field_names()]))
@@ -212,6 +237,11 @@ class ResultStore:
         if self._file is None:
             raise ValueError("the store is closed")
         new = list(records)
+        if self.legacy and new:
+            raise StoreError(
+                f"{self.trials_path} was written by an earlier version, without the columns "
+                f"{', '.join(READING_COLUMNS)}; it can be reported on but not extended: run "
+                "into a new output folder")
         self._file.write(self._encode(_row(r) for r in new))
         self._file.flush()
         os.fsync(self._file.fileno())

@@ -10,6 +10,7 @@ meets the same plume (common random numbers make the comparisons paired).
 
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import asdict, dataclass, fields
 
@@ -34,6 +35,9 @@ class SimConfig:
         source_radius_m: plume sources are uniform in a disc of this radius around take-off.
         success_radius_m: a live drone this close (horizontally) to the plume maximum ends
             the trial as found.
+        spiral: LoCUS's search spiral, ``"12deg"`` (the paper's) or ``"golden"`` (see
+            :mod:`missions.search`); left out of ``config.json`` at its default, so the
+            committed runs' configuration reads the same.
     """
 
     r_min_m: float = _LOCUS.r_min_m  # the LoCUS defaults, written once there
@@ -44,6 +48,7 @@ class SimConfig:
     max_ticks: int = 1_000_000
     source_radius_m: float = 100.0
     success_radius_m: float = 1.0
+    spiral: str = "12deg"
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +92,21 @@ class TrialRecord(TrialSpec):
     Times are seconds since take-off; ``nan`` where the event never happened.
     ``end_reason`` is one of ``found``, ``all lost``, ``time limit`` (and, for LoCUS
     without healing, ``no active drones`` when the root's loss cut the tree off).
+
+    Two definitions of success:
+
+    * **pass** (``found``, ``t_max_flux_s``, and every column before them): a live drone
+      came within ``success_radius_m`` of the maximum, checked continuously, mid-hop
+      included. The trial's other columns (contact, losses, distance, heals) are as
+      they stood then. This is the definition of the committed full-scale records.
+    * **reading** (``found_reading``, ``t_reading_s``, ``t_contact_reading_s``): a live
+      drone *took a reading* within ``success_radius_m`` of the maximum (the paper's
+      text: samples within 1 m); the trial flies on after a pass until then (or until
+      it is lost, times out or the strategy ends it). ``t_contact_reading_s`` is the
+      first plume contact of that longer flight: it differs from ``t_contact_s`` only
+      where the pass came before any contact (a *fly-through*: ``t_contact_s`` is NaN).
+      ``found_reading`` is ``None`` (and the times NaN) in records written before these
+      columns existed.
     """
 
     found: bool
@@ -99,6 +119,9 @@ class TrialRecord(TrialSpec):
     end_reason: str
     source_x_m: float
     source_y_m: float
+    found_reading: bool | None = None
+    t_reading_s: float = math.nan
+    t_contact_reading_s: float = math.nan
 
     @classmethod
     def field_names(cls) -> list[str]:

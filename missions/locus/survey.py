@@ -69,7 +69,7 @@ from missions.protocol import (
     TreeNode,
     ids,
 )
-from missions.search import ArchimedeanSpiral
+from missions.search import ArchimedeanSpiral, spiral_shift_rad
 
 __all__ = ["Healing", "LocusConfig", "LocusSurvey", "Phase"]
 
@@ -117,6 +117,9 @@ class LocusConfig:
         stall_margin: see ``stall_waypoints``, in reading units (1 ppm in flights).
         returning: a lost drone whose link comes back ``"rejoin"``s at the first empty
             slot or is sent ``"home"``.
+        spiral: the search spiral's angles (:data:`missions.search.SPIRAL_ANGLES`):
+            ``"12deg"``, the paper's, or ``"golden"``, each revolution turned a further
+            12 deg / phi so that no direction is blind.
     """
 
     r_min_m: float = 3.0
@@ -132,8 +135,10 @@ class LocusConfig:
     stall_waypoints: int | None = None
     stall_margin: float = 1.0
     returning: str = "rejoin"
+    spiral: str = "12deg"
 
     def __post_init__(self) -> None:
+        spiral_shift_rad(self.spiral)  # raises for an unknown schedule
         Healing(self.healing)
         Packing(self.packing)
         if self.returning not in ("rejoin", "home"):
@@ -184,7 +189,8 @@ class LocusSurvey:
         )
         self._descent_m = self.formation.descent_m
         full = _full_levels(self.formation)
-        self.spiral = ArchimedeanSpiral.for_formation(centre_m, full, config.r_max_m)
+        self.spiral = ArchimedeanSpiral.for_formation(centre_m, full, config.r_max_m,
+                                                      config.spiral)
         self.spiral_index = 0
         self.waypoint_m = np.array(centre_m, dtype=float)
         self.rotation_rad = 0.0
