@@ -16,15 +16,11 @@ The two are independent events, so a drone survives a tick with probability
 uniforms per drone per tick.
 
 While ``p`` stays constant (a drone hovering at a waypoint, or generic failures alone), the
-tick of failure is geometric: ``P(T = t) = (1 - p)^(t-1) p`` for t = 1, 2, ...
-(:func:`sample_failure_tick`), and the probability of failing within ``n`` ticks is
-``1 - (1 - p)^n`` (:func:`fails_within_probability`, :func:`fails_within`). Both are exact,
-not approximations, and because the geometric law is memoryless a piecewise-constant hazard
-is handled interval by interval: draw ``T`` for the interval's ``p``; the drone fails at
-tick ``T`` of the interval if ``T <= n``, else it survives and the next interval draws
-afresh. ``fails_within(p, n)`` is the same event as ``sample_failure_tick(p) <= n`` when
-the tick itself is not needed. The test suite checks these samplers against
-:meth:`FailureModel.step` statistically.
+tick of failure is geometric: ``P(T = t) = (1 - p)^(t-1) p`` for t = 1, 2, ..., and
+because the geometric law is memoryless a piecewise-constant hazard can be handled
+interval by interval. The batch simulator (:mod:`mavlink_sim.batch`) draws failures that
+way, with geometric gaps thinned during hops; ``tests/test_failures.py`` checks its draws
+against :meth:`FailureModel.step` statistically.
 """
 
 from __future__ import annotations
@@ -34,13 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = [
-    "TICK_S",
-    "FailureModel",
-    "fails_within",
-    "fails_within_probability",
-    "sample_failure_tick",
-]
+__all__ = ["TICK_S", "FailureModel"]
 
 TICK_S = 1 / 16
 """Duration of one simulation tick, seconds."""
@@ -108,68 +98,3 @@ class FailureModel:
         generic = rng.random(shape) < self.p_generic_per_tick
         in_plume = rng.random(shape) < self.p_plume_per_tick * r
         return alive & (generic | in_plume)
-
-
-def sample_failure_tick(
-    p_per_tick: ArrayLike,
-    rng: np.random.Generator,
-    size: int | tuple[int, ...] | None = None,
-) -> np.ndarray:
-    """Tick on which a drone with constant per-tick failure probability fails.
-
-    Args:
-        p_per_tick: per-tick failure probability in [0, 1], scalar or array.
-        rng: the only source of randomness.
-        size: output shape, ``p_per_tick`` broadcast to it; default its own shape.
-
-    Returns:
-        Float array of ticks 1, 2, ... counted from the next tick (geometric law), ``inf``
-        where ``p_per_tick == 0`` (never); a numpy scalar for scalar input and no size.
-    """
-    p = _checked_probability(p_per_tick, "p_per_tick")
-    p = np.broadcast_to(p, p.shape if size is None else size)
-    ticks = np.full(p.shape, np.inf)
-    can_fail = p > 0
-    ticks[can_fail] = rng.geometric(p[can_fail])
-    return ticks[()]
-
-
-def fails_within_probability(p_per_tick: ArrayLike, n_ticks: ArrayLike) -> np.ndarray:
-    """Probability ``1 - (1 - p)^n`` of failing within ``n`` ticks at constant ``p``.
-
-    Computed as ``-expm1(n log1p(-p))``: accurate for tiny ``p`` where ``1 - (1 - p)^n``
-    cancels.
-
-    Args:
-        p_per_tick: per-tick failure probability in [0, 1].
-        n_ticks: number of ticks, >= 0; broadcast with ``p_per_tick``.
-
-    Returns:
-        Probabilities in [0, 1] of the broadcast shape.
-    """
-    p = _checked_probability(p_per_tick, "p_per_tick")
-    n = np.asarray(n_ticks, dtype=float)
-    if not np.all(n >= 0):
-        raise ValueError("n_ticks must be >= 0")
-    with np.errstate(divide="ignore", invalid="ignore"):  # p = 1: log1p(-1) = -inf
-        log_survival = n * np.log1p(-p)
-    return (-np.expm1(np.where(n > 0, log_survival, 0.0)))[()]
-
-
-def fails_within(
-    p_per_tick: ArrayLike, n_ticks: ArrayLike, rng: np.random.Generator
-) -> np.ndarray:
-    """Whether each drone fails within ``n`` ticks at constant per-tick probability.
-
-    One uniform per drone against :func:`fails_within_probability`.
-
-    Args:
-        p_per_tick: per-tick failure probability in [0, 1].
-        n_ticks: number of ticks, >= 0; broadcast with ``p_per_tick``.
-        rng: the only source of randomness.
-
-    Returns:
-        Boolean mask of the broadcast shape (a numpy bool for scalar inputs).
-    """
-    probability = np.asarray(fails_within_probability(p_per_tick, n_ticks))
-    return (rng.random(probability.shape) < probability)[()]

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from mavlink_sim.batch import BatchSim, run_trials
-from mavlink_sim.experiments.trials import SimConfig, TrialSpec
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord, TrialSpec
 from mavlink_sim.failures import TICK_S, FailureModel
 from mavlink_sim.plume import NormalisedPlume
 from missions.locus.survey import LocusConfig, LocusSurvey
@@ -114,7 +114,11 @@ def test_a_locus_swarm_finds_the_maximum_of_the_smooth_plume():
     records = run_trials([locus(k, n_drones=20) for k in range(5)], cfg)
     for r in records:
         assert r.found and r.end_reason == "found"
-        assert 0 <= r.t_contact_s <= r.t_max_flux_s < 3600
+        # A pass may come before any contact (a fly-through: no contact time); else the
+        # contact came first. Flown on, a reading within 1 m comes at or after the pass.
+        assert math.isnan(r.t_contact_s) or 0 <= r.t_contact_s <= r.t_max_flux_s < 3600
+        assert r.found_reading and r.t_max_flux_s <= r.t_reading_s
+        assert 0 <= r.t_contact_reading_s <= r.t_reading_s
         assert r.drones_lost == 0 and r.heals == 0
         # Every drone flew at least from the take-off point out to the plume.
         assert r.distance_m > 20 * (math.hypot(r.source_x_m, r.source_y_m) - 30)
@@ -179,3 +183,72 @@ def test_mobs_generic_failures_match_the_per_tick_reference():
     events = [fly_mobs(3e-3, 100 * k + 1, per_tick=False) for k in range(150)]
     ticks = [fly_mobs(3e-3, 100 * k + 1, per_tick=True) for k in range(150)]
     assert stats.ks_2samp(events, ticks).pvalue > 1e-3
+
+
+PASS_COLUMNS = [n for n in TrialRecord.field_names()
+                if n not in ("found_reading", "t_reading_s", "t_contact_reading_s")]
+
+
+def same_value(a, b):
+    return (isinstance(a, float) and math.isnan(a) and math.isnan(b)) or a == b
+
+
+@pytest.mark.unit
+def test_a_fly_through_passes_before_any_contact_and_flies_on_to_a_reading():
+    # Trial 6: the swarm's spiral hop crosses the maximum before any reading touched the
+    # plume; flown on, it meets the plume, follows the gradient and reads within 1 m.
+    (r,) = run_trials([TrialSpec("exp1", 0, 6, 0, "locus", "heal", 5, "smooth")], SimConfig())
+    assert r.found and math.isnan(r.t_contact_s)  # the pass is a fly-through
+    assert r.found_reading
+    assert r.t_max_flux_s < r.t_contact_reading_s <= r.t_reading_s
+    (old,) = run_trials([TrialSpec("exp1", 0, 6, 0, "locus", "heal", 5, "smooth")], SimConfig(),
+                        until_reading=False)
+    assert old.found_reading is None and math.isnan(old.t_reading_s)  # not flown on: unknown
+
+
+@pytest.mark.unit
+def test_flying_on_to_a_reading_leaves_every_pass_column_as_it_was():
+    specs = ([locus(k, n_drones=5) for k in range(6)]
+             + [locus(k, n_drones=20, p_p=3e-2) for k in range(3)]
+             + [locus(k, n_drones=20, p_f=1e-4, healing="freeze") for k in range(2)]
+             + [mobs(k, n_drones=5, plume="perturbed") for k in range(6)]
+             + [mobs(k, n_drones=20, p_p=2e-2, point=1) for k in range(4)])
+    ended = run_trials(specs, SimConfig(), until_reading=False)
+    flown_on = run_trials(specs, SimConfig())
+    for a, b in zip(ended, flown_on):
+        assert all(same_value(getattr(a, n), getattr(b, n)) for n in PASS_COLUMNS), a.key
+        assert b.found_reading is not None
+        if b.found_reading:  # a reading within 1 m means a drone was there: a pass
+            assert b.found and b.t_max_flux_s <= b.t_reading_s
+        else:
+            assert math.isnan(b.t_reading_s)
+        if not b.found:  # never passed: both definitions end together
+            assert not b.found_reading and same_value(b.t_contact_reading_s, b.t_contact_s)
+    assert sum(r.found for r in flown_on) > sum(bool(r.found_reading) for r in flown_on) >= 10
+
+
+@pytest.mark.unit
+def test_the_reading_success_is_a_live_drones_reading_within_the_radius():
+    cfg = SimConfig(max_ticks=200_000)
+    sim = BatchSim(cfg, until_reading=True)
+    plume = NormalisedPlume((30.0, 10.0))
+    trial = sim.add_trial(plume, 5, FailureModel(), np.random.default_rng(1))
+    survey = LocusSurvey(LocusConfig(), np.random.default_rng(2), np.arange(5))
+    readings = []
+    handle = survey.handle
+
+    def spy(obs):
+        if type(obs).__name__ == "Readings":
+            readings.append(obs)
+        return handle(obs)
+
+    survey.handle = spy
+    sim.attach(survey, [trial])
+    sim.run()
+    assert 0 <= trial.pass_tick <= trial.reading_tick == trial.end_tick
+    assert trial.found and trial.at_pass is not None
+    peak = np.asarray(plume.max_location_m)
+    dist = [np.hypot(*(np.asarray(o.xy_m) - peak).T).min() for o in readings]
+    first = next(k for k, d in enumerate(dist) if d <= cfg.success_radius_m)
+    assert readings[first].t_s == trial.reading_tick * TICK_S  # the first one ended it
+    assert all(o.t_s <= trial.reading_tick * TICK_S for o in readings)

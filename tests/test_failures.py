@@ -1,4 +1,5 @@
-"""Failure models: the per-tick reference and the samplers agree in distribution."""
+"""Failure models: the per-tick reference, and the batch simulator's failure draws (the
+production path: geometric candidate gaps, thinned during hops) agree in distribution."""
 
 import math
 
@@ -8,15 +9,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats
 
-from mavlink_sim.failures import (
-    TICK_S,
-    FailureModel,
-    fails_within,
-    fails_within_probability,
-    sample_failure_tick,
-)
-
-pytestmark = pytest.mark.unit
+from mavlink_sim.batch import BatchSim
+from mavlink_sim.experiments.trials import SimConfig
+from mavlink_sim.failures import TICK_S, FailureModel
+from mavlink_sim.plume import NormalisedPlume, normalised_value_at
 
 probabilities = st.floats(0.0, 1.0)
 readings = st.floats(0.0, 1.0)
@@ -65,10 +61,12 @@ def assert_means_agree(a, b, p_per_tick):
 # --- the model ------------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_tick_is_a_sixteenth_of_a_second():
     assert TICK_S == 0.0625
 
 
+@pytest.mark.unit
 @given(p_f=probabilities, p_p=probabilities, r=readings)
 def test_per_tick_probability_combines_independent_events(p_f, p_p, r):
     p = FailureModel(p_f, p_p).p_per_tick(r)
@@ -76,6 +74,7 @@ def test_per_tick_probability_combines_independent_events(p_f, p_p, r):
     assert 0.0 <= p <= 1.0
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("field", ["p_generic_per_tick", "p_plume_per_tick"])
 @pytest.mark.parametrize("bad", [-0.1, 1.5, math.nan])
 def test_invalid_probabilities_name_their_field(field, bad):
@@ -83,6 +82,7 @@ def test_invalid_probabilities_name_their_field(field, bad):
         FailureModel(**{field: bad})
 
 
+@pytest.mark.unit
 def test_step_fails_only_live_drones_and_is_seeded():
     model = FailureModel(p_generic_per_tick=0.3, p_plume_per_tick=0.5)
     alive = np.arange(1000) % 3 != 0
@@ -94,6 +94,7 @@ def test_step_fails_only_live_drones_and_is_seeded():
     np.testing.assert_array_equal(failed, model.step(alive, r, np.random.default_rng(3)))
 
 
+@pytest.mark.unit
 def test_step_extremes():
     rng = np.random.default_rng(0)
     alive = np.ones(100, dtype=bool)
@@ -104,115 +105,86 @@ def test_step_extremes():
     assert FailureModel(0.5).step(np.ones((2, 1), bool), np.zeros(3), rng).shape == (2, 3)
 
 
-# --- samplers -------------------------------------------------------------------------------
+# --- the batch simulator's failure draws against the reference ------------------------------
+
+N_DRONES = 6000
 
 
-def test_sample_failure_tick_shapes_and_extremes():
-    rng = np.random.default_rng(1)
-    assert sample_failure_tick(0.0, rng) == np.inf
-    assert sample_failure_tick(1.0, rng) == 1.0
-    assert np.ndim(sample_failure_tick(0.5, rng)) == 0
-    assert sample_failure_tick(0.5, rng, size=7).shape == (7,)
-    ticks = sample_failure_tick(np.array([0.0, 1.0, 0.5]), rng, size=(4, 3))
-    assert ticks.shape == (4, 3)
-    assert np.all(ticks[:, 0] == np.inf) and np.all(ticks[:, 1] == 1)
-    finite = ticks[:, 2]
-    assert np.all((finite >= 1) & (finite == np.floor(finite)))
-    with pytest.raises(ValueError):
-        sample_failure_tick(1.2, rng)
+class Hover:
+    """A strategy that never moves its drones: they hover at the take-off point."""
+
+    independent_drones = True
+
+    def start(self, t_s):
+        return []
+
+    def handle(self, observation):
+        return []
 
 
-def test_samplers_are_determined_by_seed():
-    p = np.linspace(0, 0.2, 50)
-    for sampler in (lambda rng: sample_failure_tick(p, rng), lambda rng: fails_within(p, 9, rng)):
-        np.testing.assert_array_equal(
-            sampler(np.random.default_rng(8)), sampler(np.random.default_rng(8))
-        )
+def simulated_failure_ticks(model, plume, n, seed, max_ticks=100_000):
+    """Tick of failure of each of ``n`` drones hovering at the take-off point, flown by the
+    batch simulator in event mode (inf: never, within ``max_ticks``)."""
+    sim = BatchSim(SimConfig(max_ticks=max_ticks, success_radius_m=0.0))
+    trial = sim.add_trial(plume, n, model, np.random.SeedSequence(seed))
+    sim.attach(Hover(), [trial])
+    ticks = np.full(n, np.inf)
+    original = sim._fail
+
+    def spy(lanes, tick):
+        ticks[lanes] = tick
+        original(lanes, tick)
+
+    sim._fail = spy
+    sim.run()
+    return ticks
 
 
-@given(p=st.floats(0.0, 0.99), n=st.integers(0, 500))
-def test_fails_within_probability_is_one_minus_survival(p, n):
-    assert fails_within_probability(p, n) == pytest.approx(1 - (1 - p) ** n, abs=1e-12)
+FAR = NormalisedPlume((5000.0, 0.0))  # reads 0 at the take-off point
+NEAR = NormalisedPlume((-6.0, 0.0))  # the take-off point lies in the plume
+R_NEAR = float(normalised_value_at(np.array([[6.0, 0.0]]), False)[0])
 
 
-@given(p=probabilities, n=st.integers(0, 10**6))
-def test_fails_within_probability_is_monotone_in_n(p, n):
-    assert 0.0 <= fails_within_probability(p, n) <= fails_within_probability(p, n + 1) <= 1.0
+@pytest.mark.unit
+def test_the_take_off_point_reads_the_plume():
+    assert 0.05 < R_NEAR <= 1.0
 
 
-def test_fails_within_probability_edges_and_precision():
-    assert fails_within_probability(0.0, 1000) == 0.0
-    assert fails_within_probability(1.0, 1) == 1.0
-    assert fails_within_probability(1.0, 0) == 0.0
-    assert fails_within_probability(0.3, 0) == 0.0
-    # Tiny p: 1 - (1 - p)^n cancels catastrophically; the result must still be ~ n p.
-    assert fails_within_probability(1e-15, 1000) == pytest.approx(1e-12, rel=1e-9)
-    assert fails_within_probability([[0.1], [0.2]], [1, 2, 3]).shape == (2, 3)
-    with pytest.raises(ValueError):
-        fails_within_probability(0.1, -1)
-
-
-# --- statistical equivalence of samplers and reference --------------------------------------
-
-N_DRONES = 20_000
-
-
-def test_generic_failure_tick_is_geometric():
+@pytest.mark.statistical
+def test_generic_failure_ticks_of_the_simulator_are_the_references():
     model = FailureModel(p_generic_per_tick=0.02)
     reference = reference_failure_ticks(model, np.zeros(N_DRONES), np.random.default_rng(1), 5000)
-    sampled = sample_failure_tick(0.02, np.random.default_rng(2), size=N_DRONES)
-    assert np.isfinite(reference).all()
-    assert_means_agree(reference, sampled, 0.02)
-    assert same_distribution_p_value(reference, sampled, 0.02) > 0.001
+    simulated = simulated_failure_ticks(model, FAR, N_DRONES, 2)
+    assert np.isfinite(reference).all() and np.isfinite(simulated).all()
+    assert_means_agree(reference, simulated, 0.02)
+    assert same_distribution_p_value(reference, simulated, 0.02) > 0.001
     # The same test rejects a doubled rate.
-    doubled = sample_failure_tick(0.04, np.random.default_rng(2), size=N_DRONES)
+    doubled = simulated_failure_ticks(FailureModel(0.04), FAR, N_DRONES, 2)
     assert same_distribution_p_value(reference, doubled, 0.02) < 1e-6
 
 
-# Hovering drones at three readings, both failure kinds at once.
-MODEL = FailureModel(p_generic_per_tick=0.002, p_plume_per_tick=0.03)
-GROUPS = np.arange(N_DRONES) % 3
-READINGS = np.array([0.1, 0.5, 1.0])[GROUPS]
+@pytest.mark.statistical
+def test_in_plume_failure_ticks_of_the_simulator_are_the_references():
+    model = FailureModel(p_generic_per_tick=0.002, p_plume_per_tick=0.03)
+    p = float(model.p_per_tick(R_NEAR))
+    reference = reference_failure_ticks(model, np.full(N_DRONES, R_NEAR),
+                                        np.random.default_rng(3), 20_000)
+    simulated = simulated_failure_ticks(model, NEAR, N_DRONES, 4)
+    assert np.isfinite(reference).all() and np.isfinite(simulated).all()
+    assert_means_agree(reference, simulated, p)
+    assert same_distribution_p_value(reference, simulated, p) > 0.001
+    # A doubled in-plume rate and the 2020 code's double draw are rejected.
+    doubled = simulated_failure_ticks(FailureModel(0.002, 0.06), NEAR, N_DRONES, 4)
+    assert same_distribution_p_value(reference, doubled, p) < 1e-6
+    p_twice = 1 - (1 - 0.002) * (1 - 0.03 * R_NEAR) ** 2
+    twice = simulated_failure_ticks(FailureModel(p_twice), FAR, N_DRONES, 4)
+    assert same_distribution_p_value(reference, twice, p) < 1e-6
 
 
-def test_in_plume_failure_ticks_match_the_reference():
-    reference = reference_failure_ticks(MODEL, READINGS, np.random.default_rng(3), 10_000)
-    sampled = sample_failure_tick(MODEL.p_per_tick(READINGS), np.random.default_rng(4))
-    doubled_model = FailureModel(MODEL.p_generic_per_tick, 2 * MODEL.p_plume_per_tick)
-    doubled = sample_failure_tick(doubled_model.p_per_tick(READINGS), np.random.default_rng(4))
-    for group, r in enumerate([0.1, 0.5, 1.0]):
-        p = float(MODEL.p_per_tick(r))
-        mine = GROUPS == group
-        assert np.isfinite(reference[mine]).all()
-        assert_means_agree(reference[mine], sampled[mine], p)
-        assert same_distribution_p_value(reference[mine], sampled[mine], p) > 0.001
-        assert same_distribution_p_value(reference[mine], doubled[mine], p) < 1e-6
-
-
-@pytest.mark.parametrize("n_ticks", [1, 16, 80])
-def test_fails_within_matches_the_reference_over_a_hover(n_ticks):
-    reference = np.isfinite(
-        reference_failure_ticks(MODEL, READINGS, np.random.default_rng(5), n_ticks)
-    )
-    p = MODEL.p_per_tick(READINGS)
-    sampled = fails_within(p, n_ticks, np.random.default_rng(6))
-    assert grouped_p_value(reference, sampled, GROUPS) > 0.001
-    for group in range(3):
-        mine = GROUPS == group
-        expected = fails_within_probability(p[mine][0], n_ticks)
-        standard_error = math.sqrt(expected * (1 - expected) / mine.sum())
-        for sample in (reference, sampled):
-            assert abs(sample[mine].mean() - expected) < 4 * standard_error
-    # The same test rejects a doubled in-plume rate, and the 2020 double draw.
-    doubled = FailureModel(MODEL.p_generic_per_tick, 2 * MODEL.p_plume_per_tick)
-    twice = 1 - (1 - MODEL.p_generic_per_tick) * (1 - MODEL.p_plume_per_tick * READINGS) ** 2
-    for p_wrong in (doubled.p_per_tick(READINGS), twice):
-        wrong = fails_within(p_wrong, n_ticks, np.random.default_rng(6))
-        assert grouped_p_value(reference, wrong, GROUPS) < 1e-6
-
-
-def test_fails_within_is_the_event_failure_tick_at_most_n():
-    p = MODEL.p_per_tick(READINGS)
-    by_tick = sample_failure_tick(p, np.random.default_rng(7)) <= 16
-    direct = fails_within(p, 16, np.random.default_rng(8))
-    assert grouped_p_value(by_tick, direct, GROUPS) > 0.001
+@pytest.mark.unit
+def test_simulator_failure_draws_are_determined_by_the_seed():
+    model = FailureModel(0.01, 0.02)
+    a = simulated_failure_ticks(model, NEAR, 50, 8)
+    assert np.array_equal(a, simulated_failure_ticks(model, NEAR, 50, 8))
+    assert not np.array_equal(a, simulated_failure_ticks(model, NEAR, 50, 9))
+    assert np.all(a == np.floor(a)) and np.all(a >= 1)
