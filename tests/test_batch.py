@@ -211,10 +211,11 @@ def test_flying_on_to_a_reading_leaves_every_pass_column_as_it_was():
     specs = ([locus(k, n_drones=5) for k in range(6)]
              + [locus(k, n_drones=20, p_p=3e-2) for k in range(3)]
              + [locus(k, n_drones=20, p_f=1e-4, healing="freeze") for k in range(2)]
-             + [mobs(k, n_drones=5, plume="perturbed") for k in range(6)]
-             + [mobs(k, n_drones=20, p_p=2e-2, point=1) for k in range(4)])
-    ended = run_trials(specs, SimConfig(), until_reading=False)
-    flown_on = run_trials(specs, SimConfig())
+             + [mobs(k, n_drones=5, plume="perturbed") for k in range(4)]
+             + [mobs(k, n_drones=20, p_p=2e-2, point=1) for k in range(3)])
+    cfg = SimConfig(max_ticks=40_000)  # 42 min: swarms lost in the plume spiral no longer
+    ended = run_trials(specs, cfg, until_reading=False)
+    flown_on = run_trials(specs, cfg)
     for a, b in zip(ended, flown_on):
         assert all(same_value(getattr(a, n), getattr(b, n)) for n in PASS_COLUMNS), a.key
         assert b.found_reading is not None

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from missions.locus.survey import LocusConfig, LocusSurvey, Phase
 from missions.protocol import (
@@ -125,9 +126,67 @@ def test_a_gradient_moves_the_swarm_two_metres_uphill_and_turns_it():
     assert len(steps) >= 5
     for step in steps[1:]:
         assert np.linalg.norm(step - 2.0 * slope) <= 0.1 + 1e-9
-    turns = np.diff(np.unique(rotations))
-    assert len(turns) and np.all((turns >= 0) & (turns < math.radians(45)))
+    # Each gradient step turns the formation by its own U[0, 45 deg) draw: the rotation
+    # after each distinct waypoint, less the one before (mod 2 pi), is that draw.
+    at_waypoint = [rotations[0]] + [r for prev_w, w, r in zip(waypoints, waypoints[1:],
+                                                              rotations[1:])
+                                    if not np.allclose(prev_w, w)]
+    turns = np.mod(np.diff(at_waypoint), 2 * math.pi)
+    assert len(turns) == len(steps)  # one turn per gradient step
+    assert np.all((turns >= 0) & (turns < math.radians(45)))
+    assert len(set(np.round(turns, 12))) == len(turns)  # drawn afresh each step
     assert s.spiral_index == 0  # the spiral never started
+
+
+def test_gradient_turns_are_uniform_below_45_degrees():
+    slope = np.array([1.0, 0.0])
+    s = make(7, seed=5)
+    rotations = []
+
+    def record(d):
+        rotations.append(s.rotation_rad)
+        return s.waypoints >= 150
+
+    Driver(s, field=lambda xy: 1.0 + 0.01 * xy @ slope).run(s.start(0.0), until=record)
+    distinct = [rotations[0]] + [b for a, b in zip(rotations, rotations[1:]) if a != b]
+    turns_deg = np.degrees(np.mod(np.diff(distinct), 2 * math.pi))
+    assert len(turns_deg) >= 100
+    assert stats.kstest(turns_deg, stats.uniform(0, 45).cdf).pvalue > 1e-3
+    # The same test rejects turns up to 90 degrees, or fixed at the band's middle.
+    assert stats.kstest(turns_deg, stats.uniform(0, 90).cdf).pvalue < 1e-3
+    assert np.std(turns_deg) > 10.0
+
+
+@pytest.mark.parametrize("n", [5, 20])
+def test_the_gradient_window_holds_the_last_two_waypoints_readings(n):
+    # The plume is a plane only at the first waypoint (the assembly point); every later
+    # reading is zero. With the spec's window of the last 2 * N_alive readings, the second
+    # waypoint still fits the first one's contact and steps up the gradient again; only
+    # at the third does the window hold no contact and the spiral start. (A window of N
+    # readings would start the spiral at the second waypoint.)
+    s = make(n, seed=2)
+    calls = []
+
+    def field(xy):
+        calls.append(len(xy))
+        return 1.0 + 0.01 * xy[:, 0] if len(calls) == 1 else np.zeros(len(xy))
+
+    states = []
+
+    def record(d):
+        states.append((s.waypoints, s.spiral_index, s.waypoint_m.copy()))
+        return s.waypoints >= 3
+
+    Driver(s, field=field).run(s.start(0.0), until=record)
+    assert calls[:3] == [n, n, n]  # one reading per drone per waypoint
+    after = {w: (i, xy) for w, i, xy in states}
+    index_1, xy_1 = after[1]
+    index_2, xy_2 = after[2]
+    index_3, xy_3 = after[3]
+    assert index_1 == 0 and np.linalg.norm(xy_1 - (2.0, 0.0)) <= 0.1 + 1e-9  # uphill: +x
+    assert index_2 == 0 and np.linalg.norm(xy_2 - xy_1) <= 2.0 + 0.1 + 1e-9  # still a step
+    assert index_3 == 1  # the window holds no contact any more: the spiral
+    assert s.config.contact_threshold > 0
 
 
 def test_heir_flies_under_the_swarm_while_the_rest_hold():
