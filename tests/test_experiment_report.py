@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 from support.trials import fake_trials
 
-from mavlink_sim.experiments.figures import FIGURE_FILES, write_figures
+from mavlink_sim.experiments.figures import (
+    FIGURE_FILES,
+    draw_fig5,
+    draw_fig6,
+    draw_sizes,
+    write_figures,
+)
 from mavlink_sim.experiments.grid import define_experiments, parse_probabilities, plan_specs
 from mavlink_sim.experiments.report import (
     CUTOFFS,
@@ -311,3 +317,68 @@ def test_figures_survive_points_without_found_trials(tmp_path):
     records = [rec("exp1", "MoBS", 5, found=False), rec("exp1", "LoCUS-heal", 5),
                rec("exp3", "MoBS", 20, found=False, p_f=0.1), rec("exp3", "MoBS", 20, p_f=0.0)]
     assert len(write_figures(tmp_path, records)) == 3
+
+
+# --- the figures' content: axes, series, counts (the matplotlib objects, not the PNG) ----
+
+
+def test_fig5_bars_are_the_means_with_sd_and_median_stars():
+    records = (times("exp1", "LoCUS-heal", 5, "smooth", [10, 20], [4, 6])
+               + times("exp1", "MoBS", 5, "smooth", [30, 50, 70], [2, 4, 12])
+               + times("exp1", "MoBS", 10, "smooth", [6, 6], [1, 3]))
+    fig = draw_fig5(records)
+    flux, contact = fig.axes
+    assert flux.get_ylabel() == "time to max flux (min)"
+    assert contact.get_ylabel() == "time to first contact (min)"
+    assert [t.get_text() for t in contact.get_xticklabels()] == ["N = 5", "N = 10"]
+    from matplotlib.container import BarContainer
+
+    def bar_heights(ax):
+        return {c.get_label(): [b.get_height() for b in c] for c in ax.containers
+                if isinstance(c, BarContainer)}
+
+    bars = bar_heights(flux)
+    assert bars == {"LoCUS-heal, smooth (exp1)": [15.0], "MoBS, smooth (exp1)": [50.0, 6.0]}
+    assert bar_heights(contact) == {"LoCUS-heal, smooth (exp1)": [5.0], "MoBS, smooth (exp1)": [6.0, 2.0]}
+    # Error bars: one sd either side (MoBS at N = 5: sd of 30, 50, 70 is 20 min).
+    mobs = next(c for c in flux.containers
+                if isinstance(c, BarContainer) and c.get_label().startswith("MoBS"))
+    assert mobs.errorbar is not None
+    (segments,) = mobs.errorbar.lines[2]
+    spans = sorted(abs(seg[1][1] - seg[0][1]) for seg in segments.get_segments())
+    assert spans == pytest.approx([0.0, 40.0])  # N = 10: sd 0; N = 5: 2 x 20 min
+    stars = [line for line in flux.lines if line.get_marker() == "*"]
+    assert sorted(float(y) for line in stars for y in line.get_ydata()) == [6.0, 15.0, 50.0]
+
+
+def test_fig6_counts_successes_per_probability_and_variant():
+    records = failure_records("exp3", {"LoCUS-heal": 5e-4, "MoBS": 2e-4})
+    (ax,) = draw_fig6(records).axes
+    assert ax.get_xscale() == "log"
+    assert ax.get_xlabel() == "p_f (failure probability per tick)"
+    assert ax.get_ylabel() == "successes (of 20 trials)"
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert set(lines) == {"LoCUS-heal", "MoBS"}
+    heal = lines["LoCUS-heal"]
+    xs, ys = list(heal.get_xdata()), list(heal.get_ydata())
+    assert len(xs) == 46 and xs == sorted(xs)
+    assert all(y == (20 if x < 5e-4 else 5) for x, y in zip(xs, ys))
+    assert ax.get_title().startswith("exp3: generic failures, smooth plume")
+
+
+def test_sizes_figure_has_every_series_and_the_found_counts():
+    records = (times("exp1", "LoCUS-heal", 5, "smooth", [10, 20])
+               + [rec("exp1", "LoCUS-heal", 5, found=False, trial=9)]
+               + times("exp1", "LoCUS-heal", 10, "smooth", [8])
+               + times("exp2", "MoBS", 5, "perturbed", [40, 44, 48]))
+    top, middle, bottom = draw_sizes(records).axes
+    assert (top.get_ylabel(), middle.get_ylabel(), bottom.get_ylabel()) == (
+        "time to max flux (min)", "time to first contact (min)", "found (trials)")
+    assert bottom.get_xlabel() == "swarm size N"
+    found = {line.get_label(): (list(line.get_xdata()), list(line.get_ydata()))
+             for line in bottom.get_lines()}
+    assert found == {"LoCUS-heal, smooth (exp1)": ([5, 10], [2, 1]),
+                     "MoBS, perturbed (exp2)": ([5], [3])}
+    means = {line.get_label(): list(line.get_ydata()) for line in top.get_lines()}
+    assert means["LoCUS-heal, smooth (exp1) mean"] == [15.0, 8.0]
+    assert means["MoBS, perturbed (exp2) median"] == [44.0]
