@@ -163,6 +163,7 @@ def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
     (["exp1", "--seed", "-1"], "--seed must be a whole number >= 0"),
     (["exp3", "--sizes", "5"], "sizes apply to exp1 and exp2 only"),
     (["exp1", "--plume", "windy"], "invalid choice: 'windy'"),
+    (["exp1", "--spiral", "spokes"], "invalid choice: 'spokes'"),
     (["exp1", "--trial-fn", "nowhere:fn"], "cannot load the trial function nowhere:fn"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
@@ -192,6 +193,24 @@ def test_other_configuration_in_the_folder_is_refused_and_untouched(tmp_path, ca
     assert err == (f"locus experiment: error: {out} holds results of a different "
                    "configuration (differing: seed); use another output folder or the same options")
     assert snapshot(out) == before
+
+
+@pytest.mark.unit
+def test_the_golden_spiral_is_a_setting_of_the_run(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "golden"
+    assert main(["experiment", *SMALL, "--spiral", "golden", "--workers", "1", "--out",
+                 str(out), *FAKE]) == 0
+    assert json.loads((out / "config.json").read_text())["sim"]["spiral"] == "golden"
+    assert "--spiral golden" in (out / "report.md").read_text()
+    plain = tmp_path / "plain"  # the paper's default is left out: old folders resume
+    assert main(["experiment", *SMALL, "--workers", "1", "--out", str(plain), *FAKE]) == 0
+    assert "spiral" not in json.loads((plain / "config.json").read_text())["sim"]
+    capsys.readouterr()
+    assert main(["experiment", *SMALL, "--spiral", "golden", "--workers", "1", "--out",
+                 str(plain), *FAKE]) == 2
+    assert "differing: sim.spiral" in capsys.readouterr().err
 
 
 @pytest.mark.integration
@@ -241,7 +260,10 @@ def test_a_small_real_experiment_end_to_end(tmp_path):
     assert {r.algorithm for r in records} == {"locus", "mobs"}
     assert {r.healing for r in records if r.algorithm == "locus"} == {"heal", "none", "freeze"}
     plain = [r for r in records if r.experiment in ("exp1", "exp2")]
-    assert all(r.found and r.t_contact_s <= r.t_max_flux_s for r in plain)
+    # (A pass may come before any contact: a fly-through has no contact time.)
+    assert all(r.found and not r.t_contact_s > r.t_max_flux_s for r in plain)
+    assert all(r.found_reading is not None for r in records)  # both success definitions
+    assert all(r.t_max_flux_s <= r.t_reading_s for r in records if r.found_reading)
     assert all(r.end_reason in ("found", "all lost", "no active drones", "time limit")
                for r in records)
     report = (out / "report.md").read_text()

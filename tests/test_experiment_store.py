@@ -139,3 +139,48 @@ def test_duplicate_rows_are_read_once(tmp_path):
         store.append(made)
         store.append(made[:1])
     assert repr(read_records(tmp_path)) == repr(made)
+
+
+def test_records_with_the_reading_columns_round_trip(tmp_path):
+    from dataclasses import replace
+
+    made = [replace(r, found_reading=k % 2 == 0, t_reading_s=100.0 + k if k % 2 == 0 else math.nan,
+                    t_contact_reading_s=50.0 + k) for k, r in enumerate(records(6))]
+    with ResultStore(tmp_path, CONFIG) as store:
+        store.append(made)
+    back = read_records(tmp_path)
+    assert repr(back) == repr(made)
+    assert [type(r.found_reading) for r in back] == [bool] * 6
+
+
+def legacy_csv(folder, rows: list[TrialRecord]) -> None:
+    """A trials.csv as versions before the reading columns wrote it."""
+    import csv
+
+    from mavlink_sim.experiments.store import READING_COLUMNS
+
+    names = [n for n in TrialRecord.field_names() if n not in READING_COLUMNS]
+    with open(folder / "trials.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(names)
+        for r in rows:
+            w.writerow([repr(v) if isinstance(v, float) else str(v)
+                        for v in (getattr(r, n) for n in names)])
+
+
+def test_records_of_an_earlier_version_are_read_but_never_extended(tmp_path):
+    made = records(4)
+    with ResultStore(tmp_path, CONFIG):
+        pass
+    legacy_csv(tmp_path, made)
+    back = read_records(tmp_path)
+    assert [r.key for r in back] == [r.key for r in made]
+    assert all(r.found_reading is None and math.isnan(r.t_reading_s) for r in back)
+    assert [r.t_max_flux_s for r in back] == pytest.approx([r.t_max_flux_s for r in made],
+                                                          nan_ok=True)
+    before = snapshot(tmp_path)
+    with ResultStore(tmp_path, CONFIG) as store:
+        assert store.legacy and len(store.records) == 4
+        with pytest.raises(StoreError, match="earlier version.*new output folder"):
+            store.append(records(6)[4:])
+    assert snapshot(tmp_path) == before  # nothing the user made is changed
