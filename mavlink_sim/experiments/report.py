@@ -600,3 +600,41 @@ def write_report(path: str | Path, experiments: Sequence[Experiment],
     path = Path(path)
     path.write_text(render_report(experiments, records, command=command, figures=figures))
     return path
+
+
+def rewrite_report(folder: str | Path, *, command: str | None = None) -> Path:
+    """Write ``report.md`` of a results folder again from its ``config.json`` and its
+    ``trials.csv`` (or ``trials.csv.gz``, as committed), with this version's checks;
+    the figures named in it are the PNGs the folder holds."""
+    import gzip
+    import json
+
+    from mavlink_sim.experiments.figures import FIGURE_FILES
+    from mavlink_sim.experiments.grid import (
+        FAILURE_EXPERIMENTS,
+        SIZE_EXPERIMENTS,
+        define_experiments,
+    )
+    from mavlink_sim.experiments.store import TRIALS_FILE, _split_rows
+
+    folder = Path(folder)
+    config = json.loads((folder / "config.json").read_text())
+    experiments = []
+    for e in config["experiments"]:
+        experiments += define_experiments(
+            [e["name"]], trials=e["trials"], plume=e["plume"],
+            sizes=tuple(e["sizes"]) if e["name"] in SIZE_EXPERIMENTS else None,
+            p_values=tuple(e["p_values"]) if e["name"] in FAILURE_EXPERIMENTS else None)
+    plain = folder / TRIALS_FILE
+    path = plain if plain.exists() else folder / (TRIALS_FILE + ".gz")
+    data = path.read_bytes() if path == plain else gzip.decompress(path.read_bytes())
+    records = _split_rows(data, path)[0]
+    figures = [name for name in FIGURE_FILES if (folder / name).exists()]
+    return write_report(folder / "report.md", experiments, records, command=command,
+                        figures=figures)
+
+
+if __name__ == "__main__":  # python -m mavlink_sim.experiments.report DIR [COMMAND]
+    import sys
+
+    print(rewrite_report(sys.argv[1], command=sys.argv[2] if len(sys.argv) > 2 else None))
