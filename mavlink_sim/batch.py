@@ -36,6 +36,14 @@ success, then arrival within a tick.
 
 A trial ends when a live drone reaches the maximum (found), when all its drones are lost,
 when its strategy declares the mission done, or at ``max_ticks``.
+
+**Two success definitions.** The success event above is a *pass*. With
+``until_reading`` (what :func:`run_trials` does) a pass only notes the trial's state then
+(:meth:`BatchSim._pass`: contact, losses, distance with the hops in flight cut short, the
+strategy's status: what ending there would have left) and the trial flies on until a live
+drone *takes a reading* within the success radius (checked where readings are taken), or
+until it ends otherwise. Nothing before the pass changes, so the record's pass columns are
+those of a run that ends at the pass (``until_reading=False``, the committed records').
 """
 
 from __future__ import annotations
