@@ -308,3 +308,37 @@ def test_die_with_parent_ends_a_process_whose_parent_is_killed(how):
         middle.stdout.close()
         if orphan is not None:
             _kill_leftovers([orphan])
+
+
+@pytest.mark.unit
+def test_a_folder_of_an_earlier_version_is_reported_on_but_not_extended(tmp_path):
+    import csv
+
+    from mavlink_sim.experiments.store import READING_COLUMNS
+
+    exps = small_experiments(trials=2)
+    with ExperimentRun(tmp_path, exps, SimConfig(), trial_fn=FAKE) as run:
+        run.run(workers=1)
+        made = run.records()
+    # Rewrite trials.csv as an earlier version wrote it: without the reading columns,
+    # and one trial short.
+    names = [n for n in TrialRecord.field_names() if n not in READING_COLUMNS]
+    with open(tmp_path / "trials.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(names)
+        for r in made[:-1]:
+            w.writerow([repr(v) if isinstance(v, float) else str(v)
+                        for v in (getattr(r, n) for n in names)])
+    before = (tmp_path / "trials.csv").read_bytes()
+    with ExperimentRun(tmp_path, exps, SimConfig(), trial_fn=FAKE) as run:
+        assert len(run.records()) == len(made) - 1
+        assert all(r.found_reading is None for r in run.records())
+        with pytest.raises(RunnerError, match="earlier version.*lacks 1 trials"):
+            run.run(workers=1)
+    assert (tmp_path / "trials.csv").read_bytes() == before
+    with open(tmp_path / "trials.csv", "a", newline="") as f:  # complete: nothing to run
+        r = made[-1]
+        csv.writer(f, lineterminator="\n").writerow(
+            [repr(v) if isinstance(v, float) else str(v) for v in (getattr(r, n) for n in names)])
+    with ExperimentRun(tmp_path, exps, SimConfig(), trial_fn=FAKE) as run:
+        assert run.run(workers=1) == 0 and len(run.records()) == len(made)
