@@ -107,6 +107,19 @@ def test_without_plume_the_swarm_follows_the_archimedean_spiral():
     assert s.rotation_rad == 0.0  # only gradient steps turn the formation
 
 
+def test_the_golden_spiral_option_flies_the_shifted_spiral():
+    from missions.search import ArchimedeanSpiral, spiral_shift_rad
+
+    s = make(20, spiral="golden")
+    d = Driver(s)
+    d.run(s.start(0.0), until=lambda d: s.waypoints >= 35)
+    golden = ArchimedeanSpiral((0.0, 0.0), 15.0, shift_rad=spiral_shift_rad("golden"))
+    assert s.spiral_index == 35
+    np.testing.assert_allclose(s.waypoint_m, golden.point(35))
+    paper = ArchimedeanSpiral((0.0, 0.0), 15.0)
+    assert np.linalg.norm(np.subtract(golden.point(35), paper.point(35))) > 4.0  # turned
+
+
 def test_a_gradient_moves_the_swarm_two_metres_uphill_and_turns_it():
     # A plane rising to the north-east; readings are all above the contact threshold.
     slope = np.array([1.0, 1.0]) / math.sqrt(2)
