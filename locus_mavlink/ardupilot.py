@@ -14,9 +14,14 @@ from locus_mavlink.codec import mavlink
 
 __all__ = [
     "ARDUCOPTER",
+    "ARDUCOPTER_47_NEW_PARAMS",
+    "ARDUCOPTER_47_RENAMES",
     "ARDUCOPTER_PARAMS",
+    "CURRENT_FIRMWARE",
+    "FIRMWARE_GENERATIONS",
     "FORCE_ARM_MAGIC",
     "FORCE_DISARM_MAGIC",
+    "arducopter_params",
     "ArduCopterProfile",
     "CopterMode",
 ]
@@ -40,8 +45,15 @@ class CopterMode(IntEnum):
     BRAKE = 17
 
 
+# ---------------------------------------------------------------------------------------
+# The emulator-facing parameter table (mavlink_sim's vehicles serve exactly these; owned by
+# the emulator work of issue 14). GCS-side helpers go below the table, not inside it.
+# ---------------------------------------------------------------------------------------
+
 #: ArduCopter parameters LoCUS uses: name -> (default, MAV_PARAM_TYPE, (min, max)), in the
-#: parameter's own units (RTL_ALT cm, WPNAV_SPEED cm/s, FS_GCS_TIMEOUT s, ...).
+#: parameter's own units (RTL_ALT cm, WPNAV_SPEED cm/s, FS_GCS_TIMEOUT s, ...), with the
+#: names of ArduCopter up to 4.6 (see ARDUCOPTER_47_RENAMES for 4.7's). Defaults are
+#: ArduCopter's own (Parameters.cpp, AP_BattMonitor_Params.cpp, GCS.cpp, mode_rtl.cpp).
 ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "SYSID_THISMAV": (1, M.MAV_PARAM_TYPE_INT16, (1, 255)),
     "SYSID_MYGCS": (255, M.MAV_PARAM_TYPE_INT16, (1, 255)),
@@ -49,6 +61,9 @@ ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "FS_GCS_TIMEOUT": (5.0, M.MAV_PARAM_TYPE_REAL32, (2.0, 120.0)),
     "RTL_ALT": (1500, M.MAV_PARAM_TYPE_INT32, (200, 300000)),
     "RTL_LOIT_TIME": (5000, M.MAV_PARAM_TYPE_INT32, (0, 60000)),
+    # RTL's return altitude is capped to distance-from-home x slope near home (0 or < 0.5: off)
+    "RTL_CONE_SLOPE": (3.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 10.0)),
+    "RTL_CLIMB_MIN": (0, M.MAV_PARAM_TYPE_INT16, (0, 3000)),
     "WPNAV_SPEED": (500.0, M.MAV_PARAM_TYPE_REAL32, (20.0, 2000.0)),
     "WPNAV_ACCEL": (250.0, M.MAV_PARAM_TYPE_REAL32, (50.0, 500.0)),
     "WPNAV_SPEED_UP": (250.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
@@ -64,13 +79,49 @@ ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "FENCE_ACTION": (1, M.MAV_PARAM_TYPE_INT8, (0, 7)),
     "FENCE_RADIUS": (300.0, M.MAV_PARAM_TYPE_REAL32, (30.0, 10000.0)),
     "FENCE_ALT_MAX": (100.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
-    "BATT_CAPACITY": (10000, M.MAV_PARAM_TYPE_INT32, (100, 100000)),
-    "BATT_LOW_VOLT": (14.4, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
-    "BATT_CRT_VOLT": (14.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    # battery monitor 1 as AP_BattMonitor_Params: 4 = analog voltage and current (as SITL
+    # and any vehicle with a power module; a bare board defaults to 0, none). No action on
+    # a low or critical battery unless the user sets one; only a 10.5 V low threshold.
+    "BATT_MONITOR": (4, M.MAV_PARAM_TYPE_INT8, (0, 30)),
+    "BATT_CAPACITY": (3300, M.MAV_PARAM_TYPE_INT32, (0, 1000000)),
     "BATT_LOW_TIMER": (10, M.MAV_PARAM_TYPE_INT8, (0, 120)),
-    "BATT_FS_LOW_ACT": (2, M.MAV_PARAM_TYPE_INT8, (0, 6)),
-    "BATT_FS_CRT_ACT": (1, M.MAV_PARAM_TYPE_INT8, (0, 6)),
+    "BATT_LOW_VOLT": (10.5, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_LOW_MAH": (0, M.MAV_PARAM_TYPE_INT32, (0, 1000000)),
+    "BATT_CRT_VOLT": (0.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_CRT_MAH": (0, M.MAV_PARAM_TYPE_INT32, (0, 1000000)),
+    "BATT_FS_LOW_ACT": (0, M.MAV_PARAM_TYPE_INT8, (0, 7)),
+    "BATT_FS_CRT_ACT": (0, M.MAV_PARAM_TYPE_INT8, (0, 7)),
+    "BATT_ARM_VOLT": (0.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_ARM_MAH": (0, M.MAV_PARAM_TYPE_INT32, (0, 1000000)),
 }
+
+#: ArduPilot 4.7 renamed the MAVLink system-id parameters (GCS_MAVLink/GCS.cpp "MAV_"
+#: group); a 4.7 vehicle answers only to the new names. MAV_GCS_SYSID_HI is new in 4.7: with
+#: it above MAV_GCS_SYSID, every sysid in between counts as "our GCS".
+ARDUCOPTER_47_RENAMES: dict[str, str] = {"SYSID_THISMAV": "MAV_SYSID", "SYSID_MYGCS": "MAV_GCS_SYSID"}
+ARDUCOPTER_47_NEW_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
+    "MAV_GCS_SYSID_HI": (0, M.MAV_PARAM_TYPE_INT16, (0, 255)),
+}
+
+#: Firmware generations the emulator can be: the one a vehicle's parameter names follow.
+FIRMWARE_GENERATIONS = ("4.5", "4.7")
+CURRENT_FIRMWARE = "4.7"
+
+
+def arducopter_params(firmware: str = CURRENT_FIRMWARE) -> dict[str, tuple[float, int, tuple[float, float]]]:
+    """ARDUCOPTER_PARAMS with the parameter names of ``firmware`` ("4.5" up to 4.6, "4.7")."""
+    if firmware not in FIRMWARE_GENERATIONS:
+        raise ValueError(f"unknown firmware generation {firmware!r}; expected one of "
+                         f"{', '.join(FIRMWARE_GENERATIONS)}")
+    if firmware == "4.5":
+        return dict(ARDUCOPTER_PARAMS)
+    out = {ARDUCOPTER_47_RENAMES.get(k, k): v for k, v in ARDUCOPTER_PARAMS.items()}
+    out.update(ARDUCOPTER_47_NEW_PARAMS)
+    return out
+
+# ---------------------------------------------------------------------------------------
+# (end of the emulator-facing parameter table)
+# ---------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

@@ -35,13 +35,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from locus_mavlink.ardupilot import ARDUCOPTER, ARDUCOPTER_PARAMS, ArduCopterProfile, CopterMode
+from locus_mavlink.ardupilot import (
+    ARDUCOPTER,
+    ARDUCOPTER_47_RENAMES,
+    CURRENT_FIRMWARE,
+    ArduCopterProfile,
+    CopterMode,
+    arducopter_params,
+)
 from locus_mavlink.codec import mavlink
 from mavlink_sim import wire
+from mavlink_sim.boot import SITL_EKF_READY_S, BootTimeline
 from mavlink_sim.flight import POSITION, VELOCITY
 from mavlink_sim.world import SwarmWorld
 
-__all__ = ["DEFAULT_PARAMS", "MissionItem", "Vehicle"]
+__all__ = ["DEFAULT_PARAMS", "PREARM_DISPLAY_PERIOD_S", "MissionItem", "Vehicle", "param_table",
+           "resolve_param"]
 
 log = logging.getLogger("mavlink_sim.autopilot")
 
@@ -51,16 +60,44 @@ _VELOCITY_TIMEOUT_S = 3.0
 _UPLOAD_RETRY_S = 1.0
 _UPLOAD_RETRIES = 8
 
-# name: (default, MAV_PARAM_TYPE, (min, max))
-DEFAULT_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
-    **ARDUCOPTER_PARAMS,  # ArduCopter's own (locus_mavlink.ardupilot); the emulator always
-    # runs its pre-arm checks, whatever ARMING_CHECK says
-    # the emulator's own knobs
+PREARM_DISPLAY_PERIOD_S = 30.0
+"""AP_Arming::update(): failing pre-arm checks are shown this often while disarmed (and 4 s
+after the checks go from passing to failing)."""
+_PREARM_IMMEDIATE_S = 4.0
+
+# the emulator's own knobs: name: (default, MAV_PARAM_TYPE, (min, max))
+_SIM_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "SIM_CO2_HZ": (2.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 50.0)),
     "SIM_CO2_NOISE": (0.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 1000.0)),
     "SIM_CO2_ENABLE": (1, M.MAV_PARAM_TYPE_INT8, (0, 1)),
-    "SIM_BATT_HOVER_A": (9.5, M.MAV_PARAM_TYPE_REAL32, (0.0, 200.0)),
+    # hover current, A: 3.0 A from 3300 mAh is about an hour in the air
+    "SIM_BATT_HOVER_A": (3.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 200.0)),
+    "SIM_BATT_START": (100.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),  # charge at boot, %
+    "SIM_BATT_DRAIN": (1.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 10000.0)),  # current x this, for tests
 }
+
+
+def param_table(firmware: str = CURRENT_FIRMWARE) -> dict[str, tuple[float, int, tuple[float, float]]]:
+    """Every parameter a vehicle of ``firmware`` ("4.5" or "4.7") serves: ArduCopter's own
+    (locus_mavlink.ardupilot, with that generation's names) and the emulator's SIM_*."""
+    return {**arducopter_params(firmware), **_SIM_PARAMS}
+
+
+DEFAULT_PARAMS = param_table(CURRENT_FIRMWARE)
+"""The parameters of a vehicle of the current firmware generation."""
+
+_OLD_NAMES = {new: old for old, new in ARDUCOPTER_47_RENAMES.items()}
+
+
+def resolve_param(name: str, firmware: str = CURRENT_FIRMWARE) -> str | None:
+    """The name ``name`` has on ``firmware`` (SYSID_MYGCS is MAV_GCS_SYSID on 4.7 and the
+    reverse on 4.5), or None when that firmware has no such parameter."""
+    table = param_table(firmware)
+    for candidate in (name, ARDUCOPTER_47_RENAMES.get(name), _OLD_NAMES.get(name)):
+        if candidate is not None and candidate in table:
+            return candidate
+    return None
+
 
 # ArduPilot's REQUEST_DATA_STREAM groups, restricted to the messages we stream.
 _STREAM_GROUPS: dict[int, tuple[int, ...]] = {
@@ -105,8 +142,19 @@ _SENSORS = (
     | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | M.MAV_SYS_STATUS_AHRS
     | M.MAV_SYS_STATUS_SENSOR_BATTERY
-    | M.MAV_SYS_STATUS_PREARM_CHECK
 )
+
+# the 4S pack: open-circuit volts per cell against remaining charge, and internal resistance
+_CELLS = 4
+_OCV_FRAC = (0.0, 0.05, 0.10, 0.20, 0.50, 0.80, 1.00)
+_OCV_CELL_V = (3.27, 3.50, 3.60, 3.70, 3.80, 3.95, 4.20)
+_PACK_OHM = 0.02
+_BATT_ALIVE_A = 0.4  # disarmed: the autopilot, GPS, radio
+_BATT_IDLE_A = 1.0  # armed on the ground: motors at spin-armed
+_MANUAL_THROTTLE_MODES = frozenset({CopterMode.STABILIZE})
+_RTL_ALT_MIN_M = 2.0
+_RTL_MIN_CONE_SLOPE = 0.5
+_FENCE_MARGIN_M = 2.0
 
 _MISSION_NAV = {
     M.MAV_CMD_NAV_WAYPOINT,
@@ -176,8 +224,13 @@ class Vehicle:
         world: the swarm's shared flight model, frame and sensor.
         rng: this vehicle's own generator (sensor noise).
         boot_unix_s: wall-clock Unix time of simulated time 0 (for SYSTEM_TIME).
-        gps_lock_s: simulated seconds after boot until the position estimate is ready.
-        params: parameter overrides by name.
+        gps_lock_s: simulated seconds after boot until the GPS has a 3D fix.
+        ekf_ready_s: simulated seconds after boot until the EKF uses GPS (ArduCopter SITL:
+            42 s; HOME comes at 20/42 of it); 0: as soon as the GPS has its fix. See
+            :mod:`mavlink_sim.boot`.
+        boot: the whole boot timeline instead (overrides ``gps_lock_s`` and ``ekf_ready_s``).
+        firmware: "4.7" (MAV_SYSID, MAV_GCS_SYSID) or "4.5" (SYSID_THISMAV, SYSID_MYGCS).
+        params: parameter overrides by name (either generation's name).
         profile: the autopilot's quirks.
     """
 
@@ -190,6 +243,9 @@ class Vehicle:
         *,
         boot_unix_s: float = 0.0,
         gps_lock_s: float = 2.0,
+        ekf_ready_s: float = SITL_EKF_READY_S,
+        boot: BootTimeline | None = None,
+        firmware: str = CURRENT_FIRMWARE,
         params: dict[str, float] | None = None,
         profile: ArduCopterProfile = ARDUCOPTER,
     ) -> None:
@@ -201,7 +257,9 @@ class Vehicle:
         self.flight = world.flight
         self.rng = rng
         self.boot_unix_s = boot_unix_s
-        self.gps_lock_s = gps_lock_s
+        self.boot = boot if boot is not None else BootTimeline.arducopter(ekf_ready_s, gps_lock_s)
+        self.gps_lock_s = self.boot.gps_fix_s
+        self.firmware = firmware
         self.profile = profile
         self.outbox: list[mavlink.MAVLink_message] = []
         self._pending_after_ack: list[mavlink.MAVLink_message] = []  # replies sent after the ACK
@@ -210,21 +268,34 @@ class Vehicle:
             "ignored_other_target": 0,
             "refused": 0,
             "errors": 0,
+            "fence_dropped": 0,
         }
-        self.params: dict[str, float] = {k: float(v[0]) for k, v in DEFAULT_PARAMS.items()}
-        self.params["SYSID_THISMAV"] = float(sysid)
+        self.param_defs = param_table(firmware)
+        self.params: dict[str, float] = {k: float(v[0]) for k, v in self.param_defs.items()}
+        self._p_sysid = resolve_param("SYSID_THISMAV", firmware)
+        self._p_gcs = resolve_param("SYSID_MYGCS", firmware)
+        self.params[self._p_sysid] = float(sysid)
         for name, value in (params or {}).items():
-            if name not in self.params:
+            real = resolve_param(name, firmware)
+            if real is None:
                 raise ValueError(f"unknown parameter {name}")
-            self.params[name] = float(value)
+            self.params[real] = float(value)
         self._param_names = list(self.params)
 
         self.mode = int(CopterMode.STABILIZE)
         self.armed = False
         self.landed = True
         self.crashed = False
-        self.gps_ok = False
-        self.home_set = False
+        self.gps_fix = False  # the GPS has a 3D fix
+        self.home_set = False  # the EKF origin and HOME are set
+        self.gps_ok = False  # the EKF uses GPS: a position estimate (Copter::position_ok())
+        # pre-arm checks, run at 1 Hz as AP_Arming::update()
+        self.prearm_ok = False
+        self.prearm_failures: list[str] = []
+        self._next_prearm_s = 1.0
+        self._last_prearm_display_s = 0.0
+        self._last_prearm_result = False
+        self._prearm_report_now = False
         self.yaw_rad = 0.0
         self.now_s = 0.0
         self.proc: str | None = None  # "takeoff" | "auto" | "rtl" | "land"
@@ -236,6 +307,7 @@ class Vehicle:
         self._last_housekeeping_s = 0.0
         self._land_xy = (0.0, 0.0)
         self._landing_descent = False
+        self._rtl_alt_m = 0.0
 
         self.mission: list[MissionItem] = []  # seq 1.. (item 0 is home, synthesised)
         self.fence_items: list[MissionItem] = []
@@ -246,9 +318,11 @@ class Vehicle:
         self._upload: _Upload | None = None
 
         # battery
-        self.battery_used_mah = 0.0
+        self.battery_used_mah = self.params["BATT_CAPACITY"] * (1.0 - self.params["SIM_BATT_START"] / 100.0)
+        self.battery_used_wh = 0.0
         self.battery_current_a = 0.0
-        self.battery_fs = 0  # 0 none, 1 low, 2 critical
+        self.battery_fs = 0  # 0 none, 1 low, 2 critical (AP_BattMonitor's failsafe state)
+        self.battery_failsafed = False  # has triggered a failsafe since boot (has_failsafed())
         self._batt_low_since_s: float | None = None
         self._batt_crit_since_s: float | None = None
         # failsafes
@@ -297,8 +371,8 @@ class Vehicle:
         self.now_s = now_s
         i = self.index
         fl = self.flight
-        if not self.gps_ok and now_s >= self.gps_lock_s:
-            self._gps_lock()
+        if not self.gps_ok:
+            self._boot_step(now_s)
         if fl.touched_down[i]:
             self._touchdown()
         if fl.mode[i] == VELOCITY and now_s >= self._velocity_until_s and self.proc is None:
@@ -336,12 +410,34 @@ class Vehicle:
             self.counters["errors"] += 1
             log.debug("vehicle %d: error handling %s", self.sysid, msg.get_type(), exc_info=True)
 
+    def is_our_gcs(self, sysid: int) -> bool:
+        """GCS::sysid_is_gcs(): the sysid is SYSID_MYGCS (4.7: MAV_GCS_SYSID, or any sysid
+        up to MAV_GCS_SYSID_HI when that is above it). Nothing else about the sender counts."""
+        lo = int(self.params[self._p_gcs])
+        if sysid == lo:
+            return True
+        hi = int(self.params.get("MAV_GCS_SYSID_HI", 0))
+        return hi > lo and lo <= sysid <= hi
+
+    def _gcs_seen(self, msg) -> None:
+        """GCS::sysid_mygcs_seen(): traffic from our GCS keeps the GCS failsafe off."""
+        if not self.is_our_gcs(msg.get_srcSystem()):
+            return
+        self.last_gcs_heartbeat_s = self.now_s
+        if self.gcs_failsafe:
+            self.gcs_failsafe = False
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared")
+
     def _on_heartbeat(self, msg) -> None:
-        if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]) and msg.type == M.MAV_TYPE_GCS:
-            self.last_gcs_heartbeat_s = self.now_s
-            if self.gcs_failsafe:
-                self.gcs_failsafe = False
-                self.statustext(M.MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared")
+        # GCS_MAVLINK::handle_heartbeat(): any HEARTBEAT from our GCS's sysid, whatever its
+        # component or MAV_TYPE (a second GCS on the same sysid satisfies the failsafe too)
+        self._gcs_seen(msg)
+
+    def _on_rc_override(self, msg) -> None:
+        # RC_CHANNELS_OVERRIDE and MANUAL_CONTROL from our GCS count as its heartbeat
+        # (no RC is emulated, so their channels are ignored)
+        if getattr(msg, "target", self.sysid) in (0, self.sysid):
+            self._gcs_seen(msg)
 
     def _on_command_long(self, msg) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -423,6 +519,11 @@ class Vehicle:
             self.counters["refused"] += 1
             return
         i = self.index
+        if pos is not None and not self._destination_within_fence(pos):
+            # ModeGuided::set_destination() refuses a destination outside the fence; a
+            # SET_POSITION_TARGET_* has no reply, so the target is dropped silently
+            self.counters["fence_dropped"] += 1
+            return
         if pos is not None:
             self.proc = None
             self.flight.go_to(i, pos)
@@ -465,7 +566,7 @@ class Vehicle:
         if not math.isfinite(value):
             self.counters["refused"] += 1
             return
-        _, ptype, (lo, hi) = DEFAULT_PARAMS[name]
+        _, ptype, (lo, hi) = self.param_defs[name]
         value = min(max(value, lo), hi)
         if ptype != M.MAV_PARAM_TYPE_REAL32:
             value = float(round(value))
@@ -489,7 +590,7 @@ class Vehicle:
         name = self._param_names[idx]
         self.outbox.append(
             M.MAVLink_param_value_message(
-                name.encode(), self.params[name], DEFAULT_PARAMS[name][1], len(self._param_names), idx
+                name.encode(), self.params[name], self.param_defs[name][1], len(self._param_names), idx
             )
         )
 
@@ -744,6 +845,9 @@ class Vehicle:
             lat0, lon0, alt0 = self.world.geodetic(self.index)
             alt, frame = alt0, M.MAV_FRAME_GLOBAL_INT
         target = self._global_to_local(lat, lon, alt, frame)
+        if not self._destination_within_fence(target):
+            self.counters["fence_dropped"] += 1
+            return M.MAV_RESULT_FAILED  # the same refusal, answered (DO_REPOSITION)
         if p[0] > 0 and math.isfinite(p[0]):
             self.flight.speed[self.index] = min(p[0], 20.0)
         self.proc = None
@@ -863,9 +967,14 @@ class Vehicle:
         if self.crashed:
             return M.MAV_RESULT_FAILED
         if not force:
-            reason = self._prearm_failure()
-            if reason is not None:
-                self.statustext(M.MAV_SEVERITY_CRITICAL, reason)
+            # AP_Arming::arm(): every failing pre-arm check, then the arm checks, each told
+            # as "Arm: <reason>"; the GCS gets MAV_RESULT_FAILED
+            failures = self._run_prearm_checks()
+            if not failures and self.mode not in self.profile.modes_allowing_arming:
+                failures = [f"{self.profile.mode_name(self.mode)} mode not armable"]
+            if failures:
+                for reason in failures:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, f"Arm: {reason}")
                 return M.MAV_RESULT_FAILED
         self.armed = True
         self.landed = True
@@ -877,15 +986,93 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED
 
     def _prearm_failure(self) -> str | None:
-        if not self.gps_ok:
-            return "PreArm: Need Position Estimate"
-        if self.mode not in self.profile.modes_allowing_arming:
-            return "Arm: Mode not armable"
-        if self.battery_fs:
-            return "PreArm: Battery below minimum arming"
-        if self.params["FENCE_ENABLE"] and self._fence_breach() is not None:
-            return "PreArm: Vehicle outside fence"
-        return None
+        """The first failing pre-arm check (None: all pass)."""
+        failures = self.prearm_checks()
+        return failures[0] if failures else None
+
+    def prearm_checks(self) -> list[str]:
+        """ArduCopter's failing pre-arm checks now, in its order, without the "PreArm: "
+        prefix (AP_Arming_Copter::run_pre_arm_checks and AP_Arming::pre_arm_checks, the
+        checks an emulated vehicle can fail). Empty when armed."""
+        if self.armed:
+            return []
+        b, now = self.boot, self.now_s
+        p = self.params
+        out: list[str] = []
+        needs_position = self.mode in self.profile.modes_needing_position
+        fence_needs_position = bool(p["FENCE_ENABLE"]) and bool(int(p["FENCE_TYPE"]) & 0b110)
+        all_checks = int(p["ARMING_CHECK"]) != 0
+        if all_checks and self.gcs_failsafe:
+            out.append("GCS failsafe on")
+        if self.mode not in _MANUAL_THROTTLE_MODES and not b.ekf_started(now):
+            out.append("Need Alt Estimate")  # alt_checks(): always run
+        if all_checks and now < b.gyros_s:
+            out.append("Gyros inconsistent")  # ins_checks(): consistent for 10 s in a row
+        # gps_checks(): the GPS itself when the mode needs a position, then the mandatory
+        # position checks (run even with ARMING_CHECK=0)
+        gps_failed = False
+        if all_checks and needs_position:
+            if not self.gps_fix:
+                out.append("GPS 1: Bad fix")
+                gps_failed = True
+            elif not self.home_set:
+                out.append("AHRS: waiting for home")
+                gps_failed = True
+        if not gps_failed and not self.gps_ok:
+            if needs_position:
+                out.append("Need Position Estimate")
+            elif fence_needs_position:
+                out.append("Fence enabled, need position estimate")
+        if all_checks:
+            out.extend(f"Battery 1 {r}" for r in self._battery_arming_failures())
+            if self.battery_failsafed:
+                out.append("Battery failsafe")  # AP_Arming_Copter::board_voltage_checks()
+            if p["FENCE_ENABLE"] and self._fence_breach() is not None:
+                out.append("Vehicle outside fence")
+        return out
+
+    def _battery_arming_failures(self) -> list[str]:
+        """AP_BattMonitor_Backend::arming_checks(): the first reason only."""
+        p = self.params
+        v = self.battery_voltage_v
+        remaining_mah = p["BATT_CAPACITY"] - self.battery_used_mah
+        low_v, low_c, crit_v, crit_c = self._battery_thresholds(v, remaining_mah)
+        for failed, reason in (
+            (p["BATT_ARM_VOLT"] > 0 and v < p["BATT_ARM_VOLT"], "below minimum arming voltage"),
+            (p["BATT_ARM_MAH"] > 0 and remaining_mah < p["BATT_ARM_MAH"], "below minimum arming capacity"),
+            (low_v, "low voltage failsafe"),
+            (low_c, "low capacity failsafe"),
+            (crit_v, "critical voltage failsafe"),
+            (crit_c, "critical capacity failsafe"),
+        ):
+            if failed:
+                return [reason]
+        return []
+
+    def _run_prearm_checks(self) -> list[str]:
+        """Run the checks as AP_Arming::pre_arm_checks() does: the pre-arm bit of SYS_STATUS
+        follows, and a pass turning into a failure is reported at the next display."""
+        failures = self.prearm_checks()
+        ok = not failures
+        if not ok and self._last_prearm_result:
+            self._prearm_report_now = True
+        self._last_prearm_result = ok
+        self.prearm_ok = ok
+        self.prearm_failures = failures
+        return failures
+
+    def _prearm_update(self, now_s: float) -> None:
+        """AP_Arming::update() at 1 Hz: run the checks and, every PREARM_DISPLAY_PERIOD_S
+        while disarmed (or 4 s after they start failing), send each failure as "PreArm: ..."."""
+        since = now_s - self._last_prearm_display_s
+        display = (self._prearm_report_now and since > _PREARM_IMMEDIATE_S) or since > PREARM_DISPLAY_PERIOD_S
+        if display:
+            self._prearm_report_now = False
+            self._last_prearm_display_s = now_s
+        failures = self._run_prearm_checks()
+        if display:
+            for reason in failures:
+                self.statustext(M.MAV_SEVERITY_CRITICAL, f"PreArm: {reason}")
 
     def disarm(self, *, force: bool = False) -> int:
         if not self.armed:
@@ -917,13 +1104,22 @@ class Vehicle:
             self.statustext(M.MAV_SEVERITY_INFO, "Landed")
             self._disarm()
 
-    def _gps_lock(self) -> None:
-        self.gps_ok = True
-        self.home_set = True
-        self.statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
-        home = self._msg_home_position()
-        if home is not None:
-            self.outbox.append(home)
+    def _boot_step(self, now_s: float) -> None:
+        """GPS fix, then HOME (the EKF origin), then the EKF using GPS (mavlink_sim.boot)."""
+        b = self.boot
+        if not self.gps_fix and now_s >= b.gps_fix_s:
+            self.gps_fix = True
+        new_home = not self.home_set and now_s >= b.home_s
+        if new_home:
+            self.home_set = True
+            self.statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+        if now_s >= b.ekf_s:
+            self.gps_ok = True
+            self.statustext(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+        if new_home:
+            home = self._msg_home_position()
+            if home is not None:
+                self.outbox.append(home)
 
     # ------------------------------------------------------------------ procedures
     def _takeoff_to(self, target: tuple[float, float, float]) -> None:
@@ -977,20 +1173,38 @@ class Vehicle:
         fl = self.flight
         x, y, z = self.position_enu_m
         hx, hy, hz = self.home_enu_m
-        rtl_alt = max(self.params["RTL_ALT"] / 100.0, 2.0)
         stage = self._rtl_stage
         if stage == "":
             self._rtl_stage = "climb"
-            fl.go_to(i, (x, y, max(z, rtl_alt)))
+            self._rtl_alt_m = hz + self.rtl_return_alt_m()
+            fl.go_to(i, (x, y, self._rtl_alt_m))
         elif stage == "climb":
             self._rtl_stage = "return"
-            fl.go_to(i, (hx, hy, max(z, rtl_alt)))
+            fl.go_to(i, (hx, hy, self._rtl_alt_m))
         elif stage == "return":
             self._rtl_stage = "loiter"
             self._stage_until_s = self.now_s + self.params["RTL_LOIT_TIME"] / 1000.0
         elif stage == "loiter":
             self._rtl_stage = "land"
             self._land_here()
+
+    def rtl_return_alt_m(self) -> float:
+        """ModeRTL::compute_return_target(): the altitude above home RTL returns at from
+        here: RTL_ALT (at least 2 m, and RTL_CLIMB_MIN above the present altitude), capped
+        near home to RTL_CONE_SLOPE x the distance home (a slope below 0.5 is off), under
+        the altitude fence's margin, and never below the present altitude."""
+        p = self.params
+        x, y, z = self.position_enu_m
+        hx, hy, hz = self.home_enu_m
+        alt = z - hz
+        min_alt = max(_RTL_ALT_MIN_M, alt + max(0.0, p["RTL_CLIMB_MIN"] / 100.0))
+        target = max(0.0, p["RTL_ALT"] / 100.0, min_alt)
+        slope = p["RTL_CONE_SLOPE"]
+        if slope >= _RTL_MIN_CONE_SLOPE:
+            target = min(target, max(math.hypot(x - hx, y - hy) * slope, min_alt))
+        if p["FENCE_ENABLE"] and int(p["FENCE_TYPE"]) & 1:
+            target = min(target, p["FENCE_ALT_MAX"] - _FENCE_MARGIN_M)
+        return max(target, alt)
 
     def _start_mission_item(self) -> None:
         """Begin executing mission item ``mission_current``."""
@@ -1096,12 +1310,22 @@ class Vehicle:
             speed = fl.horizontal_speed(i)
             current = self.params["SIM_BATT_HOVER_A"] * (1.0 + 0.04 * speed)
         elif self.armed:
-            current = 2.0
+            current = _BATT_IDLE_A
         else:
-            current = 0.4
+            current = _BATT_ALIVE_A
+        current *= self.params["SIM_BATT_DRAIN"]
         self.battery_current_a = current
         self.battery_used_mah += current * dt * 1000.0 / 3600.0
-        self._battery_failsafe(now_s)
+        self.battery_used_wh += current * self.battery_voltage_v * dt / 3600.0
+        if self.armed:
+            self._battery_failsafe(now_s)  # AP_BattMonitor::check_failsafes(): armed only
+        else:
+            self._batt_low_since_s = self._batt_crit_since_s = None
+        if now_s + 1e-9 >= self._next_prearm_s:
+            self._next_prearm_s += 1.0
+            if self._next_prearm_s <= now_s:
+                self._next_prearm_s = math.floor(now_s) + 1.0
+            self._prearm_update(now_s)
         self._gcs_failsafe(now_s)
         self.upload_watchdog(now_s)
         if self.params["FENCE_ENABLE"] and self.armed and not self.landed:
@@ -1127,23 +1351,50 @@ class Vehicle:
 
     @property
     def battery_voltage_v(self) -> float:
-        return 14.0 + 2.8 * self.battery_remaining - 0.01 * self.battery_current_a
+        """The 4S pack's voltage under the present load (what the power module reads)."""
+        ocv = _CELLS * float(np.interp(self.battery_remaining, _OCV_FRAC, _OCV_CELL_V))
+        return max(0.0, ocv - _PACK_OHM * self.battery_current_a)
+
+    def _battery_thresholds(self, volts: float, remaining_mah: float) -> tuple[bool, bool, bool, bool]:
+        """AP_BattMonitor_Backend::check_failsafe_types(): low voltage, low capacity,
+        critical voltage, critical capacity (a threshold of 0 is off)."""
+        p = self.params
+        return (p["BATT_LOW_VOLT"] > 0 and volts < p["BATT_LOW_VOLT"],
+                p["BATT_LOW_MAH"] > 0 and remaining_mah < p["BATT_LOW_MAH"],
+                p["BATT_CRT_VOLT"] > 0 and volts < p["BATT_CRT_VOLT"],
+                p["BATT_CRT_MAH"] > 0 and remaining_mah < p["BATT_CRT_MAH"])
 
     def _battery_failsafe(self, now_s: float) -> None:
+        """AP_BattMonitor_Backend::update_failsafes() and AP_BattMonitor::check_failsafes():
+        a voltage below a threshold for BATT_LOW_TIMER seconds (0: never), or remaining
+        capacity below one at once, raises the failsafe (low, then critical, never back)."""
+        p = self.params
         v = self.battery_voltage_v
-        timer = self.params["BATT_LOW_TIMER"]
-        low = v < self.params["BATT_LOW_VOLT"]
-        crit = v < self.params["BATT_CRT_VOLT"] or self.battery_remaining <= 0.0
-        self._batt_low_since_s = (self._batt_low_since_s or now_s) if low else None
-        self._batt_crit_since_s = (self._batt_crit_since_s or now_s) if crit else None
-        if self.battery_fs < 2 and crit and now_s - self._batt_crit_since_s >= timer:
-            self.battery_fs = 2
-            self.statustext(M.MAV_SEVERITY_EMERGENCY, "Battery 1 is critical")
-            self._failsafe_action(int(self.params["BATT_FS_CRT_ACT"]), battery=True)
-        elif self.battery_fs < 1 and low and now_s - self._batt_low_since_s >= timer:
-            self.battery_fs = 1
-            self.statustext(M.MAV_SEVERITY_CRITICAL, "Battery 1 is low")
-            self._failsafe_action(int(self.params["BATT_FS_LOW_ACT"]), battery=True)
+        remaining_mah = p["BATT_CAPACITY"] - self.battery_used_mah
+        low_v, low_c, crit_v, crit_c = self._battery_thresholds(v, remaining_mah)
+        timer = p["BATT_LOW_TIMER"]
+        self._batt_crit_since_s = (now_s if self._batt_crit_since_s is None else self._batt_crit_since_s) if crit_v else None
+        self._batt_low_since_s = (now_s if self._batt_low_since_s is None else self._batt_low_since_s) if low_v else None
+        level = 0
+        if (crit_v and timer > 0 and now_s - self._batt_crit_since_s > timer) or crit_c:
+            level = 2
+        elif (low_v and timer > 0 and now_s - self._batt_low_since_s > timer) or low_c:
+            level = 1
+        if level <= self.battery_fs:
+            return
+        self.battery_fs = level
+        self.battery_failsafed = True
+        kind = "critical" if level == 2 else "low"
+        self.statustext(M.MAV_SEVERITY_WARNING,
+                        f"Battery 1 is {kind} {v:.2f}V used {self.battery_used_mah:.0f} mAh")
+        action = int(p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"])
+        # Copter::handle_battery_failsafe(): landed disarms; otherwise announce and act
+        if self.landed:
+            self.statustext(M.MAV_SEVERITY_WARNING, "Battery Failsafe - Disarming")
+            self._disarm()
+            return
+        self.statustext(M.MAV_SEVERITY_WARNING, "Battery Failsafe")
+        self._failsafe_action(action, battery=True)
 
     def _gcs_failsafe(self, now_s: float) -> None:
         enable = int(self.params["FS_GCS_ENABLE"])
@@ -1172,13 +1423,26 @@ class Vehicle:
             if action == 5:
                 self.disarm(force=True)
                 return
-            mode = CopterMode.LAND if action in (1, 4) else CopterMode.RTL
+            # 3 SmartRTL or RTL and 6 DO_LAND_START or RTL fly RTL; 4 SmartRTL or Land and
+            # 7 Brake or Land land (no SmartRTL path nor landing sequence is emulated)
+            mode = CopterMode.LAND if action in (1, 4, 7) else CopterMode.RTL
         else:
             mode = CopterMode.RTL if action == 1 else CopterMode.LAND
         if self.mode in (CopterMode.LAND,) or (self.mode == CopterMode.RTL and mode == CopterMode.RTL):
             return
         if not self.set_mode(mode):
             self.set_mode(CopterMode.LAND)
+
+    def _destination_within_fence(self, target: tuple[float, float, float]) -> bool:
+        """AC_Fence::check_destination_within_fence(): False for a point above the altitude
+        fence or outside the circle, when the fence is enabled."""
+        if not self.params["FENCE_ENABLE"]:
+            return True
+        ftype = int(self.params["FENCE_TYPE"])
+        hx, hy, hz = self.home_enu_m
+        if ftype & 1 and target[2] - hz > self.params["FENCE_ALT_MAX"]:
+            return False
+        return not (ftype & 2 and math.hypot(target[0] - hx, target[1] - hy) > self.params["FENCE_RADIUS"])
 
     def _fence_breach(self) -> str | None:
         ftype = int(self.params["FENCE_TYPE"])
@@ -1245,7 +1509,9 @@ class Vehicle:
         return base
 
     def system_status(self) -> int:
-        if self.crashed or self.battery_fs >= 2:
+        # GCS_MAVLINK_Copter::vehicle_system_status(): any failsafe (battery included) is
+        # CRITICAL; the emulator adds EMERGENCY for a crash
+        if self.crashed:
             return M.MAV_STATE_EMERGENCY
         if self.gcs_failsafe or self.battery_fs or self.fence_breached:
             return M.MAV_STATE_CRITICAL
@@ -1269,8 +1535,8 @@ class Vehicle:
         return wire.co2_message(self.time_boot_ms, ppm)
 
     def _msg_global_position_int(self):
-        if not self.gps_ok:
-            return None
+        if not self.gps_fix:
+            return None  # (ArduCopter sends zeros then; the EKF falls back on the GPS fix)
         lat, lon, alt = self.world.geodetic(self.index)
         v = self.flight.vel[self.index]
         hdg = int(round(math.degrees(self.yaw_rad) * 100)) % 36000
@@ -1282,8 +1548,8 @@ class Vehicle:
         )
 
     def _msg_local_position_ned(self):
-        if not self.gps_ok:
-            return None
+        if not self.home_set:
+            return None  # no EKF origin yet
         p, v = self.flight.pos[self.index], self.flight.vel[self.index]
         h = self.world.homes[self.index]
         return M.MAVLink_local_position_ned_message(
@@ -1305,12 +1571,11 @@ class Vehicle:
     def _msg_gps_raw_int(self):
         v = self.flight.vel[self.index]
         speed = math.hypot(v[0], v[1])
-        if self.gps_ok:
+        fix, sats = self.boot.gps_fix_type(self.now_s), self.boot.satellites(self.now_s)
+        if self.gps_fix:
             lat, lon, alt = self.world.geodetic(self.index)
-            fix, sats = M.GPS_FIX_TYPE_3D_FIX, 14
         else:
             lat = lon = alt = 0.0
-            fix, sats = M.GPS_FIX_TYPE_NO_FIX, 3
         cog = int(round(math.degrees(math.atan2(v[0], v[1])) * 100)) % 36000 if speed > 0.2 else 0
         return M.MAVLink_gps_raw_int_message(
             int(self.now_s * 1e6), fix, wire.deg_e7(lat), wire.deg_e7(lon), int(round(alt * 1000)),
@@ -1319,14 +1584,21 @@ class Vehicle:
 
     def _msg_sys_status(self):
         health = _SENSORS
-        if not self.gps_ok:
-            health &= ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK)
-        elif self._prearm_failure() is not None and not self.armed:
-            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
-        if self.battery_fs:
-            health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        if not self.gps_fix:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_GPS
+        if not self.boot.ekf_started(self.now_s):
+            health &= ~M.MAV_SYS_STATUS_AHRS
+        if self.battery_failsafed:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY  # healthy() && !has_failsafed()
         enabled = _SENSORS if self.armed else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         present = _SENSORS
+        # GCS::update_sensor_status_flags(): the pre-arm bit is present always, enabled when
+        # ARMING_CHECK is not 0, healthy while armed or while the 1 Hz checks pass
+        present |= M.MAV_SYS_STATUS_PREARM_CHECK
+        if int(self.params["ARMING_CHECK"]):
+            enabled |= M.MAV_SYS_STATUS_PREARM_CHECK
+        if self.armed or self.prearm_ok:
+            health |= M.MAV_SYS_STATUS_PREARM_CHECK
         # the geofence bits as AC_Fence::sys_status_*(): present when a fence type is
         # configured (circle, altitude), enabled when FENCE_ENABLE and not report-only, and
         # healthy unless breached (a GCS such as MAVProxy reads a clear bit as "fence breach")
@@ -1349,14 +1621,15 @@ class Vehicle:
         current = self.battery_current_a
         cap_mah = self.params["BATT_CAPACITY"]
         time_left = int(cap_mah * remaining / 1000.0 / current * 3600) if current > 0 else 0
-        voltages = [int(self.battery_voltage_v * 1000)] + [65535] * 9
+        # GCS_MAVLINK::send_battery_status(): an analog monitor has no cell voltages, so the
+        # pack's voltage goes in the first cell and the rest say "no cell" (UINT16_MAX)
+        voltages = [min(int(self.battery_voltage_v * 1000), 0xFFFE)] + [0xFFFF] * 9
+        state = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
+                 M.MAV_BATTERY_CHARGE_STATE_CRITICAL)[self.battery_fs]
         return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
-            int(current * 100), int(self.battery_used_mah),
-            int(self.battery_used_mah * 15.4 * 36 / 1000), int(round(remaining * 100)),
-            time_left, M.MAV_BATTERY_CHARGE_STATE_OK if not self.battery_fs else (
-                M.MAV_BATTERY_CHARGE_STATE_LOW if self.battery_fs == 1 else M.MAV_BATTERY_CHARGE_STATE_CRITICAL
-            ),
+            0, M.MAV_BATTERY_FUNCTION_UNKNOWN, M.MAV_BATTERY_TYPE_UNKNOWN, 0x7FFF, voltages,
+            int(current * 100), int(self.battery_used_mah), int(self.battery_used_wh * 36),
+            int(round(remaining * 100)), time_left, state, [0, 0, 0, 0], 0, 0,
         )
 
     def _msg_extended_sys_state(self):
@@ -1399,19 +1672,13 @@ class Vehicle:
         return M.MAVLink_mission_current_message(self.mission_current, total, state, mission_mode)
 
     def _msg_ekf_status_report(self):
-        # ArduCopter's EKF3 flags as a GCS sees them: without GPS, attitude, velocities and
-        # vertical position in constant-position mode (0x00A7); with GPS, every estimate good
-        # including the predicted horizontal positions (0x033F). MAVSDK asks for this
-        # message when a client calls Telemetry.set_rate_health() on an ArduPilot vehicle.
-        if self.gps_ok:
-            flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT
-                     | M.EKF_POS_HORIZ_REL | M.EKF_POS_HORIZ_ABS | M.EKF_POS_VERT_ABS
-                     | M.EKF_PRED_POS_HORIZ_REL | M.EKF_PRED_POS_HORIZ_ABS)
-            var = 0.02
-        else:
-            flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT
-                     | M.EKF_POS_VERT_ABS | M.EKF_CONST_POS_MODE)
-            var = 0.3
+        # ArduCopter's EKF3 flags as a GCS sees them converge (mavlink_sim.boot): 0x0400
+        # uninitialised, 0x00A7 constant-position mode, 0x012F with a relative horizontal
+        # position once HOME is set, 0x033F with the absolute ones once GPS is used. MAVSDK
+        # asks for this message when a client calls Telemetry.set_rate_health().
+        t = self.now_s
+        flags = self.boot.ekf_flags(t)
+        var = self.boot.ekf_variance(t)
         return M.MAVLink_ekf_status_report_message(flags, var, var, var, 0.02, 0.0, 0.0)
 
     def _msg_autopilot_version(self):
@@ -1456,6 +1723,8 @@ class Vehicle:
 
     _HANDLERS = {
         "HEARTBEAT": _on_heartbeat,
+        "RC_CHANNELS_OVERRIDE": _on_rc_override,
+        "MANUAL_CONTROL": _on_rc_override,
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,

@@ -38,8 +38,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from locus_mavlink.ardupilot import CURRENT_FIRMWARE, FIRMWARE_GENERATIONS
 from mavlink_sim import wire
 from mavlink_sim.autopilot import Vehicle
+from mavlink_sim.boot import SITL_EKF_READY_S, BootTimeline
 from mavlink_sim.links import LinkImpairment, TcpVehicleServer, UdpGcsEndpoint
 from mavlink_sim.plume import Co2Sensor
 from mavlink_sim.world import SwarmWorld
@@ -135,7 +137,12 @@ class SwarmConfig:
         sensor: CO2 sensor over a plume in the origin's ENU frame (None: background only).
         seed: seeds sensor noise and link impairments.
         tick_hz: physics ticks per simulated second.
-        gps_lock_s: simulated seconds until vehicles have a position.
+        gps_lock_s: simulated seconds until vehicles have a GPS 3D fix.
+        ekf_ready_s: simulated seconds after boot until the EKF uses GPS and a vehicle in
+            GUIDED can arm (ArduCopter SITL: 42 s, HOME at 20 s; 0: at the GPS fix). See
+            :mod:`mavlink_sim.boot`.
+        firmware: parameter names of ArduCopter "4.7" (MAV_SYSID, MAV_GCS_SYSID; the
+            default) or "4.5" (SYSID_THISMAV, SYSID_MYGCS).
         params: parameter overrides applied to every vehicle.
         signing_key: MAVLink 2 signing key (32 bytes) or None.
     """
@@ -148,6 +155,8 @@ class SwarmConfig:
     seed: int = 0
     tick_hz: float = 50.0
     gps_lock_s: float = 2.0
+    ekf_ready_s: float = SITL_EKF_READY_S
+    firmware: str = CURRENT_FIRMWARE
     params: dict[str, float] = field(default_factory=dict)
     signing_key: bytes | None = None
 
@@ -163,6 +172,13 @@ class SwarmConfig:
             raise ValueError(f"spacing must be > 0, got {self.spacing_m}")
         if not 1 <= self.tick_hz <= 1000:
             raise ValueError(f"tick rate must be within 1..1000 Hz, got {self.tick_hz}")
+        if self.firmware not in FIRMWARE_GENERATIONS:
+            raise ValueError(f"firmware must be one of {', '.join(FIRMWARE_GENERATIONS)}, got {self.firmware!r}")
+        self.boot_timeline()  # raises ValueError for a bad time
+
+    def boot_timeline(self) -> BootTimeline:
+        """When each vehicle gets its GPS fix, HOME and a position estimate."""
+        return BootTimeline.arducopter(self.ekf_ready_s, self.gps_lock_s)
 
     def launch_points_enu_m(self) -> np.ndarray:
         """(n, 3) launch points: a square grid, row by row, starting at the origin."""
@@ -191,11 +207,13 @@ class Swarm:
         self.vehicles: list[Vehicle] = []
         self.codecs: list = []
         self.links: list[LinkImpairment] = []
+        timeline = config.boot_timeline()
         for k in range(config.vehicles):
             sysid = config.first_sysid + k
             self.vehicles.append(
                 Vehicle(sysid, k, self.world, np.random.default_rng(seeds[2 * k]),
-                        boot_unix_s=boot, gps_lock_s=config.gps_lock_s, params=config.params)
+                        boot_unix_s=boot, boot=timeline, firmware=config.firmware,
+                        params=config.params)
             )
             self.codecs.append(wire.new_codec(sysid, wire.COMPONENT_AUTOPILOT, config.signing_key))
             self.links.append(LinkImpairment(np.random.default_rng(seeds[2 * k + 1])))

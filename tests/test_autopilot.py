@@ -76,16 +76,21 @@ def test_system_time_and_time_boot_follow_simulated_time():
     assert st.time_unix_usec == pytest.approx((1_700_000_000.0 + st.time_boot_ms / 1000) * 1e6, abs=1e3)
 
 
-def test_arming_needs_a_position_unless_forced_and_an_armable_mode():
+def test_arming_needs_a_position_in_guided_unless_forced_and_an_armable_mode():
     g = VirtualGcs(1, gps_lock_s=5.0)
     g.run(1.0)
+    # STABILIZE needs no position (AP_Arming_Copter::gps_checks): it arms without a fix
+    assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
+    assert g.set_mode(1, Mode.GUIDED) == M.MAV_RESULT_ACCEPTED
     assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-    assert any("Need Position" in t for t in g.statustexts())
+    assert "Arm: GPS 1: Bad fix" in g.statustexts()
     assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, wire.FORCE_ARM_MAGIC) == M.MAV_RESULT_ACCEPTED
     assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
     g.run(5.0)
     assert g.set_mode(1, Mode.RTL) == M.MAV_RESULT_ACCEPTED  # disarmed: mode changes are free
     assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert "Arm: RTL mode not armable" in g.statustexts()
     assert g.set_mode(1, Mode.GUIDED) == M.MAV_RESULT_ACCEPTED
     assert g.command(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.vehicle().armed
@@ -334,7 +339,7 @@ def test_parameters_list_read_set_echo_and_bad_values():
     g.send(M.MAVLink_param_request_list_message(1, 1))
     values = g.received("PARAM_VALUE")
     names = {m.param_id for m in values}
-    for name in ("SYSID_THISMAV", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "RTL_ALT", "WPNAV_SPEED",
+    for name in ("MAV_SYSID", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "RTL_ALT", "WPNAV_SPEED",
                  "WPNAV_ACCEL", "FENCE_ENABLE", "FENCE_RADIUS", "FENCE_ALT_MAX", "BATT_CAPACITY"):
         assert name in names
     assert all(m.param_count == len(values) for m in values)
@@ -379,32 +384,37 @@ def test_geofence_breach_switches_to_rtl():
     g = VirtualGcs(1, params={"FENCE_ENABLE": 1, "FENCE_RADIUS": 30})
     g.takeoff()
     v = g.vehicle()
-    g.send(M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 0, 60, -10, 0, 0, 0, 0, 0, 0, 0, 0))
-    assert g.run_until(lambda: v.mode == Mode.RTL, 30)
+    # a position target outside the fence is dropped (ModeGuided::set_destination), so fly
+    # out on velocity targets, which ArduCopter does not check against the fence
+    for _ in range(30):
+        g.send(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0))
+        if g.run_until(lambda: v.mode == Mode.RTL, 1.0):
+            break
+    assert v.mode == Mode.RTL
     assert math.hypot(*v.position_enu_m[:2]) == pytest.approx(30, abs=1.0)
     assert any("Fence Breached" in t for t in g.statustexts())
 
 
-def test_low_battery_triggers_rtl_after_the_timer():
-    g = VirtualGcs(1)
+def test_low_battery_voltage_triggers_the_set_action_after_the_timer():
+    g = VirtualGcs(1, params={"BATT_LOW_VOLT": 14.0, "BATT_FS_LOW_ACT": 2})
     g.takeoff()
     v = g.vehicle()
-    g.swarm.drain_battery(1, 10.0)
+    g.swarm.drain_battery(1, 3.0)
     g.run(1.0)
-    assert v.mode == Mode.GUIDED
+    assert v.mode == Mode.GUIDED  # BATT_LOW_TIMER: 10 s below the threshold first
     assert g.run_until(lambda: v.mode == Mode.RTL, 15)
-    assert "Battery 1 is low" in g.statustexts()
+    assert any(t.startswith("Battery 1 is low ") for t in g.statustexts())
 
 
 def test_battery_lasts_about_an_hour_of_hover():
-    g = VirtualGcs(1, tick_hz=5)
+    g = VirtualGcs(1, tick_hz=5, params={"BATT_CRT_MAH": 1})
     g.takeoff()
     v = g.vehicle()
     start = g.t
-    assert g.run_until(lambda: v.battery_fs > 0, 4000)
+    assert g.run_until(lambda: v.battery_fs > 0, 5000)
     minutes = (g.t - start) / 60
-    assert 45 <= minutes <= 62
+    assert 55 <= minutes <= 70
 
 
 def test_co2_reading_follows_the_plume():

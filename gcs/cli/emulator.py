@@ -44,6 +44,12 @@ EMULATOR_START_TIMEOUT_S = 120.0
 """Real seconds the emulator child may take to open its links and say it is ready (it
 starts a Python interpreter and imports numpy and scipy: seconds on a busy laptop)."""
 
+FLY_SIM_EKF_READY_S = 0.0
+"""Simulated seconds after boot until the emulated vehicles of ``locus fly --sim`` can arm
+(their EKF uses GPS). 0: at the GPS fix, 2 s after boot, as before issue 14. ArduCopter
+SITL needs 42 s (``locus sim``'s default): set this to 42.0 once the ground station waits
+for ArduCopter's pre-arm checks instead of giving up after one refused arm."""
+
 EMULATOR_CLOCK_LEAD_S = 0.5
 """How far (simulated seconds) the ground station's clock may run ahead of the last time
 the emulator published: the emulator's own catch-up allowance at speed-up 10."""
@@ -66,6 +72,7 @@ class SimSetup:
         home: the swarm's origin.
         loss_pct: random frame loss on every vehicle's link (both ways).
         params: ``NAME=VALUE`` parameters for every vehicle.
+        ekf_ready_s: ``locus sim --ekf-ready-s`` (see FLY_SIM_EKF_READY_S).
     """
 
     vehicles: int = 10
@@ -80,6 +87,7 @@ class SimSetup:
     home: tuple[float, float, float] = (35.195006, -106.596133, 1528.0)
     loss_pct: float = 0.0
     params: list[str] = field(default_factory=list)
+    ekf_ready_s: float = FLY_SIM_EKF_READY_S
 
     def _plume(self):
         from gcs.cli.sim import wind_towards_rad
@@ -134,7 +142,7 @@ class SimSetup:
                "--source", f"{self.source_m[0]!r},{self.source_m[1]!r}", "--wind-from", repr(self.wind_from_deg),
                "--peak-ppm", repr(self.peak_ppm), "--background-ppm", repr(self.background_ppm),
                "--plume", self.plume, "--home", f"{lat!r},{lon!r},{alt!r}", "--quiet",
-               "--duration", repr(duration_s)]
+               "--duration", repr(duration_s), "--ekf-ready-s", repr(self.ekf_ready_s)]
         if self.loss_pct:
             for k in range(self.vehicles):
                 cmd += ["--impair", f"{k + 1}:drop={self.loss_pct!r}"]

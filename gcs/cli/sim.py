@@ -65,6 +65,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="sensor noise standard deviation, ppm (default 0)")
     p.add_argument("--co2-hz", type=float, default=2.0, metavar="HZ", help="CO2 report rate (default 2)")
     p.add_argument("--seed", type=int, default=0, metavar="K", help="seed of noise and link faults")
+    p.add_argument("--ekf-ready-s", type=float, default=42.0, metavar="S",
+                   help="simulated seconds after boot until the EKF uses GPS and a vehicle can "
+                        "arm in GUIDED, as ArduCopter SITL (default 42; HOME comes at 20/42 of "
+                        "it; 0: as soon as the GPS has its fix, 2 s after boot)")
+    p.add_argument("--gps-fix-s", type=float, default=2.0, metavar="S",
+                   help="simulated seconds after boot until the GPS has a 3D fix (default 2)")
+    p.add_argument("--firmware", choices=("4.7", "4.5"), default="4.7",
+                   help="ArduCopter generation whose parameter names the vehicles use: 4.7 "
+                        "(MAV_SYSID, MAV_GCS_SYSID; default) or 4.5 (SYSID_THISMAV, SYSID_MYGCS)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter for every vehicle, e.g. FS_GCS_ENABLE=1 (may repeat)")
     p.add_argument("--signing-key", metavar="FILE",
@@ -193,21 +202,24 @@ def _fault(kind: str, sysid: int, at: float | None, option: str, text: str, **kw
         raise UsageError(f"--{option} {text!r}: {exc}") from None
 
 
-def _params(items: list[str]) -> dict[str, float]:
-    from mavlink_sim.autopilot import DEFAULT_PARAMS
+def _params(items: list[str], firmware: str = "4.7") -> dict[str, float]:
+    from mavlink_sim.autopilot import param_table, resolve_param
 
+    table = param_table(firmware)
     out = {}
     for item in items:
         name, eq, value = item.partition("=")
         if not eq:
             raise UsageError(f"--param {item!r}: expected NAME=VALUE")
-        if name not in DEFAULT_PARAMS:
+        real = resolve_param(name, firmware)
+        if real is None:
             raise UsageError(f"--param {item!r}: unknown parameter {name}")
+        name = real
         try:
             v = float(value)
         except ValueError:
             raise UsageError(f"--param {item!r}: {value!r} is not a number") from None
-        lo, hi = DEFAULT_PARAMS[name][2]
+        lo, hi = table[name][2]
         if not lo <= v <= hi:
             raise UsageError(f"--param {item!r}: {name} must lie within {lo:g}..{hi:g}")
         out[name] = v
@@ -280,7 +292,11 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
             NormalisedPlume(source_xy_m=source, wind_dir_rad=wind, perturbed=args.plume == "perturbed"),
             ppm_per_unit=args.peak_ppm, background_ppm=args.background_ppm,
         )
-    params = _params(args.param)
+    for name in ("ekf_ready_s", "gps_fix_s"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and 0 <= value <= 3600):
+            raise UsageError(f"--{name.replace('_', '-')} must be within 0..3600 s, got {value:g}")
+    params = _params(args.param, args.firmware)
     params.setdefault("SIM_CO2_HZ", args.co2_hz)
     if args.co2_noise:
         params.setdefault("SIM_CO2_NOISE", args.co2_noise)
@@ -294,7 +310,8 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
         return SwarmConfig(
             vehicles=args.vehicles, home=GlobalPoint(lat, lon, alt), spacing_m=args.spacing,
             first_sysid=args.first_sysid, sensor=sensor, seed=args.seed, params=params,
-            signing_key=key,
+            signing_key=key, gps_lock_s=args.gps_fix_s, ekf_ready_s=args.ekf_ready_s,
+            firmware=args.firmware,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

@@ -57,6 +57,7 @@ def running_swarm(
 ) -> Iterator[Swarm]:
     """A swarm running in a background thread on a :class:`EmulatorClock` for the duration
     (``config``: any further :class:`SwarmConfig` field, e.g. ``params`` or ``gps_lock_s``)."""
+    config.setdefault("ekf_ready_s", 0.0)  # EKF ready at the GPS fix (test_emulator_ardupilot studies the wait)
     swarm = Swarm(SwarmConfig(vehicles=vehicles, **config), clock=EmulatorClock(speedup))
     try:
         if udp_gcs_port is not None:

@@ -18,6 +18,7 @@ M = wire.mavlink
 class VirtualGcs:
     def __init__(self, vehicles: int = 1, *, key: bytes | None = None, gcs_key: bytes | None = None,
                  heartbeat: bool = True, **config):
+        config.setdefault("ekf_ready_s", 0.0)  # EKF ready at the GPS fix (test_emulator_ardupilot studies the wait)
         self.swarm = Swarm(SwarmConfig(vehicles=vehicles, signing_key=key, **config),
                            boot_unix_s=1_700_000_000.0)
         self.mem = MemoryEndpoint(key)
