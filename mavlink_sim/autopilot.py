@@ -1064,8 +1064,9 @@ class Vehicle:
     def _prearm_update(self, now_s: float) -> None:
         """AP_Arming::update() at 1 Hz: run the checks and, every PREARM_DISPLAY_PERIOD_S
         while disarmed (or 4 s after they start failing), send each failure as "PreArm: ..."."""
-        since = now_s - self._last_prearm_display_s
-        display = (self._prearm_report_now and since > _PREARM_IMMEDIATE_S) or since > PREARM_DISPLAY_PERIOD_S
+        since_ms = round((now_s - self._last_prearm_display_s) * 1000.0)  # ArduPilot's whole ms
+        display = ((self._prearm_report_now and since_ms > _PREARM_IMMEDIATE_S * 1000)
+                   or since_ms > PREARM_DISPLAY_PERIOD_S * 1000)
         if display:
             self._prearm_report_now = False
             self._last_prearm_display_s = now_s
