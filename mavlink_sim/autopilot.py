@@ -1374,8 +1374,14 @@ class Vehicle:
         remaining_mah = p["BATT_CAPACITY"] - self.battery_used_mah
         low_v, low_c, crit_v, crit_c = self._battery_thresholds(v, remaining_mah)
         timer = p["BATT_LOW_TIMER"]
-        self._batt_crit_since_s = (now_s if self._batt_crit_since_s is None else self._batt_crit_since_s) if crit_v else None
-        self._batt_low_since_s = (now_s if self._batt_low_since_s is None else self._batt_low_since_s) if low_v else None
+        if not crit_v:
+            self._batt_crit_since_s = None
+        elif self._batt_crit_since_s is None:
+            self._batt_crit_since_s = now_s
+        if not low_v:
+            self._batt_low_since_s = None
+        elif self._batt_low_since_s is None:
+            self._batt_low_since_s = now_s
         level = 0
         if (crit_v and timer > 0 and now_s - self._batt_crit_since_s > timer) or crit_c:
             level = 2

@@ -44,6 +44,7 @@ def udp_swarm():
         port = free_udp_port()
         gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                          source_component=190)
+        kw.setdefault("ekf_ready_s", 0.0)  # EKF ready at the GPS fix (not what these tests study)
         swarm = Swarm(SwarmConfig(vehicles=n, **kw), clock=EmulatorClock(speedup))
         swarm.add_udp_gcs("127.0.0.1", port)
         swarm.start()
@@ -89,9 +90,9 @@ def test_tcp_server_per_vehicle_like_sitl():
         for conn in (a, b):
             hb = wait_for(conn, "HEARTBEAT")
             assert hb is not None and hb.get_srcSystem() == 2
-        a.mav.param_request_read_send(2, 1, b"SYSID_THISMAV", -1)
+        a.mav.param_request_read_send(2, 1, b"MAV_SYSID", -1)
         pv = wait_for(a, "PARAM_VALUE")
-        assert pv.param_id == "SYSID_THISMAV" and pv.param_value == 2
+        assert pv.param_id == "MAV_SYSID" and pv.param_value == 2
         a.close()
         time.sleep(0.3)
         assert wait_for(b, "HEARTBEAT") is not None  # the other client keeps its link

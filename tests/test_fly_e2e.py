@@ -293,7 +293,8 @@ def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goe
         await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING)
         victim = runner.sysids[1]
         seen["victim"] = victim
-        # its battery drops below the low threshold: its own failsafe starts an RTL
+        # its battery drops below the low threshold: its own failsafe starts an RTL (set
+        # below: ArduCopter's defaults take no action on a low battery)
         control.send(f"drain {victim} 5")
         await until(runner, lambda: victim in [sid for _, sid in runner.record.losses], 60)
         t0 = runner.t()
@@ -301,7 +302,7 @@ def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goe
         seen["tree"] = sorted(int(x) for x in s.tree_drones)
         runner.abort("test done")
 
-    record, out = fly(tmp_path, scenario, vehicles=5)
+    record, out = fly(tmp_path, scenario, vehicles=5, params=["BATT_LOW_MAH=500", "BATT_FS_LOW_ACT=2"])
     victim = seen["victim"]
     assert [sid for _, sid in record.losses] == [victim]
     assert victim not in seen["tree"] and len(seen["tree"]) == 4

@@ -414,7 +414,7 @@ def test_forwarding_to_a_gcs_that_connects_to_us_with_the_same_sysid():
                     qgc.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
                     hb = await asyncio.to_thread(qgc.recv_match, type="HEARTBEAT", blocking=True, timeout=5)
                     assert hb is not None and hb.get_srcSystem() == 1, "nothing forwarded to the GCS"
-                    qgc.mav.param_request_read_send(1, 1, b"SYSID_THISMAV", -1)
+                    qgc.mav.param_request_read_send(1, 1, b"MAV_SYSID", -1)
                     pv = await asyncio.to_thread(qgc.recv_match, type="PARAM_VALUE", blocking=True, timeout=5)
                     assert pv is not None and pv.get_srcSystem() == 1 and pv.param_value == 1
                     assert swarm.vehicles[0].counters["received"] > 0

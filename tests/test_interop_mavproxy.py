@@ -131,7 +131,7 @@ def test_mavproxy_headless_session_sees_mode_and_position_and_records_a_tlog(tmp
     assert f"lat : {round(lat * 1e7)}" in gpi[-1] and f"lon : {round(lon * 1e7)}" in gpi[-1]
     parm = dict(ln.split()[:2] for ln in (tmp_path / "mav_2_1.parm").read_text().splitlines() if ln.strip())
     assert set(parm) == set(DEFAULT_PARAMS)
-    assert float(parm["RTL_ALT"]) == 1500 and float(parm["SYSID_THISMAV"]) == 2
+    assert float(parm["RTL_ALT"]) == 1500 and float(parm["MAV_SYSID"]) == 2
 
     # what MAVProxy forwarded to its --out port
     assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2 for m in forwarded)

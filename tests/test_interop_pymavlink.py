@@ -166,7 +166,7 @@ def test_mavutil_modes_arming_takeoff_params_and_mission_download():
                     names[pv.param_id] = pv
             assert set(names) == set(DEFAULT_PARAMS)
             assert {pv.param_count for pv in names.values()} == {len(DEFAULT_PARAMS)}
-            assert names["SYSID_THISMAV"].param_value == 2.0
+            assert names["MAV_SYSID"].param_value == 2.0
             conn.param_set_send("WPNAV_SPEED", 800.0, M.MAV_PARAM_TYPE_REAL32)
             pv = conn.recv_match(type="PARAM_VALUE", condition="PARAM_VALUE.param_id=='WPNAV_SPEED'",
                                  blocking=True, timeout=5)
