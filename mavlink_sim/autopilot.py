@@ -1314,10 +1314,10 @@ class Vehicle:
             current = _BATT_IDLE_A
         else:
             current = _BATT_ALIVE_A
-        current *= self.params["SIM_BATT_DRAIN"]
         self.battery_current_a = current
-        self.battery_used_mah += current * dt * 1000.0 / 3600.0
-        self.battery_used_wh += current * self.battery_voltage_v * dt / 3600.0
+        drain = self.params["SIM_BATT_DRAIN"]  # charge used x this; the current reads true
+        self.battery_used_mah += current * drain * dt * 1000.0 / 3600.0
+        self.battery_used_wh += current * drain * self.battery_voltage_v * dt / 3600.0
         if self.armed:
             self._battery_failsafe(now_s)  # AP_BattMonitor::check_failsafes(): armed only
         else:
@@ -1680,8 +1680,7 @@ class Vehicle:
 
     def _msg_ekf_status_report(self):
         # ArduCopter's EKF3 flags as a GCS sees them converge (mavlink_sim.boot): 0x0400
-        # uninitialised, 0x00A7 constant-position mode, 0x012F with a relative horizontal
-        # position once HOME is set, 0x033F with the absolute ones once GPS is used. MAVSDK
+        # uninitialised, 0x00A7 constant-position mode, 0x033F once GPS is used. MAVSDK
         # asks for this message when a client calls Telemetry.set_rate_health().
         t = self.now_s
         flags = self.boot.ekf_flags(t)

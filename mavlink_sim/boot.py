@@ -12,10 +12,13 @@ from one figure, the time the EKF uses GPS (``ekf_ready_s``, 42 s by default): H
 at 20/42 of it and the gyros agree at 25/42 of it, never before the GPS fix. 0 makes
 everything ready as soon as the GPS has its fix (``gps_fix_s``).
 
-The EKF_STATUS_REPORT flags follow ``NavEKF3_core::getFilterStatus`` as a GCS sees them
-converge: uninitialised, then attitude and velocities in constant-position mode (no
-horizontal aiding), then a relative horizontal position once the origin and HOME are set,
-then the absolute and predicted absolute horizontal positions once GPS is fused.
+The EKF_STATUS_REPORT flags follow ``NavEKF3_core::updateFilterStatus`` as a GCS sees them
+converge: uninitialised, then attitude, velocities and height in constant-position mode (no
+horizontal aiding, ``PV_AidingMode == AID_NONE``), then, once GPS is fused, the relative and
+absolute horizontal positions together (both come from ``doingNormalGpsNav``) with the
+predicted ones. (In EKF3 the predicted positions are set as soon as the GPS is good to align,
+a moment before fusion starts; the emulator sets them together.) HOME before the EKF uses
+GPS is ArduCopter's AHRS falling back on DCM and the GPS for the vehicle's location.
 
 Pure: no clock (times are passed in).
 """
@@ -39,9 +42,9 @@ _SITL_SATS = 10  # SIM_GPS1_NUMSATS default
 
 _CONST_POS = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_VERT_ABS
               | M.EKF_CONST_POS_MODE)
-_REL_POS = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL
-            | M.EKF_POS_VERT_ABS | M.EKF_PRED_POS_HORIZ_REL)
-_ABS_POS = _REL_POS | M.EKF_POS_HORIZ_ABS | M.EKF_PRED_POS_HORIZ_ABS
+_ABS_POS = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL
+            | M.EKF_POS_HORIZ_ABS | M.EKF_POS_VERT_ABS | M.EKF_PRED_POS_HORIZ_REL
+            | M.EKF_PRED_POS_HORIZ_ABS)
 
 
 @dataclass(frozen=True)
@@ -104,8 +107,6 @@ class BootTimeline:
             return M.EKF_UNINITIALIZED
         if t >= self.ekf_s:
             return _ABS_POS
-        if t >= self.home_s:
-            return _REL_POS
         return _CONST_POS
 
     def ekf_variance(self, t: float) -> float:

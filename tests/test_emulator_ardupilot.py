@@ -64,12 +64,11 @@ def test_boot_gives_gps_fix_then_home_at_20_s_then_the_ekf_uses_gps_at_42_s():
     for _, flags in ekf:
         if not seen or seen[-1] != flags:
             seen.append(flags)
-    assert seen == [M.EKF_UNINITIALIZED, 0x00A7, 0x012F, 0x033F]
+    assert seen == [M.EKF_UNINITIALIZED, 0x00A7, 0x033F]
     at = {flags: min(t for t, f in ekf if f == flags) for flags in seen}
-    assert at[0x00A7] <= 1.5 and at[0x012F] == pytest.approx(20.0, abs=0.6)
-    assert at[0x033F] == pytest.approx(42.0, abs=0.6)
-    assert 0x00A7 & M.EKF_CONST_POS_MODE
-    assert not 0x012F & M.EKF_POS_HORIZ_ABS and 0x033F & M.EKF_PRED_POS_HORIZ_ABS
+    assert at[0x00A7] <= 1.5 and at[0x033F] == pytest.approx(42.0, abs=0.6)
+    assert 0x00A7 & M.EKF_CONST_POS_MODE and not 0x00A7 & M.EKF_PRED_POS_HORIZ_ABS
+    assert not 0x033F & M.EKF_CONST_POS_MODE and 0x033F & M.EKF_POS_HORIZ_ABS
 
 
 @pytest.mark.unit
