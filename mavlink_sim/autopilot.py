@@ -17,8 +17,15 @@ and sends them. Nothing here owns a socket or reads a clock, so a vehicle can be
 tick by tick and two runs with the same inputs are identical.
 
 Modes follow ArduCopter (custom modes 0 STABILIZE, 2 ALT_HOLD, 3 AUTO, 4 GUIDED, 5 LOITER,
-6 RTL, 9 LAND, 17 BRAKE). There is no RC input, so manual modes hold position. Arming needs
-a position estimate (GPS lock after ``gps_lock_s``) and an armable mode unless forced.
+6 RTL, 9 LAND, 17 BRAKE). There is no RC input, so manual modes hold position. A vehicle
+boots as ArduCopter SITL does (:mod:`mavlink_sim.boot`: GPS fix, HOME, then the EKF using
+GPS); its pre-arm checks run at 1 Hz as ``AP_Arming::update()`` with ArduCopter's texts
+("PreArm: Need Position Estimate" every 30 s while failing, "Arm: ..." on a refused arm) and
+set the pre-arm bit of SYS_STATUS; arming needs them to pass and an armable mode unless
+forced. The battery follows AP_BattMonitor (ArduCopter's defaults: no action on a low
+battery), GUIDED targets outside an enabled fence are dropped, the GCS failsafe counts any
+traffic from the GCS sysid, and RTL's return altitude follows RTL_CONE_SLOPE. Parameter
+names are those of ArduCopter 4.7 (MAV_SYSID, MAV_GCS_SYSID) or 4.5 (``firmware``).
 ArduPilot quirks kept on purpose: mission item 0 is home and AUTO starts at item 1;
 disarming in flight needs the force code; NAV_TAKEOFF only works armed, landed, in GUIDED;
 guided targets are ignored outside GUIDED and while landed; a velocity target times out

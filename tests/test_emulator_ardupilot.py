@@ -413,3 +413,38 @@ def test_a_pymavlink_client_sees_the_refusal_the_prearm_bit_and_then_arms(tmp_pa
             assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and v.armed
     finally:
         conn.close()
+
+
+# ------------------------------------------------------------------ the options that set it
+@pytest.mark.unit
+def test_locus_sim_options_for_the_boot_and_the_firmware():
+    import argparse
+
+    from gcs.cli import sim as sim_cli
+    from gcs.cli.common import UsageError
+
+    parser = argparse.ArgumentParser()
+    sim_cli.add_parser(parser.add_subparsers())
+
+    def config(*argv):
+        return sim_cli.build_config(parser.parse_args(["sim", *argv]))
+
+    c = config()
+    assert (c.ekf_ready_s, c.gps_lock_s, c.firmware) == (42.0, 2.0, "4.7")
+    c = config("--ekf-ready-s", "0", "--gps-fix-s", "1", "--firmware", "4.5", "--param", "SYSID_MYGCS=250")
+    assert (c.ekf_ready_s, c.gps_lock_s, c.firmware, c.params["SYSID_MYGCS"]) == (0.0, 1.0, "4.5", 250.0)
+    assert config("--param", "SYSID_MYGCS=250").params["MAV_GCS_SYSID"] == 250.0  # either name
+    for bad in (["--ekf-ready-s", "-1"], ["--ekf-ready-s", "nan"], ["--gps-fix-s", "1e9"],
+                ["--firmware", "4.5", "--param", "MAV_GCS_SYSID_HI=3"]):
+        with pytest.raises(UsageError):
+            config(*bad)
+
+
+@pytest.mark.unit
+def test_locus_fly_sim_passes_its_one_ekf_setting_to_the_emulator():
+    from gcs.cli.emulator import FLY_SIM_EKF_READY_S, SimSetup
+
+    cmd = SimSetup(vehicles=2).command(14550, None, 100.0)
+    assert cmd[cmd.index("--ekf-ready-s") + 1] == repr(FLY_SIM_EKF_READY_S)
+    cmd = SimSetup(vehicles=2, ekf_ready_s=42.0).command(14550, None, 100.0)
+    assert cmd[cmd.index("--ekf-ready-s") + 1] == "42.0"
