@@ -69,6 +69,7 @@ ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "WPNAV_SPEED_UP": (250.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
     "WPNAV_SPEED_DN": (150.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 500.0)),
     "WPNAV_RADIUS": (200.0, M.MAV_PARAM_TYPE_REAL32, (5.0, 1000.0)),
+    "PSC_JERK_XY": (5.0, M.MAV_PARAM_TYPE_REAL32, (1.0, 20.0)),  # m/s^3 (AC_PosControl)
     "LAND_SPEED": (50, M.MAV_PARAM_TYPE_INT16, (30, 200)),
     "DISARM_DELAY": (10, M.MAV_PARAM_TYPE_INT8, (0, 127)),
     # 1 = all checks, ArduCopter's default; GCSs read it (MAVProxy warns "Arming checks

@@ -578,7 +578,7 @@ class Vehicle:
         if ptype != M.MAV_PARAM_TYPE_REAL32:
             value = float(round(value))
         self.params[name] = value
-        if name.startswith("WPNAV_"):
+        if name.startswith(("WPNAV_", "PSC_")):
             self._apply_speed_params()
         if name == "SIM_CO2_HZ":
             self._set_co2_stream(self.now_s)
@@ -592,6 +592,8 @@ class Vehicle:
         fl.accel[i] = p["WPNAV_ACCEL"] / 100.0
         fl.climb[i] = p["WPNAV_SPEED_UP"] / 100.0
         fl.descent[i] = p["WPNAV_SPEED_DN"] / 100.0
+        if hasattr(fl, "jerk"):  # the jerk-limited model (mavlink_sim.poscontrol)
+            fl.jerk[i] = p["PSC_JERK_XY"]
 
     def _send_param(self, idx: int) -> None:
         name = self._param_names[idx]

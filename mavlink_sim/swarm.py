@@ -44,7 +44,7 @@ from mavlink_sim.autopilot import Vehicle
 from mavlink_sim.boot import SITL_EKF_READY_S, BootTimeline
 from mavlink_sim.links import LinkImpairment, TcpVehicleServer, UdpGcsEndpoint
 from mavlink_sim.plume import Co2Sensor
-from mavlink_sim.world import SwarmWorld
+from mavlink_sim.world import DYNAMICS, SwarmWorld
 from missions.geo import GlobalPoint, LocalFrame
 
 __all__ = ["Fault", "EmulatorClock", "Swarm", "SwarmConfig"]
@@ -143,6 +143,9 @@ class SwarmConfig:
             :mod:`mavlink_sim.boot`.
         firmware: parameter names of ArduCopter "4.7" (MAV_SYSID, MAV_GCS_SYSID; the
             default) or "4.5" (SYSID_THISMAV, SYSID_MYGCS).
+        dynamics: horizontal flight model, "trapezoid" (the default: acceleration changes at
+            once) or "arducopter" (jerk-limited at PSC_JERK_XY, as AC_PosControl; slower on
+            short hops, see docs/performance.md).
         params: parameter overrides applied to every vehicle.
         signing_key: MAVLink 2 signing key (32 bytes) or None.
     """
@@ -157,6 +160,7 @@ class SwarmConfig:
     gps_lock_s: float = 2.0
     ekf_ready_s: float = SITL_EKF_READY_S
     firmware: str = CURRENT_FIRMWARE
+    dynamics: str = "trapezoid"
     params: dict[str, float] = field(default_factory=dict)
     signing_key: bytes | None = None
 
@@ -175,6 +179,8 @@ class SwarmConfig:
         if self.firmware not in FIRMWARE_GENERATIONS:
             raise ValueError(f"firmware must be one of {', '.join(FIRMWARE_GENERATIONS)}, got {self.firmware!r}")
         self.boot_timeline()  # raises ValueError for a bad time
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {', '.join(DYNAMICS)}, got {self.dynamics!r}")
 
     def boot_timeline(self) -> BootTimeline:
         """When each vehicle gets its GPS fix, HOME and a position estimate."""
@@ -201,7 +207,8 @@ class Swarm:
         self.t = 0.0
         self.ticks = 0
         frame = LocalFrame(config.home)
-        self.world = SwarmWorld(frame, config.launch_points_enu_m(), config.sensor)
+        self.world = SwarmWorld(frame, config.launch_points_enu_m(), config.sensor,
+                                dynamics=config.dynamics)
         seeds = np.random.SeedSequence(config.seed).spawn(2 * config.vehicles)
         boot = time.time() if boot_unix_s is None else boot_unix_s
         self.vehicles: list[Vehicle] = []

@@ -17,9 +17,14 @@ import numpy as np
 
 from mavlink_sim.flight import FleetFlight
 from mavlink_sim.plume import Co2Sensor
+from mavlink_sim.poscontrol import JerkLimitedFlight
 from missions.geo import LocalFrame
 
-__all__ = ["SwarmWorld"]
+__all__ = ["DYNAMICS", "SwarmWorld"]
+
+DYNAMICS = ("trapezoid", "arducopter")
+"""Horizontal flight models: FleetFlight's trapezoid, or the jerk-limited ArduCopter-like one
+(:mod:`mavlink_sim.poscontrol`)."""
 
 
 class SwarmWorld:
@@ -31,6 +36,7 @@ class SwarmWorld:
         sensor: CO2 sensor over a plume in the same frame, or None for no plume
             (the sensor then reads the background only).
         background_ppm: reading when there is no sensor.
+        dynamics: "trapezoid" (FleetFlight) or "arducopter" (JerkLimitedFlight).
     """
 
     def __init__(
@@ -40,11 +46,14 @@ class SwarmWorld:
         sensor: Co2Sensor | None,
         *,
         background_ppm: float = 420.0,
+        dynamics: str = "trapezoid",
     ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {', '.join(DYNAMICS)}, got {dynamics!r}")
         self.frame = frame
         self.homes = np.array(homes_enu_m, dtype=float).reshape(-1, 3)
         self.n = len(self.homes)
-        self.flight = FleetFlight(self.n, self.homes)
+        self.flight = (JerkLimitedFlight if dynamics == "arducopter" else FleetFlight)(self.n, self.homes)
         self.sensor = sensor
         self.background_ppm = background_ppm
         self.tick = 0

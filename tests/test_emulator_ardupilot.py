@@ -448,3 +448,31 @@ def test_locus_fly_sim_passes_its_one_ekf_setting_to_the_emulator():
     assert cmd[cmd.index("--ekf-ready-s") + 1] == repr(FLY_SIM_EKF_READY_S)
     cmd = SimSetup(vehicles=2, ekf_ready_s=42.0).command(14550, None, 100.0)
     assert cmd[cmd.index("--ekf-ready-s") + 1] == "42.0"
+
+
+# ------------------------------------------ pace: the jerk-limited model (AC_PosControl)
+def _hop(dynamics: str, hop_m: float) -> tuple[float, float, float]:
+    g = VirtualGcs(1, dynamics=dynamics)
+    g.takeoff()
+    v = g.vehicle()
+    g.send(M.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, hop_m, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0))
+    t0, within, over = g.t, None, 0.0
+    while not v.flight.at_target(0) and g.t - t0 < 30:
+        g.run(g.swarm.dt)
+        over = max(over, v.position_enu_m[1] - hop_m)
+        if within is None and abs(v.position_enu_m[1] - hop_m) < 0.3:
+            within = g.t - t0
+    assert v.flight.at_target(0), "never settled on the target"
+    return within, g.t - t0, over
+
+
+@pytest.mark.unit
+def test_the_arducopter_dynamics_ease_into_a_hop_slower_than_the_trapezoid_and_settle_on_it():
+    w_old, _, over_old = _hop("trapezoid", 1.5)
+    w_new, settled, over_new = _hop("arducopter", 1.5)
+    assert over_old < 0.001 and 0.0 < over_new < 0.15  # a few cm past, then back
+    assert w_new > w_old * 1.3
+    assert settled < 6.0
+    v = VirtualGcs(1, dynamics="arducopter").vehicle()
+    assert v.params["PSC_JERK_XY"] == 5.0 and v.flight.jerk[0] == 5.0

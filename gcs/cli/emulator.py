@@ -73,6 +73,8 @@ class SimSetup:
         loss_pct: random frame loss on every vehicle's link (both ways).
         params: ``NAME=VALUE`` parameters for every vehicle.
         ekf_ready_s: ``locus sim --ekf-ready-s`` (see FLY_SIM_EKF_READY_S).
+        dynamics: ``locus sim --dynamics`` ("trapezoid" or the slower, ArduCopter-like
+            "arducopter").
     """
 
     vehicles: int = 10
@@ -88,6 +90,7 @@ class SimSetup:
     loss_pct: float = 0.0
     params: list[str] = field(default_factory=list)
     ekf_ready_s: float = FLY_SIM_EKF_READY_S
+    dynamics: str = "trapezoid"
 
     def _plume(self):
         from gcs.cli.sim import wind_towards_rad
@@ -142,7 +145,8 @@ class SimSetup:
                "--source", f"{self.source_m[0]!r},{self.source_m[1]!r}", "--wind-from", repr(self.wind_from_deg),
                "--peak-ppm", repr(self.peak_ppm), "--background-ppm", repr(self.background_ppm),
                "--plume", self.plume, "--home", f"{lat!r},{lon!r},{alt!r}", "--quiet",
-               "--duration", repr(duration_s), "--ekf-ready-s", repr(self.ekf_ready_s)]
+               "--duration", repr(duration_s), "--ekf-ready-s", repr(self.ekf_ready_s),
+               "--dynamics", self.dynamics]
         if self.loss_pct:
             for k in range(self.vehicles):
                 cmd += ["--impair", f"{k + 1}:drop={self.loss_pct!r}"]

@@ -74,6 +74,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--firmware", choices=("4.7", "4.5"), default="4.7",
                    help="ArduCopter generation whose parameter names the vehicles use: 4.7 "
                         "(MAV_SYSID, MAV_GCS_SYSID; default) or 4.5 (SYSID_THISMAV, SYSID_MYGCS)")
+    p.add_argument("--dynamics", choices=("trapezoid", "arducopter"), default="trapezoid",
+                   help="horizontal flight model: trapezoid (acceleration changes at once; "
+                        "default) or arducopter (jerk-limited at PSC_JERK_XY as ArduCopter's "
+                        "position controller: short hops take longer)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter for every vehicle, e.g. FS_GCS_ENABLE=1 (may repeat)")
     p.add_argument("--signing-key", metavar="FILE",
@@ -311,7 +315,7 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
             vehicles=args.vehicles, home=GlobalPoint(lat, lon, alt), spacing_m=args.spacing,
             first_sysid=args.first_sysid, sensor=sensor, seed=args.seed, params=params,
             signing_key=key, gps_lock_s=args.gps_fix_s, ekf_ready_s=args.ekf_ready_s,
-            firmware=args.firmware,
+            firmware=args.firmware, dynamics=args.dynamics,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
