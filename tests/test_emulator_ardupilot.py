@@ -434,6 +434,7 @@ def test_locus_sim_options_for_the_boot_and_the_firmware():
     c = config("--ekf-ready-s", "0", "--gps-fix-s", "1", "--firmware", "4.5", "--param", "SYSID_MYGCS=250")
     assert (c.ekf_ready_s, c.gps_lock_s, c.firmware, c.params["SYSID_MYGCS"]) == (0.0, 1.0, "4.5", 250.0)
     assert config("--param", "SYSID_MYGCS=250").params["MAV_GCS_SYSID"] == 250.0  # either name
+    assert (config().dynamics, config("--dynamics", "arducopter").dynamics) == ("trapezoid", "arducopter")
     for bad in (["--ekf-ready-s", "-1"], ["--ekf-ready-s", "nan"], ["--gps-fix-s", "1e9"],
                 ["--firmware", "4.5", "--param", "MAV_GCS_SYSID_HI=3"]):
         with pytest.raises(UsageError):
