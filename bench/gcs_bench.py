@@ -188,7 +188,7 @@ async def _idle(vehicles: int, seconds: float, seed: int, out: Path, profile_out
     result: dict = {"rcvbuf": _set_rcvbuf(link, rcvbuf)}
     cmd = [sys.executable, "-m", "gcs.cli", "sim", "--vehicles", str(vehicles), "--speedup", "1",
            "--gcs", f"udpout:127.0.0.1:{port}", "--seed", str(seed), "--quiet",
-           "--duration", str(seconds + 300)]
+           "--duration", str(seconds + 300), "--ekf-ready-s", "0"]
     emu_log = open(out / "emulator.log", "w")  # noqa: SIM115, ASYNC230 - before the loop is busy
     emu = subprocess.Popen(cmd, stdout=emu_log, stderr=subprocess.STDOUT, cwd=ROOT,  # noqa: ASYNC220
                            start_new_session=True)

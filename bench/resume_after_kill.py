@@ -128,7 +128,8 @@ def trial(k: int, kind: str, rng: np.random.Generator, args, work: Path) -> dict
     clock = work / f"trial{k:02d}.clock"
     sim_cmd = LOCUS + ["sim", "--vehicles", str(args.vehicles), "--speedup", str(args.speedup),
                        "--gcs", f"udpout:127.0.0.1:{port}", "--seed", str(args.seed + k), "--quiet",
-                       "--clock-file", str(clock)]
+                       "--clock-file", str(clock),
+                       "--ekf-ready-s", "0"]  # armable at the GPS fix (FLY_SIM_EKF_READY_S)
     if kind == "heal":
         crash = int(rng.integers(1, args.vehicles + 1))
         sim_cmd += ["--kill", f"{crash}@{float(rng.uniform(140, 260)):.0f}"]

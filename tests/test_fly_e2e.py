@@ -231,7 +231,10 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
     gcs_port, watch_port = free_udp_port(), free_udp_port()
     watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)
     locus = [sys.executable, "-m", "gcs.cli"]
+    # --ekf-ready-s 0: vehicles armable at the GPS fix (ArduCopter's 42 s wait needs the
+    # ground station's pre-arm retries; gcs.cli.emulator.FLY_SIM_EKF_READY_S)
     sim = subprocess.Popen(locus + ["sim", "--vehicles", "3", "--speedup", str(SPEEDUP), "--quiet",
+                                    "--ekf-ready-s", "0",
                                     "--gcs", f"udpout:127.0.0.1:{gcs_port}",
                                     "--gcs", f"udpout:127.0.0.1:{watch_port}", "--duration", "2000"])
     out = tmp_path / "run"

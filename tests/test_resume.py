@@ -36,6 +36,7 @@ def test_a_killed_ground_station_is_resumed_and_the_survey_completes(tmp_path):
     clock = tmp_path / "sim.clock"
     run = tmp_path / "run"
     sim = subprocess.Popen([LOCUS, "sim", "--vehicles", "4", "--speedup", "10", "--quiet",
+                            "--ekf-ready-s", "0",  # armable at the GPS fix (FLY_SIM_EKF_READY_S)
                             "--gcs", f"udpout:127.0.0.1:{port}", "--clock-file", str(clock)],
                            stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     fly = None
