@@ -10,7 +10,6 @@ import argparse
 import asyncio
 import io
 import re
-import statistics
 from pathlib import Path
 
 from gcs.cli.emulator import SimSetup
