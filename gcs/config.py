@@ -440,6 +440,19 @@ class PreflightSection(_Section):
                                  "Vehicle k returns at rtl_alt_base_m + k * this, metres, so "
                                  "that a mass RTL cannot collide.")
 
+    rtl_cone_slope: float = _key(_PRE.rtl_cone_slope, _number(ge=-1, le=10),
+                                 "RTL_CONE_SLOPE set on every vehicle (-1: left as it is, for "
+                                 "an autopilot without it): 0 (below 0.5) turns "
+                                 "ArduCopter's RTL cone off, so a return that starts near home "
+                                 "still climbs to its own staggered RTL_ALT (with the cone, "
+                                 "ArduCopter's default 3, it climbs no higher than 3 x its "
+                                 "distance from home: returns near home flatten to one "
+                                 "altitude).")
+    prearm_timeout_s: float = _key(_PRE.prearm_timeout_s, _number(gt=0, le=3600),
+                                   "How long to wait for each vehicle's pre-arm checks to pass "
+                                   "(ArduCopter's EKF takes about 40 s after boot to use GPS), "
+                                   "and to keep trying an arm the autopilot refuses, seconds.")
+
     def rtl_alt_m(self, k: int) -> float:
         """Return altitude (RTL_ALT) of the ``k``-th vehicle (0-based launch order), m."""
         return self.rtl_alt_base_m + k * self.rtl_alt_step_m
@@ -513,7 +526,7 @@ class FlyConfig:
         """How the runner flies: ``[survey]`` acceptance and sampling, ``[mission]`` end and
         duration, the contact threshold in ppm; the rest the runner's defaults."""
         s, m = self.survey, self.mission
-        return RunnerSettings(**_same(RunnerSettings, s, m), contact_ppm=s.contact_threshold_ppm)
+        return RunnerSettings(**_same(RunnerSettings, s, m, self.preflight), contact_ppm=s.contact_threshold_ppm)
 
     def preflight_settings(self) -> PreflightSettings:
         """What pre-flight checks and sets: every ``[preflight]`` key, and LOST after

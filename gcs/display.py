@@ -5,6 +5,11 @@ link age, last CO2) under a line with the mission phase, waypoint count, best re
 far, losses and heals. Events (contact, losses, heals, the end) scroll above it. With
 ``--log-style json`` every event is one JSON object per line on stdout instead, and
 ``--quiet`` shows nothing but the final summary.
+
+Before take-off, :meth:`Display.preflight` shows the pre-flight table: one row per vehicle
+with whether it is ready, how long it has waited, and the reason of every check that
+fails (the autopilot's own "PreArm:" text among them), printed again whenever a reason
+changes.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ class Display:
         self._console = None
         self._source = None
         self._last_refresh = 0.0
+        self._preflight_key: str | None = None
 
     def start(self, source) -> None:
         """Begin showing ``source`` (the session: fleet, runner, strategy)."""
@@ -58,10 +64,48 @@ class Display:
             # a missing reading (NaN) is null: every line stays strict JSON for the reader
             self.stream.write(strict_json.dumps(doc, nonfinite="null", default=str) + "\n")
             self.stream.flush()
-        elif self.style == "table" and self._console is not None:
+        elif self.style == "table":
+            if self._console is None:  # before the live table: the pre-flight's events
+                from rich.console import Console
+
+                self._console = Console(file=self.stream, width=self.width)
             self._console.print(f"[dim]{t_s:8.1f} s[/dim]  {text}")
         elif self.style == "plain":
             self.stream.write(f"{t_s:8.1f} s  {text}\n")
+            self.stream.flush()
+
+    def preflight(self, phase: str, state: dict) -> None:
+        """The pre-flight table (``state``: :meth:`gcs.readiness.PreflightGate.state`),
+        shown when a vehicle's readiness or reasons change."""
+        key = strict_json.dumps([phase, [(v["sysid"], v["ready"], v["checks"]) for v in state["vehicles"]]],
+                                nonfinite="null", default=str)
+        if key == self._preflight_key or self.style == "quiet" or not state["vehicles"]:
+            return
+        self._preflight_key = key
+        if self.style == "json":
+            doc = {"event": "preflight", "phase": phase, **state}
+            self.stream.write(strict_json.dumps(doc, nonfinite="null", default=str) + "\n")
+            self.stream.flush()
+            return
+        rows = [(str(v["sysid"]), "yes" if v["ready"] else "no", f"{v['waiting_s']:.0f}",
+                 "; ".join(f"{k}: {r}" for k, r in v["checks"].items() if r != "ok") or "all checks ok")
+                for v in state["vehicles"]]
+        title = f"pre-flight: {phase}" + (f" ({state['expected']} expected)" if state.get("expected") else "")
+        if self.style == "table":
+            from rich.console import Console
+            from rich.table import Table
+
+            if self._console is None:
+                self._console = Console(file=self.stream, width=self.width)
+            table = Table(title=title, expand=False)
+            for col in ("sysid", "ready", "waited s", "waiting for"):
+                table.add_column(col, justify="right" if col != "waiting for" else "left")
+            for r in rows:
+                table.add_row(*r)
+            self._console.print(table)
+        else:
+            self.stream.write(title + "\n" + "".join(f"  vehicle {a:>3}  ready {b:<3}  waited {c:>4} s  {d}\n"
+                                                   for a, b, c, d in rows))
             self.stream.flush()
 
     def refresh(self) -> None:

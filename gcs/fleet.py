@@ -51,7 +51,7 @@ from locus_mavlink.codec import COMPONENT_AUTOPILOT
 from locus_mavlink.codec import mavlink as M
 from locus_mavlink.units import deg_e7, from_deg_e7
 
-__all__ = ["CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState"]
+__all__ = ["PREARM_CHECK_BIT", "CommandResult", "Fleet", "LinkMonitor", "LinkState", "VehicleState"]
 
 log = logging.getLogger("gcs.fleet")
 
@@ -170,6 +170,14 @@ class VehicleState:
     params: dict[str, float] = field(default_factory=dict)
     positions: deque = field(default_factory=lambda: deque(maxlen=200))  # (boot_ms, lat, lon, rel)
     statustexts: deque = field(default_factory=lambda: deque(maxlen=50))
+    # The autopilot's own pre-arm state (see gcs.readiness): SYS_STATUS's
+    # MAV_SYS_STATUS_PREARM_CHECK bit, EKF_STATUS_REPORT.flags, and its "PreArm:" / "Arm:"
+    # texts (text -> clock time last heard; cleared when the pre-arm bit turns healthy).
+    prearm_reported: bool = False  # the bit is in onboard_control_sensors_present
+    prearm_enabled: bool = False  # ... and enabled (ARMING_CHECK is not 0)
+    prearm_healthy: bool = False  # ... and healthy: the checks pass (or it is armed)
+    ekf_flags: int | None = None  # None until an EKF_STATUS_REPORT is heard
+    autopilot_says: dict[str, float] = field(default_factory=dict)
 
     @property
     def link_state(self) -> LinkState:
@@ -199,7 +207,15 @@ DEFAULT_STREAMS = {
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
 }
+
+PREARM_CHECK_BIT = 0x10000000
+"""MAV_SYS_STATUS_PREARM_CHECK: ArduPilot sets it present always, enabled when any arming
+check is enabled, healthy when the pre-arm checks pass or the vehicle is armed
+(GCS_MAVLink/GCS.cpp, update_sensor_status_flags)."""
+
+_READINESS_TYPES = frozenset({"SYS_STATUS", "EKF_STATUS_REPORT", "STATUSTEXT"})
 
 Listener = Callable[[VehicleState, object], None]
 
@@ -338,6 +354,8 @@ class Fleet:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             v.statustexts.append((self.clock.now(), text))
             log.info("vehicle %d: %s", src, text)
+        if mtype in _READINESS_TYPES and msg.get_srcComponent() == COMPONENT_AUTOPILOT:
+            self._note_readiness(v, msg, mtype)
         if self.heard_on == "any" and mtype != "HEARTBEAT" and msg.get_srcComponent() == COMPONENT_AUTOPILOT:
             # any frame from its autopilot shows the vehicle is there, as QGroundControl and
             # MAVProxy judge a link: on a lossy radio five heartbeats in a row go missing
@@ -347,6 +365,23 @@ class Fleet:
                 self._state_changed(v, change)
         for cb in self.listeners:
             cb(v, msg)
+
+    def _note_readiness(self, v: VehicleState, msg, mtype: str) -> None:
+        """The autopilot's pre-arm state, kept apart from the rest of the telemetry."""
+        if mtype == "SYS_STATUS":
+            v.prearm_reported = bool(msg.onboard_control_sensors_present & PREARM_CHECK_BIT)
+            v.prearm_enabled = bool(msg.onboard_control_sensors_enabled & PREARM_CHECK_BIT)
+            healthy = v.prearm_reported and bool(msg.onboard_control_sensors_health & PREARM_CHECK_BIT)
+            if healthy and not v.prearm_healthy:
+                v.autopilot_says.clear()  # what it complained of is over
+            v.prearm_healthy = healthy
+        elif mtype == "EKF_STATUS_REPORT":
+            v.ekf_flags = int(msg.flags)
+        else:
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            text = text.rstrip("\x00").strip()
+            if text.startswith(("PreArm:", "Arm:")):
+                v.autopilot_says[text] = self.clock.now()
 
     def _state_changed(self, v: VehicleState, state: LinkState) -> None:
         log.warning("vehicle %d link %s", v.sysid, state.value) if state is not LinkState.CONNECTED else (

@@ -11,7 +11,10 @@ with no I/O; :class:`MissionRunner` is its async shell, which builds the snapsho
 into the strategy's observations and its commands into MAVLink, on the fleet's clock:
 
 * ``TakeOff``: GUIDED, arm, NAV_TAKEOFF for each drone (concurrently); a drone that
-  cannot take off is reported lost.
+  cannot take off is reported lost. An arm the autopilot refuses (ArduCopter answers
+  FAILED and says why in an "Arm: ..." text while its pre-arm checks fail) is tried again
+  every ``arm_retry_s`` until ``prearm_timeout_s``; the failure names the autopilot's
+  reason.
 * Commands on a lossy radio: every take-off step, mode change and parameter set is
   retried at the operation level (:func:`retry`: backoff, bounded by a deadline in
   vehicle-clock seconds) on top of :meth:`Fleet.command`'s own per-try retries, for as
@@ -67,14 +70,14 @@ from gcs.core import (
 )
 from gcs.fleet import CommandResult, Fleet, LinkState, VehicleState
 from gcs.record import FlightRecord, judge
-from locus_mavlink.ardupilot import CopterMode
+from locus_mavlink.ardupilot import BATT_FS_ACTIONS, CopterMode, param_spellings
 from locus_mavlink.codec import mavlink as M
 from missions.geo import LocalFrame
 from missions.protocol import Strategy
 
 __all__ = ["FS_GCS_TIMEOUT_MAX_S", "FS_GCS_TIMEOUT_MIN_S", "RETRYABLE", "MissionRunner", "Resumption",
-           "PreflightSettings", "RetryPolicy", "RunnerSettings", "fs_gcs_timeout", "preflight",
-           "preflight_params", "retry"]
+           "PreflightSettings", "RetryPolicy", "RunnerSettings", "battery_failsafe", "fs_gcs_timeout",
+           "gcs_sysid_check", "preflight", "preflight_params", "read_param", "retry"]
 
 log = logging.getLogger("gcs.runner")
 
@@ -136,6 +139,8 @@ class RunnerSettings:
     poll_s: float = 0.05
     track_every_s: float = 1.0
     retry: RetryPolicy = RetryPolicy()  # take-off steps and mode changes
+    prearm_timeout_s: float = 120.0  # a refused arm is tried again until this long after the first
+    arm_retry_s: float = 2.0  # between tries of a refused arm
     kill_retry: RetryPolicy = RetryPolicy(deadline_s=10.0, backoff_s=0.5, max_backoff_s=2.0)
 
 
@@ -164,6 +169,8 @@ class PreflightSettings:
     fence_alt_max_m: float = 100.0
     rtl_alt_base_m: float = 15.0
     rtl_alt_step_m: float = 2.0
+    rtl_cone_slope: float = 0.0
+    prearm_timeout_s: float = 120.0
 
 
 def fs_gcs_timeout(settings: PreflightSettings) -> tuple[float | None, str]:
@@ -201,11 +208,15 @@ def preflight_params(settings: PreflightSettings) -> dict[str, dict]:
 async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings) -> dict[int, dict[str, str]]:
     """Check (and set) each vehicle before take-off; one report per vehicle.
 
-    Each report maps a check to ``"ok"`` or the reason it failed: link, position, battery,
-    gcs_failsafe (FS_GCS_ENABLE / FS_GCS_TIMEOUT set, the timeout from
-    :func:`fs_gcs_timeout`), fence (FENCE_*), rtl_alt (RTL_ALT staggered: vehicle k of
-    ``sysids`` gets base + k * step). Every parameter set is retried by
-    ``settings.retry`` while the vehicle's heartbeat lives.
+    Each report maps a check to ``"ok"`` or the reason it failed: link, gcs_failsafe
+    (FS_GCS_ENABLE / FS_GCS_TIMEOUT set, the timeout from :func:`fs_gcs_timeout`), fence
+    (FENCE_*), rtl_alt (RTL_ALT staggered: vehicle k of ``sysids`` gets base + k * step),
+    rtl_cone (RTL_CONE_SLOPE: 0 by default, which turns ArduCopter's RTL cone off, so a
+    return that starts near home still climbs to its own staggered RTL_ALT; mode_rtl.cpp
+    caps the climb at distance x slope otherwise; a negative setting leaves it alone). Every parameter set is retried by
+    ``settings.retry`` while the vehicle's heartbeat lives. Whether the vehicle is ready
+    to fly (position, battery, the autopilot's own pre-arm checks) is
+    :func:`gcs.readiness.assess`'s to say.
     """
     timeout_s, timeout_why = fs_gcs_timeout(settings)
 
@@ -215,10 +226,6 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
         if v is None or v.link_state is not LinkState.CONNECTED:
             return {"link": "not connected"}
         report["link"] = "ok"
-        report["position"] = "ok" if v.has_position and v.home is not None else (
-            f"no position (GPS fix {v.gps_fix})" if not v.has_position else "no home position")
-        report["battery"] = "ok" if v.battery_pct >= settings.min_battery_pct else (
-            f"{v.battery_pct:.0f} % < {settings.min_battery_pct:.0f} %")
 
         async def params(pairs) -> str:
             for name, value in pairs:
@@ -239,10 +246,74 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
         report["fence"] = await params(fence)
         rtl_cm = round((settings.rtl_alt_base_m + k * settings.rtl_alt_step_m) * 100)
         report["rtl_alt"] = await params([("RTL_ALT", rtl_cm)])
+        if settings.rtl_cone_slope >= 0:  # negative: left as it is
+            report["rtl_cone"] = await params([("RTL_CONE_SLOPE", settings.rtl_cone_slope)])
         return report
 
     results = await asyncio.gather(*(one(k, s) for k, s in enumerate(sysids)))
     return dict(zip(sysids, results))
+
+
+async def read_param(fleet: Fleet, sysid: int, name: str) -> tuple[str, float] | None:
+    """A parameter under whichever spelling the vehicle knows (ArduPilot 4.7 renamed some:
+    :func:`locus_mavlink.ardupilot.param_spellings`), as (spelling, value); None if the
+    vehicle answers to none. The spellings are asked at once: an autopilot does not answer
+    a name it does not have, so each one missing costs a read's whole time-out."""
+    names = param_spellings(name)
+    values = await asyncio.gather(*(fleet.get_param(sysid, n, retries=2) for n in names))
+    for n, value in zip(names, values):
+        if value is not None:
+            return n, value
+    return None
+
+
+def _threshold(value: float | None, unit: str) -> str | None:
+    return None if value is None or value <= 0 else f"{value:g} {unit}"
+
+
+async def battery_failsafe(fleet: Fleet, sysid: int) -> str:
+    """Which battery failsafe the vehicle has, in one line, from its BATT_FS_LOW_ACT,
+    BATT_FS_CRT_ACT and their thresholds (BATT_LOW_VOLT / BATT_LOW_MAH, BATT_CRT_VOLT /
+    BATT_CRT_MAH; a threshold of 0 is off). ArduCopter's default is no action on either."""
+    names = ("BATT_FS_LOW_ACT", "BATT_LOW_VOLT", "BATT_LOW_MAH", "BATT_FS_CRT_ACT", "BATT_CRT_VOLT",
+             "BATT_CRT_MAH")
+    got = await asyncio.gather(*(fleet.get_param(sysid, n, retries=2) for n in names))
+    p = dict(zip(names, got))
+
+    def stage(label: str, act: str, volt: str, mah: str) -> str:
+        if p[act] is None:
+            return f"{label}: {act} not read"
+        action = BATT_FS_ACTIONS.get(int(p[act]), f"action {int(p[act])}")
+        when = [x for x in (_threshold(p[volt], "V"), _threshold(p[mah], "mAh left")) if x]
+        if int(p[act]) == 0:
+            return f"{label}: no action ({act} = 0)"
+        if not when:
+            return f"{label}: {action}, but no threshold set ({volt} and {mah} are 0): never triggers"
+        return f"{label}: {action} at {' or '.join(when)}"
+
+    low = stage("low", "BATT_FS_LOW_ACT", "BATT_LOW_VOLT", "BATT_LOW_MAH")
+    crt = stage("critical", "BATT_FS_CRT_ACT", "BATT_CRT_VOLT", "BATT_CRT_MAH")
+    text = f"{low}; {crt}"
+    if p["BATT_FS_LOW_ACT"] is not None and p["BATT_FS_CRT_ACT"] is not None and (
+            int(p["BATT_FS_LOW_ACT"]) == 0 and int(p["BATT_FS_CRT_ACT"]) == 0):
+        text += " (ArduCopter's default: the vehicle does nothing on a low battery)"
+    return text
+
+
+async def gcs_sysid_check(fleet: Fleet, sysid: int, gcs_sysid: int) -> str | None:
+    """``"ok"`` when the vehicle's SYSID_MYGCS (MAV_GCS_SYSID from ArduPilot 4.7) is this
+    ground station's system id, else why it matters; None when the vehicle reports neither
+    spelling. ArduPilot's GCS failsafe counts only heartbeats from that system id
+    (GCS_Common.cpp, handle_heartbeat), so with another there the vehicle would not
+    notice this ground station going."""
+    got = await read_param(fleet, sysid, "SYSID_MYGCS")
+    if got is None:
+        return None
+    name, value = got
+    if int(value) == gcs_sysid:
+        return "ok"
+    return (f"{name} = {int(value)}, not this ground station's {gcs_sysid}: its GCS failsafe would not "
+            f"hear us (set {name} = {gcs_sysid})")
 
 
 @dataclass
@@ -316,6 +387,8 @@ class MissionRunner:
         self._link_lost: set[int] = set()  # LOST by heartbeat and not heard since
         self._grounded: set[int] = set()  # never got off the ground under us
         self._takeoff_alt_m: float | None = None
+        self.lifted: set[int] = set()  # took off under this runner
+        self.takeoff_failures: dict[int, str] = {}  # why a vehicle never took off
         self._ended = False  # the survey is over (bring-down, or killed)
         self._killed = False
         self._kill_done = asyncio.Event()
@@ -632,13 +705,42 @@ class MissionRunner:
         step that failed and its result."""
         f = self.fleet
         for name, step in (("GUIDED", lambda: self._set_mode(sysid, CopterMode.GUIDED)),
-                           ("arm", lambda: self._retry(sysid, lambda: f.arm(sysid))),
+                           ("arm", lambda: self._arm(sysid)),
                            ("take-off", lambda: self._retry(sysid, lambda: f.takeoff(sysid, alt_m)))):
             res = await step()
             if not res.ok:
                 return name, res
         self._grounded.discard(sysid)
         return None
+
+    async def _arm(self, sysid: int) -> CommandResult:
+        """Arm, and while the autopilot refuses (its pre-arm checks fail: ArduCopter answers
+        FAILED, or DENIED), arm again every ``arm_retry_s`` until ``prearm_timeout_s``
+        after the first try; lost acknowledgements are retried as every step's are."""
+        s = self.settings
+        end = self.clock.now() + s.prearm_timeout_s
+        tries = 0
+        while True:
+            res = await self._retry(sysid, lambda: self.fleet.arm(sysid))
+            tries += 1
+            refused = res in (CommandResult.FAILED, CommandResult.DENIED, CommandResult.TEMPORARILY_REJECTED)
+            if res.ok or not refused or self._killed or self._ended:
+                return res
+            if self.clock.now() + s.arm_retry_s > end:
+                return res
+            if tries == 1:
+                why = self._autopilot_reason(sysid)
+                self.on_event(f"vehicle {sysid}: arm refused ({res.value}{': ' + why if why else ''}); "
+                              f"trying again for up to {s.prearm_timeout_s:g} s")
+            await self.clock.sleep(s.arm_retry_s)
+
+    def _autopilot_reason(self, sysid: int) -> str | None:
+        """The autopilot's latest "Arm:" or "PreArm:" text, if it said one."""
+        v = self.fleet.vehicles.get(sysid)
+        says = v.autopilot_says if v is not None else {}
+        if not says:
+            return None
+        return max(says.items(), key=lambda kv: kv[1])[0]
 
     async def _take_off(self, sysid: int, alt_m: float) -> None:
         self._takeoff_alt_m = alt_m
@@ -649,12 +751,19 @@ class MissionRunner:
                 return
             name, res = failed
             if sysid in self._link_lost:  # LOST while taking off: already reported as a loss
+                self.takeoff_failures[sysid] = "link LOST while taking off"
                 return
+            why = self._autopilot_reason(sysid) if name == "arm" else None
+            detail = f"{name} {res.value}" + (f": {why}" if why else "")
+            if name == "arm" and res in (CommandResult.FAILED, CommandResult.DENIED):
+                detail += f", refused for {self.settings.prearm_timeout_s:g} s"
+            self.takeoff_failures[sysid] = f"take-off failed ({detail})"
             self._report_out(sysid, "take-off failed",
-                             f"vehicle {sysid}: take-off failed ({name} {res.value}); out of the survey")
+                             f"vehicle {sysid}: take-off failed ({detail}); out of the survey")
             if self.core.mark_lost(sysid):
                 self._wake.set()
             return
+        self.lifted.add(sysid)
         self.core.took_off(sysid, self.position(sysid), self.t())
 
     async def _take_back(self, sysid: int) -> None:

@@ -33,9 +33,18 @@ from gcs.journal import (
 )
 from gcs.keys import load_signing_key
 from gcs.link import Link, LinkError
+from gcs.readiness import BASIS_AUTOPILOT, PreflightGate, Readiness, assess
 from gcs.record import Co2Sample, FlightRecord, HealEpisode
-from gcs.runner import MissionRunner, Resumption, preflight, preflight_params
+from gcs.runner import (
+    MissionRunner,
+    Resumption,
+    battery_failsafe,
+    gcs_sysid_check,
+    preflight,
+    preflight_params,
+)
 from gcs.tlog import TlogWriter
+from locus_mavlink.codec import GCS_SYSID
 from locus_mavlink.codec import mavlink as M
 from missions.geo import GlobalPoint, LocalFrame
 from missions.protocol import Readings, Returns
@@ -91,7 +100,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
                      forward: list[str] | None = None, algorithm: str | None = None,
                      on_runner=None, speedup: float | None = None, dashboard: str | None = None,
                      on_dashboard=None, resume_from: JournalData | None = None,
-                     clock_factory=None, sim_clock: str | None = None) -> FlightRecord:
+                     clock_factory=None, sim_clock: str | None = None, go: str | None = None,
+                     allow_fewer: bool = False, on_gate=None) -> FlightRecord:
     """Fly one survey; returns its record (outputs already written to ``out_dir``).
 
     Args:
@@ -112,6 +122,13 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         clock_factory: with ``connect``: makes the flight's clock, given the Unix time at
             its zero (or None): an emulator's shared clock (``--sim-clock``) instead of the
             wall clock at ``speedup``; ``sim_clock`` names that clock's file (journalled).
+        go: who decides take-off: ``"auto"`` (default with ``sim``: when every vehicle is
+            ready), ``"yes"`` (``--yes``: the same, for scripted flights) or
+            ``"operator"`` (default with ``connect``: the terminal's ``go`` or the
+            dashboard's Go, through the :class:`gcs.readiness.PreflightGate` given to
+            ``on_gate``).
+        allow_fewer: with ``go="yes"``: take off with the vehicles ready at the pre-arm
+            time-out when fewer than expected are.
 
     Raises:
         FlightError: nothing to fly (no vehicle, all failed pre-flight, links that
@@ -229,7 +246,8 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
                           "tlogs": [TLOG_NAME]}
                 record = await _fly(cfg, fleet, clock, sim, truth, display, event, algorithm, hook,
                                     on_start, live, outline, where=", ".join(urls), out_dir=out_dir,
-                                    header=header)
+                                    header=header, go=go or ("auto" if sim is not None else "operator"),
+                                    allow_fewer=allow_fewer, on_gate=on_gate)
         except Exception as exc:  # re-raised below, outside the task group
             failure = exc
         raise _Stop()
@@ -270,7 +288,10 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
     finally:
         display.stop()
         if server is not None:
-            await server.close(f"the flight has ended; its run folder is {out_dir}")
+            if isinstance(failure, FlightError):
+                await server.close(f"the flight did not go: {failure}")
+            else:
+                await server.close(f"the flight has ended; its run folder is {out_dir}")
         await fleet.close()
         for f in forwards:
             await f.close()
@@ -348,41 +369,24 @@ async def wait_real(predicate, timeout_s: float, poll_s: float = 0.1) -> bool:
 
 async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, algorithm,
                on_runner, on_mission_start=lambda: None, live=None, outline=None, where: str = "",
-               out_dir: Path | None = None, header: dict | None = None):
+               out_dir: Path | None = None, header: dict | None = None, go: str = "auto",
+               allow_fewer: bool = False, on_gate=None):
     m, pf = cfg.mission, cfg.preflight
     expect = m.expect_vehicles or len(m.vehicles) or (sim.vehicles if sim is not None else 0)
-
-    def ready() -> bool:
-        vs = [v for v in fleet.vehicles.values() if not m.vehicles or v.sysid in m.vehicles]
-        if expect and len(vs) < expect:
-            return False
-        return bool(vs) and all(v.has_position and v.home is not None and math.isfinite(v.battery_pct)
-                                for v in vs)
-
-    event("waiting for vehicles")
-    ok = await wait_real(ready, m.discover_timeout_s)
-    sysids = sorted(s for s in fleet.vehicles if not m.vehicles or s in m.vehicles)
-    if not sysids:
-        heard = sorted(fleet.vehicles)
-        also = f" (heard {', '.join(map(str, heard))}, not in mission.vehicles)" if heard else ""
-        raise FlightError(f"no vehicle heard in {m.discover_timeout_s:g} s of real time on {where}{also}")
-    if not ok:
-        event(f"only {len(sysids)} vehicle(s) ready of {expect}; flying those with a position")
-        sysids = [s for s in sysids if fleet.vehicles[s].has_position and fleet.vehicles[s].home is not None]
-    pre = cfg.preflight_settings()  # FS_GCS_TIMEOUT >= links.lost_s + margin (runner.fs_gcs_timeout)
+    gate = PreflightGate(expect or None)
+    if live is not None:
+        live.preflight = gate
+    if on_gate is not None:
+        on_gate(gate)
+    passed, report, extra = await _until_go(cfg, fleet, clock, display, event, gate, expect, where,
+                                            go=go, allow_fewer=allow_fewer)
+    pre = cfg.preflight_settings()
     pre_params = preflight_params(pre)
-    event("pre-flight: " + pre_params["FS_GCS_TIMEOUT"]["why"])
-    report = await preflight(fleet, sysids, pre)
-    passed = [s for s in sysids if all(v == "ok" for v in report[s].values())]
-    for s in sysids:
-        bad = {k: v for k, v in report[s].items() if v != "ok"}
-        event(f"pre-flight vehicle {s}: " + ("ok" if not bad else "; ".join(f"{k}: {v}" for k, v in bad.items())))
-    if not passed:
-        raise FlightError("no vehicle passed the pre-flight checks")
     origin = tuple(m.origin) if m.origin else fleet.vehicles[passed[0]].home
     frame = LocalFrame(GlobalPoint(*origin))
     record = FlightRecord(origin=tuple(float(x) for x in origin), preflight=report,
                           preflight_params=pre_params)
+    record.extra["preflight"] = extra
     record.algorithm = algorithm or m.algorithm
     if sim is not None:
         record.true_max_xy_m = _sim_truth(sim, truth, frame)
@@ -411,11 +415,153 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
             truth=_dashboard_truth(sim, record, outline))
     on_mission_start()  # event times from here on match the summary's
     await _run_mission(runner, display, journal)
+    if not runner.lifted and runner.takeoff_failures and not runner.killed:
+        raise FlightError("no vehicle took off:" + "".join(
+            f"\n  vehicle {s}: {why}" for s, why in sorted(runner.takeoff_failures.items())))
     st = strategy.status()
     record.extra["tree_at_end"] = sorted(st.tree_drones)
     record.extra["heals_done"] = st.heals
     record.extra["waypoints"] = st.waypoints
     return record
+
+
+#: Wall seconds between two looks at the vehicles' readiness while waiting for the go.
+PREFLIGHT_POLL_S = 0.25
+
+
+def _why(r: Readiness) -> str:
+    return "; ".join(f"{k}: {v}" for k, v in r.checks.items() if v != "ok")
+
+
+async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: PreflightGate, expect: int,
+                    where: str, *, go: str, allow_fewer: bool) -> tuple[list[int], dict, dict]:
+    """Discovery, pre-flight and the go (see docs/field-guide.md, "Pre-flight and go").
+
+    Waits (real seconds, ``mission.discover_timeout_s``) for the expected vehicles, sets
+    their parameters (:func:`gcs.runner.preflight`), reads their battery failsafe and GCS
+    system id, then shows their readiness (:func:`gcs.readiness.assess`) until the go:
+    ``go="auto"`` (``--sim``) and ``"yes"`` (``--yes``) give it when every expected vehicle
+    is ready; ``"operator"`` waits for the operator's (the terminal's ``go``, the
+    dashboard's Go). After ``preflight.prearm_timeout_s`` (clock seconds) with no vehicle
+    ready, or with ``--yes`` and fewer than expected ready (unless ``allow_fewer``), the
+    pre-flight fails (FlightError, one line per vehicle). Returns the vehicles to fly,
+    the pre-flight report (check -> "ok" or reason, per vehicle) and what it found out
+    (battery failsafe, waits, who said go).
+    """
+    m, pf = cfg.mission, cfg.preflight
+    pre = cfg.preflight_settings()
+
+    def mine() -> list[int]:
+        return sorted(s for s in fleet.vehicles if not m.vehicles or s in m.vehicles)
+
+    def rows(sysids, extra) -> list[Readiness]:
+        now = clock.now()
+        return [assess(fleet.vehicles.get(s), s, now, pf.min_battery_pct, extra.get(s)) for s in sysids]
+
+    def waited_for() -> list[int]:  # the listed vehicles are shown while they are not heard
+        return sorted(set(mine()) | set(m.vehicles))
+
+    event("waiting for vehicles")
+    end = time.monotonic() + m.discover_timeout_s
+    while True:
+        heard = mine()
+        gate.update(rows(waited_for(), {}), clock.now())
+        display.preflight(gate.phase, gate.state())
+        if expect and len(heard) >= expect:
+            break
+        if not expect and heard and all(r.ready for r in rows(heard, {})):
+            break
+        if time.monotonic() >= end:
+            break
+        await asyncio.sleep(PREFLIGHT_POLL_S)
+    sysids = mine()
+    if not sysids:
+        heard = sorted(fleet.vehicles)
+        also = f" (heard {', '.join(map(str, heard))}, not in mission.vehicles)" if heard else ""
+        text = f"no vehicle heard in {m.discover_timeout_s:g} s of real time on {where}{also}"
+        gate.fail(text)
+        raise FlightError(text)
+    if expect and len(sysids) < expect:
+        missing = [s for s in m.vehicles if s not in sysids]
+        event(f"only {len(sysids)} of {expect} vehicles heard in {m.discover_timeout_s:g} s of real time"
+              + (f" (not heard: {', '.join(map(str, missing))})" if missing else ""))
+    gate.phase = "pre-flight"
+    event("pre-flight: " + preflight_params(pre)["FS_GCS_TIMEOUT"]["why"])
+    params, batteries, gcs_ids = await asyncio.gather(
+        preflight(fleet, sysids, pre),
+        asyncio.gather(*(battery_failsafe(fleet, s) for s in sysids)),
+        asyncio.gather(*(gcs_sysid_check(fleet, s, GCS_SYSID) for s in sysids)))
+    extra: dict[int, dict[str, str]] = {}
+    info: dict = {"battery_failsafe": {}, "waiting_s": {}, "basis": {}}
+    for s, batt, gid in zip(sysids, batteries, gcs_ids):
+        extra[s] = {k: v for k, v in params[s].items() if k != "link"}
+        if gid is not None:
+            extra[s]["gcs_sysid"] = gid
+        info["battery_failsafe"][str(s)] = batt
+        event(f"vehicle {s} battery failsafe: {batt}")
+    t_pre = clock.now()
+    shown: dict[int, tuple] = {}
+    announced = timed_out = False
+    while gate.go_sysids is None:
+        rs = rows(sysids, extra)
+        gate.update(rs, clock.now())
+        for r in rs:
+            key = (r.ready, _why(r), r.basis)
+            if shown.get(r.sysid) != key:
+                if (r.sysid not in shown or shown[r.sysid][2] != r.basis) and r.basis != BASIS_AUTOPILOT:
+                    event(f"vehicle {r.sysid}: {r.basis}")
+                shown[r.sysid] = key
+                event(f"pre-flight vehicle {r.sysid}: " + ("ready" if r.ready else "waiting: " + _why(r)))
+        display.preflight(gate.phase, gate.state())
+        ready = gate.ready_sysids()
+        if gate.failure is not None:  # e.g. nobody is left to say go
+            raise FlightError(gate.failure)
+        if ready and len(ready) >= gate.want:
+            if go != "operator":
+                gate.go(by="--sim" if go == "auto" else "--yes")
+                break
+            if not announced:
+                announced = True
+                event(f"all {len(ready)} vehicles ready: type go to take off (or press Go on the dashboard)")
+        elif not timed_out and clock.now() - t_pre >= pre.prearm_timeout_s:
+            timed_out = True
+            waits = "".join(f"\n  vehicle {r.sysid}: {_why(r)}" for r in rs if not r.ready)
+            if not ready:
+                text = f"no vehicle ready after {pre.prearm_timeout_s:g} s of pre-flight:{waits}"
+                gate.fail(text)
+                display.preflight(gate.phase, gate.state())
+                raise FlightError(text)
+            k, n = len(ready), gate.want
+            if go == "auto":
+                event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those")
+                gate.go(fewer=True, by="--sim")
+                break
+            if go == "yes":
+                if allow_fewer:
+                    event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those "
+                          f"(--allow-fewer)")
+                    gate.go(fewer=True, by="--yes --allow-fewer")
+                    break
+                text = (f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s of pre-flight "
+                        f"(--allow-fewer takes off with those):{waits}")
+                gate.fail(text)
+                raise FlightError(text)
+            event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s: type go fewer to take "
+                  f"off with {', '.join(map(str, ready))} (or Go with fewer on the dashboard)")
+        await gate.wait_go(PREFLIGHT_POLL_S)
+    passed = list(gate.go_sysids)
+    rs = {r.sysid: r for r in gate.rows}
+    event(f"go ({gate.go_by}): taking off with {', '.join(map(str, passed))}"
+          + (f" ({len(passed)} of {gate.want} expected)" if gate.go_fewer else ""))
+    for s in sysids:
+        if s not in passed:
+            event(f"vehicle {s} left out: {_why(rs[s]) or 'not ready at the go'}")
+    report = {s: {**params[s], **rs[s].checks} for s in sysids}
+    for s in sysids:
+        info["waiting_s"][str(s)] = round(gate.waiting_s(s), 1)
+        info["basis"][str(s)] = rs[s].basis
+    info["go"] = {"by": gate.go_by, "fewer": gate.go_fewer, "sysids": passed}
+    return passed, report, info
 
 
 async def _run_mission(runner: MissionRunner, display: Display, journal: JournalWriter | None,

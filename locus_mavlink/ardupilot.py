@@ -15,10 +15,14 @@ from locus_mavlink.codec import mavlink
 __all__ = [
     "ARDUCOPTER",
     "ARDUCOPTER_PARAMS",
+    "BATT_FS_ACTIONS",
     "FORCE_ARM_MAGIC",
     "FORCE_DISARM_MAGIC",
+    "PARAM_ALIASES",
+    "RTL_MIN_CONE_SLOPE",
     "ArduCopterProfile",
     "CopterMode",
+    "param_spellings",
 ]
 
 M = mavlink
@@ -49,6 +53,8 @@ ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "FS_GCS_TIMEOUT": (5.0, M.MAV_PARAM_TYPE_REAL32, (2.0, 120.0)),
     "RTL_ALT": (1500, M.MAV_PARAM_TYPE_INT32, (200, 300000)),
     "RTL_LOIT_TIME": (5000, M.MAV_PARAM_TYPE_INT32, (0, 60000)),
+    # RTL climbs no higher than distance x slope near home; below RTL_MIN_CONE_SLOPE: off
+    "RTL_CONE_SLOPE": (3.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 10.0)),
     "WPNAV_SPEED": (500.0, M.MAV_PARAM_TYPE_REAL32, (20.0, 2000.0)),
     "WPNAV_ACCEL": (250.0, M.MAV_PARAM_TYPE_REAL32, (50.0, 500.0)),
     "WPNAV_SPEED_UP": (250.0, M.MAV_PARAM_TYPE_REAL32, (10.0, 1000.0)),
@@ -67,6 +73,8 @@ ARDUCOPTER_PARAMS: dict[str, tuple[float, int, tuple[float, float]]] = {
     "BATT_CAPACITY": (10000, M.MAV_PARAM_TYPE_INT32, (100, 100000)),
     "BATT_LOW_VOLT": (14.4, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
     "BATT_CRT_VOLT": (14.0, M.MAV_PARAM_TYPE_REAL32, (0.0, 100.0)),
+    "BATT_LOW_MAH": (0, M.MAV_PARAM_TYPE_INT32, (0, 100000)),  # 0: no capacity threshold
+    "BATT_CRT_MAH": (0, M.MAV_PARAM_TYPE_INT32, (0, 100000)),
     "BATT_LOW_TIMER": (10, M.MAV_PARAM_TYPE_INT8, (0, 120)),
     "BATT_FS_LOW_ACT": (2, M.MAV_PARAM_TYPE_INT8, (0, 6)),
     "BATT_FS_CRT_ACT": (1, M.MAV_PARAM_TYPE_INT8, (0, 6)),
@@ -118,3 +126,41 @@ class ArduCopterProfile:
 
 
 ARDUCOPTER = ArduCopterProfile()
+
+
+# -- parameter spellings across ArduPilot versions ------------------------------------------
+
+#: Parameters ArduPilot renamed: each name the ground station uses -> every spelling of it,
+#: newest first. ArduPilot 4.7 moved the MAVLink system ids under ``MAV_``:
+#: ``SYSID_THISMAV`` became ``MAV_SYSID`` and ``SYSID_MYGCS`` became ``MAV_GCS_SYSID``. A
+#: vehicle knows one spelling of each; an older one does not answer the newer name.
+PARAM_ALIASES: dict[str, tuple[str, ...]] = {
+    "SYSID_THISMAV": ("MAV_SYSID", "SYSID_THISMAV"),
+    "SYSID_MYGCS": ("MAV_GCS_SYSID", "SYSID_MYGCS"),
+    "MAV_SYSID": ("MAV_SYSID", "SYSID_THISMAV"),
+    "MAV_GCS_SYSID": ("MAV_GCS_SYSID", "SYSID_MYGCS"),
+}
+
+
+def param_spellings(name: str) -> tuple[str, ...]:
+    """Every spelling of parameter ``name`` an ArduPilot may use (newest first); a name
+    that was never renamed is its only spelling."""
+    return PARAM_ALIASES.get(name, (name,))
+
+
+#: ArduCopter's battery failsafe actions (BATT_FS_LOW_ACT, BATT_FS_CRT_ACT; AP_BattMonitor
+#: and Copter's failsafe handler). 0, no action, is ArduCopter's default for both.
+BATT_FS_ACTIONS: dict[int, str] = {
+    0: "no action",
+    1: "Land",
+    2: "RTL",
+    3: "SmartRTL or RTL",
+    4: "SmartRTL or Land",
+    5: "Terminate",
+    6: "DO_LAND_START or RTL",
+    7: "Brake or Land",
+}
+
+#: RTL_CONE_SLOPE values below this turn ArduCopter's RTL cone off (mode_rtl.cpp,
+#: RTL_MIN_CONE_SLOPE): the return then climbs to RTL_ALT wherever it starts.
+RTL_MIN_CONE_SLOPE = 0.5

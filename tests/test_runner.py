@@ -261,7 +261,8 @@ def test_a_refused_take_off_is_reported_once_however_often_the_link_flaps():
 
     record = run_virtual(fly(fleet, runner, scenario))
     about_3 = [text for _, text in events if "vehicle 3" in text]
-    assert about_3 == ["vehicle 3: take-off failed (arm FAILED); out of the survey"]
+    assert about_3 == ["vehicle 3: arm refused (FAILED); trying again for up to 120 s",
+                       "vehicle 3: take-off failed (arm FAILED, refused for 120 s); out of the survey"]
     assert [s for _, s in record.losses] == [3]
 
 

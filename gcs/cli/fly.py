@@ -68,6 +68,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dashboard", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the web dashboard (default 127.0.0.1:8765; on another address "
                         "actions need the token printed at start)")
+    p.add_argument("--yes", action="store_true",
+                   help="with --connect: take off as soon as every expected vehicle is ready, "
+                        "without asking (scripted flights); by default the operator says go")
+    p.add_argument("--allow-fewer", action="store_true",
+                   help="with --yes: take off with the vehicles that are ready when "
+                        "preflight.prearm_timeout_s ends, if fewer than expected are")
     p.add_argument("--sim-clock", metavar="PATH",
                    help="with --connect to an emulator started on its own with `locus sim "
                         "--clock-file PATH`: follow its simulated time (at --speedup), so a busy "
@@ -179,22 +185,41 @@ def _stdin_is_interactive() -> bool:
 
 
 class OperatorControls:
-    """Lines typed while flying: ``pause``, ``resume``, ``abort`` (all RTL) and ``kill``
+    """Lines typed: before take-off ``go`` (``go fewer`` to take off with fewer vehicles
+    than expected); while flying ``pause``, ``resume``, ``abort`` (all RTL) and ``kill``
     (disarm every vehicle at once; asks to type ``kill`` again to confirm)."""
 
-    def __init__(self, holder: dict, display):
+    def __init__(self, holder: dict, display, *, dashboard: bool = False):
         self.holder = holder
         self.display = display
+        self.dashboard = dashboard
         self.armed_kill = False
 
     def on_input(self) -> None:
         line = sys.stdin.readline()
         if not line:  # end of input: stop listening
             asyncio.get_running_loop().remove_reader(sys.stdin.fileno())
+            gate = self.holder.get("gate")
+            if gate is not None and gate.go_sysids is None and not self.dashboard and not self.holder.get("yes"):
+                gate.fail("the terminal's input ended before the go, and there is no dashboard: "
+                          "nobody is left to say go")
             return
-        word = line.strip().lower()
+        word = " ".join(line.strip().lower().split())
         runner = self.holder.get("runner")
+        gate = self.holder.get("gate")
+        if runner is None and gate is not None and word in ("go", "go fewer", "go-fewer"):
+            try:
+                result = gate.go(fewer=word != "go", by="terminal")
+            except ValueError as exc:
+                hint = " (type go fewer)" if "confirm taking off with fewer" in str(exc) else ""
+                print(f"locus fly: {exc}{hint}", file=sys.stderr, flush=True)
+            else:
+                print(f"locus fly: {result['text']}", file=sys.stderr, flush=True)
+            return
         if runner is None or not word:
+            if word:
+                print(f"locus fly: {word!r} before take-off: type go when the vehicles are ready",
+                      file=sys.stderr, flush=True)
             return
         if word == "pause":
             runner.pause()
@@ -292,6 +317,14 @@ def run(args: argparse.Namespace) -> int:
             parse_link_url(url)
         except LinkError as exc:
             raise UsageError(str(exc)) from None
+    if args.allow_fewer and not args.yes:
+        raise UsageError("--allow-fewer goes with --yes (an operator confirms fewer with go fewer)")
+    go = None
+    if args.connect is not None and resume is None:
+        go = "yes" if args.yes else "operator"
+        if go == "operator" and args.dashboard is None and not _stdin_is_interactive():
+            raise UsageError("nobody can say go: stdin is not a terminal and there is no --dashboard; "
+                             "give --yes for a scripted flight")
     if logging.getLogger().level > logging.INFO:  # the display shows link changes itself
         logging.getLogger("gcs.fleet").setLevel(logging.ERROR)
     if resume is not None:
@@ -319,8 +352,9 @@ def run(args: argparse.Namespace) -> int:
 
         loop.add_signal_handler(signal.SIGINT, on_sigint)
         loop.add_signal_handler(signal.SIGTERM, on_sigint)
+        holder["yes"] = go != "operator"
         if _stdin_is_interactive():
-            controls = OperatorControls(holder, display)
+            controls = OperatorControls(holder, display, dashboard=args.dashboard is not None)
             loop.add_reader(sys.stdin.fileno(), controls.on_input)
         return await run_flight(cfg, out_dir=out, connect=args.connect, sim=sim, display=display,
                                 signing_key_file=args.signing_key, forward=args.forward,
@@ -328,7 +362,9 @@ def run(args: argparse.Namespace) -> int:
                                 speedup=args.speedup if args.connect else None,
                                 dashboard=args.dashboard, on_dashboard=announce_dashboard,
                                 resume_from=resume, clock_factory=clock_factory,
-                                sim_clock=str(Path(args.sim_clock).resolve()) if args.sim_clock else None)
+                                sim_clock=str(Path(args.sim_clock).resolve()) if args.sim_clock else None,
+                                go=go, allow_fewer=args.allow_fewer,
+                                on_gate=lambda gate: holder.__setitem__("gate", gate))
 
     try:
         record = asyncio.run(main())

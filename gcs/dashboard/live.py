@@ -7,9 +7,16 @@ best reading) and the runner (losses, samples). Positions are converted to the s
 local frame in one pymap3d call per snapshot. Nothing is estimated here that the ground
 station does not already know; the page only draws.
 
-Its actions are the operator's: ``pause`` and ``resume`` (the swarm holds; no new
-waypoints), ``abort`` (every vehicle returns home) and ``kill`` (disarm every vehicle),
-each answered with a result per vehicle.
+Its actions are the operator's: ``go`` (take off, before the mission; ``{"fewer": true}``
+confirms taking off with fewer vehicles than expected), ``pause`` and ``resume`` (the swarm
+holds; no new waypoints), ``abort`` (every vehicle returns home) and ``kill`` (disarm every
+vehicle), each answered with a result per vehicle.
+
+Before the mission is attached, :meth:`LiveSource.snapshot` shows the pre-flight: its
+``headline.phase`` is ``"waiting for vehicles"``, ``"pre-flight"``, ``"awaiting go"`` or
+``"pre-flight failed"``, and its ``preflight`` object is
+:meth:`gcs.readiness.PreflightGate.state` (expected, awaiting_go, fewer_than_expected,
+failure, and per vehicle its checks, its wait and what the autopilot says).
 """
 
 from __future__ import annotations
@@ -57,10 +64,15 @@ class LiveSource:
     for and the pre-flight events); :meth:`attach` gives it the mission once it starts.
     """
 
-    actions = frozenset({"pause", "resume", "abort", "kill"})
+    actions = frozenset({"go", "pause", "resume", "abort", "kill"})
+
+    #: The pre-flight object before the session has one.
+    NO_PREFLIGHT = {"expected": None, "awaiting_go": False, "fewer_than_expected": False, "failure": None,
+                    "vehicles": []}
 
     def __init__(self) -> None:
         self.view = None
+        self.preflight = None  # the session's gcs.readiness.PreflightGate, before the mission
         self.frame = None
         self.fence: dict | None = None
         self.truth: dict | None = None
@@ -130,8 +142,11 @@ class LiveSource:
     def snapshot(self) -> dict:
         view = self.view
         if view is None:
-            return {"t_s": None, "headline": {"phase": "waiting for vehicles"}, "paused": False,
-                    "vehicles": [], "trails": {}, "waypoint": None, "spiral": [], "estimate": None}
+            gate = self.preflight
+            return {"t_s": None, "headline": {"phase": gate.phase if gate is not None else "waiting for vehicles"},
+                    "paused": False, "vehicles": [], "trails": {}, "waypoint": None, "spiral": [],
+                    "estimate": None,
+                    "preflight": gate.state() if gate is not None else dict(self.NO_PREFLIGHT)}
         runner = self.runner
         t = runner.t()
         rows = view.vehicle_rows()
@@ -157,6 +172,12 @@ class LiveSource:
         return doc
 
     async def act(self, name: str, msg: dict) -> dict:
+        if name == "go":
+            if self.view is not None:
+                raise ValueError("the vehicles have already taken off")
+            if self.preflight is None:
+                raise ValueError("no pre-flight yet: nothing to take off")
+            return self.preflight.go(fewer=msg.get("fewer") is True, by="dashboard")
         if self.view is None:
             raise ValueError("the survey has not started yet")
         runner = self.runner
