@@ -260,7 +260,7 @@ async def read_param(fleet: Fleet, sysid: int, name: str) -> tuple[str, float] |
     vehicle answers to none. The spellings are asked at once: an autopilot does not answer
     a name it does not have, so each one missing costs a read's whole time-out."""
     names = param_spellings(name)
-    values = await asyncio.gather(*(fleet.get_param(sysid, n, retries=2) for n in names))
+    values = await asyncio.gather(*(fleet.get_param(sysid, n, retries=1) for n in names))
     for n, value in zip(names, values):
         if value is not None:
             return n, value
