@@ -67,6 +67,7 @@ from missions.locus.survey import _full_levels
 from missions.search import ArchimedeanSpiral
 
 __all__ = [
+    "BATTERY_FAILSAFE",
     "CLIMB_SPEED_M_S",
     "DESCENT_SPEED_M_S",
     "LAND_SPEED_M_S",
@@ -87,6 +88,14 @@ __all__ = [
 
 CLIMB_SPEED_M_S = 2.5
 """ArduCopter ``WPNAV_SPEED_UP`` default, m/s."""
+
+BATTERY_FAILSAFE = (
+    "battery failsafe: the plan sets none; ArduCopter's default takes no action on a low battery "
+    "(BATT_FS_LOW_ACT = 0, BATT_FS_CRT_ACT = 0): set them on each vehicle (with BATT_LOW_VOLT / "
+    "BATT_LOW_MAH, BATT_CRT_VOLT / BATT_CRT_MAH) if it should act on its own; `locus fly` pre-flight "
+    "reports what each vehicle has")
+"""The plan's line on the vehicles' battery failsafe (a plan cannot read a vehicle's
+parameters; the pre-flight of ``locus fly`` does, :func:`gcs.runner.battery_failsafe`)."""
 DESCENT_SPEED_M_S = 1.5
 """ArduCopter ``WPNAV_SPEED_DN`` default, m/s (RTL's final descent above 10 m)."""
 LAND_SPEED_M_S = 0.5

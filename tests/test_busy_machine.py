@@ -216,7 +216,7 @@ def test_a_bad_link_url_leaves_no_run_folder(tmp_path):
 
 @pytest.mark.integration
 def test_an_unreachable_link_leaves_no_empty_run_folder(tmp_path):
-    res = run_locus("fly", "--connect", "tcp:127.0.0.1:1", "--out", str(tmp_path / "run"))
+    res = run_locus("fly", "--connect", "tcp:127.0.0.1:1", "--yes", "--out", str(tmp_path / "run"))
     assert res.returncode == 1
     assert not (tmp_path / "run").exists()
 
@@ -226,7 +226,7 @@ def test_discovery_waits_real_seconds_and_says_so(tmp_path):
     """At speed-up 10 a 3 s discovery timeout is still 3 s of real time."""
     port = free_udp_port()
     t0 = time.monotonic()
-    res = run_locus("fly", "--connect", f"udpin:127.0.0.1:{port}", "--speedup", "10",
+    res = run_locus("fly", "--connect", f"udpin:127.0.0.1:{port}", "--yes", "--speedup", "10",
                     "--set", "mission.discover_timeout_s=3", "--out", str(tmp_path / "run"), timeout=120)
     took = time.monotonic() - t0
     assert res.returncode == 1

@@ -58,7 +58,7 @@ def test_a_non_empty_run_folder_is_never_reused(tmp_path):
 
 
 def test_unreachable_link_is_one_line_and_exit_1(tmp_path):
-    res = run_locus("fly", "--connect", "tcp:127.0.0.1:1", "--out", str(tmp_path / "run"))
+    res = run_locus("fly", "--connect", "tcp:127.0.0.1:1", "--yes", "--out", str(tmp_path / "run"))
     assert res.returncode == 1
     assert res.stderr.strip().startswith("locus fly: tcp:127.0.0.1:1")
     assert "Traceback" not in res.stderr

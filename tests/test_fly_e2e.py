@@ -235,7 +235,7 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
                                     "--gcs", f"udpout:127.0.0.1:{gcs_port}",
                                     "--gcs", f"udpout:127.0.0.1:{watch_port}", "--duration", "2000"])
     out = tmp_path / "run"
-    fly_proc = subprocess.Popen(locus + ["fly", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+    fly_proc = subprocess.Popen(locus + ["fly", "--connect", f"udpin:127.0.0.1:{gcs_port}", "--yes",
                                          "--speedup", str(SPEEDUP), "--out", str(out), "--quiet"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:

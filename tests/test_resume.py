@@ -42,7 +42,7 @@ def test_a_killed_ground_station_is_resumed_and_the_survey_completes(tmp_path):
     try:
         wait_for(lambda: clock.exists() or sim.poll() is not None, 60, "the emulator's clock file")
         assert sim.poll() is None, sim.stderr.read()
-        fly = subprocess.Popen([LOCUS, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--speedup", "10",
+        fly = subprocess.Popen([LOCUS, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--yes", "--speedup", "10",
                                 "--sim-clock", str(clock), "--quiet", "--out", str(run),
                                 "--set", "preflight.fs_gcs_timeout_s=60"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

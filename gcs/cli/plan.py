@@ -18,7 +18,7 @@ from typing import Any, TextIO
 from gcs.cli.common import UsageError, check_formation, input_file, new_output_dir
 from gcs.outputs.geojson import plan_geojson
 from gcs.outputs.kml import plan_kml
-from gcs.plan import Fence, Plan, PlanError, PlanRequest, build_plan
+from gcs.plan import BATTERY_FAILSAFE, Fence, Plan, PlanError, PlanRequest, build_plan
 from gcs.plan_formats import (
     PlanFileError,
     fence_items,
@@ -353,6 +353,7 @@ def print_summary(plan: Plan, manifest: dict[str, Any], out_dir: Path, out: Text
           file=out)
     for w in plan.warnings:
         print(f"WARNING: {w.message}", file=out)
+    print(BATTERY_FAILSAFE, file=out)
     n = len(plan.vehicles)
     fleet = manifest["files"]
     extra = "".join(f", {fleet[k]}{note}" for k, note in (
