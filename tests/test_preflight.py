@@ -558,3 +558,52 @@ def test_nobody_to_say_go_is_refused_before_anything_flies(tmp_path):
     res = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "1", "--allow-fewer"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert res.returncode == 2 and "--allow-fewer goes with --yes" in res.stderr
+
+
+@pytest.mark.integration
+def test_the_dashboard_go_over_the_websocket_needs_the_operator_and_the_fewer_confirmation():
+    import json
+
+    import aiohttp
+
+    from gcs.dashboard.server import DashboardServer
+
+    live = LiveSource()
+    gate = PreflightGate(2, phase="pre-flight")
+    gate.update(_ready_rows(1, 2), 3.0)
+    live.preflight = gate
+
+    async def ask(ws, **action) -> dict:
+        await ws.send_str(json.dumps({"type": "action", "id": 1, "action": "go", **action}))
+        while True:
+            raw = await ws.receive(timeout=10)
+            msg = json.loads(raw.data)
+            if msg["type"] == "result":
+                return msg
+
+    async def main():
+        server = DashboardServer(live, "127.0.0.1", 0, rate_hz=20)
+        await server.start()
+        base = f"ws://127.0.0.1:{server.port}/ws"
+        try:
+            async with aiohttp.ClientSession() as session:
+                async with session.ws_connect(base + "?token=wrong") as viewer:
+                    refused = await ask(viewer, fewer=True)
+                    assert not refused["ok"] and "read-only viewer" in refused["error"]
+                async with session.ws_connect(base) as ws:
+                    while True:
+                        msg = json.loads((await ws.receive(timeout=10)).data)
+                        if msg["type"] == "state" and "preflight" in json.dumps(msg):
+                            break
+                    assert "awaiting go" in json.dumps(msg)
+                    first = await ask(ws, fewer=False)
+                    assert not first["ok"]
+                    assert first["error"] == "only 1 of 2 vehicles are ready: confirm taking off with fewer"
+                    assert gate.go_sysids is None
+                    done = await ask(ws, fewer=True)
+                    assert done["ok"] and done["vehicles"] == {"1": "go"}
+        finally:
+            await server.close()
+
+    asyncio.run(asyncio.wait_for(main(), 60))
+    assert gate.go_sysids == [1] and gate.go_by == "dashboard"
