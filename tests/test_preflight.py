@@ -440,6 +440,7 @@ class ScriptedCopter:
                                                source_component=1)
         self.ready = False
         self.armed = False
+        self.arm_requests = 0
         self.params = {"SYSID_MYGCS": 255.0, "BATT_FS_LOW_ACT": 0.0, "BATT_FS_CRT_ACT": 0.0,
                        "BATT_LOW_VOLT": 10.5, "BATT_LOW_MAH": 0.0, "BATT_CRT_VOLT": 0.0, "BATT_CRT_MAH": 0.0}
         self._stop = threading.Event()
@@ -490,6 +491,7 @@ class ScriptedCopter:
             if msg is None or msg.get_type() != "COMMAND_LONG":
                 continue
             if msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 1:
+                self.arm_requests += 1
                 if self.ready:
                     self.armed = True
                     mav.command_ack_send(msg.command, M.MAV_RESULT_ACCEPTED)
@@ -607,3 +609,53 @@ def test_the_dashboard_go_over_the_websocket_needs_the_operator_and_the_fewer_co
 
     asyncio.run(asyncio.wait_for(main(), 60))
     assert gate.go_sysids == [1] and gate.go_by == "dashboard"
+
+
+@pytest.mark.integration
+def test_go_typed_in_a_terminal_takes_off_and_nothing_is_armed_before(tmp_path):
+    """``locus fly --connect`` on a real pseudo-terminal: the table, then "type go"; the
+    vehicle is asked to arm only after ``go`` is typed."""
+    import os
+    import pty
+    import selectors
+
+    port = free_udp_port()
+    copter = ScriptedCopter(port)
+    copter.become_ready()
+    copter.start()
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([LOCUS, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--log-style", "plain",
+                             "--set", "mission.expect_vehicles=1", "--out", str(tmp_path / "run")],
+                            cwd=ROOT, stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    os.close(slave)
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    seen: list[str] = []
+    buf = [b""]
+
+    def read_until(fragment: str, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not any(fragment in line for line in seen):
+            assert time.monotonic() < end and proc.poll() is None, f"never saw {fragment!r}: {seen[-20:]}"
+            if sel.select(0.5):  # raw reads: a buffered reader would hide lines from select
+                buf[0] += os.read(proc.stdout.fileno(), 65536)
+                *lines, buf[0] = buf[0].split(b"\n")
+                seen.extend(x.decode("utf-8", "replace") for x in lines)
+
+    try:
+        read_until("type go to take off", 60)
+        time.sleep(0.5)  # a moment of "awaiting go": nothing may be armed yet
+        assert not copter.armed and not copter.arm_requests
+        os.write(master, b"go\n")
+        end = time.monotonic() + 30
+        while not copter.armed and time.monotonic() < end:
+            time.sleep(0.05)
+        assert copter.armed, seen[-20:]
+        read_until("go (terminal): taking off with 1", 10)
+    finally:
+        proc.kill()  # the scripted copter does not fly: this flight ends here
+        proc.wait()
+        proc.stdout.close()
+        os.close(master)
+        copter.stop()
+    assert any("pre-flight: awaiting go" in line for line in seen)
