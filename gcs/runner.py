@@ -205,12 +205,14 @@ def preflight_params(settings: PreflightSettings) -> dict[str, dict]:
                                "why": why}}
 
 
-async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings) -> dict[int, dict[str, str]]:
+async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings, *,
+                    first_k: int = 0) -> dict[int, dict[str, str]]:
     """Check (and set) each vehicle before take-off; one report per vehicle.
 
     Each report maps a check to ``"ok"`` or the reason it failed: link, gcs_failsafe
     (FS_GCS_ENABLE / FS_GCS_TIMEOUT set, the timeout from :func:`fs_gcs_timeout`), fence
-    (FENCE_*), rtl_alt (RTL_ALT staggered: vehicle k of ``sysids`` gets base + k * step),
+    (FENCE_*), rtl_alt (RTL_ALT staggered: vehicle k of ``sysids`` gets base + (first_k + k)
+    * step),
     rtl_cone (RTL_CONE_SLOPE: 0 by default, which turns ArduCopter's RTL cone off, so a
     return that starts near home still climbs to its own staggered RTL_ALT; mode_rtl.cpp
     caps the climb at distance x slope otherwise; a negative setting leaves it alone). Every parameter set is retried by
@@ -250,7 +252,7 @@ async def preflight(fleet: Fleet, sysids: list[int], settings: PreflightSettings
             report["rtl_cone"] = await params([("RTL_CONE_SLOPE", settings.rtl_cone_slope)])
         return report
 
-    results = await asyncio.gather(*(one(k, s) for k, s in enumerate(sysids)))
+    results = await asyncio.gather(*(one(first_k + k, s) for k, s in enumerate(sysids)))
     return dict(zip(sysids, results))
 
 

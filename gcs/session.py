@@ -487,22 +487,41 @@ async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: Pre
               + (f" (not heard: {', '.join(map(str, missing))})" if missing else ""))
     gate.phase = "pre-flight"
     event("pre-flight: " + preflight_params(pre)["FS_GCS_TIMEOUT"]["why"])
-    params, batteries, gcs_ids = await asyncio.gather(
-        preflight(fleet, sysids, pre),
-        asyncio.gather(*(battery_failsafe(fleet, s) for s in sysids)),
-        asyncio.gather(*(gcs_sysid_check(fleet, s, GCS_SYSID) for s in sysids)))
     extra: dict[int, dict[str, str]] = {}
+    params: dict[int, dict[str, str]] = {}
     info: dict = {"battery_failsafe": {}, "waiting_s": {}, "basis": {}}
-    for s, batt, gid in zip(sysids, batteries, gcs_ids):
-        extra[s] = {k: v for k, v in params[s].items() if k != "link"}
+    setting = {"parameters": "being set"}
+
+    async def prepare(s: int, k: int) -> None:
+        """Vehicle ``s``'s parameters (its RTL_ALT the ``k``-th), battery failsafe, GCS id."""
+        report, batt, gid = await asyncio.gather(preflight(fleet, [s], pre, first_k=k),
+                                                 battery_failsafe(fleet, s),
+                                                 gcs_sysid_check(fleet, s, GCS_SYSID))
+        params[s] = report[s]
+        checks = {key: v for key, v in report[s].items() if key != "link"}
         if gid is not None:
-            extra[s]["gcs_sysid"] = gid
+            checks["gcs_sysid"] = gid
+        extra[s] = checks
         info["battery_failsafe"][str(s)] = batt
         event(f"vehicle {s} battery failsafe: {batt}")
+
+    def start(s: int, k: int) -> asyncio.Task:
+        extra[s] = setting  # not ready until its parameters are set
+        return asyncio.ensure_future(prepare(s, k))
+
+    tasks = [start(s, k) for k, s in enumerate(sysids)]
     t_pre = clock.now()
     shown: dict[int, tuple] = {}
     announced = timed_out = False
     while gate.go_sysids is None:
+        for task in tasks:
+            if task.done() and task.exception() is not None:
+                raise task.exception()
+        for s in mine():  # a vehicle powered up late joins the table until the go
+            if s not in sysids:
+                event(f"vehicle {s} heard: pre-flight")
+                tasks.append(start(s, len(sysids)))
+                sysids = sorted([*sysids, s])
         rs = rows(sysids, extra)
         gate.update(rs, clock.now())
         for r in rs:
@@ -549,6 +568,8 @@ async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: Pre
             event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s: type go fewer to take "
                   f"off with {', '.join(map(str, ready))} (or Go with fewer on the dashboard)")
         await gate.wait_go(PREFLIGHT_POLL_S)
+    for task in tasks:  # a vehicle still being set up is not flown (it was not ready)
+        task.cancel()
     passed = list(gate.go_sysids)
     rs = {r.sysid: r for r in gate.rows}
     event(f"go ({gate.go_by}): taking off with {', '.join(map(str, passed))}"
@@ -556,7 +577,7 @@ async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: Pre
     for s in sysids:
         if s not in passed:
             event(f"vehicle {s} left out: {_why(rs[s]) or 'not ready at the go'}")
-    report = {s: {**params[s], **rs[s].checks} for s in sysids}
+    report = {s: {**params.get(s, {}), **rs[s].checks} for s in sysids}
     for s in sysids:
         info["waiting_s"][str(s)] = round(gate.waiting_s(s), 1)
         info["basis"][str(s)] = rs[s].basis

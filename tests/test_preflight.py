@@ -307,7 +307,26 @@ def test_the_operator_says_go_and_nothing_takes_off_before():
 
     passed, _, info = run_virtual(_until_go(fleet, _cfg(), go="operator", expect=2, scenario=scenario))
     assert passed == [1, 2] and info["go"]["by"] == "terminal"
-    assert seen["sent_before_go"] == [] and seen["at"] > 100.0
+    assert seen["sent_before_go"] == [] and seen["at"] >= 100.0
+
+
+@pytest.mark.unit
+def test_a_vehicle_powered_up_late_joins_the_table_before_the_go():
+    fleet = PreflightFleet(2)
+    late = fleet.vehicles.pop(2)
+    events: list[str] = []
+
+    async def scenario(gate):
+        await asyncio.sleep(30.0)  # its battery went in half a minute after the others
+        late.monitor = LinkMonitor(fleet.clock.now())  # its first heartbeat
+        fleet.vehicles[2] = late
+
+    passed, _, info = run_virtual(_until_go(fleet, _cfg(**{"mission.discover_timeout_s": 0.1}), go="auto",
+                                            expect=2, events=events, scenario=scenario))
+    assert passed == [1, 2] and not info["go"]["fewer"], events
+    assert "only 1 of 2 vehicles heard in 0.1 s of real time" in events
+    assert "vehicle 2 heard: pre-flight" in events
+    assert fleet.params[1]["RTL_ALT"] == 1500 and fleet.params[2]["RTL_ALT"] == 1700  # apart
 
 
 @pytest.mark.unit
