@@ -146,7 +146,7 @@ class LiveSource:
             return {"t_s": None, "headline": {"phase": gate.phase if gate is not None else "waiting for vehicles"},
                     "paused": False, "vehicles": [], "trails": {}, "waypoint": None, "spiral": [],
                     "estimate": None,
-                    "preflight": gate.state() if gate is not None else dict(self.NO_PREFLIGHT)}
+                    "preflight": gate.state() if gate is not None else {**self.NO_PREFLIGHT, "vehicles": []}}
         runner = self.runner
         t = runner.t()
         rows = view.vehicle_rows()
