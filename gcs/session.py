@@ -526,11 +526,13 @@ async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: Pre
         gate.update(rs, clock.now())
         for r in rs:
             key = (r.ready, _why(r), r.basis)
+            if r.checks.get("parameters") == setting["parameters"] and len(r.reasons()) == 1:
+                continue  # being set up and nothing else wrong: no news for the operator yet
             if shown.get(r.sysid) != key:
                 if (r.sysid not in shown or shown[r.sysid][2] != r.basis) and r.basis != BASIS_AUTOPILOT:
                     event(f"vehicle {r.sysid}: {r.basis}")
                 shown[r.sysid] = key
-                event(f"pre-flight vehicle {r.sysid}: " + ("ready" if r.ready else "waiting: " + _why(r)))
+                event(f"pre-flight vehicle {r.sysid}: " + ("ok" if r.ready else "waiting: " + _why(r)))
         display.preflight(gate.phase, gate.state())
         ready = gate.ready_sysids()
         if gate.failure is not None:  # e.g. nobody is left to say go

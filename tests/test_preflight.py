@@ -284,7 +284,7 @@ def test_sim_flights_go_once_every_vehicle_is_ready_and_the_wait_is_reported():
     assert info["go"] == {"by": "--sim", "fewer": False, "sysids": [1, 2]}
     assert any(e.startswith("pre-flight vehicle 2: waiting: ekf: EKF: no absolute horizontal position")
                and "prearm: PreArm: Need Position Estimate" in e for e in events)
-    assert "pre-flight vehicle 2: ready" in events
+    assert "pre-flight vehicle 2: ok" in events
     assert all(v == "ok" for r in report.values() for v in r.values()), report
     assert fleet.params[1]["RTL_CONE_SLOPE"] == 0.0  # the cone off: staggered returns hold near home
     assert info["battery_failsafe"]["1"] == ("low: no action (BATT_FS_LOW_ACT = 0); critical: no action "
