@@ -217,6 +217,8 @@ class PreflightGate:
             raise ValueError("go was already given: the vehicles are taking off")
         if self.phase == "pre-flight failed":
             raise ValueError(f"pre-flight failed: {self.failure}")
+        if self.phase == "waiting for vehicles":
+            raise ValueError("still waiting for the vehicles: their pre-flight has not started")
         ready = self.ready_sysids()
         if not ready:
             raise ValueError("no vehicle is ready: nothing can take off yet")

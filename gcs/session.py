@@ -435,7 +435,7 @@ def _why(r: Readiness) -> str:
 
 async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: PreflightGate, expect: int,
                     where: str, *, go: str, allow_fewer: bool) -> tuple[list[int], dict, dict]:
-    """Discovery, pre-flight and the go (see docs/field-guide.md, "Pre-flight and go").
+    """Discovery, pre-flight and the go (see docs/user-guide.md, "The go").
 
     Waits (real seconds, ``mission.discover_timeout_s``) for the expected vehicles, sets
     their parameters (:func:`gcs.runner.preflight`), reads their battery failsafe and GCS
@@ -513,65 +513,67 @@ async def _until_go(cfg, fleet: Fleet, clock, display: Display, event, gate: Pre
     t_pre = clock.now()
     shown: dict[int, tuple] = {}
     announced = timed_out = False
-    while gate.go_sysids is None:
-        for task in tasks:
-            if task.done() and task.exception() is not None:
-                raise task.exception()
-        for s in mine():  # a vehicle powered up late joins the table until the go
-            if s not in sysids:
-                event(f"vehicle {s} heard: pre-flight")
-                tasks.append(start(s, len(sysids)))
-                sysids = sorted([*sysids, s])
-        rs = rows(sysids, extra)
-        gate.update(rs, clock.now())
-        for r in rs:
-            key = (r.ready, _why(r), r.basis)
-            if r.checks.get("parameters") == setting["parameters"] and len(r.reasons()) == 1:
-                continue  # being set up and nothing else wrong: no news for the operator yet
-            if shown.get(r.sysid) != key:
-                if (r.sysid not in shown or shown[r.sysid][2] != r.basis) and r.basis != BASIS_AUTOPILOT:
-                    event(f"vehicle {r.sysid}: {r.basis}")
-                shown[r.sysid] = key
-                event(f"pre-flight vehicle {r.sysid}: " + ("ok" if r.ready else "waiting: " + _why(r)))
-        display.preflight(gate.phase, gate.state())
-        ready = gate.ready_sysids()
-        if gate.failure is not None:  # e.g. nobody is left to say go
-            raise FlightError(gate.failure)
-        if ready and len(ready) >= gate.want:
-            if go != "operator":
-                gate.go(by="--sim" if go == "auto" else "--yes")
-                break
-            if not announced:
-                announced = True
-                event(f"all {len(ready)} vehicles ready: type go to take off (or press Go on the dashboard)")
-        elif not timed_out and clock.now() - t_pre >= pre.prearm_timeout_s:
-            timed_out = True
-            waits = "".join(f"\n  vehicle {r.sysid}: {_why(r)}" for r in rs if not r.ready)
-            if not ready:
-                text = f"no vehicle ready after {pre.prearm_timeout_s:g} s of pre-flight:{waits}"
-                gate.fail(text)
-                display.preflight(gate.phase, gate.state())
-                raise FlightError(text)
-            k, n = len(ready), gate.want
-            if go == "auto":
-                event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those")
-                gate.go(fewer=True, by="--sim")
-                break
-            if go == "yes":
-                if allow_fewer:
-                    event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those "
-                          f"(--allow-fewer)")
-                    gate.go(fewer=True, by="--yes --allow-fewer")
+    try:
+        while gate.go_sysids is None:
+            for task in tasks:
+                if task.done() and task.exception() is not None:
+                    raise task.exception()
+            for s in mine():  # a vehicle powered up late joins the table until the go
+                if s not in sysids:
+                    event(f"vehicle {s} heard: pre-flight")
+                    tasks.append(start(s, len(sysids)))
+                    sysids = sorted([*sysids, s])
+            rs = rows(sysids, extra)
+            gate.update(rs, clock.now())
+            for r in rs:
+                key = (r.ready, _why(r), r.basis)
+                if r.checks.get("parameters") == setting["parameters"] and len(r.reasons()) == 1:
+                    continue  # being set up and nothing else wrong: no news for the operator yet
+                if shown.get(r.sysid) != key:
+                    if (r.sysid not in shown or shown[r.sysid][2] != r.basis) and r.basis != BASIS_AUTOPILOT:
+                        event(f"vehicle {r.sysid}: {r.basis}")
+                    shown[r.sysid] = key
+                    event(f"pre-flight vehicle {r.sysid}: " + ("ok" if r.ready else "waiting: " + _why(r)))
+            display.preflight(gate.phase, gate.state())
+            ready = gate.ready_sysids()
+            if gate.failure is not None:  # e.g. nobody is left to say go
+                raise FlightError(gate.failure)
+            if ready and len(ready) >= gate.want:
+                if go != "operator":
+                    gate.go(by="--sim" if go == "auto" else "--yes")
                     break
-                text = (f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s of pre-flight "
-                        f"(--allow-fewer takes off with those):{waits}")
-                gate.fail(text)
-                raise FlightError(text)
-            event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s: type go fewer to take "
-                  f"off with {', '.join(map(str, ready))} (or Go with fewer on the dashboard)")
-        await gate.wait_go(PREFLIGHT_POLL_S)
-    for task in tasks:  # a vehicle still being set up is not flown (it was not ready)
-        task.cancel()
+                if not announced:
+                    announced = True
+                    event(f"all {len(ready)} vehicles ready: type go to take off (or press Go on the dashboard)")
+            elif not timed_out and clock.now() - t_pre >= pre.prearm_timeout_s:
+                timed_out = True
+                waits = "".join(f"\n  vehicle {r.sysid}: {_why(r)}" for r in rs if not r.ready)
+                if not ready:
+                    text = f"no vehicle ready after {pre.prearm_timeout_s:g} s of pre-flight:{waits}"
+                    gate.fail(text)
+                    display.preflight(gate.phase, gate.state())
+                    raise FlightError(text)
+                k, n = len(ready), gate.want
+                if go == "auto":
+                    event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those")
+                    gate.go(fewer=True, by="--sim")
+                    break
+                if go == "yes":
+                    if allow_fewer:
+                        event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s; flying those "
+                              f"(--allow-fewer)")
+                        gate.go(fewer=True, by="--yes --allow-fewer")
+                        break
+                    text = (f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s of pre-flight "
+                            f"(--allow-fewer takes off with those):{waits}")
+                    gate.fail(text)
+                    raise FlightError(text)
+                event(f"only {k} of {n} vehicles ready after {pre.prearm_timeout_s:g} s: type go fewer to take "
+                      f"off with {', '.join(map(str, ready))} (or Go with fewer on the dashboard)")
+            await gate.wait_go(PREFLIGHT_POLL_S)
+    finally:
+        for task in tasks:  # a vehicle still being set up is not flown (it was not ready)
+            task.cancel()
     passed = list(gate.go_sysids)
     rs = {r.sysid: r for r in gate.rows}
     event(f"go ({gate.go_by}): taking off with {', '.join(map(str, passed))}"

@@ -225,6 +225,10 @@ def _ready_rows(n_ready: int, n: int):
 
 @pytest.mark.unit
 def test_go_with_fewer_than_expected_needs_its_own_confirmation():
+    early = PreflightGate(3)  # discovery: no parameter is set yet, so no go
+    early.update(_ready_rows(3, 3), 1.0)
+    with pytest.raises(ValueError, match="still waiting for the vehicles"):
+        early.go()
     gate = PreflightGate(3, phase="pre-flight")
     gate.update(_ready_rows(2, 3), 4.0)
     assert gate.phase == "awaiting go" and gate.fewer_than_expected
