@@ -17,7 +17,8 @@ Readiness follows the autopilot's own pre-arm state, as ArduCopter publishes it:
 The ground station adds what it needs itself: a link, a 3D GPS fix, a home position (its
 frame's origin) and the battery's charge. An autopilot that sends no pre-arm bit (older
 firmware, other emulators), or whose arming checks are off, is judged by those alone, and
-the report says so (``basis``).
+the report says so (``basis``). A CO2 reader that reports its sensor's state (CO2_STATE) holds
+the vehicle while the sensor warms up, zeroes, faults or is missing (``co2_sensor``).
 
 :func:`assess` is pure: a vehicle's state and the time in, its checks out.
 :class:`PreflightGate` holds the pre-flight table and the operator's decision to take off
@@ -31,7 +32,7 @@ import asyncio
 import math
 from dataclasses import dataclass, field
 
-from gcs.fleet import LinkState, VehicleState
+from gcs.fleet import LinkState, VehicleState, co2_not_ready
 
 __all__ = ["BASIS_AUTOPILOT", "BASIS_FALLBACK", "BASIS_NO_CHECKS", "EKF_NEEDED", "PREARM_TEXT_FRESH_S",
            "PreflightGate", "Readiness", "assess", "ekf_reason"]
@@ -114,6 +115,8 @@ def assess(v: VehicleState | None, sysid: int, now_s: float, min_battery_pct: fl
             f"battery {v.battery_pct:.0f} % < {min_battery_pct:.0f} %")
     if v.ekf_flags is not None:
         checks["ekf"] = ekf_reason(v.ekf_flags)
+    if v.co2_sensor is not None:  # a CO2 reader that says what its sensor does (CO2_STATE)
+        checks["co2_sensor"] = co2_not_ready(v, now_s) or "ok"
     says = tuple(t for t, at in sorted(v.autopilot_says.items(), key=lambda kv: kv[1])
                  if now_s - at <= PREARM_TEXT_FRESH_S)
     if v.prearm_reported and v.prearm_enabled:

@@ -184,6 +184,22 @@ def test_readiness_reasons_name_the_numbers():
 
 
 @pytest.mark.unit
+def test_a_warming_or_zeroing_co2_sensor_holds_the_vehicle_not_ready():
+    from locus_mavlink.co2 import SensorState
+    v = _vehicle()
+    assert "co2_sensor" not in assess(v, 1, 0.0, 60.0).checks  # no state ever heard: an ideal sensor
+    v.co2_sensor, v.co2_sensor_s = SensorState.WARMING, 10.0
+    r = assess(v, 1, 11.0, 60.0)
+    assert not r.ready and r.checks["co2_sensor"] == "CO2 sensor warming up"
+    v.co2_sensor = SensorState.ZEROING
+    assert "zeroing" in assess(v, 1, 11.0, 60.0).checks["co2_sensor"]
+    v.co2_sensor = SensorState.READY
+    assert assess(v, 1, 11.0, 60.0).ready
+    # the reader itself gone quiet is a reason too
+    assert "not heard" in assess(v, 1, 60.0, 60.0).checks["co2_sensor"]
+
+
+@pytest.mark.unit
 def test_an_autopilot_without_prearm_state_falls_back_to_gps_home_battery_and_says_so():
     v = _vehicle()
     r = assess(v, 1, 0.0, 60.0)
