@@ -44,11 +44,10 @@ EMULATOR_START_TIMEOUT_S = 120.0
 """Real seconds the emulator child may take to open its links and say it is ready (it
 starts a Python interpreter and imports numpy and scipy: seconds on a busy laptop)."""
 
-FLY_SIM_EKF_READY_S = 0.0
+FLY_SIM_EKF_READY_S = 42.0
 """Simulated seconds after boot until the emulated vehicles of ``locus fly --sim`` can arm
-(their EKF uses GPS). 0: at the GPS fix, 2 s after boot, as before issue 14. ArduCopter
-SITL needs 42 s (``locus sim``'s default): set this to 42.0 once the ground station waits
-for ArduCopter's pre-arm checks instead of giving up after one refused arm."""
+(their EKF uses GPS), as ArduCopter SITL (``locus sim``'s default): the ground station waits
+for each vehicle's pre-arm checks (gcs.readiness) as it must for real ArduCopter."""
 
 EMULATOR_CLOCK_LEAD_S = 0.5
 """How far (simulated seconds) the ground station's clock may run ahead of the last time
