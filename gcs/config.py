@@ -54,7 +54,9 @@ from gcs.runner import PreflightSettings, RunnerSettings
 from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.slots import Packing
 from missions.locus.survey import Healing, LocusConfig
+from missions.hybrid import HybridConfig
 from missions.mobs import MobsConfig
+from missions.strategies import ALGORITHMS
 from missions.strategies import StrategyConfig
 
 __all__ = [
@@ -248,6 +250,7 @@ def _key(default: object, check: Callable[[object], Any], doc: str, *,
 _LOCUS = LocusConfig()
 _RUN = RunnerSettings()
 _PRE = PreflightSettings()
+_HYBRID = HybridConfig()
 
 
 class _Section:
@@ -279,9 +282,16 @@ class MissionSection(_Section):
     NAME = "mission"
     DOC = "What is flown, by which vehicles, from where and for how long."
 
-    algorithm: str = _key("locus", _choice("locus", "mobs"),
-                          'Survey strategy: "locus" (a swarm in formation) or "mobs" '
-                          "(independent moth-inspired drones).")
+    algorithm: str = _key("locus", _choice(*ALGORITHMS),
+                          'Survey strategy: "locus" (a swarm in formation), "mobs" '
+                          '(independent moth-inspired drones), or a hybrid: "spokes-recruit" '
+                          "(golden spokes; the first plume contact calls every drone into a "
+                          'LoCUS formation there) or "sub-swarms" (sub_swarms LoCUS '
+                          "sub-swarms, each on its own golden spokes).")
+    sub_swarms: int = _key(_HYBRID.sub_swarms, _integer(ge=1),
+                           'How many LoCUS sub-swarms algorithm = "sub-swarms" flies (the '
+                           "vehicles in launch order, split in contiguous groups; the first "
+                           "of each is its root).")
     vehicles: tuple[int, ...] = _key((), _sysids,
                                      "System ids of the vehicles to fly, in launch order "
                                      "(the first is the LoCUS root); [] = every vehicle "
@@ -507,7 +517,8 @@ class FlyConfig:
     def strategy_config(self, algorithm: str | None = None) -> StrategyConfig:
         """What :func:`missions.strategies.build_strategy` takes: ``algorithm`` (default
         ``[mission] algorithm``) and both strategies' parameters."""
-        return StrategyConfig(algorithm or self.mission.algorithm, self.locus_config(), self.mobs_config())
+        return StrategyConfig(algorithm or self.mission.algorithm, self.locus_config(), self.mobs_config(),
+                              HybridConfig(sub_swarms=self.mission.sub_swarms))
 
     def runner_settings(self) -> RunnerSettings:
         """How the runner flies: ``[survey]`` acceptance and sampling, ``[mission]`` end and

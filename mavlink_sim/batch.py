@@ -80,7 +80,7 @@ from missions.protocol import (
     StrategyStatus,
     TakeOff,
 )
-from missions.strategies import StrategyConfig, build_strategy
+from missions.strategies import FORMATION_ALGORITHMS, StrategyConfig, build_strategy
 from missions.streams import DroneStreams
 
 __all__ = ["BatchSim", "run_trials"]
@@ -952,7 +952,7 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
     records: list[TrialRecord | None] = [None] * len(specs)
     mobs = [k for k, spec in enumerate(specs) if spec.algorithm == "mobs"]
     for k, spec in enumerate(specs):
-        if spec.algorithm == "locus":
+        if spec.algorithm in FORMATION_ALGORITHMS:  # LoCUS and the hybrids: one trial each
             sim = BatchSim(config, per_tick=per_tick)
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
@@ -989,7 +989,7 @@ def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> lis
 
 
 def _locus_strategy(spec: TrialSpec, config: SimConfig, trial: _Trial) -> Strategy:
-    return build_strategy(strategy_config(config, "locus", spec.healing),
+    return build_strategy(strategy_config(config, spec.algorithm, spec.healing),
                           np.random.default_rng(trial.mission_seed), np.arange(spec.n_drones))
 
 
@@ -1000,7 +1000,7 @@ def strategy_config(config: SimConfig, algorithm: str, healing: str = "heal") ->
     return StrategyConfig(
         algorithm,
         locus=LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
-                          altitude_m=config.altitude_m, healing=healing if algorithm == "locus" else "heal"),
+                          altitude_m=config.altitude_m, healing=healing if algorithm in FORMATION_ALGORITHMS else "heal"),
         mobs=MobsConfig(altitude_m=config.altitude_m))
 
 

@@ -54,7 +54,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", metavar="FILE", help="mission.toml (see docs/examples/mission.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one configuration key, e.g. survey.healing=none (may repeat)")
-    p.add_argument("--algorithm", choices=("locus", "mobs"), help="survey strategy (default locus)")
+    p.add_argument("--algorithm", choices=("locus", "mobs", "spokes-recruit", "sub-swarms"),
+                   help="survey strategy (default locus; hybrids: spokes-recruit, sub-swarms)")
     p.add_argument("--healing", choices=("heal", "none", "freeze"), help="LoCUS healing mode")
     p.add_argument("--end", choices=("home", "land"), help="after the survey: RTL (default) or land")
     p.add_argument("--out", metavar="DIR", help="run folder, new or empty (default runs/<timestamp>)")
