@@ -309,6 +309,8 @@ class SpokesRecruit(_Parts):
 
     def _recruit(self, obs: Readings, values: np.ndarray) -> list[Command]:
         """The first contact: every live drone joins a formation around the contact point."""
+        rows = self.spokes.rows_of(self._vehicle)
+        targets = self.spokes.targets_xy_m[rows].copy()  # where each drone was sent last
         # The spoke search takes the readings in too (each drone's best stays there).
         self.spokes.handle(obs)
         k = int(np.nanargmax(np.where(values >= self._locus_config.contact_threshold, values, -np.inf)))
@@ -316,12 +318,13 @@ class SpokesRecruit(_Parts):
         here = xy[k]
         contact = int(obs.drones[k])
         where = {int(d): xy[r] for r, d in enumerate(obs.drones.tolist())}
-        rows = self.spokes.rows_of(self._vehicle)
-        targets = self.spokes.targets_xy_m[rows]
         live = [d for d in self._vehicle.tolist() if self._alive[d]]
         pos = {d: where.get(d, targets[r]) for r, d in enumerate(self._vehicle.tolist())}
+        # Slots by distance from the contact drone, worked out on the drones' targets (the
+        # strategy's own numbers, the same in every driver; ties in launch order).
+        aim = {d: targets[r] for r, d in enumerate(self._vehicle.tolist())}
         others = sorted((d for d in live if d != contact),
-                        key=lambda d: float(np.hypot(*(pos[d] - here))))
+                        key=lambda d: round(float(np.hypot(*(aim[d] - aim[contact]))), 6))
         order = [contact, *others]
         self.contact_drone, self.contact_t_s = contact, obs.t_s
         self.contact_xy_m = (float(here[0]), float(here[1]))

@@ -111,22 +111,29 @@ def locus(seed):
                           np.arange(N))
 
 
-def fly_batch(kind: str, seed: int) -> Recording:
+def hybrid(algorithm):
+    """A factory of the hybrid ``algorithm`` (missions/hybrid.py), like :func:`locus`."""
+    def make(seed):
+        return build_strategy(StrategyConfig(algorithm), np.random.default_rng(seed), np.arange(N))
+    return make
+
+
+def fly_batch(kind: str, seed: int, make=locus) -> Recording:
     sim = BatchSim(SimConfig(success_radius_m=0.0, max_ticks=int(LIMIT_S / TICK_S)))
     trial = sim.add_trial(NormalisedPlume(SOURCE), N, FailureModel(0.0, 0.0), np.random.default_rng(0))
     script = Script(kind, lambda d, obs: sim.schedule_loss(trial, [d], round(obs.t_s / TICK_S) + 1))
-    rec = script.rec = Recording(locus(seed), script)
+    rec = script.rec = Recording(make(seed), script)
     sim.attach(rec, [trial])
     sim.run()
     return rec
 
 
-def fly_core(kind: str, seed: int) -> Recording:
+def fly_core(kind: str, seed: int, make=locus) -> Recording:
     plume = NormalisedPlume(SOURCE)
     frame = LocalFrame(GlobalPoint(*ORIGIN))
     holder = {}
     script = Script(kind, lambda d, obs: holder["fleet"].lose(d))
-    rec = script.rec = Recording(locus(seed), script)
+    rec = script.rec = Recording(make(seed), script)
     core = FlightCore(rec, list(range(N)), frame, CoreSettings(acceptance_m=1e-3),
                       FlightRecord(origin=ORIGIN))
     fleet = holder["fleet"] = ScriptedFleet(core, plume.value)
@@ -221,6 +228,53 @@ def test_the_batch_simulator_and_the_live_core_make_the_strategy_see_and_do_the_
     assert k >= 5
     for a, b in zip(batch.arrivals[:k], core.arrivals[:k]):  # within the acceptance radius
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["none", "search", "gradient"])
+def test_spokes_recruit_sees_and_does_the_same_in_both_drivers(kind):
+    make = hybrid("spokes-recruit")
+    batch, core = fly_batch(kind, 7, make), fly_core(kind, 7, make)
+    n = min(len(batch.log), len(core.log))
+    assert n >= 150, (len(batch.log), len(core.log))
+    assert core.log[:n] == batch.log[:n]
+    assert batch.contact_at is not None and core.contact_at is not None
+    losses = [e for e in batch.log[:n] if e[1] == "Losses"]
+    assert losses == ([] if kind == "none" else [("saw", "Losses", (0,) if kind == "search" else (3,))])
+    upto = min(batch.contact_at, core.contact_at, n)
+    k = sum(1 for e in batch.log[:upto] if e[1] == "Arrivals")
+    assert k >= 5
+    for a, b in zip(batch.arrivals[:k], core.arrivals[:k]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+
+
+def per_group(rec: Recording, group: set[int]) -> list[tuple]:
+    """The story of one sub-swarm: the entries naming its drones, restricted to them (the
+    sub-swarms fly independently: a driver may report two formations arriving at the same
+    tick in one batch or in two)."""
+    out = []
+    for way, kind, drones in rec.log:
+        mine = tuple(d for d in drones if d in group)
+        if mine or (kind == "MissionDone"):
+            out.append((way, kind, mine))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["none", "search", "gradient"])
+def test_each_sub_swarm_sees_and_does_the_same_in_both_drivers(kind):
+    make = hybrid("sub-swarms")
+    batch, core = fly_batch(kind, 7, make), fly_core(kind, 7, make)
+    groups = [set(g.tolist()) for g in batch.strategy.groups]
+    assert len(groups) == 2
+    for group in groups:
+        b, c = per_group(batch, group), per_group(core, group)
+        n = min(len(b), len(c))
+        assert n >= 100, (len(b), len(c))
+        assert c[:n] == b[:n]
+    losses = [e for e in batch.log if e[1] == "Losses"]
+    assert losses == ([] if kind == "none" else [("saw", "Losses", (0,) if kind == "search" else (3,))])
+    if kind == "search":  # the root of sub-swarm 0: its heir took its slot, in both drivers
+        for rec in (batch, core):
+            assert rec.strategy.swarms[0].heals >= 1 and rec.strategy.swarms[1].heals == 0
 
 
 # --- independent drones: each drone's own story is the same ------------------------------------
