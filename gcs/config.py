@@ -52,12 +52,11 @@ from typing import Any
 
 from gcs.runner import PreflightSettings, RunnerSettings
 from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
+from missions.hybrid import HybridConfig
 from missions.locus.slots import Packing
 from missions.locus.survey import Healing, LocusConfig
-from missions.hybrid import HybridConfig
 from missions.mobs import MobsConfig
-from missions.strategies import ALGORITHMS
-from missions.strategies import StrategyConfig
+from missions.strategies import ALGORITHMS, StrategyConfig
 
 __all__ = [
     "OVERRIDE_SOURCE",

@@ -1000,7 +1000,8 @@ def strategy_config(config: SimConfig, algorithm: str, healing: str = "heal") ->
     return StrategyConfig(
         algorithm,
         locus=LocusConfig(r_min_m=config.r_min_m, r_max_m=config.r_max_m,
-                          altitude_m=config.altitude_m, healing=healing if algorithm in FORMATION_ALGORITHMS else "heal"),
+                          altitude_m=config.altitude_m,
+                          healing=healing if algorithm in FORMATION_ALGORITHMS else "heal"),
         mobs=MobsConfig(altitude_m=config.altitude_m))
 
 

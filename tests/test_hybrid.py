@@ -309,3 +309,20 @@ def test_each_hybrid_flies_live_in_the_emulator_and_finds_the_maximum(tmp_path, 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == algorithm and summary["found"] is True
     assert summary["distance_to_true_max_m"] < 3.0
+
+
+@pytest.mark.unit
+def test_a_flight_configuration_chooses_a_hybrid_and_its_sub_swarms():
+    from gcs.config import ConfigError, load_config
+
+    cfg = load_config(None, {"mission.algorithm": "sub-swarms", "mission.sub_swarms": 3})
+    sc = cfg.strategy_config()
+    assert sc.algorithm == "sub-swarms" and sc.hybrid.sub_swarms == 3
+    s = build_strategy(sc, np.random.default_rng(0), np.arange(1, 10))
+    assert [g.tolist() for g in s.groups] == [[1, 2, 3], [4, 5, 6], [7, 8, 9]]
+    assert isinstance(build_strategy(cfg.strategy_config("spokes-recruit"), np.random.default_rng(0),
+                                     np.arange(1, 4)), SpokesRecruit)
+    with pytest.raises(ConfigError, match="algorithm"):
+        load_config(None, {"mission.algorithm": "hybrid"})
+    with pytest.raises(ConfigError, match="sub_swarms"):
+        load_config(None, {"mission.sub_swarms": 0})
