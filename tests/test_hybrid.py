@@ -326,3 +326,39 @@ def test_a_flight_configuration_chooses_a_hybrid_and_its_sub_swarms():
         load_config(None, {"mission.algorithm": "hybrid"})
     with pytest.raises(ConfigError, match="sub_swarms"):
         load_config(None, {"mission.sub_swarms": 0})
+
+
+# --- exp5 -----------------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_exp5_compares_locus_mobs_and_both_hybrids_without_touching_exp1_to_4():
+    from mavlink_sim.experiments.grid import define_experiments, parse_experiment_names
+
+    assert parse_experiment_names(["all"]) == ["exp1", "exp2", "exp3", "exp4"]
+    assert parse_experiment_names(["exp5,exp1"]) == ["exp1", "exp5"]
+    for e in define_experiments(["exp1", "exp2", "exp3", "exp4"], trials=3):
+        assert "conditions" not in e.as_config() and not e.conditions
+    (e,) = define_experiments(["exp5"], trials=2)
+    points = e.points()
+    assert len(points) == 2 * 3 * 3 * 4 and [p.index for p in points] == list(range(72))
+    assert {p.n_drones for p in points} == {10, 20, 40}
+    assert {p.label for p in points} == {"LoCUS-heal", "MoBS", "Spokes-recruit-heal", "Sub-swarms-heal"}
+    assert {(p.plume, p.p_f, p.p_p) for p in points} == {
+        (plume, pf, pp) for plume in ("smooth", "perturbed")
+        for pf, pp in ((0.0, 0.0), (1e-4, 0.0), (0.0, 5e-3))}
+    assert len(e.specs(0)) == 144 and e.as_config()["conditions"][1]["failure_model"] == "generic"
+    (small,) = define_experiments(["exp5"], trials=1, sizes=(10,), plume="perturbed")
+    assert len(small.points()) == 12 and {p.plume for p in small.points()} == {"perturbed"}
+
+
+@pytest.mark.unit
+def test_a_tiny_exp5_runs_every_variant_and_condition():
+    from mavlink_sim.experiments.grid import define_experiments
+
+    (e,) = define_experiments(["exp5"], trials=1, sizes=(10,), plume="smooth")
+    records = run_trials(e.specs(0), SimConfig())
+    assert len(records) == 12
+    assert {r.algorithm for r in records} == {"locus", "mobs", "spokes-recruit", "sub-swarms"}
+    assert all(r.end_reason in ("found", "all lost", "time limit") for r in records)
+    assert sum(r.found for r in records) >= 9

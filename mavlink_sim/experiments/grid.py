@@ -15,6 +15,13 @@ LoCUS and MoBS without failures for N = 2..20; ``exp3`` (generic failures, p_f =
 2020 runs used the perturbed one) for p = 1e-1..1e-6, nine values per decade, with LoCUS
 healing ``heal``, ``none`` and ``freeze`` against MoBS; 100 trials per point.
 
+``exp5`` (not part of ``all``: the paper's four stay as they were) is the paper's future
+work: LoCUS-heal, MoBS and the two hybrids of :mod:`missions.hybrid` (spokes then recruit,
+sub-swarms) at N = 10, 20 and 40, under six *conditions* (:data:`EXP5_CONDITIONS`): both
+plumes, each without failures, with generic failures (p_f = 1e-4, between MoBS's and
+LoCUS-heal's onsets in exp3) and with in-plume failures (p_p = 5e-3, LoCUS-heal's onset in
+exp4). Its points run conditions, then sizes, then variants.
+
 Everything here is pure: bad input raises :class:`ValueError` with a message that names
 the offending value; the command line adds the option name.
 """
@@ -33,6 +40,10 @@ __all__ = [
     "FAILURE_VARIANTS",
     "PLUMES",
     "SIZE_VARIANTS",
+    "EXP5_CONDITIONS",
+    "EXTRA_EXPERIMENTS",
+    "HYBRID_VARIANTS",
+    "Condition",
     "Experiment",
     "Point",
     "Variant",
@@ -44,7 +55,10 @@ __all__ = [
 ]
 
 EXPERIMENT_NAMES = ("exp1", "exp2", "exp3", "exp4")
-SIZE_EXPERIMENTS = ("exp1", "exp2")
+"""The paper's experiments: what ``all`` means."""
+EXTRA_EXPERIMENTS = ("exp5",)
+"""Experiments beyond the paper's, run only by name."""
+SIZE_EXPERIMENTS = ("exp1", "exp2", "exp5")
 FAILURE_EXPERIMENTS = ("exp3", "exp4")
 PLUMES = ("smooth", "perturbed")
 DEFAULT_TRIALS = 100
@@ -58,7 +72,7 @@ class Variant:
     """An algorithm as the experiments compare it.
 
     Attributes:
-        algorithm: ``"locus"`` or ``"mobs"``.
+        algorithm: ``"locus"``, ``"mobs"``, ``"spokes-recruit"`` or ``"sub-swarms"``.
         healing: LoCUS healing mode (``"heal"``, ``"none"``, ``"freeze"``); ``"-"`` for MoBS.
     """
 
@@ -72,14 +86,46 @@ class Variant:
 
 
 def label_of(algorithm: str, healing: str) -> str:
-    """Display name of an algorithm and healing mode (``LoCUS-heal``, ``MoBS``)."""
-    return "MoBS" if algorithm == "mobs" else f"LoCUS-{healing}"
+    """Display name of an algorithm and healing mode (``LoCUS-heal``, ``MoBS``,
+    ``Spokes-recruit-heal``, ``Sub-swarms-heal``)."""
+    if algorithm == "mobs":
+        return "MoBS"
+    return f"{_HYBRID_LABELS.get(algorithm, 'LoCUS')}-{healing}"
+
+
+_HYBRID_LABELS = {"spokes-recruit": "Spokes-recruit", "sub-swarms": "Sub-swarms"}
 
 
 LOCUS_HEAL = Variant("locus", "heal")
 MOBS = Variant("mobs", "-")
 SIZE_VARIANTS = (LOCUS_HEAL, MOBS)
 FAILURE_VARIANTS = (LOCUS_HEAL, Variant("locus", "none"), Variant("locus", "freeze"), MOBS)
+HYBRID_VARIANTS = (LOCUS_HEAL, MOBS, Variant("spokes-recruit", "heal"), Variant("sub-swarms", "heal"))
+EXP5_SIZES = (10, 20, 40)
+EXP5_P_GENERIC = 1e-4
+EXP5_P_PLUME = 5e-3
+
+
+@dataclass(frozen=True, slots=True)
+class Condition:
+    """A plume and failure model of an experiment with several (exp5)."""
+
+    plume: str
+    failure_model: str  # "none", "generic" or "in-plume"
+    p: float = 0.0
+
+    @property
+    def p_f(self) -> float:
+        return self.p if self.failure_model == "generic" else 0.0
+
+    @property
+    def p_p(self) -> float:
+        return self.p if self.failure_model == "in-plume" else 0.0
+
+
+EXP5_CONDITIONS = tuple(
+    Condition(plume, model, p) for plume in ("smooth", "perturbed")
+    for model, p in (("none", 0.0), ("generic", EXP5_P_GENERIC), ("in-plume", EXP5_P_PLUME)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +173,8 @@ class Experiment:
         p_values: failure probabilities per tick, descending (``(0.0,)`` without failures).
         variants: the algorithm variants compared at every size and probability.
         trials: trials per point.
+        conditions: (exp5) the plumes and failure models it sweeps; when given, they
+            replace ``plume``, ``failure_model`` and ``p_values`` in :meth:`points`.
     """
 
     name: str
@@ -136,15 +184,22 @@ class Experiment:
     p_values: tuple[float, ...]
     variants: tuple[Variant, ...]
     trials: int
+    conditions: tuple[Condition, ...] = ()
 
     @property
     def title(self) -> str:
+        if self.conditions:
+            return f"{self.name}: {len(self.conditions)} plume and failure conditions"
         failures = {"none": "no failures", "generic": "generic failures",
                     "in-plume": "in-plume failures"}[self.failure_model]
         return f"{self.name}: {self.plume} plume, {failures}"
 
     def points(self) -> list[Point]:
         """The experiment's points, numbered 0, 1, ... in a fixed order."""
+        if self.conditions:
+            combos_c = [(c, n, v) for c in self.conditions for n in self.sizes for v in self.variants]
+            return [Point(self.name, i, v.algorithm, v.healing, n, c.plume, c.p_f, c.p_p)
+                    for i, (c, n, v) in enumerate(combos_c)]
         combos = [(n, p, v) for p in self.p_values for n in self.sizes for v in self.variants]
         return [
             Point(
@@ -174,6 +229,8 @@ class Experiment:
             "p_values": list(self.p_values),
             "variants": [v.label for v in self.variants],
             "trials": self.trials,
+            **({"conditions": [{"plume": c.plume, "failure_model": c.failure_model, "p": c.p}
+                               for c in self.conditions]} if self.conditions else {}),
         }
 
 
@@ -183,7 +240,8 @@ def plan_specs(experiments: list[Experiment], seed: int) -> list[TrialSpec]:
 
 
 def parse_experiment_names(names: list[str]) -> list[str]:
-    """Experiment names (``exp1`` .. ``exp4``, ``all``; commas allowed) in canonical order.
+    """Experiment names (``exp1`` .. ``exp5``, ``all`` = exp1-4; commas allowed) in
+    canonical order.
 
     Raises:
         ValueError: for an unknown name or an empty list.
@@ -192,15 +250,16 @@ def parse_experiment_names(names: list[str]) -> list[str]:
     for name in (part.strip().lower() for text in names for part in text.split(",")):
         if name == "all":
             wanted.update(EXPERIMENT_NAMES)
-        elif name in EXPERIMENT_NAMES:
+        elif name in EXPERIMENT_NAMES + EXTRA_EXPERIMENTS:
             wanted.add(name)
         else:
             raise ValueError(
-                f"unknown experiment {name!r} (choose from {', '.join(EXPERIMENT_NAMES)}, all)"
+                f"unknown experiment {name!r} (choose from "
+                f"{', '.join(EXPERIMENT_NAMES + EXTRA_EXPERIMENTS)}, all)"
             )
     if not wanted:
         raise ValueError("no experiment given")
-    return [name for name in EXPERIMENT_NAMES if name in wanted]
+    return [name for name in EXPERIMENT_NAMES + EXTRA_EXPERIMENTS if name in wanted]
 
 
 def _parse_size(text: str) -> int:
@@ -301,7 +360,8 @@ def define_experiments(
     Args:
         names: experiment names as :func:`parse_experiment_names` returns them.
         trials: trials per point (>= 1).
-        sizes: swarm sizes of the size experiments exp1/exp2 (default 2..20; any order).
+        sizes: swarm sizes of the size experiments exp1/exp2 (default 2..20; any order)
+            and exp5 (default 10, 20, 40).
         p_values: failure probabilities of exp3/exp4 (default 1e-1..1e-6; any order).
         plume: plume of every experiment; by default exp1 and exp3/exp4 fly the smooth plume
             and exp2 the perturbed one.
@@ -316,13 +376,14 @@ def define_experiments(
     if plume is not None and plume not in PLUMES:
         raise ValueError(f"unknown plume {plume!r} (choose from {', '.join(PLUMES)})")
     if sizes is not None and not set(names) & set(SIZE_EXPERIMENTS):
-        raise ValueError("sizes apply to exp1 and exp2 only (exp3/exp4 fly N = 20)")
+        raise ValueError("sizes apply to exp1, exp2 and exp5 only (exp3/exp4 fly N = 20)")
     if p_values is not None and not set(names) & set(FAILURE_EXPERIMENTS):
         raise ValueError("failure probabilities apply to exp3 and exp4 only")
     if sizes is not None and not (sizes and all(n >= 1 for n in sizes)):
         raise ValueError(f"swarm sizes must be at least 1, got {sizes}")
     if p_values is not None and not (p_values and all(0.0 <= p <= 1.0 for p in p_values)):
         raise ValueError(f"probabilities must lie in [0, 1], got {p_values}")
+    exp5_sizes = tuple(sorted(set(sizes))) if sizes is not None else EXP5_SIZES
     sizes = tuple(sorted(set(sizes))) if sizes is not None else DEFAULT_SIZES
     p_values = (tuple(sorted(set(p_values), reverse=True)) if p_values is not None
                 else parse_probabilities(DEFAULT_P_RANGE))
@@ -334,5 +395,8 @@ def define_experiments(
                            p_values, FAILURE_VARIANTS, trials),
         "exp4": Experiment("exp4", "in-plume", plume or "smooth", (DEFAULT_FAILURE_SIZE,),
                            p_values, FAILURE_VARIANTS, trials),
+        "exp5": Experiment("exp5", "mixed", "both", exp5_sizes, (0.0,), HYBRID_VARIANTS, trials,
+                           conditions=tuple(c for c in EXP5_CONDITIONS
+                                            if plume is None or c.plume == plume)),
     }
     return [catalogue[name] for name in names]
