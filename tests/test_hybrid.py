@@ -309,6 +309,16 @@ def test_each_hybrid_flies_live_in_the_emulator_and_finds_the_maximum(tmp_path, 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == algorithm and summary["found"] is True
     assert summary["distance_to_true_max_m"] < 3.0
+    # the journal replays: the strategy rebuilt from it takes the same decisions
+    from gcs.config import FlyConfig
+    from gcs.journal import read_journal, replay_into
+
+    data = read_journal(out / "journal.jsonl")
+    h = data.header
+    rebuilt = build_strategy(FlyConfig.from_dict(h["config"]).strategy_config(str(h["strategy"])),
+                             np.random.default_rng(int(h["seed"])), [int(x) for x in h["roster"]])
+    assert replay_into(rebuilt, data, verify=True) > 100
+    assert rebuilt.status().done is not None and rebuilt.status().done.reason == "converged"
 
 
 @pytest.mark.unit
