@@ -150,7 +150,7 @@ def test_ctrl_c_keeps_what_is_written_and_says_how_to_resume(tmp_path):
 
 @pytest.mark.unit
 @pytest.mark.parametrize("args, message", [
-    (["exp5"], "unknown experiment 'exp5'"),
+    (["exp9"], "unknown experiment 'exp9'"),
     (["exp1", "--sizes", "0-5"], "--sizes '0-5': swarm size 0 is below 1"),
     (["exp1", "--sizes", "ten"], "--sizes 'ten': 'ten' is not a whole number"),
     (["exp3", "--p", "1.5"], "--p '1.5': probability 1.5 is outside [0, 1]"),

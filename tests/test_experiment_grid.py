@@ -77,8 +77,8 @@ def test_experiment_names():
     assert parse_experiment_names(["all"]) == ["exp1", "exp2", "exp3", "exp4"]
     assert parse_experiment_names(["exp3", "exp1", "exp3"]) == ["exp1", "exp3"]
     assert parse_experiment_names(["exp2,EXP4"]) == ["exp2", "exp4"]
-    with pytest.raises(ValueError, match="unknown experiment 'exp5'"):
-        parse_experiment_names(["exp1", "exp5"])
+    with pytest.raises(ValueError, match="unknown experiment 'exp9'"):
+        parse_experiment_names(["exp1", "exp9"])
 
 
 def test_paper_defaults():

@@ -52,13 +52,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("experiments", nargs="+", metavar="EXPERIMENT",
-                   help="exp1, exp2, exp3, exp4 or all")
+                   help="exp1, exp2, exp3, exp4, all (= exp1-4) or exp5 (LoCUS, MoBS and the hybrids)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="results folder: new or empty, or the folder of the same command")
     p.add_argument("--trials", type=int, default=100, metavar="N",
                    help="trials per point (default 100)")
     p.add_argument("--sizes", metavar="LIST",
-                   help="swarm sizes of exp1/exp2: 5,10,20 or 2-20 (default 2-20)")
+                   help="swarm sizes of exp1/exp2 (default 2-20) and exp5 (default 10,20,40): 5,10,20 or 2-20")
     p.add_argument("--p", metavar="LIST",
                    help="failure probabilities per tick of exp3/exp4: 1e-3,1e-4 or "
                         f"1e-1..1e-6, nine values per decade (default {DEFAULT_P_RANGE})")

@@ -376,7 +376,7 @@ def define_experiments(
     if plume is not None and plume not in PLUMES:
         raise ValueError(f"unknown plume {plume!r} (choose from {', '.join(PLUMES)})")
     if sizes is not None and not set(names) & set(SIZE_EXPERIMENTS):
-        raise ValueError("sizes apply to exp1, exp2 and exp5 only (exp3/exp4 fly N = 20)")
+        raise ValueError("sizes apply to exp1 and exp2 only (and exp5; exp3/exp4 fly N = 20)")
     if p_values is not None and not set(names) & set(FAILURE_EXPERIMENTS):
         raise ValueError("failure probabilities apply to exp3 and exp4 only")
     if sizes is not None and not (sizes and all(n >= 1 for n in sizes)):
