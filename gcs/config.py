@@ -6,7 +6,7 @@ A flight is configured in three layers, each overriding the one before:
 
 1. defaults in code: the frozen dataclasses below (:class:`FlyConfig` and its sections);
 2. a TOML file (read with the standard library's :mod:`tomllib`), sections ``[mission]``,
-   ``[survey]``, ``[links]`` and ``[preflight]``; every key is optional;
+   ``[survey]``, ``[links]``, ``[preflight]``, ``[battery]`` and ``[legs]``; every key is optional;
 3. command-line overrides: a dict of dotted keys, ``{"survey.healing": "none"}``
    (:func:`parse_override` turns ``--set survey.healing=none`` into one entry).
 
@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from gcs.core import BatterySettings
 from gcs.runner import PreflightSettings, RunnerSettings
 from gcs.thresholds import LOST_AFTER_S, STALE_AFTER_S
 from missions.locus.slots import Packing
@@ -248,6 +249,7 @@ def _key(default: object, check: Callable[[object], Any], doc: str, *,
 _LOCUS = LocusConfig()
 _RUN = RunnerSettings()
 _PRE = PreflightSettings()
+_BAT = BatterySettings()
 
 
 class _Section:
@@ -359,6 +361,17 @@ class SurveySection(_Section):
     sample_timeout_s: float = _key(_RUN.sample_timeout_s, _number(gt=0),
                                    "How long to wait for a CO2 reading at a waypoint, "
                                    "seconds.")
+    settle_speed_m_s: float = _key(_RUN.settle_speed_m_s, _number(ge=0),
+                                   "Before a reading, wait until the drone's ground speed is "
+                                   "at most this, m/s (ArduCopter is still moving at about "
+                                   "0.4 m/s when it is within acceptance_m; 0.2 suits it); "
+                                   "0 = do not wait.")
+    settle_s: float = _key(_RUN.settle_s, _number(ge=0),
+                           "Then wait this long more before the reading, seconds (a sensor's "
+                           "response time); 0 = none.")
+    settle_timeout_s: float = _key(_RUN.settle_timeout_s, _number(gt=0),
+                                   "A drone not settled after this long is sampled anyway "
+                                   "(with an event), seconds.")
 
     def _cross_check(self) -> None:
         if self.r_min_m > self.r_max_m:
@@ -412,6 +425,50 @@ class LinksSection(_Section):
 
 
 @dataclass(frozen=True)
+class BatterySection(_Section):
+    """``[battery]``: when a flying vehicle is sent home on its battery
+    (:class:`gcs.core.BatterySettings`)."""
+
+    NAME = "battery"
+    DOC = ("In flight, a vehicle whose charge will not bring it home (from its distance, "
+           "altitude and observed consumption) plus the reserve is sent home and healed around.")
+
+    enabled: bool = _key(_BAT.enabled, _boolean, "Watch the battery in flight.")
+    reserve_pct: float = _key(_BAT.reserve_pct, _number(ge=0, le=100),
+                              "Charge left on landing at home, percent.")
+    cruise_speed_m_s: float = _key(_BAT.cruise_speed_m_s, _number(gt=0),
+                                   "Speed assumed for the flight home, m/s (ArduCopter's "
+                                   "RTL_SPEED or WPNAV_SPEED, less for wind).")
+    descent_speed_m_s: float = _key(_BAT.descent_speed_m_s, _number(gt=0),
+                                    "Speed assumed for the descent at home, m/s "
+                                    "(ArduCopter's LAND_SPEED).")
+    assumed_drain_pct_per_min: float = _key(_BAT.assumed_drain_pct_per_min, _number(ge=0),
+                                            "Consumption assumed until min_span_s of readings "
+                                            "in flight, percent a minute.")
+    window_s: float = _key(_BAT.window_s, _number(gt=0),
+                           "Consumption = the drop of the charge over this many seconds, "
+                           "seconds.")
+    min_span_s: float = _key(_BAT.min_span_s, _number(gt=0),
+                             "Readings must span this long before the observed consumption "
+                             "is used, seconds.")
+
+
+@dataclass(frozen=True)
+class LegsSection(_Section):
+    """``[legs]``: the arrival time-out of each leg (ArduCopter drops a GUIDED target
+    outside its fence without a word)."""
+
+    NAME = "legs"
+    DOC = ("A vehicle that has not reached its target within margin_s + distance / speed_m_s "
+           "is reported and sent home.")
+
+    speed_m_s: float = _key(_RUN.leg_speed_m_s, _number(ge=0),
+                            "Slowest average speed expected along a leg, m/s; 0 = no time-out.")
+    margin_s: float = _key(_RUN.leg_margin_s, _number(ge=0),
+                           "Time allowed on top of distance / speed_m_s, seconds.")
+
+
+@dataclass(frozen=True)
 class PreflightSection(_Section):
     """``[preflight]``: checks and autopilot parameters set before take-off."""
 
@@ -450,6 +507,8 @@ _SECTIONS: dict[str, type[_Section]] = {
     "survey": SurveySection,
     "links": LinksSection,
     "preflight": PreflightSection,
+    "battery": BatterySection,
+    "legs": LegsSection,
 }
 
 
@@ -461,6 +520,8 @@ class FlyConfig:
     survey: SurveySection = field(default_factory=SurveySection)
     links: LinksSection = field(default_factory=LinksSection)
     preflight: PreflightSection = field(default_factory=PreflightSection)
+    battery: BatterySection = field(default_factory=BatterySection)
+    legs: LegsSection = field(default_factory=LegsSection)
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
@@ -513,7 +574,9 @@ class FlyConfig:
         """How the runner flies: ``[survey]`` acceptance and sampling, ``[mission]`` end and
         duration, the contact threshold in ppm; the rest the runner's defaults."""
         s, m = self.survey, self.mission
-        return RunnerSettings(**_same(RunnerSettings, s, m), contact_ppm=s.contact_threshold_ppm)
+        return RunnerSettings(**_same(RunnerSettings, s, m), contact_ppm=s.contact_threshold_ppm,
+                              leg_speed_m_s=self.legs.speed_m_s, leg_margin_s=self.legs.margin_s,
+                              battery=BatterySettings(**_same(BatterySettings, self.battery)))
 
     def preflight_settings(self) -> PreflightSettings:
         """What pre-flight checks and sets: every ``[preflight]`` key, and LOST after

@@ -35,6 +35,22 @@ Semantics of the commands (the same in every driver, see :mod:`missions.protocol
   whose reading does not come within ``sample_timeout_s`` is sent home and reported lost.
 * ``Hold``: target = where it is. ``Land``: RTL (``home``) or LAND; the drone is out of
   the survey. ``MissionDone``: kept in :attr:`done`.
+
+What the core adds on its own, each a vehicle *failed*: sent home (RTL), reported lost to
+the strategy in the step's one ``Losses`` batch (so the formation heals around it, as for
+a lost link), with an :class:`Event` naming it:
+
+* **Battery** (:class:`BatterySettings`, :func:`charge_needed_pct`): a flying vehicle whose
+  charge is at or below what it needs to fly home from where it is, plus the reserve.
+* **Leg time-out** (``leg_speed_m_s``, ``leg_margin_s``): every new target (a ``GoTo``
+  leg, the take-off) must be reached within ``leg_margin_s + distance / leg_speed_m_s``;
+  ArduCopter drops a GUIDED target outside its fence without a word, and re-sending it
+  forever would hold the survey for ever.
+* **Settle before sampling** (``settle_speed_m_s``, ``settle_s``, ``settle_timeout_s``): a
+  ``Sample`` request waits until the vehicle's ground speed is at or below
+  ``settle_speed_m_s`` (0: no speed wait) and then ``settle_s`` more seconds; the reading
+  taken is the first after that. One that has not settled after ``settle_timeout_s``
+  samples anyway, with an event. The sample time-out runs from then.
 """
 
 from __future__ import annotations
@@ -66,7 +82,7 @@ from missions.protocol import (
     ids,
 )
 
-__all__ = ["Action", "CoreSettings", "Event", "FleetSnapshot", "FlightCore", "NullRecorder",
+__all__ = ["Action", "BatterySettings", "CoreSettings", "charge_needed_pct", "Event", "FleetSnapshot", "FlightCore", "NullRecorder",
            "Recorder", "SendTargets", "SetMode", "StartTakeOff", "TakeBack", "VehicleSnapshot",
            "rebuild"]
 
@@ -91,6 +107,9 @@ class VehicleSnapshot:
         co2_fix: (lat_deg, lon_deg, alt_rel_m) where the latest reading was taken, or
             ``None`` (then its position now is used).
         lat_deg, lon_deg, alt_rel_m: where it is now.
+        speed_m_s: its ground speed (horizontal), m/s (NaN: not known).
+        battery_pct: its remaining charge, percent (NaN: not reported).
+        home_dist_m: horizontal distance to its home, metres (NaN: no home yet).
     """
 
     sysid: int
@@ -106,6 +125,9 @@ class VehicleSnapshot:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     alt_rel_m: float = math.nan
+    speed_m_s: float = math.nan
+    battery_pct: float = math.nan
+    home_dist_m: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,14 +206,74 @@ class NullRecorder:
 
 
 @dataclass(frozen=True)
+class BatterySettings:
+    """When a flying vehicle is sent home on its battery (see :func:`charge_needed_pct`).
+
+    Attributes:
+        enabled: watch the battery at all.
+        reserve_pct: charge that must be left on landing, percent.
+        cruise_speed_m_s: speed of the flight home, m/s (ArduCopter's RTL_SPEED, 0 =
+            WPNAV_SPEED, 10 m/s by default: a slower figure leaves room for a headwind).
+        descent_speed_m_s: speed of the descent at home, m/s (ArduCopter's LAND_SPEED, 0.5
+            m/s by default, is the slowest part; taken for the whole descent).
+        assumed_drain_pct_per_min: consumption used until ``min_span_s`` of readings have
+            been seen in flight, percent a minute.
+        window_s: the consumption is the drop over the last this many seconds of readings.
+        min_span_s: readings must span this long before the observed rate is used.
+    """
+
+    enabled: bool = True
+    reserve_pct: float = 15.0
+    cruise_speed_m_s: float = 5.0
+    descent_speed_m_s: float = 0.5
+    assumed_drain_pct_per_min: float = 5.0
+    window_s: float = 120.0
+    min_span_s: float = 30.0
+
+
+def charge_needed_pct(home_dist_m: float, alt_m: float, drain_pct_per_s: float,
+                      settings: BatterySettings) -> float:
+    """The charge a vehicle needs to fly home from where it is and land with the reserve.
+
+    Model: the flight home is a straight line of ``home_dist_m`` at ``cruise_speed_m_s``
+    followed by a descent of ``alt_m`` at ``descent_speed_m_s``, and the charge is used at
+    the rate observed so far (``drain_pct_per_s``, percent a second):
+
+        needed = reserve_pct + drain * (home_dist_m / cruise + max(alt_m, 0) / descent)
+
+    Assumptions (all on the safe side, or covered by the reserve): the current drawn on the
+    way home is the current drawn in the survey so far (cruising draws somewhat more than
+    hovering: the reserve covers it); the climb to RTL_ALT is not counted (a few metres);
+    the battery's percentage is linear in charge, as ArduPilot's coulomb-counting
+    ``battery_remaining`` is.
+
+    Returns:
+        the charge needed, percent.
+    """
+    t_home = home_dist_m / settings.cruise_speed_m_s + max(alt_m, 0.0) / settings.descent_speed_m_s
+    return settings.reserve_pct + max(drain_pct_per_s, 0.0) * t_home
+
+
+@dataclass(frozen=True)
 class CoreSettings:
-    """How the core flies (clock seconds and metres); see :class:`gcs.runner.RunnerSettings`."""
+    """How the core flies (clock seconds and metres); see :class:`gcs.runner.RunnerSettings`.
+
+    ``settle_*``: a reading waits until the vehicle has settled (module docstring);
+    ``leg_*``: the arrival time-out of each leg (0 speed: none); ``battery``: when a vehicle
+    is sent home on its battery.
+    """
 
     acceptance_m: float = 0.3
     sample_timeout_s: float = 5.0
     retarget_s: float = 1.0
     contact_ppm: float = 421.0
     track_every_s: float = 1.0
+    settle_speed_m_s: float = 0.0
+    settle_s: float = 0.0
+    settle_timeout_s: float = 10.0
+    leg_speed_m_s: float = 0.5
+    leg_margin_s: float = 30.0
+    battery: BatterySettings = BatterySettings()
 
 
 class FlightCore:
@@ -237,6 +319,10 @@ class FlightCore:
         # strategy (it believes them there), and those whose reading is taken once there.
         self._reposition: set[int] = set()
         self._resample: set[int] = set()
+        self._settling: dict[int, tuple[float, float | None]] = {}  # sysid -> (t asked, t still)
+        self._legs: dict[int, tuple[float, float]] = {}  # sysid -> (t started, time allowed)
+        self._charge: dict[int, list[tuple[float, float]]] = {}  # sysid -> [(t, pct)] in flight
+        self._failed_now: list[int] = []  # failed by the core in this step: one Losses batch
 
     # ------------------------------------------------------------------ queries
     @property
@@ -258,6 +344,22 @@ class FlightCore:
     @property
     def awaiting_sample(self) -> frozenset[int]:
         return frozenset(self._awaiting_sample)
+
+    @property
+    def settling(self) -> frozenset[int]:
+        """Vehicles whose reading waits for them to settle."""
+        return frozenset(self._settling)
+
+    def drain_pct_per_s(self, sysid: int) -> float:
+        """``sysid``'s consumption, percent a second: the drop over the last
+        ``battery.window_s`` of readings in flight, or the assumed rate before they span
+        ``battery.min_span_s``."""
+        b = self.settings.battery
+        hist = self._charge.get(sysid) or []
+        if len(hist) >= 2 and hist[-1][0] - hist[0][0] >= b.min_span_s:
+            (t0, p0), (t1, p1) = hist[0], hist[-1]
+            return max(0.0, (p0 - p1) / (t1 - t0))
+        return b.assumed_drain_pct_per_min / 60.0
 
     # ------------------------------------------------------------------ the strategy
     def start(self, t_s: float) -> list[Action]:
@@ -321,6 +423,8 @@ class FlightCore:
                 continue
             self.targets[sid] = np.asarray(last_targets[sid], dtype=float).copy()
             self._reposition.add(sid)
+            p = self.position(sid)
+            self._start_leg(sid, 0.0 if p is None else float(np.linalg.norm(p - self.targets[sid])), t_s)
             back.append((sid, self.targets[sid]))
         self._send(back)
         for cmd in samples:
@@ -356,6 +460,8 @@ class FlightCore:
         self.targets[sysid] = np.array([x, y, alt])
         self._arrivals.forget([sysid])
         self._sent_at[sysid] = t_s + self.settings.retarget_s * 10
+        z = float(p[2]) if p is not None else 0.0
+        self._start_leg(sysid, abs(alt - z), t_s)
 
     def rejoined(self, sysid: int, xyz_m: np.ndarray, t_s: float) -> list[Action]:
         """``sysid`` is back in GUIDED at ``xyz_m``: hold it and tell the strategy."""
@@ -393,6 +499,11 @@ class FlightCore:
         self._vehicles = snapshot.vehicles
 
     def resend_targets(self) -> list[Action]:
+        """Every target again (after a pause): each leg's time starts again from here."""
+        for sid, target in self.targets.items():
+            p = self.position(sid)
+            if sid in self._legs and p is not None:
+                self._start_leg(sid, float(np.linalg.norm(p - target)), self._t)
         self._send(list(self.targets.items()))
         return self._take_actions()
 
@@ -426,6 +537,8 @@ class FlightCore:
             for sid in lost:
                 self.targets.pop(sid, None)
                 self._awaiting_sample.pop(sid, None)
+                self._settling.pop(sid, None)
+                self._legs.pop(sid, None)
                 self._reposition.discard(sid)
                 self._resample.discard(sid)
                 self.record.losses.append((t, sid))
@@ -434,6 +547,7 @@ class FlightCore:
         if self._new_returns:
             back, self._new_returns = self._new_returns, []
             self._actions.extend(TakeBack(sid) for sid in back)
+        self._check_batteries(snapshot, t)
         # arrivals
         arrived_now = []
         resend: list[tuple[int, np.ndarray]] = []
@@ -441,15 +555,20 @@ class FlightCore:
             if self._arrivals.has_arrived(sid) or sid in self.lost:
                 continue
             xyz = self.position(sid)
-            if xyz is not None and np.linalg.norm(xyz - target) <= self.settings.acceptance_m:
+            dist = math.inf if xyz is None else float(np.linalg.norm(xyz - target))
+            if dist <= self.settings.acceptance_m:
+                self._legs.pop(sid, None)
                 if sid in self._reposition:  # back where the strategy believes it: not news
                     self._reposition.discard(sid)
                     del self.targets[sid]
                     continue
                 arrived_now.append(sid)
+            elif self._leg_overdue(sid, t):
+                self._leg_timed_out(sid, target, dist, t)
             elif t - self._sent_at.get(sid, -math.inf) >= self.settings.retarget_s:
                 resend.append((sid, target))
         self._send(resend)
+        self._report_failed(t)
         ready = self._arrivals.arrived(arrived_now, set(self.live()))
         if ready:
             for sid in ready:
@@ -459,9 +578,9 @@ class FlightCore:
         # readings the strategy waited for when the ground station stopped: once back there
         for sid in [d for d in self._resample if d not in self._reposition]:
             self._resample.discard(sid)
-            v = self._vehicles.get(sid)
-            if v is not None and sid not in self.lost:
-                self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), t)
+            if sid in self._vehicles and sid not in self.lost:
+                self._request_sample(sid, t)
+        self._settle(snapshot, t)
         # samples
         if self._awaiting_sample:
             got, timed_out = [], []
@@ -474,13 +593,9 @@ class FlightCore:
             if got:
                 self._readings(got, snapshot, t)
             for sid in timed_out:
-                del self._awaiting_sample[sid]
-                self._actions += self.report_out(sid, "no reading", f"vehicle {sid}: no CO2 reading in "
-                                                 f"{self.settings.sample_timeout_s:g} s; sent home")
-                self._send_home(sid)
-                self.lost.add(sid)
-                self.record.losses.append((t, sid))
-                self._feed(Losses(t, ids([sid])))
+                self._fail(sid, "no reading", f"vehicle {sid}: no CO2 reading in "
+                           f"{self.settings.sample_timeout_s:g} s; sent home")
+            self._report_failed(t)
         return self._take_actions()
 
     def track(self, t_s: float) -> None:
@@ -496,6 +611,108 @@ class FlightCore:
                 self.record.tracks.append(TrackPoint(t_s, sid, float(p[0]), float(p[1]), float(p[2])))
 
     # ------------------------------------------------------------------ inside the step
+    def _fail(self, sysid: int, state: str, text: str, kind: str | None = None) -> None:
+        """The core takes ``sysid`` out of the survey: home, and lost at the end of the step
+        (:meth:`_report_failed`, one ``Losses`` batch)."""
+        self._actions += [Event(e.text, kind, (sysid,)) for e in self.report_out(sysid, state, text)]
+        self.targets.pop(sysid, None)
+        self._awaiting_sample.pop(sysid, None)
+        self._settling.pop(sysid, None)
+        self._legs.pop(sysid, None)
+        self._arrivals.forget([sysid])
+        self._send_home(sysid)
+        self.lost.add(sysid)
+        self._failed_now.append(sysid)
+
+    def _report_failed(self, t: float) -> None:
+        if not self._failed_now:
+            return
+        failed, self._failed_now = self._failed_now, []
+        for sid in failed:
+            self.record.losses.append((t, sid))
+        self._feed(Losses(t, ids(failed)))
+
+    def _start_leg(self, sysid: int, dist_m: float, t: float) -> None:
+        s = self.settings
+        if s.leg_speed_m_s > 0:
+            self._legs[sysid] = (t, s.leg_margin_s + dist_m / s.leg_speed_m_s)
+
+    def _leg_overdue(self, sysid: int, t: float) -> bool:
+        leg = self._legs.get(sysid)
+        return leg is not None and t - leg[0] > leg[1]
+
+    def _leg_timed_out(self, sysid: int, target: np.ndarray, dist_m: float, t: float) -> None:
+        t0, allowed = self._legs[sysid]
+        lat, lon, _ = self.frame.to_global(float(target[0]), float(target[1]), 0.0)
+        left = "position unknown" if not math.isfinite(dist_m) else f"{dist_m:.1f} m left"
+        self._fail(sysid, "leg timed out",
+                   f"vehicle {sysid}: did not reach its target ({float(lat):.7f}, {float(lon):.7f}, "
+                   f"{float(target[2]):.1f} m) in {allowed:.0f} s ({left}; a target outside its fence "
+                   f"is dropped by ArduCopter); sent home", "leg timeout")
+
+    def _check_batteries(self, snapshot: FleetSnapshot, t: float) -> None:
+        """Send home a flying vehicle whose charge will not bring it home with the reserve."""
+        b = self.settings.battery
+        if not b.enabled:
+            return
+        for sid in self.sysids:
+            if sid in self.lost or sid not in self._guided_seen:
+                continue
+            v = snapshot.vehicles.get(sid)
+            if v is None or not v.connected or not math.isfinite(v.battery_pct):
+                continue
+            hist = self._charge.setdefault(sid, [])
+            if not hist or t - hist[-1][0] >= 1.0:
+                hist.append((t, v.battery_pct))
+                while len(hist) > 2 and t - hist[1][0] >= b.window_s:
+                    hist.pop(0)
+            if not math.isfinite(v.home_dist_m):
+                continue
+            alt = v.alt_rel_m if math.isfinite(v.alt_rel_m) else (float(v.xyz_m[2]) if v.xyz_m is not None else 0.0)
+            rate = self.drain_pct_per_s(sid)
+            need = charge_needed_pct(v.home_dist_m, alt, rate, b)
+            if v.battery_pct <= need:
+                self._fail(sid, "battery", f"vehicle {sid}: battery {v.battery_pct:.0f} % will not bring it home "
+                           f"(needs {need:.1f} %: {v.home_dist_m:.0f} m from home, {alt:.0f} m up, "
+                           f"using {rate * 60:.1f} %/min, {b.reserve_pct:g} % reserve); sent home", "battery")
+
+    def _request_sample(self, sysid: int, t: float) -> None:
+        """A reading of ``sysid`` is wanted: at once, or once it has settled."""
+        s = self.settings
+        if s.settle_speed_m_s > 0 or s.settle_s > 0:
+            self._settling[sysid] = (t, None)
+        else:
+            self._ask_reading(sysid, t)
+
+    def _ask_reading(self, sysid: int, t: float) -> None:
+        v = self._vehicles.get(sysid)
+        if v is not None:
+            self._awaiting_sample[sysid] = (max(v.co2_boot_ms, v.position_boot_ms), t)
+
+    def _settle(self, snapshot: FleetSnapshot, t: float) -> None:
+        """Readings asked of vehicles that have settled (or waited too long for it)."""
+        s = self.settings
+        for sid, (t_ask, still) in list(self._settling.items()):
+            v = snapshot.vehicles.get(sid)
+            speed = v.speed_m_s if v is not None else math.nan
+            slow = s.settle_speed_m_s <= 0 or not math.isfinite(speed) or speed <= s.settle_speed_m_s
+            if slow:
+                still = t if still is None else still
+                if t - still >= s.settle_s:
+                    del self._settling[sid]
+                    self._ask_reading(sid, t)
+                    continue
+            else:
+                still = None
+            if t - t_ask >= s.settle_timeout_s:
+                del self._settling[sid]
+                self._actions.append(Event(
+                    f"vehicle {sid}: not settled below {s.settle_speed_m_s:g} m/s in {s.settle_timeout_s:g} s "
+                    f"(moving at {speed:.2f} m/s); sampling on the move", "settle", (sid,)))
+                self._ask_reading(sid, t)
+                continue
+            self._settling[sid] = (t_ask, still)
+
     def _take_actions(self) -> list[Action]:
         actions, self._actions = self._actions, []
         return actions
@@ -521,6 +738,8 @@ class FlightCore:
                 self.sent_home.add(sid)
                 self.targets.pop(sid, None)
                 self._awaiting_sample.pop(sid, None)
+                self._settling.pop(sid, None)
+                self._legs.pop(sid, None)
                 self.record.losses.append((t, sid))
                 self._feed(Losses(t, ids([sid])))
 
@@ -579,10 +798,9 @@ class FlightCore:
                 self._snapshot(cmd.drones.tolist())
                 for sid in cmd.drones.tolist():
                     sid = int(sid)
-                    v = self._vehicles.get(sid)
-                    if v is None or sid in self.lost:
+                    if sid not in self._vehicles or sid in self.lost:
                         continue
-                    self._awaiting_sample[sid] = (max(v.co2_boot_ms, v.position_boot_ms), self._t)
+                    self._request_sample(sid, self._t)
             elif isinstance(cmd, Hold):
                 for sid in cmd.drones.tolist():
                     self.targets.pop(int(sid), None)
@@ -592,6 +810,8 @@ class FlightCore:
                     sid = int(sid)
                     self.targets.pop(sid, None)
                     self._awaiting_sample.pop(sid, None)
+                    self._settling.pop(sid, None)
+                    self._legs.pop(sid, None)
                     self._arrivals.forget([sid])
                     if cmd.home:
                         self._send_home(sid)
@@ -608,6 +828,8 @@ class FlightCore:
             if sid in self.lost:
                 continue
             self.targets[sid] = xyz.copy()
+            p = self.position(sid)
+            self._start_leg(sid, 0.0 if p is None else float(np.linalg.norm(p - xyz)), self._t)
             sends.append((sid, xyz))
             group.append(sid)
         self._send(sends)

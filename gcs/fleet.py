@@ -219,6 +219,18 @@ LOSS_GROUP_S = 0.02
 the same watchdog pass (one loss group)."""
 
 
+def _peer_name(peer) -> str:
+    """``host:port`` of a UDP peer or a TCP stream, else the link's own word for it."""
+    if isinstance(peer, tuple) and len(peer) >= 2:
+        return f"{peer[0]}:{peer[1]}"
+    get = getattr(peer, "get_extra_info", None)
+    if get is not None:
+        addr = get("peername")
+        if isinstance(addr, tuple) and len(addr) >= 2:
+            return f"{addr[0]}:{addr[1]}"
+    return str(peer)
+
+
 class Fleet:
     """All vehicles over all links, on one clock.
 
@@ -250,6 +262,9 @@ class Fleet:
         self.on_link_state: list[Callable[[VehicleState, LinkState], None]] = []
         self.on_discovered: list[Callable[[VehicleState], None]] = []
         self.listeners: list[Listener] = []  # every message from a known vehicle
+        # another ground station heard on a vehicle's link: called once per (vehicle, GCS)
+        self.on_other_gcs: list[Callable[[VehicleState, str], None]] = []
+        self.other_gcs: dict[tuple[int, int, str], str] = {}  # (vehicle, gcs sysid, where) -> warning
         self._acks: dict[tuple[int, int], asyncio.Future] = {}
         self._param_waiters: dict[tuple[int, str], asyncio.Future] = {}
         self._stream_tasks: dict[int, asyncio.Task] = {}
@@ -269,6 +284,8 @@ class Fleet:
             # live vehicle's new address): keep sending to the vehicle we know until it is LOST.
             link.peers[src] = v.peer
         if mtype == "HEARTBEAT":
+            if msg.type == M.MAV_TYPE_GCS and not self.passive:
+                self._other_gcs(link, peer, src)
             if msg.get_srcComponent() != COMPONENT_AUTOPILOT or msg.type == M.MAV_TYPE_GCS or (
                     msg.autopilot == M.MAV_AUTOPILOT_INVALID):
                 return
@@ -347,6 +364,31 @@ class Fleet:
                 self._state_changed(v, change)
         for cb in self.listeners:
             cb(v, msg)
+
+    def _other_gcs(self, link: Link, peer, gcs_sysid: int) -> None:
+        """A GCS heartbeat on ``link`` (our own transports never hand us our own frames, so
+        it is another ground station, whatever its system id): warn once per vehicle on the
+        link. ArduCopter's GCS failsafe is held off by any heartbeat from the system id in
+        SYSID_MYGCS (MAV_GCS_SYSID from 4.7; GCS_Common.cpp ``handle_heartbeat``), so one
+        with that id keeps a vehicle from its failsafe when we are gone."""
+        where = _peer_name(peer)
+        ours = link.codec.srcSystem
+        for v in self.vehicles.values():
+            if v.link is not link or (v.sysid, gcs_sysid, where) in self.other_gcs:
+                continue
+            mygcs = v.params.get("MAV_GCS_SYSID", v.params.get("SYSID_MYGCS"))
+            mygcs = ours if mygcs is None else int(mygcs)
+            if gcs_sysid == mygcs:
+                what = ("its heartbeats also keep the vehicle's GCS failsafe from firing if we are lost")
+            else:
+                what = (f"it can command the vehicle; its heartbeats do not hold off the GCS failsafe "
+                        f"(that needs system id {mygcs}, SYSID_MYGCS)")
+            text = (f"vehicle {v.sysid}: another ground station (sysid {gcs_sysid} at {where}) is on its "
+                    f"link; {what}")
+            self.other_gcs[(v.sysid, gcs_sysid, where)] = text
+            log.info("%s", text)  # the runner shows it as an event
+            for cb in self.on_other_gcs:
+                cb(v, text)
 
     def _state_changed(self, v: VehicleState, state: LinkState) -> None:
         log.warning("vehicle %d link %s", v.sysid, state.value) if state is not LinkState.CONNECTED else (

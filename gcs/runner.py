@@ -54,6 +54,7 @@ import numpy as np
 
 from gcs.core import (
     Action,
+    BatterySettings,
     CoreSettings,
     Event,
     FleetSnapshot,
@@ -137,6 +138,13 @@ class RunnerSettings:
     track_every_s: float = 1.0
     retry: RetryPolicy = RetryPolicy()  # take-off steps and mode changes
     kill_retry: RetryPolicy = RetryPolicy(deadline_s=10.0, backoff_s=0.5, max_backoff_s=2.0)
+    # settle before sampling, leg time-outs, battery: see gcs.core.CoreSettings
+    settle_speed_m_s: float = CoreSettings.settle_speed_m_s
+    settle_s: float = CoreSettings.settle_s
+    settle_timeout_s: float = CoreSettings.settle_timeout_s
+    leg_speed_m_s: float = CoreSettings.leg_speed_m_s
+    leg_margin_s: float = CoreSettings.leg_margin_s
+    battery: BatterySettings = BatterySettings()
 
 
 #: ArduCopter's range for FS_GCS_TIMEOUT, seconds.
@@ -305,7 +313,10 @@ class MissionRunner:
         self.core = FlightCore(strategy, self.sysids, frame, CoreSettings(
             acceptance_m=settings.acceptance_m, sample_timeout_s=settings.sample_timeout_s,
             retarget_s=settings.retarget_s, contact_ppm=settings.contact_ppm,
-            track_every_s=settings.track_every_s), record, recorder)
+            track_every_s=settings.track_every_s, settle_speed_m_s=settings.settle_speed_m_s,
+            settle_s=settings.settle_s, settle_timeout_s=settings.settle_timeout_s,
+            leg_speed_m_s=settings.leg_speed_m_s, leg_margin_s=settings.leg_margin_s,
+            battery=settings.battery), record, recorder)
         self.t0 = 0.0
         self._aborted: str | None = None
         self._paused = False
@@ -320,6 +331,7 @@ class MissionRunner:
         self._killed = False
         self._kill_done = asyncio.Event()
         fleet.on_link_state.append(self._on_link_state)
+        fleet.on_other_gcs.append(self._on_other_gcs)
 
     @property
     def targets(self) -> dict[int, np.ndarray]:
@@ -365,6 +377,10 @@ class MissionRunner:
             self._link_lost.discard(v.sysid)
             if not self._ended and self.core.mark_back(v.sysid):
                 self._wake.set()
+
+    def _on_other_gcs(self, v: VehicleState, text: str) -> None:
+        if v.sysid in self.sysids:
+            self.on_event(text, kind="other gcs", sysids=[v.sysid])
 
     def _report_out(self, sysid: int, state: str, text: str) -> None:
         self._run(self.core.report_out(sysid, state, text))
@@ -463,6 +479,9 @@ class MissionRunner:
     async def _fly(self, resume: Resumption | None) -> FlightRecord:
         rec = self.record
         rec.sysids = list(self.sysids)
+        for (sid, _, _), text in list(self.fleet.other_gcs.items()):  # heard before the flight
+            if sid in self.sysids:
+                self.on_event(text, kind="other gcs", sysids=[sid])
         if resume is None:
             rec.started_unix_s = self.clock.unix_s()
             self.t0 = self.clock.now()
@@ -549,14 +568,20 @@ class MissionRunner:
         """What the fleet knows now, for the core: one local conversion for every vehicle."""
         vs = [(sid, self.fleet.vehicles.get(sid)) for sid in self.sysids]
         have = [(sid, v) for sid, v in vs if v is not None and math.isfinite(v.lat_deg)]
+        homed = [(sid, v) for sid, v in have if v.home is not None]
         xyz: dict[int, np.ndarray] = {}
+        home_m: dict[int, float] = {}
         if have:
-            lat = np.array([v.lat_deg for _, v in have])
-            lon = np.array([v.lon_deg for _, v in have])
-            x, y, _ = self.frame.to_local(lat, lon, np.full(len(have), self.frame.origin.alt_amsl_m))
+            # positions and homes in one conversion (a call costs ~0.1 ms whatever its size)
+            lat = np.array([v.lat_deg for _, v in have] + [v.home[0] for _, v in homed])
+            lon = np.array([v.lon_deg for _, v in have] + [v.home[1] for _, v in homed])
+            x, y, _ = self.frame.to_local(lat, lon, np.full(len(lat), self.frame.origin.alt_amsl_m))
             x, y = np.atleast_1d(x), np.atleast_1d(y)
             for k, (sid, v) in enumerate(have):
                 xyz[sid] = np.array([float(x[k]), float(y[k]), v.alt_rel_m])
+            n = len(have)
+            for j, (sid, _) in enumerate(homed):
+                home_m[sid] = math.hypot(float(x[n + j]) - xyz[sid][0], float(y[n + j]) - xyz[sid][1])
         awaiting = self.core.awaiting_sample
         out = {}
         for sid, v in vs:
@@ -567,7 +592,9 @@ class MissionRunner:
                 guided_armed=v.mode == CopterMode.GUIDED and v.armed, armed=v.armed,
                 mode_name=v.mode_name, co2_boot_ms=v.co2_boot_ms, position_boot_ms=v.position_boot_ms,
                 co2_ppm=v.co2_ppm, co2_fix=v.position_at(v.co2_boot_ms) if sid in awaiting else None,
-                lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m)
+                lat_deg=v.lat_deg, lon_deg=v.lon_deg, alt_rel_m=v.alt_rel_m,
+                speed_m_s=math.hypot(v.vel_ned_m_s[0], v.vel_ned_m_s[1]) if v.position_boot_ms >= 0 else math.nan,
+                battery_pct=v.battery_pct, home_dist_m=home_m.get(sid, math.nan))
         return FleetSnapshot(t, out, frozenset(s for s, n in self._commanding.items() if n))
 
     def _run(self, actions: list[Action]) -> None:

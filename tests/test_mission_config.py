@@ -330,7 +330,7 @@ signing_key_file = "/etc/locus/swarm.key"
 """)
     for cfg in (FlyConfig(), load_config(path)):
         data = cfg.to_dict()
-        assert set(data) == {"mission", "survey", "links", "preflight"}
+        assert set(data) == {"mission", "survey", "links", "preflight", "battery", "legs"}
         again = json.loads(json.dumps(data))
         assert again == data
         assert FlyConfig.from_dict(again) == cfg

@@ -93,6 +93,8 @@ class FakeFleet:
         self.tries = 4  # one send and 3 retries per Fleet.command
         self.field = field or (lambda x, y: 420.0 + 30.0 * math.exp(-((x - 20) ** 2 + (y - 10) ** 2) / 200.0))
         self.on_link_state: list = []
+        self.on_other_gcs: list = []
+        self.other_gcs: dict = {}
         self.vehicles: dict[int, VehicleState] = {}
         self.xyz: dict[int, np.ndarray] = {}
         self.target: dict[int, np.ndarray] = {}
