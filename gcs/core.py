@@ -320,7 +320,7 @@ class FlightCore:
         self._reposition: set[int] = set()
         self._resample: set[int] = set()
         self._settling: dict[int, tuple[float, float | None]] = {}  # sysid -> (t asked, t still)
-        self._legs: dict[int, tuple[float, float]] = {}  # sysid -> (t started, time allowed)
+        self._legs: dict[int, tuple[float, float | None]] = {}  # sysid -> (t started, time allowed)
         self._charge: dict[int, list[tuple[float, float]]] = {}  # sysid -> [(t, pct)] in flight
         self._failed_now: list[int] = []  # failed by the core in this step: one Losses batch
 
@@ -424,7 +424,7 @@ class FlightCore:
             self.targets[sid] = np.asarray(last_targets[sid], dtype=float).copy()
             self._reposition.add(sid)
             p = self.position(sid)
-            self._start_leg(sid, 0.0 if p is None else float(np.linalg.norm(p - self.targets[sid])), t_s)
+            self._start_leg(sid, None if p is None else float(np.linalg.norm(p - self.targets[sid])), t_s)
             back.append((sid, self.targets[sid]))
         self._send(back)
         for cmd in samples:
@@ -632,14 +632,25 @@ class FlightCore:
             self.record.losses.append((t, sid))
         self._feed(Losses(t, ids(failed)))
 
-    def _start_leg(self, sysid: int, dist_m: float, t: float) -> None:
+    def _start_leg(self, sysid: int, dist_m: float | None, t: float) -> None:
+        """A new leg of ``dist_m`` (None: the position is not known yet, the distance is
+        taken at the first step that knows it) starts at ``t``."""
         s = self.settings
         if s.leg_speed_m_s > 0:
-            self._legs[sysid] = (t, s.leg_margin_s + dist_m / s.leg_speed_m_s)
+            self._legs[sysid] = (t, None if dist_m is None else s.leg_margin_s + dist_m / s.leg_speed_m_s)
 
     def _leg_overdue(self, sysid: int, t: float) -> bool:
         leg = self._legs.get(sysid)
-        return leg is not None and t - leg[0] > leg[1]
+        if leg is None:
+            return False
+        t0, allowed = leg
+        if allowed is None:
+            p, target = self.position(sysid), self.targets.get(sysid)
+            if p is None or target is None:
+                return False
+            self._start_leg(sysid, float(np.linalg.norm(p - target)), t0)
+            t0, allowed = self._legs[sysid]
+        return t - t0 > allowed
 
     def _leg_timed_out(self, sysid: int, target: np.ndarray, dist_m: float, t: float) -> None:
         t0, allowed = self._legs[sysid]
@@ -829,7 +840,7 @@ class FlightCore:
                 continue
             self.targets[sid] = xyz.copy()
             p = self.position(sid)
-            self._start_leg(sid, 0.0 if p is None else float(np.linalg.norm(p - xyz)), self._t)
+            self._start_leg(sid, None if p is None else float(np.linalg.norm(p - xyz)), self._t)
             sends.append((sid, xyz))
             group.append(sid)
         self._send(sends)

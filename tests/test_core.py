@@ -232,3 +232,144 @@ def test_the_core_reports_an_arrival_within_acceptance_only(lost):
     arrivals = [o for o in hop.seen if isinstance(o, Arrivals)]
     assert [a.drones.tolist() for a in arrivals] == [[s for s in (1, 2) if s not in lost]]
     assert all(math.dist(p, t) <= 0.5 for p, t in zip(arrivals[0].xyz_m, [[10, 0, 5], [0, 10, 5]]))
+
+
+# ------------------------------------------------------------------ settle before sampling
+class HopAndSample:
+    """One vehicle: fly 20 m, then one reading, then done."""
+
+    independent_drones = True
+    sysids = (1,)
+    target = np.array([20.0, 0.0, 5.0])
+
+    def __init__(self):
+        self.seen = []
+
+    def start(self, t_s):
+        return [GoTo(ids([1]), self.target[None, :])]
+
+    def handle(self, obs):
+        self.seen.append(obs)
+        if isinstance(obs, Arrivals):
+            return [Sample(ids([1]))]
+        return [MissionDone("done")]
+
+    def status(self):
+        return StrategyStatus()
+
+
+class MovingFleet(ScriptedFleet):
+    """A ScriptedFleet that reports each vehicle's ground speed (from its point-mass hop),
+    or ``speed_m_s`` when set."""
+
+    def __init__(self, core, field, *, reported_speed=None, **kw):
+        super().__init__(core, field, **kw)
+        self.reported_speed = reported_speed
+
+    def snapshot(self):
+        snap = super().snapshot()
+        for sid, v in list(snap.vehicles.items()):
+            if self.reported_speed is not None:
+                speed = self.reported_speed
+            else:
+                now = self.where(sid)
+                self.t_s -= 1e-3
+                before = self.where(sid)
+                self.t_s += 1e-3
+                speed = float(np.linalg.norm((now - before)[:2]) / 1e-3)
+            snap.vehicles[sid] = type(v)(**{**{k: getattr(v, k) for k in v.__slots__}, "speed_m_s": speed})
+        return snap
+
+
+def _hop_end_s(fleet):
+    frm, to, t0, d = fleet.hop[1]
+    return t0 + float(fleet.body.duration_s(d))
+
+
+def test_without_settling_the_reading_is_taken_on_the_move():
+    core = core_for(HopAndSample(), acceptance_m=0.3)
+    fleet = MovingFleet(core, lambda x, y: x)
+    fleet.run(limit_s=60.0)
+    [sample] = core.record.samples
+    assert sample.t_s < _hop_end_s(fleet)  # still flying: the case ArduCopter showed
+    assert sample.x_m < 20.0 - 1e-3
+
+
+def test_the_reading_waits_until_the_vehicle_has_settled_and_the_settle_time():
+    core = core_for(HopAndSample(), acceptance_m=0.3, settle_speed_m_s=0.05, settle_s=0.5)
+    fleet = MovingFleet(core, lambda x, y: x)
+    fleet.run(limit_s=60.0)
+    [sample] = core.record.samples
+    end = _hop_end_s(fleet)
+    assert sample.t_s >= end - 0.1 + 0.5  # slow only in the hop's last moments, then 0.5 s more
+    assert sample.x_m == pytest.approx(20.0, abs=0.01)  # where the vehicle stopped
+    assert not any(isinstance(a, Event) and a.kind == "settle" for a in fleet.actions)
+
+
+def test_a_vehicle_that_never_settles_is_sampled_after_the_bound_with_an_event():
+    core = core_for(HopAndSample(), acceptance_m=0.3, settle_speed_m_s=0.1, settle_timeout_s=3.0)
+    fleet = MovingFleet(core, lambda x, y: x, reported_speed=0.6)
+    fleet.run(limit_s=60.0)
+    [sample] = core.record.samples
+    [event] = [a for a in fleet.actions if isinstance(a, Event) and a.kind == "settle"]
+    assert event.sysids == (1,) and "sampling on the move" in event.text and "0.60 m/s" in event.text
+    assert core.done is not None and not core.lost  # not sent home: sampled anyway
+
+
+# ------------------------------------------------------------------ leg arrival time-out
+class FencedFleet(ScriptedFleet):
+    """A ScriptedFleet whose vehicles drop every GUIDED target beyond ``fence_m`` from the
+    origin without a word, as ArduCopter does outside its fence."""
+
+    def __init__(self, core, field, *, fence_m: float, **kw):
+        super().__init__(core, field, **kw)
+        self.fence_m = fence_m
+
+    def _fly(self, sid, to):
+        if math.hypot(float(to[0]), float(to[1])) > self.fence_m:
+            return
+        super()._fly(sid, to)
+
+
+class TwoHop:
+    independent_drones = False
+    sysids = (1, 2)
+
+    def __init__(self):
+        self.seen = []
+
+    def start(self, t_s):
+        return [GoTo(ids([1, 2]), np.array([[10.0, 0.0, 0.0], [0.0, 40.0, 0.0]]), formation=True)]
+
+    def handle(self, obs):
+        self.seen.append(obs)
+        return [MissionDone("done")] if isinstance(obs, Arrivals) else []
+
+    def status(self):
+        return StrategyStatus()
+
+
+def test_a_target_the_vehicle_never_reaches_times_out_and_the_vehicle_is_failed():
+    hop = TwoHop()
+    core = core_for(hop, leg_speed_m_s=1.0, leg_margin_s=10.0)
+    fleet = FencedFleet(core, lambda x, y: 0.0, fence_m=30.0)
+    fleet.run(limit_s=200.0)
+    [event] = [a for a in fleet.actions if isinstance(a, Event) and a.kind == "leg timeout"]
+    assert event.sysids == (2,) and event.text.startswith("vehicle 2: did not reach its target")
+    assert "40.0 m left" in event.text and "in 50 s" in event.text  # 10 s + 40 m at 1 m/s
+    assert SetMode(2, "RTL") in fleet.actions and 2 in core.lost and 2 in core.sent_home
+    [loss] = [o for o in hop.seen if isinstance(o, Losses)]
+    assert loss.drones.tolist() == [2] and loss.t_s == pytest.approx(50.0, abs=0.1)
+    # the formation's arrival no longer waits for it
+    assert [o.drones.tolist() for o in hop.seen if isinstance(o, Arrivals)] == [[1]]
+    assert core.done is not None
+
+
+def test_a_leg_flown_in_time_does_not_time_out_and_zero_speed_turns_it_off():
+    for settings in ({"leg_speed_m_s": 1.0, "leg_margin_s": 10.0}, {"leg_speed_m_s": 0.0}):
+        hop = TwoHop()
+        core = core_for(hop, **settings)
+        fleet = FencedFleet(core, lambda x, y: 0.0, fence_m=100.0 if settings["leg_speed_m_s"] else 30.0)
+        fleet.run(limit_s=120.0)
+        assert not core.lost
+        assert not any(isinstance(a, Event) and a.kind == "leg timeout" for a in fleet.actions)
