@@ -449,7 +449,8 @@ def from_log(rec, stats, *, path: Path, run: dict | None = None, fit: bool = Tru
     from gcs.journal import JOURNAL_NAME, moves_from_journal
 
     # a flight of ours: what its strategy decided (journal); any other log: the heuristic
-    story = moves_from_journal(Path(path).parent / JOURNAL_NAME, rec.start_unix_s, rec.end_s, frame) \
+    story = moves_from_journal(Path(path).parent / JOURNAL_NAME, rec.start_unix_s, rec.end_s, frame,
+                               rec.time_scale) \
         if frame is not None else None
     moves, heals = story if story is not None else (heir_moves(rec) if rec.targets else ([], []))
     data.vehicles = list(rec.vehicles)

@@ -17,11 +17,15 @@ Format (JSON lines, one object per line, UTF-8; the first line is the header):
   "seed": int, "roster": [sysid, ...], "origin": [lat, lon, alt], "config": {...},
   "links": [url, ...], "speedup": float, ...}``: everything needed to rebuild the
   strategy and reconnect to the vehicles. Extra keys are kept and ignored.
-* ``{"k": "start", "n": 0, "t_s": t, "cmds": [...], "unix_s": u}``: ``strategy.start(t)``;
-  ``unix_s`` is the flight clock's Unix time at mission time 0 (the tlog's timestamps are on
-  the same clock, so a replay can put the journal's times on the log's), ``clock_s`` its
-  reading then (with an emulator's shared clock, a restarted ground station reads the same
-  clock and knows the mission time exactly).
+* ``{"k": "start", "n": 0, "t_s": t, "cmds": [...], "unix_s": u, "wall_unix_s": w}``:
+  ``strategy.start(t)``; ``unix_s`` is the flight clock's Unix time at mission time 0 (the
+  journal's times are that clock's: simulated seconds in a flight at speed-up),
+  ``clock_s`` its reading then (with an emulator's shared clock, a restarted ground station
+  reads the same clock and knows the mission time exactly), ``wall_unix_s`` the wall clock
+  then: the tlog's stamps are the wall clock's, so a replay puts the journal's times on the
+  log's with it and ``speedup`` (:func:`tlog_time_scale`). A journal without
+  it (older flights, whose tlogs were stamped on the flight clock) uses ``unix_s``.
+  ``speedup``: the flight clock's seconds per wall second (:func:`tlog_time_scale`).
 * ``{"k": "obs", "n": i, "obs": {...}, "cmds": [...]}``: ``strategy.handle(obs)`` and
   the commands it returned (see :func:`encode_observation`, :func:`encode_command`).
 * ``{"k": "note", "t_s": t, "what": ..., ...}``: what the driver did that the strategy did
@@ -322,6 +326,8 @@ class JournalEntry:
     commands: list[dict]  # as recorded (encoded), for comparison
     unix_s: float | None = None  # the start's: the flight clock's Unix time at mission time 0
     clock_s: float | None = None  # the start's: the flight clock's reading at mission time 0
+    wall_unix_s: float | None = None  # the start's: the wall clock (the tlog's) at mission time 0
+    speedup: float | None = None  # the start's: the flight clock's seconds per wall second
 
 
 @dataclass
@@ -395,7 +401,9 @@ def read_journal(path: str | Path) -> JournalData:
                 data.entries.append(JournalEntry(int(rec["n"]), "start", float(rec["t_s"]),
                                                  None, list(rec["cmds"]),
                                                  float(rec["unix_s"]) if "unix_s" in rec else None,
-                                                 float(rec["clock_s"]) if "clock_s" in rec else None))
+                                                 float(rec["clock_s"]) if "clock_s" in rec else None,
+                                                 float(rec["wall_unix_s"]) if "wall_unix_s" in rec else None,
+                                                 float(rec["speedup"]) if "speedup" in rec else None))
             elif kind == "obs":
                 obs = decode_observation(rec["obs"])
                 data.entries.append(JournalEntry(int(rec["n"]), "obs", float(obs.t_s), obs,
@@ -648,11 +656,30 @@ def decisions(strategy: Any, data: JournalData) -> dict:
     return {"losses": losses, "moves": moves, "heals": heals}
 
 
+def tlog_time_scale(tlog: str | Path) -> float:
+    """Flight clock seconds per tlog stamp second for the replay of ``tlog``: the speed-up
+    of the flight whose journal lies beside it, when that journal says its tlog is stamped
+    with the wall clock (``wall_unix_s``); 1.0 for any other log (stamps as they are, as
+    every tool reads them)."""
+    path = Path(tlog).parent / JOURNAL_NAME
+    if not path.is_file():
+        return 1.0
+    try:
+        data = read_journal(path)
+    except (JournalError, OSError, KeyError, TypeError, ValueError):
+        return 1.0
+    start = data.entries[0] if data.entries else None
+    if start is None or start.wall_unix_s is None or not start.speedup or start.speedup <= 0:
+        return 1.0
+    return float(start.speedup)
+
+
 def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end_s: float,
-                       frame: Any) -> tuple[list[dict], list[dict]] | None:
+                       frame: Any, time_scale: float = 1.0) -> tuple[list[dict], list[dict]] | None:
     """The heir, rebalance and insert moves and the heals of a flight of ours, from its
     journal, in the shape of :func:`gcs.replay.heir_moves` (times on the log's clock, from
-    ``log_start_unix_s``; only the moves inside the log, up to ``log_end_s``).
+    ``log_start_unix_s``, at ``time_scale`` vehicle seconds per stamp second as the replay
+    reads it; only the moves inside the log, up to ``log_end_s``).
 
     Returns None when there is no journal, it has no start time, or it does not replay (then
     the caller falls back on the guided-target heuristic, which works for any log).
@@ -675,7 +702,11 @@ def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end
         story = decisions(strategy, data)
     except (JournalError, ConfigError, KeyError, TypeError, ValueError):
         return None
-    off = start.unix_s - log_start_unix_s  # mission time + off = time in the log
+    if start.wall_unix_s is not None:  # a wall-stamped tlog, replayed at its clock rate
+        off = (start.wall_unix_s - log_start_unix_s) * time_scale
+    else:  # an older flight: the tlog was stamped on the flight clock
+        off = start.unix_s - log_start_unix_s
+    # mission time + off = time in the log
 
     def where(xyz) -> dict | None:
         if xyz is None:

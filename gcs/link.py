@@ -8,8 +8,8 @@
 ``serial:DEVICE:BAUD`` a telemetry radio or USB autopilot (pyserial, in a reader thread)
 
 A :class:`Link` is one transport plus its MAVLink 2 codec (sysid 255, component 190,
-optional signing) and the recorder: every frame in and out goes to the ``.tlog`` with the
-ground station's clock. Incoming frames that fail signing are rejected and counted
+optional signing) and the recorder: every frame in and out goes to the ``.tlog``, stamped
+with the wall clock (UNIX time, also in a flight at speed-up, as every other tool stamps it). Incoming frames that fail signing are rejected and counted
 (``stats``), so a forged heartbeat cannot keep a lost vehicle alive; they are not recorded.
 All callbacks run on the asyncio loop.
 """
@@ -64,7 +64,7 @@ class Link:
 
     Args:
         url: where (see the module docstring).
-        clock: the ground station's clock (tlog stamps).
+        clock: the ground station's clock (the tlog is stamped with the wall clock).
         on_message: called with (link, message) for every accepted incoming message.
         tlog: recorder shared by all links, or None.
         key: MAVLink 2 signing key, or None.
@@ -188,8 +188,8 @@ class Link:
             # Every sender is a peer, even one with our own sysid: a GCS we forward to over
             # udpin (QGroundControl is 255 too) is only reachable at the address it sent from.
             self.peers[m.get_srcSystem()] = peer
-            if self.tlog is not None:
-                self.tlog.write(bytes(m.get_msgbuf()), self.clock.unix_s(), wall_s=time.monotonic())
+            if self.tlog is not None:  # stamped with the wall clock, as MAVProxy and QGC stamp theirs
+                self.tlog.write(bytes(m.get_msgbuf()), time.time(), wall_s=time.monotonic())
             try:
                 self.on_message(self, m)
             except Exception:  # a handler bug must not kill the link
@@ -236,7 +236,7 @@ class Link:
         if self._closed:
             return
         if self.tlog is not None:
-            self.tlog.write(frame, self.clock.unix_s(), wall_s=time.monotonic())
+            self.tlog.write(frame, time.time(), wall_s=time.monotonic())
         self.stats.frames_out += 1
         if self.kind in ("udpin", "udpout"):
             if self._udp is None:

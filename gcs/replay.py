@@ -738,6 +738,9 @@ class Reconstruction:
         returns: (t_s, sysid) of every LOST vehicle whose heartbeat came back.
         gcs_sysids: the ground stations heard (HEARTBEAT of type GCS).
         duplicates: heartbeats refused as duplicate system ids.
+        time_scale: flight clock seconds per stamp second
+            (:func:`gcs.journal.tlog_time_scale`): the times above are the stamps' times this
+            many times over, so a flight of ours at speed-up is replayed on its simulated clock.
     """
 
     start_unix_s: float | None = None
@@ -753,6 +756,7 @@ class Reconstruction:
     gcs_sysids: set[int] = field(default_factory=set)
     duplicates: int = 0
     window_s: tuple[float, float | None] = (0.0, None)
+    time_scale: float = 1.0
     _pending_targets: list[tuple] = field(default_factory=list, repr=False, compare=False)
 
     @property
@@ -822,13 +826,15 @@ class Replay:
     """
 
     def __init__(self, *, stale_s: float = STALE_AFTER_S, lost_s: float = LOST_AFTER_S,
-                 from_s: float = 0.0, to_s: float | None = None, track_every_s: float = 1.0):
+                 from_s: float = 0.0, to_s: float | None = None, track_every_s: float = 1.0,
+                 time_scale: float = 1.0):
         self.clock = ReplayClock()
+        self.scale = float(time_scale)  # flight clock seconds per stamp second
         # heartbeat gaps: the bulk telemetry below never passes through on_message one by one
         self.fleet = Fleet(self.clock, stale_s=stale_s, lost_s=lost_s, passive=True, heard_on="heartbeat")
         self.link = _ReplayLink("replay")
         self.fleet.add_link(self.link)
-        self.rec = Reconstruction(window_s=(from_s, to_s))
+        self.rec = Reconstruction(window_s=(from_s, to_s), time_scale=self.scale)
         self.from_s = from_s
         self.to_s = to_s
         self.track_every_s = track_every_s
@@ -855,7 +861,7 @@ class Replay:
         """Count a valid frame from ``sysid`` (decoded or not) at its stamp."""
         t_unix = stamp_us * 1e-6
         self._start(t_unix)
-        t = t_unix - self._t_unix0
+        t = (t_unix - self._t_unix0) * self.scale
         if self.from_s <= t and (self.to_s is None or t <= self.to_s):
             self.rec.frames += 1
             self._last_t = max(self._last_t, t)
@@ -867,7 +873,7 @@ class Replay:
     def feed(self, t_unix: float, msg) -> None:
         """Replay one message recorded at ``t_unix``."""
         self._start(t_unix)
-        t = t_unix - self._t_unix0
+        t = (t_unix - self._t_unix0) * self.scale
         if t < self.from_s or (self.to_s is not None and t > self.to_s):
             return
         self.clock.t_s = max(self.clock.t_s, t)
@@ -901,7 +907,7 @@ class Replay:
         data = np.frombuffer(batch.buf, dtype=np.uint8)
         t_unix = stamps * 1e-6
         self._start(float(t_unix[0]))
-        t = t_unix - self._t_unix0
+        t = (t_unix - self._t_unix0) * self.scale
         win = t >= self.from_s
         if self.to_s is not None:
             win &= t <= self.to_s
@@ -1149,8 +1155,8 @@ def _piece(batch: FrameBatch, lo: int, hi: int) -> FrameBatch:
 
 def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
                     full_decode: bool = False, stale_s: float = STALE_AFTER_S,
-                    lost_s: float = LOST_AFTER_S,
-                    chunk_bytes: int | None = None) -> tuple[list[Segment], ScanStats]:
+                    lost_s: float = LOST_AFTER_S, chunk_bytes: int | None = None,
+                    time_scale: float | None = None) -> tuple[list[Segment], ScanStats]:
     """Replay a whole tlog, each of its segments on its own; returns them and the scan.
 
     A tlog made of several recordings (``cat a.tlog b.tlog``, time going back, a long
@@ -1166,11 +1172,18 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
         stale_s, lost_s: link thresholds.
         chunk_bytes: read size (default :data:`gcs.tlog.CHUNK_BYTES`, 4 MB; the fast path's
             working set is a few times this).
+        time_scale: flight clock seconds per stamp second; default
+            :func:`gcs.journal.tlog_time_scale` (tlogs are stamped with the wall clock: a
+            flight of ours at speed-up S, whose journal lies beside its tlog, is replayed on
+            its simulated clock, S times its stamps; any other log on its stamps).
 
     Raises:
         OSError: the file cannot be read.
     """
     from gcs.segments import CLOCKED, Segmenter
+    from gcs.journal import tlog_time_scale
+
+    scale = tlog_time_scale(path) if time_scale is None else float(time_scale)
 
     cutter = Segmenter()
     stats = ScanStats()
@@ -1190,7 +1203,7 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
     def start(first: int, reason: str | None) -> Replay:
         if opened:
             close()
-        r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s)
+        r = Replay(stale_s=stale_s, lost_s=lost_s, from_s=from_s, to_s=to_s, time_scale=scale)
         opened.append((r, first, reason))
         return r
 

@@ -397,7 +397,10 @@ async def _fly(cfg, fleet: Fleet, clock, sim, truth, display: Display, event, al
                 "origin": list(record.origin), "config": cfg.to_dict(), **(header or {})})
         except JournalError as exc:
             raise FlightError(str(exc)) from None
-        recorder = JournalRecorder(journal, start_t_s=0.0, unix_s=clock.unix_s, clock_s=clock.now)
+        # the journal keeps the flight clock (simulated at speed-up); the tlog is stamped
+        # with the wall clock, as every other tool stamps its own: wall_unix_s joins the two
+        recorder = JournalRecorder(journal, start_t_s=0.0, unix_s=clock.unix_s, clock_s=clock.now,
+                                   wall_unix_s=time.time, speedup=clock.speedup)
     runner = MissionRunner(fleet, strategy, passed, frame, settings, record, on_event=event,
                            recorder=recorder)
     record.extra["config"] = cfg.to_dict()

@@ -1,10 +1,15 @@
 """Telemetry logs in the standard ``.tlog`` format: writing and reading.
 
 A tlog is a sequence of records, each an 8-byte big-endian count of microseconds since the
-Unix epoch followed by one raw MAVLink frame (the format and its splitter are
+Unix epoch (the wall clock when the frame was received or sent, as MAVProxy, QGroundControl
+and pymavlink stamp theirs, also in a flight at speed-up) followed by one raw MAVLink frame (the format and its splitter are
 :mod:`locus_mavlink.tlog`; this module holds the file I/O). pymavlink (``mavutil.mavlink_connection``),
 MAVProxy and QGroundControl read it. :class:`TlogWriter` appends frames and flushes at
 least once a second, so a ground station that is killed loses at most the last second.
+
+A replay of a flight of ours at speed-up puts its times back on the flight's clock (a
+heartbeat gap is five *simulated* seconds) with the speed-up its journal records
+(:func:`gcs.journal.tlog_time_scale`).
 
 :func:`scan_batches` reads one: it streams the file in chunks and splits each into valid
 frames with their stamps (:class:`FrameBatch`), skipping and reporting damage
@@ -56,7 +61,7 @@ class TlogWriter:
         self.frames = 0
 
     def write(self, frame: bytes, unix_s: float, *, wall_s: float) -> None:
-        """Record one frame with its time stamp (``unix_s``, on the ground station's clock)."""
+        """Record one frame with its time stamp (``unix_s``: the wall clock, ``time.time()``)."""
         self._fh.write(STAMP.pack(int(unix_s * 1e6)))
         self._fh.write(frame)
         self.frames += 1
@@ -132,3 +137,4 @@ def scan_tlog(path: str | Path, stats: ScanStats | None = None, *,
         buf = b.buf
         for stamp, msgid, s, e in zip(b.stamps, b.msgids, b.starts, b.ends, strict=True):
             yield stamp, msgid, buf[s:e]
+

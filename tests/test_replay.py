@@ -151,11 +151,12 @@ def _check_against_pymavlink(path: Path) -> dict:
     want = independent_count(path)
     assert stats.frames > 0 and not stats.damaged
     assert sorted(rec.vehicles) == sorted(want)
+    k = rec.time_scale  # the replay's times are on the vehicles' clock (a wall-stamped log at speed-up)
     for sysid, w in want.items():
         v = rec.vehicles[sysid]
         assert v.mav_type == w["type"]
-        assert v.first_s == pytest.approx(w["first"], abs=1e-6)
-        assert v.duration_s == pytest.approx(w["last"] - w["first"], abs=1e-6)
+        assert v.first_s == pytest.approx(w["first"] * k, abs=1e-6)
+        assert v.duration_s == pytest.approx((w["last"] - w["first"]) * k, abs=1e-6)
         assert len(v.samples) == w["co2"]
     return want
 
