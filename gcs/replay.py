@@ -1426,7 +1426,9 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
          monotonic: Callable[[], float] = time.monotonic) -> int:
     """Send the log's valid frames to ``host:port`` (UDP) at the recorded pace / ``speed``.
 
-    A log holding several recordings (:mod:`gcs.segments`) is played one segment after the
+    The pace and the window are the replay's (a flight of ours at speed-up on its flight
+    clock, :func:`gcs.journal.tlog_time_scale`): ``speed`` 1 plays it as it would have
+    flown in real time. A log holding several recordings (:mod:`gcs.segments`) is played one segment after the
     other, each at its own pace (not in a burst where time goes back); the window
     ``from_s``, ``to_s`` applies to each, and ``stats.segment_starts`` lists the cuts.
 
@@ -1436,8 +1438,10 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
     Raises:
         OSError: the file cannot be read or the socket not opened.
     """
+    from gcs.journal import tlog_time_scale
     from gcs.segments import Segmenter, frame_fields
 
+    scale = tlog_time_scale(path)
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     sent = 0
@@ -1451,7 +1455,7 @@ def play(path: str | Path, host: str, port: int, *, speed: float = 1.0, from_s: 
             if cutter.frame(stamp_us, sysid, compid, msgid, boot_ms) is not None or first_us is None:
                 first_us = stamp_us  # a new segment: its own clock, paced from now
                 t_first_sent = None
-            t = (stamp_us - first_us) * 1e-6
+            t = (stamp_us - first_us) * 1e-6 * scale
             if t < from_s or (to_s is not None and t > to_s):
                 continue
             if t_first_sent is None:

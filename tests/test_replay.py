@@ -37,6 +37,7 @@ from support.processes import fly_short_survey, stop_process
 
 from gcs.cli import main
 from gcs.fleet import VehicleState
+from gcs.journal import tlog_time_scale
 from gcs.replay import (
     NEEDED_TYPES,
     SAMPLE_COLUMNS,
@@ -243,6 +244,12 @@ def test_fast_path_equals_full_pymavlink_decode(own_flight, mavproxy_flight):
     _same_reconstruction(own_flight, from_s=20.0, to_s=55.0)
 
 
+def _journal_beside(own_flight: Path, folder: Path) -> None:
+    """The flight's journal beside the logs made from its tlog: they replay on its clock
+    (the tlog is stamped with the wall clock, the flight ran at speed-up)."""
+    shutil.copy(own_flight.parent / "journal.jsonl", folder / "journal.jsonl")
+
+
 def _same_flight(seg_rec, one) -> None:
     """A segment reconstructs the flight ``one`` again: nothing doubled, nothing lost."""
     assert sorted(seg_rec.vehicles) == sorted(one.vehicles)
@@ -287,6 +294,7 @@ def _records(path: Path) -> list[bytes]:
 @pytest.mark.integration
 def test_a_log_concatenated_with_itself_is_two_segments_never_merged(own_flight, tmp_path, capsys):
     """`cat a.tlog a.tlog`: time goes back at the join. Two segments, each the flight."""
+    _journal_beside(own_flight, tmp_path)
     twice = tmp_path / "twice.tlog"
     twice.write_bytes(own_flight.read_bytes() * 2)
     segments = _same_reconstruction(twice)
@@ -329,6 +337,7 @@ def test_a_log_concatenated_with_itself_is_two_segments_never_merged(own_flight,
 @pytest.mark.integration
 def test_copies_after_a_long_silence_are_separate_segments(own_flight, tmp_path):
     """Time runs on but the recorder was silent for longer than the gap: a new session."""
+    _journal_beside(own_flight, tmp_path)
     records = [(s, f) for s, _, f in scan_tlog(own_flight)]
     span = records[-1][0] - records[0][0] + round((GAP_S + 60) * 1e6)
     later = tmp_path / "later.tlog"
@@ -346,19 +355,24 @@ def test_copies_after_a_long_silence_are_separate_segments(own_flight, tmp_path)
 @pytest.mark.integration
 def test_a_time_reversed_log_is_never_merged(own_flight, tmp_path, capsys):
     """Records in reverse order, and the flight's two halves swapped."""
+    _journal_beside(own_flight, tmp_path)
     records = _records(own_flight)
     one, _ = replay_file(own_flight)
     total = sum(len(v.samples) for v in one.vehicles.values())
     reversed_log = tmp_path / "reversed.tlog"
     reversed_log.write_bytes(b"".join(reversed(records)))
     segments = _same_reconstruction(reversed_log)
-    assert len(segments) > 0.5 * one.end_s / BACK_TOLERANCE_S  # time runs back all along
+    # time runs back all along (the cuts are on the stamps, wall seconds)
+    assert len(segments) > 0.5 * one.end_s / one.time_scale / BACK_TOLERANCE_S
     assert sum(s.frames for s in segments) == len(records)
-    assert all(s.rec.end_s <= BACK_TOLERANCE_S for s in segments)
+    assert all(s.rec.end_s <= BACK_TOLERANCE_S * s.rec.time_scale for s in segments)
     assert sum(len(v.samples) for s in segments for v in s.rec.vehicles.values()) <= total
     code, doc, err = _replay_cli(reversed_log, capsys)
     assert code == 0 and len(doc["segments"]) == len(segments)
-    assert "are the records in reverse order?" in err
+    backs = sum("time stamp goes back" in s.reason for s in segments[1:])
+    # the question is asked when time goes back more than 10 times (a wall-stamped log of a
+    # flight at speed-up 20 is short: it may go back fewer times than that)
+    assert ("are the records in reverse order?" in err) == (backs > 10 and backs > (len(segments) - 1) // 2)
     # the second half first: time goes back once, by about the flight's length
     half = len(records) // 2
     swapped = tmp_path / "swapped.tlog"
@@ -399,10 +413,10 @@ def test_reconstruction_does_not_depend_on_how_the_log_is_cut(own_flight):
     """Small chunks (samples in many blocks), and pymavlink messages fed one by one through
     the same Replay, leave the same reconstruction and the same fleet state."""
     whole, _ = replay_file(own_flight)
-    cut = Replay()
+    cut = Replay(time_scale=whole.time_scale)
     for b in scan_batches(own_flight, chunk_bytes=3000):
         cut.feed_batch(b)
-    one = Replay()
+    one = Replay(time_scale=whole.time_scale)
     for t, m in fast_messages(own_flight, on_frame=one.feed_frame_time):
         one.feed(t, m)
     for r in (cut, one):
@@ -529,6 +543,7 @@ def test_memory_grows_only_with_the_compact_rows_kept(own_flight, tmp_path):
     """Four times the log (read in the same small chunks) costs less than 80 bytes per extra
     row kept (28 per sample, 1 Hz track point or guided target, and the commands sent): no
     Python object per frame or per sample (a tuple per sample, as before, was ~250 bytes)."""
+    _journal_beside(own_flight, tmp_path)
     peaks, rows = [], []
     for copies in (1, 4):
         path = _concatenated(own_flight, tmp_path / f"x{copies}.tlog", copies)
@@ -795,7 +810,7 @@ def test_play_resends_frames_in_order_at_the_scaled_pace(own_flight):
     want = []
     for stamp, _, frame in scan_tlog(own_flight):
         first = stamp if first is None else first
-        if 10 <= (stamp - first) * 1e-6 <= 30:
+        if 10 <= (stamp - first) * 1e-6 * tlog_time_scale(own_flight) <= 30:  # on the flight clock
             want.append(frame)
     assert got == want  # every frame, in order
     assert 1.5 < wall < 4.0  # 20 s of log at 10x
