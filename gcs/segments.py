@@ -21,8 +21,9 @@ CO2 readings pair with positions of the other flight. So the replay cuts the log
   where nothing else tells (a vehicle that rebooted in between is cut by its clock, a
   file joined to an older one by time going back), and a forward jump alone doubles
   nothing: merged, it reads as a long loss of every link. And our sped-up recordings
-  stamp frames on the simulated clock: at speed-up 20 a ground station stalled for 3 s
-  by a busy machine leaves a 60 s hole, which must not cut a flight in two;
+  before December 2026 stamped frames on the simulated clock: at speed-up 20 a ground
+  station stalled for 3 s by a busy machine left a 60 s hole, which must not cut a flight
+  in two (tlogs are now stamped with the wall clock; the cuts are on the stamps);
 * a telemetry frame carrying the vehicle's clock (:data:`CLOCKED`: GLOBAL_POSITION_INT,
   NAMED_VALUE_FLOAT, ATTITUDE, LOCAL_POSITION_NED) whose ``time_boot_ms`` is more than
   :data:`BOOT_BACK_TOLERANCE_MS` (10 s) below the latest of that component (sysid and
