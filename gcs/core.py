@@ -82,9 +82,9 @@ from missions.protocol import (
     ids,
 )
 
-__all__ = ["Action", "BatterySettings", "CoreSettings", "charge_needed_pct", "Event", "FleetSnapshot", "FlightCore", "NullRecorder",
+__all__ = ["Action", "BatterySettings", "CoreSettings", "Event", "FleetSnapshot", "FlightCore", "NullRecorder",
            "Recorder", "SendTargets", "SetMode", "StartTakeOff", "TakeBack", "VehicleSnapshot",
-           "rebuild"]
+           "charge_needed_pct", "rebuild"]
 
 
 # ------------------------------------------------------------------ what the core reads

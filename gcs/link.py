@@ -9,9 +9,10 @@
 
 A :class:`Link` is one transport plus its MAVLink 2 codec (sysid 255, component 190,
 optional signing) and the recorder: every frame in and out goes to the ``.tlog``, stamped
-with the wall clock (UNIX time, also in a flight at speed-up, as every other tool stamps it). Incoming frames that fail signing are rejected and counted
-(``stats``), so a forged heartbeat cannot keep a lost vehicle alive; they are not recorded.
-All callbacks run on the asyncio loop.
+with the wall clock (UNIX time, also in a flight at speed-up, as every other tool stamps
+it). Incoming frames that fail signing are rejected and counted (``stats``), so a forged
+heartbeat cannot keep a lost vehicle alive; they are not recorded. All callbacks run on the
+asyncio loop.
 """
 
 from __future__ import annotations

@@ -1180,8 +1180,8 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
     Raises:
         OSError: the file cannot be read.
     """
-    from gcs.segments import CLOCKED, Segmenter
     from gcs.journal import tlog_time_scale
+    from gcs.segments import CLOCKED, Segmenter
 
     scale = tlog_time_scale(path) if time_scale is None else float(time_scale)
 
@@ -1239,7 +1239,7 @@ def replay_segments(path: str | Path, *, from_s: float = 0.0, to_s: float | None
 def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = None,
                 full_decode: bool = False, stale_s: float = STALE_AFTER_S,
                 lost_s: float = LOST_AFTER_S, chunk_bytes: int | None = None,
-                segment: int = 1) -> tuple[Reconstruction, ScanStats]:
+                segment: int = 1, time_scale: float | None = None) -> tuple[Reconstruction, ScanStats]:
     """Replay one segment of a tlog (the first by default): its reconstruction and the scan.
 
     Most logs are one segment, the whole log. For one made of several recordings
@@ -1255,7 +1255,8 @@ def replay_file(path: str | Path, *, from_s: float = 0.0, to_s: float | None = N
         IndexError: the log has fewer segments.
     """
     segments, stats = replay_segments(path, from_s=from_s, to_s=to_s, full_decode=full_decode,
-                                      stale_s=stale_s, lost_s=lost_s, chunk_bytes=chunk_bytes)
+                                      stale_s=stale_s, lost_s=lost_s, chunk_bytes=chunk_bytes,
+                                      time_scale=time_scale)
     if not 1 <= segment <= len(segments):
         raise IndexError(f"{path}: segment {segment} of {len(segments)}")
     return segments[segment - 1].rec, stats

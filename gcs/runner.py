@@ -47,6 +47,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
@@ -483,7 +484,7 @@ class MissionRunner:
             if sid in self.sysids:
                 self.on_event(text, kind="other gcs", sysids=[sid])
         if resume is None:
-            rec.started_unix_s = self.clock.unix_s()
+            rec.started_unix_s = time.time()  # wall clock, as the tlog's stamps
             self.t0 = self.clock.now()
             self.core.see(self._snapshot(0.0))
             self._run(self.core.start(0.0))
@@ -536,7 +537,7 @@ class MissionRunner:
         the strategy believes it (see :meth:`FlightCore.resume`)."""
         self.t0 = r.t0_clock
         t = self.t()
-        self.record.started_unix_s = self.clock.unix_s() - t
+        self.record.started_unix_s = time.time() - t / self.clock.speedup  # wall clock, as the tlog's
         self._takeoff_alt_m = r.takeoff_alt_m
         self.core.see(self._snapshot(t))
         self._run(self.core.resume(t, lost=r.lost, outstanding=r.outstanding,

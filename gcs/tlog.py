@@ -2,10 +2,11 @@
 
 A tlog is a sequence of records, each an 8-byte big-endian count of microseconds since the
 Unix epoch (the wall clock when the frame was received or sent, as MAVProxy, QGroundControl
-and pymavlink stamp theirs, also in a flight at speed-up) followed by one raw MAVLink frame (the format and its splitter are
-:mod:`locus_mavlink.tlog`; this module holds the file I/O). pymavlink (``mavutil.mavlink_connection``),
-MAVProxy and QGroundControl read it. :class:`TlogWriter` appends frames and flushes at
-least once a second, so a ground station that is killed loses at most the last second.
+and pymavlink stamp theirs, also in a flight at speed-up) followed by one raw MAVLink frame
+(the format and its splitter are :mod:`locus_mavlink.tlog`; this module holds the file
+I/O). pymavlink (``mavutil.mavlink_connection``), MAVProxy and QGroundControl read it.
+:class:`TlogWriter` appends frames and flushes at least once a second, so a ground station
+that is killed loses at most the last second.
 
 A replay of a flight of ours at speed-up puts its times back on the flight's clock (a
 heartbeat gap is five *simulated* seconds) with the speed-up its journal records

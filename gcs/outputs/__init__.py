@@ -150,7 +150,8 @@ def run_flight_data(record, tlog: Path | None = None, *, fit: bool = True,
             data = from_log(rec, stats, path=Path(tlog), run=run, fit=fit, bootstrap=bootstrap,
                             survey=survey)
             if rec.start_unix_s and record.started_unix_s:
-                run["mission_start_in_log_s"] = record.started_unix_s - rec.start_unix_s
+                # both wall clock; the log's times are on the flight clock (x its speed-up)
+                run["mission_start_in_log_s"] = (record.started_unix_s - rec.start_unix_s) * rec.time_scale
             run["log"] = data.summary
             data.summary = run
             data.title = f"{record.algorithm} survey ({Path(tlog).name})"
