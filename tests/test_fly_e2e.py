@@ -120,7 +120,7 @@ def test_survey_heals_an_inner_loss_and_a_vehicle_with_its_heir_and_still_finds_
                     and runner.record.first_contact_s is None)
         inner = [i for i in f.drones if f.level_of(i) == 1]
         victim = vehicle_of(s, inner[0])
-        events["search"] = (runner.clock.unix_s(), victim)
+        events["search"] = (time.time(), victim)  # wall clock, as the tlog stamps
         control.send(f"kill {victim}")
         await until(runner, lambda: runner.record.first_contact_s is not None and s.phase is Phase.MOVING
                     and len(runner.record.heals) >= 1 and runner.record.heals[0].end_s is not None)
@@ -130,7 +130,7 @@ def test_survey_heals_an_inner_loss_and_a_vehicle_with_its_heir_and_still_finds_
                  and f.heir(i) != i]
         i, h = pairs[0]
         v, hv = vehicle_of(s, i), vehicle_of(s, h)
-        events["gradient"] = (runner.clock.unix_s(), v, hv)
+        events["gradient"] = (time.time(), v, hv)  # wall clock, as the tlog stamps
         control.send(f"kill {v},{hv}")
 
     record, out = fly(tmp_path, scenario)
@@ -285,6 +285,33 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
     assert last > 0
 
 
+def test_a_vehicle_whose_battery_will_not_bring_it_home_is_sent_home_and_healed_around(tmp_path):
+    """The emulator's battery drops to 5 % mid-survey: the ground station's battery watch
+    sends the vehicle home (RTL) before the autopilot's own failsafe, names its charge and
+    the charge needed, and the swarm heals around it."""
+    seen = {}
+
+    async def scenario(runner, control):
+        s = runner.strategy
+        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING)
+        victim = runner.sysids[1]
+        seen["victim"] = victim
+        control.send(f"drain {victim} 5")
+        await until(runner, lambda: victim in [sid for _, sid in runner.record.losses], 60)
+        t0 = runner.t()
+        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING and runner.t() > t0 + 5)
+        seen["tree"] = sorted(int(x) for x in s.tree_drones)
+        runner.abort("test done")
+
+    record, out = fly(tmp_path, scenario, vehicles=5)
+    victim = seen["victim"]
+    assert [sid for _, sid in record.losses] == [victim]
+    assert victim not in seen["tree"] and len(seen["tree"]) == 4
+    events = record.extra["events"]
+    assert f"vehicle {victim}: battery 5 % will not bring it home (needs " in events
+    assert f"vehicle {victim} switched to RTL on its own" not in events
+
+
 def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goes_on(tmp_path):
     seen = {}
 
@@ -301,7 +328,8 @@ def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goe
         seen["tree"] = sorted(int(x) for x in s.tree_drones)
         runner.abort("test done")
 
-    record, out = fly(tmp_path, scenario, vehicles=5)
+    # the ground station's battery watch off: the vehicle's own failsafe is what is tested
+    record, out = fly(tmp_path, scenario, vehicles=5, overrides={"battery.enabled": False})
     victim = seen["victim"]
     assert [sid for _, sid in record.losses] == [victim]
     assert victim not in seen["tree"] and len(seen["tree"]) == 4
