@@ -378,12 +378,12 @@ def test_signing_on_tcpin_counts_rejections_of_every_client():
 @pytest.mark.integration
 def test_tlog_records_every_frame_in_and_out(tmp_path):
     path = tmp_path / "flight.tlog"
-    start = 1_700_000_000.0
+    start = 1_700_000_000.0  # the flight clock's Unix time: not what the tlog is stamped with
 
     async def main():
         port = free_udp_port()
         tlog = TlogWriter(path)
-        clock = ScaledClock(1.0, start_unix_s=start)
+        clock = ScaledClock(10.0, start_unix_s=start)
         link = Link(f"udpin:127.0.0.1:{port}", clock, Inbox(), tlog=tlog)
         await link.open()
         fake = await FakeVehicle(4, port).start(beat_wall_s=None)
@@ -402,7 +402,9 @@ def test_tlog_records_every_frame_in_and_out(tmp_path):
             tlog.close()
         return tlog.frames
 
+    before = time.time()
     assert run(main()) == 9
+    after = time.time()
     log = mavutil.mavlink_connection(str(path))
     msgs = []
     while (m := log.recv_msg()) is not None:
@@ -410,7 +412,8 @@ def test_tlog_records_every_frame_in_and_out(tmp_path):
     assert [(m.get_type(), m.get_srcSystem()) for m in msgs] == (
         [("HEARTBEAT", 4)] * 5 + [("HEARTBEAT", 255)] * 3 + [("PARAM_REQUEST_READ", 254)])
     stamps = [m._timestamp for m in msgs]
-    assert stamps == sorted(stamps) and start <= stamps[0] and stamps[-1] < start + 10
+    # the wall clock (UNIX time), as every tool stamps its tlogs, whatever the flight clock
+    assert stamps == sorted(stamps) and before <= stamps[0] and stamps[-1] <= after
 
 
 @pytest.mark.unit
