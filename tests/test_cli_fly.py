@@ -68,7 +68,7 @@ def test_print_config_is_valid_toml_with_every_section():
     res = run_locus("fly", "--print-config")
     assert res.returncode == 0
     doc = tomllib.loads(res.stdout)
-    assert set(doc) == {"mission", "survey", "links", "preflight"}
+    assert set(doc) == {"mission", "survey", "links", "preflight", "battery", "legs"}
 
 
 def test_json_events_and_outputs_of_a_short_flight(tmp_path):
