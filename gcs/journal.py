@@ -657,10 +657,15 @@ def decisions(strategy: Any, data: JournalData) -> dict:
 
 
 def tlog_time_scale(tlog: str | Path) -> float:
-    """Flight clock seconds per tlog stamp second for the replay of ``tlog``: the speed-up
-    of the flight whose journal lies beside it, when that journal says its tlog is stamped
-    with the wall clock (``wall_unix_s``); 1.0 for any other log (stamps as they are, as
-    every tool reads them)."""
+    """Flight clock seconds per tlog stamp second for the replay of ``tlog``.
+
+    For a flight of ours at speed-up, whose journal lies beside the tlog and says it is
+    stamped with the wall clock (``wall_unix_s``): the rate its vehicles' clocks ran at
+    against the stamps (:func:`gcs.tlog.clock_rate`, the whole log), which is the speed-up
+    when the emulator kept it and less when a busy machine slowed it (the flight clock
+    follows the emulator); the journal's ``speedup`` when no vehicle clock was heard long
+    enough. 1.0 for a flight in real time and any other log (stamps as they are, as every
+    tool reads them)."""
     path = Path(tlog).parent / JOURNAL_NAME
     if not path.is_file():
         return 1.0
@@ -671,7 +676,15 @@ def tlog_time_scale(tlog: str | Path) -> float:
     start = data.entries[0] if data.entries else None
     if start is None or start.wall_unix_s is None or not start.speedup or start.speedup <= 0:
         return 1.0
-    return float(start.speedup)
+    if start.speedup == 1.0:
+        return 1.0
+    from gcs.tlog import clock_rate
+
+    try:
+        rate = clock_rate(tlog)
+    except OSError:
+        rate = None
+    return float(start.speedup) if rate is None else rate
 
 
 def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end_s: float,

@@ -9,8 +9,8 @@ I/O). pymavlink (``mavutil.mavlink_connection``), MAVProxy and QGroundControl re
 that is killed loses at most the last second.
 
 A replay of a flight of ours at speed-up puts its times back on the flight's clock (a
-heartbeat gap is five *simulated* seconds) with the speed-up its journal records
-(:func:`gcs.journal.tlog_time_scale`).
+heartbeat gap is five *simulated* seconds) at the rate its vehicles' clocks ran against
+the stamps (:func:`clock_rate`, :func:`gcs.journal.tlog_time_scale`).
 
 :func:`scan_batches` reads one: it streams the file in chunks and splits each into valid
 frames with their stamps (:class:`FrameBatch`), skipping and reporting damage
@@ -38,7 +38,7 @@ from locus_mavlink.tlog import (
 
 __all__ = [
     "CHUNK_BYTES", "MAGIC_V1", "MAGIC_V2", "STAMP_BYTES", "STAMP_SLACK_US", "FrameBatch",
-    "ScanStats", "TlogWriter", "scan_batches", "scan_tlog",
+    "ScanStats", "TlogWriter", "clock_rate", "scan_batches", "scan_tlog",
 ]
 
 
@@ -139,3 +139,46 @@ def scan_tlog(path: str | Path, stats: ScanStats | None = None, *,
         for stamp, msgid, s, e in zip(b.stamps, b.msgids, b.starts, b.ends, strict=True):
             yield stamp, msgid, buf[s:e]
 
+
+
+#: GLOBAL_POSITION_INT: every vehicle streams it, and ``time_boot_ms`` is its first field.
+_POSITION_MSGID = 33
+
+
+def clock_rate(path: str | Path, *, min_span_s: float = 2.0) -> float | None:
+    """Vehicle clock seconds per stamp second over a whole tlog, or None when no vehicle's
+    clock was heard for ``min_span_s`` of stamps.
+
+    For each vehicle, the rise of its GLOBAL_POSITION_INT ``time_boot_ms`` over the rise of
+    the stamps between its first and last position (taken again from where its clock or
+    the stamps went back: a reboot, or a log joined to itself); the median over the
+    vehicles. A wall-stamped flight at speed-up S gives S when the simulator kept its
+    requested rate, less when a busy machine slowed it: the vehicles' clock is the truth.
+
+    Raises:
+        OSError: the file cannot be opened or read.
+    """
+    first: dict[int, tuple[int, int]] = {}
+    last: dict[int, tuple[int, int]] = {}
+    for b in scan_batches(path):
+        buf = b.buf
+        for stamp, msgid, start in zip(b.stamps, b.msgids, b.starts, strict=True):
+            if msgid != _POSITION_MSGID or buf[start + 1] < 4:  # no clock in a cut payload
+                continue
+            v2 = buf[start] == MAGIC_V2
+            sysid = buf[start + 5] if v2 else buf[start + 3]
+            head = start + (10 if v2 else 6)
+            boot = int.from_bytes(buf[head:head + 4], "little")
+            prev = last.get(sysid)
+            if prev is None or boot < prev[1] or stamp < prev[0]:
+                first[sysid] = (stamp, boot)
+            last[sysid] = (stamp, boot)
+    rates = []
+    for sysid, (s0, b0) in first.items():
+        s1, b1 = last[sysid]
+        if s1 - s0 >= min_span_s * 1e6 and b1 > b0:
+            rates.append((b1 - b0) * 1e3 / (s1 - s0))
+    if not rates:
+        return None
+    rates.sort()
+    return rates[len(rates) // 2]

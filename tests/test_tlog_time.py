@@ -50,15 +50,19 @@ def test_the_tlog_spans_the_wall_time_of_a_flight_at_speed_up(flight):
     # the journal keeps the flight clock and joins the two
     start = read_journal(out / "journal.jsonl").entries[0]
     assert start.speedup == SPEEDUP and before <= start.wall_unix_s <= after
-    assert tlog_time_scale(out / "flight.tlog") == SPEEDUP
+    # the replay's rate: the vehicles' clocks against the stamps, the speed-up or less when
+    # a busy machine slowed the emulator (the flight clock follows it)
+    rate = tlog_time_scale(out / "flight.tlog")
+    assert 1.5 < rate <= SPEEDUP * 1.02
+    assert span * rate >= flown_s * 0.95  # on the flight clock the log holds the whole survey
 
 
 def test_the_replay_of_a_sped_up_flight_is_on_its_flight_clock(flight):
     out, _, _ = flight
     rec, _ = replay_file(out / "flight.tlog")
-    assert rec.time_scale == SPEEDUP
+    assert rec.time_scale == tlog_time_scale(out / "flight.tlog") > 1.5
     stamps = [s * 1e-6 for s, _, _ in scan_tlog(out / "flight.tlog")]
-    assert rec.end_s == pytest.approx((stamps[-1] - stamps[0]) * SPEEDUP, rel=1e-6)
+    assert rec.end_s == pytest.approx((stamps[-1] - stamps[0]) * rec.time_scale, rel=1e-6)
     # the failed root is LOST in the replay too (5 simulated s without a heartbeat: half a
     # wall second), about when the live flight declared it
     summary = json.loads((out / "summary.json").read_text())
@@ -69,6 +73,6 @@ def test_the_replay_of_a_sped_up_flight_is_on_its_flight_clock(flight):
         else summary["mission_start_in_log_s"]
     assert lost[0] == pytest.approx(live["t_s"] + offset, abs=2.0)
     # ... and the same tlog read on its stamps (as without the journal) would see it only
-    # 5 wall seconds (50 simulated) after its last heartbeat, if at all
+    # 5 wall seconds (up to 50 simulated) after its last heartbeat, if at all
     raw, _ = replay_file(out / "flight.tlog", time_scale=1.0)
-    assert all(t * SPEEDUP > lost[0] + 30.0 for t, s in raw.losses if s == 1)
+    assert all(t * rec.time_scale > lost[0] + 20.0 for t, s in raw.losses if s == 1)
