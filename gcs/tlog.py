@@ -143,6 +143,7 @@ def scan_tlog(path: str | Path, stats: ScanStats | None = None, *,
 
 #: GLOBAL_POSITION_INT: every vehicle streams it, and ``time_boot_ms`` is its first field.
 _POSITION_MSGID = 33
+RATE_CHUNK_BYTES = 1 << 16
 
 
 def clock_rate(path: str | Path, *, min_span_s: float = 2.0) -> float | None:
@@ -160,7 +161,7 @@ def clock_rate(path: str | Path, *, min_span_s: float = 2.0) -> float | None:
     """
     first: dict[int, tuple[int, int]] = {}
     last: dict[int, tuple[int, int]] = {}
-    for b in scan_batches(path):
+    for b in scan_batches(path, chunk_bytes=RATE_CHUNK_BYTES):  # small reads: flat memory
         buf = b.buf
         for stamp, msgid, start in zip(b.stamps, b.msgids, b.starts, strict=True):
             if msgid != _POSITION_MSGID or buf[start + 1] < 4:  # no clock in a cut payload
