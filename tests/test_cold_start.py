@@ -14,7 +14,6 @@ import subprocess
 import sys
 
 import pytest
-
 from support.loopback import free_udp_port
 from support.processes import LOCUS, stop_process
 
