@@ -337,6 +337,10 @@ def test_a_vehicle_powered_up_late_joins_the_table_before_the_go():
     events: list[str] = []
 
     async def scenario(gate):
+        # discovery ends (0.1 s of real time) before it is heard: wait for that, not for a
+        # virtual time that may pass before or after 0.1 real seconds on this machine
+        while gate.phase == "waiting for vehicles":
+            await asyncio.sleep(0.5)
         await asyncio.sleep(30.0)  # its battery went in half a minute after the others
         late.monitor = LinkMonitor(fleet.clock.now())  # its first heartbeat
         fleet.vehicles[2] = late
