@@ -290,7 +290,10 @@ async def run_flight(cfg, *, out_dir: Path, connect: list[str] | None = None, si
         t_start.__setitem__(0, clock.now() if resume_from is None else t0_mission)
         if control is not None and resume_from is None:  # --fail/--cut count from here too
             control.send(f"origin {clock.now()!r}")
-        event(f"mission start: {clock_origin(clock.unix_s() - (clock.now() - t_start[0]))}")
+        # the wall clock's UTC (at speed-up the flight clock's "Unix time" runs ahead of it);
+        # a resumed mission started in the journal's past: its time on the flight clock
+        started_utc = time.time() if resume_from is None else clock.unix_s() - (clock.now() - t_start[0])
+        event(f"mission start: {clock_origin(started_utc)}")
 
     try:
         try:

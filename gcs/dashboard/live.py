@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import re
+import time
 from collections import deque
 
 import numpy as np
@@ -178,7 +179,7 @@ class LiveSource:
         self._look_for_alarms(t, rows)
         if runner.killed:
             head["phase"] = "killed: swarm disarmed"
-        doc = {"t_s": round(t, 2), "unix_s": round(runner.clock.unix_s(), 3), "headline": head,
+        doc = {"t_s": round(t, 2), "unix_s": round(time.time(), 3), "headline": head,
                "paused": runner.paused, "vehicles": rows,
                "trails": {str(k): list(v) for k, v in self._trails.items()},
                "alarms": self.alarms.public(), "kill": _kill_doc(runner)}
