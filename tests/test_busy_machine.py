@@ -207,10 +207,10 @@ def test_fly_validates_what_it_passes_to_the_emulator(args, message, tmp_path):
 
 @pytest.mark.integration
 def test_a_bad_link_url_leaves_no_run_folder(tmp_path):
-    res = subprocess.run([LOCUS, "fly", "--connect", "bogus:1"], capture_output=True, text=True,
+    res = subprocess.run([LOCUS, "fly", "--connect", "bogus://1"], capture_output=True, text=True,
                          timeout=60, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
-    assert "bogus:1" in res.stderr and "Traceback" not in res.stderr
+    assert "bogus://1" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
 
 
