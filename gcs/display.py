@@ -9,7 +9,7 @@ far, losses and heals. Events (contact, losses, heals, the end) scroll above it.
 Alarms (a lost vehicle, a vehicle's own failsafe, a low battery, a GCS link in trouble:
 :class:`gcs.alarms.AlarmWatch`, looked for at each refresh) and the kill are one line each
 that starts with the terminal bell (``\a``) and ``ALARM``, as MAVProxy rings it; in JSON
-they are ``{"t_s", "alarm", "kind", "sysid"}`` objects.
+they are ``{"t_s", "event": "alarm", "alarm", "kind", "sysid"}`` objects.
 
 Before take-off, :meth:`Display.preflight` shows the pre-flight table: one row per vehicle
 with whether it is ready, how long it has waited, and the reason of every check that
@@ -87,7 +87,7 @@ class Display:
     def alarm(self, t_s: float, text: str, **fields) -> None:
         """One alarm line, with the terminal bell."""
         if self.style == "json":
-            doc = {"t_s": round(t_s, 3), "alarm": text, **fields}
+            doc = {"t_s": round(t_s, 3), "event": "alarm", "alarm": text, **fields}
             self.stream.write(strict_json.dumps(doc, nonfinite="null", default=str) + "\n")
             self.stream.flush()
         elif self.style == "table" and self._console is not None:
