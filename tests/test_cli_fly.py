@@ -102,7 +102,7 @@ def test_ctrl_c_aborts_and_brings_everyone_home(tmp_path):
     try:
         end = time.monotonic() + 60
         for line in proc.stdout:
-            if "pre-flight vehicle 3" in line or time.monotonic() > end:
+            if "take-off:" in line or time.monotonic() > end:
                 break
         time.sleep(3.0)  # take-off under way
         proc.send_signal(signal.SIGINT)
@@ -126,7 +126,7 @@ def test_operator_commands_pause_resume_and_abort_from_standard_input(tmp_path):
         end = time.monotonic() + 90
         for line in proc.stdout:
             seen.append(line)
-            if "pre-flight vehicle 3" in line:
+            if "take-off:" in line:
                 time.sleep(2.0)
                 proc.stdin.write("pause\n")
                 proc.stdin.flush()
@@ -156,3 +156,4 @@ def test_mobs_baseline_can_be_flown_live(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == "mobs" and summary["found"] is False
     assert summary["samples_count"] > 10
+

@@ -205,16 +205,31 @@ class OperatorControls:
         self.display = display
         self.dashboard = dashboard
         self.armed_kill = False
+        self._pending = b""
 
     def on_input(self) -> None:
-        line = sys.stdin.readline()
-        if not line:  # end of input: stop listening
-            asyncio.get_running_loop().remove_reader(sys.stdin.fileno())
+        """Every complete line waiting on standard input. Read from the descriptor, not
+        through ``sys.stdin``'s buffer: a buffered reader would keep the second of two lines
+        that arrived together until more input came (the loop is told only of new bytes)."""
+        fd = sys.stdin.fileno()
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return
+        if not data:  # end of input: stop listening
+            asyncio.get_running_loop().remove_reader(fd)
             gate = self.holder.get("gate")
             if gate is not None and gate.go_sysids is None and not self.dashboard and not self.holder.get("yes"):
                 gate.fail("the terminal's input ended before the go, and there is no dashboard: "
                           "nobody is left to say go")
             return
+        self._pending += data
+        *lines, self._pending = self._pending.split(b"\n")
+        for line in lines:
+            self.on_line(line.decode("utf-8", "replace"))
+
+    def on_line(self, line: str) -> None:
+        """One line typed."""
         word = " ".join(line.strip().lower().split())
         runner = self.holder.get("runner")
         gate = self.holder.get("gate")
