@@ -48,7 +48,7 @@ def heartbeat(mav_type=M.MAV_TYPE_QUADROTOR):
     return M.MAVLink_heartbeat_message(mav_type, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, M.MAV_STATE_STANDBY, 3)
 
 
-def param_request(target: int, name: str = "SYSID_THISMAV"):
+def param_request(target: int, name: str = "MAV_SYSID"):
     return M.MAVLink_param_request_read_message(target, 1, name.encode(), -1)
 
 

@@ -426,7 +426,7 @@ def log_summary(rec, stats, *, path: Path, frame: LocalFrame | None,
         "max_co2": (_first_of_highest(maxima) if streamed else _max_co2(samples)),
         "source_estimate": None, "truth": None,
         "time_origin": "log start",  # the first record of this segment: every log has one
-        "mission_start_s": _mission_start_in_log(truth, start),
+        "mission_start_s": _mission_start_in_log(truth, start, rec.time_scale),
     }
     if fit is not None:
         est = {k: v for k, v in fit.items() if k != "bootstrap_max_xy_m"}
@@ -458,15 +458,20 @@ def _first_of_highest(maxima: list[dict]) -> dict | None:
     return min((m for m in maxima if m["ppm"] == top), key=lambda m: (m["t_s"], m["sysid"]))
 
 
-def _mission_start_in_log(truth: dict | None, start_unix_s: float | None) -> float | None:
-    """Where our flight's mission started, in seconds of the log (None for other logs)."""
+def _mission_start_in_log(truth: dict | None, start_unix_s: float | None,
+                          time_scale: float = 1.0) -> float | None:
+    """Where our flight's mission started, in seconds of the log (None for other logs).
+
+    The summary's ``started_unix_s`` and the log's stamps are wall-clock times; the log's
+    seconds are the flight clock's (``time_scale`` flight seconds per wall second, for a
+    sped-up flight of ours replayed with its journal)."""
     try:
         started = float((truth or {}).get("started_unix_s") or 0.0)
     except (TypeError, ValueError):
         return None
     if not start_unix_s or not _finite(started) or started <= 0:
         return None
-    return started - float(start_unix_s)
+    return (started - float(start_unix_s)) * time_scale
 
 
 def log_summary_text(s: dict) -> str:
