@@ -163,7 +163,7 @@ def live_flight(browser, tmp_path_factory):
         expect(page.locator("#phase")).to_contain_text("(paused)", timeout=10_000)
         seen["result_text"] = page.locator("#action-result").inner_text()
         waypoints = page.locator("#waypoints").inner_text()
-        unix = "window.dashboard.state.unix_s"  # the ground station's clock: the tlog's stamps
+        unix = "window.dashboard.state.unix_s"  # UTC of the wall clock: the tlog's stamps
         time.sleep(1.5)  # the hold targets themselves are sent at the pause
         t_a = page.evaluate(unix)
         time.sleep(4.0)
@@ -171,6 +171,7 @@ def live_flight(browser, tmp_path_factory):
         seen["waypoints_paused"] = (waypoints, page.locator("#waypoints").inner_text())
         page.click("#resume")
         expect(page.locator("#phase")).not_to_contain_text("(paused)", timeout=10_000)
+        t_r = page.evaluate(unix)  # resumed (wall clock, as the tlog's stamps)
         time.sleep(4.0)
         t_c = page.evaluate(unix)
         # Abort asks first; cancelled, nothing happens; confirmed, every vehicle returns home
@@ -200,7 +201,7 @@ def live_flight(browser, tmp_path_factory):
         assert fly.wait(60) == 4  # killed by the operator (docs/user-guide.md, exit status)
         tlog = out / "flight.tlog"
         seen["paused_targets"] = _targets_sent(tlog, t_a, t_b)
-        seen["resumed_targets"] = _targets_sent(tlog, t_b + 4.0, t_c)
+        seen["resumed_targets"] = _targets_sent(tlog, t_r, t_c)
         seen["log"] = fly.log.read_text()
     finally:
         fly.stop()
