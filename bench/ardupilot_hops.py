@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 
@@ -245,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--radius", type=float, default=0.3, help="arrival radius, m (default 0.3)")
     ap.add_argument("--emulator", action="store_true", help="also fly each hop in the emulator")
     args = ap.parse_args(argv)
+    if not os.path.isfile(args.tlog):
+        print(f"ardupilot_hops: no such file: {args.tlog}", file=sys.stderr)
+        return 2
     try:
         log = read_tlog(args.tlog, args.radius)
     except OSError as e:

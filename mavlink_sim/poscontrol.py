@@ -1,17 +1,13 @@
-"""An ArduCopter-like horizontal position controller for the emulator: jerk-limited.
+"""An ArduCopter-like horizontal position controller for the emulator, fitted to ArduCopter.
 
 :class:`~mavlink_sim.flight.FleetFlight` changes acceleration at once (a trapezoidal speed
-profile). ArduCopter's position controller (AC_PosControl's ``shape_pos_vel_accel``, fed by
-GUIDED's position targets and AC_WPNav's S-curves) also limits the jerk: acceleration ramps
-up and down at PSC_JERK_XY (5 m/s^3), so short hops take longer, and the vehicle eases into
-its target. :class:`JerkLimitedFlight` keeps FleetFlight's vertical axis, velocity targets
-and falling, and shapes the horizontal approach to a POSITION target:
-
-* the commanded speed towards the target is the highest from which a jerk-limited stop (at
-  WPNAV_ACCEL and the jerk limit) ends on the target, capped at WPNAV_SPEED;
-* the horizontal acceleration moves towards what that speed asks for by at most jerk x dt
-  per tick, within WPNAV_ACCEL;
-* a target is snapped to once within a millimetre and nearly still, as in FleetFlight.
+profile) and brakes at the full WPNAV_ACCEL. ArduCopter's position controller (AC_PosControl's
+``shape_pos_vel_accel_xy``, fed by GUIDED's position targets; libraries/AP_Math/control.cpp)
+moves a *shaped target* with a square-root controller on the distance left and a jerk limit
+(PSC_JERK_XY, 5 m/s^3), and the vehicle follows that target. :class:`JerkLimitedFlight`
+keeps FleetFlight's vertical axis, velocity targets and falling, and models that for the
+horizontal approach to a POSITION target (see the class for the two layers and the fitted
+constants; bench/ardupilot_hops.py compares it with logged ArduCopter hops).
 
 Selected per swarm (``SwarmConfig.dynamics = "arducopter"``); "trapezoid" is the old model.
 Pure and vectorised like FleetFlight: no clock, no randomness.
@@ -23,73 +19,99 @@ import numpy as np
 
 from mavlink_sim.flight import _SNAP_M, _SNAP_M_S, POSITION, FleetFlight
 
-__all__ = ["DEFAULT_JERK_M_S3", "JerkLimitedFlight", "jerk_braking_speed"]
+__all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "JerkLimitedFlight"]
 
 DEFAULT_JERK_M_S3 = 5.0
 """PSC_JERK_XY's default (AC_PosControl), m/s^3."""
-
-
-def jerk_braking_speed(d: np.ndarray, a: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """The highest speed from which a stop with acceleration limit ``a`` and jerk limit
-    ``j`` (starting from zero acceleration) fits in ``d``."""
-    d = np.maximum(d, 0.0)
-    d_star = a ** 3 / (j * j)  # shortest stop that reaches the full deceleration
-    short = np.cbrt(d * d * j)  # d = v^1.5 / sqrt(j)
-    a2j = a * a / j
-    long = 0.5 * (-a2j + np.sqrt(a2j * a2j + 8.0 * a * d))  # d = v^2 / 2a + v a / 2j
-    return np.where(d < d_star, short, long)
+BRAKE_FRACTION = 0.5
+"""The share of WPNAV_ACCEL the approach's square-root controller brakes with (fitted to
+ArduCopter SITL; AC_PosControl keeps the rest for correcting errors)."""
+RESPONSE_LAG_S = 0.2
+"""The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL)."""
+POSXY_P = 1.0
+"""PSC_POSXY_P's default (AC_PosControl), 1/s."""
 
 
 class JerkLimitedFlight(FleetFlight):
-    """FleetFlight with a jerk limit on the horizontal approach to POSITION targets."""
+    """FleetFlight with ArduCopter's shaped approach to horizontal POSITION targets.
 
-    def __init__(self, n: int, home_enu_m: np.ndarray, *, jerk_m_s3: float = DEFAULT_JERK_M_S3, **kw) -> None:
+    Two layers, as AC_PosControl has them: a *shaped target* (``ref_pos``/``ref_vel``/
+    ``acc_h``) that moves towards the commanded point, and the vehicle, which follows the
+    shaped target with a lag.
+
+    * Shaped target: the speed asked for towards the point is a square-root controller of
+      the distance left (linear, gain jerk/accel, within ``lim / gain^2`` of it; ``sqrt(2
+      lim d)`` beyond), where ``lim`` is ``brake_fraction`` x WPNAV_ACCEL, capped at
+      WPNAV_SPEED; the shaped target's acceleration tracks that speed (gain jerk/accel,
+      within WPNAV_ACCEL) and changes by at most PSC_JERK_XY x dt per tick.
+    * Vehicle: its velocity moves towards ``ref_vel + PSC_POSXY_P x (ref_pos - pos)`` with
+      a first-order lag of ``lag_s``, so it runs a little past a target it arrives at
+      quickly, and comes back.
+
+    ``brake_fraction`` (0.5) and ``lag_s`` (0.2 s) were fitted to ArduCopter 4.5.5 SITL's
+    GUIDED hops (bench/ardupilot_hops.py; docs/performance.md, "Emulator pace"): braking
+    from 10 m/s starts about 37 m out and takes about 6 s, not the 4.5 s a stop at
+    WPNAV_ACCEL would. A vehicle snaps onto its target once within a millimetre and nearly
+    still, as in FleetFlight.
+    """
+
+    def __init__(self, n: int, home_enu_m: np.ndarray, *, jerk_m_s3: float = DEFAULT_JERK_M_S3,
+                 brake_fraction: float = BRAKE_FRACTION, lag_s: float = RESPONSE_LAG_S,
+                 pos_gain: float = POSXY_P, **kw) -> None:
         super().__init__(n, home_enu_m, **kw)
         self.jerk = np.full(n, float(jerk_m_s3))
+        self.brake_fraction = np.full(n, float(brake_fraction))
+        self.lag_s = np.full(n, float(lag_s))
+        self.pos_gain = np.full(n, float(pos_gain))
         self.acc_h = np.zeros((n, 2))
+        self.ref_pos = self.pos[:, :2].copy()
+        self.ref_vel = np.zeros((n, 2))
+        self.ref_live = np.zeros(n, dtype=bool)
 
     def stop(self, i: int) -> None:
         super().stop(i)
         self.acc_h[i] = 0.0
+        self.ref_live[i] = False
 
     def step(self, dt: float) -> None:
         pm = self.mode == POSITION
+        self.ref_live &= pm  # a shaped target lives while the vehicle stays in POSITION
         if not pm.any():
             self.acc_h[:] = 0.0
             super().step(dt)
             return
         idx = np.flatnonzero(pm)
         pos, vel = self.pos, self.vel
-        err = self.target[idx, :2] - pos[idx, :2]
-        dh = np.hypot(err[:, 0], err[:, 1])
+        fresh = idx[~self.ref_live[idx]]
+        if fresh.size:  # the shaped target starts from where the vehicle is, as it moves
+            self.ref_pos[fresh] = pos[fresh, :2]
+            self.ref_vel[fresh] = vel[fresh, :2]
+            self.acc_h[fresh] = 0.0
+            self.ref_live[fresh] = True
+        rp, rv, ra = self.ref_pos[idx], self.ref_vel[idx], self.acc_h[idx]
         acc, jerk = self.accel[idx], self.jerk[idx]
-        ux = np.divide(err[:, 0], dh, out=np.zeros_like(dh), where=dh > 0)
-        uy = np.divide(err[:, 1], dh, out=np.zeros_like(dh), where=dh > 0)
-        v_along = vel[idx, 0] * ux + vel[idx, 1] * uy
-        a_along = self.acc_h[idx, 0] * ux + self.acc_h[idx, 1] * uy
-        # the state once a present positive acceleration has been ramped away at the jerk limit
-        ta = np.maximum(a_along, 0.0) / jerk
-        v_f = v_along + 0.5 * np.maximum(a_along, 0.0) * ta
-        d_f = dh - (v_along * ta + np.maximum(a_along, 0.0) * ta * ta / 3.0)
-        v_ok = np.minimum(self.speed[idx], jerk_braking_speed(d_f, acc, jerk))
-        # along the path: an acceleration that tracks the jerk-limited braking curve;
-        # across it: cancel any sideways velocity
-        a_par = np.clip(2.0 * jerk / acc * (v_ok - v_f), -acc, acc)
-        v_perp_x = vel[idx, 0] - v_along * ux
-        v_perp_y = vel[idx, 1] - v_along * uy
-        want_a = np.column_stack([a_par * ux - v_perp_x / dt, a_par * uy - v_perp_y / dt])
-        wa = np.hypot(want_a[:, 0], want_a[:, 1])
-        want_a *= np.minimum(1.0, np.divide(acc, wa, out=np.ones_like(wa), where=wa > 0))[:, None]
-        da = want_a - self.acc_h[idx]
-        dan = np.hypot(da[:, 0], da[:, 1])
-        da *= np.minimum(1.0, np.divide(jerk * dt, dan, out=np.ones_like(dan), where=dan > 0))[:, None]
-        a_new = self.acc_h[idx] + da
-        self.acc_h[idx] = a_new
-        self.acc_h[~pm] = 0.0
+        err = self.target[idx, :2] - rp
+        dh = np.hypot(err[:, 0], err[:, 1])
+        u = err / np.where(dh > 0, dh, 1.0)[:, None]
+        k = jerk / acc
+        lim = self.brake_fraction[idx] * acc
+        lin = lim / (k * k)
+        s = np.where(dh <= lin, dh * k, np.sqrt(2.0 * lim * np.maximum(dh - 0.5 * lin, 0.0)))
+        s = np.minimum(s, self.speed[idx])
+        want_a = k[:, None] * (s[:, None] * u - rv)
+        _limit(want_a, acc)
+        da = want_a - ra
+        _limit(da, jerk * dt)
+        ra = ra + da
+        rv = rv + ra * dt
+        rp = rp + rv * dt
+        self.acc_h[idx], self.ref_vel[idx], self.ref_pos[idx] = ra, rv, rp
         # let FleetFlight move everything, then replace the horizontal motion it gave these rows
         p0, v0 = pos[idx, :2].copy(), vel[idx, :2].copy()
         super().step(dt)
-        v1 = v0 + a_new * dt
+        v_cmd = rv + self.pos_gain[idx, None] * (rp - p0)
+        lag = np.minimum(1.0, dt / np.maximum(self.lag_s[idx], 1e-9))
+        v1 = v0 + (v_cmd - v0) * lag[:, None]
         vel[idx, :2] = v1
         pos[idx, :2] = p0 + v1 * dt
         e = self.target[idx] - pos[idx]
@@ -99,3 +121,11 @@ class JerkLimitedFlight(FleetFlight):
             pos[j] = self.target[j]
             vel[j] = 0.0
             self.acc_h[j] = 0.0
+            self.ref_pos[j] = self.target[j, :2]
+            self.ref_vel[j] = 0.0
+
+
+def _limit(v: np.ndarray, n: np.ndarray | float) -> None:
+    """Scale the rows of ``v`` (in place) down to length ``n`` where they are longer."""
+    ln = np.hypot(v[:, 0], v[:, 1])
+    v *= np.minimum(1.0, np.divide(n, ln, out=np.ones_like(ln), where=ln > 0))[:, None]

@@ -472,7 +472,9 @@ def _hop(dynamics: str, hop_m: float) -> tuple[float, float, float]:
 def test_the_arducopter_dynamics_ease_into_a_hop_slower_than_the_trapezoid_and_settle_on_it():
     w_old, _, over_old = _hop("trapezoid", 1.5)
     w_new, settled, over_new = _hop("arducopter", 1.5)
-    assert over_old < 0.001 and 0.0 < over_new < 0.15  # a few cm past, then back
+    # past the target and back, as ArduCopter SITL ran 0.86 m past a 10 m/s hop's end
+    # (bench/ardupilot_hops.py); a 1.5 m hop arrives slower and overshoots less
+    assert over_old < 0.001 and 0.0 < over_new < 0.4
     assert w_new > w_old * 1.3
     assert settled < 6.0
     v = VirtualGcs(1, dynamics="arducopter").vehicle()

@@ -1,0 +1,84 @@
+"""The emulator's arducopter dynamics against hops a real ArduCopter flew (issue 14, "Pace").
+
+The hops come from ArduCopter 4.5.5 SITL's own tlog (../shared/data/tlogs, not part of this
+repository: these tests skip without it), read by bench/ardupilot_hops.py; the emulator flies
+each hop from the same length, starting speed and WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TLOGS = ROOT.parent / "shared" / "data" / "tlogs"
+SITL_45 = TLOGS / "ahmadkhanfar_test.tlog"
+SWARM_47 = TLOGS / "galfy1_swarm_mav.tlog"
+
+# the stated tolerances (docs/performance.md, "Emulator pace")
+WITHIN_TOLERANCE_S = 0.5  # time to come within 0.3 m of the target
+LEFT_AT_CUT_TOLERANCE_M = 5.0  # distance left when the next target cut a hop short
+OVERSHOOT_TOLERANCE_M = 0.4
+
+needs_tlogs = pytest.mark.skipif(not SITL_45.is_file(), reason=f"no ArduCopter tlogs in {TLOGS}")
+
+
+def _hops_module():
+    spec = importlib.util.spec_from_file_location("ardupilot_hops", ROOT / "bench" / "ardupilot_hops.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("ardupilot_hops", mod)  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def sitl():
+    ah = _hops_module()
+    return ah, ah.read_tlog(str(SITL_45))
+
+
+@needs_tlogs
+@pytest.mark.statistical
+def test_the_sitl_log_holds_two_guided_hops_with_arducopter_s_default_limits(sitl):
+    _, log = sitl
+    assert log.params["WPNAV_SPEED"] == 1000 and log.params["WPNAV_ACCEL"] == 250
+    assert log.params["PSC_JERK_XY"] == 5 and log.params["GUID_OPTIONS"] == 0
+    assert [h.source for h in log.hops] == ["SET_POSITION_TARGET_GLOBAL_INT"] * 2
+    first, second = log.hops
+    assert 300 < first.length_m < 312 and first.ended == "next target"
+    assert 320 < second.length_m < 332 and second.v0_along < -7  # flying away when re-targeted
+    assert 10.0 < first.peak_m_s < 10.5
+    assert second.t_within is not None and 0.5 < second.overshoot_m < 1.2
+
+
+@needs_tlogs
+@pytest.mark.statistical
+def test_the_emulator_flies_the_logged_hops_within_the_stated_tolerance(sitl):
+    ah, log = sitl
+    first, second = log.hops
+    e = ah.emulate(second, log.params)
+    assert e["within"] is not None
+    assert abs(e["within"] - second.t_within) <= WITHIN_TOLERANCE_S, (e, second.t_within)
+    assert abs(e["overshoot"] - second.overshoot_m) <= OVERSHOOT_TOLERANCE_M, (e, second.overshoot_m)
+    assert 9.9 < e["peak"] < 10.5
+    # the first hop was cut short while braking: as far from its target as ArduCopter was
+    e1 = ah.emulate(first, log.params)
+    logged_left = first.track[-1][1]
+    assert abs(e1["left"] - logged_left) <= LEFT_AT_CUT_TOLERANCE_M, (e1["left"], logged_left)
+
+
+@pytest.mark.skipif(not SWARM_47.is_file(), reason=f"no ArduCopter tlogs in {TLOGS}")
+@pytest.mark.statistical
+def test_a_log_with_no_guided_hops_says_so_and_the_script_refuses_a_missing_file(tmp_path):
+    script = [sys.executable, str(ROOT / "bench" / "ardupilot_hops.py")]
+    out = subprocess.run([*script, "--tlog", str(SWARM_47)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "no hops" in out.stdout and "WPNAV_SPEED 1000" in out.stdout
+    missing = tmp_path / "absent.tlog"
+    bad = subprocess.run([*script, "--tlog", str(missing)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip() == f"ardupilot_hops: no such file: {missing}"
+    assert "Traceback" not in bad.stderr
