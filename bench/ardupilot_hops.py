@@ -218,6 +218,7 @@ def emulate(hop: Hop, params: dict[str, float], radius_m: float = 0.3, limit_s: 
     fl.go_to(0, (hop.length_m, 0.0, 10.0))
     fl.vel[0, :2] = (hop.v0_along, hop.v0_across)
     t, within, settled, peak, over, left = 0.0, None, None, 0.0, 0.0, None
+    track = []
     while t < limit_s:
         fl.step(dt)
         t += dt
@@ -225,6 +226,7 @@ def emulate(hop: Hop, params: dict[str, float], radius_m: float = 0.3, limit_s: 
         d = math.hypot(x - hop.length_m, y)
         sp = math.hypot(fl.vel[0, 0], fl.vel[0, 1])
         peak = max(peak, sp)
+        track.append((t, d, sp))
         over = max(over, x - hop.length_m)
         if left is None and t >= hop.duration_s:
             left = d
@@ -233,7 +235,33 @@ def emulate(hop: Hop, params: dict[str, float], radius_m: float = 0.3, limit_s: 
         if d < radius_m and sp < SETTLED_M_S:
             settled = t
             break
-    return {"within": within, "settled": settled, "peak": peak, "overshoot": max(over, 0.0), "left": left}
+    return {"within": within, "settled": settled, "peak": peak, "overshoot": max(over, 0.0), "left": left,
+            "track": track}
+
+
+MILESTONES_M = (10.0, 3.0, 1.0, 0.3)
+
+
+def approach_times(track: list[tuple[float, float, float]], start_m: float = 30.0) -> dict[float, float] | None:
+    """Seconds from passing ``start_m`` from the target to passing each of MILESTONES_M
+    (first crossing, interpolated between samples); None if the track never gets there."""
+
+    def cross(dist: float, after: float) -> float | None:
+        for (t1, d1, _), (t2, d2, _) in zip(track, track[1:], strict=False):
+            if t2 > after and d1 >= dist > d2:
+                return t1 + (d1 - dist) / (d1 - d2) * (t2 - t1)
+        return None
+
+    t0 = cross(start_m, 0.0)
+    if t0 is None:
+        return None
+    out = {}
+    for m in MILESTONES_M:
+        t = cross(m, t0)
+        if t is None:
+            return None
+        out[m] = t - t0
+    return out
 
 
 def _f(x: float | None) -> str:
@@ -277,6 +305,22 @@ def main(argv: list[str] | None = None) -> int:
             row += f" {e['left']:.2f} m left |" if h.ended and e["left"] is not None else " |"
         print(row)
     print(f"(position samples every {log.hops[0].sample_s:.2f} s: times are to the first sample inside)")
+    rows = []
+    for k, h in enumerate(log.hops, 1):
+        lt = approach_times(h.track)
+        if lt is None:
+            continue
+        row = f"| {k} | " + " / ".join(f"{lt[m]:.2f}" for m in MILESTONES_M) + " |"
+        if args.emulator:
+            et = approach_times(emulate(h, log.params, args.radius)["track"])
+            row += (" " + " / ".join(f"{et[m]:.2f}" for m in MILESTONES_M) + " |") if et else " - |"
+        rows.append(row)
+    if rows:
+        ms = " / ".join(f"{m:g}" for m in MILESTONES_M)
+        print()
+        print(f"| # | logged: seconds from 30 m out to {ms} m |" + (" emulator, same |" if args.emulator else ""))
+        print("| ---: | ---: |" + (" ---: |" if args.emulator else ""))
+        print("\n".join(rows))
     return 0
 
 

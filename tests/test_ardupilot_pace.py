@@ -23,6 +23,7 @@ SWARM_47 = TLOGS / "galfy1_swarm_mav.tlog"
 WITHIN_TOLERANCE_S = 0.5  # time to come within 0.3 m of the target
 LEFT_AT_CUT_TOLERANCE_M = 5.0  # distance left when the next target cut a hop short
 OVERSHOOT_TOLERANCE_M = 0.4
+APPROACH_TOLERANCE_S = 0.3  # each time from 30 m out to 10 / 3 / 1 / 0.3 m
 
 needs_tlogs = pytest.mark.skipif(not SITL_45.is_file(), reason=f"no ArduCopter tlogs in {TLOGS}")
 
@@ -65,6 +66,10 @@ def test_the_emulator_flies_the_logged_hops_within_the_stated_tolerance(sitl):
     assert abs(e["within"] - second.t_within) <= WITHIN_TOLERANCE_S, (e, second.t_within)
     assert abs(e["overshoot"] - second.overshoot_m) <= OVERSHOOT_TOLERANCE_M, (e, second.overshoot_m)
     assert 9.9 < e["peak"] < 10.5
+    # the braking: from 30 m out to 10, 3, 1 and 0.3 m, as long as ArduCopter took
+    logged, flown = ah.approach_times(second.track), ah.approach_times(e["track"])
+    for m in ah.MILESTONES_M:
+        assert abs(flown[m] - logged[m]) <= APPROACH_TOLERANCE_S, (m, flown, logged)
     # the first hop was cut short while braking: as far from its target as ArduCopter was
     e1 = ah.emulate(first, log.params)
     logged_left = first.track[-1][1]
