@@ -63,8 +63,8 @@ def test_the_emulator_flies_the_logged_hops_within_the_stated_tolerance(sitl):
     first, second = log.hops
     e = ah.emulate(second, log.params)
     assert e["within"] is not None
-    assert abs(e["within"] - second.t_within) <= WITHIN_TOLERANCE_S, (e, second.t_within)
-    assert abs(e["overshoot"] - second.overshoot_m) <= OVERSHOOT_TOLERANCE_M, (e, second.overshoot_m)
+    assert abs(e["within"] - second.t_within) <= WITHIN_TOLERANCE_S, (e["within"], second.t_within)
+    assert abs(e["overshoot"] - second.overshoot_m) <= OVERSHOOT_TOLERANCE_M, (e["overshoot"], second.overshoot_m)
     assert 9.9 < e["peak"] < 10.5
     # the braking: from 30 m out to 10, 3, 1 and 0.3 m, as long as ArduCopter took
     logged, flown = ah.approach_times(second.track), ah.approach_times(e["track"])
