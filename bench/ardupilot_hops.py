@@ -13,7 +13,9 @@ position and speed limits the log holds (PARAM_VALUE) are printed too.
 
 With ``--emulator`` each hop is also flown by the emulator's ``arducopter`` dynamics
 (:class:`mavlink_sim.poscontrol.JerkLimitedFlight`, in virtual time, from the same length,
-starting speed and WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY as the log). Usage::
+starting speed and WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY as the log). For each hop that
+arrives, a second table gives the braking: seconds from 30 m out to 10, 3, 1 and 0.3 m.
+Usage::
 
     .venv/bin/python bench/ardupilot_hops.py --tlog ../shared/data/tlogs/ahmadkhanfar_test.tlog --emulator
 """
