@@ -13,8 +13,9 @@ to one of ours; GLOBAL_POSITION_INT also gives the position (for the virtual sen
 Out: a HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) each second; each
 valid reading as ``NAMED_VALUE_FLOAT "CO2"`` stamped with the estimated autopilot
 ``time_boot_ms`` (:func:`locus_mavlink.co2.co2_message`); the sensor state as
-``NAMED_VALUE_INT "CO2_STATE"`` (:func:`locus_mavlink.co2.co2_state_message`) each second and
-at once on a change, with a STATUSTEXT saying the change in words. Nothing stamped is sent
+``NAMED_VALUE_INT "CO2_STATE"`` (:func:`locus_mavlink.co2.co2_state_message`) each second of
+the autopilot's clock (more often in local time when SITL runs sped up) and at once on a
+change, with a STATUSTEXT saying the change in words. Nothing stamped is sent
 before the autopilot's clock is known: a reading paired with the wrong position is worse
 than none.
 """
@@ -190,7 +191,10 @@ class BridgeCore:
         boot_ms = self.clock.boot_ms(now_s)
         if boot_ms is None or self._codec is None:
             return
-        self._next_state_s = now_s + 1.0
+        # once a second of the *autopilot's* clock, which a ground station judges staleness
+        # by: SITL or the emulator at a speed-up S runs it S times faster than the Pi's
+        rate = self.clock.rate() if self.clock.known else 1.0
+        self._next_state_s = now_s + 1.0 / min(max(rate, 1e-3), 1e3)
         self._send(co2_state_message(boot_ms, self.state))
         if words:
             severity = mavlink.MAV_SEVERITY_INFO if self.state == SensorState.READY else mavlink.MAV_SEVERITY_WARNING

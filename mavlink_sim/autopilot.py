@@ -276,6 +276,7 @@ class Vehicle:
             "refused": 0,
             "errors": 0,
             "fence_dropped": 0,
+            "forwarded": 0,  # messages the swarm routed on to another of its links
         }
         self.param_defs = param_table(firmware)
         self.params: dict[str, float] = {k: float(v[0]) for k, v in self.param_defs.items()}

@@ -8,7 +8,14 @@ Two topologies, as users already know them:
   every vehicle; each vehicle keeps only what is addressed to it (or broadcast).
 * :class:`TcpVehicleServer` (``--port-base P``): vehicle ``k`` listens on TCP
   ``P + 10 k``, as ArduPilot SITL instance ``k`` listens on 5760 + 10 k; any number of
-  clients may connect, each with its own parser.
+  clients may connect, each with its own parser. The same server is a vehicle's
+  companion-computer port (``--companion-port-base``), its wired TELEM2.
+
+:class:`Router` is one vehicle's MAVLink routing table, as ArduPilot's
+``MAVLink_routing``: it learns on which of the vehicle's links each (system, component)
+was heard and says, for each message in, whether the autopilot handles it and to which
+other links it is forwarded (so a companion computer on one link reaches the GCS on
+another). Sans-IO: links are any hashable key.
 
 :class:`LinkImpairment` is the per-vehicle fault model of a link (drop, delay, duplicate,
 reorder, cut), applied in both directions, seeded.
@@ -34,6 +41,7 @@ __all__ = [
     "LinkImpairment",
     "LinkStats",
     "MemoryEndpoint",
+    "Router",
     "TcpVehicleServer",
     "UdpGcsEndpoint",
 ]
@@ -108,6 +116,86 @@ class LinkImpairment:
 
     def next_release_s(self) -> float | None:
         return self._queue[0][0] if self._queue else None
+
+
+_NOT_FORWARDED = frozenset({"RADIO", "RADIO_STATUS", "ADSB_VEHICLE"})
+"""Handled where they arrive, never forwarded (a radio's own status; ADS-B has its own rate)."""
+
+
+class Router:
+    """One vehicle's routing table: which link each (system, component) was heard on.
+
+    The rules are ArduPilot's (``libraries/GCS_MAVLink/MAVLink_routing.cpp``, read, not
+    copied):
+
+    * every message in teaches the route (its sender's system and component -> the link it
+      came on), except one claiming the autopilot's own ids (a loop-back) and system 0;
+      at most ``max_routes`` routes (ArduPilot: 20), later ones are not learned;
+    * HEARTBEAT is handled and forwarded to every other link of the vehicle except those on
+      which its sender is known (so routes propagate even before anything is learned);
+    * RADIO, RADIO_STATUS and ADSB_VEHICLE are handled and never forwarded;
+    * a message without a target, or with target_system 0 (a broadcast: NAMED_VALUE_FLOAT,
+      STATUSTEXT, ...), is handled and forwarded to every other link on which any route
+      was learned;
+    * a message for this autopilot (its system and its component) is only handled;
+    * any other message with a target is forwarded to the other links on which that
+      target was heard: the target component there, any component of the target system
+      when the message names no component or component 0, or any component at all of a
+      system that is not this vehicle's. It is handled here when it is for this system and
+      any component (0 or none), or when it is for this system and went nowhere.
+
+    Nothing is ever sent back on the link it came from.
+    """
+
+    def __init__(self, sysid: int, compid: int = 1, max_routes: int = 20):
+        self.sysid = sysid
+        self.compid = compid
+        self.max_routes = max_routes
+        self.routes: dict[tuple[int, int, object], None] = {}  # (sysid, compid, link), in order
+
+    def learn(self, link, msg) -> None:
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src == 0 or (src == self.sysid and comp == self.compid):
+            return
+        key = (src, comp, link)
+        if key not in self.routes and len(self.routes) < self.max_routes:
+            self.routes[key] = None
+
+    def links_of(self, sysid: int, compid: int | None = None) -> set:
+        """Links on which ``sysid`` (and ``compid``, if given) was heard."""
+        return {lk for s, c, lk in self.routes if s == sysid and (compid is None or c == compid)}
+
+    def route(self, link, msg, links) -> tuple[bool, list]:
+        """(handle here?, links to forward to) for ``msg`` arriving on ``link``; ``links``
+        are all the vehicle's links now (the HEARTBEAT's candidates), in sending order."""
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src == self.sysid and comp == self.compid:
+            return True, []  # our own message looped back (a wiring mistake): never forwarded
+        self.learn(link, msg)
+        kind = msg.get_type()
+        if kind in _NOT_FORWARDED:
+            return True, []
+        if kind == "HEARTBEAT":
+            known = self.links_of(src, comp)
+            return True, [lk for lk in links if lk != link and lk not in known]
+        fields = msg.fieldnames
+        tsys = msg.target_system if "target_system" in fields else -1
+        tcomp = msg.target_component if "target_component" in fields else -1
+        bcast_sys = tsys in (0, -1)
+        bcast_comp = tcomp in (0, -1)
+        mine = bcast_sys or tsys == self.sysid
+        local = mine and (bcast_comp or tcomp == self.compid)
+        if local and not bcast_sys and not bcast_comp:
+            return True, []
+        out: list = []
+        for s, c, lk in self.routes:
+            if lk == link or lk in out:
+                continue
+            if bcast_sys or (s == tsys and (bcast_comp or c == tcomp or not mine)):
+                out.append(lk)
+        if not out and mine:
+            local = True
+        return local, out
 
 
 class UdpGcsEndpoint:

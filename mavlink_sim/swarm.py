@@ -15,6 +15,14 @@ seconds. When the process cannot keep up, the loop does not run an ever-growing 
 lets simulated time slip behind the requested rate and counts the slip (``stats()``), which
 is how the benchmark finds the highest usable speed-up.
 
+Each vehicle routes MAVLink between its links as ArduPilot does
+(:class:`~mavlink_sim.links.Router`): its links are the GCS endpoints, its TCP server and its
+companion-computer port (:meth:`Swarm.add_companion_servers`, the wired TELEM2 of a
+Raspberry Pi running ``locus co2-bridge``). A companion's broadcast messages (its CO2
+reading, its heartbeat, its texts) reach the GCS through the autopilot, and the GCS's reach
+the companion. Link impairments and cuts model the radio: they apply to the GCS links, not
+to the companion's port.
+
 Without sockets, :meth:`Swarm.advance` steps the same loop in virtual time (tests, and the
 proof that the same seed, configuration and inputs give the same trajectories).
 
@@ -42,7 +50,7 @@ from locus_mavlink.ardupilot import CURRENT_FIRMWARE, FIRMWARE_GENERATIONS
 from mavlink_sim import wire
 from mavlink_sim.autopilot import Vehicle
 from mavlink_sim.boot import SITL_EKF_READY_S, BootTimeline
-from mavlink_sim.links import LinkImpairment, TcpVehicleServer, UdpGcsEndpoint
+from mavlink_sim.links import LinkImpairment, Router, TcpVehicleServer, UdpGcsEndpoint
 from mavlink_sim.plume import Co2Sensor
 from mavlink_sim.world import DYNAMICS, SwarmWorld
 from missions.geo import GlobalPoint, LocalFrame
@@ -224,10 +232,12 @@ class Swarm:
             )
             self.codecs.append(wire.new_codec(sysid, wire.COMPONENT_AUTOPILOT, config.signing_key))
             self.links.append(LinkImpairment(np.random.default_rng(seeds[2 * k + 1])))
+        self.routers = [Router(v.sysid, wire.COMPONENT_AUTOPILOT) for v in self.vehicles]
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self.alive = [True] * config.vehicles
         self.endpoints: list = []
         self._tcp: list[TcpVehicleServer] = []
+        self._companion: list[TcpVehicleServer] = []
         self._faults: list = []
         self._fault_seq = itertools.count()
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
@@ -255,6 +265,32 @@ class Swarm:
             raise
         self._tcp.extend(servers)
         return servers
+
+    def add_companion_servers(self, port_base: int, host: str = "127.0.0.1") -> list[TcpVehicleServer]:
+        """One companion-computer port per vehicle, TCP on ``port_base + k`` (vehicle ``k``
+        from 0): the wired TELEM port a Raspberry Pi (``locus co2-bridge``) talks to. The
+        vehicle routes between it and its other links; impairments and cuts do not touch it."""
+        servers = []
+        try:
+            for k in range(self.config.vehicles):
+                srv = TcpVehicleServer(k, host, port_base + k, self.config.signing_key)
+                srv.name = f"companion tcp:{host}:{port_base + k}"
+                servers.append(srv)
+        except OSError:
+            for s in servers:
+                s.close()
+            raise
+        self._companion.extend(servers)
+        return servers
+
+    def links_of(self, k: int) -> list:
+        """Vehicle ``k``'s links (the routing table's link keys), in sending order."""
+        out = list(self.endpoints)
+        if self._tcp:
+            out.append(self._tcp[k])
+        if self._companion:
+            out.append(self._companion[k])
+        return out
 
     # ------------------------------------------------------------------ faults
     def schedule(self, fault: Fault) -> None:
@@ -351,10 +387,13 @@ class Swarm:
                 self.errors += 1
                 log.exception("vehicle %d: cannot pack %s", v.sysid, msg.get_type())
                 continue
+            if self._companion:  # the wired companion port: no radio faults
+                self._companion[k].send(k, frame)
             for item in link.admit(self.t, ("out", frame)):
                 self._send(k, item[1])
 
     def _send(self, k: int, frame: bytes) -> None:
+        """To vehicle ``k``'s GCS links (the radio side; not its companion port)."""
         for ep in self.endpoints:
             ep.send(k, frame)
         if self._tcp:
@@ -366,13 +405,42 @@ class Swarm:
             return
         if direction == "out":
             self._send(k, payload)
+        elif direction == "fwd":
+            frame, to = payload
+            to.send(k, frame)
         else:
-            self.vehicles[k].handle(payload, self.t)
-            if self.vehicles[k].outbox:
-                self._flush(k)
+            self._receive(k, *payload)
 
-    def deliver(self, k: int | None, msg) -> None:
-        """Hand an incoming message to vehicle ``k`` (None: offer it to every vehicle)."""
+    def _receive(self, k: int, link, msg) -> None:
+        """Vehicle ``k`` got ``msg`` on ``link`` (past the link's faults): route, handle."""
+        v = self.vehicles[k]
+        links = self.links_of(k) if link is not None else ()
+        local = True
+        if len(links) > 1:  # with one link there is nowhere to forward to
+            local, out = self.routers[k].route(link, msg, links)
+            if out:
+                self._forward(k, msg, out)
+        if local:
+            v.handle(msg, self.t)
+        if v.outbox:
+            self._flush(k)
+
+    def _forward(self, k: int, msg, out: list) -> None:
+        """Resend ``msg``'s frame as it came (its sender's ids, sequence and signature) on
+        vehicle ``k``'s links ``out``; towards the GCS through the radio's faults."""
+        frame = msg.get_msgbuf()
+        companion = self._companion[k] if self._companion else None
+        for to in out:
+            if to is companion:
+                to.send(k, frame)
+            else:
+                for item in self.links[k].admit(self.t, ("fwd", (bytes(frame), to))):
+                    self._deliver_or_send(k, item)
+        self.vehicles[k].counters["forwarded"] += 1
+
+    def deliver(self, k: int | None, msg, link=None) -> None:
+        """Hand an incoming message to vehicle ``k`` (None: offer it to every vehicle),
+        heard on ``link`` (one of :meth:`links_of`; None: handled, never routed)."""
         targets = range(len(self.vehicles)) if k is None else (k,)
         target_sys = getattr(msg, "target_system", 0)
         for j in targets:
@@ -381,10 +449,11 @@ class Swarm:
             v = self.vehicles[j]
             if k is None and target_sys not in (0, v.sysid):
                 continue  # addressed to another vehicle on the shared port
-            for item in self.links[j].admit(self.t, ("in", msg)):
-                v.handle(item[1], self.t)
-            if v.outbox:
-                self._flush(j)
+            if link is not None and self._companion and link is self._companion[j]:
+                self._receive(j, link, msg)  # the wired companion port: no radio faults
+                continue
+            for item in self.links[j].admit(self.t, ("in", (link, msg))):
+                self._receive(j, *item[1])
 
     def advance(self, duration_s: float) -> None:
         """Step simulated time by ``duration_s`` without waiting (virtual time)."""
@@ -406,7 +475,7 @@ class Swarm:
         self._selector = sel
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ("udp", ep))
-        for srv in self._tcp:
+        for srv in [*self._tcp, *self._companion]:
             sel.register(srv.listener, selectors.EVENT_READ, ("listen", srv))
             srv.on_drop = lambda sock, sel=sel: _unregister(sel, sock)
         clock = self.clock
@@ -446,7 +515,7 @@ class Swarm:
         try:
             if kind == "udp":
                 for k, msg in obj.receive():
-                    self.deliver(k, msg)
+                    self.deliver(k, msg, obj)
             elif kind == "listen":
                 sock = obj.accept()
                 if sock is not None:
@@ -454,7 +523,7 @@ class Swarm:
             elif kind == "tcp":
                 msgs, connected = obj.receive(key.fileobj.fileno())
                 for k, msg in msgs:
-                    self.deliver(k, msg)
+                    self.deliver(k, msg, obj)
         except Exception:  # never let one bad input stop the swarm
             self.errors += 1
             log.exception("error handling input on %s", getattr(obj, "name", kind))
@@ -480,7 +549,7 @@ class Swarm:
         self.stop()
         for ep in self.endpoints:
             ep.close()
-        for srv in self._tcp:
+        for srv in [*self._tcp, *self._companion]:
             srv.close()
 
     def __enter__(self) -> Swarm:
@@ -493,7 +562,7 @@ class Swarm:
     def stats(self) -> dict:
         """Counters: simulated time, slip, link and vehicle counters."""
         links = {}
-        for ep in [*self.endpoints, *self._tcp]:
+        for ep in [*self.endpoints, *self._tcp, *self._companion]:
             links[ep.name] = vars(ep.stats).copy()
         return {
             "sim_time_s": self.t,

@@ -2,7 +2,9 @@
 
 Either every vehicle talks to one GCS UDP port (``--gcs udpout:127.0.0.1:14550``, as
 QGroundControl listens), or each vehicle serves TCP on ``--port-base + 10 k`` (as SITL
-instance k does on 5760 + 10 k). Faults are scheduled in simulated seconds.
+instance k does on 5760 + 10 k). ``--companion-port-base P`` gives vehicle k (from 1)
+a companion-computer port, TCP P + k - 1, for ``locus co2-bridge``; the vehicles route
+MAVLink between it and the GCS as ArduPilot does. Faults are scheduled in simulated seconds.
 """
 
 from __future__ import annotations
@@ -54,9 +56,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                             "HOST:PORT or udpout://HOST:PORT (default udpout:127.0.0.1:14550; may repeat)")
     where.add_argument("--port-base", type=int, metavar="P",
                        help="one TCP server per vehicle on P + 10 k (SITL style, e.g. 5760)")
+    p.add_argument("--companion-port-base", type=int, metavar="P",
+                   help="give vehicle k (from 1) a companion-computer port, TCP P + k - 1, as a "
+                        "Raspberry Pi on a TELEM port (`locus co2-bridge --connect tcp:127.0.0.1:P`); "
+                        "each vehicle routes MAVLink between it and the GCS as ArduPilot does")
     p.add_argument("--plume", choices=PLUME_CHOICES, default="smooth",
                    help="CO2 field: the experiments' smooth or perturbed plume scaled to "
-                        "--peak-ppm, the Dragonfly virtual plume, or none (default smooth)")
+                        "--peak-ppm, the Dragonfly virtual plume, or none: no CO2 sensor on the "
+                        "autopilot, which sends no CO2 (a companion's locus co2-bridge does; "
+                        "--param SIM_CO2_ENABLE=1 sends the background) (default smooth)")
     p.add_argument("--source", default="40,30", metavar="E,N",
                    help="plume source east,north of the origin, m (default 40,30)")
     p.add_argument("--wind-from", type=float, default=270.0, metavar="DEG",
@@ -344,6 +352,8 @@ def build_config(args: argparse.Namespace) -> SwarmConfig:
             raise UsageError(f"--{name.replace('_', '-')} must be within 0..3600 s, got {value:g}")
     params = _params(args.param, args.firmware)
     params.setdefault("SIM_CO2_HZ", args.co2_hz)
+    if args.plume == "none":
+        params.setdefault("SIM_CO2_ENABLE", 0)  # as an autopilot with no CO2 sensor
     if args.co2_noise:
         params.setdefault("SIM_CO2_NOISE", args.co2_noise)
     key = None
@@ -445,6 +455,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--faults-at-origin waits for 'origin T' on standard input: add --faults-from-stdin")
     swarm = Swarm(config, clock=EmulatorClock(args.speedup))
     held: list[Fault] | None = None
+    if sba5 is not None and args.plume == "none":
+        raise UsageError("--co2-sensor sba5 with --plume none: the autopilot has no CO2 sensor then")
     if sba5 is not None:  # issue 15: each vehicle's own SBA-5 model, seeded from --seed
         seeds = np.random.SeedSequence([args.seed, 15]).spawn(len(swarm.vehicles))
         for v, seed in zip(swarm.vehicles, seeds):
@@ -460,6 +472,9 @@ def run(args: argparse.Namespace) -> int:
                 swarm.schedule(f)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if args.companion_port_base is not None and not (
+            1 <= args.companion_port_base <= 65535 - (config.vehicles - 1)):
+        raise UsageError(f"--companion-port-base {args.companion_port_base}: ports out of range")
     try:
         if args.port_base is not None:
             if not 1 <= args.port_base <= 65535 - 10 * (config.vehicles - 1):
@@ -477,6 +492,10 @@ def run(args: argparse.Namespace) -> int:
                                      "HOST:PORT, udpout://HOST:PORT) is supported")
                 swarm.add_udp_gcs(host, port)
             where = ", ".join(ep.name for ep in swarm.endpoints)
+        if args.companion_port_base is not None:
+            companions = swarm.add_companion_servers(args.companion_port_base)
+            where += "; companions " + ", ".join(
+                f"{v.sysid}: {s.name.split()[-1]}" for v, s in zip(swarm.vehicles, companions))
     except OSError as exc:
         swarm.close()
         raise UsageError(f"cannot open sockets: {exc}") from None
