@@ -237,7 +237,7 @@ class Swarm:
         self.alive = [True] * config.vehicles
         self.endpoints: list = []
         self._tcp: list[TcpVehicleServer] = []
-        self._companion: list[TcpVehicleServer] = []
+        self._companion: list = []  # one per vehicle, or none
         self._faults: list = []
         self._fault_seq = itertools.count()
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
@@ -280,8 +280,16 @@ class Swarm:
             for s in servers:
                 s.close()
             raise
-        self._companion.extend(servers)
+        self.add_companions(servers)
         return servers
+
+    def add_companions(self, links: list) -> None:
+        """Give each vehicle ``k`` the companion link ``links[k]`` (anything with
+        ``send(k, frame)``, e.g. a :class:`~mavlink_sim.links.MemoryEndpoint` in virtual
+        time); what it hears is handed in with :meth:`deliver` ``(k, msg, links[k])``."""
+        if len(links) != self.config.vehicles or self._companion:
+            raise ValueError("one companion link per vehicle, once")
+        self._companion.extend(links)
 
     def links_of(self, k: int) -> list:
         """Vehicle ``k``'s links (the routing table's link keys), in sending order."""
@@ -475,7 +483,7 @@ class Swarm:
         self._selector = sel
         for ep in self.endpoints:
             sel.register(ep.sock, selectors.EVENT_READ, ("udp", ep))
-        for srv in [*self._tcp, *self._companion]:
+        for srv in [*self._tcp, *(c for c in self._companion if isinstance(c, TcpVehicleServer))]:
             sel.register(srv.listener, selectors.EVENT_READ, ("listen", srv))
             srv.on_drop = lambda sock, sel=sel: _unregister(sel, sock)
         clock = self.clock
