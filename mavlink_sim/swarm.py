@@ -422,10 +422,10 @@ class Swarm:
     def _receive(self, k: int, link, msg) -> None:
         """Vehicle ``k`` got ``msg`` on ``link`` (past the link's faults): route, handle."""
         v = self.vehicles[k]
-        links = self.links_of(k) if link is not None else ()
         local = True
-        if len(links) > 1:  # with one link there is nowhere to forward to
-            local, out = self.routers[k].route(link, msg, links)
+        # with one link there is nowhere to forward to (the usual case: no routing cost)
+        if link is not None and len(self.endpoints) + bool(self._tcp) + bool(self._companion) > 1:
+            local, out = self.routers[k].route(link, msg, self.links_of(k))
             if out:
                 self._forward(k, msg, out)
         if local:

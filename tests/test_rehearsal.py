@@ -18,14 +18,13 @@ import json
 import socket
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 from support.loopback import free_udp_port, wait_for
-from support.processes import LOCUS, stop_process
+from support.processes import LOCUS, run_locus, stop_process
 
 from locus_mavlink.codec import mavlink as M
 from locus_mavlink.codec import new_codec
@@ -175,6 +174,18 @@ def test_the_swarm_routes_a_companion_to_the_gcs_and_keeps_radio_faults_off_its_
     swarm.advance(2.0)
     assert not [m for m in _frames(gcs) if m.get_srcSystem() == 1]
     assert [m for m in _frames(companions[0]) if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1]
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("args, message", [
+    (["--companion-port-base", "0"], "--companion-port-base 0: ports out of range"),
+    (["--vehicles", "3", "--companion-port-base", "65534"], "ports out of range"),
+    (["--plume", "none", "--co2-sensor", "sba5"], "the autopilot has no CO2 sensor"),
+])
+def test_sim_refuses_bad_companion_options_in_one_line(args, message):
+    res = run_locus("sim", *args, "--duration", "1")
+    assert res.returncode == 2 and message in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
 
 
 # --- the full rehearsal over real sockets ------------------------------------------------------
