@@ -637,7 +637,8 @@ def test_the_terminal_rings_the_bell_for_an_alarm_and_says_the_swarm_was_disarme
     d.start(Source())
     d.refresh()
     doc = json.loads(out.getvalue())
-    assert doc["event"] == "alarm" and doc["alarm"].startswith("vehicle 3 lost") and doc["kind"] == "lost" and doc["sysid"] == 3
+    assert doc["event"] == "alarm" and doc["alarm"].startswith("vehicle 3 lost")
+    assert doc["kind"] == "lost" and doc["sysid"] == 3
 
 
 # ---------------------------------------------------------------------- replay: the table as live
