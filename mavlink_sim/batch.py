@@ -1070,7 +1070,7 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         if spec.algorithm in FORMATION_ALGORITHMS:  # LoCUS and the hybrids: one trial each
             # Alone in its simulator: flying on after the pass changes nothing before it.
             sim = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
-                           sensor_rng=np.random.default_rng(plume_seed(spec).spawn(1)[0]),
+                           sensor_rng=_sensor_rng(spec),
                            until_reading=until_reading)
             (trial,) = _add_trials(sim, [spec], config)
             sim.attach(_locus_strategy(spec, config, trial), [trial])
@@ -1081,7 +1081,7 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
         sim = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
-                       sensor_rng=np.random.default_rng(plume_seed(specs[mobs[0]]).spawn(1)[0]))
+                       sensor_rng=_sensor_rng(specs[mobs[0]]))
         trials = _add_trials(sim, [specs[k] for k in mobs], config)
         strategy = _mobs_strategy(config, trials)
         sim.attach(strategy, trials)
@@ -1094,7 +1094,7 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         again: dict[int, _Trial] = {}
         if passed:
             sim2 = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
-                            sensor_rng=np.random.default_rng(plume_seed(specs[mobs[0]]).spawn(1)[0]),
+                            sensor_rng=_sensor_rng(specs[mobs[0]]),
                             until_reading=True)
             trials2 = _add_trials(sim2, [specs[mobs[j]] for j in passed], config)
             sim2.attach(_mobs_strategy(config, trials2), trials2)
@@ -1103,6 +1103,11 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         for j, (k, trial) in enumerate(zip(mobs, trials)):
             records[k] = _record(sim, trial, status, again.get(j), unknown=not until_reading)
     return records  # type: ignore[return-value]
+
+
+def _sensor_rng(spec: TrialSpec) -> np.random.Generator:
+    """The sensor model's noise stream of a simulator led by ``spec``: from its plume seed."""
+    return np.random.default_rng(plume_seed(spec).spawn(1)[0])
 
 
 def _add_trials(sim: BatchSim, specs: list[TrialSpec], config: SimConfig) -> list[_Trial]:
