@@ -1156,15 +1156,20 @@ class Vehicle:
         elif proc == "land":
             self._land_step()
         elif proc == "rtl":
-            if self._rtl_stage == "land":
-                self._land_step()
-            elif self._rtl_stage == "loiter":
-                if now_s >= self._stage_until_s:
-                    self._rtl_next_stage()
-            elif fl.at_target(i):
-                self._rtl_next_stage()
+            self._rtl_step(now_s)
         elif proc == "auto":
             self._auto_step(now_s)
+
+    def _rtl_step(self, now_s: float) -> None:
+        """One tick of RTL (the mode, or a mission's RETURN_TO_LAUNCH item): climb and fly
+        home, loiter there, then land."""
+        if self._rtl_stage == "land":
+            self._land_step()
+        elif self._rtl_stage == "loiter":
+            if now_s >= self._stage_until_s:
+                self._rtl_next_stage()
+        elif self.flight.at_target(self.index):
+            self._rtl_next_stage()
 
     def _land_step(self) -> None:
         i = self.index
@@ -1283,13 +1288,7 @@ class Vehicle:
             self._land_step()
             return
         if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            if self._rtl_stage == "land":
-                self._land_step()
-            elif self._rtl_stage == "loiter":
-                if now_s >= self._stage_until_s:
-                    self._rtl_next_stage()
-            elif fl.at_target(i):
-                self._rtl_next_stage()
+            self._rtl_step(now_s)
             return
         if self._mission_wait_until_s is None:
             radius = self.params["WPNAV_RADIUS"] / 100.0 if it.command == M.MAV_CMD_NAV_WAYPOINT else 0.0
