@@ -83,7 +83,9 @@ __all__ = [
     "JournalRecorder",
     "ResumePoint",
     "decisions",
+    "mission_start_in_log",
     "moves_from_journal",
+    "rebuilt_strategy",
     "decode_command",
     "decode_observation",
     "encode_command",
@@ -687,18 +689,14 @@ def tlog_time_scale(tlog: str | Path) -> float:
     return float(start.speedup) if rate is None else rate
 
 
-def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end_s: float,
-                       frame: Any, time_scale: float = 1.0) -> tuple[list[dict], list[dict]] | None:
-    """The heir, rebalance and insert moves and the heals of a flight of ours, from its
-    journal, in the shape of :func:`gcs.replay.heir_moves` (times on the log's clock, from
-    ``log_start_unix_s``, at ``time_scale`` vehicle seconds per stamp second as the replay
-    reads it; only the moves inside the log, up to ``log_end_s``).
+def rebuilt_strategy(path: str | Path) -> tuple[JournalData, Any] | None:
+    """A flight journal read, and a fresh strategy built from its header (not yet fed).
 
-    Returns None when there is no journal, it has no start time, or it does not replay (then
-    the caller falls back on the guided-target heuristic, which works for any log).
+    Returns None when there is no journal, it has no start record with a time, or its
+    header does not build a strategy (a replay then falls back on what works for any log).
     """
     path = Path(path)
-    if not path.is_file() or log_start_unix_s is None:
+    if not path.is_file():
         return None
     from gcs.config import ConfigError, FlyConfig
     from missions.strategies import build_strategy
@@ -712,13 +710,43 @@ def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end
         cfg = FlyConfig.from_dict(h.get("config", {}), source=str(path))
         strategy = build_strategy(cfg.strategy_config(str(h["strategy"])),
                                   np.random.default_rng(int(h["seed"])), [int(x) for x in h["roster"]])
+    except (JournalError, ConfigError, KeyError, TypeError, ValueError):
+        return None
+    return data, strategy
+
+
+def mission_start_in_log(start: JournalEntry, log_start_unix_s: float, time_scale: float = 1.0) -> float:
+    """Where mission time 0 (the journal's ``start``) falls on a replay's clock: seconds from
+    the log's first record ``log_start_unix_s``, at ``time_scale`` flight seconds per stamp
+    second (:func:`tlog_time_scale`). Mission time + this = time in the log."""
+    if start.wall_unix_s is not None:  # a wall-stamped tlog, replayed at its clock rate
+        return (start.wall_unix_s - log_start_unix_s) * time_scale
+    return float(start.unix_s) - log_start_unix_s  # an older flight: stamped on the flight clock
+
+
+def moves_from_journal(path: str | Path, log_start_unix_s: float | None, log_end_s: float,
+                       frame: Any, time_scale: float = 1.0) -> tuple[list[dict], list[dict]] | None:
+    """The heir, rebalance and insert moves and the heals of a flight of ours, from its
+    journal, in the shape of :func:`gcs.replay.heir_moves` (times on the log's clock, from
+    ``log_start_unix_s``, at ``time_scale`` vehicle seconds per stamp second as the replay
+    reads it; only the moves inside the log, up to ``log_end_s``).
+
+    Returns None when there is no journal, it has no start time, or it does not replay (then
+    the caller falls back on the guided-target heuristic, which works for any log).
+    """
+    if log_start_unix_s is None:
+        return None
+    from gcs.config import ConfigError
+
+    got = rebuilt_strategy(path)
+    if got is None:
+        return None
+    data, strategy = got
+    try:
         story = decisions(strategy, data)
     except (JournalError, ConfigError, KeyError, TypeError, ValueError):
         return None
-    if start.wall_unix_s is not None:  # a wall-stamped tlog, replayed at its clock rate
-        off = (start.wall_unix_s - log_start_unix_s) * time_scale
-    else:  # an older flight: the tlog was stamped on the flight clock
-        off = start.unix_s - log_start_unix_s
+    off = mission_start_in_log(data.entries[0], log_start_unix_s, time_scale)
     # mission time + off = time in the log
 
     def where(xyz) -> dict | None:

@@ -26,38 +26,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.browser import chromium, expect, marks
 
 from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from gcs.replay import fast_messages, replay_file
 from missions.geo import GlobalPoint, LocalFrame
 
-pytestmark = pytest.mark.interop
+pytestmark = marks(pytest.mark.interop)
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCUS = [sys.executable, "-m", "gcs.cli"]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-REQUIRED = os.environ.get("LOCUS_REQUIRE_BROWSER") == "1"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
-
-try:
-    from playwright.sync_api import expect, sync_playwright
-except ImportError:  # pragma: no cover - the dev extras install it
-    sync_playwright = None
-
-if sync_playwright is None or CHROMIUM is None:
-    reason = "Playwright and Debian's chromium are needed (apt-get install chromium)"
-    if REQUIRED:
-        raise RuntimeError(f"LOCUS_REQUIRE_BROWSER=1 but {reason}")
-    pytestmark = [pytestmark, pytest.mark.skip(reason=reason)]
 
 
 @pytest.fixture(scope="module")
 def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
 def _screenshot(page, tmp_path: Path, name: str) -> Path:

@@ -18,28 +18,14 @@ import threading
 from pathlib import Path
 
 import pytest
+from support.browser import AUTOPLAY, chromium, expect, marks
 from support.dashfake import ORIGIN, FakeConsole
 from support.tilesets import tile_colour, write_tilesets
 
 from gcs.dashboard.server import DashboardServer
 from gcs.dashboard.tiles import open_tiles
 
-pytestmark = pytest.mark.interop
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-REQUIRED = os.environ.get("LOCUS_REQUIRE_BROWSER") == "1"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
-                 "--autoplay-policy=no-user-gesture-required"]
-try:
-    from playwright.sync_api import expect, sync_playwright
-except ImportError:  # pragma: no cover - the dev extras install it
-    sync_playwright = None
-if sync_playwright is None or CHROMIUM is None:
-    reason = "Playwright and Debian's chromium are needed (apt-get install chromium)"
-    if REQUIRED:
-        raise RuntimeError(f"LOCUS_REQUIRE_BROWSER=1 but {reason}")
-    pytestmark = [pytestmark, pytest.mark.skip(reason=reason)]
+pytestmark = marks(pytest.mark.interop)
 
 
 class Served:
@@ -61,10 +47,8 @@ class Served:
 
 @pytest.fixture(scope="module")
 def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    with chromium(AUTOPLAY) as b:
         yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from pathlib import Path
 from gcs.cli.common import UsageError, input_file, new_output_dir, progress
 from missions import strict_json
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "dashboard_source", "run"]
 
 EXIT_UNREADABLE = 1
 
@@ -32,7 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "far as they are readable (a warning says what was skipped)."
         ),
     )
-    p.add_argument("tlog", metavar="FLIGHT.tlog", help="the telemetry log")
+    p.add_argument("tlog", metavar="FLIGHT.tlog", help="the telemetry log (or a run folder of ours: its "
+                   "flight.tlog); times count from the mission start of a flight of ours (its "
+                   "journal says when), from the log's first record for any other log")
     p.add_argument("--from", dest="from_s", type=float, default=0.0, metavar="T",
                    help="start at T seconds from the log's start (of each segment; default 0)")
     p.add_argument("--to", dest="to_s", type=float, default=None, metavar="T",
@@ -75,6 +77,9 @@ def _times(text: str | None) -> list[float] | None:
 
 
 def _check(args) -> Path:
+    folder = Path(args.tlog)
+    if folder.is_dir() and (folder / "flight.tlog").is_file():  # a run folder of ours
+        args.tlog = str(folder / "flight.tlog")
     path = input_file(args.tlog, what="telemetry log", empty="is empty: no MAVLink frames")
     for name, v in (("--from", args.from_s), ("--to", args.to_s)):
         if v is not None and not (math.isfinite(v) and v >= 0):
@@ -202,26 +207,31 @@ def run(args: argparse.Namespace) -> int:
         if out is not None:
             print(f"outputs: {out}" + (f" (one folder per segment, {len(done)})" if len(done) > 1 else ""))
     if args.dashboard is not None:
-        from gcs.dashboard.replay_source import ReplaySource, contact_threshold_ppm
-        from gcs.flightdata import local_tables
-
         seg, data = done[0]
-        frame, moves, heals, fit = data.frame, data.heir_moves, data.heals, data.fit
         if len(segments) > 1:
             print(f"locus replay: the dashboard shows segment {seg.index} of {len(segments)} "
                   "(--segment K for another)", file=sys.stderr)
-        samples, tracks = local_tables(seg.rec, frame)  # the dashboard holds them in memory
-        from gcs.dashboard.replay_source import battery_series, journal_roles
-        from gcs.journal import JOURNAL_NAME
-
-        source = ReplaySource(seg.rec, frame, samples, tracks, moves, heals, truth=truth, fit=fit,
-                              contact_ppm=contact_threshold_ppm(truth),
-                              roles=journal_roles(path.parent / JOURNAL_NAME, seg.rec.start_unix_s),
-                              battery=battery_series(path, seg.rec.start_unix_s))
         from gcs.cli.fly import open_tileset
 
-        return _serve(source, args.dashboard, open_tileset(args))
+        return _serve(dashboard_source(path, seg.rec, data, truth), args.dashboard, open_tileset(args))
     return 0
+
+
+def dashboard_source(path: Path, rec, data, truth: dict | None):
+    """The replay dashboard's source for one replayed segment ``rec`` of ``path`` and its
+    analysis ``data`` (:func:`gcs.flightdata.from_log`): its clock counts from the flight's
+    mission start when the run folder says when (:func:`gcs.replay_clock.replay_origin`)."""
+    from gcs.dashboard.replay_source import ReplaySource, battery_series, contact_threshold_ppm, journal_roles
+    from gcs.flightdata import local_tables
+    from gcs.journal import JOURNAL_NAME
+    from gcs.replay_clock import replay_origin
+
+    samples, tracks = local_tables(rec, data.frame)  # the dashboard holds them in memory
+    return ReplaySource(rec, data.frame, samples, tracks, data.heir_moves, data.heals, truth=truth, fit=data.fit,
+                        contact_ppm=contact_threshold_ppm(truth),
+                        roles=journal_roles(path.parent / JOURNAL_NAME, rec.start_unix_s, rec.time_scale),
+                        battery=battery_series(path, rec.start_unix_s, rec.time_scale),
+                        origin=replay_origin(path, rec, truth))
 
 
 def _serve(source, bind: str, tiles=None) -> int:

@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from gcs.flightdata import SAMPLE_FIELDS
+from gcs.replay_clock import LOG_START, TimeOrigin
 
 __all__ = ["ReplaySource", "battery_series", "contact_threshold_ppm", "journal_roles", "run_config"]
 
@@ -93,6 +94,10 @@ class ReplaySource:
         clock: wall clock (seconds), for the tests.
         roles: :func:`journal_roles` (the formation over time), or None.
         battery: :func:`battery_series`, or None.
+        origin: what the page's times count from (:func:`gcs.replay_clock.replay_origin`:
+            a flight of ours from its mission start, as live; any other log from its first
+            record, the default). Every time the page is sent or sends (clock, events,
+            scrubber, seek) is on it; the source keeps the log's clock inside.
     """
 
     actions = frozenset({"play", "pause", "speed", "seek"})
@@ -101,8 +106,12 @@ class ReplaySource:
                  heals: list[dict], *, truth: dict | None = None, fit: dict | None = None,
                  contact_ppm: float | None = None, clock=time.monotonic,
                  roles: list[tuple[float, dict]] | None = None,
-                 battery: dict[int, list[tuple[float, float, float]]] | None = None):
+                 battery: dict[int, list[tuple[float, float, float]]] | None = None,
+                 origin: TimeOrigin | None = None):
         self.rec, self.frame = rec, frame
+        start = getattr(rec, "start_unix_s", None)
+        self.origin = origin or TimeOrigin(0.0, start, LOG_START, "log", start,
+                                           float(getattr(rec, "time_scale", 1.0) or 1.0))
         self._roles = _Steps(roles or [], {})
         self._battery = {sid: _Steps([(t, (pct, v)) for t, pct, v in rows], (None, None))
                          for sid, rows in (battery or {}).items()}
@@ -134,11 +143,12 @@ class ReplaySource:
         # the map draws at most MAX_SAMPLES_SHOWN readings: every k-th one of a huge log
         stride = max(1, math.ceil(len(cols) / MAX_SAMPLES_SHOWN))
         self.samples_stride = stride
-        self._sample_rows = [[t, int(s), x, y, v] for t, s, x, y, v in cols[::stride].tolist()]
+        self._sample_rows = [[round(self.origin.shown(t), 2), int(s), x, y, v]  # on the page's clock
+                             for t, s, x, y, v in cols[::stride].tolist()]
         self._sample_t = samples[::stride, 0].tolist()
         self._moves = moves
         self._events = self._build_events(heals, contact_ppm)
-        self._event_t = [e["t_s"] for e in self._events]
+        self._event_t = [self.origin.log_time(e["t_s"]) for e in self._events]  # the log's clock
         self._shown_t = 0.0
 
     # ------------------------------------------------------------------ clock
@@ -155,7 +165,12 @@ class ReplaySource:
     # ------------------------------------------------------------------ source protocol
     def static(self) -> dict:
         doc: dict = {"mode": "replay", "algorithm": "-", "sysids": sorted(self.rec.vehicles), "fence": None,
-                     "origin": None, "truth": None, "duration_s": self.duration_s}
+                     "origin": None, "truth": None, "duration_s": self.duration_s,
+                     # what the clock, the scrubber and the events count from
+                     "clock": {"label": self.origin.label, "source": self.origin.source,
+                               "text": self.origin.describe(), "unix_s": self.origin.unix_s,
+                               "start_s": round(self.origin.shown(0.0), 2),
+                               "end_s": round(self.origin.shown(self.duration_s), 2)}}
         if self.frame is not None:
             o = self.frame.origin
             doc["origin"] = {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_amsl_m": o.alt_amsl_m}
@@ -194,16 +209,18 @@ class ReplaySource:
                 estimate = {"x": x, "y": y, "ppm": v}
         lost = sum(1 for r in rows if r["lost"])
         heals = sum(1 for e in self.events() if e["kind"] == "healed")
-        start = getattr(self.rec, "start_unix_s", None)
-        return {"t_s": round(t, 2), "paused": False,
-                "unix_s": None if start is None else round(start + t, 3),  # the log's own stamps
+        o = self.origin
+        utc = o.utc_of(t)
+        return {"t_s": round(o.shown(t), 2), "paused": False,
+                "unix_s": None if utc is None else round(utc, 3),  # the wall clock's, as the stamps
                 "headline": {"phase": "replay" + (" (playing)" if self.playing else ""),
                              "waypoints": None, "losses": lost, "heals": heals},
                 "vehicles": rows,
                 "trails": {str(sid): tr.trail(t) for sid, tr in self._tracks.items()},
                 "waypoint": None, "spiral": [], "estimate": estimate,
-                "replay": {"t_s": round(t, 2), "duration_s": round(self.duration_s, 2),
-                           "playing": self.playing, "speed": self.speed}}
+                "replay": {"t_s": round(o.shown(t), 2), "duration_s": round(self.duration_s, 2),
+                           "start_s": round(o.shown(0.0), 2), "end_s": round(o.shown(self.duration_s), 2),
+                           "origin": o.label, "playing": self.playing, "speed": self.speed}}
 
     async def act(self, name: str, msg: dict) -> dict:
         if name == "play":
@@ -216,7 +233,7 @@ class ReplaySource:
         if name == "pause":
             self._set_time(self.now())
             self.playing = False
-            return {"text": f"paused at {self._t0:.1f} s"}
+            return {"text": f"paused at {self.origin.shown(self._t0):.1f} s"}
         if name == "speed":
             speed = _number(msg, "speed")
             if not 0 < speed <= 1000:
@@ -225,9 +242,9 @@ class ReplaySource:
             self.speed = speed
             return {"text": f"speed {speed:g}x"}
         if name == "seek":
-            t = _number(msg, "t_s")
-            self._set_time(t)
-            return {"text": f"at {self._t0:.1f} s"}
+            t = _number(msg, "t_s")  # on the page's clock
+            self._set_time(self.origin.log_time(t))
+            return {"text": f"at {self.origin.shown(self._t0):.1f} s"}
         raise ValueError(f"unknown action {name!r}")
 
     # ------------------------------------------------------------------ helpers
@@ -322,7 +339,8 @@ class ReplaySource:
         out = []
         for t, kind, text, sysids in ev:
             x, y = self._at(sysids, t)
-            out.append({"t_s": round(t, 2), "kind": kind, "text": text, "x": x, "y": y, "sysids": sysids})
+            out.append({"t_s": round(self.origin.shown(t), 2), "kind": kind, "text": text, "x": x, "y": y,
+                        "sysids": sysids})
         return out
 
 
@@ -352,7 +370,8 @@ def _number(msg: dict, key: str) -> float:
     return value
 
 
-def journal_roles(path, log_start_unix_s: float | None) -> list[tuple[float, dict]] | None:
+def journal_roles(path, log_start_unix_s: float | None,
+                  time_scale: float = 1.0) -> list[tuple[float, dict]] | None:
     """Each vehicle's role in the formation over a flight of ours, from its journal.
 
     The strategy is rebuilt from the journal's header and fed the journal's calls (as
@@ -361,32 +380,25 @@ def journal_roles(path, log_start_unix_s: float | None) -> list[tuple[float, dic
     Returns:
         ``[(t_s, {sysid: (slot, level, parent, heir)}), ...]`` at every change, times on the
         log's clock (seconds from ``log_start_unix_s``); None when there is no journal, it
-        has no start time or does not replay.
+        has no start time or does not replay. ``time_scale``: the replay's
+        (:attr:`gcs.replay.Reconstruction.time_scale`), as for the heir moves.
     """
-    from pathlib import Path
+    from gcs.config import ConfigError
+    from gcs.journal import JournalError, encode_command, mission_start_in_log, rebuilt_strategy
 
-    from gcs.config import ConfigError, FlyConfig
-    from gcs.journal import JournalError, encode_command, read_journal
-    from missions.strategies import build_strategy
-
-    path = Path(path)
-    if not path.is_file() or log_start_unix_s is None:
+    if log_start_unix_s is None:
         return None
+    got = rebuilt_strategy(path)
+    if got is None or got[0].entries[0].kind != "start":
+        return None
+    data, strategy = got
     try:
-        data = read_journal(path)
-        h = data.header
-        start = data.entries[0] if data.entries else None
-        if start is None or start.unix_s is None or start.kind != "start":
-            return None
-        cfg = FlyConfig.from_dict(h.get("config", {}), source=str(path))
-        strategy = build_strategy(cfg.strategy_config(str(h["strategy"])),
-                                  np.random.default_rng(int(h["seed"])), [int(x) for x in h["roster"]])
-        off = start.unix_s - log_start_unix_s
+        off = mission_start_in_log(data.entries[0], log_start_unix_s, time_scale)
         out: list[tuple[float, dict]] = []
         last = None
         for e in data.entries:
-            got = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
-            if [encode_command(c) for c in got] != e.commands:
+            cmds = strategy.start(e.t_s) if e.kind == "start" else strategy.handle(e.obs)
+            if [encode_command(c) for c in cmds] != e.commands:
                 return None  # not the strategy that flew: no roles rather than wrong ones
             tree = {int(n.drone): (n.slot, n.level, n.parent, n.heir) for n in strategy.status().tree}
             if tree != last:
@@ -397,9 +409,11 @@ def journal_roles(path, log_start_unix_s: float | None) -> list[tuple[float, dic
         return None
 
 
-def battery_series(tlog, log_start_unix_s: float | None) -> dict[int, list[tuple[float, float, float]]]:
+def battery_series(tlog, log_start_unix_s: float | None,
+                   time_scale: float = 1.0) -> dict[int, list[tuple[float, float, float]]]:
     """Each vehicle's battery (percentage, volts) over the log, at every change, from its
-    SYS_STATUS frames: ``{sysid: [(t_s, pct, volts), ...]}`` (None where not reported)."""
+    SYS_STATUS frames: ``{sysid: [(t_s, pct, volts), ...]}`` (None where not reported);
+    times on the replay's clock (``time_scale`` flight seconds per stamp second)."""
     from gcs.replay import fast_messages
 
     out: dict[int, list[tuple[float, float, float]]] = {}
@@ -411,5 +425,5 @@ def battery_series(tlog, log_start_unix_s: float | None) -> dict[int, list[tuple
         volts = None if m.voltage_battery in (0, 65535) else round(m.voltage_battery / 1000.0, 2)
         rows = out.setdefault(sid, [])
         if not rows or rows[-1][1:] != (pct, volts):
-            rows.append((round(t - log_start_unix_s, 2), pct, volts))
+            rows.append((round((t - log_start_unix_s) * time_scale, 2), pct, volts))
     return out

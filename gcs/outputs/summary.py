@@ -400,6 +400,9 @@ def log_summary(rec, stats, *, path: Path, frame: LocalFrame | None,
             "statustexts": len(v.statustexts),
         })
     start = rec.start_unix_s
+    from gcs.replay_clock import replay_origin
+
+    clock = replay_origin(path, rec, truth)
     out = {
         "file": str(path), "bytes": stats.bytes_total,
         "start_unix_s": start,
@@ -426,7 +429,10 @@ def log_summary(rec, stats, *, path: Path, frame: LocalFrame | None,
         "max_co2": (_first_of_highest(maxima) if streamed else _max_co2(samples)),
         "source_estimate": None, "truth": None,
         "time_origin": "log start",  # the first record of this segment: every log has one
-        "mission_start_s": _mission_start_in_log(truth, start, rec.time_scale),
+        # the clock the replay shows (gcs.replay_clock): a flight of ours counts from its
+        # mission start, as it did in flight; mission time = t_s - mission_start_s
+        "mission_start_s": clock.offset_s if clock.is_mission else None,
+        "clock": {**clock.as_dict(), "shown_as": clock.describe()},
     }
     if fit is not None:
         est = {k: v for k, v in fit.items() if k != "bootstrap_max_xy_m"}
@@ -458,33 +464,27 @@ def _first_of_highest(maxima: list[dict]) -> dict | None:
     return min((m for m in maxima if m["ppm"] == top), key=lambda m: (m["t_s"], m["sysid"]))
 
 
-def _mission_start_in_log(truth: dict | None, start_unix_s: float | None,
-                          time_scale: float = 1.0) -> float | None:
-    """Where our flight's mission started, in seconds of the log (None for other logs).
-
-    The summary's ``started_unix_s`` and the log's stamps are wall-clock times; the log's
-    seconds are the flight clock's (``time_scale`` flight seconds per wall second, for a
-    sped-up flight of ours replayed with its journal)."""
-    try:
-        started = float((truth or {}).get("started_unix_s") or 0.0)
-    except (TypeError, ValueError):
-        return None
-    if not start_unix_s or not _finite(started) or started <= 0:
-        return None
-    return (started - float(start_unix_s)) * time_scale
-
-
 def log_summary_text(s: dict) -> str:
     """A few human lines about a replay summary (:func:`log_summary`); the second says what
-    its times count from (the log's first record, in UTC) and, for a flight of ours, where
-    the mission clock of its summary and events started."""
+    its times count from, in UTC: for a flight of ours the mission start (the same clock as
+    its events, ``--fail``/``--cut`` times and live dashboard), for any other log its first
+    record."""
     lines = [f"{s['file']}: {s['frames']} frames, {s['duration_s']:.1f} s from {s['start'] or '?'}"]
-    origin = "  " + clock_origin(s.get("start_unix_s"), "the log's first record")
     m0 = s.get("mission_start_s")
+    clock = s.get("clock") or {}
     if m0 is not None:
-        origin += (f"; the mission started at t = {m0:.1f} s (the flight's own summary and "
-                   f"events count from there: mission time = t - {m0:.1f})")
-    lines.append(origin)
+        where = {"journal": "the flight's journal", "summary.json": "the run's summary.json"}.get(
+            clock.get("source"), "the run folder")
+        lines.append("  " + clock_origin(clock.get("unix_s")) + f", from {where}; the log's first "
+                     f"record is at t = {-m0:.1f} s")
+    else:
+        m0 = 0.0
+        lines.append("  " + clock_origin(s.get("start_unix_s"), "the log's first record")
+                     + " (no mission start known: no flight journal or run summary beside the log)")
+
+    def at(t: float) -> str:
+        return f"{t - m0:.1f} s"
+
     seg = s.get("segment")
     if seg and seg["of"] > 1:
         lines[0] = (f"segment {seg['index']} of {seg['of']} (frames {seg['first_frame']}-"
@@ -505,8 +505,7 @@ def log_summary_text(s: dict) -> str:
                  f", {c['guided_targets']} guided targets")
     if s["losses"]:
         lines.append("  losses: " + ", ".join(
-            f"{x['sysid']} at {x['t_s']:.1f} s"
-            + ("" if m0 is None else f" (mission {x['t_s'] - m0:.1f} s)") for x in s["losses"]))
+            f"{x['sysid']} at {at(x['t_s'])}" for x in s["losses"]))
     for h in s["heals"]:
         movers = ", ".join(str(m["sysid"]) + (f" ({m['reason']})" if m.get("reason") else "")
                            for m in h["moves"]) or "none (nothing to heal)"
@@ -519,7 +518,7 @@ def log_summary_text(s: dict) -> str:
     mx = s["max_co2"]
     if mx:
         lines.append(f"  max CO2 {mx['ppm']:.1f} ppm by {mx['sysid']} at {mx['lat_deg']:.7f}, "
-                     f"{mx['lon_deg']:.7f} (t {mx['t_s']:.1f} s)")
+                     f"{mx['lon_deg']:.7f} (t {at(mx['t_s'])})")
     e = s["source_estimate"]
     if e:
         sd = e.get("std") or {}

@@ -103,8 +103,14 @@ function setControls() {
   $("replay-bar").hidden = !replay;
   const can = store.hello ? store.hello.can_act : false;
   for (const id of ["pause", "resume", "abort", "kill", "play", "speed", "scrubber", "go"]) $(id).disabled = !can;
-  // live: mission time; replay: the log's time (its first frame), which is what the scrubber moves
-  $("clock-label").textContent = replay ? "T+ (from the log's start)" : "T+ (from mission start)";
+  // live: mission time; replay: a flight of ours counts from its mission start too (its
+  // journal says when), any other log from its first record; the scrubber moves that clock
+  const clock = store.static.clock || {};
+  const fromLog = replay && clock.label !== "mission start";
+  $("clock-label").textContent = fromLog ? "T+ (from the log's start)" : "T+ (from mission start)";
+  $("clock-label").parentElement.title = replay ? `replay time: seconds since ${clock.text || "the log's first record"}` +
+    "; UTC beside it" : "mission time: seconds since the mission start, the origin of every event time, " +
+    "of --fail/--cut times and of the replay of this flight";
   $("mode-badge").textContent = replay ? "replay" : store.static.mode === "live" ? "live flight" : "connecting…";
 }
 
@@ -168,9 +174,13 @@ function renderState() {
     const r = s.replay;
     $("play").textContent = r.playing ? "Pause" : "Play";
     const sc = $("scrubber");
-    sc.max = String(r.duration_s);
+    // the scrubber runs on the page's clock: from the log's first record (below 0 for a
+    // flight of ours, whose clock counts from its mission start) to the log's end
+    const lo = Number.isFinite(r.start_s) ? r.start_s : 0, hi = Number.isFinite(r.end_s) ? r.end_s : r.duration_s;
+    sc.min = String(lo);
+    sc.max = String(hi);
     if (!scrubbing) sc.value = String(r.t_s);
-    $("replay-time").textContent = `${r.t_s.toFixed(1)} s / ${r.duration_s.toFixed(1)} s`;
+    $("replay-time").textContent = `${r.t_s.toFixed(1)} s / ${hi.toFixed(1)} s`;
     if (Number($("speed").value) !== r.speed && document.activeElement !== $("speed")) {
       const opt = [...$("speed").options].find((o) => Number(o.value) === r.speed);
       if (opt) $("speed").value = opt.value;
