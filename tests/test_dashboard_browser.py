@@ -44,9 +44,14 @@ def browser():
         yield b
 
 
-def _screenshot(page, tmp_path: Path, name: str) -> Path:
+def _screenshot(page, tmp_path: Path, name: str, down_to: str | None = None) -> Path:
+    """The page (down to the bottom of the element ``down_to`` only, if given)."""
     path = tmp_path / name
-    page.screenshot(path=str(path))
+    clip = None
+    if down_to is not None:
+        box = page.locator(down_to).bounding_box()
+        clip = {"x": 0, "y": 0, "width": page.viewport_size["width"], "height": box["y"] + box["height"] + 8}
+    page.screenshot(path=str(path), clip=clip)
     assert path.stat().st_size > 10_000  # a rendered page, not an empty one
     extra = os.environ.get("LOCUS_SCREENSHOT_DIR")
     if extra:
@@ -266,3 +271,90 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
         page.close()
     finally:
         replay.stop()
+
+
+# ---------------------------------------------------------------------- a real pre-flight, Go
+GO_SPEEDUP = 10
+GO_EKF_READY_S = 60.0  # simulated: some 6 s of "ekf: waiting" in the table at 10x (pre-flight gives up at 120)
+
+
+def test_a_real_connect_preflight_waits_for_the_operators_go_on_the_page(browser, tmp_path):
+    """``locus fly --connect`` (no ``--yes``) to a real ``locus sim``: the pre-flight table shows each vehicle waiting (its EKF not ready yet) and then
+    ready; nothing is armed before Go; the operator clicks Go and the swarm takes off, in the
+    page and in the process's own output; the flight ends by its time limit (exit 3)."""
+    from pymavlink import mavutil
+    from support.loopback import free_udp_port
+
+    port, watch_port = free_udp_port(), free_udp_port()
+    clock = tmp_path / "sim.clock"
+    watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)
+    # the emulator first (the ground station follows its published clock); its vehicles'
+    # EKF takes GO_EKF_READY_S simulated seconds: the page opens well before
+    sim = Process(["sim", "--vehicles", "2", "--speedup", str(GO_SPEEDUP), "--quiet",
+                   "--ekf-ready-s", f"{GO_EKF_READY_S:g}", "--clock-file", str(clock),
+                   "--gcs", f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{watch_port}",
+                   "--duration", "3000"], tmp_path / "sim.log")
+    end = time.monotonic() + 60
+    while not clock.exists() and sim.proc.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    assert clock.exists(), sim.log.read_text()
+    fly = Process(["fly", "--connect", f"udpin:127.0.0.1:{port}", "--speedup", str(GO_SPEEDUP),
+                   "--sim-clock", str(clock), "--dashboard", "127.0.0.1:0", "--log-style", "plain",
+                   "--set", "mission.expect_vehicles=2", "--set", "mission.max_duration_s=30",
+                   "--out", str(tmp_path / "run")], tmp_path / "fly.log")
+    armed_before_go: set[int] = set()
+
+    def armed_now(until_s: float) -> set[int]:
+        """The vehicles heard armed on the watch link until ``until_s`` (monotonic)."""
+        armed: set[int] = set()
+        while time.monotonic() < until_s:
+            m = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if m is not None and m.get_srcComponent() == 1 and m.base_mode & 128:  # MAV_MODE_FLAG_SAFETY_ARMED
+                armed.add(m.get_srcSystem())
+        return armed
+
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 900})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(fly.url())  # the operator's URL: with the token whenever one is required
+        expect(page.locator("#link-status")).to_have_text("live", timeout=30_000)
+        assert page.evaluate("window.dashboard.hello.can_act")
+        expect(page.locator("#preflight")).to_be_visible(timeout=60_000)
+        expect(page.locator("#preflight-table tbody tr")).to_have_count(2, timeout=60_000)
+        waiting = page.locator("#preflight-table tbody tr.not-ready")
+        expect(waiting.first).to_be_visible(timeout=10_000)
+        waiting_text = waiting.first.locator("td").nth(3).inner_text()
+        _screenshot(page, tmp_path, "dashboard-preflight-connect.png", down_to="#preflight")
+        # both ready: the Go button waits for the operator; nothing armed meanwhile
+        expect(page.locator("#preflight-table tbody tr.ready")).to_have_count(2, timeout=120_000)
+        expect(page.locator("#preflight-summary")).to_contain_text("2 of 2 ready", timeout=60_000)
+        expect(page.locator("#go")).to_be_visible()
+        expect(page.locator("#go")).to_have_text("Go: take off")
+        expect(page.locator("#phase")).to_have_text("awaiting go")
+        armed_before_go = armed_now(time.monotonic() + 1.0)
+        page.click("#go")
+        expect(page.locator("#action-result")).to_contain_text("taking off with", timeout=20_000)
+        go_text = page.locator("#action-result").inner_text()
+        expect(page.locator("#preflight")).to_be_hidden(timeout=60_000)
+        # in the page: both armed, the take-off in the events, the survey's waypoints counting
+        page.wait_for_function("(window.dashboard.state.vehicles || []).filter(v => v.armed).length === 2",
+                               timeout=60_000)
+        expect(page.locator('#events li[data-kind="takeoff"]').first).to_be_visible(timeout=60_000)
+        page.wait_for_function("(window.dashboard.state.headline.waypoints || 0) >= 1", timeout=120_000)
+        code = fly.wait(300)
+        expect(page.locator("#link-status")).to_have_text("ended", timeout=30_000)
+        page.close()
+    finally:
+        fly.stop()
+        sim.stop()
+        watch.close()
+    log = fly.log.read_text()
+    assert code == 3, log[-3000:]  # flown to its time limit: no maximum claimed
+    assert "ekf" in waiting_text and "✓" not in waiting_text.split("ekf")[1][:3], waiting_text
+    assert armed_before_go == set()
+    assert "taking off with vehicles 1, 2" in go_text or "taking off with 1, 2" in go_text, go_text
+    assert "pre-flight: awaiting go" in log
+    assert "go (dashboard): taking off with 1, 2" in log
+    assert re.search(r"take-off", log) and "survey ended" in log
+    assert errors == []

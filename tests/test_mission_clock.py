@@ -40,18 +40,16 @@ def test_fail_times_events_and_summary_count_from_the_mission_start(tmp_path):
     assert [(round(x["t_s"]), x["sysid"]) for x in summary["losses"]] == [(round(lost[0]), 3)]
     text = events[-1]["text"]
     assert text.splitlines()[0].startswith("t = seconds since mission start (UTC ")
-    # the replay counts from the log's first record, and says where the mission started
+    # the replay counts from the same mission start (its journal says when), and says so
     rep = subprocess.run([str(LOCUS), "replay", str(out / "flight.tlog"), "--no-fit"],
                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert rep.returncode == 0, rep.stderr
     second = rep.stdout.splitlines()[1]
-    m = re.fullmatch(r"  t = seconds since the log's first record \(UTC [0-9: -]+\); the mission "
-                     r"started at t = ([0-9.]+) s .*mission time = t - \1\)", second)
-    assert m, second
-    loss = re.search(r"losses: 3 at ([0-9.]+) s \(mission ([0-9.]+) s\)", rep.stdout)
+    assert re.fullmatch(r"  t = seconds since mission start \(UTC [0-9: -]+\), from the flight's journal; "
+                        r"the log's first record is at t = -[0-9.]+ s", second), second
+    loss = re.search(r"losses: 3 at ([0-9.]+) s", rep.stdout)
     assert loss, rep.stdout
-    assert float(loss[2]) == pytest.approx(float(loss[1]) - float(m[1]), abs=0.11)
-    assert float(loss[2]) == pytest.approx(lost[0], abs=1.5)  # the same moment as the flight's
+    assert float(loss[1]) == pytest.approx(lost[0], abs=1.5)  # the same moment as the flight's
 
 
 @pytest.mark.unit

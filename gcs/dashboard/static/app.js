@@ -177,7 +177,7 @@ function renderState() {
     // the scrubber runs on the page's clock: from the log's first record (below 0 for a
     // flight of ours, whose clock counts from its mission start) to the log's end
     const lo = Number.isFinite(r.start_s) ? r.start_s : 0, hi = Number.isFinite(r.end_s) ? r.end_s : r.duration_s;
-    sc.min = String(lo);
+    sc.min = String(Math.floor(lo * 10) / 10); // on the 0.1 s step: whole tenths stay reachable
     sc.max = String(hi);
     if (!scrubbing) sc.value = String(r.t_s);
     $("replay-time").textContent = `${r.t_s.toFixed(1)} s / ${hi.toFixed(1)} s`;
@@ -253,7 +253,7 @@ function renderPreflight(s) {
   const vs = pf.vehicles || [];
   const ready = vs.filter((v) => v.ready).length;
   $("preflight-summary").textContent = `: ${ready} of ${pf.expected === null || pf.expected === undefined ? vs.length : pf.expected} ready` +
-    (pf.fewer_than_expected ? " (fewer than expected)" : "") + (pf.awaiting_go ? ": waiting for the operator's go" : "");
+    (pf.fewer_than_expected && pf.awaiting_go ? " (fewer than expected)" : "") + (pf.awaiting_go ? ": waiting for the operator's go" : "");
   $("go").textContent = pf.fewer_than_expected ? `Go with ${ready} of ${pf.expected}…` : "Go: take off";
   $("preflight-failure").hidden = !pf.failure;
   $("preflight-failure").textContent = pf.failure ? `pre-flight failed: ${pf.failure}` : "";
