@@ -30,6 +30,7 @@ from support.browser import chromium, expect, marks
 
 from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from gcs.replay import fast_messages, replay_file
+from gcs.replay_clock import replay_origin
 from missions.geo import GlobalPoint, LocalFrame
 
 pytestmark = marks(pytest.mark.interop)
@@ -239,13 +240,17 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
     rec, _ = replay_file(tlog)
     frame = LocalFrame(GlobalPoint(*choose_origin(rec, read_run_truth(tlog))))
     _samples, tracks = local_tables(rec, frame)
-    loss_t = next(t for t, s in rec.losses if s == 1)
+    # the page counts from the mission start, as the live flight did: log time - m0
+    m0 = replay_origin(tlog, rec, read_run_truth(tlog)).offset_s
+    loss_t = next(t for t, s in rec.losses if s == 1) - m0
     replay = Process(["replay", str(tlog), "--no-fit", "--dashboard", "127.0.0.1:0"], tmp / "replay.log")
     try:
         page = browser.new_page(viewport={"width": 1500, "height": 900})
         page.goto(replay.url())
         expect(page.locator("#mode-badge")).to_have_text("replay", timeout=20_000)
         expect(page.locator("#replay-bar")).to_be_visible()
+        expect(page.locator("#clock-label")).to_have_text("T+ (from mission start)")
+        assert page.evaluate("window.dashboard.static.clock.source") == "journal"
         for t in (round(loss_t + 10.0, 1), round(loss_t - 10.0, 1)):  # the scrubber's step: 0.1 s
             page.locator("#scrubber").fill(f"{t:.1f}")
             page.locator("#scrubber").dispatch_event("input")
@@ -258,10 +263,15 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
             state = page.evaluate("window.dashboard.state")
             v2 = next(v for v in state["vehicles"] if v["sysid"] == 2)
             mine = np.array([(r[0], r[6], r[7]) for r in tracks if r[1] == 2])
-            assert v2["x"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 1]), abs=0.02)
-            assert v2["y"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 2]), abs=0.02)
+            assert v2["x"] == pytest.approx(np.interp(t + m0, mine[:, 0], mine[:, 1]), abs=0.02)
+            assert v2["y"] == pytest.approx(np.interp(t + m0, mine[:, 0], mine[:, 2]), abs=0.02)
         page.locator("#scrubber").fill(f"{loss_t + 10.0:.1f}")
         page.locator("#scrubber").dispatch_event("input")
+        # the events are at the live flight's mission times
+        page.wait_for_function("window.dashboard.events.some(e => e.kind === 'loss')", timeout=10_000)
+        live_loss = float(re.search(r"^\s*([0-9.]+) s  lost: 1\b", live_flight["log"], re.M)[1])
+        page_loss = page.evaluate("window.dashboard.events.find(e => e.kind === 'loss')")
+        assert page_loss["t_s"] == pytest.approx(live_loss, abs=1.5)
         page.click("#play")
         expect(page.locator("#play")).to_have_text("Pause", timeout=10_000)
         time.sleep(1.0)
@@ -279,9 +289,10 @@ GO_EKF_READY_S = 60.0  # simulated: some 6 s of "ekf: waiting" in the table at 1
 
 
 def test_a_real_connect_preflight_waits_for_the_operators_go_on_the_page(browser, tmp_path):
-    """``locus fly --connect`` (no ``--yes``) to a real ``locus sim``: the pre-flight table shows each vehicle waiting (its EKF not ready yet) and then
-    ready; nothing is armed before Go; the operator clicks Go and the swarm takes off, in the
-    page and in the process's own output; the flight ends by its time limit (exit 3)."""
+    """``locus fly --connect`` (no ``--yes``) to a real ``locus sim``: the pre-flight table
+    shows each vehicle waiting (its EKF not ready yet) and then ready; nothing is armed
+    before Go; the operator clicks Go and the swarm takes off, in the page and in the
+    process's own output; the flight ends by its time limit (exit 3)."""
     from pymavlink import mavutil
     from support.loopback import free_udp_port
 

@@ -47,9 +47,9 @@ def test_fail_times_events_and_summary_count_from_the_mission_start(tmp_path):
     second = rep.stdout.splitlines()[1]
     assert re.fullmatch(r"  t = seconds since mission start \(UTC [0-9: -]+\), from the flight's journal; "
                         r"the log's first record is at t = -[0-9.]+ s", second), second
-    loss = re.search(r"losses: 3 at ([0-9.]+) s", rep.stdout)
+    loss = re.search(r"losses \(the flight's, from its journal\): 3 at ([0-9.]+) s", rep.stdout)
     assert loss, rep.stdout
-    assert float(loss[1]) == pytest.approx(lost[0], abs=1.5)  # the same moment as the flight's
+    assert float(loss[1]) == pytest.approx(lost[0], abs=0.5)  # the same moment as the flight's
 
 
 @pytest.mark.unit

@@ -120,7 +120,6 @@ def test_a_replayed_run_folder_counts_from_the_journals_mission_start(tmp_path):
     tlog = fly_short_survey(tmp_path / "run")
     journal = read_journal(tlog.parent / "journal.jsonl")
     loss_t = next(e.t_s for e in journal.entries if e.kind == "obs" and type(e.obs).__name__ == "Losses")
-    moved_t = [e.t_s for e in journal.entries if e.kind == "obs" and e.t_s == loss_t][0]
     segments, stats = replay_segments(tlog)
     truth = read_run_truth(tlog)
     data = from_log(segments[0].rec, stats, path=tlog, run=truth, fit=False)
@@ -130,14 +129,14 @@ def test_a_replayed_run_folder_counts_from_the_journals_mission_start(tmp_path):
     src.snapshot()
     events = src.events()
     heir = [e["t_s"] for e in events if e["kind"] == "heir"]
-    assert heir and heir[0] == pytest.approx(moved_t, abs=0.01)  # the strategy's own decision
+    assert heir and heir[0] == pytest.approx(loss_t, abs=0.01)  # the strategy's answer to the loss
     healed = [e["t_s"] for e in events if e["kind"] == "healed"]
     heal_end = data.heals[0]["end_s"] - data.summary["mission_start_s"]
     assert healed and healed[0] == pytest.approx(heal_end, abs=0.01)
     # the arrival that ended the heal is a journal record at that mission time
     assert any(abs(e.t_s - healed[0]) < 0.01 for e in journal.entries)
     lost = [e["t_s"] for e in events if e["kind"] == "loss"]
-    assert lost and lost[0] == pytest.approx(loss_t, abs=1.5)  # the replay's own link judgement
+    assert lost == [pytest.approx(loss_t, abs=0.01)]  # the flight's own loss, from its journal
     takeoff = [e["t_s"] for e in events if e["kind"] == "takeoff"]
     assert takeoff and all(0.0 <= t < 10.0 for t in takeoff)  # armed just after the mission start
     # the terminal, given the run folder itself
@@ -147,8 +146,10 @@ def test_a_replayed_run_folder_counts_from_the_journals_mission_start(tmp_path):
     second = res.stdout.splitlines()[1]
     assert re.fullmatch(r"  t = seconds since mission start \(UTC \d{4}-\d\d-\d\d \d\d:\d\d:\d\d\), from the "
                         r"flight's journal; the log's first record is at t = -[0-9.]+ s", second), second
-    m = re.search(r"losses: 1 at (-?[0-9.]+) s", res.stdout)
-    assert m and float(m[1]) == pytest.approx(lost[0], abs=0.06), res.stdout
+    m = re.search(r"losses \(the flight's, from its journal\): 1 at (-?[0-9.]+) s", res.stdout)
+    assert m and float(m[1]) == pytest.approx(loss_t, abs=0.06), res.stdout
+    link = re.search(r"link losses in the log: 1 at (-?[0-9.]+) s", res.stdout)  # the replay's judgement
+    assert link and float(link[1]) == pytest.approx(loss_t, abs=1.5), res.stdout
 
 
 @pytest.mark.integration

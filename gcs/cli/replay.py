@@ -217,6 +217,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def journal_losses(data) -> list[tuple[float, int]] | None:
+    """A flight of ours: its own losses from its journal (log seconds), else None."""
+    if data.summary.get("heals_from") != "journal":
+        return None
+    return [(float(h["loss"]["t_s"]), int(h["loss"]["sysid"])) for h in data.heals]
+
+
 def dashboard_source(path: Path, rec, data, truth: dict | None):
     """The replay dashboard's source for one replayed segment ``rec`` of ``path`` and its
     analysis ``data`` (:func:`gcs.flightdata.from_log`): its clock counts from the flight's
@@ -231,7 +238,8 @@ def dashboard_source(path: Path, rec, data, truth: dict | None):
                         contact_ppm=contact_threshold_ppm(truth),
                         roles=journal_roles(path.parent / JOURNAL_NAME, rec.start_unix_s, rec.time_scale),
                         battery=battery_series(path, rec.start_unix_s, rec.time_scale),
-                        origin=replay_origin(path, rec, truth))
+                        origin=replay_origin(path, rec, truth),
+                        losses=journal_losses(data))
 
 
 def _serve(source, bind: str, tiles=None) -> int:

@@ -94,6 +94,10 @@ class ReplaySource:
         clock: wall clock (seconds), for the tests.
         roles: :func:`journal_roles` (the formation over time), or None.
         battery: :func:`battery_series`, or None.
+        losses: (t_s, sysid) of the flight's own losses, from its journal (what the
+            strategy was told, at the flight's times), for the events; None: the replay's
+            link judgement (``rec.losses``), the only one for other logs. With a journal, a
+            LOST the replay judged that the flight did not is shown as a link event.
         origin: what the page's times count from (:func:`gcs.replay_clock.replay_origin`:
             a flight of ours from its mission start, as live; any other log from its first
             record, the default). Every time the page is sent or sends (clock, events,
@@ -107,7 +111,7 @@ class ReplaySource:
                  contact_ppm: float | None = None, clock=time.monotonic,
                  roles: list[tuple[float, dict]] | None = None,
                  battery: dict[int, list[tuple[float, float, float]]] | None = None,
-                 origin: TimeOrigin | None = None):
+                 origin: TimeOrigin | None = None, losses: list[tuple[float, int]] | None = None):
         self.rec, self.frame = rec, frame
         start = getattr(rec, "start_unix_s", None)
         self.origin = origin or TimeOrigin(0.0, start, LOG_START, "log", start,
@@ -147,6 +151,7 @@ class ReplaySource:
                              for t, s, x, y, v in cols[::stride].tolist()]
         self._sample_t = samples[::stride, 0].tolist()
         self._moves = moves
+        self._losses = losses
         self._events = self._build_events(heals, contact_ppm)
         self._event_t = [self.origin.log_time(e["t_s"]) for e in self._events]  # the log's clock
         self._shown_t = 0.0
@@ -312,8 +317,16 @@ class ReplaySource:
                     ev.append((t, "info", f"vehicle {v.sysid}: {text}", [v.sysid]))
                     kept += 1
                 last[text] = t
-        for t, sid in self.rec.losses:
-            ev.append((t, "loss", f"lost: {sid}", [sid]))
+        if self._losses is None:
+            for t, sid in self.rec.losses:
+                ev.append((t, "loss", f"lost: {sid}", [sid]))
+        else:  # the flight's own losses; the replay's link watch beside them
+            for t, sid in self._losses:
+                ev.append((t, "loss", f"lost: {sid}", [sid]))
+            for t, sid in self.rec.losses:
+                if not any(s == sid and abs(t - u) < 30.0 for u, s in self._losses):
+                    ev.append((t, "link", f"vehicle {sid} link LOST in the log (the flight did not lose it)",
+                               [sid]))
         for t, sid in self.rec.returns:
             ev.append((t, "reinsert", f"vehicle {sid} is back", [sid]))
         for m in self._moves:

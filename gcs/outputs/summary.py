@@ -503,8 +503,12 @@ def log_summary_text(s: dict) -> str:
     c = s["commands"]
     lines.append(f"  commands sent: {c['count']} ({', '.join(f'{k} {n}' for k, n in c['by_command'].items()) or '-'})"
                  f", {c['guided_targets']} guided targets")
+    own = [h["loss"] for h in s["heals"]] if s.get("heals_from") == "journal" else None
+    if own:  # a flight of ours: its own losses (what its strategy was told), then the log's
+        lines.append("  losses (the flight's, from its journal): " + ", ".join(
+            f"{x['sysid']} at {at(x['t_s'])}" for x in own))
     if s["losses"]:
-        lines.append("  losses: " + ", ".join(
+        lines.append(("  link losses in the log: " if own is not None else "  losses: ") + ", ".join(
             f"{x['sysid']} at {at(x['t_s'])}" for x in s["losses"]))
     for h in s["heals"]:
         movers = ", ".join(str(m["sysid"]) + (f" ({m['reason']})" if m.get("reason") else "")
