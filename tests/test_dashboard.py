@@ -652,8 +652,8 @@ def test_replay_table_fills_role_battery_and_link_from_the_journal_and_the_log(f
     frame = LocalFrame(GlobalPoint(*choose_origin(rec, truth)))
     samples, tracks = local_tables(rec, frame)
     moves, heals = heir_moves(rec)
-    roles = journal_roles(flight.parent / JOURNAL_NAME, rec.start_unix_s)
-    battery = battery_series(flight, rec.start_unix_s)
+    roles = journal_roles(flight.parent / JOURNAL_NAME, rec.start_unix_s, rec.time_scale)
+    battery = battery_series(flight, rec.start_unix_s, rec.time_scale)
     assert roles and len(roles) >= 2  # the start's tree, and the tree after the heal
     assert sorted(battery) == [1, 2, 3] and all(b[1] is not None for rows in battery.values() for b in rows)
     src = ReplaySource(rec, frame, samples, tracks, moves, heals, truth=truth, roles=roles, battery=battery,
@@ -662,7 +662,9 @@ def test_replay_table_fills_role_battery_and_link_from_the_journal_and_the_log(f
     for t, slots in ((loss_t - 5.0, {1, 2, 3}), (rec.end_s - 1.0, {2, 3})):
         src._set_time(t)
         snap = src.snapshot()
-        assert snap["unix_s"] == pytest.approx(rec.start_unix_s + t, abs=0.01)  # UTC on the page
+        # UTC on the page: the wall clock's, as the log's stamps (a sped-up flight's log
+        # seconds are simulated: time_scale of them per stamp second)
+        assert snap["unix_s"] == pytest.approx(rec.start_unix_s + t / rec.time_scale, abs=0.01)
         rows = {r["sysid"]: r for r in snap["vehicles"]}
         with_slot = {s for s, r in rows.items() if r["slot"] is not None}
         assert with_slot == slots, (t, rows)
