@@ -12,7 +12,9 @@ kill report, the pre-flight section (per vehicle, and the parameters set with wh
 of ``locus replay`` (times in seconds from the log's start, local x/y in ENU metres around
 the origin): vehicles (modes, arming, link gaps, samples, maximum), commands, losses,
 heals, heir moves, the plume fit, the truth of a run of ours; read a chunk at a time, so
-memory stays flat however long the log. :func:`log_summary_text` gives its human lines.
+memory stays flat however long the log; ``mission_start_s`` and ``clock`` say where a flight
+of ours started its mission on those times (:mod:`gcs.replay_clock`).
+:func:`log_summary_text` gives its human lines, on that mission clock for a flight of ours.
 """
 
 from __future__ import annotations
