@@ -26,43 +26,33 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.browser import chromium, expect, marks
 
 from gcs.flightdata import choose_origin, local_tables, read_run_truth
 from gcs.replay import fast_messages, replay_file
+from gcs.replay_clock import replay_origin
 from missions.geo import GlobalPoint, LocalFrame
 
-pytestmark = pytest.mark.interop
+pytestmark = marks(pytest.mark.interop)
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCUS = [sys.executable, "-m", "gcs.cli"]
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-REQUIRED = os.environ.get("LOCUS_REQUIRE_BROWSER") == "1"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
-
-try:
-    from playwright.sync_api import expect, sync_playwright
-except ImportError:  # pragma: no cover - the dev extras install it
-    sync_playwright = None
-
-if sync_playwright is None or CHROMIUM is None:
-    reason = "Playwright and Debian's chromium are needed (apt-get install chromium)"
-    if REQUIRED:
-        raise RuntimeError(f"LOCUS_REQUIRE_BROWSER=1 but {reason}")
-    pytestmark = [pytestmark, pytest.mark.skip(reason=reason)]
 
 
 @pytest.fixture(scope="module")
 def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
-def _screenshot(page, tmp_path: Path, name: str) -> Path:
+def _screenshot(page, tmp_path: Path, name: str, down_to: str | None = None) -> Path:
+    """The page (down to the bottom of the element ``down_to`` only, if given)."""
     path = tmp_path / name
-    page.screenshot(path=str(path))
+    clip = None
+    if down_to is not None:
+        box = page.locator(down_to).bounding_box()
+        clip = {"x": 0, "y": 0, "width": page.viewport_size["width"], "height": box["y"] + box["height"] + 8}
+    page.screenshot(path=str(path), clip=clip)
     assert path.stat().st_size > 10_000  # a rendered page, not an empty one
     extra = os.environ.get("LOCUS_SCREENSHOT_DIR")
     if extra:
@@ -250,13 +240,17 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
     rec, _ = replay_file(tlog)
     frame = LocalFrame(GlobalPoint(*choose_origin(rec, read_run_truth(tlog))))
     _samples, tracks = local_tables(rec, frame)
-    loss_t = next(t for t, s in rec.losses if s == 1)
+    # the page counts from the mission start, as the live flight did: log time - m0
+    m0 = replay_origin(tlog, rec, read_run_truth(tlog)).offset_s
+    loss_t = next(t for t, s in rec.losses if s == 1) - m0
     replay = Process(["replay", str(tlog), "--no-fit", "--dashboard", "127.0.0.1:0"], tmp / "replay.log")
     try:
         page = browser.new_page(viewport={"width": 1500, "height": 900})
         page.goto(replay.url())
         expect(page.locator("#mode-badge")).to_have_text("replay", timeout=20_000)
         expect(page.locator("#replay-bar")).to_be_visible()
+        expect(page.locator("#clock-label")).to_have_text("T+ (from mission start)")
+        assert page.evaluate("window.dashboard.static.clock.source") == "journal"
         for t in (round(loss_t + 10.0, 1), round(loss_t - 10.0, 1)):  # the scrubber's step: 0.1 s
             page.locator("#scrubber").fill(f"{t:.1f}")
             page.locator("#scrubber").dispatch_event("input")
@@ -269,10 +263,15 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
             state = page.evaluate("window.dashboard.state")
             v2 = next(v for v in state["vehicles"] if v["sysid"] == 2)
             mine = np.array([(r[0], r[6], r[7]) for r in tracks if r[1] == 2])
-            assert v2["x"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 1]), abs=0.02)
-            assert v2["y"] == pytest.approx(np.interp(t, mine[:, 0], mine[:, 2]), abs=0.02)
+            assert v2["x"] == pytest.approx(np.interp(t + m0, mine[:, 0], mine[:, 1]), abs=0.02)
+            assert v2["y"] == pytest.approx(np.interp(t + m0, mine[:, 0], mine[:, 2]), abs=0.02)
         page.locator("#scrubber").fill(f"{loss_t + 10.0:.1f}")
         page.locator("#scrubber").dispatch_event("input")
+        # the events are at the live flight's mission times
+        page.wait_for_function("window.dashboard.events.some(e => e.kind === 'loss')", timeout=10_000)
+        live_loss = float(re.search(r"^\s*([0-9.]+) s  lost: 1\b", live_flight["log"], re.M)[1])
+        page_loss = page.evaluate("window.dashboard.events.find(e => e.kind === 'loss')")
+        assert page_loss["t_s"] == pytest.approx(live_loss, abs=1.5)
         page.click("#play")
         expect(page.locator("#play")).to_have_text("Pause", timeout=10_000)
         time.sleep(1.0)
@@ -282,3 +281,91 @@ def test_replay_dashboard_scrubs_to_a_time(browser, live_flight):
         page.close()
     finally:
         replay.stop()
+
+
+# ---------------------------------------------------------------------- a real pre-flight, Go
+GO_SPEEDUP = 10
+GO_EKF_READY_S = 60.0  # simulated: some 6 s of "ekf: waiting" in the table at 10x (pre-flight gives up at 120)
+
+
+def test_a_real_connect_preflight_waits_for_the_operators_go_on_the_page(browser, tmp_path):
+    """``locus fly --connect`` (no ``--yes``) to a real ``locus sim``: the pre-flight table
+    shows each vehicle waiting (its EKF not ready yet) and then ready; nothing is armed
+    before Go; the operator clicks Go and the swarm takes off, in the page and in the
+    process's own output; the flight ends by its time limit (exit 3)."""
+    from pymavlink import mavutil
+    from support.loopback import free_udp_port
+
+    port, watch_port = free_udp_port(), free_udp_port()
+    clock = tmp_path / "sim.clock"
+    watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", source_system=250)
+    # the emulator first (the ground station follows its published clock); its vehicles'
+    # EKF takes GO_EKF_READY_S simulated seconds: the page opens well before
+    sim = Process(["sim", "--vehicles", "2", "--speedup", str(GO_SPEEDUP), "--quiet",
+                   "--ekf-ready-s", f"{GO_EKF_READY_S:g}", "--clock-file", str(clock),
+                   "--gcs", f"udpout:127.0.0.1:{port}", "--gcs", f"udpout:127.0.0.1:{watch_port}",
+                   "--duration", "3000"], tmp_path / "sim.log")
+    end = time.monotonic() + 60
+    while not clock.exists() and sim.proc.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    assert clock.exists(), sim.log.read_text()
+    fly = Process(["fly", "--connect", f"udpin:127.0.0.1:{port}", "--speedup", str(GO_SPEEDUP),
+                   "--sim-clock", str(clock), "--dashboard", "127.0.0.1:0", "--log-style", "plain",
+                   "--set", "mission.expect_vehicles=2", "--set", "mission.max_duration_s=30",
+                   "--out", str(tmp_path / "run")], tmp_path / "fly.log")
+    armed_before_go: set[int] = set()
+
+    def armed_now(until_s: float) -> set[int]:
+        """The vehicles heard armed on the watch link until ``until_s`` (monotonic)."""
+        armed: set[int] = set()
+        while time.monotonic() < until_s:
+            m = watch.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if m is not None and m.get_srcComponent() == 1 and m.base_mode & 128:  # MAV_MODE_FLAG_SAFETY_ARMED
+                armed.add(m.get_srcSystem())
+        return armed
+
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 900})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(fly.url())  # the operator's URL: with the token whenever one is required
+        expect(page.locator("#link-status")).to_have_text("live", timeout=30_000)
+        assert page.evaluate("window.dashboard.hello.can_act")
+        expect(page.locator("#preflight")).to_be_visible(timeout=60_000)
+        expect(page.locator("#preflight-table tbody tr")).to_have_count(2, timeout=60_000)
+        waiting = page.locator("#preflight-table tbody tr.not-ready")
+        expect(waiting.first).to_be_visible(timeout=10_000)
+        waiting_text = waiting.first.locator("td").nth(3).inner_text()
+        _screenshot(page, tmp_path, "dashboard-preflight-connect.png", down_to="#preflight")
+        # both ready: the Go button waits for the operator; nothing armed meanwhile
+        expect(page.locator("#preflight-table tbody tr.ready")).to_have_count(2, timeout=120_000)
+        expect(page.locator("#preflight-summary")).to_contain_text("2 of 2 ready", timeout=60_000)
+        expect(page.locator("#go")).to_be_visible()
+        expect(page.locator("#go")).to_have_text("Go: take off")
+        expect(page.locator("#phase")).to_have_text("awaiting go")
+        armed_before_go = armed_now(time.monotonic() + 1.0)
+        page.click("#go")
+        expect(page.locator("#action-result")).to_contain_text("taking off with", timeout=20_000)
+        go_text = page.locator("#action-result").inner_text()
+        expect(page.locator("#preflight")).to_be_hidden(timeout=60_000)
+        # in the page: both armed, the take-off in the events, the survey's waypoints counting
+        page.wait_for_function("(window.dashboard.state.vehicles || []).filter(v => v.armed).length === 2",
+                               timeout=60_000)
+        expect(page.locator('#events li[data-kind="takeoff"]').first).to_be_visible(timeout=60_000)
+        page.wait_for_function("(window.dashboard.state.headline.waypoints || 0) >= 1", timeout=120_000)
+        code = fly.wait(300)
+        expect(page.locator("#link-status")).to_have_text("ended", timeout=30_000)
+        page.close()
+    finally:
+        fly.stop()
+        sim.stop()
+        watch.close()
+    log = fly.log.read_text()
+    assert code == 3, log[-3000:]  # flown to its time limit: no maximum claimed
+    assert "ekf" in waiting_text and "✓" not in waiting_text.split("ekf")[1][:3], waiting_text
+    assert armed_before_go == set()
+    assert "taking off with vehicles 1, 2" in go_text or "taking off with 1, 2" in go_text, go_text
+    assert "pre-flight: awaiting go" in log
+    assert "go (dashboard): taking off with 1, 2" in log
+    assert re.search(r"take-off", log) and "survey ended" in log
+    assert errors == []
