@@ -19,7 +19,7 @@ import numpy as np
 
 from mavlink_sim.flight import _SNAP_M, _SNAP_M_S, POSITION, FleetFlight
 
-__all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "JerkLimitedFlight"]
+__all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "SHAPING_RATIO", "JerkLimitedFlight"]
 
 DEFAULT_JERK_M_S3 = 5.0
 """PSC_JERK_XY's default (AC_PosControl), m/s^3."""
@@ -28,8 +28,13 @@ BRAKE_FRACTION = 0.5
 ArduCopter SITL; AC_PosControl keeps the rest for correcting errors)."""
 RESPONSE_LAG_S = 0.2
 """The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL)."""
-POSXY_P = 1.0
-"""PSC_POSXY_P's default (AC_PosControl), 1/s."""
+POSXY_P = 2.0
+"""The gain with which the vehicle follows the shaped target's position, 1/s (fitted to
+ArduCopter SITL's short and long hops; PSC_POSXY_P is 1, but AC_PosControl's velocity PID
+and attitude loops, lumped here into one lag, follow more stiffly than that alone)."""
+SHAPING_RATIO = 0.5
+"""The shaped target's position gain near the point, as a share of PSC_JERK_XY / WPNAV_ACCEL
+(AP_Math shape_pos_vel_accel_xy: KPv = 0.5 x jerk / accel)."""
 
 
 class JerkLimitedFlight(FleetFlight):
@@ -57,12 +62,13 @@ class JerkLimitedFlight(FleetFlight):
 
     def __init__(self, n: int, home_enu_m: np.ndarray, *, jerk_m_s3: float = DEFAULT_JERK_M_S3,
                  brake_fraction: float = BRAKE_FRACTION, lag_s: float = RESPONSE_LAG_S,
-                 pos_gain: float = POSXY_P, **kw) -> None:
+                 pos_gain: float = POSXY_P, shaping_ratio: float = SHAPING_RATIO, **kw) -> None:
         super().__init__(n, home_enu_m, **kw)
         self.jerk = np.full(n, float(jerk_m_s3))
         self.brake_fraction = np.full(n, float(brake_fraction))
         self.lag_s = np.full(n, float(lag_s))
         self.pos_gain = np.full(n, float(pos_gain))
+        self.shaping_ratio = np.full(n, float(shaping_ratio))
         self.acc_h = np.zeros((n, 2))
         self.ref_pos = self.pos[:, :2].copy()
         self.ref_vel = np.zeros((n, 2))
@@ -94,11 +100,11 @@ class JerkLimitedFlight(FleetFlight):
         dh = np.hypot(err[:, 0], err[:, 1])
         u = err / np.where(dh > 0, dh, 1.0)[:, None]
         k = jerk / acc
-        lim = self.brake_fraction[idx] * acc
-        lin = lim / (k * k)
-        s = np.where(dh <= lin, dh * k, np.sqrt(2.0 * lim * np.maximum(dh - 0.5 * lin, 0.0)))
+        s = _sqrt_controller(dh, self.shaping_ratio[idx] * k, self.brake_fraction[idx] * acc, dt)
         s = np.minimum(s, self.speed[idx])
-        want_a = k[:, None] * (s[:, None] * u - rv)
+        ev = s[:, None] * u - rv
+        evn = np.hypot(ev[:, 0], ev[:, 1])
+        want_a = ev * (_sqrt_controller(evn, k, jerk, dt) / np.where(evn > 0, evn, 1.0))[:, None]
         _limit(want_a, acc)
         da = want_a - ra
         _limit(da, jerk * dt)
@@ -123,6 +129,15 @@ class JerkLimitedFlight(FleetFlight):
             self.acc_h[j] = 0.0
             self.ref_pos[j] = self.target[j, :2]
             self.ref_vel[j] = 0.0
+
+
+def _sqrt_controller(err: np.ndarray, p: np.ndarray, lim: np.ndarray, dt: float) -> np.ndarray:
+    """ArduPilot's square-root controller (AP_Math sqrt_controller), for errors >= 0: linear
+    (gain ``p``) within ``lim / p^2``, ``sqrt(2 lim (err - lin / 2))`` beyond, and never more
+    than closes the error in one tick."""
+    lin = lim / (p * p)
+    out = np.where(err <= lin, err * p, np.sqrt(2.0 * lim * np.maximum(err - 0.5 * lin, 0.0)))
+    return np.minimum(out, err / dt)
 
 
 def _limit(v: np.ndarray, n: np.ndarray | float) -> None:
