@@ -402,11 +402,14 @@ def table(log: SitlLog) -> list[str]:
             f"| {_f(tr['within'])} / {_f(tr['speed_within'])} / {_f(tr['settled'][s1])} |")
         if h.length_m <= 10.5:
             for key, v in (("w", h.within), ("sw", h.speed_within), ("s1", h.settled[s1]), ("s2", h.settled[s2]),
-                           ("aw", a["within"]), ("asw", a["speed_within"]), ("as1", a["settled"][s1]),
-                           ("tw", tr["within"]), ("tsw", tr["speed_within"]), ("ts1", tr["settled"][s1])):
+                           ("aw", a["within"]), ("asw", a["speed_within"]), ("tw", tr["within"]),
+                           ("tsw", tr["speed_within"])):
                 cols[key].append(v)
+            if h.settled[s1] is not None:  # settling compared only where ArduCopter's was seen
+                cols["as1"].append(a["settled"][s1])
+                cols["ts1"].append(tr["settled"][s1])
     m = {k: _med(v) for k, v in cols.items()}
-    lines.append(f"| median, hops up to 10 m ({len(cols['w'])}) | | | | {_f(m['w'])} | {_f(m['sw'])} "
+    lines.append(f"| median, hops up to 10 m ({len(cols['w'])}; settled: the {len(cols['s1'])} flown out) | | | | {_f(m['w'])} | {_f(m['sw'])} "
                  f"| {_f(m['s1'])} / {_f(m['s2'])} | | | {_f(m['aw'])} / {_f(m['asw'])} / {_f(m['as1'])} "
                  f"| {_f(m['tw'])} / {_f(m['tsw'])} / {_f(m['ts1'])} |")
     return lines
