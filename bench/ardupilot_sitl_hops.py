@@ -409,7 +409,9 @@ def table(log: SitlLog) -> list[str]:
                 cols["as1"].append(a["settled"][s1])
                 cols["ts1"].append(tr["settled"][s1])
     m = {k: _med(v) for k, v in cols.items()}
-    lines.append(f"| median, hops up to 10 m ({len(cols['w'])}; settled: the {len(cols['s1'])} flown out) | | | | {_f(m['w'])} | {_f(m['sw'])} "
+    n_out = sum(v is not None for v in cols["s1"])
+    lines.append(f"| median, hops up to 10 m ({len(cols['w'])}; settled: the {n_out} flown out) | | | "
+                 f"| {_f(m['w'])} | {_f(m['sw'])} "
                  f"| {_f(m['s1'])} / {_f(m['s2'])} | | | {_f(m['aw'])} / {_f(m['asw'])} / {_f(m['as1'])} "
                  f"| {_f(m['tw'])} / {_f(m['tsw'])} / {_f(m['ts1'])} |")
     return lines
