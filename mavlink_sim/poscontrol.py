@@ -7,7 +7,8 @@ moves a *shaped target* with a square-root controller on the distance left and a
 (PSC_JERK_XY, 5 m/s^3), and the vehicle follows that target. :class:`JerkLimitedFlight`
 keeps FleetFlight's vertical axis, velocity targets and falling, and models that for the
 horizontal approach to a POSITION target (see the class for the two layers and the fitted
-constants; bench/ardupilot_hops.py compares it with logged ArduCopter hops).
+constants; bench/ardupilot_hops.py compares it with logged ArduCopter hops, and
+bench/ardupilot_sitl_hops.py with the short hops of tests/data/arducopter_sitl_short_hops.tlog).
 
 Selected per swarm (``SwarmConfig.dynamics = "arducopter"``); "trapezoid" is the old model.
 Pure and vectorised like FleetFlight: no clock, no randomness.
@@ -24,10 +25,12 @@ __all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "
 DEFAULT_JERK_M_S3 = 5.0
 """PSC_JERK_XY's default (AC_PosControl), m/s^3."""
 BRAKE_FRACTION = 0.5
-"""The share of WPNAV_ACCEL the approach's square-root controller brakes with (fitted to
-ArduCopter SITL; AC_PosControl keeps the rest for correcting errors)."""
+"""The share of WPNAV_ACCEL the approach's square-root controller brakes with (AP_Math
+shape_pos_vel_accel_xy's 0.5; fitted to ArduCopter SITL's long hops before that was read:
+AC_PosControl keeps the rest for correcting errors)."""
 RESPONSE_LAG_S = 0.2
-"""The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL)."""
+"""The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL's long
+and short hops)."""
 POSXY_P = 2.0
 """The gain with which the vehicle follows the shaped target's position, 1/s (fitted to
 ArduCopter SITL's short and long hops; PSC_POSXY_P is 1, but AC_PosControl's velocity PID
@@ -44,20 +47,27 @@ class JerkLimitedFlight(FleetFlight):
     ``acc_h``) that moves towards the commanded point, and the vehicle, which follows the
     shaped target with a lag.
 
-    * Shaped target: the speed asked for towards the point is a square-root controller of
-      the distance left (linear, gain jerk/accel, within ``lim / gain^2`` of it; ``sqrt(2
-      lim d)`` beyond), where ``lim`` is ``brake_fraction`` x WPNAV_ACCEL, capped at
-      WPNAV_SPEED; the shaped target's acceleration tracks that speed (gain jerk/accel,
-      within WPNAV_ACCEL) and changes by at most PSC_JERK_XY x dt per tick.
-    * Vehicle: its velocity moves towards ``ref_vel + PSC_POSXY_P x (ref_pos - pos)`` with
+    * Shaped target: the speed asked for towards the point is ArduPilot's square-root
+      controller of the distance left (AP_Math ``sqrt_controller``: linear with gain
+      ``shaping_ratio`` x jerk/accel, 0.5 x 5 / 2.5 = 1/s by default, within ``lim /
+      gain^2`` of it; ``sqrt(2 lim d)`` beyond), where ``lim`` is ``brake_fraction`` x
+      WPNAV_ACCEL, capped at WPNAV_SPEED; the shaped target's acceleration tracks that speed
+      (a square-root controller again, gain jerk/accel, limit PSC_JERK_XY; within
+      WPNAV_ACCEL) and changes by at most PSC_JERK_XY x dt per tick.
+    * Vehicle: its velocity moves towards ``ref_vel + pos_gain x (ref_pos - pos)`` with
       a first-order lag of ``lag_s``, so it runs a little past a target it arrives at
       quickly, and comes back.
 
-    ``brake_fraction`` (0.5) and ``lag_s`` (0.2 s) were fitted to ArduCopter 4.5.5 SITL's
-    GUIDED hops (bench/ardupilot_hops.py; docs/performance.md, "Emulator pace"): braking
-    from 10 m/s starts about 37 m out and takes about 6 s, not the 4.5 s a stop at
-    WPNAV_ACCEL would. A vehicle snaps onto its target once within a millimetre and nearly
-    still, as in FleetFlight.
+    ``shaping_ratio`` (0.5) and ``brake_fraction`` (0.5) are ArduPilot's own constants
+    (``shape_pos_vel_accel_xy``: KPv = 0.5 jerk / accel, limit 0.5 accel). ``lag_s`` (0.2 s)
+    and ``pos_gain`` (2/s) were fitted: on ArduCopter 4.5.5 SITL's long GUIDED hops
+    (bench/ardupilot_hops.py: braking from 10 m/s starts about 37 m out and takes about 6 s,
+    not the 4.5 s a stop at WPNAV_ACCEL would) and on ArduCopter 4.7-dev SITL's short hops
+    (bench/ardupilot_sitl_hops.py: 0.5-10 m hops reach 0.3 m within 0.3 s of ArduCopter's,
+    median 2.46 s against 2.54 s). Not modelled: ArduCopter's overshoot grows with the speed
+    it arrives at (0.8 m after 50 m hops, the model about 0.27 m) and its slow creep back
+    (docs/performance.md, "Emulator pace"). A vehicle snaps onto its target once within a
+    millimetre and nearly still, as in FleetFlight.
     """
 
     def __init__(self, n: int, home_enu_m: np.ndarray, *, jerk_m_s3: float = DEFAULT_JERK_M_S3,
