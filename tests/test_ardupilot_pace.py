@@ -1,8 +1,10 @@
 """The emulator's arducopter dynamics against hops a real ArduCopter flew (issue 14, "Pace").
 
-The hops come from ArduCopter 4.5.5 SITL's own tlog (../shared/data/tlogs, not part of this
-repository: these tests skip without it), read by bench/ardupilot_hops.py; the emulator flies
-each hop from the same length, starting speed and WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY.
+Long hops come from ArduCopter 4.5.5 SITL's own tlog (../shared/data/tlogs, not part of this
+repository: those tests skip without it), read by bench/ardupilot_hops.py; short survey-like
+hops from ArduCopter 4.7-dev SITL built and flown here (tests/data/arducopter_sitl_short_hops.tlog,
+committed; tests/data/README.md), read by bench/ardupilot_sitl_hops.py. The emulator flies
+each hop from the same length, starting velocity and WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY.
 """
 
 from __future__ import annotations
