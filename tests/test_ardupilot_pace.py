@@ -147,3 +147,17 @@ def test_the_trapezoid_is_faster_than_arducopter_sitl_on_short_hops(short):
     sh, log, hops, _ = short
     trap = sh._med([sh.emulate(h, log.params, "trapezoid")["within"] for h in hops])
     assert trap < sh._med([h.within for h in hops]) - 0.3
+
+
+@pytest.mark.integration
+def test_the_sitl_hops_script_refuses_a_missing_log_and_will_not_overwrite_a_recording(tmp_path):
+    script = [sys.executable, str(ROOT / "bench" / "ardupilot_sitl_hops.py")]
+    missing = tmp_path / "absent.tlog"
+    bad = subprocess.run([*script, "--tlog", str(missing)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip() == f"ardupilot_sitl_hops: no such file: {missing}"
+    kept = tmp_path / "kept.tlog"
+    kept.write_bytes(b"recorded")
+    out = subprocess.run([*script, "fly", "--connect", "tcp:127.0.0.1:1", "--out", str(kept)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "exists; not overwritten" in out.stderr and "Traceback" not in out.stderr
+    assert kept.read_bytes() == b"recorded"
