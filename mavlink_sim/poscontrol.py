@@ -7,7 +7,8 @@ moves a *shaped target* with a square-root controller on the distance left and a
 (PSC_JERK_XY, 5 m/s^3), and the vehicle follows that target. :class:`JerkLimitedFlight`
 keeps FleetFlight's vertical axis, velocity targets and falling, and models that for the
 horizontal approach to a POSITION target (see the class for the two layers and the fitted
-constants; bench/ardupilot_hops.py compares it with logged ArduCopter hops).
+constants; bench/ardupilot_hops.py compares it with logged ArduCopter hops, and
+bench/ardupilot_sitl_hops.py with the short hops of tests/data/arducopter_sitl_short_hops.tlog).
 
 Selected per swarm (``SwarmConfig.dynamics = "arducopter"``); "trapezoid" is the old model.
 Pure and vectorised like FleetFlight: no clock, no randomness.
@@ -19,17 +20,24 @@ import numpy as np
 
 from mavlink_sim.flight import _SNAP_M, _SNAP_M_S, POSITION, FleetFlight
 
-__all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "JerkLimitedFlight"]
+__all__ = ["BRAKE_FRACTION", "DEFAULT_JERK_M_S3", "POSXY_P", "RESPONSE_LAG_S", "SHAPING_RATIO", "JerkLimitedFlight"]
 
 DEFAULT_JERK_M_S3 = 5.0
 """PSC_JERK_XY's default (AC_PosControl), m/s^3."""
 BRAKE_FRACTION = 0.5
-"""The share of WPNAV_ACCEL the approach's square-root controller brakes with (fitted to
-ArduCopter SITL; AC_PosControl keeps the rest for correcting errors)."""
+"""The share of WPNAV_ACCEL the approach's square-root controller brakes with (AP_Math
+shape_pos_vel_accel_xy's 0.5; fitted to ArduCopter SITL's long hops before that was read:
+AC_PosControl keeps the rest for correcting errors)."""
 RESPONSE_LAG_S = 0.2
-"""The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL)."""
-POSXY_P = 1.0
-"""PSC_POSXY_P's default (AC_PosControl), 1/s."""
+"""The vehicle's lag behind the shaped target's velocity, s (fitted to ArduCopter SITL's long
+and short hops)."""
+POSXY_P = 2.0
+"""The gain with which the vehicle follows the shaped target's position, 1/s (fitted to
+ArduCopter SITL's short and long hops; PSC_POSXY_P is 1, but AC_PosControl's velocity PID
+and attitude loops, lumped here into one lag, follow more stiffly than that alone)."""
+SHAPING_RATIO = 0.5
+"""The shaped target's position gain near the point, as a share of PSC_JERK_XY / WPNAV_ACCEL
+(AP_Math shape_pos_vel_accel_xy: KPv = 0.5 x jerk / accel)."""
 
 
 class JerkLimitedFlight(FleetFlight):
@@ -39,30 +47,38 @@ class JerkLimitedFlight(FleetFlight):
     ``acc_h``) that moves towards the commanded point, and the vehicle, which follows the
     shaped target with a lag.
 
-    * Shaped target: the speed asked for towards the point is a square-root controller of
-      the distance left (linear, gain jerk/accel, within ``lim / gain^2`` of it; ``sqrt(2
-      lim d)`` beyond), where ``lim`` is ``brake_fraction`` x WPNAV_ACCEL, capped at
-      WPNAV_SPEED; the shaped target's acceleration tracks that speed (gain jerk/accel,
-      within WPNAV_ACCEL) and changes by at most PSC_JERK_XY x dt per tick.
-    * Vehicle: its velocity moves towards ``ref_vel + PSC_POSXY_P x (ref_pos - pos)`` with
+    * Shaped target: the speed asked for towards the point is ArduPilot's square-root
+      controller of the distance left (AP_Math ``sqrt_controller``: linear with gain
+      ``shaping_ratio`` x jerk/accel, 0.5 x 5 / 2.5 = 1/s by default, within ``lim /
+      gain^2`` of it; ``sqrt(2 lim d)`` beyond), where ``lim`` is ``brake_fraction`` x
+      WPNAV_ACCEL, capped at WPNAV_SPEED; the shaped target's acceleration tracks that speed
+      (a square-root controller again, gain jerk/accel, limit PSC_JERK_XY; within
+      WPNAV_ACCEL) and changes by at most PSC_JERK_XY x dt per tick.
+    * Vehicle: its velocity moves towards ``ref_vel + pos_gain x (ref_pos - pos)`` with
       a first-order lag of ``lag_s``, so it runs a little past a target it arrives at
       quickly, and comes back.
 
-    ``brake_fraction`` (0.5) and ``lag_s`` (0.2 s) were fitted to ArduCopter 4.5.5 SITL's
-    GUIDED hops (bench/ardupilot_hops.py; docs/performance.md, "Emulator pace"): braking
-    from 10 m/s starts about 37 m out and takes about 6 s, not the 4.5 s a stop at
-    WPNAV_ACCEL would. A vehicle snaps onto its target once within a millimetre and nearly
-    still, as in FleetFlight.
+    ``shaping_ratio`` (0.5) and ``brake_fraction`` (0.5) are ArduPilot's own constants
+    (``shape_pos_vel_accel_xy``: KPv = 0.5 jerk / accel, limit 0.5 accel). ``lag_s`` (0.2 s)
+    and ``pos_gain`` (2/s) were fitted: on ArduCopter 4.5.5 SITL's long GUIDED hops
+    (bench/ardupilot_hops.py: braking from 10 m/s starts about 37 m out and takes about 6 s,
+    not the 4.5 s a stop at WPNAV_ACCEL would) and on ArduCopter 4.7-dev SITL's short hops
+    (bench/ardupilot_sitl_hops.py: 0.5-10 m hops reach 0.3 m within 0.3 s of ArduCopter's,
+    median 2.46 s against 2.54 s). Not modelled: ArduCopter's overshoot grows with the speed
+    it arrives at (0.8 m after 50 m hops, the model about 0.27 m) and its slow creep back
+    (docs/performance.md, "Emulator pace"). A vehicle snaps onto its target once within a
+    millimetre and nearly still, as in FleetFlight.
     """
 
     def __init__(self, n: int, home_enu_m: np.ndarray, *, jerk_m_s3: float = DEFAULT_JERK_M_S3,
                  brake_fraction: float = BRAKE_FRACTION, lag_s: float = RESPONSE_LAG_S,
-                 pos_gain: float = POSXY_P, **kw) -> None:
+                 pos_gain: float = POSXY_P, shaping_ratio: float = SHAPING_RATIO, **kw) -> None:
         super().__init__(n, home_enu_m, **kw)
         self.jerk = np.full(n, float(jerk_m_s3))
         self.brake_fraction = np.full(n, float(brake_fraction))
         self.lag_s = np.full(n, float(lag_s))
         self.pos_gain = np.full(n, float(pos_gain))
+        self.shaping_ratio = np.full(n, float(shaping_ratio))
         self.acc_h = np.zeros((n, 2))
         self.ref_pos = self.pos[:, :2].copy()
         self.ref_vel = np.zeros((n, 2))
@@ -94,11 +110,11 @@ class JerkLimitedFlight(FleetFlight):
         dh = np.hypot(err[:, 0], err[:, 1])
         u = err / np.where(dh > 0, dh, 1.0)[:, None]
         k = jerk / acc
-        lim = self.brake_fraction[idx] * acc
-        lin = lim / (k * k)
-        s = np.where(dh <= lin, dh * k, np.sqrt(2.0 * lim * np.maximum(dh - 0.5 * lin, 0.0)))
+        s = _sqrt_controller(dh, self.shaping_ratio[idx] * k, self.brake_fraction[idx] * acc, dt)
         s = np.minimum(s, self.speed[idx])
-        want_a = k[:, None] * (s[:, None] * u - rv)
+        ev = s[:, None] * u - rv
+        evn = np.hypot(ev[:, 0], ev[:, 1])
+        want_a = ev * (_sqrt_controller(evn, k, jerk, dt) / np.where(evn > 0, evn, 1.0))[:, None]
         _limit(want_a, acc)
         da = want_a - ra
         _limit(da, jerk * dt)
@@ -123,6 +139,15 @@ class JerkLimitedFlight(FleetFlight):
             self.acc_h[j] = 0.0
             self.ref_pos[j] = self.target[j, :2]
             self.ref_vel[j] = 0.0
+
+
+def _sqrt_controller(err: np.ndarray, p: np.ndarray, lim: np.ndarray, dt: float) -> np.ndarray:
+    """ArduPilot's square-root controller (AP_Math sqrt_controller), for errors >= 0: linear
+    (gain ``p``) within ``lim / p^2``, ``sqrt(2 lim (err - lin / 2))`` beyond, and never more
+    than closes the error in one tick."""
+    lin = lim / (p * p)
+    out = np.where(err <= lin, err * p, np.sqrt(2.0 * lim * np.maximum(err - 0.5 * lin, 0.0)))
+    return np.minimum(out, err / dt)
 
 
 def _limit(v: np.ndarray, n: np.ndarray | float) -> None:
