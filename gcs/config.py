@@ -372,8 +372,9 @@ class SurveySection(_Section):
                                    "seconds.")
     settle_speed_m_s: float = _key(_RUN.settle_speed_m_s, _number(ge=0),
                                    "Before a reading, wait until the drone's ground speed is "
-                                   "at most this, m/s (ArduCopter is still moving at about "
-                                   "0.4 m/s when it is within acceptance_m; 0.2 suits it); "
+                                   "at most this, m/s (ArduCopter SITL is still moving at about "
+                                   "0.7 m/s when first within 0.3 m; 0.2 suits it, at about "
+                                   "0.8 s a waypoint); "
                                    "0 = do not wait.")
     settle_s: float = _key(_RUN.settle_s, _number(ge=0),
                            "Then wait this long more before the reading, seconds (a sensor's "
