@@ -69,6 +69,7 @@ from mavlink_sim.plume import (
     PLUME_LENGTH_M,
     THRESHOLD,
     NormalisedPlume,
+    _normalised_in_box,
     normalised_value_at,
 )
 from mavlink_sim.sensor import Sba5Config, lagged_after_hop
@@ -98,6 +99,7 @@ _LOSS, _FAIL, _SUCCESS, _ARRIVE = -1, 0, 1, 2  # _LOSS: a scripted loss (schedul
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
+_FEW = 4  # draws for at most this many drones go one by one (see _draw_candidates)
 _count = count_nonzero  # cheaper than ndarray.any() on small arrays
 _max = np.maximum.reduce  # ndarray.max without its Python wrapper
 _min = np.minimum.reduce
@@ -141,6 +143,15 @@ class _Trial:
         return self.end_tick < 0
 
 
+@dataclass(eq=False, slots=True)
+class _SwitchChain:
+    """A failure event's lanes whose candidates are all switches to a zero rate (see
+    :meth:`BatchSim._push_chain`)."""
+
+    entries: list[tuple[int, int, int]]
+    start: int
+
+
 @dataclass(eq=False)
 class _Group:
     """A strategy and the lanes it drives; vehicle id ``v`` of the strategy is lane
@@ -171,6 +182,13 @@ class BatchSim:
             "reading" success, the paper's text), or the trial ends otherwise. False:
             end at the pass, as the committed records were made.
     """
+
+    # Fast paths of the failure model, each giving the records of the plain array code
+    # (tests/test_speed_equivalence.py turns them off): switch chains (_push_chain),
+    # one-lane events and plans in plain floats, draws one by one for a few lanes.
+    switch_chains = True
+    scalar_paths = True
+    few_draws = _FEW
 
     def __init__(self, config: SimConfig, *, per_tick: bool = False, settle_s: float = 0.0,
                  sensor: Sba5Config | None = None, sensor_rng: np.random.Generator | None = None,
@@ -308,6 +326,11 @@ class BatchSim:
         self._one_plume = flags.pop() if len(flags) == 1 else None  # every lane's variant
         self._any_p_p = any(t.p_p > 0 for t in trials)  # any rate that changes with the plan
         self._all_drawn = False  # every lane has drawn its first candidate
+        # Switch chains (see _queue_candidates) where no arrivals are batched across ticks.
+        self._chains = (self.switch_chains and not self.per_tick
+                        and not any(g.independent for g in self._groups))
+        self._scalar = self.scalar_paths and self._windless  # one-lane failure paths in floats
+        self._few = self.few_draws  # draws for this many lanes or fewer one by one
         # A trial alone in an event-mode simulator keeps clearances (see _fly).
         self._solo = self._trials[0] if len(self._trials) == 1 and not self.per_tick else None
         if self._solo is not None:
@@ -368,7 +391,9 @@ class BatchSim:
                 return
             tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
             if kind <= _FAIL:
-                if kind == _FAIL:
+                if versions is None:  # (a _SwitchChain: see _queue_candidates)
+                    self._switch_chain(tick, lanes)
+                elif kind == _FAIL:
                     self._failure_event(tick, lanes, versions)
                 else:
                     live = lanes[self.alive[lanes] & self.active[lanes]]
@@ -892,6 +917,9 @@ class BatchSim:
         """
         if self._all_drawn and not self._any_p_p:
             return  # no lane is fresh (see below)
+        if len(lanes) == 1 and self._scalar:  # most plans are one drone's (a lone survivor)
+            self._replan_one(lanes, int(tick if not isinstance(tick, np.ndarray) else tick[0]))
+            return
         fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
         n_fresh = _count(fresh)
         if not n_fresh:
@@ -924,7 +952,13 @@ class BatchSim:
         """:meth:`_draw_candidates` for one lane in plain floats: the same operations on
         the same numbers (``log`` and ``log1p`` still numpy's, whose last bit may differ
         from ``math``'s), without the cost of one-element arrays."""
-        lane = int(lanes[0])
+        fail_tick = self._candidate_one(int(lanes[0]), tick)
+        if fail_tick <= self.config.max_ticks:
+            self._push(fail_tick, _FAIL, lanes, self.fail_ver[lanes])
+
+    def _candidate_one(self, lane: int, tick: int) -> int:
+        """Draw one lane's next candidate (see :meth:`_next_candidate`); returns its tick
+        (``fail_tick``) without queueing it."""
         u = 1.0 - self._fail_random.random_one(lane)  # in (0, 1]
         bound = float(self.bound[lane])
         gaps = float(_NEVER)  # (as the vector path's where() makes it: a float)
@@ -939,10 +973,14 @@ class BatchSim:
         bound_end = int(self.bound_end[lane])
         self.switching[lane] = ticks > bound_end
         self.fail_tick[lane] = fail_tick = min(ticks, bound_end)
-        if fail_tick <= self.config.max_ticks:
-            self._push(fail_tick, _FAIL, lanes, self.fail_ver[lanes])
+        return fail_tick
 
     def _draw_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
+        if len(lanes) <= self._few:  # a few drones: one by one in plain floats, then one event
+            for lane, t in zip(lanes.tolist(), tick.tolist()):
+                self._candidate_one(lane, t)
+            self._queue_candidates(lanes)
+            return
         u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
         bound = self.bound[lanes]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -959,9 +997,59 @@ class BatchSim:
         soon = self.fail_tick[lanes] <= self.config.max_ticks
         if _count(soon):
             lanes = lanes[soon]
+            if self._chains and len(lanes) > 1 and _count(self.switching[lanes]) == len(lanes):
+                # Only switches to the hover rate (a formation's hop ends): the same
+                # event, as a cheap chain.
+                ticks = self.fail_tick[lanes]
+                order = np.argsort(ticks, kind="stable")
+                self._push_chain(list(zip(ticks[order].tolist(), lanes[order].tolist(),
+                                          self.fail_ver[lanes][order].tolist())))
+                return
             self._push(int(self.fail_tick[lanes].min()), _FAIL, lanes, self.fail_ver[lanes])
 
+    def _push_chain(self, entries: list[tuple[int, int, int]], start: int = 0) -> None:
+        """Queue, as one failure event of the lanes of ``entries[start:]`` (``(tick, lane,
+        version)`` sorted by tick; every tick within ``max_ticks``), candidates that are
+        all switches to the hover rate at the end of each lane's hop (no candidate came
+        during the hop: with in-plume failures, most hops)."""
+        self._seq += 1
+        heapq.heappush(self._events, (entries[start][0], _FAIL, self._seq,
+                                      _SwitchChain(entries, start), None, self._invalidations))
+
+    def _switch_chain(self, tick: int, chain: _SwitchChain) -> None:
+        """:meth:`_failure_event` of a chain's event, without its array operations: the
+        valid lanes not due at ``tick`` are queued again at the earliest of their ticks
+        (the rest of the chain: lanes turn invalid for good, dead, inactive or redrawn),
+        then the valid lanes due switch to their hover rate and draw their next candidate,
+        as :meth:`_failure_event` and :meth:`_queue_candidates` do."""
+        entries, i = chain.entries, chain.start
+        alive, active, fail_ver = self.alive, self.active, self.fail_ver
+        n = len(entries)
+        due = []
+        while i < n and entries[i][0] == tick:
+            _, lane, ver = entries[i]
+            if alive[lane] and active[lane] and fail_ver[lane] == ver:
+                due.append(lane)
+            i += 1
+        while i < n:
+            _, lane, ver = entries[i]
+            if alive[lane] and active[lane] and fail_ver[lane] == ver:
+                self._push_chain(entries, i)
+                break
+            i += 1
+        if due:
+            ls = np.array(due, dtype=np.int64)
+            self.bound[ls] = self.hover_p[ls]
+            self.bound_end[ls] = _NEVER
+            if len(due) == 1:
+                self._next_candidate(ls, tick)
+            else:
+                self._draw_candidates(ls, np.full(len(due), tick))
+
     def _failure_event(self, tick: int, lanes: np.ndarray, versions: np.ndarray) -> None:
+        if len(lanes) == 1 and self._scalar:  # most candidates are one drone's
+            self._failure_event_one(tick, lanes, int(versions[0]))
+            return
         valid = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
         n_valid = _count(valid)
         if n_valid == 0:
@@ -975,6 +1063,9 @@ class BatchSim:
         if n_due == 0:
             return
         cand = lanes[due] if n_due < len(lanes) else lanes
+        if n_due == 1 and self._scalar:
+            self._due_one(tick, cand)
+            return
         switch = self.switching[cand]  # the hop ended without a candidate: hover rate now
         if _count(switch):
             ls = cand[switch]
@@ -1001,6 +1092,90 @@ class BatchSim:
         if n_accept:
             self._fail(cand[accept], tick)
 
+    def _failure_event_one(self, tick: int, lanes: np.ndarray, version: int) -> None:
+        """:meth:`_failure_event` of one lane in plain floats: the same operations on the
+        same numbers, in the same order (the plume's field, with its ``exp`` and ``log``,
+        still numpy's), without the cost of one-element arrays. Windless plumes only."""
+        lane = int(lanes[0])
+        if not (self.alive[lane] and self.active[lane]
+                and int(self.fail_ver[lane]) == version):
+            return
+        if int(self.fail_tick[lane]) != tick:
+            self._queue_candidates(lanes)
+            return
+        self._due_one(tick, lanes)
+
+    def _due_one(self, tick: int, lanes: np.ndarray) -> None:
+        """The rest of :meth:`_failure_event` for one valid lane whose candidate is due."""
+        lane = int(lanes[0])
+        if self.switching[lane]:  # the hop ended without a candidate: hover rate now
+            self.bound[lane] = self.hover_p[lane]
+            self.bound_end[lane] = _NEVER
+            self._next_candidate(lanes, tick)
+            return
+        bound = float(self.bound[lane])
+        p_f = float(self.p_f[lane])
+        if int(self.bound_end[lane]) != _NEVER and bound > p_f:  # a bound: thin it
+            r = self._reading_one(lane, tick)
+            p = 1.0 - (1.0 - p_f) * (1.0 - float(self.p_p[lane]) * r)
+            if not self._fail_random.random_one(lane) * bound < p:
+                self._next_candidate(lanes, tick)
+                return
+        self._fail(lanes, tick)
+
+    def _replan_one(self, lanes: np.ndarray, tick: int) -> None:
+        """:meth:`_replan_failures` of one lane (windless) in plain floats: the same
+        operations on the same numbers (the plume's field still numpy's)."""
+        lane = int(lanes[0])
+        p_p = float(self.p_p[lane])
+        if not (p_p > 0 or self.fail_ver[lane] == 0):
+            return
+        p_f = float(self.p_f[lane])
+        moving = bool(self.moving[lane])
+        pos, to, src = self.pos, self.to, self.src
+        ax, ay = float(pos[lane, 0]), float(pos[lane, 1])
+        bx, by = (float(to[lane, 0]), float(to[lane, 1])) if moving else (ax, ay)
+        sx, sy = float(src[lane, 0]), float(src[lane, 1])
+        r = self._box_reading(lane, bx - sx, by - sy)  # where the plan ends: it hovers there
+        hover_p = 1.0 - (1.0 - p_f) * (1.0 - p_p * r)
+        self.hover_p[lane] = hover_p
+        if moving:  # _plan_near_plume
+            a0, a1, b0, b1 = ax - sx, ay - sy, bx - sx, by - sy
+            length, half_width = PLUME_LENGTH_M, PLUME_HALF_WIDTH_M
+            near = not ((a0 <= 0 and b0 <= 0) or (a0 > length and b0 > length)
+                        or (a1 > half_width and b1 > half_width)
+                        or (a1 < -half_width and b1 < -half_width))
+            self.bound[lane] = self.q[lane] if near else p_f
+            self.bound_end[lane] = self.t1[lane]
+        else:
+            self.bound[lane] = hover_p
+            self.bound_end[lane] = _NEVER
+        self._next_candidate(lanes, tick)
+
+    def _box_reading(self, lane: int, dx: float, dy: float) -> float:
+        """``normalised_value_at`` of one plume-frame offset of ``lane``'s trial."""
+        if not (0 < dx <= PLUME_LENGTH_M and abs(dy) <= PLUME_HALF_WIDTH_M):
+            return 0.0  # outside the plume's box (normalised_value_at's zeros)
+        rel = np.array(((dx, dy),))
+        return float(_normalised_in_box(rel[:, 0], rel[:, 1], bool(self.perturbed[lane]), rel)[0])
+
+    def _reading_one(self, lane: int, tick: int) -> float:
+        """``_reading([lane], _position_at([lane], tick)[:, :2])[0]`` (windless) in plain
+        floats (:meth:`_along_hops` and :meth:`PointMass.travelled_m` written out for one
+        hop: ``+ - * /``, ``sqrt``, ``min`` and comparisons, each correctly rounded)."""
+        pos = self.pos
+        x, y = float(pos[lane, 0]), float(pos[lane, 1])
+        if self.moving[lane]:
+            elapsed = (tick - int(self.t0[lane])) * TICK_S
+            d = float(self.hop_m[lane])
+            flown = _travelled_one(self.body, d, elapsed)
+            frac = flown / d if d > 0 else 1.0
+            to = self.to
+            x = x + frac * (float(to[lane, 0]) - x)
+            y = y + frac * (float(to[lane, 1]) - y)
+        src = self.src
+        return self._box_reading(lane, x - float(src[lane, 0]), y - float(src[lane, 1]))
+
     def _plan_near_plume(self, lanes: np.ndarray) -> np.ndarray:
         """False where a lane's plan (its hop, or its hover) lies wholly on the far side of
         one edge of its plume's box (upwind, past its length, beyond its width): there
@@ -1017,6 +1192,20 @@ class BatchSim:
         return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
                  | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
                  | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
+
+
+def _travelled_one(body: PointMass, d: float, t: float) -> float:
+    """``PointMass.travelled_m(d, t)`` for one hop, in plain floats (``x**2`` as ``x * x``,
+    which numpy's ``**2`` computes)."""
+    v, a = body.max_speed_m_s, body.max_accel_m_s2
+    total = d / v + v / a if d >= v * v / a else 2.0 * math.sqrt(d / a)
+    t = min(max(t, 0.0), total)
+    t_acc = min(v / a, total / 2.0)
+    if t < t_acc:
+        return 0.5 * a * (t * t)
+    if t <= total - t_acc:
+        return 0.5 * a * (t_acc * t_acc) + a * t_acc * (t - t_acc)
+    return d - 0.5 * a * ((total - t) * (total - t))
 
 
 def _seed_sequence(rng: np.random.Generator | np.random.SeedSequence

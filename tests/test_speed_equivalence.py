@@ -223,15 +223,17 @@ def test_spoke_waypoints_are_bit_identical_to_the_reference():
 
 class _PlainSim(BatchSim):
     """The batch simulator without its shortcuts: no clearances, every event looked at,
-    every failure candidate drawn with arrays."""
+    every failure candidate drawn with arrays, no switch chains."""
 
-    def _allocate(self) -> None:
-        super()._allocate()
-        self._solo = None
+    switch_chains, scalar_paths, few_draws = False, False, 0
 
     def _push(self, tick, kind, lanes, versions) -> None:
         self._invalidations += 1  # no event is ever known to be valid without a look
         super()._push(tick, kind, lanes, versions)
+
+    def _allocate(self) -> None:
+        super()._allocate()
+        self._solo = None
 
     def _next_candidate(self, lanes, tick) -> None:
         self._draw_candidates(lanes, np.full(len(lanes), tick))  # one-drone draws as arrays
@@ -284,6 +286,7 @@ def test_one_drone_failure_draws_match_the_array_ones():
         return s
 
     one, arrays = sim(), sim()
+    arrays._few = 0  # every draw with arrays
     for k in range(600):  # far more draws than a stream's block
         lane = np.array([k % 40])
         tick = int(k // 40 * 37)
@@ -295,3 +298,102 @@ def test_one_drone_failure_draws_match_the_array_ones():
     assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
     assert all(np.array_equal(a[3], b[3]) and np.array_equal(a[4], b[4])
                for a, b in zip(one._events, arrays._events))
+
+
+def _failing_sim(n: int = 40, seed: int = 9) -> BatchSim:
+    """A simulator with a trial that can fail, allocated, its lanes' plans set at random
+    (hops of every length through and around the plume's box, hovering or not)."""
+
+    class Idle:
+        independent_drones = False
+
+        def start(self, t_s):
+            return []
+
+    s = BatchSim(SimConfig(max_ticks=10**7))
+    trial = s.add_trial(NormalisedPlume((30.0, -5.0), 0.0, seed % 2 == 1), n,
+                        FailureModel(1e-3, 1e-1), np.random.SeedSequence(seed))
+    s.attach(Idle(), [trial])
+    s._allocate()
+    rng = np.random.default_rng(seed)
+    s.pos[:, :2] = rng.uniform(-50, 280, (n, 2)) * [1, 0.2]
+    s.to[:, :2] = s.pos[:, :2] + rng.choice([0.0, 1e-9, 0.5, 3.0, 7.0, 40.0], (n, 1)) * \
+        rng.normal(size=(n, 2))
+    s.hop_m[:] = np.hypot(*(s.to[:, :2] - s.pos[:, :2]).T)
+    s.moving[:] = rng.random(n) < 0.7
+    s.t0[:] = rng.integers(0, 1000, n)
+    s.t1[:] = s.t0 + rng.integers(0, 400, n)
+    return s
+
+
+@pytest.mark.unit
+def test_one_hop_travel_in_plain_floats_is_the_array_formula():
+    body = PointMass(5.0, 2.5)
+    rng = np.random.default_rng(3)
+    d = np.concatenate([rng.uniform(0, 30, 4000), [0.0, 1e-12, 10.0, 10.0 + 1e-12],
+                        rng.uniform(0, 500, 4000)])
+    for t in (rng.uniform(-1, 1.2, len(d)) * body.duration_s(d), rng.uniform(-5, 200, len(d))):
+        want = body.travelled_m(d, t)
+        got = np.array([batch._travelled_one(body, a, b) for a, b in zip(d.tolist(), t.tolist())])
+        assert got.tobytes() == want.tobytes()
+
+
+@pytest.mark.unit
+def test_one_lane_readings_and_plans_are_the_array_ones():
+    for seed in (4, 5):
+        s = _failing_sim(seed=seed)
+        lanes = np.arange(40)
+        for tick in (0, 300, 700, 1500):
+            want = s._reading(lanes, s._position_at(lanes, np.full(40, tick))[:, :2])
+            got = np.array([s._reading_one(lane, tick) for lane in range(40)])
+            assert got.tobytes() == want.tobytes()
+        assert _count_hits(want) > 3  # some readings in the plume
+        arrays, one = _failing_sim(seed=seed), _failing_sim(seed=seed)
+        arrays._scalar, arrays._few = False, 0
+        for lane in range(40):
+            arrays._replan_failures(np.array([lane]), np.full(1, 50 + lane))
+            one._replan_failures(np.array([lane]), 50 + lane)
+        for name in ("hover_p", "bound", "bound_end", "fail_tick", "fail_ver", "switching"):
+            assert getattr(one, name).tobytes() == getattr(arrays, name).tobytes()
+        assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
+
+
+def _count_hits(values: np.ndarray) -> int:
+    return int(np.count_nonzero(values))
+
+
+@pytest.mark.unit
+def test_draws_for_a_few_drones_one_by_one_match_the_array_ones():
+    few, arrays = _failing_sim(), _failing_sim()
+    arrays._few = 0
+    rng = np.random.default_rng(2)
+    for s in (few, arrays):
+        s.bound[:] = np.random.default_rng(1).choice([0.0, 1.0, 1e-300, 1e-12, 0.3, 0.01], 40)
+        s.bound_end[:] = np.random.default_rng(1).choice([5, 900, 10**6, _NEVER], 40)
+        s._events.clear()
+    for k in range(300):
+        lanes = np.sort(rng.choice(40, rng.integers(2, batch._FEW + 1), replace=False))
+        tick = np.full(len(lanes), k * 11)
+        few._draw_candidates(lanes, tick)
+        with np.errstate(over="ignore"):
+            arrays._draw_candidates(lanes, tick)
+    for name in ("fail_tick", "fail_ver", "switching"):
+        assert getattr(few, name).tobytes() == getattr(arrays, name).tobytes()
+    assert [e[:3] for e in few._events] == [e[:3] for e in arrays._events]
+
+
+@pytest.mark.unit
+def test_failure_fast_paths_do_not_change_a_record(monkeypatch):
+    """Switch chains, one-lane failure events and plans, draws one by one: the records of
+    trials with in-plume and generic failures are those of the plain array paths."""
+    specs = [TrialSpec("eq", point, k, 6, "locus", healing, n, plume, p_f, p_p)
+             for point, (n, plume, p_f, p_p) in enumerate(
+                 ((7, "smooth", 0.0, 1e-1), (5, "perturbed", 0.0, 3e-2),
+                  (6, "smooth", 1e-4, 1e-2)))
+             for healing in ("heal", "none") for k in range(2)]
+    config = SimConfig(source_radius_m=30.0, max_ticks=60_000)
+    fast = [asdict(r) for spec in specs for r in run_trials([spec], config)]
+    monkeypatch.setattr(batch, "BatchSim", _PlainSim)
+    plain = [asdict(r) for spec in specs for r in run_trials([spec], config)]
+    assert repr(fast) == repr(plain)
+    assert sum(r["drones_lost"] for r in fast) > len(specs)  # the trials do lose drones
