@@ -386,11 +386,13 @@ def test_draws_for_a_few_drones_one_by_one_match_the_array_ones():
 def test_failure_fast_paths_do_not_change_a_record(monkeypatch):
     """Switch chains, one-lane failure events and plans, draws one by one: the records of
     trials with in-plume and generic failures are those of the plain array paths."""
-    specs = [TrialSpec("eq", point, k, 6, "locus", healing, n, plume, p_f, p_p)
+    specs = [TrialSpec("eq", point, k, 6, algorithm, healing, n, plume, p_f, p_p)
              for point, (n, plume, p_f, p_p) in enumerate(
                  ((7, "smooth", 0.0, 1e-1), (5, "perturbed", 0.0, 3e-2),
                   (6, "smooth", 1e-4, 1e-2)))
-             for healing in ("heal", "none") for k in range(2)]
+             for algorithm, healing in (("locus", "heal"), ("locus", "none"),
+                                        ("spokes-recruit", "heal"), ("sub-swarms", "heal"))
+             for k in range(2)]
     config = SimConfig(source_radius_m=30.0, max_ticks=60_000)
     fast = [asdict(r) for spec in specs for r in run_trials([spec], config)]
     monkeypatch.setattr(batch, "BatchSim", _PlainSim)
