@@ -28,6 +28,7 @@ from mavlink_sim.experiments.grid import (
 from mavlink_sim.experiments.runner import DEFAULT_TRIAL_FN, ExperimentRun, RunnerError
 from mavlink_sim.experiments.store import StoreError, read_records
 from mavlink_sim.experiments.trials import SimConfig, TrialRecord
+from mavlink_sim.failures import TICK_S
 from missions.search import SPIRAL_ANGLES
 
 __all__ = ["add_parser", "run"]
@@ -218,7 +219,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     figures = write_figures(out, records)
     report = write_report(out / REPORT_FILE, experiments, records,
-                          command=_command(args, names), figures=[f.name for f in figures])
+                          command=_command(args, names), figures=[f.name for f in figures],
+                          time_limit_s=sim_config.max_ticks * TICK_S)
     wall_s = time.perf_counter() - started_s
     print(f"{experiment_run.ran_now} trials run now, {experiment_run.already_done} already "
           f"there, {len(records)} of {experiment_run.total} in all; wall time {wall_s:.1f} s")

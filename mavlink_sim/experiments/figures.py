@@ -6,6 +6,11 @@
 * ``fig6_failures.png``: the paper's Fig. 6, successes out of the trials against the failure
   probability per tick (log axis), generic (exp3) and in-plume (exp4), each variant.
 * ``sizes.png``: every size run, mean and median times and success counts against N.
+* ``exp5_times.png``: exp5, time to the maximum against N per variant, one panel per
+  condition (plume x failure model): median with the interquartile range, found trials
+  only; the pass definition solid with circles, the reading one dashed with squares.
+* ``exp5_success.png``: exp5, successes (percent of the trials) against N, the same
+  panels and line styles.
 
 Each figure draws only what the records hold (``--sizes 5`` gives a Fig. 5 with one size)
 and is skipped when they hold nothing for it. matplotlib is imported only when drawing, and
@@ -20,18 +25,30 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mavlink_sim.experiments.grid import FAILURE_VARIANTS, label_of
-from mavlink_sim.experiments.report import PointSummary, TimeStats
+from mavlink_sim.experiments.report import (
+    DEFINITIONS,
+    PointSummary,
+    Quartiles,
+    TimeStats,
+    condition_text,
+    exp5_cells,
+)
 from mavlink_sim.experiments.trials import TrialRecord
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["FIGURE_FILES", "draw_fig5", "draw_fig6", "draw_sizes", "write_figures"]
+__all__ = ["FIGURE_FILES", "draw_exp5_success", "draw_exp5_times", "draw_fig5", "draw_fig6",
+           "draw_sizes", "write_figures"]
 
-FIGURE_FILES = ("fig5_times.png", "fig6_failures.png", "sizes.png")
+FIGURE_FILES = ("fig5_times.png", "fig6_failures.png", "sizes.png", "exp5_times.png",
+                "exp5_success.png")
 PAPER_SIZES = (5, 10, 20)
 COLOURS = {"LoCUS-heal": "tab:blue", "LoCUS-none": "tab:green", "LoCUS-freeze": "tab:red",
-           "MoBS": "tab:orange"}
+           "MoBS": "tab:orange", "Spokes-recruit-heal": "tab:purple",
+           "Sub-swarms-heal": "tab:brown"}
+DEFINITION_STYLES = {"pass": dict(linestyle="-", marker="o"),
+                     "reading": dict(linestyle="--", marker="s", markerfacecolor="none")}
 FAILURE_STYLES = {"LoCUS-heal": dict(linestyle="-", linewidth=2.5),
                   "LoCUS-none": dict(linestyle="-", linewidth=1.0),
                   "LoCUS-freeze": dict(linestyle="-.", linewidth=1.0),
@@ -174,10 +191,119 @@ def draw_sizes(records: Sequence[TrialRecord]) -> Figure | None:
     return fig
 
 
+def _exp5_panels(records: Sequence[TrialRecord]):
+    """exp5 cells grouped per condition: ``[(condition, {N: {label: cell}})]`` and the
+    axes grid (rows: plumes, columns: failure models) they go into."""
+    panels: dict = {}
+    for (condition, n), by_label in exp5_cells(records).items():
+        panels.setdefault(condition, {})[n] = by_label
+    return list(panels.items())
+
+
+def _exp5_figure(records: Sequence[TrialRecord], title: str, ylabel: str, values):
+    """One panel per exp5 condition; ``values(cell, definition)`` gives ``(y, low, high)``
+    (low/high None for no error bar) or None when the cell has nothing to draw."""
+    panels = _exp5_panels(records)
+    if not panels:
+        return None
+    plumes = sorted({c[0] for c, _ in panels}, key=lambda p: p != "smooth")
+    models = []
+    for c, _ in panels:
+        if (c[1], c[2]) not in models:
+            models.append((c[1], c[2]))
+    fig = _figure(figsize=(4.2 * len(models), 3.6 * len(plumes) + 0.6))
+    axes = fig.subplots(len(plumes), len(models), squeeze=False)
+    sizes = sorted({n for _, by_n in panels for n in by_n})
+    for condition, by_n in panels:
+        ax = axes[plumes.index(condition[0])][models.index((condition[1], condition[2]))]
+        labels = []
+        for by_label in by_n.values():
+            labels += [x for x in by_label if x not in labels]
+        for k, label in enumerate(labels):
+            for d, definition in enumerate(DEFINITIONS):
+                pts = [(n, values(by_n[n][label], definition)) for n in sorted(by_n)
+                       if label in by_n[n]]
+                pts = [(n, v) for n, v in pts if v is not None and not math.isnan(v[0])]
+                if not pts:
+                    continue
+                slot = 2 * k + d - (2 * len(labels) - 1) / 2
+                shift = 1 + 0.012 * slot  # log x: a multiplicative nudge, series side by side
+                xs = [n * shift for n, _ in pts]
+                ys = [v[0] for _, v in pts]
+                colour = COLOURS.get(label, f"C{k}")
+                style = DEFINITION_STYLES[definition]
+                ax.plot(xs, ys, color=colour, markersize=4, label=f"{label} ({definition})",
+                        **style)
+                if all(v[1] is not None for _, v in pts):  # the IQR, as bars without a line
+                    ax.errorbar(xs, ys, yerr=[[y - v[1] for y, (_, v) in zip(ys, pts)],
+                                              [v[2] - y for y, (_, v) in zip(ys, pts)]],
+                                fmt="none", ecolor=colour, capsize=2,
+                                linestyle=style["linestyle"])
+        ax.set_xscale("log")
+        ax.set_xticks(sizes, [str(n) for n in sizes])
+        ax.minorticks_off()
+        ax.set_xlabel("swarm size N")
+        ax.set_ylabel(ylabel)
+        ax.set_title(condition_text(condition), fontsize="medium")
+        ax.grid(alpha=0.3)
+    for row in axes:
+        for ax in row:
+            if not ax.has_data():
+                ax.set_visible(False)
+    legend: dict = {}
+    for ax in fig.axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncol=4,
+               fontsize="small")
+    fig.suptitle(title)
+    return fig
+
+
+def _exp5_time(cell, definition: str):
+    q: Quartiles = cell.max_flux if definition == "pass" else cell.reading
+    if not q.n:
+        return None
+    return q.median_s / 60, q.q1_s / 60, q.q3_s / 60
+
+
+def _exp5_success(cell, definition: str):
+    found = cell.found if definition == "pass" else cell.found_reading
+    if found is None or not cell.trials:
+        return None
+    return 100.0 * found / cell.trials, None, None
+
+
+def draw_exp5_times(records: Sequence[TrialRecord]) -> Figure | None:
+    """exp5: median time to the maximum (IQR bars) against N, per condition and variant,
+    both success definitions."""
+    fig = _exp5_figure(records, "exp5: time to the maximum, median and interquartile range "
+                       "(found trials only); pass solid, reading dashed",
+                       "time to max (min)", _exp5_time)
+    if fig is not None:
+        for ax in fig.axes:
+            if ax.get_visible():
+                ax.set_ylim(bottom=0)
+    return fig
+
+
+def draw_exp5_success(records: Sequence[TrialRecord]) -> Figure | None:
+    """exp5: successes (percent of trials) against N, per condition and variant, both
+    success definitions."""
+    fig = _exp5_figure(records, "exp5: successes; pass solid, reading dashed",
+                       "found (% of trials)", _exp5_success)
+    if fig is not None:
+        for ax in fig.axes:
+            if ax.get_visible():
+                ax.set_ylim(-3, 103)
+    return fig
+
+
 def write_figures(folder: str | Path, records: Sequence[TrialRecord]) -> list[Path]:
     """Draw every figure the records allow into ``folder``; returns the files written."""
     written = []
-    for name, draw in zip(FIGURE_FILES, (draw_fig5, draw_fig6, draw_sizes)):
+    for name, draw in zip(FIGURE_FILES, (draw_fig5, draw_fig6, draw_sizes, draw_exp5_times,
+                                         draw_exp5_success)):
         fig = draw(records)
         if fig is not None:
             path = Path(folder) / name

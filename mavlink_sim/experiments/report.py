@@ -20,6 +20,14 @@ successes; a verdict that changes with the cut-off is reported as
 (:func:`bootstrap_difference`, a seeded ``numpy`` Generator, so the report is
 reproducible); C2 is checked with the fly-throughs left out and counted at their pass
 time, and a verdict that changes with that is :data:`DEPENDS_ON_COUNTING`.
+
+exp5 (the hybrids, :func:`exp5_cells`, :func:`exp5_verdicts`): per condition (plume and
+failure model) and size, each variant's successes under both definitions, its time to
+the maximum (median and interquartile range of the found trials), time to first contact
+and drones lost; and the hypothesis "a hybrid finds the source faster than LoCUS-heal
+and than MoBS" checked per condition and size with a bootstrap interval of the
+difference of median times to the maximum, an unfound trial counted at the time limit
+(so a variant that fails more often is not flattered by its found trials alone).
 """
 
 from __future__ import annotations
@@ -33,14 +41,23 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_sim.experiments.grid import Experiment, label_of
-from mavlink_sim.experiments.trials import TrialRecord
+from mavlink_sim.experiments.grid import EXPERIMENT_NAMES, Experiment, label_of
+from mavlink_sim.experiments.trials import SimConfig, TrialRecord
+from mavlink_sim.failures import TICK_S
 
 __all__ = [
     "CUTOFFS",
     "DEPENDS_ON_COUNTING",
     "DEPENDS_ON_CUTOFF",
     "Claim",
+    "Comparison",
+    "EXP5_BASELINES",
+    "EXP5_HYBRIDS",
+    "INCONCLUSIVE",
+    "Quartiles",
+    "VariantCell",
+    "exp5_cells",
+    "exp5_verdicts",
     "as_reading",
     "bootstrap_difference",
     "has_reading",
@@ -148,7 +165,8 @@ def bootstrap_difference(a: Sequence[float], b: Sequence[float],
 
     Each sample is resampled with replacement on its own (``resamples`` times, from
     ``numpy.random.default_rng(seed)``: the same numbers give the same interval).
-    ``statistic`` is ``"mean"``, ``"sd"`` (n - 1) or a function of a 2-D array's rows.
+    ``statistic`` is ``"mean"``, ``"median"``, ``"sd"`` (n - 1) or a function of a 2-D
+    array's rows.
 
     Returns:
         ``(difference, low, high)``; NaN when a sample has fewer than 2 values.
@@ -159,6 +177,8 @@ def bootstrap_difference(a: Sequence[float], b: Sequence[float],
         return math.nan, math.nan, math.nan
     if statistic == "mean":
         def stat(x): return x.mean(axis=-1)
+    elif statistic == "median":
+        def stat(x): return np.median(x, axis=-1)
     elif statistic == "sd":
         def stat(x): return x.std(axis=-1, ddof=1)
     else:
@@ -486,6 +506,316 @@ def _check_all(records: list[TrialRecord]) -> list[Claim]:
     ]
 
 
+# --- exp5: the hybrids against LoCUS-heal and MoBS ------------------------------------------
+
+EXP5 = "exp5"
+EXP5_BASELINES = ("LoCUS-heal", "MoBS")
+EXP5_HYBRIDS = ("Spokes-recruit-heal", "Sub-swarms-heal")
+EXP5_ORDER = (*EXP5_BASELINES, *EXP5_HYBRIDS)
+INCONCLUSIVE = "inconclusive"
+DEFINITIONS = ("pass", "reading")
+FAILURE_MODEL_ORDER = {"none": 0, "generic": 1, "in-plume": 2}
+HYPOTHESIS = "a hybrid finds the source faster than LoCUS-heal and than MoBS"
+DEFAULT_TIME_LIMIT_S = SimConfig().max_ticks * TICK_S
+
+Condition5 = tuple[str, str, float]  # plume, failure model, p
+
+
+def condition_of(record: TrialRecord) -> Condition5:
+    """The exp5 condition of a record: plume, failure model and its probability."""
+    if record.p_f > 0:
+        return record.plume, "generic", record.p_f
+    if record.p_p > 0:
+        return record.plume, "in-plume", record.p_p
+    return record.plume, "none", 0.0
+
+
+def condition_text(condition: Condition5) -> str:
+    plume, model, p = condition
+    return f"{plume}, {'no failures' if model == 'none' else f'{model} p = {p:g}'}"
+
+
+def _condition_order(condition: Condition5) -> tuple:
+    plume, model, p = condition
+    return (plume != "smooth", FAILURE_MODEL_ORDER.get(model, 9), p)
+
+
+@dataclass(frozen=True, slots=True)
+class Quartiles:
+    """Median and interquartile range of one time over the trials found, seconds."""
+
+    n: int
+    q1_s: float
+    median_s: float
+    q3_s: float
+
+    @classmethod
+    def of(cls, times_s: Iterable[float]) -> Quartiles:
+        values = [t for t in times_s if not math.isnan(t)]
+        if not values:
+            return cls(0, math.nan, math.nan, math.nan)
+        q1, med, q3 = np.percentile(values, [25, 50, 75])
+        return cls(len(values), float(q1), float(med), float(q3))
+
+
+@dataclass(frozen=True, slots=True)
+class VariantCell:
+    """What one variant measured at one exp5 condition and size."""
+
+    label: str
+    trials: int
+    found: int
+    """Found under the pass definition."""
+    found_reading: int | None
+    """Found under the reading definition (None: the records lack the column)."""
+    max_flux: Quartiles
+    """Time to the maximum, pass definition (its found trials)."""
+    reading: Quartiles
+    """Time to the maximum, reading definition (its found trials)."""
+    contact: Quartiles
+    """Time to first contact of the pass flight (fly-throughs left out)."""
+    contact_reading: Quartiles
+    """Time to first contact of the reading flight (trials found by reading)."""
+    fly_through: int
+    lost_mean: float
+    """Mean drones lost per trial (every trial; counted when the trial ended, pass)."""
+
+    @classmethod
+    def of(cls, label: str, records: Sequence[TrialRecord]) -> VariantCell:
+        found = [r for r in records if r.found]
+        read = [r for r in records if r.found_reading]
+        known = has_reading(records)
+        return cls(
+            label=label, trials=len(records), found=len(found),
+            found_reading=len(read) if known else None,
+            max_flux=Quartiles.of(r.t_max_flux_s for r in found),
+            reading=Quartiles.of(r.t_reading_s for r in read),
+            contact=Quartiles.of(r.t_contact_s for r in found),
+            contact_reading=Quartiles.of(r.t_contact_reading_s for r in read),
+            fly_through=sum(math.isnan(r.t_contact_s) for r in found),
+            lost_mean=statistics.fmean(r.drones_lost for r in records) if records else math.nan,
+        )
+
+
+def _exp5_groups(records: Iterable[TrialRecord]
+                 ) -> dict[tuple[Condition5, int], dict[str, list[TrialRecord]]]:
+    groups: dict[tuple[Condition5, int], dict[str, list[TrialRecord]]] = {}
+    for r in records:
+        if r.experiment == EXP5:
+            groups.setdefault((condition_of(r), r.n_drones), {}).setdefault(
+                _label(r), []).append(r)
+    order = sorted(groups, key=lambda k: (_condition_order(k[0]), k[1]))
+    return {k: {label: groups[k][label] for label in sorted(
+        groups[k], key=lambda x: (EXP5_ORDER.index(x) if x in EXP5_ORDER else 99, x))}
+        for k in order}
+
+
+def exp5_cells(records: Iterable[TrialRecord]
+               ) -> dict[tuple[Condition5, int], dict[str, VariantCell]]:
+    """Per exp5 ``(condition, N)``, in condition then size order, each variant's
+    :class:`VariantCell` (variants in the order LoCUS-heal, MoBS, the hybrids)."""
+    return {key: {label: VariantCell.of(label, group) for label, group in by_label.items()}
+            for key, by_label in _exp5_groups(records).items()}
+
+
+def censored_times(records: Iterable[TrialRecord], definition: str, limit_s: float
+                   ) -> list[float]:
+    """Each trial's time to the maximum under ``definition`` (``pass`` or ``reading``),
+    ``limit_s`` for a trial that never found it."""
+    if definition == "pass":
+        return [r.t_max_flux_s if r.found else limit_s for r in records]
+    return [r.t_reading_s if r.found_reading else limit_s for r in records]
+
+
+@dataclass(frozen=True, slots=True)
+class Comparison:
+    """A hybrid's median time to the maximum against a baseline's at one condition and N."""
+
+    hybrid: str
+    baseline: str
+    definition: str
+    median_hybrid_s: float
+    median_baseline_s: float
+    difference_s: float
+    low_s: float
+    high_s: float
+
+    @property
+    def verdict(self) -> str:
+        """Faster (interval below 0): supported; slower (above 0): not supported; else
+        inconclusive (the interval contains 0)."""
+        if math.isnan(self.difference_s):
+            return NOT_ENOUGH
+        if self.high_s < 0:
+            return SUPPORTED
+        if self.low_s > 0:
+            return NOT_SUPPORTED
+        return INCONCLUSIVE
+
+
+def _combine(verdicts: Sequence[str], *, any_of: bool) -> str:
+    """All of (a hybrid beats both) or any of (some hybrid does) the verdicts."""
+    if not verdicts:
+        return NOT_ENOUGH
+    if any_of:
+        if SUPPORTED in verdicts:
+            return SUPPORTED
+        if all(v == NOT_SUPPORTED for v in verdicts):
+            return NOT_SUPPORTED
+    else:
+        if NOT_SUPPORTED in verdicts:
+            return NOT_SUPPORTED
+        if all(v == SUPPORTED for v in verdicts):
+            return SUPPORTED
+    return NOT_ENOUGH if all(v == NOT_ENOUGH for v in verdicts) else INCONCLUSIVE
+
+
+@dataclass(frozen=True, slots=True)
+class CellVerdict:
+    """The hypothesis at one condition, N and success definition."""
+
+    condition: Condition5
+    n: int
+    definition: str
+    comparisons: tuple[Comparison, ...]
+
+    def hybrid_verdict(self, hybrid: str) -> str:
+        """This hybrid is faster than both baselines (both intervals below 0)."""
+        return _combine([c.verdict for c in self.comparisons if c.hybrid == hybrid],
+                        any_of=False)
+
+    @property
+    def verdict(self) -> str:
+        """Some hybrid is faster than both baselines."""
+        hybrids = sorted({c.hybrid for c in self.comparisons})
+        return _combine([self.hybrid_verdict(h) for h in hybrids], any_of=True)
+
+
+def exp5_verdicts(records: Iterable[TrialRecord], *,
+                  time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> list[CellVerdict]:
+    """The hypothesis per exp5 condition, size and success definition (pass, and reading
+    where every record of the cell has its columns): each hybrid's median time to the
+    maximum minus each baseline's, unfound trials at ``time_limit_s``, with a 95 %
+    bootstrap interval (:func:`bootstrap_difference`)."""
+    out = []
+    for (condition, n), by_label in _exp5_groups(records).items():
+        for definition in DEFINITIONS:
+            if definition == "reading" and not all(has_reading(g) for g in by_label.values()):
+                continue
+            comparisons = []
+            for hybrid in EXP5_HYBRIDS:
+                for baseline in EXP5_BASELINES:
+                    if hybrid not in by_label or baseline not in by_label:
+                        continue
+                    a = censored_times(by_label[hybrid], definition, time_limit_s)
+                    b = censored_times(by_label[baseline], definition, time_limit_s)
+                    diff, low, high = bootstrap_difference(a, b, "median")
+                    comparisons.append(Comparison(
+                        hybrid, baseline, definition,
+                        float(np.median(a)) if a else math.nan,
+                        float(np.median(b)) if b else math.nan, diff, low, high))
+            out.append(CellVerdict(condition, n, definition, tuple(comparisons)))
+    return out
+
+
+def _q(q: Quartiles) -> str:
+    if not q.n:
+        return "–"
+    return f"{q.median_s / 60:.2f} [{q.q1_s / 60:.2f} .. {q.q3_s / 60:.2f}]"
+
+
+def _short(label: str) -> str:
+    return label.removesuffix("-heal") if label in EXP5_HYBRIDS else label
+
+
+def _censored_min(seconds: float, limit_s: float) -> str:
+    return "limit" if seconds >= limit_s else f"{seconds / 60:.2f}"
+
+
+def render_exp5(records: Sequence[TrialRecord], *,
+                time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> list[str]:
+    """The exp5 section of the report (Markdown lines); empty without exp5 records."""
+    cells = exp5_cells(records)
+    if not cells:
+        return []
+    out = [
+        "## exp5: the hybrids against LoCUS-heal and MoBS", "",
+        "Per condition (plume and failure model) and swarm size N: successes under both "
+        "definitions, time to the maximum (median [interquartile range] of the trials found "
+        "under that definition), time to first contact (median [IQR]: pass, fly-throughs "
+        "left out; reading, trials found by reading) and the mean number of drones lost per "
+        "trial (every trial, counted when its pass or end came). Minutes.", "",
+        "| condition | N | variant | trials | found (pass) | found (reading) | time to max, "
+        "pass | time to max, reading | contact, pass (fly-throughs left out) | contact, "
+        "reading | fly-throughs | drones lost (mean) |",
+        "|---|---:|---|---:|---:|---:|---|---|---|---|---:|---:|",
+    ]
+    for (condition, n), by_label in cells.items():
+        for label, c in by_label.items():
+            out.append(
+                f"| {condition_text(condition)} | {n} | {label} | {c.trials} | {c.found} | "
+                f"{'n/a' if c.found_reading is None else c.found_reading} | {_q(c.max_flux)} "
+                f"| {_q(c.reading)} | {_q(c.contact)} | {_q(c.contact_reading)} | "
+                f"{c.fly_through} | {c.lost_mean:.2f} |")
+    verdicts = exp5_verdicts(records, time_limit_s=time_limit_s)
+    out += [
+        "", f"### The hypothesis: {HYPOTHESIS}", "",
+        "Checked per condition, size and success definition. For each hybrid and each "
+        "baseline, the difference of their median times to the maximum (hybrid minus "
+        "baseline), every trial counted and an unfound one at the time limit "
+        f"({time_limit_s / 3600:.1f} h; a median shown as \"limit\" means at least half the "
+        "trials did not find the maximum), with its 95 % percentile bootstrap interval "
+        f"({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}). A comparison is "
+        f"*{SUPPORTED}* when the interval lies below 0 (the hybrid is faster), *"
+        f"{NOT_SUPPORTED}* when it lies above 0 (slower), *{INCONCLUSIVE}* when it "
+        "contains 0. A hybrid beats both when both its comparisons are supported (not "
+        "supported when either is not supported); the hypothesis holds at a cell when some "
+        "hybrid beats both, and is not supported when every hybrid is slower than a "
+        "baseline. Median differences say nothing of the tails (see the IQRs above).", "",
+        "| condition | N | success | " + " | ".join(
+            f"{_short(h)} − {b}" for h in EXP5_HYBRIDS for b in EXP5_BASELINES)
+        + " | " + " | ".join(f"{_short(h)} beats both" for h in EXP5_HYBRIDS)
+        + " | verdict |",
+        "|---|---:|---|" + "---|" * (len(EXP5_HYBRIDS) * (len(EXP5_BASELINES) + 1) + 1),
+    ]
+    for v in verdicts:
+        by = {(c.hybrid, c.baseline): c for c in v.comparisons}
+        row = [condition_text(v.condition), str(v.n), v.definition]
+        for h in EXP5_HYBRIDS:
+            for b in EXP5_BASELINES:
+                c = by.get((h, b))
+                row.append("–" if c is None or math.isnan(c.difference_s) else
+                           f"{c.difference_s / 60:+.2f} [{c.low_s / 60:+.2f} .. "
+                           f"{c.high_s / 60:+.2f}] ({_censored_min(c.median_hybrid_s, time_limit_s)}"
+                           f" vs {_censored_min(c.median_baseline_s, time_limit_s)}): {c.verdict}")
+        row += [v.hybrid_verdict(h) for h in EXP5_HYBRIDS]
+        row.append(f"**{v.verdict}**")
+        out.append("| " + " | ".join(row) + " |")
+    out += ["", "(Each comparison: difference of medians, minutes [95 % interval] (the two "
+            "medians): verdict.)", "", "Summary:", ""]
+    for definition in DEFINITIONS:
+        mine = [v for v in verdicts if v.definition == definition]
+        if not mine:
+            out.append(f"- {definition}: no data (the records lack the reading columns)")
+            continue
+        counts = {k: sum(v.verdict == k for v in mine)
+                  for k in (SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE, NOT_ENOUGH)}
+        out.append(f"- {definition} definition, the hypothesis at {len(mine)} cells: "
+                   + ", ".join(f"{k} {c}" for k, c in counts.items() if c))
+        for h in EXP5_HYBRIDS:
+            for b in EXP5_BASELINES:
+                got = [c.verdict for v in mine for c in v.comparisons
+                       if (c.hybrid, c.baseline) == (h, b)]
+                tally = ", ".join(f"{k} {got.count(k)}" for k in
+                                  (SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE, NOT_ENOUGH)
+                                  if got.count(k))
+                out.append(f"  - {_short(h)} faster than {b}: {tally}")
+        held = [f"{condition_text(v.condition)}, N = {v.n}" for v in mine
+                if v.verdict == SUPPORTED]
+        out.append("  - supported at: " + ("; ".join(held) if held else "none"))
+    return [*out, ""]
+
+
 def _cell_min(seconds: float) -> str:
     return "–" if math.isnan(seconds) else f"{seconds / 60:.2f}"
 
@@ -493,11 +823,12 @@ def _cell_min(seconds: float) -> str:
 def _points_table(experiment: Experiment, summaries: dict[tuple[str, int], PointSummary]
                   ) -> list[str]:
     lines = [
-        "| point | variant | N | p_f | p_p | trials | found (pass) | fly-throughs "
+        "| point | variant | N | plume | p_f | p_p | trials | found (pass) | fly-throughs "
         "(found, no contact before the pass) | contact median (fly-throughs left out) | mean "
         "| sd | max flux (pass) median | mean | sd | longest | found (reading) "
         "| reading mean |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "---:|",
     ]
     for pt in experiment.points():
         s = summaries.get((experiment.name, pt.index))
@@ -505,7 +836,7 @@ def _points_table(experiment: Experiment, summaries: dict[tuple[str, int], Point
             continue
         c, m = s.contact, s.max_flux
         lines.append(
-            f"| {pt.index} | {pt.label} | {pt.n_drones} | {pt.p_f:g} | {pt.p_p:g} | {s.trials} "
+            f"| {pt.index} | {pt.label} | {pt.n_drones} | {pt.plume} | {pt.p_f:g} | {pt.p_p:g} | {s.trials} "
             f"| {s.found} | {s.fly_through} "
             f"| {_cell_min(c.median_s)} | {_cell_min(c.mean_s)} | {_cell_min(c.sd_s)} "
             f"| {_cell_min(m.median_s)} | {_cell_min(m.mean_s)} | {_cell_min(m.sd_s)} "
@@ -553,11 +884,15 @@ def _definitions(records: Sequence[TrialRecord]) -> list[str]:
 
 
 def render_report(experiments: Sequence[Experiment], records: Sequence[TrialRecord], *,
-                  command: str | None = None, figures: Sequence[str] = ()) -> str:
-    """The report as Markdown text."""
-    claims = check_claims(records)
+                  command: str | None = None, figures: Sequence[str] = (),
+                  time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> str:
+    """The report as Markdown text: the paper's claims when the run has any of exp1-4
+    (or names no experiment), the exp5 section when it has exp5 records, the points'
+    tables. ``time_limit_s`` is the trials' limit (exp5 counts an unfound trial there)."""
+    paper = not experiments or any(e.name in EXPERIMENT_NAMES for e in experiments)
     summaries = summarise_points(records)
-    out = ["# LoCUS experiments: measured results and the paper's claims", ""]
+    out = ["# LoCUS experiments: measured results" + (" and the paper's claims" if paper else ""),
+           ""]
     if command:
         out += ["Made by:", "", "```sh", command, "```", ""]
     out += [
@@ -568,22 +903,28 @@ def render_report(experiments: Sequence[Experiment], records: Sequence[TrialReco
         "",
         "",
         *_definitions(records),
-        "## The paper's claims",
-        "",
-        "| claim | verdict | verdict (reading) | the paper says |",
-        "|---|---|---|---|",
-        *(f"| {c.name} | {c.verdict} | {c.reading_verdict} | {c.statement} |" for c in claims),
-        "",
-        "(\"verdict\" uses the pass definition, \"verdict (reading)\" the reading one.)",
-        "",
     ]
-    for c in claims:
-        out += [f"### {c.name}: {c.verdict}", "", f"Claim: {c.statement}", "",
-                f"Check: {c.definition}", "", f"Success definition: {c.success}.", "",
-                *(f"- {e}" for e in c.evidence or ["no data"]), "",
-                f"Under the reading definition: {c.reading_verdict}.", ""]
-        if c.reading_evidence:
-            out += [*(f"- {e}" for e in c.reading_evidence), ""]
+    if paper:
+        claims = check_claims(records)
+        out += [
+            "## The paper's claims",
+            "",
+            "| claim | verdict | verdict (reading) | the paper says |",
+            "|---|---|---|---|",
+            *(f"| {c.name} | {c.verdict} | {c.reading_verdict} | {c.statement} |"
+              for c in claims),
+            "",
+            "(\"verdict\" uses the pass definition, \"verdict (reading)\" the reading one.)",
+            "",
+        ]
+        for c in claims:
+            out += [f"### {c.name}: {c.verdict}", "", f"Claim: {c.statement}", "",
+                    f"Check: {c.definition}", "", f"Success definition: {c.success}.", "",
+                    *(f"- {e}" for e in c.evidence or ["no data"]), "",
+                    f"Under the reading definition: {c.reading_verdict}.", ""]
+            if c.reading_evidence:
+                out += [*(f"- {e}" for e in c.reading_evidence), ""]
+    out += render_exp5(records, time_limit_s=time_limit_s)
     if figures:
         out += ["## Figures", "", *(f"![{name}]({name})" for name in figures), ""]
     out += ["## Results per point", ""]
@@ -595,10 +936,12 @@ def render_report(experiments: Sequence[Experiment], records: Sequence[TrialReco
 
 def write_report(path: str | Path, experiments: Sequence[Experiment],
                  records: Sequence[TrialRecord], *, command: str | None = None,
-                 figures: Sequence[str] = ()) -> Path:
+                 figures: Sequence[str] = (),
+                 time_limit_s: float = DEFAULT_TIME_LIMIT_S) -> Path:
     """Write ``report.md`` (see :func:`render_report`); returns its path."""
     path = Path(path)
-    path.write_text(render_report(experiments, records, command=command, figures=figures))
+    path.write_text(render_report(experiments, records, command=command, figures=figures,
+                                  time_limit_s=time_limit_s))
     return path
 
 
@@ -621,8 +964,12 @@ def rewrite_report(folder: str | Path, *, command: str | None = None) -> Path:
     config = json.loads((folder / "config.json").read_text())
     experiments = []
     for e in config["experiments"]:
+        plume = e["plume"]
+        if e.get("conditions"):  # exp5: "both", or the one plume of its conditions
+            plumes = {c["plume"] for c in e["conditions"]}
+            plume = plumes.pop() if len(plumes) == 1 else None
         experiments += define_experiments(
-            [e["name"]], trials=e["trials"], plume=e["plume"],
+            [e["name"]], trials=e["trials"], plume=plume,
             sizes=tuple(e["sizes"]) if e["name"] in SIZE_EXPERIMENTS else None,
             p_values=tuple(e["p_values"]) if e["name"] in FAILURE_EXPERIMENTS else None)
     plain = folder / TRIALS_FILE
@@ -630,8 +977,9 @@ def rewrite_report(folder: str | Path, *, command: str | None = None) -> Path:
     data = path.read_bytes() if path == plain else gzip.decompress(path.read_bytes())
     records = _split_rows(data, path)[0]
     figures = [name for name in FIGURE_FILES if (folder / name).exists()]
+    max_ticks = config.get("sim", {}).get("max_ticks", SimConfig().max_ticks)
     return write_report(folder / "report.md", experiments, records, command=command,
-                        figures=figures)
+                        figures=figures, time_limit_s=max_ticks * TICK_S)
 
 
 if __name__ == "__main__":  # python -m mavlink_sim.experiments.report DIR [COMMAND]
