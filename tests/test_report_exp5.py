@@ -19,7 +19,6 @@ from mavlink_sim.experiments.figures import (
 from mavlink_sim.experiments.grid import define_experiments, plan_specs
 from mavlink_sim.experiments.report import (
     DEFAULT_TIME_LIMIT_S,
-    EXP5_HYBRIDS,
     INCONCLUSIVE,
     NOT_SUPPORTED,
     SUPPORTED,
@@ -195,6 +194,12 @@ def test_figures_of_exp5_have_a_panel_per_condition_and_both_definitions():
     assert list(heal.get_ydata()) == pytest.approx([3.0, 4.0, 6.0])  # medians, minutes
     assert [round(x, -1) for x in heal.get_xdata()] == [10, 20, 40]  # nudged, not moved
     assert heal.get_linestyle() == "-" and lines["LoCUS-heal (reading)"].get_linestyle() == "--"
+    # the IQR bars: of 3.0, 5.0, 7.0 min (N = 20: 4, 6, 8) the quartiles are 1 min either side
+    from matplotlib.collections import LineCollection
+    bars = [c for c in axes[0].collections if isinstance(c, LineCollection)]
+    assert len(bars) == 8  # one per series
+    spans = {round(float(seg[1][1] - seg[0][1]), 6) for c in bars for seg in c.get_segments()}
+    assert spans == {2.0}
     # generic panel: no trial found by reading, so no reading series there
     generic = {line.get_label() for line in axes[1].get_lines()
                if not line.get_label().startswith("_")}
