@@ -24,6 +24,10 @@ def load(folder: Path):
     return _split_rows(data, path)[0]
 
 
+def _minutes(seconds: float) -> float | None:
+    return None if math.isnan(seconds) else round(seconds / 60, 1)
+
+
 def main(folder: Path) -> None:
     records = load(folder)
     print(f"{len(records)} records")
@@ -49,7 +53,7 @@ def main(folder: Path) -> None:
             for trial, rs in sorted(by_trial.items()):
                 print(f"{exp} {label} trial {trial}: N = {[r.n_drones for r in rs]}, "
                       f"pass {[r.found for r in rs]}, reading {[r.found_reading for r in rs]}, "
-                      f"contact {[None if math.isnan(r.t_contact_reading_s) else round(r.t_contact_reading_s / 60, 1) for r in rs]}, "
+                      f"contact {[_minutes(r.t_contact_reading_s) for r in rs]}, "
                       f"end {sorted({r.end_reason for r in rs})}, source "
                       f"({rs[0].source_x_m:.1f}, {rs[0].source_y_m:.1f})")
 
