@@ -204,29 +204,43 @@ def _mode_at(changes: list[tuple[float, int]], t: float) -> int | None:
     return m
 
 
-def emulate(hop: Hop, params: dict[str, float], radius_m: float = 0.3, limit_s: float = 120.0,
-            dt: float = 0.02) -> dict[str, float | None]:
-    """The same hop flown by the emulator's arducopter dynamics, in virtual time."""
+def model_hop(length_m: float, v0_along: float, v0_across: float, *, dynamics: str = "arducopter",
+              speed_m_s: float, accel_m_s2: float, jerk_m_s3: float = 5.0, alt_m: float = 10.0,
+              dt: float = 0.02, limit_s: float = 120.0, **model_kw):
+    """A hop of ``length_m`` along +x (east in ENU), started at the given velocity, flown by
+    the emulator's flight model (``"arducopter"``: JerkLimitedFlight; ``"trapezoid"``:
+    FleetFlight) in virtual time at ``dt``: yields ``(t, x, d, speed)`` after each tick, ``d``
+    the distance to the target. The caller stops iterating when it has what it measures."""
     import numpy as np
 
+    from mavlink_sim.flight import FleetFlight
     from mavlink_sim.poscontrol import JerkLimitedFlight
 
-    fl = JerkLimitedFlight(1, np.array([0.0, 0.0, 10.0]),
-                           speed_m_s=params.get("WPNAV_SPEED", 500.0) / 100.0,
-                           accel_m_s2=params.get("WPNAV_ACCEL", 250.0) / 100.0,
-                           climb_m_s=2.5, descent_m_s=1.5, accel_z_m_s2=1.0,
-                           jerk_m_s3=params.get("PSC_JERK_XY", 5.0))
-    # the hop runs along +x (east in ENU), the target ``length`` away
-    fl.go_to(0, (hop.length_m, 0.0, 10.0))
-    fl.vel[0, :2] = (hop.v0_along, hop.v0_across)
-    t, within, settled, peak, over, left = 0.0, None, None, 0.0, 0.0, None
-    track = []
+    common = {"speed_m_s": speed_m_s, "accel_m_s2": accel_m_s2, "climb_m_s": 2.5, "descent_m_s": 1.5,
+              "accel_z_m_s2": 1.0}
+    if dynamics == "arducopter":
+        fl = JerkLimitedFlight(1, np.array([0.0, 0.0, alt_m]), jerk_m_s3=jerk_m_s3, **common, **model_kw)
+    else:
+        fl = FleetFlight(1, np.array([0.0, 0.0, alt_m]), **common)
+    fl.go_to(0, (length_m, 0.0, alt_m))
+    fl.vel[0, :2] = (v0_along, v0_across)
+    t = 0.0
     while t < limit_s:
         fl.step(dt)
         t += dt
         x, y = fl.pos[0, 0], fl.pos[0, 1]
-        d = math.hypot(x - hop.length_m, y)
-        sp = math.hypot(fl.vel[0, 0], fl.vel[0, 1])
+        yield t, x, math.hypot(x - length_m, y), math.hypot(fl.vel[0, 0], fl.vel[0, 1])
+
+
+def emulate(hop: Hop, params: dict[str, float], radius_m: float = 0.3, limit_s: float = 120.0,
+            dt: float = 0.02) -> dict[str, float | None]:
+    """The same hop flown by the emulator's arducopter dynamics, in virtual time."""
+    within, settled, peak, over, left = None, None, 0.0, 0.0, None
+    track = []
+    for t, x, d, sp in model_hop(hop.length_m, hop.v0_along, hop.v0_across, dt=dt, limit_s=limit_s,
+                                 speed_m_s=params.get("WPNAV_SPEED", 500.0) / 100.0,
+                                 accel_m_s2=params.get("WPNAV_ACCEL", 250.0) / 100.0,
+                                 jerk_m_s3=params.get("PSC_JERK_XY", 5.0)):
         peak = max(peak, sp)
         track.append((t, d, sp))
         over = max(over, x - hop.length_m)

@@ -340,28 +340,13 @@ def emulate(hop: Hop, params: dict[str, float], dynamics: str = "arducopter", ra
             dt: float = 0.02, limit_s: float = 60.0, **model_kw) -> dict:
     """The hop (same length and starting velocity) flown by the emulator in virtual time,
     at the emulator's 50 Hz tick, to settled below the lowest of SETTLE_M_S."""
-    import numpy as np
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from ardupilot_hops import model_hop
 
-    from mavlink_sim.flight import FleetFlight
-    from mavlink_sim.poscontrol import JerkLimitedFlight
-
-    lim = limits(params)
-    common = {"speed_m_s": lim["speed_m_s"], "accel_m_s2": lim["accel_m_s2"], "climb_m_s": 2.5,
-              "descent_m_s": 1.5, "accel_z_m_s2": 1.0}
-    if dynamics == "arducopter":
-        fl = JerkLimitedFlight(1, np.array([0.0, 0.0, ALT_M]), jerk_m_s3=lim["jerk_m_s3"], **common, **model_kw)
-    else:
-        fl = FleetFlight(1, np.array([0.0, 0.0, ALT_M]), **common)
-    fl.go_to(0, (hop.length_m, 0.0, ALT_M))  # along +x
-    fl.vel[0, :2] = (hop.v0_along, hop.v0_across)
-    t, within, sp_within, peak, over = 0.0, None, None, 0.0, 0.0
+    within, sp_within, peak, over = None, None, 0.0, 0.0
     settled = dict.fromkeys(SETTLE_M_S)
-    while t < limit_s:
-        fl.step(dt)
-        t += dt
-        x, y = fl.pos[0, 0], fl.pos[0, 1]
-        d = math.hypot(x - hop.length_m, y)
-        sp = math.hypot(fl.vel[0, 0], fl.vel[0, 1])
+    for t, x, d, sp in model_hop(hop.length_m, hop.v0_along, hop.v0_across, dynamics=dynamics, alt_m=ALT_M,
+                                 dt=dt, limit_s=limit_s, **limits(params), **model_kw):
         peak = max(peak, sp)
         over = max(over, x - hop.length_m)
         if within is None and d < radius_m:
