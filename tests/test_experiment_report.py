@@ -382,3 +382,18 @@ def test_sizes_figure_has_every_series_and_the_found_counts():
     means = {line.get_label(): list(line.get_ydata()) for line in top.get_lines()}
     assert means["LoCUS-heal, smooth (exp1) mean"] == [15.0, 8.0]
     assert means["MoBS, perturbed (exp2) median"] == [44.0]
+
+
+def test_the_report_rewriter_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
+    from mavlink_sim.experiments.report import main
+
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is not a run folder: no config.json and no trials.csv(.gz)" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]  # nothing written
+    (tmp_path / "config.json").write_text("{not json")
+    (tmp_path / "trials.csv").write_text("")
+    assert main([str(tmp_path)]) == 2
+    assert "cannot read the run" in capsys.readouterr().err
+    assert not (tmp_path / "report.md").exists()

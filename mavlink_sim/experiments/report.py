@@ -982,7 +982,33 @@ def rewrite_report(folder: str | Path, *, command: str | None = None) -> Path:
                         figures=figures, time_limit_s=max_ticks * TICK_S)
 
 
-if __name__ == "__main__":  # python -m mavlink_sim.experiments.report DIR [COMMAND]
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mavlink_sim.experiments.report DIR [COMMAND]``: rewrite DIR/report.md from
+    the run folder's records and config.json; a folder that is not a run is one line, exit 2."""
+    import argparse
     import sys
 
-    print(rewrite_report(sys.argv[1], command=sys.argv[2] if len(sys.argv) > 2 else None))
+    from mavlink_sim.experiments.store import TRIALS_FILE
+
+    p = argparse.ArgumentParser(prog="python -m mavlink_sim.experiments.report",
+                                description="Rewrite a run folder's report.md from its trials and config.json.")
+    p.add_argument("folder", help="a run folder (config.json and trials.csv or trials.csv.gz)")
+    p.add_argument("command", nargs="?", help="the command that made the run, shown in the report")
+    args = p.parse_args(argv)
+    folder = Path(args.folder)
+    missing = [n for n in ("config.json",) if not (folder / n).is_file()]
+    if not (folder / TRIALS_FILE).is_file() and not (folder / (TRIALS_FILE + ".gz")).is_file():
+        missing.append(f"{TRIALS_FILE}(.gz)")
+    if missing:
+        print(f"error: {folder} is not a run folder: no {' and no '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        print(rewrite_report(folder, command=args.command))
+    except (ValueError, KeyError) as exc:  # (a JSONDecodeError is a ValueError)
+        print(f"error: {folder}: cannot read the run: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
