@@ -288,11 +288,10 @@ def test_killed_ground_station_the_vehicles_failsafe_brings_them_home_and_the_tl
     assert last > 0
 
 
-def test_a_vehicle_whose_battery_will_not_bring_it_home_is_sent_home_and_healed_around(tmp_path):
-    """The emulator's battery drops to 5 % mid-survey: the ground station's battery watch
-    sends the vehicle home (RTL) before the autopilot's own failsafe, names its charge and
-    the charge needed, and the swarm heals around it."""
-    seen = {}
+def _drain_the_second_vehicle_mid_survey(seen: dict):
+    """A scenario: once the survey moves, the emulator drains the second vehicle's battery to
+    5 %; it waits for that vehicle's loss and five more seconds of survey, notes the victim
+    and the formation tree in ``seen``, and ends the flight."""
 
     async def scenario(runner, control):
         s = runner.strategy
@@ -306,7 +305,15 @@ def test_a_vehicle_whose_battery_will_not_bring_it_home_is_sent_home_and_healed_
         seen["tree"] = sorted(int(x) for x in s.tree_drones)
         runner.abort("test done")
 
-    record, out = fly(tmp_path, scenario, vehicles=5)
+    return scenario
+
+
+def test_a_vehicle_whose_battery_will_not_bring_it_home_is_sent_home_and_healed_around(tmp_path):
+    """The emulator's battery drops to 5 % mid-survey: the ground station's battery watch
+    sends the vehicle home (RTL) before the autopilot's own failsafe, names its charge and
+    the charge needed, and the swarm heals around it."""
+    seen = {}
+    record, out = fly(tmp_path, _drain_the_second_vehicle_mid_survey(seen), vehicles=5)
     victim = seen["victim"]
     assert [sid for _, sid in record.losses] == [victim]
     assert victim not in seen["tree"] and len(seen["tree"]) == 4
@@ -317,23 +324,11 @@ def test_a_vehicle_whose_battery_will_not_bring_it_home_is_sent_home_and_healed_
 
 def test_a_vehicle_that_leaves_guided_on_its_own_is_taken_out_and_the_survey_goes_on(tmp_path):
     seen = {}
-
-    async def scenario(runner, control):
-        s = runner.strategy
-        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING)
-        victim = runner.sysids[1]
-        seen["victim"] = victim
-        # its battery drops below the low threshold: its own failsafe starts an RTL (set
-        # below: ArduCopter's defaults take no action on a low battery)
-        control.send(f"drain {victim} 5")
-        await until(runner, lambda: victim in [sid for _, sid in runner.record.losses], 60)
-        t0 = runner.t()
-        await until(runner, lambda: s.waypoints >= 2 and s.phase is Phase.MOVING and runner.t() > t0 + 5)
-        seen["tree"] = sorted(int(x) for x in s.tree_drones)
-        runner.abort("test done")
-
+    # its battery drops below the low threshold: its own failsafe starts an RTL (set below:
+    # ArduCopter's defaults take no action on a low battery)
     # the ground station's battery watch off: the vehicle's own failsafe is what is tested
-    record, out = fly(tmp_path, scenario, vehicles=5, params=["BATT_LOW_MAH=500", "BATT_FS_LOW_ACT=2"],
+    record, out = fly(tmp_path, _drain_the_second_vehicle_mid_survey(seen), vehicles=5,
+                      params=["BATT_LOW_MAH=500", "BATT_FS_LOW_ACT=2"],
                       overrides={"battery.enabled": False})
     victim = seen["victim"]
     assert [sid for _, sid in record.losses] == [victim]
