@@ -8,6 +8,7 @@ on real sockets; a real WebSocket client (aiohttp's) plays the page.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 from pathlib import Path
 
@@ -144,6 +145,24 @@ async def _session(url: str, *, origin: str | None = None):
     return session, ws
 
 
+@contextlib.asynccontextmanager
+async def _served(source, **server_kw):
+    """A DashboardServer on loopback (port 0) and a websocket to it from its own origin:
+    yields ``(base_url, session, ws)``; closes all three afterwards."""
+    server = DashboardServer(source, "127.0.0.1", 0, rate_hz=20, **server_kw)
+    await server.start()
+    base = f"http://127.0.0.1:{server.port}"
+    try:
+        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws", origin=base)
+        try:
+            yield base, session, ws
+        finally:
+            await ws.close()
+            await session.close()
+    finally:
+        await server.close()
+
+
 async def _messages(ws, *, within_s: float = 30.0):
     """The server's messages, decoded, for at most ``within_s`` real seconds (the server
     pushes states at its own rate, so a wait for one kind must have an end)."""
@@ -242,21 +261,13 @@ def test_other_address_needs_the_token_and_viewers_are_read_only(flight):
 @pytest.mark.integration
 def test_abort_and_kill_must_be_confirmed():
     async def go():
-        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20)
-        await server.start()
-        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws",
-                                     origin=f"http://127.0.0.1:{server.port}")
-        try:
+        async with _served(LiveSource()) as (_, _, ws):
             state = await _recv(ws, "state")
             assert state["headline"]["phase"] == "waiting for vehicles" and state["vehicles"] == []
             await ws.send_str(json.dumps({"type": "action", "action": "kill"}))
             assert (await _recv(ws, "result"))["error"] == "kill must be confirmed"
             await ws.send_str(json.dumps({"type": "action", "action": "kill", "confirm": True}))
             assert "not started" in (await _recv(ws, "result"))["error"]
-        finally:
-            await ws.close()
-            await session.close()
-            await server.close()
 
     asyncio.run(go())
 
@@ -500,11 +511,7 @@ def test_the_server_serves_the_tiles_and_names_them_in_its_hello(tilesets, kind)
     x, y = lonlat_to_tile(ORIGIN["lon_deg"], ORIGIN["lat_deg"], 15)
 
     async def go():
-        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20, tiles=open_tiles(tilesets[kind]))
-        await server.start()
-        base = f"http://127.0.0.1:{server.port}"
-        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws", origin=base)
-        try:
+        async with _served(LiveSource(), tiles=open_tiles(tilesets[kind])) as (base, session, ws):
             hello = await _recv(ws, "hello")
             assert hello["tiles"]["url"] == "/tiles/{z}/{x}/{y}" and hello["tiles"]["max_zoom"] == 16
             async with session.get(f"{base}/tiles/15/{x}/{y}") as r:
@@ -514,10 +521,6 @@ def test_the_server_serves_the_tiles_and_names_them_in_its_hello(tilesets, kind)
                 assert r.status == 404
             async with session.get(f"{base}/tiles/15/{x}/..%2F..%2Fetc") as r:
                 assert r.status == 404
-        finally:
-            await ws.close()
-            await session.close()
-            await server.close()
 
     asyncio.run(go())
 
@@ -525,18 +528,10 @@ def test_the_server_serves_the_tiles_and_names_them_in_its_hello(tilesets, kind)
 @pytest.mark.integration
 def test_without_tiles_there_is_no_basemap():
     async def go():
-        server = DashboardServer(LiveSource(), "127.0.0.1", 0, rate_hz=20)
-        await server.start()
-        base = f"http://127.0.0.1:{server.port}"
-        session, ws = await _session(f"ws://127.0.0.1:{server.port}/ws", origin=base)
-        try:
+        async with _served(LiveSource()) as (base, session, ws):
             assert (await _recv(ws, "hello"))["tiles"] is None
             async with session.get(f"{base}/tiles/1/0/0") as r:
                 assert r.status == 404
-        finally:
-            await ws.close()
-            await session.close()
-            await server.close()
 
     asyncio.run(go())
 
