@@ -110,8 +110,10 @@ class SpokePath:
     """A sub-swarm's search path: golden-angle spokes walked outward, one after another.
 
     Waypoint ``i`` lies on spoke ``j = i // per_spoke`` (heading ``heading_rad + j * 2 pi /
-    phi``) at ``inner_m + (i % per_spoke) * step_m`` from ``centre_m``; ``per_spoke`` is the
-    number of waypoints from ``inner_m`` to ``outer_m``. Waypoint 0 is the assembly point.
+    phi``), waypoint ``m = i % per_spoke`` of ``per_spoke`` spaced evenly from ``inner_m``
+    to ``outer_m`` from ``centre_m``, no more than ``step_m`` apart: every spoke ends at
+    ``outer_m`` (a path whose last waypoint fell short of it left the formation's outer
+    drones short of far sources). Waypoint 0 is the assembly point.
     It has the ``point(i)`` of :class:`~missions.search.ArchimedeanSpiral`, so a
     :class:`LocusSurvey` follows it in place of its spiral.
     """
@@ -128,8 +130,8 @@ class SpokePath:
 
     @property
     def per_spoke(self) -> int:
-        """Waypoints on each spoke."""
-        return int(math.floor((self.outer_m - self.inner_m) / self.step_m * (1 + 1e-12))) + 1
+        """Waypoints on each spoke, the last one at ``outer_m``."""
+        return int(math.ceil((self.outer_m - self.inner_m) / self.step_m * (1 - 1e-12))) + 1
 
     def spoke_of(self, i: int) -> int:
         """The spoke waypoint ``i`` lies on."""
@@ -139,9 +141,10 @@ class SpokePath:
         """Waypoint ``i >= 0``, local metres."""
         if i < 0:
             raise ValueError(f"path index must be >= 0, got {i}")
-        j, m = divmod(i, self.per_spoke)
+        n = self.per_spoke
+        j, m = divmod(i, n)
         heading = self.heading_rad + j * SPOKE_TURN_RAD
-        r_m = self.inner_m + m * self.step_m
+        r_m = self.inner_m if n == 1 else self.inner_m + m * ((self.outer_m - self.inner_m) / (n - 1))
         return (self.centre_m[0] + r_m * math.cos(heading),
                 self.centre_m[1] + r_m * math.sin(heading))
 

@@ -78,6 +78,18 @@ def test_a_spoke_path_walks_each_spoke_outward_then_turns_by_the_golden_angle():
 
 
 @pytest.mark.unit
+def test_every_spoke_ends_at_its_outer_radius_when_the_step_does_not_divide_it():
+    # 12 m to 100 m in 15 m steps: 88 / 15 = 5.9 steps. The path used to stop at 87 m,
+    # which left a sub-swarm's outer drones 4-9 m short of sources 95-99 m out.
+    p = SpokePath((0.0, 0.0), 0.0, inner_m=12.0, outer_m=100.0, step_m=15.0)
+    assert p.per_spoke == 7
+    r = np.hypot(*p.points(0, 7).T)
+    assert r[0] == pytest.approx(12.0) and r[-1] == pytest.approx(100.0)
+    assert np.diff(r).max() <= 15.0 and np.diff(r) == pytest.approx(np.full(6, 88.0 / 6))
+    assert SpokePath((0.0, 0.0), 0.0, inner_m=5.0, outer_m=5.0, step_m=2.0).per_spoke == 1
+
+
+@pytest.mark.unit
 def test_the_swarm_is_split_in_contiguous_groups_of_near_equal_size():
     groups = split_swarm(np.arange(10), 3)
     assert [g.tolist() for g in groups] == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9]]
@@ -214,7 +226,9 @@ def test_each_sub_swarm_searches_its_spoke_and_heals_its_own_losses():
     assert sample.drones.tolist() == a.drones.tolist()
     nxt = goto(s.handle(Readings(20.0, a.drones, a.xyz_m[:, :2], np.zeros(len(a.drones)))))
     moved = nxt.xyz_m[0, :2] - a.xyz_m[0, :2]  # no contact: one step out along the spoke
-    assert np.hypot(*moved) == pytest.approx(s.paths[0].step_m)
+    path = s.paths[0]
+    spacing = (path.outer_m - path.inner_m) / (path.per_spoke - 1)  # even, at most step_m
+    assert spacing <= path.step_m and np.hypot(*moved) == pytest.approx(spacing)
     assert np.hypot(*nxt.xyz_m[0, :2]) > np.hypot(*a.xyz_m[0, :2])
     # the root of sub-swarm 1 is lost: its own heir replaces it, sub-swarm 0 flies on
     root_b = int(b.drones[0])
