@@ -24,6 +24,7 @@ Usage::
     python bench/check_identical.py [PATH]          # rerun, compare, exit 1 on a difference
     python bench/check_identical.py --committed 12  # rerun 12 chunks of the committed
                                                     # full-scale run and compare with it
+    python bench/check_identical.py --committed 40 --algorithm mobs
 
 PATH defaults to /tmp/speed_baseline/records.pkl. ``--committed N`` reruns N chunks (as
 the runner cut them: by point, at most 25 trials) drawn from
@@ -199,8 +200,9 @@ def compare(base: dict, data: dict) -> int:
     return bad
 
 
-def check_committed(n_chunks: int, seed: int = 0) -> int:
-    """Rerun ``n_chunks`` chunks of the committed run; print and return the differences."""
+def check_committed(n_chunks: int, seed: int = 0, algorithm: str | None = None) -> int:
+    """Rerun ``n_chunks`` chunks of the committed run (of ``algorithm``'s trials only,
+    when given); print and return the differences."""
     with gzip.open(COMMITTED / "trials.csv.gz", "rt", newline="") as f:
         rows = list(csv.DictReader(f))
     sim = SimConfig(**json.loads((COMMITTED / "config.json").read_text())["sim"])
@@ -212,6 +214,8 @@ def check_committed(n_chunks: int, seed: int = 0) -> int:
         by_point.setdefault((row["experiment"], int(row["point"])), []).append(row)
     chunks = []
     for point_rows in by_point.values():
+        if algorithm is not None and point_rows[0]["algorithm"] != algorithm:
+            continue
         point_rows.sort(key=lambda r: int(r["trial"]))
         specs = [TrialSpec(**{k: types[k](r[k]) for k in spec_fields}) for r in point_rows]
         chunks += make_chunks(specs)
@@ -243,9 +247,11 @@ def main() -> None:
     parser.add_argument("--save", action="store_true", help="record the baseline at PATH")
     parser.add_argument("--committed", type=int, metavar="N",
                         help="rerun N chunks of the committed full-scale run instead")
+    parser.add_argument("--algorithm", help="with --committed: only chunks of this algorithm "
+                                            "(locus, mobs)")
     args = parser.parse_args()
     if args.committed:
-        bad = check_committed(args.committed)
+        bad = check_committed(args.committed, algorithm=args.algorithm)
         print("IDENTICAL" if bad == 0 else f"MISMATCH ({bad} differences)")
         sys.exit(0 if bad == 0 else 1)
     data = collect()

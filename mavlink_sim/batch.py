@@ -127,6 +127,7 @@ class _Trial:
     # the success radius, and what the trial looked like then (its record's columns of
     # the "pass" definition); the tick a live drone first took a reading there.
     pass_tick: int = -1
+    pass_seq: int = -1  # the last event sequence number queued before the pass
     at_pass: dict | None = None
     reading_tick: int = -1
     # Clearances (a trial alone in its simulator, event mode): lower bounds on the
@@ -370,9 +371,19 @@ class BatchSim:
         batch_ticks: list[int] = []
         batch_start = 0
 
+        # Trials flown on after their pass share the simulator with trials that have not
+        # passed (MoBS: one simulator a chunk). What the others see must be what they
+        # would see had the passed trials ended at their pass, as in a run that ends every
+        # trial there: an event queued after a trial's pass is invisible to the batch
+        # (``_after_pass``) and is handled at once; an event queued before it is judged
+        # for the batch as it was, and its lanes of passed trials are handled on their own.
+        split = self.until_reading and len(self._trials) > 1
+
         def passes_batch(event: tuple) -> bool:
             """May this event be taken while independent arrivals wait in the batch?"""
             tick, kind, _, lanes, _, _ = event
+            if split and self._any_passed and self._after_pass(event):
+                return True
             if not independent[0 if one_group else self.group_of[lanes[0]]]:
                 return False
             if kind == _ARRIVE:
@@ -389,7 +400,18 @@ class BatchSim:
                 batch_ticks.clear()
             if not events or self._running == 0:
                 return
-            tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
+            tick, kind, seq, lanes, versions, stamp = heapq.heappop(events)
+            if split and self._any_passed and versions is not None:
+                passed = self.passed[lanes]
+                n_passed = _count(passed)
+                if n_passed:
+                    if n_passed < len(lanes):  # queued before a pass: the rest as it was
+                        self._flown_on(tick, kind, lanes[passed], versions[passed])
+                        lanes, versions = lanes[~passed], versions[~passed]
+                        stamp = -1  # (look at the lanes)
+                    else:
+                        self._flown_on(tick, kind, lanes, versions)
+                        continue
             if kind <= _FAIL:
                 if versions is None:  # (a _SwitchChain: see _queue_candidates)
                     self._switch_chain(tick, lanes)
@@ -426,6 +448,31 @@ class BatchSim:
                     in_batch[lanes] = True
             else:
                 self._arrive(lanes, tick)
+
+    def _after_pass(self, event: tuple) -> bool:
+        """Was ``event`` queued after its trial's pass (its lanes all of that trial)?"""
+        if event[4] is None:  # a switch chain (never with batched arrivals)
+            return False
+        trial = self._trials[self.trial_of[event[3][0]]]
+        return 0 <= trial.pass_seq < event[2]
+
+    def _flown_on(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
+        """An event of lanes of trials flown on after their pass, handled at once (never
+        batched: each drone at its own tick, in the order of its events)."""
+        if kind == _FAIL:
+            self._failure_event(tick, lanes, versions)
+            return
+        ok = self.alive[lanes] & self.active[lanes]
+        if kind != _LOSS:
+            ok &= self.ver[lanes] == versions
+        if not _count(ok):
+            return
+        lanes = lanes[ok]
+        if kind == _LOSS:
+            self._fail(lanes, tick)
+        elif kind == _ARRIVE:
+            self._arrive(lanes, np.full(len(lanes), tick))
+        # (_SUCCESS: the trial has passed already)
 
     def _run_per_tick(self) -> None:
         """Reference: every tick, per-tick failure draws and success checks."""
@@ -537,6 +584,7 @@ class BatchSim:
         the trial's record says under the "pass" definition, and end it there unless it
         flies on to a reading (``until_reading``)."""
         trial.pass_tick = tick
+        trial.pass_seq = self._seq
         if not self.until_reading:
             self._end(trial, tick, "found")
             return
@@ -1269,28 +1317,18 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
         elif spec.algorithm != "mobs":
             raise ValueError(f"unknown algorithm {spec.algorithm!r}")
     if mobs:
+        # One simulator for the chunk's MoBS trials; a trial that passes flies on to a
+        # reading (until_reading) without changing what the others see (see _run_events).
         sim = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
-                       sensor_rng=_sensor_rng(specs[mobs[0]]))
+                       sensor_rng=_sensor_rng(specs[mobs[0]]), until_reading=until_reading)
         trials = _add_trials(sim, [specs[k] for k in mobs], config)
         strategy = _mobs_strategy(config, trials)
         sim.attach(strategy, trials)
         sim.run()
         status = strategy.status()  # one strategy flew them all: read it once
-        # MoBS trials share a simulator, where a trial flying on would change how the
-        # others' arrivals are batched (and so their distances): the trials that passed
-        # are flown again, together, on to a reading; the "pass" columns stay this run's.
-        passed = [j for j, t in enumerate(trials) if t.found and until_reading]
-        again: dict[int, _Trial] = {}
-        if passed:
-            sim2 = BatchSim(config, per_tick=per_tick, settle_s=settle_s, sensor=sensor,
-                            sensor_rng=_sensor_rng(specs[mobs[0]]),
-                            until_reading=True)
-            trials2 = _add_trials(sim2, [specs[mobs[j]] for j in passed], config)
-            sim2.attach(_mobs_strategy(config, trials2), trials2)
-            sim2.run()
-            again = dict(zip(passed, trials2))
-        for j, (k, trial) in enumerate(zip(mobs, trials)):
-            records[k] = _record(sim, trial, status, again.get(j), unknown=not until_reading)
+        for k, trial in zip(mobs, trials):
+            records[k] = (_record_at_pass(sim, trial, status) if until_reading
+                          else _record(sim, trial, status, unknown=True))
     return records  # type: ignore[return-value]
 
 
@@ -1339,12 +1377,11 @@ def _mobs_strategy(config: SimConfig, trials: list[_Trial]) -> Strategy:
     return build_strategy(strategy_config(config, "mobs"), streams, np.arange(n))
 
 
-def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus,
-            reading: _Trial | None = None, *, unknown: bool = False) -> TrialRecord:
+def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus, *, unknown: bool = False
+            ) -> TrialRecord:
     """The record of ``trial`` flown to its end under the "pass" definition (``status``:
-    its strategy's then), with the "reading" columns from ``reading``: the same trial
-    flown on to a reading (``until_reading``), or ``None`` when it never passed
-    (``unknown``: not flown on, the "reading" columns left unknown)."""
+    its strategy's then), with its "reading" columns (``unknown``: a run that ended every
+    trial at its pass; they are left unknown)."""
     spec = trial.spec
     lanes = trial.lanes
     return TrialRecord(
@@ -1359,7 +1396,7 @@ def _record(sim: BatchSim, trial: _Trial, status: StrategyStatus,
         end_reason=trial.end_reason,
         source_x_m=float(trial.plume.source_xy_m[0]),
         source_y_m=float(trial.plume.source_xy_m[1]),
-        **({} if unknown else _reading_columns(trial if reading is None else reading)),
+        **({} if unknown else _reading_columns(trial)),
     )
 
 
@@ -1375,12 +1412,14 @@ def _reading_columns(trial: _Trial) -> dict:
     )
 
 
-def _record_at_pass(sim: BatchSim, trial: _Trial) -> TrialRecord:
+def _record_at_pass(sim: BatchSim, trial: _Trial, status: StrategyStatus | None = None
+                    ) -> TrialRecord:
     """The record of a trial flown with ``until_reading``: the "pass" columns from what
-    it was when it passed (as a run ending there writes them), the rest from its end."""
+    it was when it passed (as a run ending there writes them), the rest from its end
+    (``status``: its strategy's at the end, when the caller has read it)."""
     at = trial.at_pass
     if at is None:  # never passed: both definitions end together
-        return _record(sim, trial, trial.strategy.status())
+        return _record(sim, trial, trial.strategy.status() if status is None else status)
     spec = trial.spec
     status = at["status"]
     return TrialRecord(

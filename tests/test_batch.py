@@ -228,6 +228,31 @@ def test_flying_on_to_a_reading_leaves_every_pass_column_as_it_was():
     assert sum(r.found for r in flown_on) > sum(bool(r.found_reading) for r in flown_on) >= 10
 
 
+READING_COLUMNS = ("found_reading", "t_reading_s", "t_contact_reading_s")
+
+
+@pytest.mark.unit
+def test_mobs_trials_flown_on_in_their_shared_simulator_leave_the_others_as_they_were():
+    # A committed exp2 chunk (MoBS, perturbed plume) in which trials flying on after their
+    # pass, batched with the others as they come, moved other trials' distances at their
+    # pass by a hop (5 of 25 trials). Flown on the way the runner flies them, every pass
+    # column is the chunk's run that ends each trial at its pass, and every reading
+    # column is the trial's own, flown alone.
+    specs = [TrialSpec("exp2", 11, k, 0, "mobs", "-", 7, "perturbed") for k in range(25)]
+    cfg = SimConfig()
+    ended = run_trials(specs, cfg, until_reading=False)
+    flown_on = run_trials(specs, cfg)
+    for a, b in zip(ended, flown_on):
+        assert all(same_value(getattr(a, n), getattr(b, n)) for n in PASS_COLUMNS), a.key
+    checked = 0
+    for spec, b in zip(specs, flown_on):
+        if checked < 6 and b.found and (not b.found_reading or b.t_reading_s > b.t_max_flux_s):
+            (alone,) = run_trials([spec], cfg)  # flew on after its pass
+            assert all(same_value(getattr(alone, n), getattr(b, n)) for n in READING_COLUMNS)
+            checked += 1
+    assert checked >= 5
+
+
 @pytest.mark.unit
 def test_the_reading_success_is_a_live_drones_reading_within_the_radius():
     cfg = SimConfig(max_ticks=200_000)
