@@ -212,6 +212,8 @@ class BatchSim:
         self._n = 0
         self._events: list[tuple] = []
         self._seq = 0
+        self._scripted = False  # schedule_loss was called (see _switch_at_once)
+        self._at_once = False  # the plan being drawn may switch at once (see _fly)
 
     # -------------------------------------------------------------- building
 
@@ -248,6 +250,7 @@ class BatchSim:
         most one batch of losses per call, before anything else of that tick); call after
         :meth:`run` has started (from a strategy's ``handle``) or before it."""
         lanes = trial.lanes[np.asarray(drones, dtype=np.int64)]
+        self._scripted = True
         self._push(int(tick), _LOSS, lanes, np.zeros(len(lanes), dtype=np.int64))
 
     # --------------------------------------------------------------- running
@@ -823,7 +826,11 @@ class BatchSim:
             if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
                     and solo.flown_m >= solo.recheck_m):
                 self._work_out_clearances(solo)
+        # The hops end in one arrival event (see _switch_at_once).
+        self._at_once = (self._chains and solo is not None and (together or len(lanes) == 1)
+                         and not self._scripted)
         self._replan_failures(lanes, tick)
+        self._at_once = False
 
     def _work_out_clearances(self, trial: _Trial) -> None:
         """Set the trial's clearances from the lanes' plans now. Where the plans touch
@@ -977,9 +984,13 @@ class BatchSim:
         elif not isinstance(tick, np.ndarray):
             tick = np.full(len(lanes), tick)
         moving = self.moving[lanes]
-        rest = np.where(moving[:, None], self.to.take(lanes, axis=0)[:, :2],
-                        self.pos.take(lanes, axis=0)[:, :2])
-        r = self._reading(lanes, rest)
+        solo = self._solo
+        if solo is not None and solo.box_clear_m > 0:  # every plan is clear of the box: 0
+            r = np.zeros(len(lanes))
+        else:
+            rest = np.where(moving[:, None], self.to.take(lanes, axis=0)[:, :2],
+                            self.pos.take(lanes, axis=0)[:, :2])
+            r = self._reading(lanes, rest)
         self.hover_p[lanes] = 1.0 - (1.0 - self.p_f[lanes]) * (1.0 - self.p_p[lanes] * r)
         hop_bound = np.where(self._plan_near_plume(lanes), self.q[lanes], self.p_f[lanes])
         self.bound[lanes] = np.where(moving, hop_bound, self.hover_p[lanes])
@@ -1000,8 +1011,11 @@ class BatchSim:
         """:meth:`_draw_candidates` for one lane in plain floats: the same operations on
         the same numbers (``log`` and ``log1p`` still numpy's, whose last bit may differ
         from ``math``'s), without the cost of one-element arrays."""
-        fail_tick = self._candidate_one(int(lanes[0]), tick)
+        lane = int(lanes[0])
+        fail_tick = self._candidate_one(lane, tick)
         if fail_tick <= self.config.max_ticks:
+            if self._at_once and self.switching[lane] and self._switch_at_once(lanes):
+                return
             self._push(fail_tick, _FAIL, lanes, self.fail_ver[lanes])
 
     def _candidate_one(self, lane: int, tick: int) -> int:
@@ -1031,10 +1045,13 @@ class BatchSim:
             return
         u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
         bound = self.bound[lanes]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            gaps = np.floor(np.log(u) / np.log1p(-bound)) + 1.0
-        gaps = np.where(np.isfinite(gaps) & (bound > 0), gaps, _NEVER)
-        ticks = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
+        if _count(bound):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                gaps = np.floor(np.log(u) / np.log1p(-bound)) + 1.0
+            gaps = np.where(np.isfinite(gaps) & (bound > 0), gaps, _NEVER)
+            ticks = tick + np.minimum(gaps, _NEVER - tick).astype(np.int64)
+        else:  # no lane can fail at this rate (out of the plume, no generic failures)
+            ticks = tick + (_NEVER - tick).astype(np.float64).astype(np.int64)  # (as above)
         self.fail_ver[lanes] += 1
         bound_end = self.bound_end[lanes]
         self.switching[lanes] = ticks > bound_end
@@ -1046,6 +1063,8 @@ class BatchSim:
         if _count(soon):
             lanes = lanes[soon]
             if self._chains and len(lanes) > 1 and _count(self.switching[lanes]) == len(lanes):
+                if self._at_once and self._switch_at_once(lanes):
+                    return
                 # Only switches to the hover rate (a formation's hop ends): the same
                 # event, as a cheap chain.
                 ticks = self.fail_tick[lanes]
@@ -1054,6 +1073,42 @@ class BatchSim:
                                           self.fail_ver[lanes][order].tolist())))
                 return
             self._push(int(self.fail_tick[lanes].min()), _FAIL, lanes, self.fail_ver[lanes])
+
+    def _switch_at_once(self, lanes: np.ndarray) -> bool:
+        """Make now, if nothing could come between, the switches to the hover rate that
+        the lanes' queued candidates are (each at its hop's end): True if made.
+
+        A switch to a hover rate of 0 (out of the plume's box, no generic failures) draws
+        one number from the lane's stream and queues nothing. Made at once, it draws the
+        same number and leaves the lane as its event would, provided nothing touches the
+        lane's candidate before the event: the lanes' hops end in one arrival event (the
+        caller's), no other live lane of the trial (alone in its simulator) is flying or
+        has a candidate due by the last of the switches, and no loss is scripted. Then no
+        failure, arrival or strategy decision can come first: what a switch does not
+        queue no longer changes the order of anything else (sequence numbers only order
+        events of the same tick and kind). Records, state and every lane's stream stay as
+        they were; the event, and the chain's re-queueing, are saved."""
+        if _count(self.hover_p[lanes]):
+            return False
+        ticks = self.fail_tick[lanes]  # each lane's switch: where its hop ends
+        last = int(_max(ticks))
+        live = self.alive & self.active  # (a trial alone: its lanes are all the lanes)
+        live[lanes] = False
+        others = live.nonzero()[0]
+        if len(others) and (_count(self.moving[others])
+                            or int(_min(self.fail_tick[others])) <= last):
+            return False
+        random_one = self._fail_random.random_one
+        for lane in lanes.tolist():
+            random_one(lane)  # the number the switch draws (u: at a rate of 0, unused)
+        # What _candidate_one leaves at a rate of 0 from the switch's tick.
+        later = ticks + (_NEVER - ticks).astype(np.float64).astype(np.int64)
+        self.bound[lanes] = 0.0
+        self.bound_end[lanes] = _NEVER
+        self.fail_ver[lanes] += 1
+        self.switching[lanes] = later > _NEVER
+        self.fail_tick[lanes] = np.minimum(later, _NEVER)
+        return True
 
     def _push_chain(self, entries: list[tuple[int, int, int]], start: int = 0) -> None:
         """Queue, as one failure event of the lanes of ``entries[start:]`` (``(tick, lane,

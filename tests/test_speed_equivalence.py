@@ -323,6 +323,7 @@ def _failing_sim(n: int = 40, seed: int = 9) -> BatchSim:
     s.moving[:] = rng.random(n) < 0.7
     s.t0[:] = rng.integers(0, 1000, n)
     s.t1[:] = s.t0 + rng.integers(0, 400, n)
+    s._work_out_clearances(trial)  # of these plans (they touch the box: no shortcut)
     return s
 
 
