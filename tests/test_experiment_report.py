@@ -276,6 +276,8 @@ def test_bootstrap_interval_is_seeded_and_covers_the_difference():
     assert diff == pytest.approx(a.mean() - b.mean())
     assert low < diff < high < 0  # two clearly different means: 0 is outside
     assert bootstrap_difference(a, b) == (diff, low, high)  # the same numbers every time
+    # ... in any order: records come in the order the workers finished them
+    assert bootstrap_difference(rng.permutation(a), b[::-1]) == (diff, low, high)
     assert high - low == pytest.approx(2 * 1.96 * math.sqrt(4 / 200 + 4 / 150), rel=0.15)
     d_sd, lo_sd, hi_sd = bootstrap_difference(a, a + 0.0, "sd")
     assert d_sd == 0.0 and lo_sd < 0 < hi_sd

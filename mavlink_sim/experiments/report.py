@@ -164,15 +164,18 @@ def bootstrap_difference(a: Sequence[float], b: Sequence[float],
     """``statistic(a) - statistic(b)`` and its percentile bootstrap interval.
 
     Each sample is resampled with replacement on its own (``resamples`` times, from
-    ``numpy.random.default_rng(seed)``: the same numbers give the same interval).
+    ``numpy.random.default_rng(seed)``: the same numbers, in any order, give the same
+    interval).
     ``statistic`` is ``"mean"``, ``"median"``, ``"sd"`` (n - 1) or a function of a 2-D
     array's rows.
 
     Returns:
         ``(difference, low, high)``; NaN when a sample has fewer than 2 values.
     """
-    a = np.asarray([x for x in a if not math.isnan(x)], dtype=float)
-    b = np.asarray([x for x in b if not math.isnan(x)], dtype=float)
+    # Sorted: the interval depends on the values, not on the order the trials were written
+    # in (which follows the workers' schedule).
+    a = np.sort(np.asarray([x for x in a if not math.isnan(x)], dtype=float))
+    b = np.sort(np.asarray([x for x in b if not math.isnan(x)], dtype=float))
     if len(a) < 2 or len(b) < 2:
         return math.nan, math.nan, math.nan
     if statistic == "mean":
