@@ -257,6 +257,42 @@ def test_simulator_shortcuts_do_not_change_any_record(monkeypatch):
 
 
 @pytest.mark.unit
+def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(monkeypatch):
+    # In-plume failures only: out of the plume a hop's end switches to a hover rate of 0.
+    specs = [TrialSpec("eq", 0, k, 7, "locus", healing, n, plume, 0.0, p_p)
+             for k, (healing, n, plume, p_p) in enumerate(
+                 (("heal", 20, "smooth", 1e-1), ("heal", 10, "perturbed", 3e-2),
+                  ("freeze", 20, "smooth", 5e-2), ("none", 5, "perturbed", 1e-1)))]
+    config = SimConfig(source_radius_m=40.0, max_ticks=60_000)
+    made = []
+    real, run_one = BatchSim._switch_at_once, BatchSim.run
+
+    def counting(self, lanes):
+        ok = real(self, lanes)
+        made.append(ok)
+        return ok
+
+    def run(switch_at_once):
+        monkeypatch.setattr(BatchSim, "_switch_at_once", switch_at_once)
+        streams = []
+
+        def keep_streams(self):
+            out = run_one(self)
+            streams.append((self._fail_random._cursor.tolist(), self.fail_ver.tolist()))
+            return out
+
+        monkeypatch.setattr(BatchSim, "run", keep_streams)
+        return [asdict(r) for spec in specs for r in run_trials([spec], config)], streams
+
+    at_once = run(counting)
+    as_events = run(lambda self, lanes: False)
+    assert repr(at_once[0]) == repr(as_events[0])
+    assert at_once[1] == as_events[1]  # every lane drew as many numbers, as often
+    assert sum(made) >= 100 and not all(made)  # made at once often, refused sometimes
+    assert sum(r["drones_lost"] for r in at_once[0]) > 0  # failures did happen
+
+
+@pytest.mark.unit
 def test_trial_seeds_are_the_children_of_the_trial_seed():
     for spec in (TrialSpec("exp3", 4, 7, 11, "locus", "heal", 20, "smooth"),
                  TrialSpec("x", 0, 0, 0, "mobs", "-", 1, "perturbed")):
