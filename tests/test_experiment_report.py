@@ -399,3 +399,15 @@ def test_the_report_rewriter_refuses_a_folder_that_is_not_a_run(tmp_path, capsys
     assert main([str(tmp_path)]) == 2
     assert "cannot read the run" in capsys.readouterr().err
     assert not (tmp_path / "report.md").exists()
+
+
+def test_the_documented_report_command_runs_as_a_script_without_warnings(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "mavlink_sim.experiments.report", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    # One line: the refusal. (The package used to import the report first, and Python
+    # warned that the module ran twice.)
+    assert done.stderr.count("\n") == 1 and "is not a run folder" in done.stderr, done.stderr

@@ -22,7 +22,6 @@ from mavlink_sim.experiments.grid import (
     parse_sizes,
     plan_specs,
 )
-from mavlink_sim.experiments.report import Claim, check_claims, render_report, write_report
 from mavlink_sim.experiments.runner import (
     DEFAULT_TRIAL_FN,
     ExperimentRun,
@@ -61,3 +60,15 @@ __all__ = [
     "run_chunks",
     "write_report",
 ]
+
+_FROM_REPORT = ("Claim", "check_claims", "render_report", "write_report")
+
+
+def __getattr__(name: str):
+    # The report is imported when first asked for, so that ``python -m
+    # mavlink_sim.experiments.report`` runs it as a script without a second copy of it.
+    if name in _FROM_REPORT:
+        from mavlink_sim.experiments import report
+
+        return getattr(report, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
