@@ -25,6 +25,7 @@ Usage::
     python bench/check_identical.py --committed 12  # rerun 12 chunks of the committed
                                                     # full-scale run and compare with it
     python bench/check_identical.py --committed 40 --algorithm mobs
+    python bench/check_identical.py --committed 100000 --algorithm locus --part 0/2  # and 1/2
 
 PATH defaults to /tmp/speed_baseline/records.pkl. ``--committed N`` reruns N chunks (as
 the runner cut them: by point, at most 25 trials) drawn from
@@ -200,7 +201,8 @@ def compare(base: dict, data: dict) -> int:
     return bad
 
 
-def check_committed(n_chunks: int, seed: int = 0, algorithm: str | None = None) -> int:
+def check_committed(n_chunks: int, seed: int = 0, algorithm: str | None = None,
+                    part: tuple[int, int] = (0, 1)) -> int:
     """Rerun ``n_chunks`` chunks of the committed run (of ``algorithm``'s trials only,
     when given); print and return the differences."""
     with gzip.open(COMMITTED / "trials.csv.gz", "rt", newline="") as f:
@@ -219,7 +221,7 @@ def check_committed(n_chunks: int, seed: int = 0, algorithm: str | None = None) 
         point_rows.sort(key=lambda r: int(r["trial"]))
         specs = [TrialSpec(**{k: types[k](r[k]) for k in spec_fields}) for r in point_rows]
         chunks += make_chunks(specs)
-    picked = random.Random(seed).sample(chunks, min(n_chunks, len(chunks)))
+    picked = random.Random(seed).sample(chunks, min(n_chunks, len(chunks)))[part[0]::part[1]]
     wanted = {(r["experiment"], r["point"], r["trial"]): r for r in rows}
     bad = compared = 0
     t0 = time.process_time()
@@ -249,9 +251,18 @@ def main() -> None:
                         help="rerun N chunks of the committed full-scale run instead")
     parser.add_argument("--algorithm", help="with --committed: only chunks of this algorithm "
                                             "(locus, mobs)")
+    parser.add_argument("--part", default="0/1", metavar="I/K",
+                        help="with --committed: the I-th of K parts of the chunks drawn "
+                             "(to run them in K processes)")
     args = parser.parse_args()
     if args.committed:
-        bad = check_committed(args.committed, algorithm=args.algorithm)
+        try:
+            i, k = (int(x) for x in args.part.split("/"))
+            if not 0 <= i < k:
+                raise ValueError
+        except ValueError:
+            parser.error(f"--part must be I/K with 0 <= I < K, got {args.part!r}")
+        bad = check_committed(args.committed, algorithm=args.algorithm, part=(i, k))
         print("IDENTICAL" if bad == 0 else f"MISMATCH ({bad} differences)")
         sys.exit(0 if bad == 0 else 1)
     data = collect()
