@@ -1092,15 +1092,18 @@ class BatchSim:
             return False
         ticks = self.fail_tick[lanes]  # each lane's switch: where its hop ends
         last = int(_max(ticks))
-        live = self.alive & self.active  # (a trial alone: its lanes are all the lanes)
-        live[lanes] = False
-        others = live.nonzero()[0]
-        if len(others) and (_count(self.moving[others])
-                            or int(_min(self.fail_tick[others])) <= last):
-            return False
-        random_one = self._fail_random.random_one
-        for lane in lanes.tolist():
-            random_one(lane)  # the number the switch draws (u: at a rate of 0, unused)
+        if not (self._all_live and len(lanes) == self._n):  # other live lanes?
+            live = self.alive & self.active  # (a trial alone: its lanes are all the lanes)
+            live[lanes] = False
+            others = live.nonzero()[0]
+            if len(others) and (_count(self.moving[others])
+                                or int(_min(self.fail_tick[others])) <= last):
+                return False
+        # The number each switch draws (u: at a rate of 0, unused), one per lane.
+        if len(lanes) == 1:
+            self._fail_random.random_one(int(lanes[0]))
+        else:
+            self._fail_random.random(lanes)
         # What _candidate_one leaves at a rate of 0 from the switch's tick.
         later = ticks + (_NEVER - ticks).astype(np.float64).astype(np.int64)
         self.bound[lanes] = 0.0

@@ -293,6 +293,52 @@ def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(
 
 
 @pytest.mark.unit
+def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first():
+    class Idle:
+        independent_drones = False
+
+        def start(self, t_s):
+            return []
+
+    def sim():
+        s = BatchSim(SimConfig(max_ticks=10**7))
+        trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 3, FailureModel(0.0, 1e-2),
+                            np.random.SeedSequence(3))
+        s.attach(Idle(), [trial])
+        s._allocate()
+        s.hover_p[:] = 0.0
+        s.moving[:] = [True, True, False]
+        s.fail_tick[:] = [40, 55, _NEVER]  # lanes 0, 1: switches at their hops' ends
+        return s
+
+    hop = np.array([0, 1])
+    s = sim()
+    cursors, versions = s._fail_random._cursor.copy(), s.fail_ver.copy()
+    assert s._switch_at_once(hop)
+    assert (s._fail_random._cursor[:2] == cursors[:2] + 1).all()  # one number each
+    assert s._fail_random._cursor[2] == cursors[2]
+    assert (s.fail_ver == versions + [1, 1, 0]).all()
+    assert (s.fail_tick[:2] > s.config.max_ticks).all()
+    refused = []
+    for change in ("lane 2 flies", "lane 2 has a candidate by then", "a hover rate"):
+        s = sim()
+        if change == "lane 2 flies":
+            s.moving[2] = True
+        elif change == "lane 2 has a candidate by then":
+            s.fail_tick[2] = 55  # (at the last switch's tick: it could come first)
+        else:
+            s.hover_p[1] = 1e-3
+        before = (s._fail_random._cursor.copy(), s.fail_ver.copy(), s.fail_tick.copy())
+        refused.append(not s._switch_at_once(hop))
+        assert all((a == b).all() for a, b in zip(before, (s._fail_random._cursor, s.fail_ver,
+                                                            s.fail_tick)))
+    assert refused == [True, True, True]
+    s = sim()
+    s.fail_tick[2] = 56  # after the last switch: nothing comes between
+    assert s._switch_at_once(hop)
+
+
+@pytest.mark.unit
 def test_trial_seeds_are_the_children_of_the_trial_seed():
     for spec in (TrialSpec("exp3", 4, 7, 11, "locus", "heal", 20, "smooth"),
                  TrialSpec("x", 0, 0, 0, "mobs", "-", 1, "perturbed")):
