@@ -25,8 +25,9 @@ pieces, not copies of them:
     (``numpy.array_split``); each is an independent :class:`LocusSurvey` (its first drone
     the root) whose search path is a :class:`SpokePath` instead of the Archimedean spiral:
     the sub-swarm assembles at ``assembly_m`` on its first spoke (far enough out that the
-    ``k`` formations do not overlap), walks the spoke outward to ``spoke_length_m`` in steps
-    of ``R_s`` (the spacing of its own spiral's arms, so that strips touch), then starts the
+    ``k`` formations do not overlap), walks the spoke outward to ``spoke_length_m`` in even
+    steps of at most ``R_s`` (the spacing of its own spiral's arms, so that strips touch),
+    the last waypoint at ``spoke_length_m``, then starts the
     next spoke, turned by the golden angle. Sub-swarm ``s`` starts at ``theta0 + 2 pi s / k``.
     Once in the plume each sub-swarm follows the gradient and heals its own losses (heirs,
     Outer-Level First, rebalance) exactly as LoCUS does.
@@ -84,8 +85,9 @@ class HybridConfig:
         sub_swarms: ``k``, how many LoCUS sub-swarms ``"sub-swarms"`` flies (>= 1; at most
             the number of drones: extra ones would be empty and are dropped).
         spoke_length_m: how far out a sub-swarm walks each spoke, metres (> 0).
-        spoke_step_m: distance between a sub-swarm's spoke waypoints, metres; ``None``
-            (default): its spiral parameter ``R_s``, half its spiral's arm spacing.
+        spoke_step_m: the largest distance between a sub-swarm's spoke waypoints (they
+            are spaced evenly), metres; ``None`` (default): its spiral parameter ``R_s``,
+            half its spiral's arm spacing.
     """
 
     sub_swarms: int = 2
