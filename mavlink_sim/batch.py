@@ -403,7 +403,7 @@ class BatchSim:
                 batch_ticks.clear()
             if not events or self._running == 0:
                 return
-            tick, kind, seq, lanes, versions, stamp = heapq.heappop(events)
+            tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
             if split and self._any_passed and versions is not None:
                 passed = self.passed[lanes]
                 n_passed = _count(passed)
@@ -1357,7 +1357,9 @@ def run_trials(specs: list[TrialSpec], config: SimConfig, *, per_tick: bool = Fa
     and one vectorised strategy (their drones never interact). Every trial's randomness
     comes from its own seeds, so its record does not depend on the chunk it ran in.
     ``settle_s`` and ``sensor`` (issue 15, off by default): see :class:`BatchSim`; the
-    sensor's noise comes from each trial's plume seed.
+    sensor's noise comes from one stream per simulator, seeded from its first trial's
+    plume seed: a LoCUS trial's from its own, a MoBS trial's readings from its chunk's
+    (so they depend on the chunk, and on its trials that fly on after their pass).
     """
     records: list[TrialRecord | None] = [None] * len(specs)
     mobs = [k for k, spec in enumerate(specs) if spec.algorithm == "mobs"]
