@@ -20,15 +20,29 @@ from support.processes import ROOT, run_locus
 pytestmark = pytest.mark.integration
 
 
+ATTEMPTS = 3
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("journal") / "run"
-    res = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "7", "--speedup", "20",
-                          "--fail", "1,3@40", "--set", "mission.max_duration_s=150", "--log-style", "json",
-                          "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert res.returncode in (0, 3), res.stderr[-600:]
-    events = [json.loads(line)["event"] for line in res.stdout.splitlines() if line.startswith('{"t_s"')]
-    return out, events
+    # Vehicles 1 and 3 stop at the same moment, but the ground station reports the losses
+    # its link monitor saw since the last step: on a busy machine a step can fall between
+    # the two heartbeat deadlines and split them ("lost: 1", then "lost: 3"). The scenario
+    # needs them in one batch, so the flight is flown again (a new folder) when it split.
+    losses = []
+    for _ in range(ATTEMPTS):
+        out = tmp_path_factory.mktemp("journal") / "run"
+        res = subprocess.run([sys.executable, "-m", "gcs.cli", "fly", "--sim", "7", "--speedup", "20",
+                              "--fail", "1,3@40", "--set", "mission.max_duration_s=150",
+                              "--log-style", "json", "--out", str(out)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert res.returncode in (0, 3), res.stderr[-600:]
+        events = [json.loads(line)["event"] for line in res.stdout.splitlines()
+                  if line.startswith('{"t_s"')]
+        losses.append([e for e in events if e.startswith("lost: ")])
+        if any(e.startswith("lost: 1, 3") for e in events):
+            return out, events
+    pytest.fail(f"vehicles 1 and 3 were never lost in one batch in {ATTEMPTS} flights: {losses}")
 
 
 def _announced(events):
