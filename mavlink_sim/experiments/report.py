@@ -88,6 +88,11 @@ PAPER_MOBS_LONGEST_MIN = {5: 344, 10: 124, 20: 31}  # C3: the paper's MoBS outli
 HALF_DECADE = 10 ** 0.5
 
 
+def found_times(times_s: Iterable[float]) -> list[float]:
+    """The times of the trials that found (an unfound trial's time is NaN), in order."""
+    return [t for t in times_s if not math.isnan(t)]
+
+
 @dataclass(frozen=True, slots=True)
 class TimeStats:
     """Statistics of one time over the found trials of a group, seconds (nan if undefined)."""
@@ -100,7 +105,7 @@ class TimeStats:
 
     @classmethod
     def of(cls, times_s: Iterable[float]) -> TimeStats:
-        values = [t for t in times_s if not math.isnan(t)]
+        values = found_times(times_s)
         if not values:
             return cls(0, math.nan, math.nan, math.nan, math.nan)
         sd = statistics.stdev(values) if len(values) > 1 else math.nan
@@ -174,8 +179,8 @@ def bootstrap_difference(a: Sequence[float], b: Sequence[float],
     """
     # Sorted: the interval depends on the values, not on the order the trials were written
     # in (which follows the workers' schedule).
-    a = np.sort(np.asarray([x for x in a if not math.isnan(x)], dtype=float))
-    b = np.sort(np.asarray([x for x in b if not math.isnan(x)], dtype=float))
+    a = np.sort(np.asarray(found_times(a), dtype=float))
+    b = np.sort(np.asarray(found_times(b), dtype=float))
     if len(a) < 2 or len(b) < 2:
         return math.nan, math.nan, math.nan
     if statistic == "mean":
@@ -554,7 +559,7 @@ class Quartiles:
 
     @classmethod
     def of(cls, times_s: Iterable[float]) -> Quartiles:
-        values = [t for t in times_s if not math.isnan(t)]
+        values = found_times(times_s)
         if not values:
             return cls(0, math.nan, math.nan, math.nan)
         q1, med, q3 = np.percentile(values, [25, 50, 75])
