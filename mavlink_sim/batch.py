@@ -190,6 +190,9 @@ class BatchSim:
     switch_chains = True
     scalar_paths = True
     few_draws = _FEW
+    # Arrivals of trials flown on after their pass gathered in a batch of their own, as
+    # the other independent arrivals are (see _flown_on); off: each handled at once.
+    flown_on_batches = True
 
     def __init__(self, config: SimConfig, *, per_tick: bool = False, settle_s: float = 0.0,
                  sensor: Sba5Config | None = None, sensor_rng: np.random.Generator | None = None,
@@ -381,6 +384,13 @@ class BatchSim:
         # (``_after_pass``) and is handled at once; an event queued before it is judged
         # for the batch as it was, and its lanes of passed trials are handled on their own.
         split = self.until_reading and len(self._trials) > 1
+        # Their arrivals wait in a batch of their own (sensor noise, drawn from one stream
+        # in the order readings are taken, keeps them one by one).
+        self._fo_batching = split and self.flown_on_batches and self.sensor is None
+        self._fo_lanes: list[np.ndarray] = []
+        self._fo_ticks: list[int] = []
+        self._fo_start = 0
+        self._fo_in = np.zeros(self._n, dtype=bool) if self._fo_batching else None
 
         def passes_batch(event: tuple) -> bool:
             """May this event be taken while independent arrivals wait in the batch?"""
@@ -401,6 +411,9 @@ class BatchSim:
                 self._arrive(lanes, np.array(batch_ticks).repeat([len(b) for b in batch]))
                 batch.clear()
                 batch_ticks.clear()
+            if self._fo_lanes and not (events and self._running and self._fo_may_wait(events[0])):
+                self._flush_flown_on()  # (may queue events: look again)
+                continue
             if not events or self._running == 0:
                 return
             tick, kind, _, lanes, versions, stamp = heapq.heappop(events)
@@ -460,8 +473,10 @@ class BatchSim:
         return 0 <= trial.pass_seq < event[2]
 
     def _flown_on(self, tick: int, kind: int, lanes: np.ndarray, versions: np.ndarray) -> None:
-        """An event of lanes of trials flown on after their pass, handled at once (never
-        batched: each drone at its own tick, in the order of its events)."""
+        """An event of lanes of trials flown on after their pass, taken outside the batch
+        of the others' arrivals. Arrivals of independent drones wait in a batch of their
+        own, under the same rules (the next few ticks, each drone at its own tick; a
+        failure or loss of one of them handles the batch first); the rest at once."""
         if kind == _FAIL:
             self._failure_event(tick, lanes, versions)
             return
@@ -474,8 +489,40 @@ class BatchSim:
         if kind == _LOSS:
             self._fail(lanes, tick)
         elif kind == _ARRIVE:
-            self._arrive(lanes, np.full(len(lanes), tick))
+            if not (self._fo_batching and self._groups[self.group_of[lanes[0]]].independent):
+                self._arrive(lanes, np.full(len(lanes), tick))
+                return
+            if not self._fo_lanes:
+                self._fo_start = tick
+            self._fo_lanes.append(lanes)
+            self._fo_ticks.append(tick)
+            self._fo_in[lanes] = True
         # (_SUCCESS: the trial has passed already)
+
+    def _fo_may_wait(self, event: tuple) -> bool:
+        """May ``event`` be taken while flown-on arrivals wait in their batch? Not once it
+        lies past the batch's ticks, nor a failure or loss of one of its drones (their
+        arrivals, and what they queue, come first)."""
+        tick, kind, _, lanes, versions, _ = event
+        if tick >= self._fo_start + _BATCH_TICKS:
+            return False
+        if kind <= _FAIL and versions is not None:
+            return not _count(self._fo_in[lanes])
+        return True
+
+    def _flush_flown_on(self) -> None:
+        """Handle the batch of flown-on arrivals (lanes of trials that ended since they
+        joined it, at a reading within the radius in an earlier batch, are dropped)."""
+        lanes = np.concatenate(self._fo_lanes)
+        ticks = np.array(self._fo_ticks).repeat([len(b) for b in self._fo_lanes])
+        self._fo_lanes.clear()
+        self._fo_ticks.clear()
+        self._fo_in[lanes] = False
+        ok = self.active[lanes]
+        if _count(ok) < len(lanes):
+            lanes, ticks = lanes[ok], ticks[ok]
+        if len(lanes):
+            self._arrive(lanes, ticks)
 
     def _run_per_tick(self) -> None:
         """Reference: every tick, per-tick failure draws and success checks."""
@@ -565,6 +612,11 @@ class BatchSim:
             np.copyto(self.pos, self.to)
             self.distance_m += self.hop_m
             self.moving.fill(False)
+        elif len(lanes) == 1:
+            lane = int(lanes[0])
+            self.pos[lane] = self.to[lane]
+            self.distance_m[lane] += self.hop_m[lane]
+            self.moving[lane] = False
         else:
             self.pos[lanes] = self.to.take(lanes, axis=0)
             self.distance_m[lanes] += self.hop_m[lanes]
@@ -620,7 +672,11 @@ class BatchSim:
         if not _count(near):
             return
         t = np.broadcast_to(np.asarray(ticks), lanes.shape)[mine][near]
-        for lane, tick in zip(lanes[mine][near].tolist(), t.tolist()):
+        hits = lanes[mine][near]
+        if len(t) > 1:  # a batch's drones at their own ticks: each trial's first reading
+            order = np.argsort(t, kind="stable")
+            hits, t = hits[order], t[order]
+        for lane, tick in zip(hits.tolist(), t.tolist()):
             trial = self._trials[self.trial_of[lane]]
             if trial.running:
                 trial.reading_tick = int(tick)
@@ -761,6 +817,10 @@ class BatchSim:
              ) -> None:
         if len(lanes) == 0:
             return
+        if (len(lanes) == 1 and self._solo is not None and self._scalar and not g.independent
+                and target.shape == (1, 3) and not self.moving[lanes[0]]):
+            self._fly_one(g, lanes, target, together)
+            return
         tick = self.now[lanes] if g.independent else g.clock
         busy = self.moving if lanes is self._all else self.moving[lanes]
         if _count(busy):  # retargeted in flight
@@ -829,6 +889,44 @@ class BatchSim:
         # The hops end in one arrival event (see _switch_at_once).
         self._at_once = (self._chains and solo is not None and (together or len(lanes) == 1)
                          and not self._scripted)
+        self._replan_failures(lanes, tick)
+        self._at_once = False
+
+    def _fly_one(self, g: _Group, lanes: np.ndarray, target: np.ndarray, together: bool) -> None:
+        """:meth:`_fly` of one lane at rest, of a trial alone in its simulator (a lone
+        survivor's hops), in plain floats: the same operations on the same numbers
+        (``+ - * /``, ``sqrt`` and ``ceil``, each correctly rounded; the squares summed
+        in numpy's order), without the cost of one-element arrays."""
+        lane = int(lanes[0])
+        tick = g.clock
+        fx, fy, fz = self.pos[lane].tolist()
+        tx, ty, tz = target[0].tolist()
+        dx, dy, dz = tx - fx, ty - fy, tz - fz
+        d = math.sqrt((dx * dx + dy * dy) + dz * dz)
+        body = self.body
+        v, a = body.max_speed_m_s, body.max_accel_m_s2
+        # PointMass.duration_s (and longest_duration_s, which times one hop the same way)
+        duration_s = 2.0 * math.sqrt(d / a) if d < v * v / a else d / v + v / a
+        ticks = math.ceil(duration_s / TICK_S - _EPS)
+        self.to[lane] = (tx, ty, tz)
+        self.hop_m[lane] = d
+        self.t0[lane] = tick
+        self.moving[lane] = True
+        version = int(self.ver[lane]) + 1
+        self.ver[lane] = version
+        if self._any_p_p:
+            self.t1[lane] = tick + ticks  # read by the in-plume failure model only
+        self._push(tick + ticks, _ARRIVE, lanes, np.array([version]))
+        solo = self._solo
+        solo.peak_clear_m -= d
+        solo.box_clear_m -= d
+        solo.flown_m += d
+        if solo.peak_clear_m <= self.config.success_radius_m:
+            self._predict_success(lanes, tick, self.pos.take(lanes, axis=0), np.array([d]))
+        if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
+                and solo.flown_m >= solo.recheck_m):
+            self._work_out_clearances(solo)
+        self._at_once = self._chains and not self._scripted
         self._replan_failures(lanes, tick)
         self._at_once = False
 
@@ -1088,6 +1186,8 @@ class BatchSim:
         queue no longer changes the order of anything else (sequence numbers only order
         events of the same tick and kind). Records, state and every lane's stream stay as
         they were; the event, and the chain's re-queueing, are saved."""
+        if len(lanes) == 1 and self._scalar:
+            return self._switch_at_once_one(int(lanes[0]))
         if _count(self.hover_p[lanes]):
             return False
         ticks = self.fail_tick[lanes]  # each lane's switch: where its hop ends
@@ -1111,6 +1211,28 @@ class BatchSim:
         self.fail_ver[lanes] += 1
         self.switching[lanes] = later > _NEVER
         self.fail_tick[lanes] = np.minimum(later, _NEVER)
+        return True
+
+    def _switch_at_once_one(self, lane: int) -> bool:
+        """:meth:`_switch_at_once` of one lane in plain ints and floats."""
+        if self.hover_p[lane]:
+            return False
+        last = int(self.fail_tick[lane])
+        if not (self._all_live and self._n == 1):  # other live lanes?
+            live = self.alive & self.active  # (a trial alone: its lanes are all the lanes)
+            if _count(live) > 1 or not live[lane]:
+                live[lane] = False
+                others = live.nonzero()[0]
+                if len(others) and (_count(self.moving[others])
+                                    or int(_min(self.fail_tick[others])) <= last):
+                    return False
+        self._fail_random.random_one(lane)  # the number the switch draws (unused at 0)
+        later = last + int(float(_NEVER - last))  # (the array path's float round trip)
+        self.bound[lane] = 0.0
+        self.bound_end[lane] = _NEVER
+        self.fail_ver[lane] += 1
+        self.switching[lane] = later > _NEVER
+        self.fail_tick[lane] = min(later, _NEVER)
         return True
 
     def _push_chain(self, entries: list[tuple[int, int, int]], start: int = 0) -> None:

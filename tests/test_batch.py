@@ -254,6 +254,38 @@ def test_mobs_trials_flown_on_in_their_shared_simulator_leave_the_others_as_they
 
 
 @pytest.mark.unit
+def test_arrivals_flown_on_in_a_batch_of_their_own_leave_every_record_as_one_by_one(monkeypatch):
+    # A committed exp3 chunk (generic failures: every candidate drawn once, at take-off,
+    # and queued with other drones') and an in-plume chunk. A batch of flown-on arrivals
+    # that waited past its ticks, or past a failure of one of its drones, left drones
+    # hovering long after they arrived: 4 of the exp3 chunk's trials then never read
+    # within the radius.
+    specs = ([TrialSpec("exp3", 79, k, 0, "mobs", "-", 20, "smooth", 9e-4) for k in range(25, 50)]
+             + [mobs(k, n_drones=20, p_p=2e-2, point=1) for k in range(6)])
+    cfg = SimConfig()
+    batched = run_trials(specs, cfg)
+    monkeypatch.setattr(BatchSim, "flown_on_batches", False)
+    one_by_one = run_trials(specs, cfg)
+    assert [repr(r) for r in batched] == [repr(r) for r in one_by_one]
+    flew_on = [r for r in batched if r.found and (not r.found_reading or r.t_reading_s > r.t_max_flux_s)]
+    assert len(flew_on) >= 10 and sum(bool(r.found_reading) for r in flew_on) >= 5
+
+
+@pytest.mark.unit
+def test_a_batch_with_two_readings_within_the_radius_ends_the_trial_at_the_first():
+    sim = BatchSim(SimConfig(), until_reading=True)
+    plume = NormalisedPlume((30.0, 10.0))
+    trial = sim.add_trial(plume, 3, FailureModel(), np.random.default_rng(1))
+    sim._allocate()
+    sim.passed[:] = True
+    sim._any_passed = True
+    peak = np.asarray(plume.max_location_m)
+    xy = np.array([peak + (0.5, 0.0), peak + (40.0, 0.0), peak + (0.0, -0.5)])
+    sim._note_reading_success(trial.lanes, xy, np.array([52, 40, 47]))  # at their own ticks
+    assert (trial.reading_tick, trial.end_tick, trial.end_reason) == (47, 47, "found")
+
+
+@pytest.mark.unit
 def test_the_reading_success_is_a_live_drones_reading_within_the_radius():
     cfg = SimConfig(max_ticks=200_000)
     sim = BatchSim(cfg, until_reading=True)
