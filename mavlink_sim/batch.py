@@ -381,8 +381,9 @@ class BatchSim:
         # passed (MoBS: one simulator a chunk). What the others see must be what they
         # would see had the passed trials ended at their pass, as in a run that ends every
         # trial there: an event queued after a trial's pass is invisible to the batch
-        # (``_after_pass``) and is handled at once; an event queued before it is judged
-        # for the batch as it was, and its lanes of passed trials are handled on their own.
+        # (``_after_pass``) and is handled on its own (_flown_on); an event queued before
+        # it is judged for the batch as it was, and its lanes of passed trials are handled
+        # on their own.
         split = self.until_reading and len(self._trials) > 1
         # Their arrivals wait in a batch of their own (sensor noise, drawn from one stream
         # in the order readings are taken, keeps them one by one).
