@@ -871,19 +871,27 @@ class BatchSim:
             cuts = [] if at[0] == at[-1] else ((at[1:] != at[:-1]).nonzero()[0] + 1).tolist()
             for lo, hi in zip([0, *cuts], [*cuts, len(at)]):
                 self._push(int(at[lo]), _ARRIVE, by_tick[lo:hi], ver_by_tick[lo:hi])
-        if self.per_tick:
-            return
+        if not self.per_tick:
+            self._planned(lanes, tick, together, longest, frm, d)
+
+    def _planned(self, lanes: np.ndarray, tick: int | np.ndarray, together: bool,
+                 longest: float | None, frm: np.ndarray | None = None,
+                 hop_m: np.ndarray | None = None) -> None:
+        """What new hops of ``lanes`` from ``tick`` change besides their arrivals: the
+        success events they may bring, a solo trial's clearances, the failure plans
+        (``longest``: the longest hop, or None to take it from ``hop_m``; ``frm`` and
+        ``hop_m``: the lanes' rows of ``self.pos`` and ``self.hop_m``, or None)."""
         solo = self._solo
         if solo is None:
-            self._predict_success(lanes, tick, frm, d)
+            self._predict_success(lanes, tick, frm, hop_m)
         else:
             # Every new hop starts on the old plan and stays within its length of there.
-            longest = float(_max(d)) if longest is None else longest
+            longest = float(_max(hop_m)) if longest is None else longest
             solo.peak_clear_m -= longest
             solo.box_clear_m -= longest
             solo.flown_m += longest
             if solo.peak_clear_m <= self.config.success_radius_m:
-                self._predict_success(lanes, tick, frm, d)  # a hop may come near
+                self._predict_success(lanes, tick, frm, hop_m)  # a hop may come near
             if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
                     and solo.flown_m >= solo.recheck_m):
                 self._work_out_clearances(solo)
@@ -918,18 +926,7 @@ class BatchSim:
         if self._any_p_p:
             self.t1[lane] = tick + ticks  # read by the in-plume failure model only
         self._push(tick + ticks, _ARRIVE, lanes, np.array([version]))
-        solo = self._solo
-        solo.peak_clear_m -= d
-        solo.box_clear_m -= d
-        solo.flown_m += d
-        if solo.peak_clear_m <= self.config.success_radius_m:
-            self._predict_success(lanes, tick, self.pos.take(lanes, axis=0), np.array([d]))
-        if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
-                and solo.flown_m >= solo.recheck_m):
-            self._work_out_clearances(solo)
-        self._at_once = self._chains and not self._scripted
-        self._replan_failures(lanes, tick)
-        self._at_once = False
+        self._planned(lanes, tick, together, d)  # (its rows of pos and hop_m are set)
 
     def _work_out_clearances(self, trial: _Trial) -> None:
         """Set the trial's clearances from the lanes' plans now. Where the plans touch
