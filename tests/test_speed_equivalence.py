@@ -441,6 +441,33 @@ def test_one_lane_readings_and_plans_are_the_array_ones():
         assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
 
 
+@pytest.mark.unit
+def test_one_lane_hops_in_floats_are_the_array_ones():
+    # Hops of every length, climbing and descending too (the order the squares are summed
+    # in matters only with a vertical leg), from lanes at rest.
+    rng = np.random.default_rng(8)
+    one, arrays = _failing_sim(seed=4), _failing_sim(seed=4)
+    arrays._scalar = False
+    for s in (one, arrays):
+        s.moving[:] = False
+        s.pos[:, 2] = np.random.default_rng(3).uniform(0, 30, 40)
+        s._events.clear()
+    for k in range(400):
+        lane = int(rng.integers(40))
+        target = one.pos[lane] + rng.choice([1e-9, 0.3, 2.0, 9.0, 60.0]) * rng.normal(size=3)
+        for s in (one, arrays):
+            g = s._groups[0]
+            g.clock = 20 * k
+            s._fly(g, np.array([lane]), target[None, :], together=True)
+            s.moving[lane] = False  # at rest again: the next hop may start from here
+    for name in ("to", "hop_m", "t0", "t1", "ver", "hover_p", "bound", "bound_end",
+                 "fail_tick", "fail_ver", "switching"):
+        assert getattr(one, name).tobytes() == getattr(arrays, name).tobytes(), name
+    assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
+    assert (one._solo.box_clear_m, one._solo.flown_m) == (arrays._solo.box_clear_m,
+                                                          arrays._solo.flown_m)
+
+
 def _count_hits(values: np.ndarray) -> int:
     return int(np.count_nonzero(values))
 
@@ -482,3 +509,27 @@ def test_failure_fast_paths_do_not_change_a_record(monkeypatch):
     plain = [asdict(r) for spec in specs for r in run_trials([spec], config)]
     assert repr(fast) == repr(plain)
     assert sum(r["drones_lost"] for r in fast) > len(specs)  # the trials do lose drones
+
+
+@pytest.mark.unit
+def test_a_lone_survivors_hops_in_floats_are_the_array_ones(monkeypatch):
+    """A committed exp4 trial whose lone survivor spirals to the time limit (about 1,900
+    hops): the one-lane hops, arrivals and switches in plain floats give its record (the
+    distance sums every hop's length) as the array paths do."""
+    spec = TrialSpec("exp4", 60, 1, 0, "locus", "heal", 20, "smooth", 0.0, 0.004)
+    hops = []
+    fly_one = BatchSim._fly_one
+
+    def counting(self, *args):
+        hops.append(1)
+        return fly_one(self, *args)
+
+    monkeypatch.setattr(BatchSim, "_fly_one", counting)
+    (fast,) = run_trials([spec], SimConfig())
+    assert fast.end_reason == "time limit" and fast.drones_lost == 19
+    n_hops = len(hops)
+    assert n_hops > 1_000
+    monkeypatch.setattr(BatchSim, "scalar_paths", False)
+    (arrays,) = run_trials([spec], SimConfig())
+    assert len(hops) == n_hops  # the second flight took the array paths
+    assert repr(fast) == repr(arrays)
