@@ -193,6 +193,9 @@ class BatchSim:
     # Arrivals of trials flown on after their pass gathered in a batch of their own, as
     # the other independent arrivals are (see _flown_on); off: each handled at once.
     flown_on_batches = True
+    # Compiled kernels (mavlink_sim/kernels.py) for some array paths of the failure model,
+    # each leaving every bit as the numpy code does; off: the numpy code.
+    compiled_paths = True
 
     def __init__(self, config: SimConfig, *, per_tick: bool = False, settle_s: float = 0.0,
                  sensor: Sba5Config | None = None, sensor_rng: np.random.Generator | None = None,
@@ -338,6 +341,16 @@ class BatchSim:
                         and not any(g.independent for g in self._groups))
         self._scalar = self.scalar_paths and self._windless  # one-lane failure paths in floats
         self._few = self.few_draws  # draws for this many lanes or fewer one by one
+        self._kernels = None  # the compiled kernels, when used (windless plumes only)
+        self._log, self._log1p = np.log, np.log1p  # of one draw (_candidate_one)
+        if self.compiled_paths and self._windless and not self.per_tick:
+            # The C library's, as the kernels' (the same bits as numpy's here: kernels.py).
+            self._log, self._log1p = math.log, math.log1p
+            from mavlink_sim import kernels  # here: numba is loaded only to run trials
+
+            self._kernels = kernels
+            self._peaks = kernels.plume_constants()
+            self._lane_buf = np.empty(n, dtype=np.int64)
         # A trial alone in an event-mode simulator keeps clearances (see _fly).
         self._solo = self._trials[0] if len(self._trials) == 1 and not self.per_tick else None
         if self._solo is not None:
@@ -828,6 +841,9 @@ class BatchSim:
             self._invalidations += 1
             t_busy = tick[busy] if isinstance(tick, np.ndarray) else tick
             self._stop(lanes[busy], t_busy)
+        if self._kernels is not None:
+            self._fly_compiled(lanes, target, tick, together)
+            return
         frm = self.pos.take(lanes, axis=0)
         diff = target - frm
         d = np.sqrt(_add(np.multiply(diff, diff, out=diff), axis=1))  # |target - frm|
@@ -874,23 +890,49 @@ class BatchSim:
         if not self.per_tick:
             self._planned(lanes, tick, together, longest, frm, d)
 
+    def _fly_compiled(self, lanes: np.ndarray, target: np.ndarray, tick: int | np.ndarray,
+                      together: bool) -> None:
+        """The rest of :meth:`_fly` (the lanes at rest now) in one compiled call
+        (:func:`mavlink_sim.kernels.fly_hops`): the same hops, plans, versions and events."""
+        n = len(lanes)
+        ticks = tick if isinstance(tick, np.ndarray) else np.full(n, tick)
+        d, at, versions = np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        body = self.body
+        longest, last, near = self._kernels.fly_hops(
+            lanes, target, ticks, self.pos, self.to, self.hop_m, self.t0, self.moving,
+            self.ver, self.t1, self._any_p_p, self.peak, self.config.success_radius_m,
+            body.max_speed_m_s, body.max_accel_m_s2, TICK_S, _EPS, d, at, versions)
+        if together:
+            self._push(int(last), _ARRIVE, lanes, versions)
+        else:  # one event per arrival tick, in tick order, lanes in their order
+            by_tick, ver_by_tick = lanes, versions
+            if _count(at[1:] < at[:-1]):  # (in order already when the hops are alike)
+                order = np.argsort(at, kind="stable")
+                at, by_tick, ver_by_tick = at[order], lanes[order], versions[order]
+            cuts = [] if at[0] == at[-1] else ((at[1:] != at[:-1]).nonzero()[0] + 1).tolist()
+            for lo, hi in zip([0, *cuts], [*cuts, len(at)]):
+                self._push(int(at[lo]), _ARRIVE, by_tick[lo:hi], ver_by_tick[lo:hi])
+        self._planned(lanes, tick, together, longest, None, d, may_hit=near)
+
     def _planned(self, lanes: np.ndarray, tick: int | np.ndarray, together: bool,
                  longest: float | None, frm: np.ndarray | None = None,
-                 hop_m: np.ndarray | None = None) -> None:
+                 hop_m: np.ndarray | None = None, may_hit: bool = True) -> None:
         """What new hops of ``lanes`` from ``tick`` change besides their arrivals: the
         success events they may bring, a solo trial's clearances, the failure plans
         (``longest``: the longest hop, or None to take it from ``hop_m``; ``frm`` and
-        ``hop_m``: the lanes' rows of ``self.pos`` and ``self.hop_m``, or None)."""
+        ``hop_m``: the lanes' rows of ``self.pos`` and ``self.hop_m``, or None;
+        ``may_hit``: False when no hop comes near its maximum, known already)."""
         solo = self._solo
         if solo is None:
-            self._predict_success(lanes, tick, frm, hop_m)
+            if may_hit:
+                self._predict_success(lanes, tick, frm, hop_m)
         else:
             # Every new hop starts on the old plan and stays within its length of there.
             longest = float(_max(hop_m)) if longest is None else longest
             solo.peak_clear_m -= longest
             solo.box_clear_m -= longest
             solo.flown_m += longest
-            if solo.peak_clear_m <= self.config.success_radius_m:
+            if may_hit and solo.peak_clear_m <= self.config.success_radius_m:
                 self._predict_success(lanes, tick, frm, hop_m)  # a hop may come near
             if ((solo.peak_clear_m <= self.config.success_radius_m or solo.box_clear_m <= 0)
                     and solo.flown_m >= solo.recheck_m):
@@ -1005,6 +1047,10 @@ class BatchSim:
 
     def _reading(self, lanes: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Normalised plume readings of ``lanes`` at ``xy`` (each lane's own trial plume)."""
+        if self._kernels is not None:  # (windless)
+            out = np.empty(len(lanes))
+            self._kernels.readings(lanes, xy, self.src, self.perturbed, self._peaks, out)
+            return out
         rel = xy - self.src.take(lanes, axis=0)
         if not self._windless:
             rel = _plume_frame(rel, self.wind[lanes])
@@ -1071,6 +1117,9 @@ class BatchSim:
         if len(lanes) == 1 and self._scalar:  # most plans are one drone's (a lone survivor)
             self._replan_one(lanes, int(tick if not isinstance(tick, np.ndarray) else tick[0]))
             return
+        if self._kernels is not None:
+            self._replan_compiled(lanes, tick)
+            return
         fresh = (self.p_p[lanes] > 0) | (self.fail_ver[lanes] == 0)
         n_fresh = _count(fresh)
         if not n_fresh:
@@ -1092,6 +1141,37 @@ class BatchSim:
         self.bound[lanes] = np.where(moving, hop_bound, self.hover_p[lanes])
         self.bound_end[lanes] = np.where(moving, self.t1[lanes], _NEVER)
         self._next_candidates(lanes, tick)
+
+    def _replan_compiled(self, lanes: np.ndarray, tick: int | np.ndarray) -> None:
+        """The rest of :meth:`_replan_failures` in one compiled call
+        (:func:`mavlink_sim.kernels.replan_failures`), then the candidates queued as
+        :meth:`_next_candidates` queues them."""
+        ticks = tick if isinstance(tick, np.ndarray) else np.full(len(lanes), tick)
+        solo = self._solo
+        streams = self._fail_random
+        buf = self._lane_buf
+        while True:
+            n = self._kernels.replan_failures(
+                lanes, ticks, solo is not None and solo.box_clear_m > 0, self.moving,
+                self.pos, self.to, self.src, self.perturbed, self.p_f, self.p_p, self.q,
+                self.t1, self.hover_p, self.bound, self.bound_end, self.fail_ver,
+                self.switching, self.fail_tick, streams.pool, streams.cursor, self._peaks,
+                _NEVER, buf)
+            if n >= 0:
+                break
+            streams.refill(buf[:-n])  # blocks spent: refilled, as a draw would, then again
+        if n == 0:
+            return
+        fresh = buf[:n].copy()
+        if n > 1:
+            self._queue_candidates(fresh)
+            return
+        lane = int(fresh[0])  # what _next_candidate does after its draw
+        fail_tick = int(self.fail_tick[lane])
+        if fail_tick <= self.config.max_ticks:
+            if self._at_once and self.switching[lane] and self._switch_at_once(fresh):
+                return
+            self._push(fail_tick, _FAIL, fresh, self.fail_ver[fresh])
 
     def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
         """Draw each lane's next failure candidate after its ``tick`` at its current rate
@@ -1121,9 +1201,9 @@ class BatchSim:
         bound = float(self.bound[lane])
         gaps = float(_NEVER)  # (as the vector path's where() makes it: a float)
         if bound > 0:  # then log1p(-bound) < 0: no division by zero
-            log_stay = (float(np.log1p(-bound)) if bound < 1.0  # (log1p(-1) = -inf)
+            log_stay = (float(self._log1p(-bound)) if bound < 1.0  # (log1p(-1) = -inf)
                         else -math.inf if bound == 1.0 else math.nan)
-            ratio = float(np.log(u)) / log_stay
+            ratio = float(self._log(u)) / log_stay
             if math.isfinite(ratio):
                 gaps = math.floor(ratio) + 1.0
         ticks = tick + int(min(gaps, float(_NEVER - tick)))
@@ -1137,6 +1217,14 @@ class BatchSim:
         if len(lanes) <= self._few:  # a few drones: one by one in plain floats, then one event
             for lane, t in zip(lanes.tolist(), tick.tolist()):
                 self._candidate_one(lane, t)
+            self._queue_candidates(lanes)
+            return
+        if self._kernels is not None:
+            streams = self._fail_random
+            while (spent := self._kernels.draw_candidates(
+                    lanes, tick, self.bound, self.bound_end, self.fail_ver, self.switching,
+                    self.fail_tick, streams.pool, streams.cursor, _NEVER, self._lane_buf)) < 0:
+                streams.refill(self._lane_buf[:-spent])
             self._queue_candidates(lanes)
             return
         u = 1.0 - self._fail_random.random(lanes)  # in (0, 1]
@@ -1382,6 +1470,9 @@ class BatchSim:
         """``normalised_value_at`` of one plume-frame offset of ``lane``'s trial."""
         if not (0 < dx <= PLUME_LENGTH_M and abs(dy) <= PLUME_HALF_WIDTH_M):
             return 0.0  # outside the plume's box (normalised_value_at's zeros)
+        if self._kernels is not None:
+            perturbed = bool(self.perturbed[lane])
+            return self._kernels.box_reading(dx, dy, perturbed, self._peaks[int(perturbed)])
         rel = np.array(((dx, dy),))
         return float(_normalised_in_box(rel[:, 0], rel[:, 1], bool(self.perturbed[lane]), rel)[0])
 

@@ -68,6 +68,25 @@ class DroneStreams:
         self._cursor[row] = cursor + 1
         return float(self._pool[row, cursor])
 
+    @property
+    def pool(self) -> np.ndarray:
+        """The rows' blocks, shape ``(rows, block)``: row ``r``'s next number is
+        ``pool[r, cursor[r]]`` while ``cursor[r] < block`` (for compiled callers, which
+        take the number and advance the cursor themselves after :meth:`refill`)."""
+        return self._pool
+
+    @property
+    def cursor(self) -> np.ndarray:
+        """Each row's next position in its block (see :attr:`pool`)."""
+        return self._cursor
+
+    def refill(self, rows: np.ndarray) -> None:
+        """Give the ``rows``, whose blocks are spent, their next blocks (what
+        :meth:`random` does before drawing for such a row)."""
+        for row in np.asarray(rows, dtype=np.int64).tolist():
+            self._pool[row] = self._generators[row].random(self._block)
+            self._cursor[row] = 0
+
     def random(self, rows: np.ndarray) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
         cursor = self._cursor[rows]

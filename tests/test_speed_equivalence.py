@@ -225,7 +225,7 @@ class _PlainSim(BatchSim):
     """The batch simulator without its shortcuts: no clearances, every event looked at,
     every failure candidate drawn with arrays, no switch chains."""
 
-    switch_chains, scalar_paths, few_draws = False, False, 0
+    switch_chains, scalar_paths, few_draws, compiled_paths = False, False, 0, False
 
     def _push(self, tick, kind, lanes, versions) -> None:
         self._invalidations += 1  # no event is ever known to be valid without a look
@@ -432,7 +432,7 @@ def test_one_lane_readings_and_plans_are_the_array_ones():
             assert got.tobytes() == want.tobytes()
         assert _count_hits(want) > 3  # some readings in the plume
         arrays, one = _failing_sim(seed=seed), _failing_sim(seed=seed)
-        arrays._scalar, arrays._few = False, 0
+        arrays._scalar, arrays._few, arrays._kernels = False, 0, None
         for lane in range(40):
             arrays._replan_failures(np.array([lane]), np.full(1, 50 + lane))
             one._replan_failures(np.array([lane]), 50 + lane)
@@ -447,7 +447,7 @@ def test_one_lane_hops_in_floats_are_the_array_ones():
     # in matters only with a vertical leg), from lanes at rest.
     rng = np.random.default_rng(8)
     one, arrays = _failing_sim(seed=4), _failing_sim(seed=4)
-    arrays._scalar = False
+    arrays._scalar, arrays._kernels = False, None
     for s in (one, arrays):
         s.moving[:] = False
         s.pos[:, 2] = np.random.default_rng(3).uniform(0, 30, 40)
@@ -530,6 +530,168 @@ def test_a_lone_survivors_hops_in_floats_are_the_array_ones(monkeypatch):
     n_hops = len(hops)
     assert n_hops > 1_000
     monkeypatch.setattr(BatchSim, "scalar_paths", False)
+    monkeypatch.setattr(BatchSim, "compiled_paths", False)
     (arrays,) = run_trials([spec], SimConfig())
     assert len(hops) == n_hops  # the second flight took the array paths
     assert repr(fast) == repr(arrays)
+
+
+# ---------------------------------------------------------------- compiled kernels
+
+
+@pytest.mark.unit
+def test_numpys_transcendentals_are_the_c_librarys_on_this_machine():
+    """The premise of mavlink_sim/kernels.py: numpy's float64 exp, log, log1p and sin give
+    the C library's bits (what compiled code calls) over the ranges the simulator uses.
+    If this fails, the machine's numpy has its own versions (AVX-512) and the kernels'
+    records may differ from the numpy code's in the last bit."""
+    rng = np.random.default_rng(11)
+    cases = {
+        "exp": (np.exp, math.exp, rng.uniform(-745, 5, 200_000)),  # the field's exponent
+        "log": (np.log, math.log, np.exp(rng.uniform(-700, 10, 200_000))),  # d, u
+        "log1p": (np.log1p, math.log1p, -rng.choice([1.0, 1e-6, 1e-12], 200_000)
+                  * rng.random(200_000)),  # -bound
+        "sin": (np.sin, math.sin, rng.uniform(0, 4 * PLUME_LENGTH_M, 200_000)),  # the ripple
+    }
+    for name, (np_fn, c_fn, x) in cases.items():
+        got = np_fn(x)
+        want = np.array([c_fn(v) for v in x.tolist()])
+        assert got.tobytes() == want.tobytes(), name
+
+
+@pytest.mark.unit
+def test_the_compiled_plume_reading_is_numpys():
+    from mavlink_sim import kernels
+
+    peaks = kernels.plume_constants()
+    rng = np.random.default_rng(6)
+    edges = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-279, 5e-280, 1e-200, PLUME_LENGTH_M,
+                      np.nextafter(PLUME_LENGTH_M, 1e3), 1.4, 1.9])
+    hits = 0
+    for t in range(300):
+        n = 40
+        d = rng.uniform(-20, 230, n) if t % 3 else rng.uniform(0, 12, n)
+        c = rng.normal(size=n) * rng.choice([0.5, 5, 25])
+        if t % 4 == 0:
+            d[: len(edges)] = edges
+            c[::3] = rng.choice([PLUME_HALF_WIDTH_M, -PLUME_HALF_WIDTH_M, 0.0, -0.0])
+        for perturbed in (False, True):
+            want = normalised_value_at(np.column_stack((d, c)), perturbed)
+            got = np.array([kernels.box_reading(a, b, perturbed, peaks[int(perturbed)])
+                            for a, b in zip(d.tolist(), c.tolist())])
+            assert got.tobytes() == want.tobytes()
+            hits += _count_hits(want)
+    assert hits > 1000  # most points read the plume
+
+
+def _plain(x):
+    if isinstance(x, batch._SwitchChain):
+        return x.entries[x.start:]
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+def _state(s: BatchSim) -> dict:
+    names = ("pos", "to", "hop_m", "t0", "t1", "moving", "ver", "hover_p", "bound",
+             "bound_end", "fail_tick", "fail_ver", "switching")
+    state = {name: getattr(s, name).tobytes() for name in names}
+    state["cursor"] = s._fail_random.cursor.tobytes()
+    state["pool"] = s._fail_random.pool.tobytes()
+    state["events"] = [tuple(_plain(x) for x in e) for e in s._events]
+    return state
+
+
+@pytest.mark.unit
+def test_compiled_failure_plans_are_the_numpy_ones():
+    for seed in (4, 5):
+        compiled, arrays = _failing_sim(seed=seed), _failing_sim(seed=seed)
+        assert compiled._kernels is not None
+        arrays._kernels = None
+        rng = np.random.default_rng(seed)
+        inside = rng.random(40) < 0.5  # plans in the plume, near its centreline
+        where = compiled.src[inside] + np.column_stack(
+            (rng.uniform(0.1, 40, (inside.sum(), 1)), rng.normal(0, 0.3, (inside.sum(), 1))))
+        hop = rng.normal(0, 0.5, where.shape) * compiled.moving[inside, None]
+        for s in (compiled, arrays):
+            s.pos[inside, :2] = where
+            s.to[inside, :2] = where + hop
+        in_plume = 0
+        for k in range(300):  # several blocks of every lane's stream
+            lanes = np.sort(rng.choice(40, int(rng.integers(2, 41)), replace=False))
+            tick = np.full(len(lanes), 7 * k) if k % 2 else 7 * k
+            clear = k % 5 == 0  # a solo trial whose plans are clear of the box: reads 0
+            for s in (compiled, arrays):
+                s._solo.box_clear_m = 1.0 if clear else -1.0
+                s.p_p[lanes[::4]] = 0.0 if k % 3 == 0 else 0.1  # some lanes not fresh
+                with np.errstate(over="ignore"):
+                    s._replan_failures(lanes, tick)
+            in_plume += _count_hits(compiled.hover_p[lanes] > compiled.p_f[lanes])
+        assert _state(compiled) == _state(arrays)
+        assert in_plume > 1000  # rates from readings in the plume
+        assert int(compiled.fail_ver.sum()) > 4000  # the lanes did draw
+
+
+@pytest.mark.unit
+def test_compiled_hops_are_the_numpy_ones():
+    # Hops either side of full speed (10 m), climbing and descending, from rest and
+    # retargeted in flight, arriving together and one by one.
+    # A trial alone (clearances) and one sharing its simulator (every hop's success
+    # solved for); some hops to within a few metres of the maximum.
+    for solo in (True, False):
+        rng = np.random.default_rng(8)
+        compiled, arrays = _failing_sim(seed=4), _failing_sim(seed=4)
+        arrays._kernels = None
+        for s in (compiled, arrays):
+            s.pos[:, 2] = np.random.default_rng(3).uniform(0, 30, 40)
+            s._events.clear()
+            if not solo:
+                s._solo = None
+        for k in range(300):
+            lanes = np.sort(rng.choice(40, int(rng.integers(2, 41)), replace=False))
+            step = rng.choice([1e-9, 0.3, 2.0, 9.0, 10.0, 11.0, 60.0], (len(lanes), 1))
+            targets = compiled.pos[lanes] + step * rng.normal(size=(len(lanes), 3))
+            targets[::5, :2] = compiled.peak[lanes[::5]] + rng.normal(size=(len(targets[::5]), 2))
+            for s in (compiled, arrays):
+                g = s._groups[0]
+                g.clock = 20 * k
+                s._fly(g, lanes, targets, together=bool(k % 2))
+                if k % 3:
+                    s.moving[lanes[::2]] = False  # some at rest, some retargeted in flight
+                    s.pos[lanes[::2]] = s.to[lanes[::2]]
+        assert _state(compiled) == _state(arrays)
+        if solo:
+            assert (compiled._solo.box_clear_m, compiled._solo.peak_clear_m) == (
+                arrays._solo.box_clear_m, arrays._solo.peak_clear_m)
+        successes = sum(1 for e in compiled._events if e[1] == batch._SUCCESS)
+        assert successes > 20  # hops that pass near a maximum
+
+
+@pytest.mark.unit
+def test_compiled_kernels_leave_every_record_as_the_numpy_code(monkeypatch):
+    """Chunks as the experiments run them (several trials in one simulator: MoBS shares
+    one, and no clearances) and trials alone, with in-plume and generic failures: the
+    records and every lane's stream with the kernels are those of the numpy code."""
+    calls = []
+    for name in ("_fly_compiled", "_replan_compiled"):
+        method = getattr(BatchSim, name)
+
+        def counting(self, *args, _method=method, _name=name):
+            calls.append(_name)
+            return _method(self, *args)
+
+        monkeypatch.setattr(BatchSim, name, counting)
+    chunks = [[TrialSpec("eq", point, k, 7, algorithm, healing, n, plume, p_f, p_p)
+               for k in range(trials)]
+              for point, (n, plume, p_f, p_p) in enumerate(
+                  ((7, "smooth", 0.0, 1e-1), (5, "perturbed", 0.0, 3e-2),
+                   (6, "smooth", 1e-4, 1e-2), (8, "perturbed", 0.0, 0.0)))
+              for algorithm, healing in (("locus", "heal"), ("locus", "none"), ("mobs", "-"),
+                                         ("spokes-recruit", "heal"))
+              for trials in (1, 3)]
+    config = SimConfig(source_radius_m=30.0, max_ticks=60_000)
+    compiled = [repr(run_trials(chunk, config)) for chunk in chunks]
+    assert {"_fly_compiled", "_replan_compiled"} <= set(calls)
+    monkeypatch.setattr(BatchSim, "compiled_paths", False)
+    n_calls = len(calls)
+    plain = [repr(run_trials(chunk, config)) for chunk in chunks]
+    assert len(calls) == n_calls  # the second runs took the numpy paths
+    assert compiled == plain

@@ -1,0 +1,259 @@
+"""Compiled kernels of the batch simulator's hot paths (numba).
+
+Theory of operation
+-------------------
+The batch simulator's cost is not arithmetic but the fixed cost of numpy calls on arrays
+of 1-20 elements: a failure plan for a formation's hop is some 40 of them. Each kernel here
+does the work of one such stretch of :mod:`mavlink_sim.batch` in one compiled call, on the
+simulator's own arrays (in place), and must leave every bit as the numpy code does:
+
+* the same operations in the same order on the same numbers: ``+ - * /``, ``sqrt``,
+  ``floor`` and comparisons are correctly rounded either way; ``x**2`` is ``x * x``
+  (what numpy's ``**2`` computes); constants numpy folds from Python scalars
+  (``_Q / (2 * np.pi * _K)``) are folded the same way, in Python, and passed in;
+* ``exp``, ``log``, ``log1p`` and ``sin`` are the C library's here (numba calls it), and
+  numpy's float64 loops gave the same bits as the C library's on this machine (AVX2, no
+  AVX-512; numpy 2.4.6; millions of arguments over the ranges the simulator uses,
+  ``tests/test_speed_equivalence.py``). On a machine where numpy uses its own SIMD
+  versions (AVX-512) the two can differ in the last bit, as numpy's own results differ
+  between such machines;
+* no fast-math: numba does not fuse ``a * b + c`` into one rounding unless asked.
+
+Only the strategy-free parts of the simulator are compiled: the strategies in
+``missions/`` stay the Python code that flies live. ``BatchSim.compiled_paths = False``
+runs the numpy code instead (the tests compare the two).
+
+The kernels are compiled on first use and cached beside this file (numba's ``cache``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from mavlink_sim.plume import (
+    _H,
+    _K,
+    _METRES_PER_SCALED_UNIT,
+    _Q,
+    _U,
+    PLUME_HALF_WIDTH_M,
+    PLUME_LENGTH_M,
+    THRESHOLD,
+    _centreline_max,
+)
+
+__all__ = ["box_reading", "draw_candidates", "fly_hops", "plume_constants", "readings",
+           "replan_failures"]
+
+# Python-folded constants, as the numpy code's expressions fold them.
+_AMPLITUDE = _Q / (2 * np.pi * _K)  # _in_box_field's and _gaussian's q / (2 pi k)
+_H_SQ = _H**2
+_FOUR_K = 4 * _K
+_GUARD_D = 1e-280  # _in_box_field: at or below this scaled distance, _gaussian's guards
+
+_options = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+def plume_constants() -> np.ndarray:
+    """``[maximum of the smooth field, maximum of the perturbed field]`` (the divisors of
+    ``_normalised_in_box``), for the kernels."""
+    return np.array([_centreline_max(False)[1], _centreline_max(True)[1]])
+
+
+@njit(**_options)
+def box_reading(dx: float, dy: float, perturbed: bool, peak: float) -> float:
+    """``normalised_value_at`` of one plume-frame offset ``(dx, dy)`` (metres downwind and
+    crosswind of the source; ``peak``: the field's maximum, from :func:`plume_constants`):
+    0 outside the plume's box, else ``_normalised_in_box`` of the point."""
+    if not (dx > 0 and dx <= PLUME_LENGTH_M and abs(dy) <= PLUME_HALF_WIDTH_M):
+        return 0.0
+    d = dx / _METRES_PER_SCALED_UNIT
+    c = dy / _METRES_PER_SCALED_UNIT
+    if d > _GUARD_D:  # _in_box_field without the guards
+        value = _AMPLITUDE * math.exp(-math.log(d) - _U * (c * c + _H_SQ) / (_FOUR_K * d))
+    else:  # _gaussian
+        if d > 0:
+            value = _AMPLITUDE * math.exp(-math.log(d) - _U * (c * c + _H_SQ) / (_FOUR_K * d))
+        else:
+            value = 0.0
+    if perturbed:  # _rippled, on the metres
+        value = value * (0.8 + 0.2 * math.sin(4 * dx))
+    value = min(value / peak, 1.0)
+    return value if value >= THRESHOLD else 0.0
+
+
+@njit(**_options)
+def replan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
+                    hover_p, bound, bound_end, fail_ver, switching, fail_tick,
+                    pool, cursor, peaks, never, out):
+    """``BatchSim._replan_failures`` of several lanes (windless), up to the queueing of
+    their candidates: the fresh lanes' rates (reading where each plan ends, hover rate,
+    hop bound) and each one's next candidate drawn from its stream (``pool``/``cursor``:
+    :class:`~missions.streams.DroneStreams`' blocks).
+
+    ``ticks``: one tick per lane; ``box_clear``: every plan is clear of the plume's box
+    (a solo trial's clearance), so every reading is 0. Writes the fresh lanes, in order,
+    to ``out`` and returns their number; or, touching nothing, returns ``-k`` after
+    writing to ``out`` the ``k`` fresh lanes whose stream block is spent (the caller
+    refills them and calls again).
+    """
+    block = pool.shape[1]
+    n = 0
+    spent = 0
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        if p_p[lane] > 0 or fail_ver[lane] == 0:
+            if cursor[lane] >= block:
+                out[spent] = lane
+                spent += 1
+            n += 1
+    if spent:
+        return -spent
+    if n == 0:
+        return 0
+    k = 0
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        if not (p_p[lane] > 0 or fail_ver[lane] == 0):
+            continue
+        out[k] = lane
+        k += 1
+        ax = pos[lane, 0]
+        ay = pos[lane, 1]
+        if moving[lane]:
+            bx = to[lane, 0]
+            by = to[lane, 1]
+        else:
+            bx = ax
+            by = ay
+        sx = src[lane, 0]
+        sy = src[lane, 1]
+        if box_clear:
+            r = 0.0
+        else:
+            r = box_reading(bx - sx, by - sy, perturbed[lane], peaks[1] if perturbed[lane] else peaks[0])
+        hp = 1.0 - (1.0 - p_f[lane]) * (1.0 - p_p[lane] * r)
+        hover_p[lane] = hp
+        if moving[lane]:  # _plan_near_plume
+            a0 = ax - sx
+            a1 = ay - sy
+            b0 = bx - sx
+            b1 = by - sy
+            far = ((a0 <= 0 and b0 <= 0) or (a0 > PLUME_LENGTH_M and b0 > PLUME_LENGTH_M)
+                   or (a1 > PLUME_HALF_WIDTH_M and b1 > PLUME_HALF_WIDTH_M)
+                   or (a1 < -PLUME_HALF_WIDTH_M and b1 < -PLUME_HALF_WIDTH_M))
+            b = p_f[lane] if far else q[lane]
+            end = t1[lane]
+        else:
+            b = hp
+            end = never
+        bound[lane] = b
+        bound_end[lane] = end
+        _draw(lane, ticks[i], b, end, fail_ver, switching, fail_tick, pool, cursor, never)
+    return n
+
+
+@njit(**_options)
+def fly_hops(lanes, target, ticks, pos, to, hop_m, t0, moving, ver, t1, set_t1, peak, radius,
+             max_speed, max_accel, tick_s, eps, d_out, at_out, versions_out):
+    """``BatchSim._fly``'s new hops of several lanes at rest or retargeted (their stops
+    made): each hop's length (``d_out``) and arrival tick (``at_out``: the first tick at or
+    after :meth:`~missions.dynamics.PointMass.duration_s`), the lanes' plans set (``to``,
+    ``hop_m``, ``t0``, ``moving``, ``ver`` and, with ``set_t1``, ``t1``) and their new
+    versions (``versions_out``). ``ticks``: each lane's tick now.
+
+    Returns ``(longest hop, last arrival tick, near)``, ``near`` False when no hop can come
+    within ``radius`` of its lane's maximum (``_predict_success``'s first test)."""
+    d_full = max_speed * max_speed / max_accel
+    v_over_a = max_speed / max_accel
+    longest = -np.inf
+    last = np.int64(-1)
+    near = False
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        fx = pos[lane, 0]
+        fy = pos[lane, 1]
+        dx = target[i, 0] - fx
+        dy = target[i, 1] - fy
+        dz = target[i, 2] - pos[lane, 2]
+        d = math.sqrt((dx * dx + dy * dy) + dz * dz)  # numpy's add.reduce of the squares
+        if d >= d_full:
+            duration = d / max_speed + v_over_a
+        else:
+            duration = 2.0 * math.sqrt(d / max_accel)
+        tick = ticks[i]
+        at = tick + np.int64(np.ceil(duration / tick_s - eps))
+        d_out[i] = d
+        at_out[i] = at
+        if d > longest or i == 0:
+            longest = d
+        if at > last:
+            last = at
+        to[lane, 0] = target[i, 0]
+        to[lane, 1] = target[i, 1]
+        to[lane, 2] = target[i, 2]
+        hop_m[lane] = d
+        t0[lane] = tick
+        moving[lane] = True
+        version = ver[lane] + 1
+        ver[lane] = version
+        versions_out[i] = version
+        if set_t1:
+            t1[lane] = at
+        px = fx - peak[lane, 0]
+        py = fy - peak[lane, 1]
+        reach = d + radius
+        if not (px * px + py * py > reach * reach):
+            near = True
+    return longest, last, near
+
+
+@njit(**_options)
+def readings(lanes, xy, src, perturbed, peaks, out):
+    """``BatchSim._reading`` (windless): each lane's normalised reading at its row of
+    ``xy`` (world metres), into ``out``."""
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        flag = perturbed[lane]
+        out[i] = box_reading(xy[i, 0] - src[lane, 0], xy[i, 1] - src[lane, 1], flag,
+                             peaks[1] if flag else peaks[0])
+
+
+@njit(**_options)
+def draw_candidates(lanes, ticks, bound, bound_end, fail_ver, switching, fail_tick, pool,
+                    cursor, never, out):
+    """``BatchSim._draw_candidates``' draws for several lanes at their current rates
+    (``bound``; every lane's stream block holding a number: else, touching nothing,
+    returns ``-k`` after writing to ``out`` the ``k`` lanes to refill). Returns 0."""
+    block = pool.shape[1]
+    spent = 0
+    for i in range(len(lanes)):
+        if cursor[lanes[i]] >= block:
+            out[spent] = lanes[i]
+            spent += 1
+    if spent:
+        return -spent
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        _draw(lane, ticks[i], bound[lane], bound_end[lane], fail_ver, switching, fail_tick,
+              pool, cursor, never)
+    return 0
+
+
+@njit(**_options)
+def _draw(lane, tick, b, end, fail_ver, switching, fail_tick, pool, cursor, never):
+    """One lane's next candidate from ``tick`` at the rate ``b`` until ``end``, as the
+    vector code of ``_draw_candidates`` draws it (u in (0, 1], geometric gaps)."""
+    u = 1.0 - pool[lane, cursor[lane]]
+    cursor[lane] += 1
+    gaps = np.floor(np.log(u) / np.log1p(-b)) + 1.0
+    if not (np.isfinite(gaps) and b > 0):
+        gaps = float(never)
+    left = float(never - tick)
+    at = tick + np.int64(gaps if gaps < left else left)
+    fail_ver[lane] += 1
+    switching[lane] = at > end
+    fail_tick[lane] = at if at < end else end
