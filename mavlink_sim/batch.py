@@ -1162,16 +1162,7 @@ class BatchSim:
             streams.refill(buf[:-n])  # blocks spent: refilled, as a draw would, then again
         if n == 0:
             return
-        fresh = buf[:n].copy()
-        if n > 1:
-            self._queue_candidates(fresh)
-            return
-        lane = int(fresh[0])  # what _next_candidate does after its draw
-        fail_tick = int(self.fail_tick[lane])
-        if fail_tick <= self.config.max_ticks:
-            if self._at_once and self.switching[lane] and self._switch_at_once(fresh):
-                return
-            self._push(fail_tick, _FAIL, fresh, self.fail_ver[fresh])
+        self._queue_drawn(buf[:n].copy())
 
     def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
         """Draw each lane's next failure candidate after its ``tick`` at its current rate
@@ -1364,6 +1355,9 @@ class BatchSim:
         if len(lanes) == 1 and self._scalar:  # most candidates are one drone's
             self._failure_event_one(tick, lanes, int(versions[0]))
             return
+        if self._kernels is not None:
+            self._failure_event_compiled(tick, lanes, versions)
+            return
         valid = self.alive[lanes] & self.active[lanes] & (self.fail_ver[lanes] == versions)
         n_valid = _count(valid)
         if n_valid == 0:
@@ -1405,6 +1399,47 @@ class BatchSim:
             self._next_candidates(cand[~accept], np.full(len(cand) - n_accept, tick))
         if n_accept:
             self._fail(cand[accept], tick)
+
+    def _failure_event_compiled(self, tick: int, lanes: np.ndarray, versions: np.ndarray
+                                ) -> None:
+        """:meth:`_failure_event` with its array work in one compiled call
+        (:func:`mavlink_sim.kernels.failure_event`): the same draws, events and losses,
+        queued and made in the same order."""
+        n = len(lanes)
+        out = np.empty(4 * n, dtype=np.int64)
+        streams = self._fail_random
+        body = self.body
+        while True:
+            k_wait, k_switch, k_reject, k_accept = self._kernels.failure_event(
+                tick, lanes, versions, self.alive, self.active, self.fail_ver, self.fail_tick,
+                self.switching, self.bound, self.bound_end, self.hover_p, self.p_f, self.p_p,
+                self.moving, self.t0, self.hop_m, self.pos, self.to, self.src, self.perturbed,
+                self._peaks, streams.pool, streams.cursor, _NEVER, body.max_speed_m_s,
+                body.max_accel_m_s2, TICK_S, out)
+            if k_wait >= 0:
+                break
+            streams.top_up(out[:-k_wait], 2)  # the same numbers, the block refilled early
+        if k_wait:
+            self._queue_candidates(out[:k_wait].copy())
+        if k_switch:
+            self._queue_drawn(out[n:n + k_switch].copy())
+        if k_reject:
+            self._queue_drawn(out[2 * n:2 * n + k_reject].copy())
+        if k_accept:
+            self._fail(out[3 * n:3 * n + k_accept].copy(), tick)
+
+    def _queue_drawn(self, lanes: np.ndarray) -> None:
+        """Queue the candidates just drawn for ``lanes`` as :meth:`_next_candidates`
+        queues them (one lane: as :meth:`_next_candidate` does after its draw)."""
+        if len(lanes) > 1:
+            self._queue_candidates(lanes)
+            return
+        lane = int(lanes[0])
+        fail_tick = int(self.fail_tick[lane])
+        if fail_tick <= self.config.max_ticks:
+            if self._at_once and self.switching[lane] and self._switch_at_once(lanes):
+                return
+            self._push(fail_tick, _FAIL, lanes, self.fail_ver[lanes])
 
     def _failure_event_one(self, tick: int, lanes: np.ndarray, version: int) -> None:
         """:meth:`_failure_event` of one lane in plain floats: the same operations on the

@@ -45,8 +45,8 @@ from mavlink_sim.plume import (
     _centreline_max,
 )
 
-__all__ = ["box_reading", "draw_candidates", "fly_hops", "plume_constants", "readings",
-           "replan_failures"]
+__all__ = ["box_reading", "draw_candidates", "failure_event", "fly_hops", "plume_constants",
+           "readings", "replan_failures"]
 
 # Python-folded constants, as the numpy code's expressions fold them.
 _AMPLITUDE = _Q / (2 * np.pi * _K)  # _in_box_field's and _gaussian's q / (2 pi k)
@@ -257,3 +257,99 @@ def _draw(lane, tick, b, end, fail_ver, switching, fail_tick, pool, cursor, neve
     fail_ver[lane] += 1
     switching[lane] = at > end
     fail_tick[lane] = at if at < end else end
+
+
+@njit(**_options)
+def _travelled(d, t, max_speed, max_accel):
+    """``PointMass.travelled_m(d, t)`` of one hop (``batch._travelled_one``)."""
+    v = max_speed
+    a = max_accel
+    if d >= v * v / a:
+        total = d / v + v / a
+    else:
+        total = 2.0 * math.sqrt(d / a)
+    t = min(max(t, 0.0), total)
+    t_acc = min(v / a, total / 2.0)
+    if t < t_acc:
+        return 0.5 * a * (t * t)
+    if t <= total - t_acc:
+        return 0.5 * a * (t_acc * t_acc) + a * t_acc * (t - t_acc)
+    return d - 0.5 * a * ((total - t) * (total - t))
+
+
+@njit(**_options)
+def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, switching, bound,
+                  bound_end, hover_p, p_f, p_p, moving, t0, hop_m, pos, to, src, perturbed,
+                  peaks, pool, cursor, never, max_speed, max_accel, tick_s, out):
+    """``BatchSim._failure_event`` of several lanes at ``tick``, up to its queueing and
+    losses: the valid lanes not due (their candidates queued again by the caller), the
+    due lanes whose hop ended (hover rate now, next candidate drawn), the candidates
+    thinned at the reading where each drone is (rejected: redrawn; accepted: lost).
+
+    ``out`` (at least 4 x ``len(lanes)``) receives the four groups, in lane order, at
+    offsets 0, n, 2n and 3n: not due, switched, rejected, accepted; returns their sizes.
+    When a lane that may draw has fewer than the two numbers it may need left in its
+    stream block, it touches nothing and returns ``(-k, 0, 0, 0)`` after writing the
+    ``k`` such lanes to ``out`` (the caller tops them up and calls again)."""
+    n = len(lanes)
+    block = pool.shape[1]
+    short = 0
+    for i in range(n):
+        lane = lanes[i]
+        if not (alive[lane] and active[lane] and fail_ver[lane] == versions[i]):
+            continue
+        if fail_tick[lane] != tick:
+            continue
+        if switching[lane] or (bound_end[lane] != never and bound[lane] > p_f[lane]):
+            if block - cursor[lane] < 2:
+                out[short] = lane
+                short += 1
+    if short:
+        return -short, 0, 0, 0
+    k_wait = 0
+    k_switch = 0
+    k_reject = 0
+    k_accept = 0
+    for i in range(n):
+        lane = lanes[i]
+        if not (alive[lane] and active[lane] and fail_ver[lane] == versions[i]):
+            continue
+        if fail_tick[lane] != tick:
+            out[k_wait] = lane
+            k_wait += 1
+            continue
+        if switching[lane]:  # the hop ended without a candidate: hover rate now
+            bound[lane] = hover_p[lane]
+            bound_end[lane] = never
+            _draw(lane, tick, bound[lane], never, fail_ver, switching, fail_tick, pool, cursor,
+                  never)
+            out[n + k_switch] = lane
+            k_switch += 1
+            continue
+        b = bound[lane]
+        accept = True
+        if bound_end[lane] != never and b > p_f[lane]:  # a bound: thin it
+            x = pos[lane, 0]
+            y = pos[lane, 1]
+            if moving[lane]:  # _position_at: on the hop
+                d = hop_m[lane]
+                flown = _travelled(d, (tick - t0[lane]) * tick_s, max_speed, max_accel)
+                frac = flown / d if d > 0 else 1.0
+                x = x + frac * (to[lane, 0] - x)
+                y = y + frac * (to[lane, 1] - y)
+            flag = perturbed[lane]
+            r = box_reading(x - src[lane, 0], y - src[lane, 1], flag,
+                            peaks[1] if flag else peaks[0])
+            p = 1.0 - (1.0 - p_f[lane]) * (1.0 - p_p[lane] * r)
+            u = pool[lane, cursor[lane]]
+            cursor[lane] += 1
+            accept = u * b < p
+        if accept:
+            out[3 * n + k_accept] = lane
+            k_accept += 1
+        else:
+            _draw(lane, tick, b, bound_end[lane], fail_ver, switching, fail_tick, pool, cursor,
+                  never)
+            out[2 * n + k_reject] = lane
+            k_reject += 1
+    return k_wait, k_switch, k_reject, k_accept

@@ -87,6 +87,20 @@ class DroneStreams:
             self._pool[row] = self._generators[row].random(self._block)
             self._cursor[row] = 0
 
+    def top_up(self, rows: np.ndarray, need: int) -> None:
+        """Make sure each of ``rows`` has at least ``need`` (at most ``block``) numbers
+        left in its block: the numbers left move to its front and the generator fills the
+        rest. Each row's sequence of numbers is unchanged (a generator's numbers do not
+        depend on how many are asked for at a time)."""
+        block = self._block
+        for row in np.asarray(rows, dtype=np.int64).tolist():
+            cursor = int(self._cursor[row])
+            left = block - cursor
+            if left < need:
+                self._pool[row, :left] = self._pool[row, cursor:]
+                self._pool[row, left:] = self._generators[row].random(block - left)
+                self._cursor[row] = 0
+
     def random(self, rows: np.ndarray) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
         cursor = self._cursor[rows]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import asdict
 
@@ -392,6 +393,9 @@ def _failing_sim(n: int = 40, seed: int = 9) -> BatchSim:
         def start(self, t_s):
             return []
 
+        def handle(self, observation):
+            return []
+
     s = BatchSim(SimConfig(max_ticks=10**7))
     trial = s.add_trial(NormalisedPlume((30.0, -5.0), 0.0, seed % 2 == 1), n,
                         FailureModel(1e-3, 1e-1), np.random.SeedSequence(seed))
@@ -590,12 +594,23 @@ def _plain(x):
     return x.tolist() if isinstance(x, np.ndarray) else x
 
 
+def _next_numbers(streams, k: int = 64) -> bytes:
+    """The next ``k`` numbers of every lane's stream, without drawing them (how a block
+    is laid out may differ: a compiled caller tops blocks up early)."""
+    out = []
+    for row, gen in enumerate(streams._generators):
+        twin = np.random.Generator(np.random.PCG64())
+        twin.bit_generator.state = gen.bit_generator.state
+        rest = streams.pool[row, streams.cursor[row]:]
+        out.append(np.concatenate((rest, twin.random(k)))[:k])
+    return np.array(out).tobytes()
+
+
 def _state(s: BatchSim) -> dict:
     names = ("pos", "to", "hop_m", "t0", "t1", "moving", "ver", "hover_p", "bound",
              "bound_end", "fail_tick", "fail_ver", "switching")
     state = {name: getattr(s, name).tobytes() for name in names}
-    state["cursor"] = s._fail_random.cursor.tobytes()
-    state["pool"] = s._fail_random.pool.tobytes()
+    state["streams"] = _next_numbers(s._fail_random)
     state["events"] = [tuple(_plain(x) for x in e) for e in s._events]
     return state
 
@@ -671,7 +686,7 @@ def test_compiled_kernels_leave_every_record_as_the_numpy_code(monkeypatch):
     one, and no clearances) and trials alone, with in-plume and generic failures: the
     records and every lane's stream with the kernels are those of the numpy code."""
     calls = []
-    for name in ("_fly_compiled", "_replan_compiled"):
+    for name in ("_fly_compiled", "_replan_compiled", "_failure_event_compiled"):
         method = getattr(BatchSim, name)
 
         def counting(self, *args, _method=method, _name=name):
@@ -689,9 +704,53 @@ def test_compiled_kernels_leave_every_record_as_the_numpy_code(monkeypatch):
               for trials in (1, 3)]
     config = SimConfig(source_radius_m=30.0, max_ticks=60_000)
     compiled = [repr(run_trials(chunk, config)) for chunk in chunks]
-    assert {"_fly_compiled", "_replan_compiled"} <= set(calls)
+    assert {"_fly_compiled", "_replan_compiled", "_failure_event_compiled"} <= set(calls)
     monkeypatch.setattr(BatchSim, "compiled_paths", False)
     n_calls = len(calls)
     plain = [repr(run_trials(chunk, config)) for chunk in chunks]
     assert len(calls) == n_calls  # the second runs took the numpy paths
     assert compiled == plain
+
+
+@pytest.mark.unit
+def test_compiled_failure_events_are_the_numpy_ones():
+    # Candidates due and not, stale ones, switches at a hop's end, thinning on hops through
+    # the plume (accepted and rejected), several draws of every lane's stream block.
+    for seed in (4, 5):
+        compiled, arrays = _failing_sim(seed=seed), _failing_sim(seed=seed)
+        arrays._kernels = None
+        rng = np.random.default_rng(seed)
+        inside = rng.random(40) < 0.6
+        where = compiled.src[inside] + np.column_stack(
+            (rng.uniform(0.1, 40, inside.sum()), rng.normal(0, 0.3, inside.sum())))
+        hop = rng.normal(0, 3.0, where.shape)
+        for s in (compiled, arrays):
+            s.pos[inside, :2] = where
+            s.to[inside, :2] = where + hop
+            s.hop_m[:] = np.linalg.norm(s.to - s.pos, axis=1)
+            s._events.clear()
+        outcomes = collections.Counter()
+        for k in range(400):
+            tick = 10 * k
+            lanes = np.sort(rng.choice(40, int(rng.integers(2, 41)), replace=False))
+            due = rng.random(len(lanes)) < 0.7
+            switching = rng.random(len(lanes)) < 0.3
+            stale = rng.random(len(lanes)) < 0.1
+            for s in (compiled, arrays):
+                s.alive[:], s.active[:] = True, True
+                s.moving[:] = inside  # the drones in the plume fly their hops
+                s.t0[:] = tick - 40
+                s.t1[:] = tick + 40
+                s.fail_tick[lanes[due]] = tick
+                s.fail_tick[lanes[~due]] = tick + 5
+                s.switching[lanes] = switching
+                s.bound[lanes] = np.where(inside[lanes], s.q[lanes], s.hover_p[lanes])
+                s.bound_end[lanes] = np.where(inside[lanes], s.t1[lanes], _NEVER)
+                versions = s.fail_ver[lanes] - stale
+                s._events.clear()
+                s._failure_event(tick, lanes, versions)
+            lost = ~compiled.alive
+            outcomes["lost"] += int(lost.sum())
+            outcomes["queued"] += len(compiled._events)
+            assert _state(compiled) == _state(arrays), k
+        assert outcomes["lost"] > 100 and outcomes["queued"] > 1000  # both happen
