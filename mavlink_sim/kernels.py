@@ -300,10 +300,10 @@ def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, swi
             continue
         if fail_tick[lane] != tick:
             continue
-        if switching[lane] or (bound_end[lane] != never and bound[lane] > p_f[lane]):
-            if block - cursor[lane] < 2:
-                out[short] = lane
-                short += 1
+        may_draw = switching[lane] or (bound_end[lane] != never and bound[lane] > p_f[lane])
+        if may_draw and block - cursor[lane] < 2:
+            out[short] = lane
+            short += 1
     if short:
         return -short, 0, 0, 0
     k_wait = 0
