@@ -1188,6 +1188,14 @@ class BatchSim:
     def _candidate_one(self, lane: int, tick: int) -> int:
         """Draw one lane's next candidate (see :meth:`_next_candidate`); returns its tick
         (``fail_tick``) without queueing it."""
+        if self._kernels is not None:
+            args = (lane, tick, self.bound, self.bound_end, self.fail_ver, self.switching,
+                    self.fail_tick, self._fail_random.pool, self._fail_random.cursor, _NEVER)
+            fail_tick = self._kernels.draw_one(*args)
+            if fail_tick < 0:  # the block is spent: refilled, as random_one would
+                self._fail_random.refill(np.array([lane]))
+                fail_tick = self._kernels.draw_one(*args)
+            return int(fail_tick)
         u = 1.0 - self._fail_random.random_one(lane)  # in (0, 1]
         bound = float(self.bound[lane])
         gaps = float(_NEVER)  # (as the vector path's where() makes it: a float)
@@ -1205,7 +1213,7 @@ class BatchSim:
         return fail_tick
 
     def _draw_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
-        if len(lanes) <= self._few:  # a few drones: one by one in plain floats, then one event
+        if len(lanes) <= self._few and self._kernels is None:  # a few: one by one in floats
             for lane, t in zip(lanes.tolist(), tick.tolist()):
                 self._candidate_one(lane, t)
             self._queue_candidates(lanes)
@@ -1234,20 +1242,36 @@ class BatchSim:
         self._queue_candidates(lanes)
 
     def _queue_candidates(self, lanes: np.ndarray) -> None:
+        if self._kernels is not None:
+            k, all_switching, first = self._kernels.soon_candidates(
+                lanes, self.fail_tick, self.switching, self.config.max_ticks, self._lane_buf)
+            if k == 0:
+                return
+            if k < len(lanes):
+                lanes = self._lane_buf[:k].copy()
+            if self._chains and k > 1 and all_switching:
+                self._queue_chain(lanes)
+            else:
+                self._push(int(first), _FAIL, lanes, self.fail_ver[lanes])
+            return
         soon = self.fail_tick[lanes] <= self.config.max_ticks
         if _count(soon):
             lanes = lanes[soon]
             if self._chains and len(lanes) > 1 and _count(self.switching[lanes]) == len(lanes):
-                if self._at_once and self._switch_at_once(lanes):
-                    return
-                # Only switches to the hover rate (a formation's hop ends): the same
-                # event, as a cheap chain.
-                ticks = self.fail_tick[lanes]
-                order = np.argsort(ticks, kind="stable")
-                self._push_chain(list(zip(ticks[order].tolist(), lanes[order].tolist(),
-                                          self.fail_ver[lanes][order].tolist())))
+                self._queue_chain(lanes)
                 return
             self._push(int(self.fail_tick[lanes].min()), _FAIL, lanes, self.fail_ver[lanes])
+
+    def _queue_chain(self, lanes: np.ndarray) -> None:
+        """Queue candidates of ``lanes`` that are all switches to the hover rate (a
+        formation's hop ends): made at once if they can be, else the same event as a
+        cheap chain."""
+        if self._at_once and self._switch_at_once(lanes):
+            return
+        ticks = self.fail_tick[lanes]
+        order = np.argsort(ticks, kind="stable")
+        self._push_chain(list(zip(ticks[order].tolist(), lanes[order].tolist(),
+                                  self.fail_ver[lanes][order].tolist())))
 
     def _switch_at_once(self, lanes: np.ndarray) -> bool:
         """Make now, if nothing could come between, the switches to the hover rate that

@@ -45,8 +45,8 @@ from mavlink_sim.plume import (
     _centreline_max,
 )
 
-__all__ = ["box_reading", "draw_candidates", "failure_event", "fly_hops", "plume_constants",
-           "readings", "replan_failures"]
+__all__ = ["box_reading", "draw_candidates", "draw_one", "failure_event", "fly_hops",
+           "plume_constants", "readings", "replan_failures", "soon_candidates"]
 
 # Python-folded constants, as the numpy code's expressions fold them.
 _AMPLITUDE = _Q / (2 * np.pi * _K)  # _in_box_field's and _gaussian's q / (2 pi k)
@@ -353,3 +353,35 @@ def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, swi
             out[2 * n + k_reject] = lane
             k_reject += 1
     return k_wait, k_switch, k_reject, k_accept
+
+
+@njit(**_options)
+def draw_one(lane, tick, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor, never):
+    """``BatchSim._candidate_one``: one lane's next candidate from ``tick``; returns its
+    tick, or -1 (touching nothing) when the lane's stream block is spent."""
+    if cursor[lane] >= pool.shape[1]:
+        return -1
+    _draw(lane, tick, bound[lane], bound_end[lane], fail_ver, switching, fail_tick, pool,
+          cursor, never)
+    return fail_tick[lane]
+
+
+@njit(**_options)
+def soon_candidates(lanes, fail_tick, switching, max_ticks, out):
+    """``BatchSim._queue_candidates``' first steps: the lanes whose candidate comes within
+    ``max_ticks``, in order, into ``out``. Returns ``(their number, whether every one of
+    them is a switch, the earliest candidate's tick)``."""
+    k = 0
+    all_switching = True
+    first = np.int64(-1)
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        at = fail_tick[lane]
+        if at <= max_ticks:
+            out[k] = lane
+            k += 1
+            if not switching[lane]:
+                all_switching = False
+            if first < 0 or at < first:
+                first = at
+    return k, all_switching, first
