@@ -368,19 +368,24 @@ def test_one_drone_failure_draws_match_the_array_ones():
         s.bound_end[:] = rng.choice([5, 10**6, _NEVER], 40)
         return s
 
-    one, arrays = sim(), sim()
-    arrays._few = 0  # every draw with arrays
+    # One draw in plain floats, the same compiled (draw_one), and with arrays.
+    one, compiled, arrays = sim(), sim(), sim()
+    one._kernels, one._log, one._log1p = None, np.log, np.log1p
+    assert compiled._kernels is not None
+    arrays._few, arrays._kernels = 0, None  # every draw with arrays
     for k in range(600):  # far more draws than a stream's block
         lane = np.array([k % 40])
         tick = int(k // 40 * 37)
         one._next_candidate(lane, tick)
+        compiled._next_candidate(lane, tick)
         with np.errstate(over="ignore"):  # a gap beyond any float at a rate of 1e-300
             arrays._draw_candidates(lane, np.full(1, tick))
-    for name in ("fail_tick", "fail_ver", "switching"):
-        assert getattr(one, name).tobytes() == getattr(arrays, name).tobytes()
-    assert [e[:3] for e in one._events] == [e[:3] for e in arrays._events]
-    assert all(np.array_equal(a[3], b[3]) and np.array_equal(a[4], b[4])
-               for a, b in zip(one._events, arrays._events))
+    for s in (one, compiled):
+        for name in ("fail_tick", "fail_ver", "switching"):
+            assert getattr(s, name).tobytes() == getattr(arrays, name).tobytes()
+        assert [e[:3] for e in s._events] == [e[:3] for e in arrays._events]
+        assert all(np.array_equal(a[3], b[3]) and np.array_equal(a[4], b[4])
+                   for a, b in zip(s._events, arrays._events))
 
 
 def _failing_sim(n: int = 40, seed: int = 9) -> BatchSim:
@@ -478,10 +483,12 @@ def _count_hits(values: np.ndarray) -> int:
 
 @pytest.mark.unit
 def test_draws_for_a_few_drones_one_by_one_match_the_array_ones():
-    few, arrays = _failing_sim(), _failing_sim()
-    arrays._few = 0
+    # One by one in plain floats, compiled (draw_candidates), and with arrays.
+    few, compiled, arrays = _failing_sim(), _failing_sim(), _failing_sim()
+    few._kernels, few._log, few._log1p = None, np.log, np.log1p
+    arrays._few, arrays._kernels = 0, None
     rng = np.random.default_rng(2)
-    for s in (few, arrays):
+    for s in (few, compiled, arrays):
         s.bound[:] = np.random.default_rng(1).choice([0.0, 1.0, 1e-300, 1e-12, 0.3, 0.01], 40)
         s.bound_end[:] = np.random.default_rng(1).choice([5, 900, 10**6, _NEVER], 40)
         s._events.clear()
@@ -489,11 +496,13 @@ def test_draws_for_a_few_drones_one_by_one_match_the_array_ones():
         lanes = np.sort(rng.choice(40, rng.integers(2, batch._FEW + 1), replace=False))
         tick = np.full(len(lanes), k * 11)
         few._draw_candidates(lanes, tick)
+        compiled._draw_candidates(lanes, tick)
         with np.errstate(over="ignore"):
             arrays._draw_candidates(lanes, tick)
-    for name in ("fail_tick", "fail_ver", "switching"):
-        assert getattr(few, name).tobytes() == getattr(arrays, name).tobytes()
-    assert [e[:3] for e in few._events] == [e[:3] for e in arrays._events]
+    for s in (few, compiled):
+        for name in ("fail_tick", "fail_ver", "switching"):
+            assert getattr(s, name).tobytes() == getattr(arrays, name).tobytes()
+        assert [e[:3] for e in s._events] == [e[:3] for e in arrays._events]
 
 
 @pytest.mark.unit
