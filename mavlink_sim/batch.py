@@ -902,16 +902,16 @@ class BatchSim:
             lanes, target, ticks, self.pos, self.to, self.hop_m, self.t0, self.moving,
             self.ver, self.t1, self._any_p_p, self.peak, self.config.success_radius_m,
             body.max_speed_m_s, body.max_accel_m_s2, TICK_S, _EPS, d, at, versions)
-        if together:
+        if together or n == 1:
             self._push(int(last), _ARRIVE, lanes, versions)
         else:  # one event per arrival tick, in tick order, lanes in their order
-            by_tick, ver_by_tick = lanes, versions
-            if _count(at[1:] < at[:-1]):  # (in order already when the hops are alike)
-                order = np.argsort(at, kind="stable")
-                at, by_tick, ver_by_tick = at[order], lanes[order], versions[order]
-            cuts = [] if at[0] == at[-1] else ((at[1:] != at[:-1]).nonzero()[0] + 1).tolist()
-            for lo, hi in zip([0, *cuts], [*cuts, len(at)]):
-                self._push(int(at[lo]), _ARRIVE, by_tick[lo:hi], ver_by_tick[lo:hi])
+            by_tick, ver_by_tick = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+            run_ticks, starts = np.empty(n, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
+            runs = self._kernels.by_arrival_tick(lanes, at, versions, by_tick, ver_by_tick,
+                                                 run_ticks, starts)
+            bounds = starts[:runs + 1].tolist()
+            for t_run, lo, hi in zip(run_ticks[:runs].tolist(), bounds, bounds[1:]):
+                self._push(t_run, _ARRIVE, by_tick[lo:hi], ver_by_tick[lo:hi])
         self._planned(lanes, tick, together, longest, None, d, may_hit=near)
 
     def _planned(self, lanes: np.ndarray, tick: int | np.ndarray, together: bool,

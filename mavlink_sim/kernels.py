@@ -45,7 +45,7 @@ from mavlink_sim.plume import (
     _centreline_max,
 )
 
-__all__ = ["box_reading", "draw_candidates", "draw_one", "failure_event", "fly_hops",
+__all__ = ["box_reading", "by_arrival_tick", "draw_candidates", "draw_one", "failure_event", "fly_hops",
            "plume_constants", "readings", "replan_failures", "soon_candidates"]
 
 # Python-folded constants, as the numpy code's expressions fold them.
@@ -385,3 +385,25 @@ def soon_candidates(lanes, fail_tick, switching, max_ticks, out):
             if first < 0 or at < first:
                 first = at
     return k, all_switching, first
+
+
+@njit(**_options)
+def by_arrival_tick(lanes, at, versions, lanes_out, versions_out, ticks_out, bounds_out):
+    """``BatchSim._fly``'s arrival events of drones flying on their own: the lanes and
+    versions ordered by arrival tick (a stable sort: lanes of one tick in their order),
+    into ``lanes_out`` and ``versions_out``; each tick's run: its tick into ``ticks_out``,
+    its start into ``bounds_out`` (the end of the last run after it). Returns the number
+    of runs."""
+    n = len(lanes)
+    order = np.argsort(at, kind="mergesort")
+    runs = 0
+    for i in range(n):
+        k = order[i]
+        lanes_out[i] = lanes[k]
+        versions_out[i] = versions[k]
+        if i == 0 or at[k] != ticks_out[runs - 1]:
+            ticks_out[runs] = at[k]
+            bounds_out[runs] = i
+            runs += 1
+    bounds_out[runs] = n
+    return runs
