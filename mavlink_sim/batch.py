@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_sim import kernels
 from mavlink_sim.experiments.trials import (
     SimConfig,
     TrialRecord,
@@ -346,8 +347,6 @@ class BatchSim:
         if self.compiled_paths and self._windless and not self.per_tick:
             # The C library's, as the kernels' (the same bits as numpy's here: kernels.py).
             self._log, self._log1p = math.log, math.log1p
-            from mavlink_sim import kernels  # here: numba is loaded only to run trials
-
             self._kernels = kernels
             self._peaks = kernels.plume_constants()
             self._lane_buf = np.empty(n, dtype=np.int64)
@@ -1544,7 +1543,8 @@ class BatchSim:
         if self.moving[lane]:
             elapsed = (tick - int(self.t0[lane])) * TICK_S
             d = float(self.hop_m[lane])
-            flown = _travelled_one(self.body, d, elapsed)
+            flown = kernels.hop_travelled_m(d, elapsed, self.body.max_speed_m_s,
+                                            self.body.max_accel_m_s2)
             frac = flown / d if d > 0 else 1.0
             to = self.to
             x = x + frac * (float(to[lane, 0]) - x)
@@ -1568,20 +1568,6 @@ class BatchSim:
         return ~(((a[:, 0] <= 0) & (b[:, 0] <= 0)) | ((a[:, 0] > length) & (b[:, 0] > length))
                  | ((a[:, 1] > half_width) & (b[:, 1] > half_width))
                  | ((a[:, 1] < -half_width) & (b[:, 1] < -half_width)))
-
-
-def _travelled_one(body: PointMass, d: float, t: float) -> float:
-    """``PointMass.travelled_m(d, t)`` for one hop, in plain floats (``x**2`` as ``x * x``,
-    which numpy's ``**2`` computes)."""
-    v, a = body.max_speed_m_s, body.max_accel_m_s2
-    total = d / v + v / a if d >= v * v / a else 2.0 * math.sqrt(d / a)
-    t = min(max(t, 0.0), total)
-    t_acc = min(v / a, total / 2.0)
-    if t < t_acc:
-        return 0.5 * a * (t * t)
-    if t <= total - t_acc:
-        return 0.5 * a * (t_acc * t_acc) + a * t_acc * (t - t_acc)
-    return d - 0.5 * a * ((total - t) * (total - t))
 
 
 def _seed_sequence(rng: np.random.Generator | np.random.SeedSequence

@@ -45,8 +45,19 @@ from mavlink_sim.plume import (
     _centreline_max,
 )
 
-__all__ = ["box_reading", "by_arrival_tick", "draw_candidates", "draw_one", "failure_event", "fly_hops",
-           "plume_constants", "readings", "replan_failures", "soon_candidates"]
+__all__ = [
+    "box_reading",
+    "by_arrival_tick",
+    "draw_candidates",
+    "draw_one",
+    "failure_event",
+    "fly_hops",
+    "hop_travelled_m",
+    "plume_constants",
+    "readings",
+    "replan_failures",
+    "soon_candidates",
+]
 
 # Python-folded constants, as the numpy code's expressions fold them.
 _AMPLITUDE = _Q / (2 * np.pi * _K)  # _in_box_field's and _gaussian's q / (2 pi k)
@@ -260,8 +271,10 @@ def _draw(lane, tick, b, end, fail_ver, switching, fail_tick, pool, cursor, neve
 
 
 @njit(**_options)
-def _travelled(d, t, max_speed, max_accel):
-    """``PointMass.travelled_m(d, t)`` of one hop (``batch._travelled_one``)."""
+def hop_travelled_m(d, t, max_speed, max_accel):
+    """``PointMass.travelled_m(d, t)`` of one hop: the same operations in plain floats
+    (``x**2`` as ``x * x``, which numpy's ``**2`` computes). Also called from Python
+    (``BatchSim._reading_one``)."""
     v = max_speed
     a = max_accel
     if d >= v * v / a:
@@ -333,7 +346,7 @@ def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, swi
             y = pos[lane, 1]
             if moving[lane]:  # _position_at: on the hop
                 d = hop_m[lane]
-                flown = _travelled(d, (tick - t0[lane]) * tick_s, max_speed, max_accel)
+                flown = hop_travelled_m(d, (tick - t0[lane]) * tick_s, max_speed, max_accel)
                 frac = flown / d if d > 0 else 1.0
                 x = x + frac * (to[lane, 0] - x)
                 y = y + frac * (to[lane, 1] - y)

@@ -9,7 +9,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from mavlink_sim import batch
+from mavlink_sim import batch, kernels
 from mavlink_sim.batch import _NEVER, BatchSim, run_trials
 from mavlink_sim.experiments.trials import SimConfig, TrialSpec, trial_seed, trial_seeds
 from mavlink_sim.failures import FailureModel
@@ -426,7 +426,8 @@ def test_one_hop_travel_in_plain_floats_is_the_array_formula():
                         rng.uniform(0, 500, 4000)])
     for t in (rng.uniform(-1, 1.2, len(d)) * body.duration_s(d), rng.uniform(-5, 200, len(d))):
         want = body.travelled_m(d, t)
-        got = np.array([batch._travelled_one(body, a, b) for a, b in zip(d.tolist(), t.tolist())])
+        got = np.array([kernels.hop_travelled_m(a, b, body.max_speed_m_s, body.max_accel_m_s2)
+                        for a, b in zip(d.tolist(), t.tolist())])
         assert got.tobytes() == want.tobytes()
 
 
@@ -574,8 +575,6 @@ def test_numpys_transcendentals_are_the_c_librarys_on_this_machine():
 
 @pytest.mark.unit
 def test_the_compiled_plume_reading_is_numpys():
-    from mavlink_sim import kernels
-
     peaks = kernels.plume_constants()
     rng = np.random.default_rng(6)
     edges = np.array([0.0, -0.0, 5e-324, 1e-300, 1e-279, 5e-280, 1e-200, PLUME_LENGTH_M,
