@@ -194,8 +194,9 @@ class BatchSim:
     # Arrivals of trials flown on after their pass gathered in a batch of their own, as
     # the other independent arrivals are (see _flown_on); off: each handled at once.
     flown_on_batches = True
-    # Compiled kernels (mavlink_sim/kernels.py) for some array paths of the failure model,
-    # each leaving every bit as the numpy code does; off: the numpy code.
+    # Compiled kernels (mavlink_sim/kernels.py) for the array work of hops, failure plans,
+    # draws and events, and plume readings, each leaving every bit as the numpy code
+    # does (windless plumes, event mode); off: the numpy code.
     compiled_paths = True
 
     def __init__(self, config: SimConfig, *, per_tick: bool = False, settle_s: float = 0.0,
@@ -343,10 +344,7 @@ class BatchSim:
         self._scalar = self.scalar_paths and self._windless  # one-lane failure paths in floats
         self._few = self.few_draws  # draws for this many lanes or fewer one by one
         self._kernels = None  # the compiled kernels, when used (windless plumes only)
-        self._log, self._log1p = np.log, np.log1p  # of one draw (_candidate_one)
         if self.compiled_paths and self._windless and not self.per_tick:
-            # The C library's, as the kernels' (the same bits as numpy's here: kernels.py).
-            self._log, self._log1p = math.log, math.log1p
             self._kernels = kernels
             self._peaks = kernels.plume_constants()
             self._lane_buf = np.empty(n, dtype=np.int64)
@@ -1199,9 +1197,9 @@ class BatchSim:
         bound = float(self.bound[lane])
         gaps = float(_NEVER)  # (as the vector path's where() makes it: a float)
         if bound > 0:  # then log1p(-bound) < 0: no division by zero
-            log_stay = (float(self._log1p(-bound)) if bound < 1.0  # (log1p(-1) = -inf)
+            log_stay = (float(np.log1p(-bound)) if bound < 1.0  # (log1p(-1) = -inf)
                         else -math.inf if bound == 1.0 else math.nan)
-            ratio = float(self._log(u)) / log_stay
+            ratio = float(np.log(u)) / log_stay
             if math.isfinite(ratio):
                 gaps = math.floor(ratio) + 1.0
         ticks = tick + int(min(gaps, float(_NEVER - tick)))

@@ -63,7 +63,6 @@ __all__ = [
 _AMPLITUDE = _Q / (2 * np.pi * _K)  # _in_box_field's and _gaussian's q / (2 pi k)
 _H_SQ = _H**2
 _FOUR_K = 4 * _K
-_GUARD_D = 1e-280  # _in_box_field: at or below this scaled distance, _gaussian's guards
 
 _options = {"cache": True, "error_model": "numpy", "nogil": True}
 
@@ -83,13 +82,12 @@ def box_reading(dx: float, dy: float, perturbed: bool, peak: float) -> float:
         return 0.0
     d = dx / _METRES_PER_SCALED_UNIT
     c = dy / _METRES_PER_SCALED_UNIT
-    if d > _GUARD_D:  # _in_box_field without the guards
+    # _in_box_field's formula; its guards (_gaussian: a tiny d, where numpy takes them)
+    # give the same value at every d > 0, and 0 where d underflows to 0.
+    if d > 0:
         value = _AMPLITUDE * math.exp(-math.log(d) - _U * (c * c + _H_SQ) / (_FOUR_K * d))
-    else:  # _gaussian
-        if d > 0:
-            value = _AMPLITUDE * math.exp(-math.log(d) - _U * (c * c + _H_SQ) / (_FOUR_K * d))
-        else:
-            value = 0.0
+    else:
+        value = 0.0
     if perturbed:  # _rippled, on the metres
         value = value * (0.8 + 0.2 * math.sin(4 * dx))
     value = min(value / peak, 1.0)

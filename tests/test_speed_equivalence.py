@@ -370,7 +370,7 @@ def test_one_drone_failure_draws_match_the_array_ones():
 
     # One draw in plain floats, the same compiled (draw_one), and with arrays.
     one, compiled, arrays = sim(), sim(), sim()
-    one._kernels, one._log, one._log1p = None, np.log, np.log1p
+    one._kernels = None
     assert compiled._kernels is not None
     arrays._few, arrays._kernels = 0, None  # every draw with arrays
     for k in range(600):  # far more draws than a stream's block
@@ -486,7 +486,7 @@ def _count_hits(values: np.ndarray) -> int:
 def test_draws_for_a_few_drones_one_by_one_match_the_array_ones():
     # One by one in plain floats, compiled (draw_candidates), and with arrays.
     few, compiled, arrays = _failing_sim(), _failing_sim(), _failing_sim()
-    few._kernels, few._log, few._log1p = None, np.log, np.log1p
+    few._kernels = None
     arrays._few, arrays._kernels = 0, None
     rng = np.random.default_rng(2)
     for s in (few, compiled, arrays):
