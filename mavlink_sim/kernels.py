@@ -289,6 +289,12 @@ def hop_travelled_m(d, t, max_speed, max_accel):
 
 
 @njit(**_options)
+def _candidate_valid(lane, version, alive, active, fail_ver):
+    """Is the failure candidate of ``version`` still the lane's, the lane live and active?"""
+    return alive[lane] and active[lane] and fail_ver[lane] == version
+
+
+@njit(**_options)
 def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, switching, bound,
                   bound_end, hover_p, p_f, p_p, moving, t0, hop_m, pos, to, src, perturbed,
                   peaks, pool, cursor, never, max_speed, max_accel, tick_s, out):
@@ -307,7 +313,7 @@ def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, swi
     short = 0
     for i in range(n):
         lane = lanes[i]
-        if not (alive[lane] and active[lane] and fail_ver[lane] == versions[i]):
+        if not _candidate_valid(lane, versions[i], alive, active, fail_ver):
             continue
         if fail_tick[lane] != tick:
             continue
@@ -323,7 +329,7 @@ def failure_event(tick, lanes, versions, alive, active, fail_ver, fail_tick, swi
     k_accept = 0
     for i in range(n):
         lane = lanes[i]
-        if not (alive[lane] and active[lane] and fail_ver[lane] == versions[i]):
+        if not _candidate_valid(lane, versions[i], alive, active, fail_ver):
             continue
         if fail_tick[lane] != tick:
             out[k_wait] = lane
