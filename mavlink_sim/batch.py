@@ -1274,20 +1274,23 @@ class BatchSim:
         """Make now, if nothing could come between, the switches to the hover rate that
         the lanes' queued candidates are (each at its hop's end): True if made.
 
-        A switch to a hover rate of 0 (out of the plume's box, no generic failures) draws
-        one number from the lane's stream and queues nothing. Made at once, it draws the
-        same number and leaves the lane as its event would, provided nothing touches the
-        lane's candidate before the event: the lanes' hops end in one arrival event (the
-        caller's), no other live lane of the trial (alone in its simulator) is flying or
-        has a candidate due by the last of the switches, and no loss is scripted. Then no
-        failure, arrival or strategy decision can come first: what a switch does not
-        queue no longer changes the order of anything else (sequence numbers only order
-        events of the same tick and kind). Records, state and every lane's stream stay as
-        they were; the event, and the chain's re-queueing, are saved."""
+        A switch draws one number from the lane's stream, its next candidate at the hover
+        rate from the switch's tick, and queues that candidate (the chain's step: one
+        failure event of the lanes switching at that tick, at the earliest of their
+        candidates within ``max_ticks``; at a hover rate of 0, out of the plume's box with
+        no generic failures, none). Made at once, each draws the same number and leaves
+        the lane as its step would, and the same events are queued in the same order,
+        provided nothing touches the lanes before the last of the switches: the lanes'
+        hops end in one arrival event (the caller's), no other live lane of the trial
+        (alone in its simulator) is flying or has a candidate due by the last switch, no
+        loss is scripted, and no new candidate comes by the last switch either (a switch's
+        candidate comes after its own tick; one that comes before a later lane's switch
+        leaves the chain to it). Then no failure, arrival or strategy decision can come
+        first, and no other event is queued before the last switch: sequence numbers, which
+        only order events of the same tick and kind, keep every order. Records, state and
+        every lane's stream stay as they were; the chain's events are saved."""
         if len(lanes) == 1 and self._scalar:
             return self._switch_at_once_one(int(lanes[0]))
-        if _count(self.hover_p[lanes]):
-            return False
         ticks = self.fail_tick[lanes]  # each lane's switch: where its hop ends
         last = int(_max(ticks))
         if not (self._all_live and len(lanes) == self._n):  # other live lanes?
@@ -1297,24 +1300,59 @@ class BatchSim:
             if len(others) and (_count(self.moving[others])
                                 or int(_min(self.fail_tick[others])) <= last):
                 return False
-        # The number each switch draws (u: at a rate of 0, unused), one per lane.
-        if len(lanes) == 1:
-            self._fail_random.random_one(int(lanes[0]))
-        else:
-            self._fail_random.random(lanes)
-        # What _candidate_one leaves at a rate of 0 from the switch's tick.
-        later = ticks + (_NEVER - ticks).astype(np.float64).astype(np.int64)
-        self.bound[lanes] = 0.0
+        if self._kernels is not None:
+            return self._switch_at_once_compiled(lanes, last)
+        # Each switch's candidate at its hover rate from its tick, as _draw_candidates
+        # draws it (the numbers looked at first, and taken only if the switches are made).
+        streams = self._fail_random
+        streams.top_up(lanes, 1)
+        u = 1.0 - streams.pool[lanes, streams.cursor[lanes]]  # in (0, 1]
+        bound = self.hover_p[lanes]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gaps = np.floor(np.log(u) / np.log1p(-bound)) + 1.0
+        gaps = np.where(np.isfinite(gaps) & (bound > 0), gaps, _NEVER)
+        at = ticks + np.minimum(gaps, _NEVER - ticks).astype(np.int64)
+        if _count(at <= last):
+            return False  # a loss could come before a later switch: the chain
+        streams.random(lanes)  # the numbers taken
+        self.bound[lanes] = bound
         self.bound_end[lanes] = _NEVER
         self.fail_ver[lanes] += 1
-        self.switching[lanes] = later > _NEVER
-        self.fail_tick[lanes] = np.minimum(later, _NEVER)
+        self.switching[lanes] = at > _NEVER
+        self.fail_tick[lanes] = np.minimum(at, _NEVER)
+        # The chain's steps' events: lanes by switch tick (in their order within one).
+        order = np.argsort(ticks, kind="stable")
+        by_tick, step_ticks = lanes[order], ticks[order]
+        cuts = ((step_ticks[1:] != step_ticks[:-1]).nonzero()[0] + 1).tolist()
+        for lo, hi in zip([0, *cuts], [*cuts, len(lanes)]):
+            step = by_tick[lo:hi]
+            soon = step[self.fail_tick[step] <= self.config.max_ticks]
+            if len(soon):
+                self._push(int(self.fail_tick[soon].min()), _FAIL, soon, self.fail_ver[soon])
+        return True
+
+    def _switch_at_once_compiled(self, lanes: np.ndarray, last: int) -> bool:
+        """The rest of :meth:`_switch_at_once` in one compiled call
+        (:func:`mavlink_sim.kernels.switch_at_once`), then the steps' events queued."""
+        n = len(lanes)
+        streams = self._fail_random
+        step_lanes, step_ver = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        step_ticks, starts = np.empty(n, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
+        while (steps := self._kernels.switch_at_once(
+                lanes, last, self.hover_p, self.bound, self.bound_end, self.fail_ver,
+                self.switching, self.fail_tick, streams.pool, streams.cursor, _NEVER,
+                self.config.max_ticks, step_lanes, step_ver, step_ticks, starts)) < -1:
+            streams.refill(step_lanes[:-steps - 1])  # blocks spent: refilled, then again
+        if steps < 0:
+            return False
+        bounds = starts[:steps + 1].tolist()
+        for t_step, lo, hi in zip(step_ticks[:steps].tolist(), bounds, bounds[1:]):
+            self._push(t_step, _FAIL, step_lanes[lo:hi], step_ver[lo:hi])
         return True
 
     def _switch_at_once_one(self, lane: int) -> bool:
-        """:meth:`_switch_at_once` of one lane in plain ints and floats."""
-        if self.hover_p[lane]:
-            return False
+        """:meth:`_switch_at_once` of one lane in plain ints and floats (its candidate
+        always comes after its switch)."""
         last = int(self.fail_tick[lane])
         if not (self._all_live and self._n == 1):  # other live lanes?
             live = self.alive & self.active  # (a trial alone: its lanes are all the lanes)
@@ -1324,13 +1362,12 @@ class BatchSim:
                 if len(others) and (_count(self.moving[others])
                                     or int(_min(self.fail_tick[others])) <= last):
                     return False
-        self._fail_random.random_one(lane)  # the number the switch draws (unused at 0)
-        later = last + int(float(_NEVER - last))  # (the array path's float round trip)
-        self.bound[lane] = 0.0
+        # The switch's step, as _switch_chain and _next_candidate make it.
+        self.bound[lane] = self.hover_p[lane]
         self.bound_end[lane] = _NEVER
-        self.fail_ver[lane] += 1
-        self.switching[lane] = later > _NEVER
-        self.fail_tick[lane] = min(later, _NEVER)
+        fail_tick = self._candidate_one(lane, last)
+        if fail_tick <= self.config.max_ticks:
+            self._push(fail_tick, _FAIL, np.array([lane]), self.fail_ver[[lane]])
         return True
 
     def _push_chain(self, entries: list[tuple[int, int, int]], start: int = 0) -> None:

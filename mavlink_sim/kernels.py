@@ -57,6 +57,7 @@ __all__ = [
     "readings",
     "replan_failures",
     "soon_candidates",
+    "switch_at_once",
 ]
 
 # Python-folded constants, as the numpy code's expressions fold them.
@@ -381,6 +382,74 @@ def draw_one(lane, tick, bound, bound_end, fail_ver, switching, fail_tick, pool,
     _draw(lane, tick, bound[lane], bound_end[lane], fail_ver, switching, fail_tick, pool,
           cursor, never)
     return fail_tick[lane]
+
+
+@njit(**_options)
+def switch_at_once(lanes, last, hover_p, bound, bound_end, fail_ver, switching, fail_tick,
+                   pool, cursor, never, max_ticks, step_lanes, step_ver, step_ticks, starts):
+    """``BatchSim._switch_at_once`` after its look at the other lanes: each lane's switch
+    to its hover rate at its tick (``fail_tick``, the last of them ``last``), its number
+    and candidate drawn as :func:`_draw` draws them, made only if no candidate comes by
+    ``last``. Then the events of the chain's steps (one per switch tick, in tick order: the
+    lanes with a candidate within ``max_ticks``, in their order, at the earliest of them)
+    go to ``step_lanes``, ``step_ver`` (their versions), ``step_ticks`` and ``starts``
+    (each event's first lane, the last event's end after it).
+
+    Returns the number of events; -1, touching nothing, when a candidate comes by
+    ``last``; or ``-1 - k``, touching nothing, after writing to ``step_lanes`` the ``k``
+    lanes whose stream block is spent (the caller refills them and calls again)."""
+    n = len(lanes)
+    block = pool.shape[1]
+    spent = 0
+    for i in range(n):
+        if cursor[lanes[i]] >= block:
+            step_lanes[spent] = lanes[i]
+            spent += 1
+    if spent:
+        return -1 - spent
+    at = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        lane = lanes[i]
+        tick = fail_tick[lane]
+        b = hover_p[lane]
+        u = 1.0 - pool[lane, cursor[lane]]
+        gaps = np.floor(np.log(u) / np.log1p(-b)) + 1.0
+        if not (np.isfinite(gaps) and b > 0):
+            gaps = float(never)
+        left = float(never - tick)
+        at[i] = tick + np.int64(gaps if gaps < left else left)
+        if at[i] <= last:
+            return -1  # a loss could come before a later switch: the chain
+    ticks = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ticks[i] = fail_tick[lanes[i]]
+    order = np.argsort(ticks, kind="mergesort")
+    steps = 0
+    k = 0
+    starts[0] = 0
+    for j in range(n):
+        i = order[j]
+        lane = lanes[i]
+        if j == 0 or ticks[i] != ticks[order[j - 1]]:  # a new step
+            if k > starts[steps]:
+                steps += 1
+            starts[steps] = k
+        cursor[lane] += 1
+        bound[lane] = hover_p[lane]
+        bound_end[lane] = never
+        fail_ver[lane] += 1
+        switching[lane] = at[i] > never
+        fail_tick[lane] = at[i] if at[i] < never else never
+        if fail_tick[lane] <= max_ticks:
+            if k == starts[steps] or fail_tick[lane] < step_ticks[steps]:
+                step_ticks[steps] = fail_tick[lane]
+            step_lanes[k] = lane
+            step_ver[k] = fail_ver[lane]
+            k += 1
+    if k > starts[steps]:
+        steps += 1
+    starts[steps] = k
+    return steps
 
 
 @njit(**_options)

@@ -294,7 +294,8 @@ def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(
 
 
 @pytest.mark.unit
-def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first():
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(compiled):
     class Idle:
         independent_drones = False
 
@@ -303,10 +304,12 @@ def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(
 
     def sim():
         s = BatchSim(SimConfig(max_ticks=10**7))
+        s.compiled_paths = compiled
         trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 3, FailureModel(0.0, 1e-2),
                             np.random.SeedSequence(3))
         s.attach(Idle(), [trial])
         s._allocate()
+        assert (s._kernels is not None) == compiled
         s.hover_p[:] = 0.0
         s.moving[:] = [True, True, False]
         s.fail_tick[:] = [40, 55, _NEVER]  # lanes 0, 1: switches at their hops' ends
@@ -321,14 +324,15 @@ def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(
     assert (s.fail_ver == versions + [1, 1, 0]).all()
     assert (s.fail_tick[:2] > s.config.max_ticks).all()
     refused = []
-    for change in ("lane 2 flies", "lane 2 has a candidate by then", "a hover rate"):
+    for change in ("lane 2 flies", "lane 2 has a candidate by then",
+                   "lane 0 has a candidate by then, hovering"):
         s = sim()
         if change == "lane 2 flies":
             s.moving[2] = True
         elif change == "lane 2 has a candidate by then":
             s.fail_tick[2] = 55  # (at the last switch's tick: it could come first)
         else:
-            s.hover_p[1] = 1e-3
+            s.hover_p[0] = 0.9  # (its candidate a few ticks after 40, before 55)
         before = (s._fail_random._cursor.copy(), s.fail_ver.copy(), s.fail_tick.copy())
         refused.append(not s._switch_at_once(hop))
         assert all((a == b).all() for a, b in zip(before, (s._fail_random._cursor, s.fail_ver,
@@ -337,6 +341,16 @@ def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(
     s = sim()
     s.fail_tick[2] = 56  # after the last switch: nothing comes between
     assert s._switch_at_once(hop)
+    # A hover rate above 0: the candidate drawn as the switch's event draws it, and queued.
+    s = sim()
+    s.hover_p[1] = 1e-3
+    s._events.clear()
+    assert s._switch_at_once(hop)
+    assert s.bound[1] == 1e-3 and s.bound_end[1] == _NEVER and not s.switching[1]
+    assert 55 < s.fail_tick[1] <= s.config.max_ticks
+    queued = [(tick, kind, lanes.tolist(), versions.tolist())
+              for tick, kind, _, lanes, versions, _ in s._events]
+    assert queued == [(s.fail_tick[1], batch._FAIL, [1], [s.fail_ver[1]])]
 
 
 @pytest.mark.unit
