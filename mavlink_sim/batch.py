@@ -189,6 +189,7 @@ class BatchSim:
     # (tests/test_speed_equivalence.py turns them off): switch chains (_push_chain),
     # one-lane events and plans in plain floats, draws one by one for a few lanes.
     switch_chains = True
+    switches_at_once = True  # a chain's switches made at once where nothing can come between
     scalar_paths = True
     few_draws = _FEW
     # Arrivals of trials flown on after their pass gathered in a batch of their own, as
@@ -935,8 +936,8 @@ class BatchSim:
                     and solo.flown_m >= solo.recheck_m):
                 self._work_out_clearances(solo)
         # The hops end in one arrival event (see _switch_at_once).
-        self._at_once = (self._chains and solo is not None and (together or len(lanes) == 1)
-                         and not self._scripted)
+        self._at_once = (self._chains and self.switches_at_once and solo is not None
+                         and (together or len(lanes) == 1) and not self._scripted)
         self._replan_failures(lanes, tick)
         self._at_once = False
 
@@ -1141,25 +1142,36 @@ class BatchSim:
 
     def _replan_compiled(self, lanes: np.ndarray, tick: int | np.ndarray) -> None:
         """The rest of :meth:`_replan_failures` in one compiled call
-        (:func:`mavlink_sim.kernels.replan_failures`), then the candidates queued as
-        :meth:`_next_candidates` queues them."""
-        ticks = tick if isinstance(tick, np.ndarray) else np.full(len(lanes), tick)
+        (:func:`mavlink_sim.kernels.plan_failures`): the plans and draws, and the
+        candidates queued as :meth:`_queue_drawn` queues them (a chain, or its switches
+        made at once as :meth:`_switch_at_once` makes them)."""
+        n = len(lanes)
+        ticks = tick if isinstance(tick, np.ndarray) else np.full(n, tick)
         solo = self._solo
         streams = self._fail_random
-        buf = self._lane_buf
+        out = np.empty((3, n), dtype=np.int64)
+        out_lanes, out_ver, out_ticks = out
+        starts = np.empty(n + 1, dtype=np.int64)
         while True:
-            n = self._kernels.replan_failures(
+            outcome, k = self._kernels.plan_failures(
                 lanes, ticks, solo is not None and solo.box_clear_m > 0, self.moving,
                 self.pos, self.to, self.src, self.perturbed, self.p_f, self.p_p, self.q,
                 self.t1, self.hover_p, self.bound, self.bound_end, self.fail_ver,
                 self.switching, self.fail_tick, streams.pool, streams.cursor, self._peaks,
-                _NEVER, buf)
-            if n >= 0:
+                _NEVER, self.config.max_ticks, self._chains, self._at_once, self.alive,
+                self.active, self._all_live, out_lanes, out_ver, out_ticks, starts)
+            if outcome >= 0:
                 break
-            streams.refill(buf[:-n])  # blocks spent: refilled, as a draw would, then again
-        if n == 0:
-            return
-        self._queue_drawn(buf[:n].copy())
+            streams.top_up(out_lanes[:k], 2)  # the same numbers, the blocks refilled early
+        if outcome == kernels.PLAN_EVENT:
+            self._push(int(out_ticks[0]), _FAIL, out_lanes[:k], out_ver[:k])
+        elif outcome == kernels.PLAN_CHAIN:
+            self._push_chain(list(zip(out_ticks[:k].tolist(), out_lanes[:k].tolist(),
+                                      out_ver[:k].tolist())))
+        elif outcome == kernels.PLAN_AT_ONCE:
+            bounds = starts[:k + 1].tolist()
+            for t_step, lo, hi in zip(out_ticks[:k].tolist(), bounds, bounds[1:]):
+                self._push(t_step, _FAIL, out_lanes[lo:hi], out_ver[lo:hi])
 
     def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
         """Draw each lane's next failure candidate after its ``tick`` at its current rate

@@ -53,6 +53,7 @@ __all__ = [
     "failure_event",
     "fly_hops",
     "hop_travelled_m",
+    "plan_failures",
     "plume_constants",
     "readings",
     "replan_failures",
@@ -124,13 +125,23 @@ def replan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_
         return -spent
     if n == 0:
         return 0
-    k = 0
+    return _replan(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
+                   hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor,
+                   peaks, never, out)
+
+
+@njit(**_options)
+def _replan(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
+            hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor, peaks,
+            never, out):
+    """:func:`replan_failures` once every fresh lane's stream block holds a number."""
+    n = 0
     for i in range(len(lanes)):
         lane = lanes[i]
         if not (p_p[lane] > 0 or fail_ver[lane] == 0):
             continue
-        out[k] = lane
-        k += 1
+        out[n] = lane
+        n += 1
         ax = pos[lane, 0]
         ay = pos[lane, 1]
         if moving[lane]:
@@ -407,10 +418,22 @@ def switch_at_once(lanes, last, hover_p, bound, bound_end, fail_ver, switching, 
             spent += 1
     if spent:
         return -1 - spent
+    return _switch_steps(lanes, n, last, hover_p, bound, bound_end, fail_ver, switching,
+                         fail_tick, pool, cursor, never, max_ticks, step_lanes, step_ver,
+                         step_ticks, starts)
+
+
+@njit(**_options)
+def _switch_steps(lanes, n, last, hover_p, bound, bound_end, fail_ver, switching, fail_tick,
+                  pool, cursor, never, max_ticks, step_lanes, step_ver, step_ticks, starts):
+    """:func:`switch_at_once` of ``lanes[:n]`` once each one's stream block holds a
+    number (``step_lanes`` may be ``lanes`` itself: the lanes are read first)."""
     at = np.empty(n, dtype=np.int64)
+    ticks = np.empty(n, dtype=np.int64)
     for i in range(n):
         lane = lanes[i]
         tick = fail_tick[lane]
+        ticks[i] = tick
         b = hover_p[lane]
         u = 1.0 - pool[lane, cursor[lane]]
         gaps = np.floor(np.log(u) / np.log1p(-b)) + 1.0
@@ -420,16 +443,16 @@ def switch_at_once(lanes, last, hover_p, bound, bound_end, fail_ver, switching, 
         at[i] = tick + np.int64(gaps if gaps < left else left)
         if at[i] <= last:
             return -1  # a loss could come before a later switch: the chain
-    ticks = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        ticks[i] = fail_tick[lanes[i]]
     order = np.argsort(ticks, kind="mergesort")
+    sorted_lanes = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        sorted_lanes[j] = lanes[order[j]]
     steps = 0
     k = 0
     starts[0] = 0
     for j in range(n):
         i = order[j]
-        lane = lanes[i]
+        lane = sorted_lanes[j]
         if j == 0 or ticks[i] != ticks[order[j - 1]]:  # a new step
             if k > starts[steps]:
                 steps += 1
@@ -450,6 +473,115 @@ def switch_at_once(lanes, last, hover_p, bound, bound_end, fail_ver, switching, 
         steps += 1
     starts[steps] = k
     return steps
+
+
+# plan_failures' outcomes: what the caller queues
+PLAN_NOTHING, PLAN_EVENT, PLAN_CHAIN, PLAN_AT_ONCE = 0, 1, 2, 3
+
+
+@njit(**_options)
+def plan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
+                  hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor,
+                  peaks, never, max_ticks, chains, at_once, alive, active, all_live,
+                  out_lanes, out_ver, out_ticks, starts):
+    """``BatchSim._replan_compiled`` whole: :func:`replan_failures`, then the fresh lanes'
+    candidates queued as ``_queue_drawn`` and ``_queue_candidates`` queue them, their
+    switches made at once as ``_switch_at_once`` makes them (``at_once``: the plan may;
+    ``chains``: switch chains are on; ``all_live``: every lane of the simulator is live and
+    active). Returns ``(outcome, k)``:
+
+    * ``PLAN_NOTHING``: nothing to queue;
+    * ``PLAN_EVENT``: one failure event at ``out_ticks[0]`` of ``out_lanes[:k]``, versions
+      ``out_ver[:k]``;
+    * ``PLAN_CHAIN``: a switch chain of ``(out_ticks[i], out_lanes[i], out_ver[i])``,
+      ``i < k``, sorted by tick;
+    * ``PLAN_AT_ONCE``: the switches made, ``k`` events as :func:`switch_at_once` gives them
+      (``out_lanes``, ``out_ver``, ``out_ticks``, ``starts``);
+    * ``(-1, k)``, touching nothing: the ``k`` fresh lanes in ``out_lanes`` have fewer than
+      the two numbers they may draw left in their stream blocks (the caller tops them up
+      and calls again)."""
+    block = pool.shape[1]
+    short = 0
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        if (p_p[lane] > 0 or fail_ver[lane] == 0) and block - cursor[lane] < 2:
+            out_lanes[short] = lane
+            short += 1
+    if short:
+        return -1, short
+    n = _replan(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
+                hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor, peaks,
+                never, out_lanes)
+    if n == 0:
+        return PLAN_NOTHING, 0
+    # _queue_candidates: the lanes with a candidate within max_ticks, in order
+    k = 0
+    all_switching = True
+    first = np.int64(-1)
+    last = np.int64(-1)
+    for i in range(n):
+        lane = out_lanes[i]
+        at = fail_tick[lane]
+        if at <= max_ticks:
+            out_lanes[k] = lane
+            k += 1
+            if not switching[lane]:
+                all_switching = False
+            if first < 0 or at < first:
+                first = at
+            if at > last:
+                last = at
+    if k == 0:
+        return PLAN_NOTHING, 0
+    # A chain (several lanes, all switches) or, from _queue_drawn, one fresh lane's switch:
+    # made at once if nothing else of the trial can come first (_switch_at_once).
+    chain = chains and k > 1 and all_switching
+    if chain or (n == 1 and switching[out_lanes[0]]):
+        if at_once and _others_quiet(out_lanes, k, last, alive, active, moving, fail_tick,
+                                     all_live):
+            steps = _switch_steps(out_lanes, k, last, hover_p, bound, bound_end, fail_ver,
+                                  switching, fail_tick, pool, cursor, never, max_ticks,
+                                  out_lanes, out_ver, out_ticks, starts)
+            if steps >= 0:
+                return PLAN_AT_ONCE, steps
+        if chain:
+            ticks_k = np.empty(k, dtype=np.int64)
+            lanes_k = out_lanes[:k].copy()
+            for i in range(k):
+                ticks_k[i] = fail_tick[lanes_k[i]]
+            order = np.argsort(ticks_k, kind="mergesort")
+            for j in range(k):
+                lane = lanes_k[order[j]]
+                out_lanes[j] = lane
+                out_ticks[j] = ticks_k[order[j]]
+                out_ver[j] = fail_ver[lane]
+            return PLAN_CHAIN, k
+    for i in range(k):
+        out_ver[i] = fail_ver[out_lanes[i]]
+    out_ticks[0] = first
+    return PLAN_EVENT, k
+
+
+@njit(**_options)
+def _others_quiet(lanes, k, last, alive, active, moving, fail_tick, all_live):
+    """``_switch_at_once``'s look at the other lanes: no live lane of the simulator but
+    ``lanes[:k]`` is flying or has a candidate due by ``last``."""
+    n_sim = len(alive)
+    if all_live and k == n_sim:
+        return True
+    for other in range(n_sim):
+        if not (alive[other] and active[other]):
+            continue
+        mine = False
+        for i in range(k):
+            if lanes[i] == other:
+                mine = True
+                break
+        if mine:
+            continue
+        if moving[other] or fail_tick[other] <= last:
+            return False
+    return True
 
 
 @njit(**_options)

@@ -258,38 +258,43 @@ def test_simulator_shortcuts_do_not_change_any_record(monkeypatch):
 
 
 @pytest.mark.unit
-def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(monkeypatch):
-    # In-plume failures only: out of the plume a hop's end switches to a hover rate of 0.
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(
+        monkeypatch, compiled):
+    # In-plume failures: in the plume's box a hop's end switches to a hover rate above 0,
+    # out of it to 0.
     specs = [TrialSpec("eq", 0, k, 7, "locus", healing, n, plume, 0.0, p_p)
              for k, (healing, n, plume, p_p) in enumerate(
                  (("heal", 20, "smooth", 1e-1), ("heal", 10, "perturbed", 3e-2),
-                  ("freeze", 20, "smooth", 5e-2), ("none", 5, "perturbed", 1e-1)))]
+                  ("freeze", 20, "smooth", 5e-2), ("none", 5, "perturbed", 1e-1),
+                  ("heal", 20, "smooth", 1e-3), ("heal", 20, "perturbed", 2e-5)))]
     config = SimConfig(source_radius_m=40.0, max_ticks=60_000)
-    made = []
-    real, run_one = BatchSim._switch_at_once, BatchSim.run
+    run_one, push_chain = BatchSim.run, BatchSim._push_chain
+    monkeypatch.setattr(BatchSim, "compiled_paths", compiled)
 
-    def counting(self, lanes):
-        ok = real(self, lanes)
-        made.append(ok)
-        return ok
-
-    def run(switch_at_once):
-        monkeypatch.setattr(BatchSim, "_switch_at_once", switch_at_once)
-        streams = []
+    def run(at_once: bool):
+        monkeypatch.setattr(BatchSim, "switches_at_once", at_once)
+        streams, chains = [], []
 
         def keep_streams(self):
             out = run_one(self)
-            streams.append((self._fail_random._cursor.tolist(), self.fail_ver.tolist()))
+            streams.append((_next_numbers(self._fail_random), self.fail_ver.tolist()))
             return out
 
-        monkeypatch.setattr(BatchSim, "run", keep_streams)
-        return [asdict(r) for spec in specs for r in run_trials([spec], config)], streams
+        def counting(self, entries, start=0):
+            chains.append(start == 0)  # (a chain queued again: not a new one)
+            push_chain(self, entries, start)
 
-    at_once = run(counting)
-    as_events = run(lambda self, lanes: False)
+        monkeypatch.setattr(BatchSim, "run", keep_streams)
+        monkeypatch.setattr(BatchSim, "_push_chain", counting)
+        return [asdict(r) for spec in specs for r in run_trials([spec], config)], streams, sum(chains)
+
+    at_once = run(True)
+    as_events = run(False)
     assert repr(at_once[0]) == repr(as_events[0])
-    assert at_once[1] == as_events[1]  # every lane drew as many numbers, as often
-    assert sum(made) >= 100 and not all(made)  # made at once often, refused sometimes
+    assert at_once[1] == as_events[1]  # every lane drew the same numbers, as often
+    chains_left, chains = at_once[2], as_events[2]
+    assert chains - chains_left >= 100 and chains_left > 0  # made at once often, refused sometimes
     assert sum(r["drones_lost"] for r in at_once[0]) > 0  # failures did happen
 
 
@@ -325,19 +330,25 @@ def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(
     assert (s.fail_tick[:2] > s.config.max_ticks).all()
     refused = []
     for change in ("lane 2 flies", "lane 2 has a candidate by then",
-                   "lane 0 has a candidate by then, hovering"):
+                   "lane 0 has a candidate by then, hovering",
+                   "lane 0 has a candidate at the last switch, hovering"):
         s = sim()
         if change == "lane 2 flies":
             s.moving[2] = True
         elif change == "lane 2 has a candidate by then":
             s.fail_tick[2] = 55  # (at the last switch's tick: it could come first)
-        else:
+        elif change == "lane 0 has a candidate by then, hovering":
             s.hover_p[0] = 0.9  # (its candidate a few ticks after 40, before 55)
+        else:  # u = 1 - (its next number) = 0.5 ** 14.5: 15 ticks at a rate of 0.5
+            s.hover_p[0] = 0.5
+            streams = s._fail_random
+            streams.top_up(np.array([0]), 1)
+            streams.pool[0, streams.cursor[0]] = 1.0 - 0.5 ** 14.5
         before = (s._fail_random._cursor.copy(), s.fail_ver.copy(), s.fail_tick.copy())
         refused.append(not s._switch_at_once(hop))
         assert all((a == b).all() for a, b in zip(before, (s._fail_random._cursor, s.fail_ver,
                                                             s.fail_tick)))
-    assert refused == [True, True, True]
+    assert refused == [True, True, True, True]
     s = sim()
     s.fail_tick[2] = 56  # after the last switch: nothing comes between
     assert s._switch_at_once(hop)
@@ -665,6 +676,61 @@ def test_compiled_failure_plans_are_the_numpy_ones():
         assert _state(compiled) == _state(arrays)
         assert in_plume > 1000  # rates from readings in the plume
         assert int(compiled.fail_ver.sum()) > 4000  # the lanes did draw
+
+
+@pytest.mark.unit
+def test_compiled_switches_made_at_once_are_the_numpy_ones():
+    # Plans of a trial alone whose hops end in one arrival: hops in the plume's box and
+    # upwind of it (a hover rate above 0, or 0), some lanes ending them at one tick, hover
+    # candidates after max_ticks, within it, and before a later lane's switch (refused: a
+    # chain); other lanes flying, or hovering with candidates before or after the last
+    # switch; plans of one lane in plain floats and as arrays.
+    class Idle:
+        independent_drones = False
+
+        def start(self, t_s):
+            return []
+
+    rng = np.random.default_rng(12)
+    seen: collections.Counter = collections.Counter()
+    for case in range(300):
+        n = int(rng.integers(1, 9))
+        p_p = float(rng.choice([1e-4, 1e-2, 0.2]))
+        max_ticks = int(rng.choice([300, 10**6]))
+        scalar = bool(rng.random() < 0.5)
+        inside = rng.random(n) < 0.7
+        to = np.column_stack((np.where(inside, rng.uniform(2, 60, n), rng.uniform(-80, -5, n)),
+                              rng.normal(0, 0.5, n), np.full(n, 10.0)))
+        frm = to - [3.0, 0.0, 0.0]
+        t1 = rng.choice([12, 12, 20, 40], n)
+        flying = rng.random(n) < 0.8
+        lanes = np.sort(rng.choice(n, int(rng.integers(1, n + 1)), replace=False))
+        others = np.setdiff1d(np.arange(n), lanes)
+        other_ticks = rng.choice([11, 25, 45, _NEVER], len(others))  # their candidates
+        sims = []
+        for compiled in (True, False):
+            s = BatchSim(SimConfig(max_ticks=max_ticks))
+            s.compiled_paths, s.scalar_paths = compiled, scalar
+            trial = s.add_trial(NormalisedPlume((0.0, 0.0)), n, FailureModel(0.0, p_p),
+                                np.random.SeedSequence(case))
+            s.attach(Idle(), [trial])
+            s._allocate()
+            assert (s._kernels is not None) == compiled
+            s._events.clear()
+            s.pos[:], s.to[:], s.hop_m[:] = frm, to, 3.0
+            s.moving[:], s.t0[:], s.t1[:] = flying, 0, t1
+            s.fail_tick[others] = other_ticks
+            s._at_once = True
+            s._replan_failures(lanes, 10)
+            sims.append(s)
+        assert _state(sims[0]) == _state(sims[1])
+        s = sims[0]
+        moved = lanes[s.moving[lanes]]
+        if any(e[4] is None for e in s._events):
+            seen["chain"] += 1
+        elif len(moved) and (s.bound_end[moved] == _NEVER).all():
+            seen["at once, queued" if s._events else "at once"] += 1
+    assert min(seen.values()) >= 10 and len(seen) == 3, seen
 
 
 @pytest.mark.unit
