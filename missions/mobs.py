@@ -114,6 +114,7 @@ class Mode(IntEnum):
 _IDLE, _FLYING, _SAMPLING, _LOST = 0, 1, 2, -1
 _MOTH = int(Mode.MOTH)  # plain ints compare faster with numpy arrays than IntEnum members
 _count = count_nonzero
+_FEW_IDS = 100  # rows_of checks this many ids or fewer in plain ints
 
 
 @dataclass(frozen=True, slots=True)
@@ -290,11 +291,16 @@ class MobsSurvey:
             ValueError: for unknown or repeated ids.
         """
         drones = ids(drones)
-        if (self._identity and drones.size  # rows are ids: check range and repeats only
-                and int(np.minimum.reduce(drones)) >= 0
-                and int(np.maximum.reduce(drones)) < self._drones.size
-                and (drones.size == 1 or int(np.maximum.reduce(np.bincount(drones))) == 1)):
-            return drones
+        if self._identity and drones.size:  # rows are ids: check range and repeats only
+            if drones.size <= _FEW_IDS:  # (plain ints: cheaper than numpy calls)
+                listed = drones.tolist()
+                if (min(listed) >= 0 and max(listed) < self._drones.size
+                        and len(set(listed)) == len(listed)):
+                    return drones
+            elif (int(np.minimum.reduce(drones)) >= 0
+                  and int(np.maximum.reduce(drones)) < self._drones.size
+                  and int(np.maximum.reduce(np.bincount(drones))) == 1):
+                return drones
         found = np.minimum(np.searchsorted(self._sorted_ids, drones), self._sorted_ids.size - 1)
         unknown = self._sorted_ids[found] != drones
         if unknown.any():

@@ -358,6 +358,22 @@ def test_unknown_or_repeated_ids_raise() -> None:
     assert survey.alive.all()  # a rejected observation changes nothing
 
 
+@pytest.mark.unit
+@pytest.mark.parametrize("n", [5, 300], ids=["few ids", "many ids"])
+def test_ids_that_are_rows_are_checked_for_range_and_repeats(n) -> None:
+    # Ids 0 .. n-1 are their own rows; a batch of up to 100 is checked in plain ints,
+    # a bigger one with numpy.
+    survey = MobsSurvey(MobsConfig(), np.random.default_rng(1), np.arange(n))
+    survey.start(0.0)
+    batch = np.arange(n - 1, -1, -1) if n > 100 else np.array([3, 0, 4])
+    assert survey.rows_of(batch).tolist() == batch.tolist()
+    for bad, words in (([*batch.tolist(), int(batch[0])], "repeated"), ([-1, 0], "unknown"),
+                       ([0, n], "unknown")):
+        with pytest.raises(ValueError, match=words):
+            survey.rows_of(np.array(bad))
+    assert survey.alive.all()
+
+
 # --- determinism and batching ------------------------------------------------------------
 
 
