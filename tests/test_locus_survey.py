@@ -347,6 +347,45 @@ def test_same_seed_same_commands():
     assert not np.array_equal(trace(5), trace(6))
 
 
+class SplitReadingsDriver(Driver):
+    """Answers a Sample with one Readings batch per drone, last drone first, as a radio and
+    the ground station's steps may split and reorder a waypoint's readings."""
+
+    def run(self, commands, *, until=None):
+        queue = list(commands)
+        while queue:
+            cmd = queue.pop(0)
+            if not isinstance(cmd, Sample):
+                queue = super().run([cmd], max_steps=1) + queue  # that one command
+            else:
+                self.log.append(cmd)
+                self.t += 1.0
+                for d in reversed([int(d) for d in cmd.drones if int(d) not in self.dead]):
+                    xy = self.pos[d][None, :2]
+                    queue.extend(self.survey.handle(Readings(self.t, np.array([d]), xy, self.field(xy))))
+            if until is not None and until(self):
+                return queue
+        return queue
+
+
+def test_how_a_waypoints_readings_are_split_and_ordered_does_not_change_the_survey():
+    # After a loss the window shrinks to 2 * N_alive readings and drops the oldest; which
+    # readings of a waypoint are "oldest" must not depend on the order they came in.
+    def field(xy):
+        return 1.0 + 0.05 * xy[:, 0] + 0.01 * xy[:, 1] ** 2
+
+    def trace(driver_type):
+        s = make(10, seed=3)
+        d = driver_type(s, field=field)
+        queue = d.run(s.start(0.0), until=lambda d: s.waypoints >= 3 and s.phase is Phase.MOVING)
+        queue += d.lose([1])
+        d.run(queue, until=lambda d: s.waypoints >= 10)
+        assert s.heal_episodes == 1
+        return np.concatenate([c.xyz_m.ravel() for c in d.commands(GoTo)])
+
+    np.testing.assert_array_equal(trace(Driver), trace(SplitReadingsDriver))
+
+
 def test_bad_configuration_is_refused():
     with pytest.raises(ValueError):
         LocusConfig(healing="sometimes")

@@ -213,6 +213,8 @@ class LocusSurvey:
         self._awaiting: set[int] = set()  # drones whose reading is not in yet
         self._cycle_xy: list[np.ndarray] = []
         self._cycle_values: list[np.ndarray] = []
+        self._cycle_drones: list[list[int]] = []  # the drones of each batch of the cycle
+        self._sample_order: list[int] = []  # the drones asked for a reading, Sample order
         self._window = ReadingWindow(2 * n)
         self._unprocessed: list[int] = []  # lost, not yet healed around
         self._joining: list[int] = []  # returned, waiting to be inserted
@@ -352,15 +354,16 @@ class LocusSurvey:
             values = np.asarray(obs.values, dtype=float).reshape(-1)
             awaiting.difference_update(idx if len(keep) == len(idx) else [idx[k] for k in keep])
             if len(keep) == len(xy) == len(values):  # all of them
-                if not awaiting and not self._cycle_values:
-                    # The waypoint's readings in one batch (the simulator's): they are
-                    # used before this call returns, so no copies.
+                if not awaiting and not self._cycle_values and idx == self._sample_order:
+                    # The waypoint's readings in one batch, in Sample order (the
+                    # simulator's): they are used before this call returns, so no copies.
                     return self._decide(obs.t_s, xy, values)
                 xy, values = xy.copy(), values.copy()
             else:
                 xy, values = xy[keep], values[keep]
             self._cycle_xy.append(xy)
             self._cycle_values.append(values)
+            self._cycle_drones.append(list(idx) if len(keep) == len(idx) else [idx[k] for k in keep])
         if self._awaiting:
             return []
         return self._decide(obs.t_s)
@@ -518,8 +521,10 @@ class LocusSurvey:
             return self._finish("no active drones")
         self.phase = Phase.SAMPLING
         self._awaiting = self._tree_members()
+        self._sample_order = list(tree)
         self._cycle_xy.clear()
         self._cycle_values.clear()
+        self._cycle_drones.clear()
         return [Sample(self._tree_vehicles())]
 
     def _continue_healing(self, t_s: float) -> list[Command]:
@@ -581,11 +586,7 @@ class LocusSurvey:
             return self._at_waypoint(t_s)  # heal first, then sample again
         self.waypoints += 1
         if values is None and self._cycle_values:
-            if len(self._cycle_values) == 1:
-                xy, values = self._cycle_xy[0], self._cycle_values[0]
-            else:
-                xy = np.concatenate(self._cycle_xy)
-                values = np.concatenate(self._cycle_values)
+            xy, values = self._cycle_in_sample_order()
         window = self._window
         if values is not None:
             if 2 * len(values) != window.capacity:
@@ -623,6 +624,21 @@ class LocusSurvey:
             self.spiral_index += 1
             self.waypoint_m = np.array(self.spiral.point(self.spiral_index))
         return self._fly_swarm(Phase.MOVING)
+
+    def _cycle_in_sample_order(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cycle's readings (several batches, or one short of the waypoint's), in the
+        order of the Sample command, as one batch would bring them.
+
+        The window keeps the newest ``2 * N_alive`` readings and drops the oldest when it
+        shrinks (after a loss): in arrival order, which readings of a waypoint survive would
+        depend on how the radio and the ground station's steps happened to split them."""
+        xy, values = self._cycle_xy, self._cycle_values
+        drones = [i for batch in self._cycle_drones for i in batch]
+        rank = {i: k for k, i in enumerate(self._sample_order)}
+        order = sorted(range(len(drones)), key=lambda k: rank.get(drones[k], len(rank)))
+        if len(values) == 1 and order == list(range(len(drones))):
+            return xy[0], values[0]
+        return np.concatenate(xy)[order], np.concatenate(values)[order]
 
     def _finish(self, reason: str) -> list[Command]:
         self.phase = Phase.DONE
