@@ -110,6 +110,18 @@ def route_to(targets, victim: int, t_kill: float, altitude: float, low: float) -
     return None
 
 
+AT_REST = {"survey.settle_speed_m_s": 0.01, "survey.settle_s": 0.2}
+"""Readings taken with the vehicle at rest on its slot. With the default (the first reading
+once within acceptance_m, still braking) a reading lands 0-18 cm short of its slot, wherever
+this machine's load put the ground station's step; from the first gradient step on, those
+centimetres turn the plane fit and the swarm's path diverges (0.3 m within 4 waypoints,
+metres later), so the best reading's distance to the maximum varied run to run (0.06-0.40 m
+in four runs beside two CPU hogs, once 1.19 m). At rest, every reading is at its slot to the
+guided target's 1e-7 deg rounding; with the strategy taking a waypoint's readings in Sample
+order however they were split (test_locus_survey), the survey's path is a function of the
+seed and of the waypoints at which the kills land, not of the machine."""
+
+
 def test_survey_heals_an_inner_loss_and_a_vehicle_with_its_heir_and_still_finds_the_maximum(tmp_path):
     events = {}
 
@@ -120,7 +132,7 @@ def test_survey_heals_an_inner_loss_and_a_vehicle_with_its_heir_and_still_finds_
                     and runner.record.first_contact_s is None)
         inner = [i for i in f.drones if f.level_of(i) == 1]
         victim = vehicle_of(s, inner[0])
-        events["search"] = (time.time(), victim)  # wall clock, as the tlog stamps
+        events["search"] = (time.time(), victim, runner.core.waypoint)  # wall clock, as the tlog stamps
         control.send(f"kill {victim}")
         await until(runner, lambda: runner.record.first_contact_s is not None and s.phase is Phase.MOVING
                     and len(runner.record.heals) >= 1 and runner.record.heals[0].end_s is not None)
@@ -130,16 +142,23 @@ def test_survey_heals_an_inner_loss_and_a_vehicle_with_its_heir_and_still_finds_
                  and f.heir(i) != i]
         i, h = pairs[0]
         v, hv = vehicle_of(s, i), vehicle_of(s, h)
-        events["gradient"] = (time.time(), v, hv)  # wall clock, as the tlog stamps
+        events["gradient"] = (time.time(), v, hv, runner.core.waypoint)  # wall clock, as the tlog stamps
         control.send(f"kill {v},{hv}")
 
-    record, out = fly(tmp_path, scenario)
-    assert record.end_reason == "converged"
+    # at rest the survey flies the same 473 waypoints every time, ~1600 s on the clock
+    record, out = fly(tmp_path, scenario, overrides={**AT_REST, "mission.max_duration_s": 2400.0})
+    assert record.end_reason == "converged", record.extra["events"]
+    t1, victim, wp1 = events["search"]
+    t2, v, hv, wp2 = events["gradient"]
+    # each kill landed on the leg it was sent on: the victims took no reading at the next
+    # waypoint (a kill that came later would change the path; say so rather than a distance)
+    for sid, wp in ((victim, wp1), (v, wp2), (hv, wp2)):
+        last = max(s.waypoint for s in record.samples if s.sysid == sid)
+        assert last <= wp, f"vehicle {sid} killed after its reading at waypoint {last} (sent at {wp})"
+    assert "sampling on the move" not in record.extra["events"]
     est = record.estimate
     dist = math.hypot(est["x_m"] - record.true_max_xy_m[0], est["y_m"] - record.true_max_xy_m[1])
     assert dist < 1.0, f"estimate {dist:.2f} m from the maximum"
-    t1, victim = events["search"]
-    t2, v, hv = events["gradient"]
     lost = [s for _, s in record.losses]
     assert sorted(lost) == sorted([victim, v, hv])
     assert len([h for h in record.heals if h.end_s is not None]) >= 2
