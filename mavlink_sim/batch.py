@@ -100,6 +100,7 @@ _LOSS, _FAIL, _SUCCESS, _ARRIVE = -1, 0, 1, 2  # _LOSS: a scripted loss (schedul
 _BATCH_TICKS = 64  # how far apart arrivals of independent drones may be handled together
 _NEVER = np.iinfo(np.int64).max // 4
 _EPS = 1e-9
+_FAILURE_BLOCK = 128  # failure numbers generated per lane at a time (the same numbers)
 _FEW = 4  # draws for at most this many drones go one by one (see _draw_candidates)
 _count = count_nonzero  # cheaper than ndarray.any() on small arrays
 _max = np.maximum.reduce  # ndarray.max without its Python wrapper
@@ -360,7 +361,8 @@ class BatchSim:
             self._all_drawn = True  # no lane can fail: no candidates, no streams
         elif not self.per_tick:
             self._fail_random = DroneStreams(
-                [s for t in trials for s in _seed_sequence(t.failure_rng).spawn(len(t.lanes))])
+                [s for t in trials for s in _seed_sequence(t.failure_rng).spawn(len(t.lanes))],
+                block=_FAILURE_BLOCK)
             self._replan_failures(np.arange(n), self.now)
             self._all_drawn = True
 
@@ -1025,6 +1027,13 @@ class BatchSim:
     def _stop(self, lanes: np.ndarray, tick) -> None:
         """Cut the hops of the moving ``lanes`` short at ``tick`` (scalar or per lane): they
         stay where they are then, and the distance flown so far counts."""
+        if self._kernels is not None:
+            ticks = tick if isinstance(tick, np.ndarray) else np.full(len(lanes), tick)
+            body = self.body
+            self._kernels.stop_hops(lanes, ticks, self.moving, self.t0, self.hop_m, self.pos,
+                                    self.to, self.distance_m, body.max_speed_m_s,
+                                    body.max_accel_m_s2, TICK_S)
+            return
         busy = self.moving if lanes is self._all else self.moving[lanes]
         if _count(busy):
             lb = lanes[busy]

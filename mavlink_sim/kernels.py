@@ -58,6 +58,7 @@ __all__ = [
     "readings",
     "replan_failures",
     "soon_candidates",
+    "stop_hops",
     "switch_at_once",
 ]
 
@@ -298,6 +299,24 @@ def hop_travelled_m(d, t, max_speed, max_accel):
     if t <= total - t_acc:
         return 0.5 * a * (t_acc * t_acc) + a * t_acc * (t - t_acc)
     return d - 0.5 * a * ((total - t) * (total - t))
+
+
+@njit(**_options)
+def stop_hops(lanes, ticks, moving, t0, hop_m, pos, to, distance_m, max_speed, max_accel,
+              tick_s):
+    """``BatchSim._stop``: the hops of the moving ``lanes`` cut short at their ``ticks``,
+    each drone left where it is then (``_along_hops``) and the distance flown counted."""
+    for i in range(len(lanes)):
+        lane = lanes[i]
+        if not moving[lane]:
+            continue
+        d = hop_m[lane]
+        flown = hop_travelled_m(d, (ticks[i] - t0[lane]) * tick_s, max_speed, max_accel)
+        frac = flown / d if d > 0 else 1.0
+        for axis in range(3):
+            start = pos[lane, axis]
+            pos[lane, axis] = start + frac * (to[lane, axis] - start)
+        distance_m[lane] += flown
 
 
 @njit(**_options)

@@ -640,7 +640,7 @@ def _next_numbers(streams, k: int = 64) -> bytes:
 
 
 def _state(s: BatchSim) -> dict:
-    names = ("pos", "to", "hop_m", "t0", "t1", "moving", "ver", "hover_p", "bound",
+    names = ("pos", "to", "hop_m", "distance_m", "t0", "t1", "moving", "ver", "hover_p", "bound",
              "bound_end", "fail_tick", "fail_ver", "switching")
     state = {name: getattr(s, name).tobytes() for name in names}
     state["streams"] = _next_numbers(s._fail_random)
