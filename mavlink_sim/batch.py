@@ -817,6 +817,15 @@ class BatchSim:
             return
         if not isinstance(ticks, np.ndarray):
             ticks = np.full(len(lanes), ticks)
+        if self._kernels is not None:
+            found = np.empty((2, len(lanes)), dtype=np.int64)
+            k = self._kernels.first_hits(lanes, values, ticks, self.trial_of, THRESHOLD,
+                                         found[0], found[1])
+            for t_index, tick in zip(found[0, :k].tolist(), found[1, :k].tolist()):
+                trial = self._trials[t_index]
+                if trial.contact_tick < 0 or tick < trial.contact_tick:
+                    trial.contact_tick = tick
+            return
         # Each trial's earliest tick among the hits.
         trial_of, first = self.trial_of[lanes[hit]], ticks[hit]
         order = np.lexsort((first, trial_of))

@@ -51,6 +51,7 @@ __all__ = [
     "draw_candidates",
     "draw_one",
     "failure_event",
+    "first_hits",
     "fly_hops",
     "hop_travelled_m",
     "plan_failures",
@@ -317,6 +318,31 @@ def stop_hops(lanes, ticks, moving, t0, hop_m, pos, to, distance_m, max_speed, m
             start = pos[lane, axis]
             pos[lane, axis] = start + frac * (to[lane, axis] - start)
         distance_m[lane] += flown
+
+
+@njit(**_options)
+def first_hits(lanes, values, ticks, trial_of, threshold, trials_out, ticks_out):
+    """``BatchSim._note_contact``'s search: each trial's earliest tick (``ticks``, one per
+    lane) among the readings ``values`` of ``lanes`` at or above ``threshold``. Writes the
+    trials, in the order first seen, to ``trials_out`` and their ticks to ``ticks_out``;
+    returns their number."""
+    k = 0
+    for i in range(len(lanes)):
+        if not values[i] >= threshold:
+            continue
+        trial = trial_of[lanes[i]]
+        tick = ticks[i]
+        for j in range(k + 1):
+            if j == k:  # a trial not seen yet
+                trials_out[k] = trial
+                ticks_out[k] = tick
+                k += 1
+                break
+            if trials_out[j] == trial:
+                if tick < ticks_out[j]:
+                    ticks_out[j] = tick
+                break
+    return k
 
 
 @njit(**_options)

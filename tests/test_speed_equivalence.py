@@ -734,6 +734,26 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
 
 
 @pytest.mark.unit
+def test_compiled_first_contacts_are_each_trials_earliest_hit():
+    rng = np.random.default_rng(14)
+    for _ in range(500):
+        n = int(rng.integers(1, 60))
+        trial_of = rng.integers(0, 6, 80)
+        lanes = rng.choice(80, n, replace=False)
+        values = rng.choice([0.0, THRESHOLD, np.nextafter(THRESHOLD, 0), 0.5, np.nan], n)
+        ticks = rng.integers(0, 30, n)
+        want: dict = {}
+        for lane, value, tick in zip(lanes.tolist(), values.tolist(), ticks.tolist()):
+            if value >= THRESHOLD:
+                t = int(trial_of[lane])
+                want[t] = min(want.get(t, tick), tick)
+        found = np.empty((2, n), dtype=np.int64)
+        k = kernels.first_hits(lanes, values, ticks, trial_of, THRESHOLD, found[0], found[1])
+        assert dict(zip(found[0, :k].tolist(), found[1, :k].tolist())) == want
+        assert len(set(found[0, :k].tolist())) == k
+
+
+@pytest.mark.unit
 def test_compiled_hops_are_the_numpy_ones():
     # Hops either side of full speed (10 m), climbing and descending, from rest and
     # retargeted in flight, arriving together and one by one.
