@@ -286,33 +286,38 @@ class BatchSim:
         self._all_list = self._all.tolist()
         self._all_live = True  # no lane has failed or ended yet
         self._invalidations = 0  # holds, failures, ends and re-flights in flight (_push)
-        self.pos = np.zeros((n, 3))  # where a lane is, or where its hop started if moving
-        self.to = np.zeros((n, 3))  # the end of its latest hop
-        self.hop_m = np.zeros(n)
-        self.t0 = np.zeros(n, dtype=np.int64)
-        self.t1 = np.zeros(n, dtype=np.int64)
-        self.moving = np.zeros(n, dtype=bool)
-        self.alive = np.ones(n, dtype=bool)
-        self.active = np.ones(n, dtype=bool)
-        self.ver = np.zeros(n, dtype=np.int64)
+        # The per-lane state the compiled kernels read: rows of a few matrices (one
+        # argument each, see kernels.LANE_*), each row an array of its own here.
+        self._lane_xyz = np.zeros((2, n, 3))
+        self._lane_f = np.zeros((len(kernels.LANE_FLOATS), n))
+        self._lane_i = np.zeros((len(kernels.LANE_INTS), n), dtype=np.int64)
+        self._lane_b = np.zeros((len(kernels.LANE_FLAGS), n), dtype=bool)
+        self.pos, self.to = self._lane_xyz  # where a lane is, or where its hop started if
+        # moving; the end of its latest hop
+        (self.hop_m, self.distance_m, self.p_f, self.p_p,
+         self.q,  # candidate rate bound in the plume: 1 - (1 - p_f)(1 - p_p)
+         self.bound,  # candidate rate now
+         self.hover_p,  # failure probability per tick hovering after the hop
+         ) = self._lane_f
+        (self.t0, self.t1, self.ver,
+         self.bound_end,  # tick the hop's bound ends
+         self.fail_ver,
+         self.fail_tick,  # next failure candidate
+         ) = self._lane_i
+        (self.moving, self.alive, self.active, self.perturbed,
+         self.switching,  # the queued tick ends the rate's span
+         ) = self._lane_b
+        self.alive.fill(True)
+        self.active.fill(True)
+        self.bound_end.fill(_NEVER)
+        self.fail_tick.fill(_NEVER)
         self.now = np.zeros(n, dtype=np.int64)  # each lane's clock, ticks
-        self.distance_m = np.zeros(n)
         self.trial_of = np.zeros(n, dtype=np.int64)
         self.group_of = np.zeros(n, dtype=np.int64)
         self.vehicle_of = np.zeros(n, dtype=np.int64)
         self.src = np.zeros((n, 2))
         self.peak = np.zeros((n, 2))
-        self.perturbed = np.zeros(n, dtype=bool)
         self.wind = np.zeros(n)
-        self.p_f = np.zeros(n)
-        self.p_p = np.zeros(n)
-        self.q = np.zeros(n)  # candidate rate bound in the plume: 1 - (1 - p_f)(1 - p_p)
-        self.bound = np.zeros(n)  # candidate rate now
-        self.bound_end = np.full(n, _NEVER, dtype=np.int64)  # tick the hop's bound ends
-        self.hover_p = np.zeros(n)  # failure probability per tick hovering after the hop
-        self.switching = np.zeros(n, dtype=bool)  # the queued tick ends the rate's span
-        self.fail_ver = np.zeros(n, dtype=np.int64)
-        self.fail_tick = np.full(n, _NEVER, dtype=np.int64)  # next failure candidate
         if self.sensor is not None:  # the sensor model: the air and its reading at the last one
             self.sense_x, self.sense_y = np.zeros(n), np.zeros(n)  # take-off: the background
             self.sense_tick = np.zeros(n, dtype=np.int64)
@@ -907,10 +912,10 @@ class BatchSim:
         ticks = tick if isinstance(tick, np.ndarray) else np.full(n, tick)
         d, at, versions = np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         body = self.body
-        longest, last, near = self._kernels.fly_hops(
-            lanes, target, ticks, self.pos, self.to, self.hop_m, self.t0, self.moving,
-            self.ver, self.t1, self._any_p_p, self.peak, self.config.success_radius_m,
-            body.max_speed_m_s, body.max_accel_m_s2, TICK_S, _EPS, d, at, versions)
+        longest, last, near = self._kernels.fly_hops_packed(
+            lanes, target, ticks, self._lane_xyz, self._lane_f, self._lane_i, self._lane_b,
+            self._any_p_p, self.peak, self.config.success_radius_m, body.max_speed_m_s,
+            body.max_accel_m_s2, TICK_S, _EPS, d, at, versions)
         if together or n == 1:
             self._push(int(last), _ARRIVE, lanes, versions)
         else:  # one event per arrival tick, in tick order, lanes in their order
@@ -1171,13 +1176,11 @@ class BatchSim:
         out_lanes, out_ver, out_ticks = out
         starts = np.empty(n + 1, dtype=np.int64)
         while True:
-            outcome, k = self._kernels.plan_failures(
-                lanes, ticks, solo is not None and solo.box_clear_m > 0, self.moving,
-                self.pos, self.to, self.src, self.perturbed, self.p_f, self.p_p, self.q,
-                self.t1, self.hover_p, self.bound, self.bound_end, self.fail_ver,
-                self.switching, self.fail_tick, streams.pool, streams.cursor, self._peaks,
-                _NEVER, self.config.max_ticks, self._chains, self._at_once, self.alive,
-                self.active, self._all_live, out_lanes, out_ver, out_ticks, starts)
+            outcome, k = self._kernels.plan_failures_packed(
+                lanes, ticks, solo is not None and solo.box_clear_m > 0, self._lane_xyz,
+                self._lane_f, self._lane_i, self._lane_b, self.src, self._peaks, streams.pool,
+                streams.cursor, _NEVER, self.config.max_ticks, self._chains, self._at_once,
+                self._all_live, out, starts)
             if outcome >= 0:
                 break
             streams.top_up(out_lanes[:k], 2)  # the same numbers, the blocks refilled early
@@ -1498,12 +1501,10 @@ class BatchSim:
         streams = self._fail_random
         body = self.body
         while True:
-            k_wait, k_switch, k_reject, k_accept = self._kernels.failure_event(
-                tick, lanes, versions, self.alive, self.active, self.fail_ver, self.fail_tick,
-                self.switching, self.bound, self.bound_end, self.hover_p, self.p_f, self.p_p,
-                self.moving, self.t0, self.hop_m, self.pos, self.to, self.src, self.perturbed,
-                self._peaks, streams.pool, streams.cursor, _NEVER, body.max_speed_m_s,
-                body.max_accel_m_s2, TICK_S, out)
+            k_wait, k_switch, k_reject, k_accept = self._kernels.failure_event_packed(
+                tick, lanes, versions, self._lane_xyz, self._lane_f, self._lane_i,
+                self._lane_b, self.src, self._peaks, streams.pool, streams.cursor, _NEVER,
+                body.max_speed_m_s, body.max_accel_m_s2, TICK_S, out)
             if k_wait >= 0:
                 break
             streams.top_up(out[:-k_wait], 2)  # the same numbers, the block refilled early

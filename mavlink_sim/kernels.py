@@ -51,10 +51,13 @@ __all__ = [
     "draw_candidates",
     "draw_one",
     "failure_event",
+    "failure_event_packed",
     "first_hits",
     "fly_hops",
+    "fly_hops_packed",
     "hop_travelled_m",
     "plan_failures",
+    "plan_failures_packed",
     "plume_constants",
     "readings",
     "replan_failures",
@@ -69,6 +72,15 @@ _H_SQ = _H**2
 _FOUR_K = 4 * _K
 
 _options = {"cache": True, "error_model": "numpy", "nogil": True}
+
+# The simulator's per-lane state as the packed kernels take it (BatchSim._allocate): rows
+# of one float, one int and one flag matrix, and the positions (pos, to) of a 2 x n x 3 one.
+LANE_FLOATS = ("hop_m", "distance_m", "p_f", "p_p", "q", "bound", "hover_p")
+LANE_INTS = ("t0", "t1", "ver", "bound_end", "fail_ver", "fail_tick")
+LANE_FLAGS = ("moving", "alive", "active", "perturbed", "switching")
+_HOP_M, _DISTANCE_M, _P_F, _P_P, _Q, _BOUND, _HOVER_P = range(len(LANE_FLOATS))
+_T0, _T1, _VER, _BOUND_END, _FAIL_VER, _FAIL_TICK = range(len(LANE_INTS))
+_MOVING, _ALIVE, _ACTIVE, _PERTURBED, _SWITCHING = range(len(LANE_FLAGS))
 
 
 def plume_constants() -> np.ndarray:
@@ -627,6 +639,38 @@ def _others_quiet(lanes, k, last, alive, active, moving, fail_tick, all_live):
         if moving[other] or fail_tick[other] <= last:
             return False
     return True
+
+
+@njit(**_options)
+def fly_hops_packed(lanes, target, ticks, xyz, lf, li, lb, set_t1, peak, radius, max_speed,
+                    max_accel, tick_s, eps, d_out, at_out, versions_out):
+    """:func:`fly_hops` on the packed lane state (one argument a matrix: cheaper calls)."""
+    return fly_hops(lanes, target, ticks, xyz[0], xyz[1], lf[_HOP_M], li[_T0], lb[_MOVING],
+                    li[_VER], li[_T1], set_t1, peak, radius, max_speed, max_accel, tick_s, eps,
+                    d_out, at_out, versions_out)
+
+
+@njit(**_options)
+def failure_event_packed(tick, lanes, versions, xyz, lf, li, lb, src, peaks, pool, cursor,
+                         never, max_speed, max_accel, tick_s, out):
+    """:func:`failure_event` on the packed lane state."""
+    return failure_event(tick, lanes, versions, lb[_ALIVE], lb[_ACTIVE], li[_FAIL_VER],
+                         li[_FAIL_TICK], lb[_SWITCHING], lf[_BOUND], li[_BOUND_END],
+                         lf[_HOVER_P], lf[_P_F], lf[_P_P], lb[_MOVING], li[_T0], lf[_HOP_M],
+                         xyz[0], xyz[1], src, lb[_PERTURBED], peaks, pool, cursor, never,
+                         max_speed, max_accel, tick_s, out)
+
+
+@njit(**_options)
+def plan_failures_packed(lanes, ticks, box_clear, xyz, lf, li, lb, src, peaks, pool, cursor,
+                         never, max_ticks, chains, at_once, all_live, out, starts):
+    """:func:`plan_failures` on the packed lane state (``out``: its three outputs' rows)."""
+    return plan_failures(lanes, ticks, box_clear, lb[_MOVING], xyz[0], xyz[1], src,
+                         lb[_PERTURBED], lf[_P_F], lf[_P_P], lf[_Q], li[_T1], lf[_HOVER_P],
+                         lf[_BOUND], li[_BOUND_END], li[_FAIL_VER], lb[_SWITCHING],
+                         li[_FAIL_TICK], pool, cursor, peaks, never, max_ticks, chains,
+                         at_once, lb[_ALIVE], lb[_ACTIVE], all_live, out[0], out[1], out[2],
+                         starts)
 
 
 @njit(**_options)

@@ -734,6 +734,18 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
 
 
 @pytest.mark.unit
+def test_the_packed_lane_state_is_the_simulators_arrays():
+    # The packed kernels read row i of a matrix as the array named i-th in kernels.LANE_*.
+    s = _failing_sim(n=7)
+    for names, matrix in ((kernels.LANE_FLOATS, s._lane_f), (kernels.LANE_INTS, s._lane_i),
+                          (kernels.LANE_FLAGS, s._lane_b), (("pos", "to"), s._lane_xyz)):
+        assert len(names) == len(matrix)
+        for row, name in enumerate(names):
+            array = getattr(s, name)
+            assert array.base is matrix and array.ctypes.data == matrix[row].ctypes.data, name
+
+
+@pytest.mark.unit
 def test_compiled_first_contacts_are_each_trials_earliest_hit():
     rng = np.random.default_rng(14)
     for _ in range(500):
