@@ -1333,8 +1333,7 @@ class BatchSim:
             if len(others) and (_count(self.moving[others])
                                 or int(_min(self.fail_tick[others])) <= last):
                 return False
-        if self._kernels is not None:
-            return self._switch_at_once_compiled(lanes, last)
+        # (With the kernels a plan's switches are made in kernels.plan_failures.)
         # Each switch's candidate at its hover rate from its tick, as _draw_candidates
         # draws it (the numbers looked at first, and taken only if the switches are made).
         streams = self._fail_random
@@ -1362,25 +1361,6 @@ class BatchSim:
             soon = step[self.fail_tick[step] <= self.config.max_ticks]
             if len(soon):
                 self._push(int(self.fail_tick[soon].min()), _FAIL, soon, self.fail_ver[soon])
-        return True
-
-    def _switch_at_once_compiled(self, lanes: np.ndarray, last: int) -> bool:
-        """The rest of :meth:`_switch_at_once` in one compiled call
-        (:func:`mavlink_sim.kernels.switch_at_once`), then the steps' events queued."""
-        n = len(lanes)
-        streams = self._fail_random
-        step_lanes, step_ver = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        step_ticks, starts = np.empty(n, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
-        while (steps := self._kernels.switch_at_once(
-                lanes, last, self.hover_p, self.bound, self.bound_end, self.fail_ver,
-                self.switching, self.fail_tick, streams.pool, streams.cursor, _NEVER,
-                self.config.max_ticks, step_lanes, step_ver, step_ticks, starts)) < -1:
-            streams.refill(step_lanes[:-steps - 1])  # blocks spent: refilled, then again
-        if steps < 0:
-            return False
-        bounds = starts[:steps + 1].tolist()
-        for t_step, lo, hi in zip(step_ticks[:steps].tolist(), bounds, bounds[1:]):
-            self._push(t_step, _FAIL, step_lanes[lo:hi], step_ver[lo:hi])
         return True
 
     def _switch_at_once_one(self, lane: int) -> bool:

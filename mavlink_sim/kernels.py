@@ -60,10 +60,8 @@ __all__ = [
     "plan_failures_packed",
     "plume_constants",
     "readings",
-    "replan_failures",
     "soon_candidates",
     "stop_hops",
-    "switch_at_once",
 ]
 
 # Python-folded constants, as the numpy code's expressions fold them.
@@ -111,44 +109,17 @@ def box_reading(dx: float, dy: float, perturbed: bool, peak: float) -> float:
 
 
 @njit(**_options)
-def replan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
-                    hover_p, bound, bound_end, fail_ver, switching, fail_tick,
-                    pool, cursor, peaks, never, out):
-    """``BatchSim._replan_failures`` of several lanes (windless), up to the queueing of
-    their candidates: the fresh lanes' rates (reading where each plan ends, hover rate,
-    hop bound) and each one's next candidate drawn from its stream (``pool``/``cursor``:
-    :class:`~missions.streams.DroneStreams`' blocks).
-
-    ``ticks``: one tick per lane; ``box_clear``: every plan is clear of the plume's box
-    (a solo trial's clearance), so every reading is 0. Writes the fresh lanes, in order,
-    to ``out`` and returns their number; or, touching nothing, returns ``-k`` after
-    writing to ``out`` the ``k`` fresh lanes whose stream block is spent (the caller
-    refills them and calls again).
-    """
-    block = pool.shape[1]
-    n = 0
-    spent = 0
-    for i in range(len(lanes)):
-        lane = lanes[i]
-        if p_p[lane] > 0 or fail_ver[lane] == 0:
-            if cursor[lane] >= block:
-                out[spent] = lane
-                spent += 1
-            n += 1
-    if spent:
-        return -spent
-    if n == 0:
-        return 0
-    return _replan(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
-                   hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor,
-                   peaks, never, out)
-
-
-@njit(**_options)
 def _replan(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f, p_p, q, t1,
             hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor, peaks,
             never, out):
-    """:func:`replan_failures` once every fresh lane's stream block holds a number."""
+    """``BatchSim._replan_failures`` of several lanes (windless), up to the queueing of
+    their candidates: the fresh lanes' rates (reading where each plan ends, hover rate,
+    hop bound) and each one's next candidate drawn from its stream (``pool``/``cursor``:
+    :class:`~missions.streams.DroneStreams`' blocks; each fresh lane's holds a number).
+
+    ``ticks``: one tick per lane; ``box_clear``: every plan is clear of the plume's box
+    (a solo trial's clearance), so every reading is 0. Writes the fresh lanes, in order,
+    to ``out`` and returns their number."""
     n = 0
     for i in range(len(lanes)):
         lane = lanes[i]
@@ -453,38 +424,18 @@ def draw_one(lane, tick, bound, bound_end, fail_ver, switching, fail_tick, pool,
 
 
 @njit(**_options)
-def switch_at_once(lanes, last, hover_p, bound, bound_end, fail_ver, switching, fail_tick,
-                   pool, cursor, never, max_ticks, step_lanes, step_ver, step_ticks, starts):
-    """``BatchSim._switch_at_once`` after its look at the other lanes: each lane's switch
-    to its hover rate at its tick (``fail_tick``, the last of them ``last``), its number
-    and candidate drawn as :func:`_draw` draws them, made only if no candidate comes by
-    ``last``. Then the events of the chain's steps (one per switch tick, in tick order: the
-    lanes with a candidate within ``max_ticks``, in their order, at the earliest of them)
-    go to ``step_lanes``, ``step_ver`` (their versions), ``step_ticks`` and ``starts``
-    (each event's first lane, the last event's end after it).
-
-    Returns the number of events; -1, touching nothing, when a candidate comes by
-    ``last``; or ``-1 - k``, touching nothing, after writing to ``step_lanes`` the ``k``
-    lanes whose stream block is spent (the caller refills them and calls again)."""
-    n = len(lanes)
-    block = pool.shape[1]
-    spent = 0
-    for i in range(n):
-        if cursor[lanes[i]] >= block:
-            step_lanes[spent] = lanes[i]
-            spent += 1
-    if spent:
-        return -1 - spent
-    return _switch_steps(lanes, n, last, hover_p, bound, bound_end, fail_ver, switching,
-                         fail_tick, pool, cursor, never, max_ticks, step_lanes, step_ver,
-                         step_ticks, starts)
-
-
-@njit(**_options)
 def _switch_steps(lanes, n, last, hover_p, bound, bound_end, fail_ver, switching, fail_tick,
                   pool, cursor, never, max_ticks, step_lanes, step_ver, step_ticks, starts):
-    """:func:`switch_at_once` of ``lanes[:n]`` once each one's stream block holds a
-    number (``step_lanes`` may be ``lanes`` itself: the lanes are read first)."""
+    """``BatchSim._switch_at_once`` of ``lanes[:n]`` after its look at the other lanes
+    (each lane's stream block holding a number): each lane's switch to its hover rate at
+    its tick (``fail_tick``, the last of them ``last``), its number and candidate drawn as
+    :func:`_draw` draws them, made only if no candidate comes by ``last``. Then the events
+    of the chain's steps (one per switch tick, in tick order: the lanes with a candidate
+    within ``max_ticks``, in their order, at the earliest of them) go to ``step_lanes``
+    (which may be ``lanes`` itself: the lanes are read first), ``step_ver`` (their
+    versions), ``step_ticks`` and ``starts`` (each event's first lane, the last event's end
+    after it). Returns the number of events, or -1, touching nothing, when a candidate
+    comes by ``last``."""
     at = np.empty(n, dtype=np.int64)
     ticks = np.empty(n, dtype=np.int64)
     for i in range(n):
@@ -541,7 +492,7 @@ def plan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f,
                   hover_p, bound, bound_end, fail_ver, switching, fail_tick, pool, cursor,
                   peaks, never, max_ticks, chains, at_once, alive, active, all_live,
                   out_lanes, out_ver, out_ticks, starts):
-    """``BatchSim._replan_compiled`` whole: :func:`replan_failures`, then the fresh lanes'
+    """``BatchSim._replan_compiled`` whole: :func:`_replan`, then the fresh lanes'
     candidates queued as ``_queue_drawn`` and ``_queue_candidates`` queue them, their
     switches made at once as ``_switch_at_once`` makes them (``at_once``: the plan may;
     ``chains``: switch chains are on; ``all_live``: every lane of the simulator is live and
@@ -552,7 +503,7 @@ def plan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f,
       ``out_ver[:k]``;
     * ``PLAN_CHAIN``: a switch chain of ``(out_ticks[i], out_lanes[i], out_ver[i])``,
       ``i < k``, sorted by tick;
-    * ``PLAN_AT_ONCE``: the switches made, ``k`` events as :func:`switch_at_once` gives them
+    * ``PLAN_AT_ONCE``: the switches made, ``k`` events as :func:`_switch_steps` gives them
       (``out_lanes``, ``out_ver``, ``out_ticks``, ``starts``);
     * ``(-1, k)``, touching nothing: the ``k`` fresh lanes in ``out_lanes`` have fewer than
       the two numbers they may draw left in their stream blocks (the caller tops them up

@@ -299,8 +299,8 @@ def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
-def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(compiled):
+def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first():
+    # The numpy code's switches (the compiled plans' are compared with it below).
     class Idle:
         independent_drones = False
 
@@ -309,12 +309,11 @@ def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first(
 
     def sim():
         s = BatchSim(SimConfig(max_ticks=10**7))
-        s.compiled_paths = compiled
+        s.compiled_paths = False
         trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 3, FailureModel(0.0, 1e-2),
                             np.random.SeedSequence(3))
         s.attach(Idle(), [trial])
         s._allocate()
-        assert (s._kernels is not None) == compiled
         s.hover_p[:] = 0.0
         s.moving[:] = [True, True, False]
         s.fail_tick[:] = [40, 55, _NEVER]  # lanes 0, 1: switches at their hops' ends
@@ -698,13 +697,19 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
         p_p = float(rng.choice([1e-4, 1e-2, 0.2]))
         max_ticks = int(rng.choice([300, 10**6]))
         scalar = bool(rng.random() < 0.5)
-        inside = rng.random(n) < 0.7
+        # Some plans of every lane, each flying in the box, whose first switch's hover
+        # candidate falls on the last switch's tick (its numbers chosen; the rest drawn
+        # past every end): refused, a chain.
+        exact = case % 3 == 0 and n > 1
+        inside = rng.random(n) < 0.7 if not exact else np.ones(n, dtype=bool)
         to = np.column_stack((np.where(inside, rng.uniform(2, 60, n), rng.uniform(-80, -5, n)),
                               rng.normal(0, 0.5, n), np.full(n, 10.0)))
         frm = to - [3.0, 0.0, 0.0]
         t1 = rng.choice([12, 12, 20, 40], n)
         flying = rng.random(n) < 0.8
         lanes = np.sort(rng.choice(n, int(rng.integers(1, n + 1)), replace=False))
+        if exact:
+            t1[0], t1[-1], flying[:], lanes = 12, 40, True, np.arange(n)
         others = np.setdiff1d(np.arange(n), lanes)
         other_ticks = rng.choice([11, 25, 45, _NEVER], len(others))  # their candidates
         sims = []
@@ -720,17 +725,29 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
             s.pos[:], s.to[:], s.hop_m[:] = frm, to, 3.0
             s.moving[:], s.t0[:], s.t1[:] = flying, 0, t1
             s.fail_tick[others] = other_ticks
+            if exact:
+                streams = s._fail_random
+                streams.top_up(lanes, 2)
+                cursor = streams.cursor
+                late = np.nextafter(1.0, 0.0)  # (the largest number a draw gives: u = 2**-53)
+                streams.pool[lanes, cursor] = streams.pool[lanes, cursor + 1] = late
+                hover = s.p_p[0] * s._reading(np.array([0]), to[:1, :2])[0]  # lane 0's
+                u = math.exp((40 - 12 - 0.5) * math.log1p(-hover))  # 28 ticks after 12
+                streams.pool[0, cursor[0] + 1] = 1.0 - u
             s._at_once = True
             s._replan_failures(lanes, 10)
             sims.append(s)
         assert _state(sims[0]) == _state(sims[1])
         s = sims[0]
         moved = lanes[s.moving[lanes]]
-        if any(e[4] is None for e in s._events):
+        if exact:
+            assert any(e[4] is None for e in s._events)  # refused: a chain
+            seen["refused, a candidate at the last switch"] += 1
+        elif any(e[4] is None for e in s._events):
             seen["chain"] += 1
         elif len(moved) and (s.bound_end[moved] == _NEVER).all():
             seen["at once, queued" if s._events else "at once"] += 1
-    assert min(seen.values()) >= 10 and len(seen) == 3, seen
+    assert min(seen.values()) >= 5 and len(seen) == 4, seen
 
 
 @pytest.mark.unit
