@@ -523,22 +523,8 @@ def plan_failures(lanes, ticks, box_clear, moving, pos, to, src, perturbed, p_f,
     if n == 0:
         return PLAN_NOTHING, 0
     # _queue_candidates: the lanes with a candidate within max_ticks, in order
-    k = 0
-    all_switching = True
-    first = np.int64(-1)
-    last = np.int64(-1)
-    for i in range(n):
-        lane = out_lanes[i]
-        at = fail_tick[lane]
-        if at <= max_ticks:
-            out_lanes[k] = lane
-            k += 1
-            if not switching[lane]:
-                all_switching = False
-            if first < 0 or at < first:
-                first = at
-            if at > last:
-                last = at
+    k, all_switching, first, last = _soon(out_lanes, n, fail_tick, switching, max_ticks,
+                                          out_lanes)
     if k == 0:
         return PLAN_NOTHING, 0
     # A chain (several lanes, all switches) or, from _queue_drawn, one fresh lane's switch:
@@ -629,10 +615,20 @@ def soon_candidates(lanes, fail_tick, switching, max_ticks, out):
     """``BatchSim._queue_candidates``' first steps: the lanes whose candidate comes within
     ``max_ticks``, in order, into ``out``. Returns ``(their number, whether every one of
     them is a switch, the earliest candidate's tick)``."""
+    k, all_switching, first, _ = _soon(lanes, len(lanes), fail_tick, switching, max_ticks,
+                                       out)
+    return k, all_switching, first
+
+
+@njit(**_options)
+def _soon(lanes, n, fail_tick, switching, max_ticks, out):
+    """:func:`soon_candidates` of ``lanes[:n]`` (``out`` may be ``lanes``: each lane is
+    written at or before where it was read), also returning the latest candidate's tick."""
     k = 0
     all_switching = True
     first = np.int64(-1)
-    for i in range(len(lanes)):
+    last = np.int64(-1)
+    for i in range(n):
         lane = lanes[i]
         at = fail_tick[lane]
         if at <= max_ticks:
@@ -642,7 +638,9 @@ def soon_candidates(lanes, fail_tick, switching, max_ticks, out):
                 all_switching = False
             if first < 0 or at < first:
                 first = at
-    return k, all_switching, first
+            if at > last:
+                last = at
+    return k, all_switching, first, last
 
 
 @njit(**_options)

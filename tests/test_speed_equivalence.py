@@ -222,6 +222,18 @@ def test_spoke_waypoints_are_bit_identical_to_the_reference():
             assert out.tobytes() == expected.tobytes()
 
 
+class _Idle:
+    """A formation strategy that commands nothing (the tests set the plans themselves)."""
+
+    independent_drones = False  # the Strategy contract: drivers read it, never probe it
+
+    def start(self, t_s):
+        return []
+
+    def handle(self, observation):
+        return []
+
+
 class _PlainSim(BatchSim):
     """The batch simulator without its shortcuts: no clearances, every event looked at,
     every failure candidate drawn with arrays, no switch chains."""
@@ -301,18 +313,12 @@ def test_switches_made_at_once_leave_every_record_and_stream_as_their_events_do(
 @pytest.mark.unit
 def test_a_switch_is_made_at_once_only_when_nothing_of_the_trial_can_come_first():
     # The numpy code's switches (the compiled plans' are compared with it below).
-    class Idle:
-        independent_drones = False
-
-        def start(self, t_s):
-            return []
-
     def sim():
         s = BatchSim(SimConfig(max_ticks=10**7))
         s.compiled_paths = False
         trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 3, FailureModel(0.0, 1e-2),
                             np.random.SeedSequence(3))
-        s.attach(Idle(), [trial])
+        s.attach(_Idle(), [trial])
         s._allocate()
         s.hover_p[:] = 0.0
         s.moving[:] = [True, True, False]
@@ -374,17 +380,11 @@ def test_trial_seeds_are_the_children_of_the_trial_seed():
 
 @pytest.mark.unit
 def test_one_drone_failure_draws_match_the_array_ones():
-    class Idle:
-        independent_drones = False  # the Strategy contract: drivers read it, never probe it
-
-        def start(self, t_s):
-            return []
-
     def sim():
         s = BatchSim(SimConfig(max_ticks=10**7))
         trial = s.add_trial(NormalisedPlume((30.0, 0.0)), 40, FailureModel(1e-3, 1e-2),
                             np.random.SeedSequence(9))
-        s.attach(Idle(), [trial])
+        s.attach(_Idle(), [trial])
         s._allocate()
         rng = np.random.default_rng(1)  # rates from 0 to 1, tiny ones, spans ending anywhere
         s.bound[:] = rng.choice([0.0, 1.0, 1e-300, 1e-12, 0.3, 0.999999], 40)
@@ -416,19 +416,10 @@ def _failing_sim(n: int = 40, seed: int = 9) -> BatchSim:
     """A simulator with a trial that can fail, allocated, its lanes' plans set at random
     (hops of every length through and around the plume's box, hovering or not)."""
 
-    class Idle:
-        independent_drones = False
-
-        def start(self, t_s):
-            return []
-
-        def handle(self, observation):
-            return []
-
     s = BatchSim(SimConfig(max_ticks=10**7))
     trial = s.add_trial(NormalisedPlume((30.0, -5.0), 0.0, seed % 2 == 1), n,
                         FailureModel(1e-3, 1e-1), np.random.SeedSequence(seed))
-    s.attach(Idle(), [trial])
+    s.attach(_Idle(), [trial])
     s._allocate()
     rng = np.random.default_rng(seed)
     s.pos[:, :2] = rng.uniform(-50, 280, (n, 2)) * [1, 0.2]
@@ -684,12 +675,6 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
     # candidates after max_ticks, within it, and before a later lane's switch (refused: a
     # chain); other lanes flying, or hovering with candidates before or after the last
     # switch; plans of one lane in plain floats and as arrays.
-    class Idle:
-        independent_drones = False
-
-        def start(self, t_s):
-            return []
-
     rng = np.random.default_rng(12)
     seen: collections.Counter = collections.Counter()
     for case in range(300):
@@ -718,7 +703,7 @@ def test_compiled_switches_made_at_once_are_the_numpy_ones():
             s.compiled_paths, s.scalar_paths = compiled, scalar
             trial = s.add_trial(NormalisedPlume((0.0, 0.0)), n, FailureModel(0.0, p_p),
                                 np.random.SeedSequence(case))
-            s.attach(Idle(), [trial])
+            s.attach(_Idle(), [trial])
             s._allocate()
             assert (s._kernels is not None) == compiled
             s._events.clear()
