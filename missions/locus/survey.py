@@ -352,7 +352,8 @@ class LocusSurvey:
         if keep:
             xy = np.asarray(obs.xy_m, dtype=float).reshape(-1, 2)
             values = np.asarray(obs.values, dtype=float).reshape(-1)
-            awaiting.difference_update(idx if len(keep) == len(idx) else [idx[k] for k in keep])
+            kept = idx if len(keep) == len(idx) else [idx[k] for k in keep]
+            awaiting.difference_update(kept)
             if len(keep) == len(xy) == len(values):  # all of them
                 if not awaiting and not self._cycle_values and idx == self._sample_order:
                     # The waypoint's readings in one batch, in Sample order (the
@@ -363,7 +364,7 @@ class LocusSurvey:
                 xy, values = xy[keep], values[keep]
             self._cycle_xy.append(xy)
             self._cycle_values.append(values)
-            self._cycle_drones.append(list(idx) if len(keep) == len(idx) else [idx[k] for k in keep])
+            self._cycle_drones.append(list(kept))
         if self._awaiting:
             return []
         return self._decide(obs.t_s)
