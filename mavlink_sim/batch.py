@@ -106,9 +106,17 @@ _count = count_nonzero  # cheaper than ndarray.any() on small arrays
 _max = np.maximum.reduce  # ndarray.max without its Python wrapper
 _min = np.minimum.reduce
 _add = np.add.reduce
+
 _CLEARANCE_SLACK_M = 1e-6  # taken off clearances: far more than their rounding errors
 _RECHECK_M = 20.0  # flown before clearances found at the plume are worked out again
 SENSOR_PPM_PER_UNIT = 200.0  # ppm of a normalised reading of 1 (locus sim --peak-ppm's default): noise
+
+
+def _ticks(n: int, tick: int) -> np.ndarray:
+    """``np.full(n, tick)`` for an integer tick, without its Python wrapper."""
+    out = np.empty(n, dtype=np.int64)
+    out.fill(tick)
+    return out
 
 
 @dataclass(eq=False)
@@ -509,7 +517,7 @@ class BatchSim:
             self._fail(lanes, tick)
         elif kind == _ARRIVE:
             if not (self._fo_batching and self._groups[self.group_of[lanes[0]]].independent):
-                self._arrive(lanes, np.full(len(lanes), tick))
+                self._arrive(lanes, _ticks(len(lanes), tick))
                 return
             if not self._fo_lanes:
                 self._fo_start = tick
@@ -669,7 +677,7 @@ class BatchSim:
         moving = self.moving[lanes] & self.alive[lanes]
         if _count(moving):
             lm = lanes[moving]
-            distance[moving] += self._along_hops(lm, np.full(len(lm), tick))[0]
+            distance[moving] += self._along_hops(lm, _ticks(len(lm), tick))[0]
         trial.at_pass = dict(
             contact_tick=trial.contact_tick if trial.contact_tick <= tick else -1,
             drones_lost=int((~self.alive[lanes]).sum()),
@@ -821,7 +829,7 @@ class BatchSim:
                 trial.contact_tick = first
             return
         if not isinstance(ticks, np.ndarray):
-            ticks = np.full(len(lanes), ticks)
+            ticks = _ticks(len(lanes), ticks)
         if self._kernels is not None:
             found = np.empty((2, len(lanes)), dtype=np.int64)
             k = self._kernels.first_hits(lanes, values, ticks, self.trial_of, THRESHOLD,
@@ -909,7 +917,7 @@ class BatchSim:
         """The rest of :meth:`_fly` (the lanes at rest now) in one compiled call
         (:func:`mavlink_sim.kernels.fly_hops`): the same hops, plans, versions and events."""
         n = len(lanes)
-        ticks = tick if isinstance(tick, np.ndarray) else np.full(n, tick)
+        ticks = tick if isinstance(tick, np.ndarray) else _ticks(n, tick)
         d, at, versions = np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         body = self.body
         longest, last, near = self._kernels.fly_hops_packed(
@@ -1042,7 +1050,7 @@ class BatchSim:
         """Cut the hops of the moving ``lanes`` short at ``tick`` (scalar or per lane): they
         stay where they are then, and the distance flown so far counts."""
         if self._kernels is not None:
-            ticks = tick if isinstance(tick, np.ndarray) else np.full(len(lanes), tick)
+            ticks = tick if isinstance(tick, np.ndarray) else _ticks(len(lanes), tick)
             body = self.body
             self._kernels.stop_hops(lanes, ticks, self.moving, self.t0, self.hop_m, self.pos,
                                     self.to, self.distance_m, body.max_speed_m_s,
@@ -1115,7 +1123,7 @@ class BatchSim:
         if not hit.any():
             return
         lh = lanes[hit]
-        start = tick[hit] if isinstance(tick, np.ndarray) else np.full(len(lh), tick)
+        start = tick[hit] if isinstance(tick, np.ndarray) else _ticks(len(lh), tick)
         d = self.hop_m[lh]
         t_in = self.body.time_to_travel_s(d, np.clip(f_in[hit], 0, 1) * d)
         t_out = np.where(f_out[hit] >= 1.0, np.inf,
@@ -1148,7 +1156,7 @@ class BatchSim:
         if n_fresh < len(lanes):
             lanes, tick = lanes[fresh], np.broadcast_to(tick, fresh.shape)[fresh]
         elif not isinstance(tick, np.ndarray):
-            tick = np.full(len(lanes), tick)
+            tick = _ticks(len(lanes), tick)
         moving = self.moving[lanes]
         solo = self._solo
         if solo is not None and solo.box_clear_m > 0:  # every plan is clear of the box: 0
@@ -1169,12 +1177,11 @@ class BatchSim:
         candidates queued as :meth:`_queue_drawn` queues them (a chain, or its switches
         made at once as :meth:`_switch_at_once` makes them)."""
         n = len(lanes)
-        ticks = tick if isinstance(tick, np.ndarray) else np.full(n, tick)
+        ticks = tick if isinstance(tick, np.ndarray) else _ticks(n, tick)
         solo = self._solo
         streams = self._fail_random
-        out = np.empty((3, n), dtype=np.int64)
-        out_lanes, out_ver, out_ticks = out
-        starts = np.empty(n + 1, dtype=np.int64)
+        out = np.empty((3, n), dtype=np.int64)  # lanes, versions and ticks (rows: views
+        starts = np.empty(n + 1, dtype=np.int64)  # taken only where used, as they cost)
         while True:
             outcome, k = self._kernels.plan_failures_packed(
                 lanes, ticks, solo is not None and solo.box_clear_m > 0, self._lane_xyz,
@@ -1183,15 +1190,16 @@ class BatchSim:
                 self._all_live, out, starts)
             if outcome >= 0:
                 break
-            streams.top_up(out_lanes[:k], 2)  # the same numbers, the blocks refilled early
+            streams.top_up(out[0, :k], 2)  # the same numbers, the blocks refilled early
         if outcome == kernels.PLAN_EVENT:
-            self._push(int(out_ticks[0]), _FAIL, out_lanes[:k], out_ver[:k])
+            self._push(int(out[2, 0]), _FAIL, out[0, :k], out[1, :k])
         elif outcome == kernels.PLAN_CHAIN:
-            self._push_chain(list(zip(out_ticks[:k].tolist(), out_lanes[:k].tolist(),
-                                      out_ver[:k].tolist())))
+            self._push_chain(list(zip(out[2, :k].tolist(), out[0, :k].tolist(),
+                                      out[1, :k].tolist())))
         elif outcome == kernels.PLAN_AT_ONCE:
+            out_lanes, out_ver = out[0], out[1]
             bounds = starts[:k + 1].tolist()
-            for t_step, lo, hi in zip(out_ticks[:k].tolist(), bounds, bounds[1:]):
+            for t_step, lo, hi in zip(out[2, :k].tolist(), bounds, bounds[1:]):
                 self._push(t_step, _FAIL, out_lanes[lo:hi], out_ver[lo:hi])
 
     def _next_candidates(self, lanes: np.ndarray, tick: np.ndarray) -> None:
@@ -1420,7 +1428,7 @@ class BatchSim:
             if len(due) == 1:
                 self._next_candidate(ls, tick)
             else:
-                self._draw_candidates(ls, np.full(len(due), tick))
+                self._draw_candidates(ls, _ticks(len(due), tick))
 
     def _failure_event(self, tick: int, lanes: np.ndarray, versions: np.ndarray) -> None:
         if len(lanes) == 1 and self._scalar:  # most candidates are one drone's
@@ -1450,7 +1458,7 @@ class BatchSim:
             ls = cand[switch]
             self.bound[ls] = self.hover_p[ls]
             self.bound_end[ls] = _NEVER
-            self._next_candidates(ls, np.full(len(ls), tick))
+            self._next_candidates(ls, _ticks(len(ls), tick))
             cand = cand[~switch]
             if len(cand) == 0:
                 return
@@ -1462,12 +1470,12 @@ class BatchSim:
         thin = (self.bound_end[cand] != _NEVER) & (bound > self.p_f[cand])
         if _count(thin):
             lt = cand[thin]
-            r = self._reading(lt, self._position_at(lt, np.full(len(lt), tick))[:, :2])
+            r = self._reading(lt, self._position_at(lt, _ticks(len(lt), tick))[:, :2])
             p = 1.0 - (1.0 - self.p_f[lt]) * (1.0 - self.p_p[lt] * r)
             accept[thin] = self._fail_random.random(lt) * bound[thin] < p
         n_accept = _count(accept)
         if n_accept < len(cand):
-            self._next_candidates(cand[~accept], np.full(len(cand) - n_accept, tick))
+            self._next_candidates(cand[~accept], _ticks(len(cand) - n_accept, tick))
         if n_accept:
             self._fail(cand[accept], tick)
 
