@@ -20,6 +20,7 @@ Usage::
     python bench/experiment_full.py --pass-only           # the same trials, ended at the pass
     python bench/experiment_full.py --pass-only --against OLD_RUN/trials.csv
     python bench/experiment_full.py exp5 --against docs/experiments/exp5/trials.csv.gz
+    python bench/experiment_full.py exp1 --trials 1 --workers 1   # a quick check: 38 trials
 
 Exits 1 when a record differs from the reference or is missing from it.
 """
@@ -36,7 +37,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from mavlink_sim import batch
-from mavlink_sim.experiments.grid import define_experiments
+from mavlink_sim.experiments.grid import define_experiments, parse_experiment_names
 from mavlink_sim.experiments.runner import make_chunks, run_chunks
 from mavlink_sim.experiments.trials import SimConfig, TrialSpec
 
@@ -85,6 +86,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("experiments", nargs="*", default=["exp1", "exp2", "exp3", "exp4"])
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--trials", type=int, default=100, metavar="N",
+                        help="trials per point (default 100, the full scale): the first N "
+                             "trials of each point, the same trials as at full scale")
     parser.add_argument("--pass-only", action="store_true",
                         help="end every trial at its pass, as before trials flew on to a reading")
     parser.add_argument("--against", type=Path, default=COMMITTED, metavar="CSV",
@@ -92,13 +96,21 @@ def main() -> int:
     args = parser.parse_args()
     if args.workers < 1:
         parser.error("--workers must be at least 1")
+    if args.trials < 1:
+        parser.error("--trials must be at least 1")
     if not args.against.is_file():
         parser.error(f"no reference file {args.against}")
     try:
-        experiments = define_experiments(args.experiments)
+        experiments = define_experiments(parse_experiment_names(args.experiments),
+                                         trials=args.trials)
     except ValueError as exc:
         parser.error(str(exc))
-    rows = _read_rows(args.against)
+    try:
+        rows = _read_rows(args.against)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        parser.error(f"cannot read {args.against}: {exc}")
+    if not rows or not {"experiment", "point", "trial"} <= rows[0].keys():
+        parser.error(f"{args.against} is not a trials.csv: no experiment, point and trial columns")
     chunks = [c for exp in experiments for c in make_chunks(exp.specs(seed=0))]
     trial_fn = run_trials_pass_only if args.pass_only else "mavlink_sim.batch:run_trials"
     records: list = []
