@@ -106,7 +106,6 @@ _count = count_nonzero  # cheaper than ndarray.any() on small arrays
 _max = np.maximum.reduce  # ndarray.max without its Python wrapper
 _min = np.minimum.reduce
 _add = np.add.reduce
-
 _CLEARANCE_SLACK_M = 1e-6  # taken off clearances: far more than their rounding errors
 _RECHECK_M = 20.0  # flown before clearances found at the plume are worked out again
 SENSOR_PPM_PER_UNIT = 200.0  # ppm of a normalised reading of 1 (locus sim --peak-ppm's default): noise
@@ -583,7 +582,7 @@ class BatchSim:
                     continue
                 ok = self.alive[lanes] & self.active[lanes] & (self.ver[lanes] == versions)
                 if ok.any():
-                    self._arrive(lanes[ok], np.full(int(ok.sum()), tick))
+                    self._arrive(lanes[ok], _ticks(int(ok.sum()), tick))
 
     # ---------------------------------------------------------------- events
 
